@@ -213,6 +213,10 @@ class OnPolicyConfig(AlgoConfig):
     """GAE(lambda) of the advantages (0.97 as in the GAIL code)."""
     norm_adv: bool = True
     """Standardise the advantages over the rollout before the policy step."""
+    value_norm: bool = True
+    """V regresses on value targets standardised by the running mean/std of all targets so far, and its
+    output is de-standardised for GAE (interpretation: without it POfD's value fit fell behind on
+    Pendulum-v1, whose returns grow to -1000, and TRPO followed bad advantages; docs/baselines.md)."""
     max_kl: float = 0.01
     """TRPO: trust region radius delta on the mean KL(pi_old || pi) (the GAIL code's 0.01)."""
     cg_iters: int = 10

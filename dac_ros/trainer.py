@@ -54,6 +54,7 @@ class InProcessTrainer:
             self.core.set_demonstrations(demos)
         elif self.core.needs_demonstrations:
             raise ValueError(f"{run.algorithm} needs demonstrations: set demos to a bag or .npz")
+        self._stop = False
         if run.checkpoint_dir and (Path(run.checkpoint_dir) / "state.json").exists():
             self.restore(run.checkpoint_dir)
 
@@ -104,6 +105,8 @@ class InProcessTrainer:
                        desc=f"{self.run.algorithm} {self.run.task} s{self.run.seed}")
         t0, u0, shown = time.perf_counter(), self.core.update_steps, self.loop.env_step
         while self.loop.env_step < target or self.loop.evaluating:
+            if self._stop and not self.loop.evaluating:
+                break
             if not self.step():
                 break
             if bar is not None and self.loop.env_step - shown >= 200:
@@ -118,6 +121,10 @@ class InProcessTrainer:
         if self.run.checkpoint_dir and not self.loop.evaluating:
             self.checkpoint(self.run.checkpoint_dir)
         return self.evaluations
+
+    def request_stop(self) -> None:
+        """End `train` at the next step boundary outside an evaluation (the run stays resumable)."""
+        self._stop = True
 
     # ---- checkpoint / resume -------------------------------------------------------------------
     def checkpoint(self, path: str) -> None:

@@ -85,6 +85,16 @@ def new_run_id() -> str:
     return time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + uuid.uuid4().hex[:6]
 
 
+def next_part(folder: Path, node: str) -> Path:
+    """<node>.rrd, or <node>.1.rrd, <node>.2.rrd, ... when a resumed run finds earlier parts: nothing a
+    previous launch wrote is overwritten, and `rerun <folder>/*.rrd` still opens every part as one run."""
+    path, k = folder / f"{node}.rrd", 0
+    while path.exists():
+        k += 1
+        path = folder / f"{node}.{k}.rrd"
+    return path
+
+
 def parse_sink(sink: str) -> tuple[str, bool]:
     """'serve+rrd' -> ('serve', True); 'rrd' -> ('rrd', True); 'none' -> ('none', False)."""
     parts = [p.strip().lower() for p in str(sink).replace(",", "+").split("+") if p.strip()]
@@ -339,7 +349,7 @@ class RunLogger:
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.run_id, batcher_config=batcher)
         sinks: list[Any] = []
         if self.save_rrd or self.mode == "rrd":
-            self.rrd_path = Path(path) if path else Path(out_dir) / self.run_id / "rerun" / f"{self.node}.rrd"
+            self.rrd_path = Path(path) if path else next_part(Path(out_dir) / self.run_id / "rerun", self.node)
             self.rrd_path.parent.mkdir(parents=True, exist_ok=True)
             sinks.append(rr.FileSink(str(self.rrd_path)))
         if self.mode == "serve":

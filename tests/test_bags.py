@@ -549,6 +549,25 @@ def test_make_demo_bag_stochastic_expert_is_reproducible(expert_checkpoint, tmp_
     assert not all(np.allclose(m, t.action) for m, t in zip(mean, runs[0]))  # actions were sampled
 
 
+def test_exported_policy_only_expert_records_the_same_bag(expert_checkpoint, tmp_path):
+    from dac_ros.checkpoint import CheckpointError
+    from dac_ros.experts import export_policy
+
+    ckpt, _ = expert_checkpoint
+    slim = tmp_path / "shipped" / "best"
+    export_policy(ckpt, slim)
+    names = set(__import__("safetensors").safe_open(str(slim / "tensors.safetensors"), "pt").keys())
+    assert names and all(n.startswith("module.policy.") for n in names)  # no replay, no optimiser state
+    assert (slim / "tensors.safetensors").stat().st_size < (ckpt / "tensors.safetensors").stat().st_size / 5
+    script = _make_demo_bag_module()
+    for name, src in (("full", ckpt), ("slim", slim)):
+        assert script.main(["--task", TASK, "--checkpoint", str(src), "--trajectories", "2", "--seed", "5",
+                            "--out", str(tmp_path / name), "--quiet"]) == 0
+    assert_same_transitions(bags.read_transitions(tmp_path / "slim"), bags.read_transitions(tmp_path / "full"))
+    with pytest.raises(CheckpointError, match="not a TrainingCore checkpoint"):
+        export_policy(tmp_path / "nothing", tmp_path / "out")
+
+
 def test_make_demo_bag_random_policy_and_errors(tmp_path, capsys):
     script = _make_demo_bag_module()
     out = tmp_path / "rand"

@@ -276,6 +276,35 @@ def test_pofd_reshaped_reward_and_decaying_lambda1():
         assert stats["reward/learner_mean"].item() == pytest.approx(shaped.mean(), rel=1e-5), k
 
 
+def test_value_targets_are_standardised_by_running_stats_and_gae_uses_de_standardised_values():
+    algo = tiny_onpolicy(POfD, POfDConfig, lambda1=0.0, value_norm=True)
+    algo.set_demonstrations(random_demos())
+    data = hand_rollout()
+    seen = []
+    for scale in (-300.0, -900.0):  # returns far from V's initial scale, as on Pendulum-v1
+        rollout = data._replace(rewards=data.rewards + scale)
+        mean, std = algo.value_mean_std()
+        with torch.no_grad():
+            values = algo.vf(rollout.obs) * std + mean
+            next_values = algo.vf(rollout.next_obs) * std + mean
+            _, returns = compute_gae(rollout.rewards, values, next_values, rollout.dones, rollout.continues,
+                                     algo.cfg.gamma, algo.cfg.gae_lambda)
+        seen.append(returns.double())
+        algo.update(rollout)
+        everything = torch.cat(seen)
+        got_mean, got_std = algo.value_mean_std()
+        assert got_mean == pytest.approx(everything.mean().item(), rel=1e-9)
+        assert got_std == pytest.approx(everything.std(unbiased=False).item(), rel=1e-9)
+    # V's output is in standardised units: values_of maps it back to returns.
+    with torch.no_grad():
+        np.testing.assert_allclose(algo.values_of(data.obs).numpy(),
+                                   (algo.vf(data.obs) * got_std + got_mean).numpy(), rtol=1e-6)
+    off = tiny_onpolicy(POfD, POfDConfig, lambda1=0.0, value_norm=False)
+    off.set_demonstrations(random_demos())
+    off.update(data._replace(rewards=data.rewards - 300.0))
+    assert off.value_mean_std() == (0.0, 1.0)
+
+
 def test_gail_ignores_the_environment_reward():
     algo = tiny_onpolicy()
     algo.set_demonstrations(random_demos())

@@ -165,6 +165,31 @@ def test_lockstep_run_delivers_every_transition_once_in_order(nodes, probe, tmp_
     assert len(rows) == 3 and rows[1].startswith(f"{TASK},dac,3,1000,") and rows[2].startswith(f"{TASK},dac,3,2000,")
 
 
+def test_sim_holds_its_ack_timeout_while_the_learner_waits_for_late_demonstrations(nodes, probe, tmp_path):
+    """Demonstrations published seconds after the sim's first transition, with a 0.5 s ack timeout: the
+    learner reports it is collecting them, so the sim re-sends nothing and nothing counts as a duplicate."""
+    total = 300
+    params = {**BASE, **DAC, "total_steps": total, "warmup_steps": 200, "eval_interval": 1000, "ack_timeout": 0.5}
+    board = Board(probe)
+    procs = start_system(nodes, params)
+    probe.spin_until(lambda: 0 in board.transitions and board.get("learner", "state", "") == "demonstrations",
+                     60, "the first transition and a learner collecting demonstrations", board.describe)
+    probe.spin(3.0)  # six ack timeouts
+    assert board.get("sim", "env_step", -1) <= 1, board.describe()  # the sim is still waiting for its ack
+    demos = demo_transitions(episodes=2)
+    demo_pub = probe.node.create_publisher(Transition, topics.DEMONSTRATIONS, topics.DEMONSTRATIONS_QOS)
+    marker_pub = probe.node.create_publisher(Status, topics.STATUS, topics.STATUS_QOS)
+    for t in demos:
+        demo_pub.publish(transition_to_msg(t))
+    marker_pub.publish(Status(node=topics.DEMOS_DONE_NODE, state=topics.DEMOS_DONE_STATE, demo_size=len(demos)))
+    wait_for_exit(probe, board, procs)
+    learner, sim = board.status["learner"], board.status["sim"]
+    assert learner.state == "done" and learner.env_step == total and learner.demo_size == len(demos)
+    assert learner.duplicates == 0 and learner.rejected == 0, board.describe()
+    assert sim.gaps == 0 and board.arrivals == list(range(total)), board.describe()
+    assert "re-sending" not in procs[2].log()
+
+
 def test_lockstep_over_dds_equals_in_process_trainer(nodes, probe, tmp_path):
     """Same seed and RunConfig: the same transitions, evaluation returns and final policy as InProcessTrainer."""
     total, warmup = 600, 450

@@ -249,6 +249,16 @@ def test_make_logger_params(tmp_path, monkeypatch):
     assert lg.rrd_path == tmp_path / "p1" / "rerun" / "learner.rrd"
     lg.close()
     assert lg.rrd_path.stat().st_size > 0
+    first = lg.rrd_path.read_bytes()
+    # a resumed run (same run id) writes a new part beside the first instead of overwriting it
+    params = {"rerun": "rrd", "run_id": "p1", "rerun_dir": str(tmp_path)}
+    again = make_logger(params, node="learner", quiet=True)
+    assert again.rrd_path == tmp_path / "p1" / "rerun" / "learner.1.rrd"
+    again.close()
+    assert (tmp_path / "p1" / "rerun" / "learner.rrd").read_bytes() == first
+    third = make_logger(params, node="learner", quiet=True)
+    assert third.rrd_path.name == "learner.2.rrd"
+    third.close()
     with pytest.raises(ValueError, match="rerun sink"):
         make_logger({"rerun": "bogus"}, node="sim")
     monkeypatch.delenv("DAC_RUN_ID")

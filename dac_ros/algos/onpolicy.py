@@ -188,6 +188,8 @@ class OnPolicyAlgorithm(Algorithm):
         """Per row: episode_id, step, truncated, policy_version."""
         self.rollout_version = 0
         self.dropped = 0
+        self.value_stats = torch.tensor([0.0, 0.0, 0.0], dtype=torch.float64, device=self.device)
+        """Running count, mean and sum of squared deviations of the value targets (cfg.value_norm)."""
 
     # ---- data ---------------------------------------------------------------------------------------
     def observe(self, transition: Transition) -> None:
@@ -243,6 +245,29 @@ class OnPolicyAlgorithm(Algorithm):
     def aux_loss(self, aux: Any) -> torch.Tensor:
         raise NotImplementedError
 
+    # ---- value standardisation (cfg.value_norm) ----------------------------------------------------------
+    def value_mean_std(self) -> tuple[float, float]:
+        count, mean, m2 = self.value_stats.tolist()
+        if not self.cfg.value_norm or count < 2:
+            return 0.0, 1.0
+        return mean, max((m2 / count) ** 0.5, 1e-4)
+
+    def values_of(self, obs: torch.Tensor) -> torch.Tensor:
+        """V(s) in return units: the network's standardised output mapped back."""
+        mean, std = self.value_mean_std()
+        return self.vf(obs) * std + mean
+
+    def track_value_targets(self, targets: torch.Tensor) -> None:
+        """Chan et al.'s parallel update of the running mean/variance with one rollout's targets."""
+        t = targets.detach().double()
+        n_b, mean_b = float(t.numel()), t.mean()
+        m2_b = ((t - mean_b) ** 2).sum()
+        n, mean, m2 = self.value_stats[0], self.value_stats[1], self.value_stats[2]
+        total = n + n_b
+        delta = mean_b - mean
+        self.value_stats.copy_(torch.stack([total, mean + delta * n_b / total,
+                                            m2 + m2_b + delta ** 2 * n * n_b / total]))
+
     # ---- one iteration ---------------------------------------------------------------------------------
     def update(self, batch: Rollout | None = None) -> Stats:
         cfg = self.cfg
@@ -255,9 +280,13 @@ class OnPolicyAlgorithm(Algorithm):
 
         # 3. GAE(lambda) with V_phi before its update.
         with torch.no_grad():
-            values, next_values = self.vf(data.obs), self.vf(data.next_obs)
+            values, next_values = self.values_of(data.obs), self.values_of(data.next_obs)
             advantages, returns = compute_gae(rewards, values, next_values, data.dones, data.continues,
                                               cfg.gamma, cfg.gae_lambda)
+            if cfg.value_norm:
+                self.track_value_targets(returns)
+            v_mean, v_std = self.value_mean_std()
+            targets = (returns - v_mean) / v_std
             adv = advantages
             if cfg.norm_adv:
                 adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
@@ -277,7 +306,7 @@ class OnPolicyAlgorithm(Algorithm):
             perm = torch.randperm(n, generator=self.generator, device=self.device)
             for start in range(0, n, cfg.batch_size):
                 idx = perm[start:start + cfg.batch_size]
-                v_loss = 0.5 * (self.vf(data.obs[idx]) - returns[idx]).pow(2).mean()
+                v_loss = 0.5 * (self.vf(data.obs[idx]) - targets[idx]).pow(2).mean()
                 self.v_optimizer.zero_grad(set_to_none=True)
                 v_loss.backward()
                 if cfg.policy_optimizer == "ppo":
@@ -295,6 +324,7 @@ class OnPolicyAlgorithm(Algorithm):
             "loss/value": torch.stack(v_losses).mean() if v_losses else torch.zeros(()),
             "reward/learner_mean": rewards.mean(), "reward/env_mean": data.rewards.mean(),
             "advantage_mean": advantages.mean(), "value_mean": values.mean(), "kl": kl_after,
+            "value_target_std": torch.tensor(v_std),
             "entropy": gaussian_entropy(log_std_new), "rollout/dropped": torch.tensor(float(self.dropped)),
         })
         return stats
@@ -357,7 +387,7 @@ class OnPolicyAlgorithm(Algorithm):
 
     # ---- persistence ------------------------------------------------------------------------------------
     def extra_tensors(self) -> dict[str, torch.Tensor]:
-        return {"rollout_info": self.rollout_info}
+        return {"rollout_info": self.rollout_info, "value_stats": self.value_stats}
 
     def extra_state(self) -> dict:
         return {"rollout_version": self.rollout_version, "dropped": self.dropped}

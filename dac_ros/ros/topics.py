@@ -27,6 +27,8 @@ DEMOS_DONE_STATE = "done"
 """Status.state of the demonstration end marker (the bag player's: Status.demo_size = transitions sent)."""
 DEMOS_DONE_NODE = "bag_player"
 """Default Status.node of the demonstration end marker (`dac-bag play --node-name`)."""
+LEARNER_DEMOS_STATE = "demonstrations"
+"""Learner Status.state while it collects its demonstration set (a lockstep sim holds its ack timeout)."""
 
 
 def _qos(depth: int, durability: DurabilityPolicy = DurabilityPolicy.VOLATILE,

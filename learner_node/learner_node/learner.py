@@ -100,7 +100,7 @@ class LearnerNode(DacNode):
 
     def train_state(self) -> str:
         if not self.ready:
-            return "demonstrations"
+            return topics.LEARNER_DEMOS_STATE
         return "warmup" if self.core.update_steps == 0 else "training"
 
     def status(self) -> Status:

@@ -61,6 +61,9 @@ class SimNode(DacNode):
         self.create_subscription(Action, topics.ACTION, self.on_action, topics.STEP_QOS)
         if self.lockstep:
             self.create_subscription(TrainerAck, topics.TRAINER_ACK, self.on_ack, topics.STEP_QOS)
+            self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
+        self.learner_busy_until = 0.0  # lockstep: the learner is collecting demonstrations until then
+        self.busy_learner = ""
 
         self.request: ActRequest | None = None  # waiting for its Action
         self.obs_msg: Observation | None = None
@@ -172,6 +175,15 @@ class SimNode(DacNode):
             self.stored_action = None
             self.step(action, version)
 
+    def on_status(self, msg: Status) -> None:
+        """A learner still collecting its demonstrations queues our transition without acking it: hold the
+        ack timeout (no re-send) while its Status says so, and for three status periods after the last."""
+        if msg.state == topics.LEARNER_DEMOS_STATE:
+            self.learner_busy_until = time.monotonic() + 3 * max(self.params["status_period"], 1.0)
+            self.busy_learner = msg.node
+        elif msg.node == self.busy_learner:  # it has its demonstrations now
+            self.learner_busy_until = 0.0
+
     def on_tick(self) -> None:
         """Start once the peers are matched; re-send what was not answered in time."""
         now = time.monotonic()
@@ -189,7 +201,9 @@ class SimNode(DacNode):
                                           f"{p['action_timeout']} s; re-sending it ({self.obs_resends} re-sends)")
             self.obs_pub.publish(self.obs_msg)
             self.obs_sent = now
-        if self.transition_msg is not None and now - self.transition_sent > p["ack_timeout"]:
+        if now < self.learner_busy_until:
+            self.transition_sent = now  # the full timeout starts when the learner is ready
+        elif self.transition_msg is not None and now - self.transition_sent > p["ack_timeout"]:
             self.transition_resends += 1
             self.counters.gaps += 1
             self.log_rejection("timeout", f"no ack for transition seq {self.transition_msg.seq} within "
