@@ -116,6 +116,10 @@ class DACConfig(AlgoConfig):
     """Epochs of predictor training on the demonstration states before RL starts (Eq. 14)."""
     rnd_normalize: bool = True
     """Standardise states with demonstration mean/std before RND (paper silent; scale-invariance)."""
+    policy_reg: float = 0.0
+    """Weight of 0.5 (mean(log_std^2) + mean(mean^2)) of the pre-tanh Gaussian added to Eq. 13: the
+    regulariser (1e-3) of the SAC code that DAC's V/Q/V-target structure follows (Haarnoja et al.'s
+    implementation; the paper is silent). 0 is Eq. 13 as written; docs/algorithm.md, "Policy std"."""
     entropy_outside_support: float = 0.0
     """Entropy bonus weight on states outside the support (paper: none; Eq. 9/13 have no such term)."""
     use_kl_reward: bool = True

@@ -94,6 +94,13 @@ class TanhGaussianPolicy(nn.Module):
         self, obs: torch.Tensor, deterministic: bool = False, generator: torch.Generator | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Returns (action, log pi(action|s)); deterministic uses the mean (log pi is then of the mean)."""
+        action, log_prob, _, _ = self.sample(obs, deterministic, generator)
+        return action, log_prob
+
+    def sample(
+        self, obs: torch.Tensor, deterministic: bool = False, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(action, log pi(action|s), pre-tanh mean, log std) from one forward pass."""
         mean, log_std = self._dist_params(obs)
         std = log_std.exp()
         if deterministic:
@@ -106,7 +113,7 @@ class TanhGaussianPolicy(nn.Module):
         log_prob = (-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
         log_prob = log_prob - (2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))).sum(-1)
         log_prob = log_prob - torch.log(self.action_scale).sum()
-        return y * self.action_scale + self.action_bias, log_prob
+        return y * self.action_scale + self.action_bias, log_prob, mean, log_std
 
     def log_prob(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """log pi(action|s) of given actions (used by behaviour cloning and tests)."""

@@ -112,6 +112,23 @@ def test_dac_ablations_remove_their_term():
                 assert torch.allclose(stats["loss/policy"], (-q_pi).mean(), atol=1e-5)
 
 
+def test_dac_policy_regulariser_adds_the_sac_code_gaussian_penalty():
+    batch = hand_batch(5)
+    losses = {}
+    for reg in (0.0, 0.3):
+        dac = make_dac(disc_updates_per_step=0, policy_reg=reg)
+        before = copy.deepcopy(dac)
+        (eps,) = next_normals(dac, 1)
+        losses[reg] = dac.update(batch)["loss/policy"]
+        with torch.no_grad():
+            h = F.relu(before.policy.trunk(batch.obs))
+            mean, log_std = before.policy.head(h).chunk(2, dim=-1)
+            penalty = 0.5 * (log_std.clamp(-20, 2).pow(2).mean() + mean.pow(2).mean())
+    # the same draws and networks: the two losses differ by exactly reg * penalty
+    assert torch.allclose(losses[0.3] - losses[0.0], 0.3 * penalty, atol=1e-5)
+    assert float(penalty) > 0
+
+
 def test_dac_discriminator_step_is_theorem2_bce():
     dac = make_dac()
     demo = hand_batch(4)

@@ -102,7 +102,7 @@ class DAC(Algorithm):
         # Policy sample a = f_theta(eps; s) (Eq. 12), shared by Eq. 13 and the V target of Eq. 9.
         self.qf.requires_grad_(False)
         self.discriminator.requires_grad_(False)
-        actions_pi, log_pi = self.policy(data.obs, generator=self.generator)
+        actions_pi, log_pi, mean_pi, log_std_pi = self.policy.sample(data.obs, generator=self.generator)
         logit_pi = self.discriminator(data.obs, actions_pi)  # log D/(1-D) ~ log pi/pi_E (Theorem 2)
         q_pi = self.qf(data.obs, actions_pi).min(0).values
 
@@ -114,6 +114,8 @@ class DAC(Algorithm):
         if cfg.entropy_outside_support > 0:
             policy_loss = policy_loss + cfg.entropy_outside_support * (1.0 - ind) * log_pi
         policy_loss = policy_loss.mean()
+        if cfg.policy_reg > 0:  # the SAC code's Gaussian-parameter regulariser (config.DACConfig.policy_reg)
+            policy_loss = policy_loss + cfg.policy_reg * 0.5 * (log_std_pi.pow(2).mean() + mean_pi.pow(2).mean())
         self.policy_optimizer.zero_grad(set_to_none=True)
         policy_loss.backward()
         self.policy_optimizer.step()
@@ -148,6 +150,6 @@ class DAC(Algorithm):
         stats.update({
             "loss/policy": policy_loss.detach(), "loss/v": v_loss.detach(), "loss/q": q_loss.detach(),
             "kl_reward": kl_reward.mean(), "support/replay": ind.mean(), "q_mean": q.detach().mean(),
-            "log_ratio": logit_pi.detach().mean(),
+            "log_ratio": logit_pi.detach().mean(), "policy/log_std": log_std_pi.detach().mean(),
         })
         return stats
