@@ -25,6 +25,7 @@ from dac_ros.types import Transition
 ROOT = Path(__file__).resolve().parent.parent
 TASK = "InvertedPendulum-v5"  # obs 4, action 1
 SHIPPED = sorted(p.parent for p in (ROOT / "bags").glob("*/metadata.yaml"))
+HUMANOID_TRAJECTORIES = 25  # not the paper's 240: ~1.5 MB each, 240 would be ~360 MB (bags/README.md)
 
 
 def synthetic_transitions(lengths=(5, 7, 4), task=TASK, obs_dim=4, act_dim=1, seed=0, actor_id="expert",
@@ -610,6 +611,19 @@ def test_shipped_bags_fit_the_size_budget():
     assert total < 60 * 2**20, f"bags/ holds {total / 2**20:.1f} MiB (budget 60 MiB)"
     for bag in SHIPPED:
         bags.read_demonstrations(bag, task=bags.bag_info(bag)["demonstrations"]["task"])
+
+
+@pytest.mark.parametrize("bag", SHIPPED, ids=lambda b: b.name)
+def test_shipped_bag_meets_table1_and_names_its_expert(bag):
+    """issue: 25 trajectories (Humanoid: the count in bags/README.md), mean within 10% of Table 1, the
+    expert's return, seed and commit in the metadata, and its policy in bags/experts/ to regenerate it."""
+    info = bags.bag_info(bag)
+    d, meta = info["demonstrations"], info["custom_data"]
+    expected = {"Humanoid-v5": HUMANOID_TRAJECTORIES}.get(d["task"], 25)
+    assert d["complete_trajectories"] == expected
+    assert abs(d["mean_return"] - d["table1_reference"]) <= 0.1 * d["table1_reference"], d["mean_return"]
+    assert meta["expert_seed"] and meta["expert_commit"] and meta["checkpoint_step"] and meta["commit"]
+    assert (ROOT / meta["expert_checkpoint"] / "tensors.safetensors").is_file()
 
 
 def test_bag_writer_refuses_to_overwrite(tmp_path):
