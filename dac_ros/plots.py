@@ -3,6 +3,7 @@ mean over seeds of the evaluation return (solid) and +- one standard deviation a
 with an optional dashed line at the demonstrations' quality (Table 1, dac_ros.config TASKS).
 
     python -m dac_ros.plots results/*.csv -o out.png [--no-demo-line] [--dpi 100] [--cols 3]
+        [--label dacreg="DAC, policy_reg=1e-3"]     # rows of files matching 'dacreg' as their own curve
 
 CSV columns (dac_ros.evaluation.CSV_FIELDS): task, algorithm, seed, env_step, policy_version, mean_return,
 std_return, returns, commit; only task, algorithm, seed, env_step and mean_return are needed here. A row
@@ -117,14 +118,23 @@ def demo_quality(task: str) -> float | None:
     return spec.demo_quality if spec is not None else None
 
 
+def relabel(points: list[Point], path: str | os.PathLike, labels: dict[str, str]) -> list[Point]:
+    """Rows of a CSV whose path contains a key of `labels` are drawn as that label's curve (a variant of
+    an algorithm, e.g. DAC with a config override, apart from the default)."""
+    for pattern, name in labels.items():
+        if pattern in str(path):
+            return [Point(p.task, name, p.seed, p.env_step, p.mean_return) for p in points]
+    return points
+
+
 def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathLike, *, demo_line: bool = True,
                          dpi: int = 100, panel_size: tuple[float, float] = (4.5, 3.5), cols: int | None = None,
-                         title: str | None = None) -> Path:
+                         title: str | None = None, labels: dict[str, str] | None = None) -> Path:
     """Read the CSVs, draw one panel per task and write a PNG of (cols * panel_w * dpi) x
     (rows * panel_h * dpi) pixels to `out`. Returns the path."""
     if not paths:
         raise PlotError("no evaluation CSV given")
-    points = [p for path in paths for p in read_points(path)]
+    points = [p for path in paths for p in relabel(read_points(path), path, labels or {})]
     curves = aggregate(points)
     tasks = sorted({c.task for c in curves}, key=_task_key)
     ncols = cols or min(len(tasks), 3)
@@ -174,10 +184,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dpi", type=int, default=100)
     p.add_argument("--cols", type=int, default=0, help="panels per row (default: up to 3)")
     p.add_argument("--title", default="")
+    p.add_argument("--label", action="append", default=[], metavar="PATTERN=NAME",
+                   help="draw the rows of CSVs whose path contains PATTERN as the curve NAME (repeatable)")
     a = p.parse_args(argv)
+    labels = {}
+    for item in a.label:
+        pattern, sep, name = item.partition("=")
+        if not sep or not pattern or not name:
+            print(f"dac_ros.plots: --label {item!r}: expected PATTERN=NAME", file=sys.stderr)
+            return 2
+        labels[pattern] = name
     try:
         out = plot_learning_curves(a.csv, a.output, demo_line=not a.no_demo_line, dpi=a.dpi, cols=a.cols or None,
-                                   title=a.title or None)
+                                   title=a.title or None, labels=labels)
     except PlotError as e:
         print(f"dac_ros.plots: {e}", file=sys.stderr)
         return 2

@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from dac_ros.evaluation import EvaluationRecord, append_csv
-from dac_ros.plots import PlotError, aggregate, main, plot_learning_curves, read_points
+from dac_ros.plots import PlotError, aggregate, main, plot_learning_curves, read_points, relabel
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -54,6 +54,20 @@ def test_cli(tmp_path):
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert Image.open(out).size == (450, 175)  # default panels 4.5 x 3.5 in
+
+
+def test_label_draws_a_variant_apart_from_its_algorithm(tmp_path, capsys):
+    paths = _write_results(tmp_path)
+    variant = tmp_path / "Hopper-v5_dacreg.csv"
+    append_csv(variant, EvaluationRecord("Hopper-v5", "dac", 0, 10_000, 1, [5.0], "abc"))
+    labels = {"dacreg": "DAC+reg"}
+    points = [p for path in [*paths, variant] for p in relabel(read_points(path), path, labels)]
+    curves = {(c.task, c.algorithm): c for c in aggregate(points)}
+    assert curves[("Hopper-v5", "DAC+reg")].mean.tolist() == [5.0]
+    assert curves[("Hopper-v5", "dac")].seeds == (0, 1, 2)  # the variant's seed 0 is not merged into DAC's
+    assert main([*map(str, paths), str(variant), "-o", str(tmp_path / "v.png"), "--label", "dacreg=DAC+reg"]) == 0
+    assert main([str(variant), "-o", str(tmp_path / "w.png"), "--label", "dacreg"]) == 2
+    assert "expected PATTERN=NAME" in capsys.readouterr().err
 
 
 def test_bad_csv_raises_clear_error(tmp_path):
