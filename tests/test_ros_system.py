@@ -366,7 +366,9 @@ def test_launcher_free_running_respects_the_replay_ratio_then_resumes(domain_id,
     assert s.env_step == total + more and s.update_step == first_updates + more  # lockstep: K=1 per new step
     rows = (run / "results.csv").read_text().splitlines()
     assert [r.split(",")[3] for r in rows[1:]] == [str(total), str(total + more)]
-    assert {p.name for p in (run / "rerun").glob("*.rrd")} == {"learner.rrd", "sim.rrd", "actor.rrd"}
+    # the resumed launch wrote second parts beside the first launch's, which it left as they were
+    assert {p.name for p in (run / "rerun").glob("*.rrd")} == {f"{n}{k}.rrd" for n in ("learner", "sim", "actor")
+                                                               for k in ("", ".1")}
     assert f"rerun: {run / 'rerun'}" in out
 
 
