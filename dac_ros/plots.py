@@ -176,6 +176,26 @@ def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathL
     return out
 
 
+def summary_table(paths: Sequence[str | os.PathLike], labels: dict[str, str] | None = None) -> str:
+    """A markdown table: per task and env_step, each algorithm's mean +- std over seeds (n seeds)."""
+    points = [p for path in paths for p in relabel(read_points(path), path, labels or {})]
+    curves = aggregate(points)
+    lines = []
+    for task in sorted({c.task for c in curves}, key=_task_key):
+        cs = sorted((c for c in curves if c.task == task), key=lambda c: _algo_key(c.algorithm))
+        steps = sorted({int(s) for c in cs for s in c.steps})
+        lines += [f"| {task} | " + " | ".join(LABELS.get(c.algorithm, c.algorithm) for c in cs) + " |",
+                  "|---|" + "---|" * len(cs)]
+        for step in steps:
+            cells = []
+            for c in cs:
+                hit = np.flatnonzero(c.steps == step)
+                cells.append(f"{c.mean[hit[0]]:.1f} +- {c.std[hit[0]]:.1f} (n={c.n_seeds[hit[0]]})" if len(hit) else "")
+            lines.append(f"| {step} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m dac_ros.plots", description=__doc__.split("\n\n")[0])
     p.add_argument("csv", nargs="+", help="evaluation CSVs (dac_ros.evaluation format)")
@@ -184,6 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dpi", type=int, default=100)
     p.add_argument("--cols", type=int, default=0, help="panels per row (default: up to 3)")
     p.add_argument("--title", default="")
+    p.add_argument("--table", action="store_true", help="also print mean +- std over seeds per step (markdown)")
     p.add_argument("--label", action="append", default=[], metavar="PATTERN=NAME",
                    help="draw the rows of CSVs whose path contains PATTERN as the curve NAME (repeatable)")
     a = p.parse_args(argv)
@@ -197,6 +218,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         out = plot_learning_curves(a.csv, a.output, demo_line=not a.no_demo_line, dpi=a.dpi, cols=a.cols or None,
                                    title=a.title or None, labels=labels)
+        if a.table:
+            print(summary_table(a.csv, labels))
     except PlotError as e:
         print(f"dac_ros.plots: {e}", file=sys.stderr)
         return 2

@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from dac_ros.evaluation import EvaluationRecord, append_csv
-from dac_ros.plots import PlotError, aggregate, main, plot_learning_curves, read_points, relabel
+from dac_ros.plots import PlotError, aggregate, main, plot_learning_curves, read_points, relabel, summary_table
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -68,6 +68,13 @@ def test_label_draws_a_variant_apart_from_its_algorithm(tmp_path, capsys):
     assert main([*map(str, paths), str(variant), "-o", str(tmp_path / "v.png"), "--label", "dacreg=DAC+reg"]) == 0
     assert main([str(variant), "-o", str(tmp_path / "w.png"), "--label", "dacreg"]) == 2
     assert "expected PATTERN=NAME" in capsys.readouterr().err
+
+
+def test_summary_table_lists_mean_std_and_seed_count(tmp_path):
+    table = summary_table(_write_results(tmp_path))
+    assert "| Hopper-v5 | DAC | SAC |" in table and "| Walker2d-v5 | DAC |" in table
+    # Hopper, 10k: DAC seeds 0-2 have mean_return 101, 111, 121; SAC seeds 0-1 have 101, 111
+    assert "| 10000 | 111.0 +- 8.2 (n=3) | 106.0 +- 5.0 (n=2) |" in table
 
 
 def test_bad_csv_raises_clear_error(tmp_path):
