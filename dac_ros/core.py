@@ -133,6 +133,8 @@ class TrainingCore:
             for name, opt in self.algo.optimizers().items():
                 optimizer_from_flat(f"optim.{name}", opt, tensors, meta["optimizers"][name])
             for name, v in self.algo.extra_tensors().items():
+                if f"extra.{name}" not in tensors and name in self.algo.optional_extra:
+                    continue  # state added after the checkpoint was written: keep its initial value
                 with torch.no_grad():
                     v.copy_(tensors[f"extra.{name}"].reshape(v.shape))
             self.algo.replay.load_state_dict(tensors)

@@ -596,6 +596,35 @@ def test_runs_through_the_trainer_and_checkpoints_round_trip(algorithm, demo_fil
     assert second.evaluations[-1].env_step == more
 
 
+def test_checkpoint_from_before_value_norm_loads_and_a_missing_required_tensor_does_not(tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    from dac_ros.checkpoint import CheckpointError
+    from dac_ros.core import TrainingCore
+
+    def core():
+        c = TrainingCore(TASK, "pofd", 2, 1, LOW, HIGH, seed=0, algo_config=config_for("pofd", TASK, dict(
+            TINY["pofd"], device="cpu")))
+        c.set_demonstrations(random_demos())
+        return c
+
+    src = core()
+    src.algo.value_stats.copy_(torch.tensor([10.0, -3.0, 40.0], dtype=torch.float64))
+    src.save(tmp_path / "c")
+    tensors = load_file(str(tmp_path / "c" / "tensors.safetensors"))
+    del tensors["extra.value_stats"]  # as written by the code before value standardisation
+    save_file(tensors, str(tmp_path / "c" / "tensors.safetensors"))
+    old = core()
+    old.load(tmp_path / "c")
+    assert old.algo.value_stats.tolist() == [0.0, 0.0, 0.0]  # starts its statistics afresh
+    for name, module in src.algo.modules().items():
+        assert all(torch.equal(v, old.algo.modules()[name].state_dict()[k]) for k, v in module.state_dict().items())
+    del tensors["extra.rollout_info"]
+    save_file(tensors, str(tmp_path / "c" / "tensors.safetensors"))
+    with pytest.raises(CheckpointError, match="does not fit"):
+        core().load(tmp_path / "c")
+
+
 def test_configs_follow_appendix_d_and_register():
     assert config_for("gail", "Hopper-v5").rollout_steps == 1000
     assert config_for("pofd", "Humanoid-v5").rollout_steps == 5000

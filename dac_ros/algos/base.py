@@ -116,6 +116,10 @@ class Algorithm:
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {k: v for k, v in vars(self).items() if isinstance(v, torch.optim.Optimizer)}
 
+    optional_extra: frozenset[str] = frozenset()
+    """Names in extra_tensors() that a checkpoint from an earlier version may lack (they keep their
+    initial value on load); every other name is required."""
+
     def extra_tensors(self) -> dict[str, torch.Tensor]:
         """Free-standing tensors (e.g. SAC's log temperature) that are state."""
         return {}

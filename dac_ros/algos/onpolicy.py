@@ -169,6 +169,7 @@ class OnPolicyAlgorithm(Algorithm):
     policy step (`pre_policy_step`) and an optional auxiliary policy loss (`aux_batch`/`aux_loss`)."""
 
     config_cls = OnPolicyConfig
+    optional_extra = frozenset({"value_stats"})  # checkpoints written before value_norm existed
 
     def __init__(self, obs_dim: int, act_dim: int, action_low, action_high, cfg: OnPolicyConfig, seed: int = 0):
         super().__init__(obs_dim, act_dim, action_low, action_high, cfg, seed)
