@@ -21,6 +21,9 @@ from dac_ros.config import RunConfig, task_spec
 from dac_ros.evaluation import EvaluationRecord
 from dac_ros.trainer import InProcessTrainer
 
+POLICY_PREFIX = "module.policy."
+"""Key prefix of the policy's tensors in a TrainingCore checkpoint (all an expert needs to act)."""
+
 # Budgets and network sizes per task (experts need not follow Section 5.1's architecture; smaller
 # networks train faster on this 2-core machine).
 EXPERT_SETTINGS = {
@@ -72,9 +75,6 @@ def train_expert(task: str, out: Path, seed: int = 0, steps: int | None = None, 
     holder["trainer"] = trainer
     trainer.train()
     return best or {}
-
-
-POLICY_PREFIX = "module.policy."
 
 
 def export_policy(src: Path, dst: Path) -> dict:

@@ -127,15 +127,20 @@ def relabel(points: list[Point], path: str | os.PathLike, labels: dict[str, str]
     return points
 
 
-def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathLike, *, demo_line: bool = True,
-                         dpi: int = 100, panel_size: tuple[float, float] = (4.5, 3.5), cols: int | None = None,
-                         title: str | None = None, labels: dict[str, str] | None = None) -> Path:
-    """Read the CSVs, draw one panel per task and write a PNG of (cols * panel_w * dpi) x
-    (rows * panel_h * dpi) pixels to `out`. Returns the path."""
+def load_curves(paths: Sequence[str | os.PathLike], labels: dict[str, str] | None = None) -> list[Curve]:
+    """The curves of the CSVs at `paths`, variants relabelled (see `relabel`)."""
     if not paths:
         raise PlotError("no evaluation CSV given")
-    points = [p for path in paths for p in relabel(read_points(path), path, labels or {})]
-    curves = aggregate(points)
+    return aggregate(p for path in paths for p in relabel(read_points(path), path, labels or {}))
+
+
+def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathLike, *, demo_line: bool = True,
+                         dpi: int = 100, panel_size: tuple[float, float] = (4.5, 3.5), cols: int | None = None,
+                         title: str | None = None, labels: dict[str, str] | None = None,
+                         curves: list[Curve] | None = None) -> Path:
+    """Read the CSVs (or take `curves` already read), draw one panel per task and write a PNG of
+    (cols * panel_w * dpi) x (rows * panel_h * dpi) pixels to `out`. Returns the path."""
+    curves = curves if curves is not None else load_curves(paths, labels)
     tasks = sorted({c.task for c in curves}, key=_task_key)
     ncols = cols or min(len(tasks), 3)
     nrows = math.ceil(len(tasks) / ncols)
@@ -176,10 +181,10 @@ def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathL
     return out
 
 
-def summary_table(paths: Sequence[str | os.PathLike], labels: dict[str, str] | None = None) -> str:
+def summary_table(paths: Sequence[str | os.PathLike], labels: dict[str, str] | None = None,
+                  curves: list[Curve] | None = None) -> str:
     """A markdown table: per task and env_step, each algorithm's mean +- std over seeds (n seeds)."""
-    points = [p for path in paths for p in relabel(read_points(path), path, labels or {})]
-    curves = aggregate(points)
+    curves = curves if curves is not None else load_curves(paths, labels)
     lines = []
     for task in sorted({c.task for c in curves}, key=_task_key):
         cs = sorted((c for c in curves if c.task == task), key=lambda c: _algo_key(c.algorithm))
@@ -216,10 +221,11 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         labels[pattern] = name
     try:
+        curves = load_curves(a.csv, labels)
         out = plot_learning_curves(a.csv, a.output, demo_line=not a.no_demo_line, dpi=a.dpi, cols=a.cols or None,
-                                   title=a.title or None, labels=labels)
+                                   title=a.title or None, curves=curves)
         if a.table:
-            print(summary_table(a.csv, labels))
+            print(summary_table(a.csv, curves=curves))
     except PlotError as e:
         print(f"dac_ros.plots: {e}", file=sys.stderr)
         return 2

@@ -39,10 +39,10 @@ from dac_ros.bags import (
 from dac_ros.checkpoint import STATE, TENSORS, CheckpointError
 from dac_ros.config import RunConfig, config_for, task_spec
 from dac_ros.evaluation import current_commit
+from dac_ros.experts import POLICY_PREFIX
 from dac_ros.simloop import SimLoop
 from dac_ros.weights import PolicyWeights, WeightsError
 
-POLICY_PREFIX = "module.policy."
 """Key prefix of the policy network's tensors in a TrainingCore checkpoint (TrainingCore.state)."""
 
 

@@ -120,6 +120,14 @@ class Algorithm:
     """Names in extra_tensors() that a checkpoint from an earlier version may lack (they keep their
     initial value on load); every other name is required."""
 
+    def check_demonstrations(self, demos: Demonstrations, label: str, unit: str = "transition") -> None:
+        """ValueError naming what is wrong with a demonstration set for this task: empty, or other dims."""
+        if len(demos) == 0:
+            raise ValueError(f"{label} needs at least one demonstration {unit}")
+        if demos.obs.shape[1] != self.obs_dim or demos.actions.shape[1] != self.act_dim:
+            raise ValueError(f"demonstrations have obs/action dims {demos.obs.shape[1]}/{demos.actions.shape[1]}, "
+                             f"the task has {self.obs_dim}/{self.act_dim}")
+
     def extra_tensors(self) -> dict[str, torch.Tensor]:
         """Free-standing tensors (e.g. SAC's log temperature) that are state."""
         return {}

@@ -54,11 +54,7 @@ class DAC(Algorithm):
 
     # ---- Algorithm 1, line 2: the support estimate from D_E --------------------------------------
     def set_demonstrations(self, demos: Demonstrations) -> dict[str, float]:
-        if len(demos) == 0:
-            raise ValueError("DAC needs at least one demonstration transition")
-        if demos.obs.shape[1] != self.obs_dim or demos.actions.shape[1] != self.act_dim:
-            raise ValueError(f"demonstrations have obs/action dims {demos.obs.shape[1]}/{demos.actions.shape[1]}, "
-                             f"the task has {self.obs_dim}/{self.act_dim}")
+        self.check_demonstrations(demos, "DAC")
         self.demos = demo_tensors(demos, self.device)
         losses = self.support.fit(self.demos.obs, self.cfg.rnd_epochs, self.cfg.lr, self.cfg.batch_size,
                                   self.generator)  # Eq. 14

@@ -155,11 +155,7 @@ class DDPGfD(Algorithm):
 
     # ---- data ---------------------------------------------------------------------------------------
     def set_demonstrations(self, demos: Demonstrations) -> dict[str, float]:
-        if len(demos) == 0:
-            raise ValueError("DDPGfD needs at least one demonstration transition")
-        if demos.obs.shape[1] != self.obs_dim or demos.actions.shape[1] != self.act_dim:
-            raise ValueError(f"demonstrations have obs/action dims {demos.obs.shape[1]}/{demos.actions.shape[1]}, "
-                             f"the task has {self.obs_dim}/{self.act_dim}")
+        self.check_demonstrations(demos, "DDPGfD")
         builder = NStepBuilder(self.cfg.n_step, self.cfg.gamma)
         rows: list[tuple] = []
         for rec in demonstration_records(demos):

@@ -253,9 +253,10 @@ class OnPolicyAlgorithm(Algorithm):
             return 0.0, 1.0
         return mean, max((m2 / count) ** 0.5, 1e-4)
 
-    def values_of(self, obs: torch.Tensor) -> torch.Tensor:
-        """V(s) in return units: the network's standardised output mapped back."""
-        mean, std = self.value_mean_std()
+    def values_of(self, obs: torch.Tensor, mean_std: tuple[float, float] | None = None) -> torch.Tensor:
+        """V(s) in return units: the network's standardised output mapped back (with `mean_std`, or the
+        current statistics)."""
+        mean, std = mean_std if mean_std is not None else self.value_mean_std()
         return self.vf(obs) * std + mean
 
     def track_value_targets(self, targets: torch.Tensor) -> None:
@@ -281,7 +282,8 @@ class OnPolicyAlgorithm(Algorithm):
 
         # 3. GAE(lambda) with V_phi before its update.
         with torch.no_grad():
-            values, next_values = self.values_of(data.obs), self.values_of(data.next_obs)
+            stats_before = self.value_mean_std()
+            values, next_values = self.values_of(data.obs, stats_before), self.values_of(data.next_obs, stats_before)
             advantages, returns = compute_gae(rewards, values, next_values, data.dones, data.continues,
                                               cfg.gamma, cfg.gae_lambda)
             if cfg.value_norm:
@@ -415,11 +417,7 @@ class AdversarialOnPolicy(OnPolicyAlgorithm):
         self.demos = None
 
     def set_demonstrations(self, demos: Demonstrations) -> dict[str, float]:
-        if len(demos) == 0:
-            raise ValueError(f"{self.name} needs at least one demonstration pair")
-        if demos.obs.shape[1] != self.obs_dim or demos.actions.shape[1] != self.act_dim:
-            raise ValueError(f"demonstrations have obs/action dims {demos.obs.shape[1]}/{demos.actions.shape[1]}, "
-                             f"the task has {self.obs_dim}/{self.act_dim}")
+        self.check_demonstrations(demos, self.name, "pair")
         self.demos = demo_tensors(demos, self.device)
         return {"demos/pairs": float(len(demos)), "demos/trajectories": float(demos.n_trajectories)}
 
