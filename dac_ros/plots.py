@@ -118,6 +118,12 @@ def demo_quality(task: str) -> float | None:
     return spec.demo_quality if spec is not None else None
 
 
+def seed_count(c: Curve) -> str:
+    """'3 seeds', or '1-3 seeds' where fewer seeds reached the later steps than the earlier ones."""
+    lo, hi = int(c.n_seeds.min()), int(c.n_seeds.max())
+    return f"{hi} seed{'s' if hi != 1 else ''}" if lo == hi else f"{lo}-{hi} seeds"
+
+
 def relabel(points: list[Point], path: str | os.PathLike, labels: dict[str, str]) -> list[Point]:
     """Rows of a CSV whose path contains a key of `labels` are drawn as that label's curve (a variant of
     an algorithm, e.g. DAC with a config override, apart from the default)."""
@@ -159,8 +165,7 @@ def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathL
     for ax, task in zip(axes.flat, tasks):
         for c in sorted((c for c in curves if c.task == task), key=lambda c: _algo_key(c.algorithm)):
             color = colors[c.algorithm]
-            seeds = len(c.seeds)
-            label = f"{LABELS.get(c.algorithm, c.algorithm)} ({seeds} seed{'s' if seeds != 1 else ''})"
+            label = f"{LABELS.get(c.algorithm, c.algorithm)} ({seed_count(c)})"
             ax.plot(c.steps, c.mean, color=color, lw=1.6, label=label)
             ax.fill_between(c.steps, c.mean - c.std, c.mean + c.std, color=color, alpha=0.2, lw=0)
         quality = demo_quality(task) if demo_line else None

@@ -97,6 +97,7 @@ class InProcessTrainer:
     def train(self, steps: int | None = None) -> list[EvaluationRecord]:
         """Run until `steps` more training transitions (or the end of the run)."""
         target = self.run.total_steps if steps is None else min(self.run.total_steps, self.loop.env_step + steps)
+        self._stop = False  # a stop requested during an earlier call ended that call only
         bar = None
         if self.progress:
             from tqdm import tqdm
@@ -123,7 +124,8 @@ class InProcessTrainer:
         return self.evaluations
 
     def request_stop(self) -> None:
-        """End `train` at the next step boundary outside an evaluation (the run stays resumable)."""
+        """End the running `train` call at the next step boundary outside an evaluation (the run stays
+        resumable; a later `train` call continues)."""
         self._stop = True
 
     # ---- checkpoint / resume -------------------------------------------------------------------

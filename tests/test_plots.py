@@ -11,7 +11,16 @@ import pytest
 from PIL import Image
 
 from dac_ros.evaluation import EvaluationRecord, append_csv
-from dac_ros.plots import PlotError, aggregate, main, plot_learning_curves, read_points, relabel, summary_table
+from dac_ros.plots import (
+    PlotError,
+    aggregate,
+    main,
+    plot_learning_curves,
+    read_points,
+    relabel,
+    seed_count,
+    summary_table,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -68,6 +77,15 @@ def test_label_draws_a_variant_apart_from_its_algorithm(tmp_path, capsys):
     assert main([*map(str, paths), str(variant), "-o", str(tmp_path / "v.png"), "--label", "dacreg=DAC+reg"]) == 0
     assert main([str(variant), "-o", str(tmp_path / "w.png"), "--label", "dacreg"]) == 2
     assert "expected PATTERN=NAME" in capsys.readouterr().err
+
+
+def test_legend_seed_count_shows_a_range_where_seeds_stop_early(tmp_path):
+    paths = _write_results(tmp_path)
+    append_csv(paths[0], EvaluationRecord("Hopper-v5", "dac", 0, 40_000, 1, [5.0], "abc"))  # one seed ran on
+    curves = {(c.task, c.algorithm): c for c in aggregate(p for path in paths for p in read_points(path))}
+    assert seed_count(curves[("Hopper-v5", "dac")]) == "1-3 seeds"
+    assert seed_count(curves[("Hopper-v5", "sac")]) == "2 seeds"
+    assert seed_count(curves[("Walker2d-v5", "dac")]) == "2 seeds"
 
 
 def test_summary_table_lists_mean_std_and_seed_count(tmp_path):

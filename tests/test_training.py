@@ -132,6 +132,25 @@ def test_checkpoint_resume_continue_equals_uninterrupted(algorithm, tmp_path):
     assert resumed.core.update_steps == full.core.update_steps
 
 
+def test_request_stop_ends_only_the_running_train_call_and_the_run_continues_unchanged():
+    full = InProcessTrainer(tiny_run(300))
+    full.train()
+    stops = []
+
+    def stop_once(e):
+        if not stops:
+            stops.append(e.env_step)
+            stopped.request_stop()
+
+    stopped = InProcessTrainer(tiny_run(300), on_evaluation=stop_once)
+    stopped.train()
+    assert stops == [150] and stopped.loop.env_step == 150  # ended right after the first evaluation
+    stopped.train()  # a later call is not ended by the earlier request
+    assert stopped.loop.env_step == 300
+    assert all(torch.equal(x, y) for x, y in zip(params(full), params(stopped)))
+    assert [e.returns for e in full.evaluations] == [e.returns for e in stopped.evaluations]
+
+
 def test_checkpoint_for_another_algorithm_is_refused(tmp_path):
     t = InProcessTrainer(tiny_run(150, checkpoint_dir=str(tmp_path / "c")))
     t.train()
