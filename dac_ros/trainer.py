@@ -48,15 +48,17 @@ class InProcessTrainer:
         self.progress, self.logger = progress, logger
         self.commit = current_commit()
         self.last_checkpoint_step = 0
-        if run.demos:
+        self._stop = False
+        # A resumed run keeps the demonstration set (and DAC's fitted support estimate) of its checkpoint,
+        # as the learner node does: restoring first skips re-fitting the RND predictor only to overwrite it.
+        if run.checkpoint_dir and (Path(run.checkpoint_dir) / "state.json").exists():
+            self.restore(run.checkpoint_dir)
+        if run.demos and self.core.demo_size == 0:
             demos = load_demonstrations(run.demos, self.loop.obs_dim, self.loop.act_dim, run.demo_trajectories,
                                         task=run.task)
             self.core.set_demonstrations(demos)
         elif self.core.needs_demonstrations:
             raise ValueError(f"{run.algorithm} needs demonstrations: set demos to a bag or .npz")
-        self._stop = False
-        if run.checkpoint_dir and (Path(run.checkpoint_dir) / "state.json").exists():
-            self.restore(run.checkpoint_dir)
 
     # ---- one step of the sim-actor-learner cycle ------------------------------------------------
     def step(self) -> bool:

@@ -11,6 +11,7 @@ import torch
 from dac_ros.config import RunConfig
 from dac_ros.core import TrainingCore
 from dac_ros.envs import DelayedReward, make_env
+from dac_ros.networks import RNDSupport
 from dac_ros.trainer import InProcessTrainer
 from dac_ros.weights import WeightsError
 
@@ -112,7 +113,7 @@ def test_same_seed_same_result_bit_for_bit(algorithm, tmp_path):
 
 
 @pytest.mark.parametrize("algorithm", ["sac", "dac"])
-def test_checkpoint_resume_continue_equals_uninterrupted(algorithm, tmp_path):
+def test_checkpoint_resume_continue_equals_uninterrupted(algorithm, tmp_path, monkeypatch):
     demos = make_demo_npz(tmp_path) if algorithm == "dac" else ""
     extra = {"rnd_epochs": 2} if algorithm == "dac" else {}
     full = InProcessTrainer(tiny_run(400, algorithm=algorithm, demos=demos, algo=extra))
@@ -123,8 +124,11 @@ def test_checkpoint_resume_continue_equals_uninterrupted(algorithm, tmp_path):
     first.train(steps=230)  # stops mid-episode, between evaluations
     assert first.loop.env_step == 230 and (ckpt / "state.json").exists()
     del first
+    fits = []
+    monkeypatch.setattr(RNDSupport, "fit", lambda *a, **k: fits.append(1) or [])
     resumed = InProcessTrainer(tiny_run(400, algorithm=algorithm, demos=demos, algo=extra,
                                         checkpoint_dir=str(ckpt), checkpoint_interval=10**9))
+    assert fits == []  # the support estimate comes from the checkpoint, not from a second fit
     assert resumed.loop.env_step == 230
     resumed.train()
     assert all(torch.equal(x, y) for x, y in zip(params(full), params(resumed)))
