@@ -43,8 +43,6 @@ from dac_ros.experts import POLICY_PREFIX
 from dac_ros.simloop import SimLoop
 from dac_ros.weights import PolicyWeights, WeightsError
 
-"""Key prefix of the policy network's tensors in a TrainingCore checkpoint (TrainingCore.state)."""
-
 
 def load_expert(task: str, checkpoint: str | Path, obs_dim: int, act_dim: int, action_low, action_high,
                 seed: int) -> tuple[PolicyActor, dict]:
