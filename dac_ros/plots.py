@@ -166,7 +166,8 @@ def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathL
         for c in sorted((c for c in curves if c.task == task), key=lambda c: _algo_key(c.algorithm)):
             color = colors[c.algorithm]
             label = f"{LABELS.get(c.algorithm, c.algorithm)} ({seed_count(c)})"
-            ax.plot(c.steps, c.mean, color=color, lw=1.6, label=label)
+            ax.plot(c.steps, c.mean, color=color, lw=1.6, label=label,
+                    marker="o" if len(c.steps) < 3 else None, ms=4)  # a lone point is visible too
             ax.fill_between(c.steps, c.mean - c.std, c.mean + c.std, color=color, alpha=0.2, lw=0)
         quality = demo_quality(task) if demo_line else None
         if quality is not None:
