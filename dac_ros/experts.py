@@ -91,9 +91,10 @@ def train_expert(task: str, out: Path, seed: int = 0, steps: int | None = None, 
     out.mkdir(parents=True, exist_ok=True)
     best_file = out / "best.json"
     best = json.loads(best_file.read_text()) if best_file.exists() else None
-    if best is not None and best.get("select", "deterministic") != select:
-        print(f"expert {task}: {best_file} was chosen by the {best.get('select', 'deterministic')} return; "
-              f"choosing anew by the {select} one", flush=True)
+    chosen_by = best.get("select", "deterministic") if best is not None else select  # older files: deterministic
+    if chosen_by != select:
+        print(f"expert {task}: {best_file} was chosen by the {chosen_by} return; choosing anew by the {select} one",
+              flush=True)
         best = None
     run = RunConfig(task=task, algorithm="sac", seed=seed, total_steps=steps, reward_delay=1,
                     eval_interval=eval_interval, eval_episodes=eval_episodes, results=str(out / "evaluations.csv"),
@@ -124,7 +125,7 @@ def train_expert(task: str, out: Path, seed: int = 0, steps: int | None = None, 
             print(f"expert {task}: new best at step {e.env_step}: {select} {measure:.1f} "
                   f"(deterministic {e.mean_return:.1f}, target {spec.demo_quality})", flush=True)
         if stop_within > 0 and gap <= stop_within * spec.demo_quality:
-            holder["trainer"].request_stop()
+            trainer.request_stop()
 
     trainer = InProcessTrainer(run, on_evaluation=on_evaluation, progress=progress)
     holder["trainer"] = trainer

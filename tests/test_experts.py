@@ -15,9 +15,9 @@ from dac_ros.trainer import InProcessTrainer
 TASK = "InvertedPendulum-v5"
 
 
-def tiny_expert(tmp_path, **kw):
-    # 600 steps, all warm-up (no update yet): the selection logic runs on two evaluation points in seconds
-    return train_expert(TASK, tmp_path, steps=600, hidden=(16, 16), eval_episodes=2, progress=False,
+def tiny_expert(tmp_path, steps=600, **kw):
+    # all warm-up (no update yet): the selection logic runs on one evaluation point per 300 steps, in seconds
+    return train_expert(TASK, tmp_path, steps=steps, hidden=(16, 16), eval_episodes=2, progress=False,
                         eval_interval=300, select_episodes=3, **kw)
 
 
@@ -51,8 +51,7 @@ def test_a_best_chosen_by_another_measure_is_chosen_anew(tmp_path, capsys):
     tiny_expert(tmp_path, select="deterministic")
     assert json.loads((tmp_path / "best.json").read_text())["select"] == "deterministic"
     assert not (tmp_path / "sampled_evaluations.csv").exists()
-    train_expert(TASK, tmp_path, steps=900, hidden=(16, 16), eval_episodes=2, progress=False,
-                 eval_interval=300, select_episodes=3)  # resumes at 600, one more evaluation point
+    tiny_expert(tmp_path, steps=900)  # resumes at 600, one more evaluation point
     assert "choosing anew by the sampled one" in capsys.readouterr().out
     best = json.loads((tmp_path / "best.json").read_text())
     assert best["select"] == "sampled" and best["env_step"] == 900
