@@ -200,9 +200,21 @@ class Launcher:
                 self.log("all nodes finished")
                 return 0
             if finished_at is not None and time.monotonic() - finished_at > self.grace:
-                waiting = ", ".join(c.name for c in essential if c.code is None)
+                stuck = [c for c in essential if c.code is None]
+                self.dump_stacks(stuck)
+                waiting = ", ".join(c.name for c in stuck)
                 return self.stop_all(f"{waiting} did not finish within {self.grace} s of the first node", 1)
             time.sleep(0.1)
+
+    def dump_stacks(self, children: list[Child]) -> None:
+        """SIGUSR1 to each: a node answers with every thread's Python stack on stderr, relayed into the log."""
+        for c in children:
+            self.log(f"{c.name} has not finished; its stacks (SIGUSR1) follow")
+            try:
+                os.kill(c.proc.pid, signal.SIGUSR1)
+            except ProcessLookupError:
+                pass
+        time.sleep(1.0)
 
     def show_tail(self, child: Child) -> None:
         for line in list(child.tail)[-10:]:

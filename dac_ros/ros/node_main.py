@@ -3,8 +3,11 @@ spin until the node is finished or shut down (Ctrl-C, SIGTERM), a clean shutdown
 
 from __future__ import annotations
 
+import faulthandler
 import os
+import signal
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -22,6 +25,10 @@ from dac_ros.ros.topics import STATUS, STATUS_QOS
 LOG_FIRST = 10
 """Rejections of one kind logged one by one; after that every LOG_EVERY-th, with the running count."""
 LOG_EVERY = 100
+SPIN_DOWN_TIMEOUT = 30.0
+"""Seconds a finished node may take, beyond its linger, to leave the spin loop before it exits regardless."""
+TEARDOWN_TIMEOUT = 15.0
+"""Seconds the executor, node and rclpy shutdown (and interpreter exit) may take after close()."""
 
 
 def ros_environment() -> None:
@@ -45,6 +52,37 @@ def make_executor():
     return SingleThreadedExecutor()
 
 
+class ExitWatchdog:
+    """Ends the process with the node's exit code should shutting down hang (a DDS or executor teardown that
+    never returns, and that neither SIGINT nor SIGTERM can interrupt): it first prints every thread's stack.
+    A Python timer does it; faulthandler's C-level timer, 5 s later, covers a hang that holds the GIL
+    (that one exits with 1)."""
+
+    def __init__(self):
+        self.timer: threading.Timer | None = None
+
+    def arm(self, seconds: float, code: int, what: str) -> None:
+        self.disarm()
+
+        def fire() -> None:
+            print(f"[WARN] {what} did not end within {seconds:g} s; exiting with code {code}; stacks:",
+                  file=sys.stderr, flush=True)
+            faulthandler.dump_traceback(all_threads=True)
+            sys.stdout.flush()
+            os._exit(code)
+
+        self.timer = threading.Timer(seconds, fire)
+        self.timer.daemon = True
+        self.timer.start()
+        faulthandler.dump_traceback_later(seconds + 5.0, exit=True)
+
+    def disarm(self) -> None:
+        if self.timer is not None:
+            self.timer.cancel()
+            self.timer = None
+            faulthandler.cancel_dump_traceback_later()
+
+
 class DacNode(Node):
     """Base of the sim, actor and learner nodes: declared parameters, periodic Status, counted rejections."""
 
@@ -54,6 +92,7 @@ class DacNode(Node):
         self.state = "starting"
         self.finished = False
         self.exit_code = 0
+        self.watchdog = ExitWatchdog()
         self.linger = 1.0
         """Seconds to keep spinning once finished, so reliable messages reach their readers."""
         self._logged: Counter[str] = Counter()
@@ -107,6 +146,8 @@ class DacNode(Node):
     # ---- lifecycle ------------------------------------------------------------------------------------
     def finish(self, exit_code: int = 0) -> None:
         """Stop spinning (after `linger` seconds) and exit with `exit_code`."""
+        if not self.finished:
+            self.watchdog.arm(self.linger + SPIN_DOWN_TIMEOUT, exit_code, "leaving the spin loop")
         self.finished, self.exit_code = True, exit_code
 
     def close(self) -> None:
@@ -115,16 +156,21 @@ class DacNode(Node):
 
 
 def main(node_factory: Callable[[], DacNode], args: list[str] | None = None) -> int:
-    """Run one node until it finishes or is shut down; returns the process exit code."""
+    """Run one node until it finishes or is shut down; returns the process exit code. Meant as a process's
+    entry point: once the node is closed, a watchdog ends the process should the rest of shutting down hang."""
     ros_environment()
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: every thread's stack to stderr
     rclpy.init(args=args)
     node: DacNode | None = None
+    executor = None
+    code = 1  # an exception escaping below: Python exits with 1
     try:
         try:
             node = node_factory()
         except ValueError as e:  # ParameterError, DemonstrationError, CheckpointError: cannot start
             print(f"[FATAL] {e}", file=sys.stderr, flush=True)
-            return 2
+            code = 2
+            return code
         executor = make_executor()
         executor.add_node(node)
         while rclpy.ok() and not node.finished:
@@ -132,13 +178,21 @@ def main(node_factory: Callable[[], DacNode], args: list[str] | None = None) -> 
         deadline = time.monotonic() + node.linger
         while rclpy.ok() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
-        return node.exit_code
+        code = node.exit_code
+        return code
     except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
+        code = 0
+        return code
     finally:
         if node is not None:
+            node.watchdog.disarm()
             try:
                 node.close()
             finally:
+                # left armed through interpreter exit: the executor, the node's DDS entities and rclpy go now
+                node.watchdog.arm(TEARDOWN_TIMEOUT, code, "shutting down after close()")
+                if executor is not None:
+                    executor.remove_node(node)
+                    executor.shutdown(timeout_sec=5.0)
                 node.destroy_node()
         rclpy.try_shutdown()

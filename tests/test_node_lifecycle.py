@@ -1,0 +1,71 @@
+"""How a node process ends: the exit watchdog (a shutdown that hangs still ends, with the node's exit code and
+every thread's stack) and the launcher's stack dump of a node that does not finish in its grace time."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+import time
+
+from dac_ros.ros.launch import Child, Launcher
+
+
+def run_python(code: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_armed_watchdog_ends_a_hung_shutdown_with_the_nodes_exit_code_and_its_stacks():
+    start = time.monotonic()
+    p = run_python("""
+        import time
+        from dac_ros.ros.node_main import ExitWatchdog
+        def hung_teardown():
+            time.sleep(60)
+        ExitWatchdog().arm(0.5, 3, "shutting down")
+        hung_teardown()
+        """)
+    assert p.returncode == 3, p.stderr
+    assert time.monotonic() - start < 30
+    assert "shutting down did not end within 0.5 s; exiting with code 3" in p.stderr
+    assert "hung_teardown" in p.stderr  # the stack names where it hung
+
+
+def test_disarmed_watchdog_lets_the_process_run_on():
+    p = run_python("""
+        import time
+        from dac_ros.ros.node_main import ExitWatchdog
+        w = ExitWatchdog()
+        w.arm(0.3, 3, "x")
+        w.disarm()
+        w.arm(0.3, 4, "y")  # re-arming replaces the first
+        w.disarm()
+        time.sleep(1.5)
+        print("ran on")
+        """)
+    assert p.returncode == 0 and "ran on" in p.stdout, p.stderr
+    assert "did not end" not in p.stderr
+
+
+def test_launcher_dumps_the_stacks_of_a_node_that_outlives_its_grace(tmp_path, capsys):
+    launcher = Launcher(["task:=InvertedPendulum-v5", "grace:=1", f"output:={tmp_path / 'run'}", "domain_id:=1"])
+    stuck = textwrap.dedent("""
+        import faulthandler, signal, sys, time
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
+        print("stuck up", flush=True)
+        def waiting_for_ever():
+            while True:
+                time.sleep(0.05)
+        waiting_for_ever()
+        """)
+    launcher.children = [Child("quick", [sys.executable, "-c", "print('quick done')"]),
+                         Child("stuck", [sys.executable, "-c", stuck])]
+    launcher.start()
+    code = launcher.supervise()
+    out = capsys.readouterr().out
+    assert code == 1
+    assert "stuck has not finished; its stacks (SIGUSR1) follow" in out
+    assert "[stuck] " in out and "waiting_for_ever" in out  # the relayed faulthandler dump
+    assert "stopping stuck: stuck did not finish within 1.0 s of the first node" in out
+    assert (tmp_path / "run" / "logs" / "stuck.log").read_text().count("waiting_for_ever") >= 1
