@@ -78,6 +78,37 @@ def append_csv(path: str | os.PathLike, record: EvaluationRecord) -> None:
         w.writerow(record.row())
 
 
+def drop_rows_after(path: str | os.PathLike, task: str, algorithm: str, seed: int, env_step: int) -> int:
+    """Remove one run's rows past `env_step` from a results CSV; the number removed. A run resumed from a
+    checkpoint at that point writes those evaluations again, so the rows its killed predecessor wrote after
+    the checkpoint would otherwise stand twice. Other runs' rows and the order stay; the file is replaced
+    atomically."""
+    path = Path(path)
+    if not path.exists() or path.stat().st_size == 0:
+        return 0
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        fields = reader.fieldnames or CSV_FIELDS
+        rows = list(reader)
+
+    def later(r: dict) -> bool:
+        try:
+            return (r["task"], r["algorithm"], int(r["seed"])) == (task, algorithm, seed) and int(r["env_step"]) > env_step
+        except (KeyError, TypeError, ValueError):
+            return False  # not a row of this run as far as can be told: kept
+
+    kept = [r for r in rows if not later(r)]
+    if len(kept) == len(rows):
+        return 0
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(kept)
+    os.replace(tmp, path)
+    return len(rows) - len(kept)
+
+
 def read_csv(path: str | os.PathLike) -> list[EvaluationRecord]:
     out = []
     with open(path, newline="") as f:

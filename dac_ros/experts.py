@@ -28,7 +28,7 @@ import torch
 from dac_ros.actor import PolicyActor
 from dac_ros.config import RunConfig, task_spec
 from dac_ros.envs import env_dims, make_env
-from dac_ros.evaluation import EvaluationRecord, append_csv
+from dac_ros.evaluation import EvaluationRecord, append_csv, drop_rows_after
 from dac_ros.trainer import InProcessTrainer
 from dac_ros.weights import PolicyWeights
 
@@ -129,6 +129,9 @@ def train_expert(task: str, out: Path, seed: int = 0, steps: int | None = None, 
 
     trainer = InProcessTrainer(run, on_evaluation=on_evaluation, progress=progress)
     holder["trainer"] = trainer
+    # as the trainer does for evaluations.csv: the resumed run measures the points past its checkpoint anew
+    drop_rows_after(out / "sampled_evaluations.csv", task, "sac", seed,
+                    max((e.env_step for e in trainer.evaluations), default=0))
     trainer.train()
     return best or {}
 

@@ -24,7 +24,7 @@ from dac_ros.checkpoint import CheckpointError
 from dac_ros.config import RunConfig, config_for, task_spec
 from dac_ros.core import TrainingCore, numpy_rng_state, set_numpy_rng_state
 from dac_ros.demos import load_demonstrations
-from dac_ros.evaluation import EpisodeRecord, EvaluationRecord, append_csv, current_commit
+from dac_ros.evaluation import EpisodeRecord, EvaluationRecord, append_csv, current_commit, drop_rows_after
 from dac_ros.simloop import SimLoop
 
 
@@ -152,6 +152,12 @@ class InProcessTrainer:
                                              int(r["policy_version"]), json.loads(r["returns"]), r["commit"])
                             for r in extra.get("evaluations", [])]
         self.last_checkpoint_step = self.loop.env_step
+        if self.run.results:  # rows a killed predecessor wrote after this checkpoint: this run writes them anew
+            last = max((e.env_step for e in self.evaluations), default=0)
+            dropped = drop_rows_after(self.run.results, self.run.task, self.run.algorithm, self.run.seed, last)
+            if dropped:
+                print(f"{self.run.results}: dropped {dropped} row(s) past step {last}, written after the checkpoint "
+                      f"this run resumes from", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -357,11 +357,16 @@ def test_launcher_free_running_respects_the_replay_ratio_then_resumes(domain_id,
     ckpt = run / "checkpoints"
     assert (ckpt / "learner" / "state.json").exists() and (ckpt / "sim_actor0.json").exists()
 
+    from dac_ros.evaluation import EvaluationRecord, append_csv
+
+    # a row as a predecessor killed after its last checkpoint would have left: the resumed learner drops it
+    append_csv(run / "results.csv", EvaluationRecord(TASK, "sac", BASE["seed"], total + 100, 1, [0.0], "lost"))
     params.update(mode="lockstep", total_steps=total + more)
     out = launch([f"{k}:={v}".replace(" ", "") for k, v in params.items()] + common, tmp_path / "launch2.log",
                  RUN_TIMEOUT, probe)
     assert f"resumed from {run / 'checkpoints' / 'learner'}: {total} transitions" in out
     assert f"resumed from {run / 'checkpoints' / 'sim_actor0.json'} at step {total}" in out
+    assert f"dropped 1 row(s) past step {total}" in out
     s = board.status["learner"]
     assert s.env_step == total + more and s.update_step == first_updates + more  # lockstep: K=1 per new step
     rows = (run / "results.csv").read_text().splitlines()

@@ -3,6 +3,8 @@ checkpoint/resume of the in-process trainer."""
 
 from __future__ import annotations
 
+import shutil
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -134,6 +136,31 @@ def test_checkpoint_resume_continue_equals_uninterrupted(algorithm, tmp_path, mo
     assert all(torch.equal(x, y) for x, y in zip(params(full), params(resumed)))
     assert [e.returns for e in full.evaluations] == [e.returns for e in resumed.evaluations]
     assert resumed.core.update_steps == full.core.update_steps
+
+
+def test_resumed_run_rewrites_the_rows_its_killed_predecessor_wrote_after_the_checkpoint(tmp_path):
+    from dac_ros.evaluation import EvaluationRecord, append_csv, read_csv
+
+    full = InProcessTrainer(tiny_run(450))
+    full.train()
+    results, ckpt, kept = tmp_path / "results.csv", tmp_path / "ckpt", tmp_path / "kept"
+    other = EvaluationRecord("InvertedPendulum-v5", "sac", 99, 450, 1, [1.0], "x")  # another run's row
+    append_csv(results, other)
+    run = tiny_run(450, results=str(results), checkpoint_dir=str(ckpt), checkpoint_interval=10**9)
+    first = InProcessTrainer(run)
+    first.train(steps=200)  # evaluated at 150, checkpointed at 200
+    shutil.copytree(ckpt, kept)
+    first.train()  # writes the rows at 300 and 450, then is "killed": its later checkpoint is lost
+    del first
+    shutil.rmtree(ckpt)
+    shutil.copytree(kept, ckpt)
+    assert [r.env_step for r in read_csv(results) if r.seed == 7] == [150, 300, 450]
+    resumed = InProcessTrainer(run)
+    assert [r.env_step for r in read_csv(results) if r.seed == 7] == [150]  # the lost future is gone
+    resumed.train()
+    rows = read_csv(results)
+    assert [(r.seed, r.env_step) for r in rows] == [(99, 450), (7, 150), (7, 300), (7, 450)]
+    assert [r.returns for r in rows[1:]] == [e.returns for e in full.evaluations]
 
 
 def test_request_stop_ends_only_the_running_train_call_and_the_run_continues_unchanged():

@@ -23,7 +23,7 @@ from dac_msgs.msg import EvaluationResult, PolicyWeights, Status, TrainerAck, Tr
 from dac_ros.core import CoreReport, TrainingCore
 from dac_ros.demos import load_demonstrations
 from dac_ros.envs import env_dims, make_env
-from dac_ros.evaluation import append_csv, current_commit
+from dac_ros.evaluation import append_csv, current_commit, drop_rows_after
 from dac_ros.ros import topics
 from dac_ros.ros.checks import DemoCollector, TransitionChecker
 from dac_ros.ros.convert import ack_msg, msg_to_evaluation, msg_to_transition, status_msg, weights_to_msg
@@ -298,6 +298,13 @@ class LearnerNode(DacNode):
         self.consumed = {k: int(v) for k, v in extra.get("consumed", {}).items()}
         self.evaluated = set(extra.get("evaluated", []))
         self.last_checkpoint_step = self.core.env_steps
+        run = self.params.run
+        if run.results:  # rows a killed predecessor wrote after this checkpoint: this run writes them anew
+            last = max(self.evaluated, default=0)
+            dropped = drop_rows_after(run.results, run.task, run.algorithm, run.seed, last)
+            if dropped:
+                self.get_logger().info(f"{run.results}: dropped {dropped} row(s) past step {last}, written after "
+                                       "the checkpoint this run resumes from")
         self.get_logger().info(f"resumed from {self.checkpoint_path}: {self.core.env_steps} transitions, "
                                f"{self.core.update_steps} updates, policy v{self.core.policy_version}")
 
