@@ -93,7 +93,8 @@ def drop_rows_after(path: str | os.PathLike, task: str, algorithm: str, seed: in
 
     def later(r: dict) -> bool:
         try:
-            return (r["task"], r["algorithm"], int(r["seed"])) == (task, algorithm, seed) and int(r["env_step"]) > env_step
+            same_run = (r["task"], r["algorithm"], int(r["seed"])) == (task, algorithm, seed)
+            return same_run and int(r["env_step"]) > env_step
         except (KeyError, TypeError, ValueError):
             return False  # not a row of this run as far as can be told: kept
 
