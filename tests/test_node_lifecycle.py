@@ -6,7 +6,6 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
-import time
 
 from dac_ros.ros.launch import Child, Launcher
 
@@ -17,17 +16,15 @@ def run_python(code: str, timeout: float = 60) -> subprocess.CompletedProcess:
 
 
 def test_armed_watchdog_ends_a_hung_shutdown_with_the_nodes_exit_code_and_its_stacks():
-    start = time.monotonic()
     p = run_python("""
         import time
         from dac_ros.ros.node_main import ExitWatchdog
         def hung_teardown():
-            time.sleep(60)
+            time.sleep(600)  # run_python's 60 s timeout fails the test if nothing ends it
         ExitWatchdog().arm(0.5, 3, "shutting down")
         hung_teardown()
         """)
     assert p.returncode == 3, p.stderr
-    assert time.monotonic() - start < 30
     assert "shutting down did not end within 0.5 s; exiting with code 3" in p.stderr
     assert "hung_teardown" in p.stderr  # the stack names where it hung
 
