@@ -25,7 +25,7 @@ from dac_ros.types import Transition
 ROOT = Path(__file__).resolve().parent.parent
 TASK = "InvertedPendulum-v5"  # obs 4, action 1
 SHIPPED = sorted(p.parent for p in (ROOT / "bags").glob("*/metadata.yaml"))
-HUMANOID_TRAJECTORIES = 25  # not the paper's 240: ~1.1 MiB each, 240 would be ~260 MiB (bags/README.md)
+HUMANOID_TRAJECTORIES = 25  # not the paper's 240: ~1.06 MiB per 1000 steps, 240 would be ~250 MiB (bags/README.md)
 
 
 def synthetic_transitions(lengths=(5, 7, 4), task=TASK, obs_dim=4, act_dim=1, seed=0, actor_id="expert",
