@@ -5,8 +5,8 @@ order (so that a change of machine load hits both alike); updates/s counts every
 time of the segments after warm-up, evaluations included. On a shared machine that ratio is noisy, so the
 time spent inside the RunLogger's entry points is measured directly too (`logger_fraction`: that time over
 the logged trainer's wall time). The logger runs at its defaults (learner scalars every 100 updates, robot
-every step of one evaluation episode per round and of one training episode in 20) and is attached to the
-sim loop as in dac_ros.viz.RunLogger.attach_trainer.
+every step of one evaluation episode per round and of one training episode in 20) and is the logged
+trainer's hook (`InProcessTrainer(run, hooks=[logger])`), so it also draws the sim side.
 
     python benchmarks/bench_rerun.py [--task Hopper-v5] [--algorithm sac] [--steps 2500] [--sink rrd]
 
@@ -63,9 +63,8 @@ def main(argv: list[str] | None = None) -> int:
     logger = RunLogger("bench-rerun", "trainer", sink=a.sink, out_dir=out, learner_every=a.learner_every,
                        quiet=True)
     plain = InProcessTrainer(run)
-    logged = InProcessTrainer(run, logger=logger)
-    logger.attach_trainer(logged)
-    inside = [0.0]  # seconds spent in the logger's entry points (the trainer's calls and the sim-loop hook)
+    logged = InProcessTrainer(run, hooks=[logger])
+    inside = [0.0]  # seconds spent in the logger's entry points (the session's hook calls)
 
     def timed(fn):
         def wrapper(*args, **kwargs):
@@ -76,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
                 inside[0] += time.perf_counter() - t
         return wrapper
 
-    for name in ("log_learner", "log_episode", "log_evaluation", "log_sim", "close"):
+    for name in ("on_learner", "on_episode", "on_evaluation", "on_sim_step", "on_close", "close"):
         setattr(logger, name, timed(getattr(logger, name)))
     trainers = {"without": plain, "with": logged}
     for t in trainers.values():  # warm-up (no updates) is not timed
@@ -92,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         trainers[k].train(a.segment)
         wall[k] += time.perf_counter() - t0
     t0 = time.perf_counter()
-    logger.close()  # the final flush counts for the logged trainer
+    logged.close()  # the final flush counts for the logged trainer
+    logger.close()
     wall["with"] += time.perf_counter() - t0
     ups = {k: (t.core.update_steps - u0[k]) / wall[k] for k, t in trainers.items()}
     same = [e.returns for e in plain.evaluations] == [e.returns for e in logged.evaluations]

@@ -80,12 +80,11 @@ def live(args) -> tuple[str, object, dict]:
     logger = RunLogger(run_id, "trainer", sink="serve+rrd", out_dir=args.out_dir, grpc_port=free_port(),
                        web_port=free_port(), bind="127.0.0.1", learner_every=args.learner_every,
                        robot_train_every=args.robot_train_every)
-    trainer = InProcessTrainer(run, logger=logger, progress=True)
-    logger.attach_trainer(trainer)
+    trainer = InProcessTrainer(run, hooks=[logger], progress=True)
     t0 = time.perf_counter()
     trainer.train()
     train_s = time.perf_counter() - t0
-    logger.flush()
+    trainer.close()  # the logger's on_close hook flushes it; the viewer keeps serving until logger.close()
     info = {"run_id": run_id, "train_s": round(train_s, 1), "updates": trainer.core.update_steps,
             "evaluations": [round(e.mean_return, 1) for e in trainer.evaluations], "rrd": str(logger.rrd_path)}
     return logger.web_url, logger, info

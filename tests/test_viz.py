@@ -1,5 +1,6 @@
-"""The Rerun logger (dac_ros.viz): a short real training run logged to an .rrd, read back with Rerun's own
-reader (rerun.chunk.RrdReader, wrapped by dac_ros.viz.load_rrd), and the multi-process part files."""
+"""The Rerun logger (dac_ros.viz): a short real training run logged to an .rrd (the RunLogger as a hook of
+the in-process trainer), read back with Rerun's own reader (rerun.chunk.RrdReader, wrapped by
+dac_ros.viz.load_rrd), and the multi-process part files."""
 
 from __future__ import annotations
 
@@ -45,9 +46,9 @@ def one_thread():
 def _train(run: RunConfig, out: Path, run_id: str):
     logger = RunLogger(run_id, "trainer", sink="rrd", out_dir=out, learner_every=LEARNER_EVERY,
                        robot_train_every=ROBOT_TRAIN_EVERY, quiet=True)
-    trainer = InProcessTrainer(run, logger=logger)
-    logger.attach_trainer(trainer)
+    trainer = InProcessTrainer(run, hooks=[logger])
     trainer.train()
+    trainer.close()
     logger.close()
     return trainer, logger, load_rrd(logger.rrd_path)
 

@@ -63,9 +63,9 @@ def test_served_run_in_headless_chromium(chromium, tmp_path):
 
         run = RunConfig(task="InvertedPendulum-v5", algorithm="sac", total_steps=400, eval_interval=400,
                         eval_episodes=2, algo={"warmup_steps": 200, "hidden": (32, 32), "batch_size": 64})
-        trainer = InProcessTrainer(run, logger=logger)
-        logger.attach_trainer(trainer)
+        trainer = InProcessTrainer(run, hooks=[logger])
         trainer.train()
+        trainer.close()
         # a second node of the same run joins the server instead of starting its own
         joined = RunLogger("web-test", "actor0", sink="serve", grpc_port=grpc_port, web_port=web_port, quiet=True)
         assert joined.web_url is None and joined.grpc_url == logger.grpc_url

@@ -1,8 +1,9 @@
 """RunLogger, one process's view of the run's Rerun recording, and `make_logger`, its factory for nodes.
 
-RunLogger composes the pieces of this package: the sinks (`sinks.open_recording`), the time-stamped scalar
-buffer (`stream.Stream`), the learner's windows (`learner_stats.LearnerStats`), the drawn robots
-(`geometry.Robots`) and the layout (`blueprint.send_layout`). It holds the lock and the flush timer."""
+RunLogger is a run session observer (dac_ros.hooks.RunHooks). It composes the pieces of this package: the
+sinks (`sinks.open_recording`), the time-stamped scalar buffer (`stream.Stream`), the learner's windows
+(`learner_stats.LearnerStats`), the drawn robots (`geometry.Robots`) and the layout
+(`blueprint.send_layout`); it holds the lock and the flush timer."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import numpy as np
 import rerun as rr
 
 from dac_ros.evaluation import EpisodeRecord, EvaluationRecord
+from dac_ros.hooks import RunHooks
 from dac_ros.viz.blueprint import send_layout
 from dac_ros.viz.geometry import Robots
 from dac_ros.viz.learner_stats import LearnerStats
@@ -27,8 +29,11 @@ from dac_ros.viz.sinks import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, new_run_id, o
 from dac_ros.viz.stream import Stream, to_floats
 
 
-class RunLogger:
+class RunLogger(RunHooks):
     """One node's view of the run's Rerun recording. All methods are cheap no-ops for sink 'none'.
+
+    A run session observer (`dac_ros.hooks.RunHooks`): `InProcessTrainer(run, hooks=[logger])` logs the
+    whole in-process run; the nodes call the `log_*` methods of what they own.
 
     Args:
         run_id: the run (= Rerun recording id); all processes of a run pass the same one.
@@ -198,7 +203,7 @@ class RunLogger:
     def log_sim(self, loop, request, result, records: bool = True) -> None:
         """Everything the sim side shows for one fed request of a SimLoop (dac_ros.simloop): the delayed
         reward, the robot (rate limited), and, with `records`, finished episodes and evaluation rounds.
-        The sim node calls this after `loop.feed()`; `attach_trainer` does it for the in-process trainer."""
+        The sim node calls this after `loop.feed()`; `on_sim_step` does it for the in-process trainer."""
         if not self.enabled or request is None:
             return
         with self._lock:
@@ -245,35 +250,37 @@ class RunLogger:
         with self._lock:
             self.rec.send_property(name, rr.AnyValues(**flat))
 
-    # ---- the in-process trainer ------------------------------------------------------------------
-    def attach_trainer(self, trainer) -> RunLogger:
-        """Hook the sim side of an InProcessTrainer (which already calls log_learner / log_episode /
-        log_evaluation) so that the delayed reward and the robot are drawn too; logs the run config
-        and the demonstrations' support. Returns self."""
-        if not self.enabled:
-            return self
-        loop = trainer.loop
-        request, feed = loop.request, loop.feed
-        last: dict[str, Any] = {}
-
-        def logged_request():
-            req = request()
-            last["req"] = req
-            return req
-
-        def logged_feed(action, policy_version=0):
-            out = feed(action, policy_version)
-            self.log_sim(loop, last.pop("req", None), out, records=False)
-            return out
-
-        loop.request, loop.feed = logged_request, logged_feed
-        run = trainer.run
+    # ---- the run session's hooks (dac_ros.hooks.RunHooks) ---------------------------------------
+    def on_start(self, run, algo_config, demo_stats: Mapping[str, float]) -> None:
+        """The run's config in the recording's properties, and the demonstrations' support unless
+        `on_demonstrations` logged it already."""
         self.log_config("run", {"task": run.task, "algorithm": run.algorithm, "seed": run.seed,
                                 "total_steps": run.total_steps, "reward_delay": run.reward_delay})
-        demo = getattr(trainer.core, "demo_stats", {}) or {}
-        if "rnd/support_on_demos" in demo:
-            self.log_support(0, None, demo["rnd/support_on_demos"], env_step=0)
-        return self
+        if "rnd/support_on_demos" in (demo_stats or {}) and self.learner.demo_support is None:
+            self.log_support(0, None, demo_stats["rnd/support_on_demos"], env_step=0)
+
+    def on_demonstrations(self, update_step: int, env_step: int, demo_stats: Mapping[str, float]) -> None:
+        """DAC's support estimate on the demonstration states (Eq. 15), when it was fitted."""
+        if "rnd/support_on_demos" in (demo_stats or {}):
+            self.log_support(update_step, None, demo_stats["rnd/support_on_demos"], env_step=env_step)
+
+    def on_sim_step(self, loop, request, outcome) -> None:
+        """The in-process sim side: delayed reward and robot (episodes and evaluations come as their hooks)."""
+        self.log_sim(loop, request, outcome, records=False)
+
+    def on_learner(self, update_step: int, env_step: int, stats: Mapping[str, Any] | None, replay_size: int,
+                   policy_version: int) -> None:
+        self.log_learner(update_step, env_step, stats, replay_size=replay_size, policy_version=policy_version)
+
+    def on_episode(self, record: EpisodeRecord) -> None:
+        self.log_episode(record)
+
+    def on_evaluation(self, record: EvaluationRecord) -> None:
+        self.log_evaluation(record)
+
+    def on_close(self) -> None:
+        """Flush (the logger's owner closes it)."""
+        self.flush()
 
     # ---- lifetime ------------------------------------------------------------------------------
     def flush(self) -> None:
