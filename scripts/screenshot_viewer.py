@@ -6,7 +6,7 @@
     python scripts/screenshot_viewer.py --from-rrd runs/<id>/rerun   # an existing run's part files
 
 Live mode trains in this process with the `serve+rrd` sink (gRPC server + web viewer on free localhost
-ports), then opens the viewer in headless Chromium (dac_ros.viz_browser) and saves the PNG once the page
+ports), then opens the viewer in headless Chromium (scripts/viz_browser.py) and saves the PNG once the page
 has settled. --from-rrd serves the part files with `rerun --serve-web` instead, which also checks that
 `rerun runs/<id>/rerun/*.rrd` shows the parts as one recording. Without --demos, DAC gets a few
 random-policy trajectories as 'demonstrations': enough to draw every panel, not a result. Ends with one
@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("-o", "--output", default=str(ROOT / "docs" / "rerun_screenshot.png"))
     args = p.parse_args(argv)
 
-    from dac_ros.viz_browser import screenshot
+    from viz_browser import screenshot  # beside this script
 
     url, owner, info = from_rrd(args) if args.from_rrd else live(args)
     print(f"screenshot of {url}", file=sys.stderr)

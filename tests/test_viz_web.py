@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import shutil
 import socket
+import sys
 import urllib.request
 from pathlib import Path
 
@@ -19,7 +20,9 @@ import torch
 from dac_ros.config import RunConfig
 from dac_ros.trainer import InProcessTrainer
 from dac_ros.viz import RunLogger
-from dac_ros.viz_browser import find_chromium, screenshot
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
+from viz_browser import find_chromium, screenshot  # noqa: E402 - a script-side tool, not the library
 
 pytestmark = pytest.mark.slow
 

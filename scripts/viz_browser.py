@@ -1,4 +1,5 @@
-"""Screenshots of the Rerun web viewer in headless Chromium (tests, docs), standard library only.
+"""Screenshots of the Rerun web viewer in headless Chromium, standard library only: a tool of
+tests/test_viz_web.py and scripts/screenshot_viewer.py, not part of the library.
 
 Chromium's `--screenshot` flag cannot be used: its `--virtual-time-budget` runs out in virtual time while
 the viewer's WebAssembly still compiles in real time, so it captures "Loading Application Bundle...".
