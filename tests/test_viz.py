@@ -1,6 +1,6 @@
 """The Rerun logger (dac_ros.viz): a short real training run logged to an .rrd (the RunLogger as a hook of
 the in-process trainer), read back with Rerun's own reader (rerun.chunk.RrdReader, wrapped by
-dac_ros.viz.load_rrd), and the multi-process part files."""
+dac_ros.viz.load_rrd and load_blueprint), and the multi-process part files."""
 
 from __future__ import annotations
 
@@ -22,8 +22,8 @@ from dac_ros.viz import (
     APPLICATION_ID,
     RunLogger,
     geom_primitive,
+    load_blueprint,
     load_rrd,
-    make_blueprint,
     make_logger,
     parse_sink,
 )
@@ -217,6 +217,20 @@ def test_dac_learner_entities(dac_run):
     assert all(0.0 <= v <= m for _, v in rec.scalars("learner/reward/augmented", "update_step"))
 
 
+def test_layout_shows_logged_entities(dac_run):
+    """Every origin and entity the layout names is one the DAC run logs (a renamed entity path shows here)."""
+    _, logger, rec = dac_run
+    views = load_blueprint(logger.rrd_path)
+    assert set(views) == set(LAYOUT)
+    logged = set(rec.entities)
+    for view in views.values():
+        named = [view.origin, *(q[2:] for q in view.contents if q.startswith("+ ")),
+                 *([view.tracking] if view.tracking else [])]
+        for path in named:
+            prefix = path.removesuffix("/**").rstrip("/") or "/"
+            assert any(e == prefix or e.startswith(prefix.rstrip("/") + "/") for e in logged), (view.name, path)
+
+
 # ---- units -----------------------------------------------------------------------------------------
 def test_parse_sink():
     assert parse_sink("rrd") == ("rrd", True)
@@ -287,8 +301,41 @@ def test_geom_primitives():
                      rr.Mesh3D]
 
 
-def test_blueprint_builds():
-    assert make_blueprint() is not None
+LAYOUT = {  # view name -> (kind, origin) of the layout the trainer/learner sends
+    "Evaluation return (true, undelayed)": ("TimeSeries", "/evaluation"),
+    "Training episodes: true / delayed return": ("TimeSeries", "/sim/episode"),
+    "Delayed reward stream": ("TimeSeries", "/sim/reward"),
+    "Critic losses (Q, V)": ("TimeSeries", "/learner/loss"),
+    "Policy & discriminator losses": ("TimeSeries", "/learner/loss"),
+    "Support (replay vs demo) & discriminator accuracy": ("TimeSeries", "/learner"),
+    "Augmented (KL) reward": ("TimeSeries", "/learner/reward"),
+    "Robot (evaluation)": ("3D", "/evaluation/robot"),
+    "Robot (training)": ("3D", "/sim/robot"),
+    "Updates / s": ("TimeSeries", "/learner/throughput"),
+    "Replay size": ("TimeSeries", "/learner/replay"),
+    "Log": ("TextLog", "/"),
+}
+
+
+def test_blueprint_read_back(tmp_path):
+    """The layout is sent once, by the node that owns it, and reads back from the .rrd view by view."""
+    owner = RunLogger("bp", "learner", sink="rrd", out_dir=tmp_path, quiet=True)
+    owner.close()
+    views = load_blueprint(owner.rrd_path)
+    assert {name: (v.kind, v.origin) for name, v in views.items()} == LAYOUT
+    assert views["Critic losses (Q, V)"].contents == ["+ /learner/loss/q", "+ /learner/loss/v"]
+    assert views["Evaluation return (true, undelayed)"].contents == ["+ /evaluation/return/**",
+                                                                     "+ /evaluation/returns"]
+    assert views["Replay size"].contents == ["$origin/**"]
+    assert (views["Robot (training)"].tracking, views["Robot (evaluation)"].tracking) == (
+        "/sim/robot/root", "/evaluation/robot/root")
+    # other nodes send none, unless asked to
+    sim = RunLogger("bp", "sim", sink="rrd", out_dir=tmp_path, quiet=True)
+    sim.close()
+    assert load_blueprint(sim.rrd_path) == {} and load_rrd(sim.rrd_path).blueprints == 0
+    asked = RunLogger("bp", "sim", sink="rrd", out_dir=tmp_path, blueprint=True, quiet=True)
+    asked.close()
+    assert set(load_blueprint(asked.rrd_path)) == set(LAYOUT)
 
 
 # ---- several processes, one recording ---------------------------------------------------------------

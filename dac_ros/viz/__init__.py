@@ -32,7 +32,7 @@ from dac_ros.viz.blueprint import SERIES_COLORS, make_blueprint, send_layout
 from dac_ros.viz.geometry import Robots, geom_primitive
 from dac_ros.viz.learner_stats import STAT_PATHS, LearnerStats
 from dac_ros.viz.logger import ENV_DIR, ENV_RUN_ID, ENV_SINK, RunLogger, make_logger
-from dac_ros.viz.rrd import LoadedRecording, Rows, load_rrd
+from dac_ros.viz.rrd import LoadedRecording, Rows, View, load_blueprint, load_rrd
 from dac_ros.viz.sinks import (
     APPLICATION_ID,
     DEFAULT_GRPC_PORT,
@@ -49,7 +49,7 @@ from dac_ros.viz.sinks import (
 
 __all__ = [
     "APPLICATION_ID", "DEFAULT_GRPC_PORT", "DEFAULT_WEB_PORT", "ENV_DIR", "ENV_RUN_ID", "ENV_SINK", "NODE_ROOTS",
-    "SERIES_COLORS", "SINKS", "STAT_PATHS", "LearnerStats", "LoadedRecording", "Robots", "Rows", "RunLogger",
-    "geom_primitive", "grpc_url", "has_display", "load_rrd", "make_blueprint", "make_logger",
+    "SERIES_COLORS", "SINKS", "STAT_PATHS", "LearnerStats", "LoadedRecording", "Robots", "Rows", "RunLogger", "View",
+    "geom_primitive", "grpc_url", "has_display", "load_blueprint", "load_rrd", "make_blueprint", "make_logger",
     "new_run_id", "next_part", "parse_sink", "send_layout", "web_viewer_url",
 ]

@@ -1,5 +1,5 @@
 """Reading recordings back (tests, scripts) with Rerun's own .rrd reader, rerun.chunk.RrdReader: the data
-as plain Python lists per entity (`load_rrd`)."""
+as plain Python lists per entity (`load_rrd`), and the layout a process sent (`load_blueprint`)."""
 
 from __future__ import annotations
 
@@ -25,6 +25,13 @@ class Rows:
         times, values = self.times.get(timeline, []), self.components.get(component, [])
         return sorted(((t, v) for t, v in zip(times, values) if t is not None and v is not None),
                       key=lambda x: x[0])
+
+    def last(self, component: str) -> Any:
+        """The component's last logged value (static or not), or None."""
+        if component in self.static:
+            return self.static[component]
+        values = [v for v in self.components.get(component, []) if v is not None]
+        return values[-1] if values else None
 
 
 @dataclass
@@ -104,3 +111,42 @@ def load_rrd(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> LoadedRe
             _read_store(reader, store, entities)
     return LoadedRecording(rec_ids, app_ids, entities, blueprints)
 
+
+@dataclass
+class View:
+    """One view of a sent layout."""
+
+    name: str
+    kind: str  # the viewer's class identifier: TimeSeries, 3D, TextLog, ...
+    origin: str
+    contents: list[str]  # the entity query, e.g. ['+ /learner/loss/q'] ('$origin/**' unless given)
+    tracking: str | None = None  # 3D views: the entity the camera follows
+
+
+def load_blueprint(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> dict[str, View]:
+    """The views of the layout sent in these .rrd files, by display name ({} when none was sent; where
+    several files sent one, views of the same name are those of the last file)."""
+    from rerun.chunk import RrdReader
+
+    entities: dict[str, Rows] = {}
+    for p in _paths(paths):
+        reader = RrdReader(p)
+        for store in reader.blueprints():
+            _read_store(reader, store, entities)
+
+    def one(value: Any) -> Any:
+        return value[0] if isinstance(value, list) and len(value) == 1 else value
+
+    views: dict[str, View] = {}
+    for path, rows in entities.items():
+        parts = path.strip("/").split("/")
+        if len(parts) != 2 or parts[0] != "view":
+            continue
+        name = one(rows.last("ViewBlueprint:display_name"))
+        if name is None:
+            raise ValueError(f"layout entity {path}: a view without ViewBlueprint:display_name")
+        contents = entities.get(f"{path}/ViewContents", Rows()).last("ViewContents:query") or []
+        eye = entities.get(f"{path}/EyeControls3D", Rows()).last("EyeControls3D:tracking_entity")
+        views[name] = View(name, one(rows.last("ViewBlueprint:class_identifier")),
+                           one(rows.last("ViewBlueprint:space_origin")), list(contents), one(eye))
+    return views
