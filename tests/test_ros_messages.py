@@ -116,6 +116,14 @@ def test_convert_round_trip_in_process():
     assert np.array(ev.returns).tobytes() == np.array(r["evaluation"].returns).tobytes()
     req = convert.msg_to_request(convert.request_to_msg(r["request"], "actor0"))
     assert req.obs.tobytes() == r["request"].obs.tobytes() and req.seq == 12 and req.evaluation
+    # episode ids are int64 in the messages: an evaluation episode's -1 is -1 on the wire, no two's complement
+    for name in ("Transition", "Observation", "Action", "EpisodeResult"):
+        assert getattr(dac_msgs, name).get_fields_and_field_types()["episode_id"] == "int64", name
+    assert convert.transition_to_msg(r["transition"]).episode_id == -1
+    assert convert.episode_to_msg(r["episode"]).episode_id == -1
+    obs = convert.request_to_msg(ActRequest(0, -1, 0, 0, True, False, floats(np.random.default_rng(0), 2)), "a")
+    assert obs.episode_id == -1 and convert.msg_to_request(obs).episode_id == -1
+    assert convert.action_msg(obs, "a", np.zeros(1, np.float32), 0).episode_id == -1
 
 
 @pytest.mark.dds

@@ -14,8 +14,6 @@ from dac_ros.simloop import ActRequest
 from dac_ros.types import Transition
 from dac_ros.weights import PolicyWeights
 
-_U64 = 1 << 64
-
 
 def f32(values) -> array.array:
     """A float32 array.array (what the generated setters accept without a per-element check)."""
@@ -31,28 +29,17 @@ def np32(values) -> np.ndarray:
     return np.array(values, dtype=np.float32)
 
 
-def u64(value: int) -> int:
-    """An int64 (e.g. episode id -1 of evaluation episodes) as its uint64 two's complement."""
-    return int(value) % _U64
-
-
-def i64(value: int) -> int:
-    """Inverse of u64."""
-    value = int(value)
-    return value - _U64 if value >= 1 << 63 else value
-
-
 # ---- Transition -------------------------------------------------------------------------------------
 def transition_to_msg(t: Transition) -> dac_msgs.Transition:
     return dac_msgs.Transition(
-        seq=int(t.seq), actor_id=t.actor_id, episode_id=u64(t.episode_id), step=int(t.step),
+        seq=int(t.seq), actor_id=t.actor_id, episode_id=int(t.episode_id), step=int(t.step),
         policy_version=int(t.policy_version), task=t.task, obs=f32(t.obs), action=f32(t.action),
         reward=float(t.reward), true_reward=float(t.true_reward), next_obs=f32(t.next_obs),
         terminated=bool(t.terminated), truncated=bool(t.truncated))
 
 
 def msg_to_transition(m: dac_msgs.Transition) -> Transition:
-    return Transition(m.seq, m.actor_id, i64(m.episode_id), m.step, m.policy_version, m.task, np32(m.obs),
+    return Transition(m.seq, m.actor_id, m.episode_id, m.step, m.policy_version, m.task, np32(m.obs),
                       np32(m.action), float(m.reward), float(m.true_reward), np32(m.next_obs), bool(m.terminated),
                       bool(m.truncated))
 
@@ -60,13 +47,13 @@ def msg_to_transition(m: dac_msgs.Transition) -> Transition:
 # ---- Observation / Action ---------------------------------------------------------------------------
 def request_to_msg(req: ActRequest, actor_id: str, min_policy_version: int = 0) -> dac_msgs.Observation:
     return dac_msgs.Observation(
-        seq=int(req.seq), actor_id=actor_id, episode_id=u64(req.episode_id), step=int(req.step),
+        seq=int(req.seq), actor_id=actor_id, episode_id=int(req.episode_id), step=int(req.step),
         env_step=int(req.env_step), min_policy_version=int(min_policy_version), evaluation=bool(req.evaluation),
         warmup=bool(req.warmup), obs=f32(req.obs))
 
 
 def msg_to_request(m: dac_msgs.Observation) -> ActRequest:
-    return ActRequest(m.seq, i64(m.episode_id), m.step, m.env_step, bool(m.evaluation), bool(m.warmup), np32(m.obs))
+    return ActRequest(m.seq, m.episode_id, m.step, m.env_step, bool(m.evaluation), bool(m.warmup), np32(m.obs))
 
 
 def action_msg(obs: dac_msgs.Observation, actor_id: str, action: np.ndarray, policy_version: int) -> dac_msgs.Action:
@@ -90,13 +77,13 @@ def msg_to_weights(m: dac_msgs.PolicyWeights) -> PolicyWeights:
 # ---- results ----------------------------------------------------------------------------------------
 def episode_to_msg(e: EpisodeRecord) -> dac_msgs.EpisodeResult:
     return dac_msgs.EpisodeResult(
-        actor_id=e.actor_id, episode_id=u64(e.episode_id), env_step=int(e.env_step), evaluation=bool(e.evaluation),
+        actor_id=e.actor_id, episode_id=int(e.episode_id), env_step=int(e.env_step), evaluation=bool(e.evaluation),
         policy_version=int(e.policy_version), true_return=float(e.true_return),
         delayed_return=float(e.delayed_return), length=int(e.length))
 
 
 def msg_to_episode(m: dac_msgs.EpisodeResult) -> EpisodeRecord:
-    return EpisodeRecord(m.actor_id, i64(m.episode_id), m.env_step, bool(m.evaluation), m.policy_version,
+    return EpisodeRecord(m.actor_id, m.episode_id, m.env_step, bool(m.evaluation), m.policy_version,
                          m.true_return, m.delayed_return, m.length)
 
 

@@ -1,7 +1,7 @@
 # Actor -> sim: the action for one Observation.
 uint64 seq              # seq of the Observation this answers
 string actor_id         # actor that answered
-uint64 episode_id       # episode of the Observation
+int64 episode_id        # episode of the Observation
 uint64 policy_version   # version of the weights used (0 = random warm-up)
 bool deterministic      # true when the mean action of the policy was used
 float32[] action        # action in the environment's action space

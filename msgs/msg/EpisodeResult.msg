@@ -1,6 +1,6 @@
 # Sim -> anyone: one finished episode.
 string actor_id         # actor/sim pair that ran it
-uint64 episode_id       # episode counter
+int64 episode_id        # episode counter
 uint64 env_step         # training environment steps taken when the episode ended
 bool evaluation         # true for an evaluation episode (deterministic policy, separate env)
 uint64 policy_version   # policy version used for the last action

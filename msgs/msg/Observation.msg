@@ -1,7 +1,7 @@
 # Sim -> actor: the state the actor must act in.
 uint64 seq              # sequence number of this request; the matching Action carries the same seq
 string actor_id         # actor that must answer
-uint64 episode_id       # episode counter of the sim (training and evaluation episodes share it)
+int64 episode_id        # episode counter of the sim (training and evaluation episodes share it)
 uint32 step             # step index inside the episode
 uint64 env_step         # total training environment steps taken so far
 uint64 min_policy_version # lockstep: the actor must hold at least this policy version before acting

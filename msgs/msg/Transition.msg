@@ -1,7 +1,7 @@
 # One environment step as seen by the learner (also used for demonstrations on /dac/demonstrations).
 uint64 seq              # per-actor sequence number, starts at 0 and increases by one per message
 string actor_id         # which actor/sim pair produced this step
-uint64 episode_id       # per-actor episode counter
+int64 episode_id        # per-actor episode counter
 uint32 step             # step index inside the episode (0 = first action of the episode)
 uint64 policy_version   # version of the policy weights that chose the action (0 = random warm-up)
 string task             # task name, e.g. Hopper-v5
