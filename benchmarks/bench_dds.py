@@ -42,9 +42,8 @@ def in_process_steps_per_s(task: str, steps: int, seed: int) -> float:
     from dac_ros.simloop import SimLoop
 
     loop = SimLoop(task, seed, 10, steps, warmup_steps=0, eval_interval=0, eval_episodes=0, algorithm="sac")
-    dims = (loop.obs_dim, loop.act_dim, loop.action_low, loop.action_high)
-    core = TrainingCore(task, "sac", *dims, seed=seed, algo_config=config_for("sac", task, {"device": "cpu"}))
-    actor = PolicyActor(task, *dims, seed=seed)
+    core = TrainingCore(loop.spec, "sac", seed=seed, algo_config=config_for("sac", task, {"device": "cpu"}))
+    actor = PolicyActor(loop.spec, seed=seed)
     actor.load_weights(core.weights())
     t0 = time.perf_counter()
     while (req := loop.request()) is not None:
@@ -72,12 +71,11 @@ import rclpy
 from dac_msgs.msg import PolicyWeights as Msg
 from dac_ros.config import config_for
 from dac_ros.core import TrainingCore
-from dac_ros.envs import env_dims, make_env
+from dac_ros.envs import env_spec
 from dac_ros.ros.convert import weights_to_msg
 from dac_ros.ros.topics import POLICY, POLICY_QOS
 task, n, period = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
-dims = env_dims(make_env(task))
-weights = TrainingCore(task, "sac", *dims, algo_config=config_for("sac", task, {"device": "cpu"})).weights()
+weights = TrainingCore(env_spec(task), "sac", algo_config=config_for("sac", task, {"device": "cpu"})).weights()
 rclpy.init()
 node = rclpy.create_node("bench_weights_publisher")
 pub = node.create_publisher(Msg, POLICY, POLICY_QOS)
@@ -101,11 +99,11 @@ def broadcast_latency(task: str, n: int, domain: int) -> dict:
     from dac_msgs.msg import PolicyWeights
 
     from dac_ros.actor import PolicyActor
-    from dac_ros.envs import env_dims, make_env
+    from dac_ros.envs import env_spec
     from dac_ros.ros.convert import msg_to_weights
     from dac_ros.ros.topics import POLICY, POLICY_QOS
 
-    actor = PolicyActor(task, *env_dims(make_env(task)))
+    actor = PolicyActor(env_spec(task))
     receive_ms, load_ms, sizes = [], [], []
 
     def on_weights(msg) -> None:

@@ -26,6 +26,7 @@ import torch
 
 from dac_ros.algos.sac import SAC
 from dac_ros.config import SACConfig
+from dac_ros.envs import EnvSpec
 from dac_ros.networks import polyak_update
 from dac_ros.types import Batch
 
@@ -81,7 +82,7 @@ def two_lane_update(alg: SAC, pool: ThreadPoolExecutor, gens: tuple[torch.Genera
 
 def rate(mode: str, updates: int, data: list[Batch], pool: ThreadPoolExecutor) -> float:
     torch.set_num_threads({"sequential": 2, "one_thread": 1, "two_lanes": 1}[mode])
-    alg = SAC(OBS, ACT, [-1.0] * ACT, [1.0] * ACT, SACConfig(), seed=0)
+    alg = SAC(EnvSpec(OBS, ACT, [-1.0] * ACT, [1.0] * ACT), SACConfig(), seed=0)
     gens = (torch.Generator().manual_seed(1), torch.Generator().manual_seed(2))
     update = alg.update if mode != "two_lanes" else two_lane_update(alg, pool, gens)
     for i in range(30):  # warm-up

@@ -55,15 +55,15 @@ def ours(name: str, task: str, updates: int) -> dict:
 def update_rate(name: str, task: str, updates: int) -> dict:
     from dac_ros.algos import ALGORITHMS
     from dac_ros.config import config_for
-    from dac_ros.envs import env_dims, make_env
+    from dac_ros.envs import env_spec
     from dac_ros.types import Transition
 
-    env = make_env(task, 10)
-    obs_dim, act_dim, low, high = env_dims(env)
+    spec = env_spec(task)
+    obs_dim, act_dim, low, high = spec.dims()
     cfg = config_for(name, task, {"warmup_steps": 0, "device": "cpu"})
     if hasattr(cfg, "rnd_epochs"):
         cfg.rnd_epochs = 1
-    algo = ALGORITHMS[name](obs_dim, act_dim, low, high, cfg, seed=0)
+    algo = ALGORITHMS[name](spec, cfg, seed=0)
     rng = np.random.default_rng(0)
     if algo.uses_demonstrations:
         algo.set_demonstrations(synthetic_demonstrations(obs_dim, act_dim, low, high))
@@ -100,22 +100,22 @@ def trainer_steps(name: str, task: str, steps: int, rerun: bool = False) -> floa
     from dac_ros.algos import ALGORITHMS
     from dac_ros.config import RunConfig
     from dac_ros.demos import save_npz
-    from dac_ros.envs import env_dims, make_env
+    from dac_ros.envs import env_spec
     from dac_ros.trainer import InProcessTrainer
 
     demos = ""
     if ALGORITHMS[name].uses_demonstrations:
         demos = tempfile.mktemp(suffix=".npz")
-        save_npz(demos, synthetic_demonstrations(*env_dims(make_env(task, 10))))
+        save_npz(demos, synthetic_demonstrations(*env_spec(task).dims()))
     overrides = {"warmup_steps": 1000, "device": "cpu", **({"rnd_epochs": 1} if name == "dac" else {})}
     run = RunConfig(task=task, algorithm=name, total_steps=1000 + steps, eval_interval=0, eval_episodes=0,
                     demos=demos, algo=overrides)
-    logger = None
+    hooks = []
     if rerun:
         from dac_ros.viz import RunLogger
 
-        logger = RunLogger("bench", "learner", sink="rrd", path=tempfile.mkdtemp())
-    trainer = InProcessTrainer(run, logger=logger)
+        hooks.append(RunLogger("bench", "learner", sink="rrd", path=tempfile.mkdtemp()))
+    trainer = InProcessTrainer(run, hooks=hooks)
     trainer.train(steps=1000)
     t = time.perf_counter()
     trainer.train(steps=steps)

@@ -11,6 +11,7 @@ import json
 import numpy as np
 import torch
 
+from dac_ros.envs import EnvSpec
 from dac_ros.networks import DeterministicPolicy, TanhGaussianPolicy
 from dac_ros.weights import PolicyWeights, WeightsError, unpack_into
 
@@ -18,12 +19,10 @@ POLICY_KINDS = {"TanhGaussianPolicy": TanhGaussianPolicy, "DeterministicPolicy":
 
 
 class PolicyActor:
-    def __init__(self, task: str, obs_dim: int, act_dim: int, action_low, action_high, seed: int = 0,
-                 exploration_noise: float = 0.1, arch: dict | None = None):
+    def __init__(self, spec: EnvSpec, seed: int = 0, exploration_noise: float = 0.1, arch: dict | None = None):
         """`arch`: the policy architecture to accept; None locks onto the first weights received."""
-        self.task, self.obs_dim, self.act_dim = task, obs_dim, act_dim
-        self.action_low = np.asarray(action_low, dtype=np.float32)
-        self.action_high = np.asarray(action_high, dtype=np.float32)
+        self.spec, self.task, self.obs_dim, self.act_dim = spec, spec.task, spec.obs_dim, spec.act_dim
+        self.action_low, self.action_high = spec.action_low, spec.action_high
         self.rng = np.random.default_rng(seed + 1_000_003)  # warm-up actions
         self.generator = torch.Generator().manual_seed(seed + 2_000_003)  # policy sampling
         self.exploration_noise = exploration_noise

@@ -6,6 +6,9 @@ end of each window; a partial window is paid on the episode's last step (termina
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
+
 import gymnasium as gym
 import numpy as np
 
@@ -59,10 +62,54 @@ def make_env(task: str, reward_delay: int = 10, **kwargs) -> gym.Env:
     return DelayedReward(env, reward_delay) if reward_delay > 1 else TrueReward(env)
 
 
+@dataclass(frozen=True, eq=False)
+class EnvSpec:
+    """What the learning side needs to know of a task's environment: sizes and action bounds."""
+
+    obs_dim: int
+    """Size of the (flattened) observation."""
+    act_dim: int
+    """Size of the action."""
+    action_low: np.ndarray
+    """Lower action bounds (float32, read-only)."""
+    action_high: np.ndarray
+    """Upper action bounds (float32, read-only)."""
+    task: str = ""
+    """Task id; empty for a synthetic spec (tests)."""
+
+    def __post_init__(self):
+        for name in ("action_low", "action_high"):
+            bound = np.array(getattr(self, name), dtype=np.float32).reshape(-1)
+            if bound.shape != (self.act_dim,):
+                raise ValueError(f"EnvSpec {self.task or '(synthetic)'}: {name} has {bound.size} values, "
+                                 f"act_dim is {self.act_dim}")
+            bound.flags.writeable = False
+            object.__setattr__(self, name, bound)
+
+    @classmethod
+    def of_env(cls, env: gym.Env, task: str = "") -> EnvSpec:
+        """The spec of a Box-Box environment."""
+        obs_space, act_space = env.observation_space, env.action_space
+        if not isinstance(act_space, gym.spaces.Box) or not isinstance(obs_space, gym.spaces.Box):
+            raise ValueError(f"{task or 'environment'}: only Box observation and action spaces are supported")
+        return cls(int(np.prod(obs_space.shape)), int(np.prod(act_space.shape)), act_space.low, act_space.high,
+                   task)
+
+    def dims(self) -> tuple[int, int, np.ndarray, np.ndarray]:
+        """(obs_dim, act_dim, action_low, action_high)."""
+        return self.obs_dim, self.act_dim, self.action_low, self.action_high
+
+
+@functools.cache
+def env_spec(task: str) -> EnvSpec:
+    """The EnvSpec of `task`, read once from a throwaway instance (unknown tasks: ValueError)."""
+    env = make_env(task, 1)
+    try:
+        return EnvSpec.of_env(env, task)
+    finally:
+        env.close()
+
+
 def env_dims(env: gym.Env) -> tuple[int, int, np.ndarray, np.ndarray]:
     """(obs_dim, act_dim, action_low, action_high) of a Box-Box environment."""
-    obs_space, act_space = env.observation_space, env.action_space
-    if not isinstance(act_space, gym.spaces.Box) or not isinstance(obs_space, gym.spaces.Box):
-        raise ValueError("only Box observation and action spaces are supported")
-    return (int(np.prod(obs_space.shape)), int(np.prod(act_space.shape)),
-            act_space.low.astype(np.float32), act_space.high.astype(np.float32))
+    return EnvSpec.of_env(env).dims()

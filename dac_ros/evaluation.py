@@ -65,6 +65,12 @@ class EvaluationRecord:
         d.update(mean_return=self.mean_return, std_return=self.std_return, returns=json.dumps(self.returns))
         return {k: d[k] for k in CSV_FIELDS}
 
+    @classmethod
+    def from_row(cls, r: dict) -> EvaluationRecord:
+        """The record of one `row()` (as read back from a checkpoint or the results CSV)."""
+        return cls(r["task"], r["algorithm"], int(r["seed"]), int(r["env_step"]), int(r["policy_version"]),
+                   json.loads(r["returns"]), r.get("commit", ""))
+
 
 def append_csv(path: str | os.PathLike, record: EvaluationRecord) -> None:
     """Append one evaluation row (header written when the file is new)."""

@@ -27,8 +27,9 @@ import torch
 
 from dac_ros.actor import PolicyActor
 from dac_ros.config import RunConfig, task_spec
-from dac_ros.envs import env_dims, make_env
+from dac_ros.envs import env_spec, make_env
 from dac_ros.evaluation import EvaluationRecord, append_csv, drop_rows_after
+from dac_ros.hooks import RunHooks
 from dac_ros.trainer import InProcessTrainer
 from dac_ros.weights import PolicyWeights
 
@@ -57,7 +58,7 @@ def sampled_returns(task: str, weights: PolicyWeights, episodes: int, seed: int 
     scripts/make_demo_bag.py records them (episode i resets the environment with seed + i)."""
     env = make_env(task, reward_delay=1)
     try:
-        actor = PolicyActor(task, *env_dims(env), seed=seed)
+        actor = PolicyActor(env_spec(task), seed=seed)
         actor.load_weights(weights)
         returns = []
         for i in range(episodes):
@@ -105,10 +106,11 @@ def train_expert(task: str, out: Path, seed: int = 0, steps: int | None = None, 
     def on_evaluation(e: EvaluationRecord) -> None:
         nonlocal best
         trainer = holder["trainer"]
+        commit = trainer.session.commit
         measure, sampled = e.mean_return, None
         if select == "sampled":
             returns = sampled_returns(task, trainer.core.weights(), select_episodes)
-            sampled = EvaluationRecord(task, "sac", seed, e.env_step, e.policy_version, returns, trainer.commit)
+            sampled = EvaluationRecord(task, "sac", seed, e.env_step, e.policy_version, returns, commit)
             append_csv(out / "sampled_evaluations.csv", sampled)
             measure = sampled.mean_return
         gap = abs(measure - spec.demo_quality)
@@ -116,7 +118,7 @@ def train_expert(task: str, out: Path, seed: int = 0, steps: int | None = None, 
             trainer.core.save(out / "best")
             best = {"task": task, "env_step": e.env_step, "mean_return": e.mean_return,
                     "std_return": e.std_return, "returns": e.returns, "gap": gap, "seed": seed,
-                    "target": spec.demo_quality, "commit": trainer.commit, "hidden": list(hidden),
+                    "target": spec.demo_quality, "commit": commit, "hidden": list(hidden),
                     "select": select}
             if sampled is not None:
                 best.update(sampled_mean_return=sampled.mean_return, sampled_std_return=sampled.std_return,
@@ -127,7 +129,11 @@ def train_expert(task: str, out: Path, seed: int = 0, steps: int | None = None, 
         if stop_within > 0 and gap <= stop_within * spec.demo_quality:
             trainer.request_stop()
 
-    trainer = InProcessTrainer(run, on_evaluation=on_evaluation, progress=progress)
+    class Selection(RunHooks):
+        def on_evaluation(self, record: EvaluationRecord) -> None:
+            on_evaluation(record)
+
+    trainer = InProcessTrainer(run, hooks=[Selection()], progress=progress)
     holder["trainer"] = trainer
     # as the trainer does for evaluations.csv: the resumed run measures the points past its checkpoint anew
     drop_rows_after(out / "sampled_evaluations.csv", task, "sac", seed,

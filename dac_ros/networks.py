@@ -78,8 +78,8 @@ class TanhGaussianPolicy(nn.Module):
         trunk_out = hidden[-1] if len(hidden) > 1 else obs_dim
         self.head = nn.Linear(trunk_out, 2 * act_dim)
         self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
-        low = torch.as_tensor(action_low, dtype=torch.float32)
-        high = torch.as_tensor(action_high, dtype=torch.float32)
+        low = torch.tensor(action_low, dtype=torch.float32)
+        high = torch.tensor(action_high, dtype=torch.float32)
         self.register_buffer("action_scale", (high - low) / 2.0)
         self.register_buffer("action_bias", (high + low) / 2.0)
 
@@ -133,8 +133,8 @@ class DeterministicPolicy(nn.Module):
         super().__init__()
         self.net = mlp(obs_dim, hidden, act_dim)
         self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
-        low = torch.as_tensor(action_low, dtype=torch.float32)
-        high = torch.as_tensor(action_high, dtype=torch.float32)
+        low = torch.tensor(action_low, dtype=torch.float32)
+        high = torch.tensor(action_high, dtype=torch.float32)
         self.register_buffer("action_scale", (high - low) / 2.0)
         self.register_buffer("action_bias", (high + low) / 2.0)
 

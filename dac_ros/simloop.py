@@ -16,9 +16,15 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from dac_ros.envs import env_dims, make_env
+from dac_ros.envs import EnvSpec, make_env
 from dac_ros.evaluation import EpisodeRecord, EvaluationRecord
 from dac_ros.types import Transition
+
+
+def evaluation_due(env_step: int, total_steps: int, eval_interval: int, eval_episodes: int) -> bool:
+    """Whether an evaluation round (Section 5.1) starts right after training step `env_step`: every
+    `eval_interval` steps and after the last one. The one rule of the sim and of the learning side."""
+    return eval_episodes > 0 and ((eval_interval > 0 and env_step % eval_interval == 0) or env_step == total_steps)
 
 
 @dataclass
@@ -48,7 +54,8 @@ class SimLoop:
         self.eval_interval, self.eval_episodes = eval_interval, eval_episodes
         self.env = make_env(task, reward_delay, **(env_kwargs or {}))
         self.eval_env = make_env(task, reward_delay, **(env_kwargs or {}))
-        self.obs_dim, self.act_dim, self.action_low, self.action_high = env_dims(self.env)
+        self.spec = EnvSpec.of_env(self.env, task)
+        self.obs_dim, self.act_dim, self.action_low, self.action_high = self.spec.dims()
         self.env_step = 0
         self.transition_seq = 0
         self.request_seq = 0
@@ -131,9 +138,7 @@ class SimLoop:
             self.obs = np.asarray(obs, dtype=np.float32)
         else:
             self.obs = next_obs
-        if self.eval_episodes > 0 and (
-            (self.eval_interval > 0 and self.env_step % self.eval_interval == 0) or self.env_step == self.total_steps
-        ):
+        if evaluation_due(self.env_step, self.total_steps, self.eval_interval, self.eval_episodes):
             self.eval_pending = []
             self.eval_obs = None
         return result

@@ -38,14 +38,14 @@ from dac_ros.bags import (
 )
 from dac_ros.checkpoint import STATE, TENSORS, CheckpointError
 from dac_ros.config import RunConfig, config_for, task_spec
+from dac_ros.envs import EnvSpec
 from dac_ros.evaluation import current_commit
 from dac_ros.experts import POLICY_PREFIX
 from dac_ros.simloop import SimLoop
 from dac_ros.weights import PolicyWeights, WeightsError
 
 
-def load_expert(task: str, checkpoint: str | Path, obs_dim: int, act_dim: int, action_low, action_high,
-                seed: int) -> tuple[PolicyActor, dict]:
+def load_expert(task: str, checkpoint: str | Path, spec: EnvSpec, seed: int) -> tuple[PolicyActor, dict]:
     """A PolicyActor holding the policy of the TrainingCore checkpoint `checkpoint`, and its provenance.
 
     Only the policy tensors are read from the safetensors file (an expert checkpoint also holds its replay
@@ -61,6 +61,7 @@ def load_expert(task: str, checkpoint: str | Path, obs_dim: int, act_dim: int, a
     algorithm = state.get("algorithm", "")
     if state.get("task") != task:
         raise CheckpointError(f"{path}: an expert for {state.get('task')!r}, not {task!r}")
+    obs_dim, act_dim = spec.obs_dim, spec.act_dim
     if state.get("dims") != [obs_dim, act_dim]:
         raise CheckpointError(f"{path}: dims {state.get('dims')}, {task} has {[obs_dim, act_dim]}")
     if algorithm not in ALGORITHMS:
@@ -68,7 +69,7 @@ def load_expert(task: str, checkpoint: str | Path, obs_dim: int, act_dim: int, a
     overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in state.get("config", {}).items()}
     overrides.update(replay_size=1, device="cpu")  # acting only: no replay, no GPU
     cfg = config_for(algorithm, task, overrides)
-    algo = ALGORITHMS[algorithm](obs_dim, act_dim, action_low, action_high, cfg, seed)
+    algo = ALGORITHMS[algorithm](spec, cfg, seed)
     try:
         with safe_open(str(path / TENSORS), framework="pt") as f:
             policy_state = {k[len(POLICY_PREFIX):]: f.get_tensor(k) for k in f.keys() if k.startswith(POLICY_PREFIX)}
@@ -77,7 +78,7 @@ def load_expert(task: str, checkpoint: str | Path, obs_dim: int, act_dim: int, a
         raise CheckpointError(f"{path}: policy tensors do not fit a {algorithm} policy {cfg.hidden} ({e})") from None
     counters = state.get("counters", [0, 0])
     layout, data = algo.policy_state()
-    actor = PolicyActor(task, obs_dim, act_dim, action_low, action_high, seed=seed)
+    actor = PolicyActor(spec, seed=seed)
     actor.load_weights(PolicyWeights(1, algorithm, task, obs_dim, act_dim, layout, data, int(counters[1])))
     best = path.parent / "best.json"  # written beside best/ by dac_ros.experts
     evaluated = json.loads(best.read_text()) if best.is_file() else {}
@@ -97,12 +98,11 @@ def record(task: str, trajectories: int, seed: int = 0, reward_delay: int = 10, 
     """Roll out `trajectories` complete episodes; returns (transitions, metadata, step period in ns)."""
     loop = SimLoop(task, seed=seed, reward_delay=reward_delay, total_steps=10**12, warmup_steps=0,
                    eval_interval=0, eval_episodes=0, actor_id=actor_id, algorithm="expert")
-    dims = (loop.obs_dim, loop.act_dim, loop.action_low, loop.action_high)
     if checkpoint:
-        actor, provenance = load_expert(task, checkpoint, *dims, seed=seed)
+        actor, provenance = load_expert(task, checkpoint, loop.spec, seed=seed)
         policy = "deterministic (policy mean)" if deterministic else "stochastic (actions sampled from the policy)"
     else:
-        actor, provenance = PolicyActor(task, *dims, seed=seed), {}
+        actor, provenance = PolicyActor(loop.spec, seed=seed), {}
         policy = "uniform random (no expert)"
     transitions, returns, delayed, lengths = [], [], [], []
     t0 = time.perf_counter()

@@ -13,6 +13,7 @@ from torch.nn import functional as F
 
 from dac_ros.algos import DAC, SAC
 from dac_ros.config import DACConfig, SACConfig
+from dac_ros.envs import EnvSpec
 from dac_ros.networks import Discriminator, RNDSupport, discriminator_loss
 from dac_ros.types import Batch, Demonstrations
 
@@ -54,9 +55,10 @@ def next_normals(algo, count: int, rows: int = B) -> list[torch.Tensor]:
 
 
 def make_dac(**kw) -> DAC:
+    table1 = {"alpha": 2.0, "mu": 100.0, "M": 1.5, **kw}  # Hopper's row of Table 1
     cfg = DACConfig(hidden=(16, 16), disc_hidden=(16, 16), rnd_hidden=(16, 16), batch_size=B, warmup_steps=0,
-                    rnd_epochs=3, device="cpu", **kw)
-    dac = DAC(OBS, ACT, -np.ones(ACT), np.ones(ACT), cfg, seed=3)
+                    rnd_epochs=3, device="cpu", **table1)
+    dac = DAC(EnvSpec(OBS, ACT, -np.ones(ACT), np.ones(ACT)), cfg, seed=3)
     dac.set_demonstrations(small_demos())
     return dac
 
@@ -159,7 +161,7 @@ def test_augmented_reward_is_clipped_to_0_M():
 
 def test_sac_losses_equal_equations():
     cfg = SACConfig(hidden=(16, 16), batch_size=B, warmup_steps=0, device="cpu", gamma=0.95, init_entropy_coef=0.3)
-    sac = SAC(OBS, ACT, -np.ones(ACT), np.ones(ACT), cfg, seed=5)
+    sac = SAC(EnvSpec(OBS, ACT, -np.ones(ACT), np.ones(ACT)), cfg, seed=5)
     batch = hand_batch(3)
     before = copy.deepcopy(sac)
     eps_next, eps = next_normals(sac, 2)
@@ -183,7 +185,7 @@ def test_sac_losses_equal_equations():
 
 def test_tanh_gaussian_log_prob_matches_sample_log_prob():
     cfg = SACConfig(hidden=(16, 16), device="cpu")
-    sac = SAC(OBS, ACT, -2 * np.ones(ACT), 2 * np.ones(ACT), cfg, seed=1)
+    sac = SAC(EnvSpec(OBS, ACT, -2 * np.ones(ACT), 2 * np.ones(ACT)), cfg, seed=1)
     obs = torch.randn(64, OBS)
     with torch.no_grad():
         a, logp = sac.policy(obs, generator=torch.Generator().manual_seed(0))

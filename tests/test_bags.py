@@ -95,15 +95,38 @@ def test_unicode_strings_and_empty_arrays_round_trip(tmp_path):
     assert_same_transitions(bags.read_transitions(tmp_path / "u"), ts)
 
 
-def test_codec_is_byte_identical_to_mcap_ros2():
-    from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
+def mcap_ros2_codec(type_name: str, text: str):
+    """mcap_ros2's own encoder and decoder of `type_name`, through its public API only: its Writer into an
+    in-memory MCAP (read back raw with mcap's reader) and its DecoderFactory."""
+    import io
 
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from mcap_ros2.writer import Writer
+
+    def encode(message) -> bytes:
+        buf = io.BytesIO()
+        w = Writer(buf)
+        w.write_message("/t", w.register_msgdef(type_name, text), message, log_time=0)
+        w.finish()
+        buf.seek(0)
+        ((_, _, record),) = list(make_reader(buf).iter_messages())
+        return record.data
+
+    from mcap.records import Schema
+
+    decode = DecoderFactory().decoder_for("cdr", Schema(id=1, name=type_name, encoding="ros2msg", data=text.encode()))
+    return encode, decode
+
+
+def test_codec_is_byte_identical_to_mcap_ros2():
     text = (ROOT / "msgs" / "msg" / "Transition.msg").read_text()
     assert bags.msg_fields(text) == bags.TRANSITION_FIELDS
-    encode = serialize_dynamic(bags.TRANSITION_TYPE, text)[bags.TRANSITION_TYPE]
-    decode = generate_dynamic(bags.TRANSITION_TYPE, text)[bags.TRANSITION_TYPE]
-    for t in synthetic_transitions(lengths=(4,), actor_id="", obs_dim=3, act_dim=2) + \
-            synthetic_transitions(lengths=(2,), actor_id="abcdefg", obs_dim=11, act_dim=3):
+    encode, decode = mcap_ros2_codec(bags.TRANSITION_TYPE, text)
+    ts = synthetic_transitions(lengths=(4,), actor_id="", obs_dim=3, act_dim=2) + \
+        synthetic_transitions(lengths=(2,), actor_id="abcdefg", obs_dim=11, act_dim=3)
+    ts[1].episode_id, ts[2].episode_id = -1, -(2**63)  # int64: an evaluation episode's -1, the extreme
+    for t in ts:
         ours = bags.encode_transition(t)
         theirs = encode({**t.__dict__, "obs": t.obs.tolist(), "action": t.action.tolist(),
                          "next_obs": t.next_obs.tolist()})
@@ -111,6 +134,27 @@ def test_codec_is_byte_identical_to_mcap_ros2():
         assert_same_transitions([bags.decode_transition(theirs)], [t])
         m = decode(ours)
         assert np.float32(m.next_obs).tobytes() == t.next_obs.tobytes() and m.truncated == t.truncated
+        assert m.episode_id == t.episode_id
+
+
+def test_encode_message_is_mcap_ros2s_encoder():
+    text = (ROOT / "msgs" / "msg" / "Transition.msg").read_text()
+    t = synthetic_transitions(lengths=(1,), obs_dim=5, act_dim=2)[0]
+    t.episode_id = -1
+    fields = {**t.__dict__, "obs": t.obs.tolist(), "action": t.action.tolist(), "next_obs": t.next_obs.tolist()}
+    assert bags.encode_message(bags.TRANSITION_TYPE, text, fields) == bags.encode_transition(t)
+
+
+def legacy_bag(path: Path, transitions_bytes: list[bytes], type_hash: str | None = None) -> Path:
+    """A bag as the previous dac_ros wrote it: the legacy Transition definition (`uint64 episode_id`) with its
+    type hash (or `type_hash`) in the channel metadata and metadata.yaml."""
+    ((legacy_hash, text),) = bags.LEGACY_TRANSITION_DEFINITIONS.items()
+    with bags.BagWriter(path) as w:
+        w.add_topic(bags.DEMO_TOPIC, bags.TRANSITION_TYPE, [bags.demo_qos(1)], definition=text,
+                    type_hash=legacy_hash if type_hash is None else type_hash)
+        for i, data in enumerate(transitions_bytes):
+            w.write(bags.DEMO_TOPIC, data, 1_000_000_000 + i)
+    return path
 
 
 def test_decode_rejects_malformed_cdr(demo_bag):
@@ -118,6 +162,39 @@ def test_decode_rejects_malformed_cdr(demo_bag):
     for bad in (data[:20], data[:-1], b"\x00\x00" + data[2:], data[:-1] + b"\x07"):
         with pytest.raises(ValueError):
             bags.decode_transition(bad)
+
+
+def test_legacy_transition_definition_reads_episode_id_as_int64(tmp_path):
+    """Bags written with the previous definition (`uint64 episode_id`, bags/*/) still read: same CDR layout,
+    the 8 bytes read as int64, so a -1 that a uint64 writer stored as 2**64 - 1 reads as -1."""
+    ((legacy_hash, text),) = bags.LEGACY_TRANSITION_DEFINITIONS.items()
+    assert bags.msg_fields(text) == [("uint64", n) if n == "episode_id" else (t, n) for t, n in bags.TRANSITION_FIELDS]
+    assert legacy_hash != bags.type_description_hash(bags.TRANSITION_TYPE)
+    ts = synthetic_transitions()
+    old = legacy_bag(tmp_path / "old", [bags.encode_transition(t) for t in ts])
+    assert_same_transitions(bags.read_transitions(old), ts)
+    assert bags.read_demonstrations(tmp_path / "old", task=TASK).n_trajectories == 3
+    assert bags.read_transitions(legacy_bag(tmp_path / "nohash", [bags.encode_transition(ts[0])], type_hash=""))
+    encode_u64, _ = mcap_ros2_codec(bags.TRANSITION_TYPE, text)
+    t = ts[0]
+    data = encode_u64({**t.__dict__, "episode_id": 2**64 - 1, "obs": t.obs.tolist(), "action": t.action.tolist(),
+                       "next_obs": t.next_obs.tolist()})
+    (got,) = bags.read_transitions(legacy_bag(tmp_path / "minus1", [data]))
+    assert got.episode_id == -1
+
+
+def test_shipped_bags_carry_a_known_transition_definition():
+    """Each of bags/*/ holds the current definition with its hash, or a legacy one with its hash, verbatim."""
+    from mcap.reader import make_reader
+
+    known = {bags.type_description_hash(bags.TRANSITION_TYPE): (ROOT / "msgs" / "msg" / "Transition.msg").read_text(),
+             **bags.LEGACY_TRANSITION_DEFINITIONS}
+    for bag in SHIPPED:
+        with open(next(bag.glob("*.mcap")), "rb") as f:
+            summary = make_reader(f).get_summary()
+        (schema,) = summary.schemas.values()
+        (channel,) = summary.channels.values()
+        assert schema.data.decode() == known[channel.metadata["topic_type_hash"]], bag
 
 
 def test_read_demonstrations_and_load_demonstrations(demo_bag):
@@ -180,7 +257,9 @@ def test_mcap_layout_as_rosbag2_writes_it(demo_bag):
         assert channel.message_encoding == "cdr"
         qos = yaml.safe_load(channel.metadata["offered_qos_profiles"])
         assert (qos[0]["reliability"], qos[0]["history"], qos[0]["depth"]) == ("reliable", "keep_last", len(ts))
+        assert channel.metadata["topic_type_hash"] == bags.type_description_hash(bags.TRANSITION_TYPE)
         assert channel.metadata["topic_type_hash"].startswith("RIHS01_")
+        assert channel.metadata["topic_type_hash"] not in bags.LEGACY_TRANSITION_DEFINITIONS
         assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
         (record,) = [m for m in reader.iter_metadata() if m.name == "rosbag2"]
         assert yaml.safe_load(record.metadata["serialized_metadata"])["message_count"] == len(ts)
@@ -218,16 +297,26 @@ def test_bag_of_a_nested_type_round_trips_through_both_readers(tmp_path):
 
 # ---- the independent rosbags package ---------------------------------------------------------------------
 
-def rosbags_typestore():
-    """rosbags' Jazzy types plus dac_msgs registered from the .msg text (nothing of dac_ros used)."""
+def rosbags_typestore(definitions: dict[str, str] | None = None):
+    """rosbags' Jazzy types plus dac_msgs registered from the .msg text (nothing of dac_ros used); a dac_msgs
+    type in `definitions` (type name: .msg text, e.g. what a bag carries) from that text instead."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     store = get_typestore(Stores.ROS2_JAZZY)
+    texts = {f"dac_msgs/msg/{f.stem}": f.read_text() for f in sorted((ROOT / "msgs" / "msg").glob("*.msg"))}
+    texts.update({k: v for k, v in (definitions or {}).items() if k.startswith("dac_msgs/")})
     types = {}
-    for f in sorted((ROOT / "msgs" / "msg").glob("*.msg")):
-        types.update(get_types_from_msg(f.read_text(), f"dac_msgs/msg/{f.stem}"))
+    for name, text in texts.items():
+        types.update(get_types_from_msg(text, name))
     store.register(types)
     return store
+
+
+def test_type_hashes_are_the_ones_rosbags_computes():
+    """The current Transition's hash (rosidl's, from the build) and the legacy definitions' stored hashes."""
+    assert bags.type_description_hash(bags.TRANSITION_TYPE) == rosbags_typestore().hash_rihs01(bags.TRANSITION_TYPE)
+    for legacy_hash, text in bags.LEGACY_TRANSITION_DEFINITIONS.items():
+        assert rosbags_typestore({bags.TRANSITION_TYPE: text}).hash_rihs01(bags.TRANSITION_TYPE) == legacy_hash
 
 
 @pytest.mark.parametrize("bag", ["freshly-written", *SHIPPED], ids=lambda b: str(b if isinstance(b, str) else
@@ -238,10 +327,10 @@ def test_rosbags_reads_every_message(bag, tmp_path):
 
     if bag == "freshly-written":
         bag = bags.write_demonstration_bag(tmp_path / "fresh", synthetic_transitions(), {"recorder": "tests"})
-    store = rosbags_typestore()
     ours = bags.read_transitions(bag)
     decoded = []
     with Reader(bag) as reader:
+        store = rosbags_typestore({c.msgtype: c.msgdef.data for c in reader.connections})  # a legacy one as well
         assert reader.message_count == len(ours)
         for conn in reader.connections:
             assert conn.msgdef.format.name == "MSG"
@@ -346,6 +435,17 @@ def _old_definition(tmp_path, demo):
                    definition=text)
 
 
+def _legacy_other_hash(tmp_path, demo):
+    return legacy_bag(tmp_path / "legacyhash", [bags.encode_transition(t) for t in demo_bag_transitions()],
+                      type_hash="RIHS01_" + "0" * 64)
+
+
+def _legacy_changed(tmp_path, demo):
+    (text,) = bags.LEGACY_TRANSITION_DEFINITIONS.values()
+    return raw_bag(tmp_path / "legacychanged", [bags.encode_transition(t) for t in demo_bag_transitions()],
+                   definition=text.replace("uint32 step", "uint64 step"))
+
+
 def _nan(tmp_path, demo):
     ts = demo_bag_transitions()
     ts[5].next_obs[2] = np.nan
@@ -386,6 +486,9 @@ BAD_BAGS = {  # name: (make, error class, words the message must contain)
     "metadata.yaml not YAML": (_yaml_garbage, bags.BagMetadataError, "not valid YAML"),
     "unknown message type": (_unknown_type, bags.UnknownMessageTypeError, "unknown message type 'my_msgs/msg/Other'"),
     "other Transition definition": (_old_definition, bags.UnknownMessageTypeError, "this dac_ros reads"),
+    "legacy definition, other hash": (_legacy_other_hash, bags.UnknownMessageTypeError, "but its type hash is"),
+    "changed legacy definition": (_legacy_changed, bags.UnknownMessageTypeError,
+                                  "extra: uint64 episode_id, uint64 step"),
     "NaN in a demo": (_nan, bags.NonFiniteDemoError, "next_obs[2] is nan"),
     "Inf in a demo": (_inf_reward, bags.NonFiniteDemoError, "reward is inf"),
     "duplicated seq": (_duplicate_seq, bags.MalformedDemoError, "duplicated sequence number 3"),
@@ -495,10 +598,9 @@ def expert_checkpoint(tmp_path_factory):
     """An (untrained) SAC TrainingCore checkpoint, as dac_ros.experts saves the chosen expert."""
     from dac_ros.config import config_for
     from dac_ros.core import TrainingCore
-    from dac_ros.envs import env_dims, make_env
+    from dac_ros.envs import env_spec
 
-    od, ad, lo, hi = env_dims(make_env(TASK, 1))
-    core = TrainingCore(TASK, "sac", od, ad, lo, hi, seed=11, algo_config=config_for("sac", TASK, {"hidden": (16, 16)}))
+    core = TrainingCore(env_spec(TASK), "sac", seed=11, algo_config=config_for("sac", TASK, {"hidden": (16, 16)}))
     path = tmp_path_factory.mktemp("expert") / "best"
     core.save(path)
     return path, core
@@ -523,7 +625,7 @@ def test_make_demo_bag_from_an_expert_checkpoint(expert_checkpoint, tmp_path, ca
     assert returns == pytest.approx([tr["true_return"] for tr in info["demonstrations"]["trajectories"]], abs=1e-4)
     assert info["duration_ns"] == (len(ts) - 1) * 40_000_000  # InvertedPendulum's dt = 0.04 s
     # the checkpoint's own policy (through the one TrainingCore) chose every recorded action
-    actor = PolicyActor(TASK, core.obs_dim, core.act_dim, core.algo.action_low, core.algo.action_high)
+    actor = PolicyActor(core.spec)
     actor.load_weights(core.weights())
     for t in ts:
         assert np.array_equal(actor.act(t.obs, deterministic=True), t.action)
@@ -546,7 +648,11 @@ def test_make_demo_bag_stochastic_expert_is_reproducible(expert_checkpoint, tmp_
     assert_same_transitions(runs[1], runs[0])
     assert bags.bag_info(tmp_path / "a")["custom_data"]["policy"].startswith("stochastic")
     _, core = expert_checkpoint
-    mean = [core.algo.act(t.obs, deterministic=True) for t in runs[0]]
+    from dac_ros.actor import PolicyActor
+
+    policy_mean = PolicyActor(core.spec)
+    policy_mean.load_weights(core.weights())
+    mean = [policy_mean.act(t.obs, deterministic=True) for t in runs[0]]
     assert not all(np.allclose(m, t.action) for m, t in zip(mean, runs[0]))  # actions were sampled
 
 

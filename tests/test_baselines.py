@@ -26,6 +26,7 @@ from dac_ros.algos.onpolicy import (
 )
 from dac_ros.algos.pofd import POfD, POfDBC, bc_loss, pofd_reward
 from dac_ros.config import DDPGfDConfig, GAILConfig, POfDBCConfig, POfDConfig, RunConfig, config_for
+from dac_ros.envs import EnvSpec
 from dac_ros.networks import TanhGaussianPolicy
 from dac_ros.prioritized import PrioritizedBatch, PrioritizedReplay, SumTree
 from dac_ros.types import Demonstrations, Transition
@@ -88,7 +89,7 @@ def test_gae_matches_discounted_sums_of_td_errors_with_episode_ends():
 def tiny_onpolicy(cls=GAIL, cfg_cls=GAILConfig, **overrides):
     base = dict(hidden=(8, 8), disc_hidden=(8, 8), rollout_steps=8, batch_size=4, disc_batch_size=4, device="cpu")
     base.update(overrides)
-    return cls(2, 1, LOW, HIGH, cfg_cls(**base), seed=0)
+    return cls(EnvSpec(2, 1, LOW, HIGH), cfg_cls(**base), seed=0)
 
 
 def test_rollout_chains_only_consecutive_steps_of_one_episode_and_drops_foreign_versions():
@@ -223,7 +224,7 @@ def test_discriminator_separates_two_gaussians_and_its_logit_is_the_log_density_
     """Expert (s, a) ~ N(+1.5, I), policy (s, a) ~ N(-1.5, I): the optimal logit log rho_pi/rho_E is
     -3 (s + a); the Bayes accuracy is Phi(2.12) = 0.983."""
     torch.manual_seed(5)
-    algo = GAIL(1, 1, LOW * 10, HIGH * 10, GAILConfig(disc_hidden=(32, 32), lr=3e-3, device="cpu"), seed=0)
+    algo = GAIL(EnvSpec(1, 1, LOW * 10, HIGH * 10), GAILConfig(disc_hidden=(32, 32), lr=3e-3, device="cpu"), seed=0)
     for _ in range(300):
         p = torch.randn(128, 2) - 1.5
         e = torch.randn(128, 2) + 1.5
@@ -355,7 +356,7 @@ def tiny_ddpgfd(**overrides) -> DDPGfD:
     base = dict(hidden=(8, 8), batch_size=4, replay_size=16, n_step=3, gamma=0.9, device="cpu",
                 critic_l2=0.01, actor_l2=0.02, n_step_loss_weight=0.7)
     base.update(overrides)
-    return DDPGfD(2, 1, LOW, HIGH, DDPGfDConfig(**base), seed=0)
+    return DDPGfD(EnvSpec(2, 1, LOW, HIGH), DDPGfDConfig(**base), seed=0)
 
 
 def test_ddpgfd_losses_are_weighted_1_step_and_n_step_td_plus_l2():
@@ -603,7 +604,7 @@ def test_checkpoint_from_before_value_norm_loads_and_a_missing_required_tensor_d
     from dac_ros.core import TrainingCore
 
     def core():
-        c = TrainingCore(TASK, "pofd", 2, 1, LOW, HIGH, seed=0, algo_config=config_for("pofd", TASK, dict(
+        c = TrainingCore(EnvSpec(2, 1, LOW, HIGH, TASK), "pofd", seed=0, algo_config=config_for("pofd", TASK, dict(
             TINY["pofd"], device="cpu")))
         c.set_demonstrations(random_demos())
         return c

@@ -12,7 +12,8 @@ import torch
 
 from dac_ros.config import RunConfig
 from dac_ros.core import TrainingCore
-from dac_ros.envs import DelayedReward, make_env
+from dac_ros.envs import DelayedReward, EnvSpec, make_env
+from dac_ros.hooks import RunHooks
 from dac_ros.networks import RNDSupport
 from dac_ros.trainer import InProcessTrainer
 from dac_ros.weights import WeightsError
@@ -173,7 +174,11 @@ def test_request_stop_ends_only_the_running_train_call_and_the_run_continues_unc
             stops.append(e.env_step)
             stopped.request_stop()
 
-    stopped = InProcessTrainer(tiny_run(300), on_evaluation=stop_once)
+    class StopOnce(RunHooks):
+        def on_evaluation(self, record):
+            stop_once(record)
+
+    stopped = InProcessTrainer(tiny_run(300), hooks=[StopOnce()])
     stopped.train()
     assert stops == [150] and stopped.loop.env_step == 150  # ended right after the first evaluation
     stopped.train()  # a later call is not ended by the earlier request
@@ -196,7 +201,7 @@ def test_actor_refuses_weights_of_another_architecture_and_keeps_its_policy():
     t = InProcessTrainer(tiny_run(10))
     w = t.core.weights()
     w.version = 99
-    other = TrainingCore("InvertedPendulum-v5", "sac", 4, 1, [-3.0], [3.0], algo_config=t.algo_cfg.__class__(
+    other = TrainingCore(EnvSpec(4, 1, [-3.0], [3.0], "InvertedPendulum-v5"), "sac", algo_config=t.algo_cfg.__class__(
         hidden=(16, 16)))
     bad = other.weights()
     bad.version = 100

@@ -9,7 +9,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from dac_ros.checkpoint import optimizer_from_flat, optimizer_to_flat
 from dac_ros.config import AlgoConfig
+from dac_ros.envs import EnvSpec
 from dac_ros.replay import ReplayBuffer
 from dac_ros.types import Batch, Demonstrations, Transition
 from dac_ros.weights import pack_module
@@ -57,17 +59,24 @@ class Algorithm:
     uses_demonstrations: ClassVar[bool] = False
     """True when the algorithm needs D_E before training (set_demonstrations)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, action_low, action_high, cfg: AlgoConfig, seed: int = 0):
-        self.obs_dim, self.act_dim, self.cfg, self.seed = obs_dim, act_dim, cfg, seed
-        self.action_low = np.asarray(action_low, dtype=np.float32)
-        self.action_high = np.asarray(action_high, dtype=np.float32)
+    def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int = 0):
+        self.spec, self.cfg, self.seed = spec, cfg, seed
+        self.obs_dim, self.act_dim = spec.obs_dim, spec.act_dim
+        self.action_low, self.action_high = spec.action_low, spec.action_high
         self.device = resolve_device(cfg.device)
         torch.manual_seed(seed)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(seed)
-        self.replay = ReplayBuffer(obs_dim, act_dim, cfg.replay_size, self.device)
+        self.replay = self.make_replay()
+        self.demos: Batch | None = None
+        """D_E as tensors, for the algorithms that sample it (part of the state)."""
         self.updates = 0
         self.policy: nn.Module
+
+    def make_replay(self):
+        """The transition store of this algorithm (uniform replay D of cfg.replay_size by default; the
+        on-policy algorithms keep one rollout, DDPGfD a prioritised buffer)."""
+        return ReplayBuffer(self.obs_dim, self.act_dim, self.cfg.replay_size, self.device)
 
     # ---- data ---------------------------------------------------------------------------------
     def set_demonstrations(self, demos: Demonstrations) -> dict[str, float]:
@@ -93,12 +102,6 @@ class Algorithm:
         raise NotImplementedError
 
     # ---- acting -------------------------------------------------------------------------------
-    @torch.no_grad()
-    def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
-        o = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
-        action, _ = self.policy(o, deterministic=deterministic, generator=self.generator)
-        return action.squeeze(0).cpu().numpy()
-
     def policy_arch(self) -> dict[str, Any]:
         """What an actor needs to rebuild the policy network (checked when weights arrive)."""
         return {"kind": type(self.policy).__name__, "obs_dim": self.obs_dim, "act_dim": self.act_dim,
@@ -120,6 +123,48 @@ class Algorithm:
     """Names in extra_tensors() that a checkpoint from an earlier version may lack (they keep their
     initial value on load); every other name is required."""
 
+    def extra_tensors(self) -> dict[str, torch.Tensor]:
+        """Free-standing tensors (e.g. SAC's log temperature) that are state."""
+        return {}
+
+    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        """The whole algorithm state as (tensors, JSON-able meta): networks, optimisers, free tensors, the
+        replay, D_E and the sampling generator. Subclasses with plain-value state extend `meta["algo_state"]`."""
+        tensors: dict[str, torch.Tensor] = {}
+        meta: dict[str, Any] = {"optimizers": {}}
+        for name, m in self.modules().items():
+            for k, v in m.state_dict().items():
+                tensors[f"module.{name}.{k}"] = v.detach().cpu().contiguous()
+        for name, opt in self.optimizers().items():
+            t, m = optimizer_to_flat(f"optim.{name}", opt)
+            tensors.update(t)
+            meta["optimizers"][name] = m
+        for name, v in self.extra_tensors().items():
+            tensors[f"extra.{name}"] = v.detach().cpu().reshape(-1).clone()
+        tensors.update(self.replay.state_dict())
+        if self.demos is not None:
+            for f, v in self.demos._asdict().items():
+                tensors[f"demos.{f}"] = v.cpu().contiguous()
+        tensors["rng.algo"] = self.generator.get_state()
+        return tensors, meta
+
+    def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
+        """Restore what `state_dict` wrote; KeyError/RuntimeError/ValueError when it does not fit."""
+        for name, m in self.modules().items():
+            head = f"module.{name}."
+            m.load_state_dict({k[len(head):]: v for k, v in tensors.items() if k.startswith(head)})
+        for name, opt in self.optimizers().items():
+            optimizer_from_flat(f"optim.{name}", opt, tensors, meta["optimizers"][name])
+        for name, v in self.extra_tensors().items():
+            if f"extra.{name}" not in tensors and name in self.optional_extra:
+                continue  # state added after the checkpoint was written: keep its initial value
+            with torch.no_grad():
+                v.copy_(tensors[f"extra.{name}"].reshape(v.shape))
+        self.replay.load_state_dict(tensors)
+        if "demos.obs" in tensors:
+            self.demos = Batch(*(tensors[f"demos.{f}"].to(self.device) for f in Batch._fields))
+        self.generator.set_state(tensors["rng.algo"])
+
     def check_demonstrations(self, demos: Demonstrations, label: str, unit: str = "transition") -> None:
         """ValueError naming what is wrong with a demonstration set for this task: empty, or other dims."""
         if len(demos) == 0:
@@ -127,7 +172,3 @@ class Algorithm:
         if demos.obs.shape[1] != self.obs_dim or demos.actions.shape[1] != self.act_dim:
             raise ValueError(f"demonstrations have obs/action dims {demos.obs.shape[1]}/{demos.actions.shape[1]}, "
                              f"the task has {self.obs_dim}/{self.act_dim}")
-
-    def extra_tensors(self) -> dict[str, torch.Tensor]:
-        """Free-standing tensors (e.g. SAC's log temperature) that are state."""
-        return {}

@@ -17,6 +17,7 @@ import torch
 
 from dac_ros.algos.base import Algorithm, Stats, discriminator_step, make_adam
 from dac_ros.config import DACConfig
+from dac_ros.envs import EnvSpec
 from dac_ros.networks import (
     Discriminator,
     QEnsemble,
@@ -34,8 +35,9 @@ class DAC(Algorithm):
     config_cls = DACConfig
     uses_demonstrations = True
 
-    def __init__(self, obs_dim: int, act_dim: int, action_low, action_high, cfg: DACConfig, seed: int = 0):
-        super().__init__(obs_dim, act_dim, action_low, action_high, cfg, seed)
+    def __init__(self, spec: EnvSpec, cfg: DACConfig, seed: int = 0):
+        super().__init__(spec, cfg, seed)
+        obs_dim, act_dim, action_low, action_high = spec.dims()
         h = tuple(cfg.hidden)
         self.policy = TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high).to(self.device)
         self.qf = QEnsemble(obs_dim, act_dim, h, n=2 if cfg.twin_q else 1).to(self.device)
@@ -50,7 +52,6 @@ class DAC(Algorithm):
         self.q_optimizer = make_adam(self.qf.parameters(), cfg.lr)
         self.v_optimizer = make_adam(self.vf.parameters(), cfg.lr)
         self.disc_optimizer = make_adam(self.discriminator.parameters(), cfg.lr)
-        self.demos: Batch | None = None
 
     # ---- Algorithm 1, line 2: the support estimate from D_E --------------------------------------
     def set_demonstrations(self, demos: Demonstrations) -> dict[str, float]:

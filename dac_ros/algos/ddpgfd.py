@@ -17,7 +17,6 @@ consecutive rows of the same trajectory), so a transition enters the replay once
 
 from __future__ import annotations
 
-import dataclasses
 from collections import deque
 from dataclasses import dataclass
 
@@ -27,6 +26,7 @@ from torch import nn
 
 from dac_ros.algos.base import Algorithm, Stats, make_adam
 from dac_ros.config import DDPGfDConfig
+from dac_ros.envs import EnvSpec
 from dac_ros.networks import DeterministicPolicy, QEnsemble, polyak_update
 from dac_ros.prioritized import PrioritizedBatch, PrioritizedReplay
 from dac_ros.types import Batch, Demonstrations, Transition
@@ -132,10 +132,9 @@ class DDPGfD(Algorithm):
     config_cls = DDPGfDConfig
     uses_demonstrations = True
 
-    def __init__(self, obs_dim: int, act_dim: int, action_low, action_high, cfg: DDPGfDConfig, seed: int = 0):
-        # The base class gets a 1-row replay_size so that it does not allocate a uniform buffer beside ours.
-        super().__init__(obs_dim, act_dim, action_low, action_high, dataclasses.replace(cfg, replay_size=1), seed)
-        self.cfg = cfg
+    def __init__(self, spec: EnvSpec, cfg: DDPGfDConfig, seed: int = 0):
+        super().__init__(spec, cfg, seed)
+        obs_dim, act_dim, action_low, action_high = spec.dims()
         h = tuple(cfg.hidden)
         self.policy = DeterministicPolicy(obs_dim, act_dim, h, action_low, action_high).to(self.device)
         self.policy_target = DeterministicPolicy(obs_dim, act_dim, h, action_low, action_high).to(self.device)
@@ -148,10 +147,14 @@ class DDPGfD(Algorithm):
         self.policy_optimizer = make_adam(self.policy.parameters(), cfg.lr)
         self.q_optimizer = make_adam(self.qf.parameters(), cfg.lr)
         self.qf_weights, self.policy_weights = weight_matrices(self.qf), weight_matrices(self.policy)
-        self.replay = PrioritizedReplay(obs_dim, act_dim, cfg.replay_size, self.device, cfg.per_alpha,
-                                        cfg.per_eps, cfg.per_eps_demo)
         self.nstep = NStepBuilder(cfg.n_step, cfg.gamma)
         self.pretrain_steps = 0
+
+    def make_replay(self) -> PrioritizedReplay:
+        """D_E and the agent's transitions in one prioritised buffer (Vecerik et al.)."""
+        cfg = self.cfg
+        return PrioritizedReplay(self.obs_dim, self.act_dim, cfg.replay_size, self.device, cfg.per_alpha,
+                                 cfg.per_eps, cfg.per_eps_demo)
 
     # ---- data ---------------------------------------------------------------------------------------
     def set_demonstrations(self, demos: Demonstrations) -> dict[str, float]:
@@ -239,9 +242,14 @@ class DDPGfD(Algorithm):
                 "replay/demo_fraction": data.is_demo.mean(), "per/weight_mean": w.mean()}
 
     # ---- persistence --------------------------------------------------------------------------------
-    def extra_state(self) -> dict:
-        return {"nstep_pending": [r.to_json() for r in self.nstep.pending], "pretrain_steps": self.pretrain_steps}
+    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
+        tensors, meta = super().state_dict()
+        meta["algo_state"] = {"nstep_pending": [r.to_json() for r in self.nstep.pending],
+                              "pretrain_steps": self.pretrain_steps}
+        return tensors, meta
 
-    def load_extra_state(self, state: dict) -> None:
+    def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+        super().load_state_dict(tensors, meta)
+        state = meta["algo_state"]
         self.nstep.pending = deque(StepRecord.from_json(d) for d in state["nstep_pending"])
         self.pretrain_steps = int(state["pretrain_steps"])

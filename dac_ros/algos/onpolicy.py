@@ -28,6 +28,7 @@ from torch.nn.utils import parameters_to_vector
 
 from dac_ros.algos.base import Algorithm, Stats, discriminator_step, make_adam
 from dac_ros.config import OnPolicyConfig
+from dac_ros.envs import EnvSpec
 from dac_ros.networks import Discriminator, TanhGaussianPolicy, VNetwork
 from dac_ros.replay import ReplayBuffer, demo_tensors
 from dac_ros.types import Demonstrations, Transition
@@ -171,26 +172,30 @@ class OnPolicyAlgorithm(Algorithm):
     config_cls = OnPolicyConfig
     optional_extra = frozenset({"value_stats"})  # checkpoints written before value_norm existed
 
-    def __init__(self, obs_dim: int, act_dim: int, action_low, action_high, cfg: OnPolicyConfig, seed: int = 0):
-        super().__init__(obs_dim, act_dim, action_low, action_high, cfg, seed)
+    def __init__(self, spec: EnvSpec, cfg: OnPolicyConfig, seed: int = 0):
         if cfg.policy_optimizer not in ("trpo", "ppo"):
             raise ValueError(f"policy_optimizer must be 'trpo' or 'ppo', got {cfg.policy_optimizer!r}")
         if cfg.rollout_steps < 2:
             raise ValueError(f"rollout_steps must be >= 2, got {cfg.rollout_steps}")
+        super().__init__(spec, cfg, seed)
+        obs_dim, act_dim, action_low, action_high = spec.dims()
         h = tuple(cfg.hidden)
         self.policy = TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high).to(self.device)
         self.vf = VNetwork(obs_dim, h).to(self.device)
         self.v_optimizer = make_adam(self.vf.parameters(), cfg.lr)
         if cfg.policy_optimizer == "ppo":
             self.policy_optimizer = make_adam(self.policy.parameters(), cfg.lr)
-        # The rollout: the replay buffer of the contract, sized to one iteration, plus per-row bookkeeping.
-        self.replay = ReplayBuffer(obs_dim, act_dim, cfg.rollout_steps, self.device)
+        # The rollout (self.replay, sized to one iteration: make_replay) has per-row bookkeeping beside it.
         self.rollout_info = torch.zeros(cfg.rollout_steps, 4, dtype=torch.int64, device=self.device)
         """Per row: episode_id, step, truncated, policy_version."""
         self.rollout_version = 0
         self.dropped = 0
         self.value_stats = torch.tensor([0.0, 0.0, 0.0], dtype=torch.float64, device=self.device)
         """Running count, mean and sum of squared deviations of the value targets (cfg.value_norm)."""
+
+    def make_replay(self) -> ReplayBuffer:
+        """The replay buffer of the contract, sized to one iteration's rollout."""
+        return ReplayBuffer(self.obs_dim, self.act_dim, self.cfg.rollout_steps, self.device)
 
     # ---- data ---------------------------------------------------------------------------------------
     def observe(self, transition: Transition) -> None:
@@ -392,10 +397,14 @@ class OnPolicyAlgorithm(Algorithm):
     def extra_tensors(self) -> dict[str, torch.Tensor]:
         return {"rollout_info": self.rollout_info, "value_stats": self.value_stats}
 
-    def extra_state(self) -> dict:
-        return {"rollout_version": self.rollout_version, "dropped": self.dropped}
+    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
+        tensors, meta = super().state_dict()
+        meta["algo_state"] = {"rollout_version": self.rollout_version, "dropped": self.dropped}
+        return tensors, meta
 
-    def load_extra_state(self, state: dict) -> None:
+    def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+        super().load_state_dict(tensors, meta)
+        state = meta["algo_state"]
         self.rollout_version = int(state["rollout_version"])
         self.dropped = int(state["dropped"])
 
@@ -410,11 +419,11 @@ class AdversarialOnPolicy(OnPolicyAlgorithm):
 
     uses_demonstrations = True
 
-    def __init__(self, obs_dim: int, act_dim: int, action_low, action_high, cfg: OnPolicyConfig, seed: int = 0):
-        super().__init__(obs_dim, act_dim, action_low, action_high, cfg, seed)
+    def __init__(self, spec: EnvSpec, cfg: OnPolicyConfig, seed: int = 0):
+        super().__init__(spec, cfg, seed)
+        obs_dim, act_dim, action_low, action_high = spec.dims()
         self.discriminator = Discriminator(obs_dim, act_dim, tuple(cfg.disc_hidden)).to(self.device)
         self.disc_optimizer = make_adam(self.discriminator.parameters(), cfg.lr)
-        self.demos = None
 
     def set_demonstrations(self, demos: Demonstrations) -> dict[str, float]:
         self.check_demonstrations(demos, self.name, "pair")

@@ -9,6 +9,7 @@ import torch
 
 from dac_ros.algos.base import Algorithm, Stats, make_adam
 from dac_ros.config import SACConfig
+from dac_ros.envs import EnvSpec
 from dac_ros.networks import QEnsemble, TanhGaussianPolicy, polyak_update
 from dac_ros.types import Batch
 
@@ -17,8 +18,9 @@ class SAC(Algorithm):
     name = "sac"
     config_cls = SACConfig
 
-    def __init__(self, obs_dim: int, act_dim: int, action_low, action_high, cfg: SACConfig, seed: int = 0):
-        super().__init__(obs_dim, act_dim, action_low, action_high, cfg, seed)
+    def __init__(self, spec: EnvSpec, cfg: SACConfig, seed: int = 0):
+        super().__init__(spec, cfg, seed)
+        obs_dim, act_dim, action_low, action_high = spec.dims()
         h = tuple(cfg.hidden)
         self.policy = TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high).to(self.device)
         self.qf = QEnsemble(obs_dim, act_dim, h, n=2).to(self.device)

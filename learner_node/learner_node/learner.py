@@ -21,14 +21,14 @@ import torch
 from dac_msgs.msg import EvaluationResult, PolicyWeights, Status, TrainerAck, Transition
 
 from dac_ros.core import CoreReport, TrainingCore
-from dac_ros.demos import load_demonstrations
-from dac_ros.envs import env_dims, make_env
-from dac_ros.evaluation import append_csv, current_commit, drop_rows_after
+from dac_ros.envs import env_spec
+from dac_ros.hooks import RunHooks
 from dac_ros.ros import topics
 from dac_ros.ros.checks import DemoCollector, TransitionChecker
 from dac_ros.ros.convert import ack_msg, msg_to_evaluation, msg_to_transition, status_msg, weights_to_msg
 from dac_ros.ros.node_main import DacNode
 from dac_ros.ros.node_main import main as node_main
+from dac_ros.session import RunSession
 from dac_ros.types import Transition as TransitionData
 
 SETTINGS = ["mode", "run_id", "status_period", "exit_on_done", "threads", "replay_ratio", "demo_count",
@@ -41,6 +41,19 @@ LOCKSTEP_DONE_GRACE = 10.0
 """Lockstep: seconds after the sim's 'done' before the learner stops without its last messages."""
 
 
+class LearnerViz(RunHooks):
+    """The learner's part of the run's Rerun recording (the sim and actor nodes log theirs)."""
+
+    def __init__(self, viz):
+        self.viz = viz
+
+    def on_demonstrations(self, update_step: int, env_step: int, demo_stats: dict[str, float]) -> None:
+        self.viz.log_support(update_step, None, demo_stats.get("rnd/support_on_demos"))
+
+    def on_learner(self, update_step, env_step, stats, replay_size, policy_version) -> None:
+        self.viz.log_learner(update_step, env_step, stats, replay_size=replay_size, policy_version=policy_version)
+
+
 class LearnerNode(DacNode):
     def __init__(self):
         super().__init__("learner", SETTINGS)
@@ -48,36 +61,31 @@ class LearnerNode(DacNode):
         if p["threads"]:
             torch.set_num_threads(p["threads"])
         self.lockstep = p["mode"] == "lockstep"
-        env = make_env(run.task, run.reward_delay)
-        obs_dim, act_dim, low, high = env_dims(env)
-        env.close()
-        self.core = TrainingCore(run.task, run.algorithm, obs_dim, act_dim, low, high, seed=run.seed,
-                                 algo_config=p.algo, weights_interval=run.weights_interval)
-        self.checker = TransitionChecker(run.task, obs_dim, act_dim, counters=self.counters)
+        spec = env_spec(run.task)
+        checkpoint_path = Path(run.checkpoint_dir) / "learner" if run.checkpoint_dir else None
+        self.session = RunSession(run, spec, checkpoint_path=checkpoint_path, hooks=[LearnerViz(self.viz)],
+                                  log=self.get_logger().info)
+        self.checker = TransitionChecker(run.task, spec.obs_dim, spec.act_dim, counters=self.counters)
         self.consumed: dict[str, int] = {}  # last consumed (trained on, acked) seq per actor
         self.queue: deque[TransitionData] = deque()  # accepted, waiting for the demonstrations
-        self.evaluated: set[int] = set()
-        self.commit = current_commit()
-        self.checkpoint_path = Path(run.checkpoint_dir) / "learner" if run.checkpoint_dir else None
-        self.last_checkpoint_step = 0
         self.sim_done_at: float | None = None
         self.waiting_logged = time.monotonic()
         self.started = time.monotonic()
-        if self.checkpoint_path is not None and (self.checkpoint_path / "state.json").exists():
-            self.restore()
+        resumed = self.session.resume()
+        if resumed is not None:
+            _, extra = resumed
+            self.checker.last_seq = {k: int(v) for k, v in extra.get("last_seq", {}).items()}
+            self.consumed = {k: int(v) for k, v in extra.get("consumed", {}).items()}
 
         self.collector: DemoCollector | None = None
-        if self.core.needs_demonstrations:
-            if run.demos:
-                demos = load_demonstrations(run.demos, obs_dim, act_dim, run.demo_trajectories)
-                self.set_demonstrations(demos, f"{run.demos}")
-            else:
-                demo_checker = TransitionChecker(run.task, obs_dim, act_dim, "demonstration", counters=self.counters)
-                self.collector = DemoCollector(demo_checker, p["demo_count"], p["demo_idle_timeout"])
-                self.create_subscription(Transition, topics.DEMONSTRATIONS, self.on_demonstration,
-                                         topics.DEMONSTRATIONS_QOS)
-                self.create_timer(0.1, self.check_demonstrations)
-                self.get_logger().info(f"waiting for demonstrations on {topics.DEMONSTRATIONS}")
+        if not self.session.load_demonstrations():
+            demo_checker = TransitionChecker(run.task, spec.obs_dim, spec.act_dim, "demonstration",
+                                             counters=self.counters)
+            self.collector = DemoCollector(demo_checker, p["demo_count"], p["demo_idle_timeout"])
+            self.create_subscription(Transition, topics.DEMONSTRATIONS, self.on_demonstration,
+                                     topics.DEMONSTRATIONS_QOS)
+            self.create_timer(0.1, self.check_demonstrations)
+            self.get_logger().info(f"waiting for demonstrations on {topics.DEMONSTRATIONS}")
 
         self.policy_pub = self.create_publisher(PolicyWeights, topics.POLICY, topics.POLICY_QOS)
         self.ack_pub = self.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.STEP_QOS)
@@ -87,16 +95,22 @@ class LearnerNode(DacNode):
         if not self.lockstep:
             self.create_timer(0.001, self.train_slice)
         self.create_timer(0.5, self.on_tick)
+        if self.session.ready:
+            self.session.start()
         self.publish_weights(self.core.weights())
         self.set_state(self.train_state())
         self.get_logger().info(f"{p['mode']} mode; policy v{self.core.policy_version} published; "
                                f"{self.core.env_steps} transitions consumed so far")
 
+    @property
+    def core(self) -> TrainingCore:
+        return self.session.core
+
     # ---- Status ---------------------------------------------------------------------------------------
     @property
     def ready(self) -> bool:
         """Demonstrations set (or not needed): transitions may be consumed."""
-        return not self.core.needs_demonstrations
+        return self.session.ready
 
     def train_state(self) -> str:
         if not self.ready:
@@ -136,12 +150,8 @@ class LearnerNode(DacNode):
             self.consume(self.queue.popleft())
 
     def set_demonstrations(self, demos, source: str) -> None:
-        t0 = time.monotonic()
-        stats = self.core.set_demonstrations(demos)
-        self.viz.log_support(self.core.update_steps, None, stats.get("rnd/support_on_demos"))
-        summary = ", ".join(f"{k} {v:.4g}" for k, v in stats.items())
-        self.get_logger().info(f"demonstrations set from {source}: {len(demos)} transitions, "
-                               f"{demos.n_trajectories} trajectories ({time.monotonic() - t0:.1f} s; {summary})")
+        self.session.set_demonstrations(demos, source)
+        self.session.start()
         self.set_state(self.train_state())
 
     # ---- transitions ----------------------------------------------------------------------------------
@@ -162,14 +172,11 @@ class LearnerNode(DacNode):
 
     def consume(self, t: TransitionData) -> None:
         """Train on one accepted transition (lockstep: its K updates, then the ack)."""
+        report = self.session.consume(t, self.lockstep)
+        self.consumed[t.actor_id] = t.seq
         if self.lockstep:
-            report = self.core.add_transition(t)
-            self.consumed[t.actor_id] = t.seq
             self.ack(t)  # first: the sim asks for the next action while the weights travel (the actor waits)
             self.report(report)
-        else:
-            self.core.observe(t)
-            self.consumed[t.actor_id] = t.seq
         self.maybe_checkpoint()
         self.check_done()
 
@@ -180,10 +187,6 @@ class LearnerNode(DacNode):
     def report(self, report: CoreReport) -> None:
         if report.weights is not None:
             self.publish_weights(report.weights)
-        if report.stats is not None:
-            core = self.core
-            self.viz.log_learner(core.update_steps, core.env_steps, report.stats, replay_size=len(core.algo.replay),
-                                 policy_version=core.policy_version)
         if report.updates and self.state == "warmup":
             self.set_state("training")
 
@@ -194,14 +197,10 @@ class LearnerNode(DacNode):
         """Free-running: updates as fast as possible, at most replay_ratio per transition after warm-up."""
         if not self.ready:
             return
-        core, cfg = self.core, self.core.cfg
-        ratio = self.params["replay_ratio"] or cfg.updates_per_step
+        ratio = self.params["replay_ratio"]
         deadline = time.perf_counter() + TRAIN_SLICE
-        while time.perf_counter() < deadline and core.algo.updates_due(core.env_steps) > 0:
-            allowed = int(ratio * (core.env_steps - cfg.warmup_steps + 1))
-            if core.update_steps >= allowed:
-                break
-            self.report(core.update(1))
+        while time.perf_counter() < deadline and self.session.update_budget(ratio) > 0:
+            self.report(self.session.update(1))
 
     def on_tick(self) -> None:
         """Report a wait for demonstrations; stop some seconds after the sim's 'done' (free-running; lockstep
@@ -223,12 +222,9 @@ class LearnerNode(DacNode):
         if msg.task != self.params.run.task:
             self.counters.received += 1
             return self.reject("task", f"evaluation at step {msg.env_step} for task {msg.task!r}")
-        if msg.env_step in self.evaluated:
-            return
-        self.evaluated.add(msg.env_step)
-        record = msg_to_evaluation(msg, self.commit)
-        if self.params.run.results:
-            append_csv(self.params.run.results, record)
+        record = msg_to_evaluation(msg, self.session.commit)
+        if not self.session.record_evaluation(record):
+            return  # a re-sent result
         self.get_logger().info(f"evaluation at step {record.env_step} (policy v{record.policy_version}): "
                                f"{record.mean_return:.1f} +- {record.std_return:.1f}")
         self.check_done()
@@ -249,11 +245,10 @@ class LearnerNode(DacNode):
     def check_done(self) -> None:
         """Lockstep: done once the final evaluation is in (it follows the last ack), or, without
         evaluations, once the sim reports done."""
-        run = self.params.run
         if self.state == "done" or not self.lockstep:
             return
-        if run.eval_episodes > 0:
-            if max(self.evaluated, default=-1) >= run.total_steps:
+        if self.params.run.eval_episodes > 0:
+            if self.session.finished:
                 self.done()
         elif self.sim_done_at is not None:
             self.done()
@@ -261,8 +256,9 @@ class LearnerNode(DacNode):
     def done(self) -> None:
         if self.state == "done":
             return
-        if self.checkpoint_path is not None:
+        if self.session.checkpoint_path is not None:
             self.checkpoint()
+        self.session.close()
         core = self.core
         self.set_state("done")
         self.get_logger().info(f"done: {core.env_steps} transitions, {core.update_steps} updates, policy "
@@ -272,41 +268,12 @@ class LearnerNode(DacNode):
             self.finish(0)
 
     # ---- checkpoint / resume --------------------------------------------------------------------------
-    def evaluation_starts_at(self, env_step: int) -> bool:
-        """Whether the sim evaluates right after training step `env_step` (SimLoop's rule)."""
-        run = self.params.run
-        return run.eval_episodes > 0 and ((run.eval_interval > 0 and env_step % run.eval_interval == 0)
-                                          or env_step == run.total_steps)
-
     def maybe_checkpoint(self) -> None:
-        """Same rule as the in-process trainer and the sim: every checkpoint_interval steps, not right
-        before an evaluation (so the sim's checkpoint is taken at the same step)."""
-        run, step = self.params.run, self.core.env_steps
-        if (self.checkpoint_path is not None and step - self.last_checkpoint_step >= run.checkpoint_interval
-                and not self.evaluation_starts_at(step)):
+        if self.session.checkpoint_due():
             self.checkpoint()
 
     def checkpoint(self) -> None:
-        extra = {"last_seq": self.checker.last_seq, "consumed": self.consumed, "evaluated": sorted(self.evaluated),
-                 "commit": self.commit}
-        self.core.save(self.checkpoint_path, extra_state=extra)
-        self.last_checkpoint_step = self.core.env_steps
-
-    def restore(self) -> None:
-        _, extra = self.core.load(self.checkpoint_path)
-        self.checker.last_seq = {k: int(v) for k, v in extra.get("last_seq", {}).items()}
-        self.consumed = {k: int(v) for k, v in extra.get("consumed", {}).items()}
-        self.evaluated = set(extra.get("evaluated", []))
-        self.last_checkpoint_step = self.core.env_steps
-        run = self.params.run
-        if run.results:  # rows a killed predecessor wrote after this checkpoint: this run writes them anew
-            last = max(self.evaluated, default=0)
-            dropped = drop_rows_after(run.results, run.task, run.algorithm, run.seed, last)
-            if dropped:
-                self.get_logger().info(f"{run.results}: dropped {dropped} row(s) past step {last}, written after "
-                                       "the checkpoint this run resumes from")
-        self.get_logger().info(f"resumed from {self.checkpoint_path}: {self.core.env_steps} transitions, "
-                               f"{self.core.update_steps} updates, policy v{self.core.policy_version}")
+        self.session.checkpoint(extra_state={"last_seq": self.checker.last_seq, "consumed": self.consumed})
 
 
 def main(args: list[str] | None = None) -> int:

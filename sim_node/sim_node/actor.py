@@ -17,7 +17,7 @@ import torch
 from dac_msgs.msg import Action, Observation, PolicyWeights, Status
 
 from dac_ros.actor import PolicyActor
-from dac_ros.envs import env_dims, make_env
+from dac_ros.envs import env_spec
 from dac_ros.ros import topics
 from dac_ros.ros.checks import check_policy_arch, check_vector
 from dac_ros.ros.convert import action_msg, msg_to_weights, np32, status_msg
@@ -37,10 +37,9 @@ class ActorNode(DacNode):
         torch.set_num_threads(p["threads"] or 1)
         self.lockstep = p["mode"] == "lockstep"
         self.actor_id = p["actor_id"]
-        env = make_env(run.task, run.reward_delay)
-        self.obs_dim, self.act_dim, low, high = env_dims(env)
-        env.close()
-        self.actor = PolicyActor(run.task, self.obs_dim, self.act_dim, low, high, seed=run.seed)
+        spec = env_spec(run.task)
+        self.obs_dim, self.act_dim = spec.obs_dim, spec.act_dim
+        self.actor = PolicyActor(spec, seed=run.seed)
         self.answers: OrderedDict[int, Action] = OrderedDict()
         self.waiting: Observation | None = None  # lockstep: needs a newer policy than the one held
         self.sim_done = False

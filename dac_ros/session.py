@@ -1,0 +1,227 @@
+"""The learning side of one run, shared by the in-process trainer and the learner node: the TrainingCore
+and everything a run keeps around it. Transport (DDS or a direct call) stays with the caller.
+
+A RunSession owns
+- demonstration set-up, with the task and dimension checks of `dac_ros.demos.load_demonstrations`;
+- resume from its checkpoint, and the one rule for when a checkpoint is due;
+- the results CSV (the evaluation protocol of Section 5.1) and done detection;
+- the update budget: K per transition in lockstep, capped by `replay_ratio` when free-running;
+- progress (steps/s, updates/s, last evaluation, time left) and its observers (`dac_ros.hooks.RunHooks`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import torch
+
+from dac_ros.config import RunConfig, config_for, task_spec
+from dac_ros.core import CoreReport, TrainingCore
+from dac_ros.demos import load_demonstrations
+from dac_ros.envs import EnvSpec
+from dac_ros.evaluation import EpisodeRecord, EvaluationRecord, append_csv, current_commit, drop_rows_after
+from dac_ros.hooks import RunHooks
+from dac_ros.simloop import evaluation_due
+from dac_ros.types import Demonstrations, Transition
+
+
+class RunSession:
+    def __init__(self, run: RunConfig, spec: EnvSpec, checkpoint_path: str | Path | None = None,
+                 hooks: Iterable[RunHooks] = (), log: Callable[[str], None] | None = None):
+        task_spec(run.task)
+        if spec.task and spec.task != run.task:
+            raise ValueError(f"environment spec is for {spec.task!r}, the run is {run.task!r}")
+        self.run, self.spec = run, spec
+        self.algo_cfg = config_for(run.algorithm, run.task, run.algo)
+        self.core = TrainingCore(spec, run.algorithm, seed=run.seed, algo_config=self.algo_cfg,
+                                 weights_interval=run.weights_interval)
+        self.checkpoint_path = Path(checkpoint_path) if checkpoint_path else None
+        self.hooks: list[RunHooks] = list(hooks)
+        self.log = log or (lambda message: print(message, flush=True))
+        self.commit = current_commit()
+        self.evaluations: list[EvaluationRecord] = []
+        self.evaluated_steps: set[int] = set()
+        self.last_checkpoint_step = 0
+        self.started = time.monotonic()
+        self._rate_mark = (self.started, 0, 0)  # (time, env_steps, update_steps) of the last progress sample
+        self._rates = (0.0, 0.0)
+
+    # ---- resume ----------------------------------------------------------------------------------------
+    @property
+    def has_checkpoint(self) -> bool:
+        return self.checkpoint_path is not None and (self.checkpoint_path / "state.json").exists()
+
+    def resume(self) -> tuple[dict[str, torch.Tensor], dict] | None:
+        """Restore from the checkpoint when there is one: the core (D_E and DAC's fitted support estimate
+        included), the evaluations so far, and the results CSV cut back to them (rows a killed predecessor
+        wrote after the checkpoint are written anew). Returns the caller's own (tensors, extra state), or
+        None for a fresh run."""
+        if not self.has_checkpoint:
+            return None
+        tensors, extra = self.core.load(self.checkpoint_path)
+        self.evaluations = [EvaluationRecord.from_row(r) for r in extra.get("evaluations", [])]
+        self.evaluated_steps = {int(s) for s in extra.get("evaluated", [])} | {e.env_step for e in self.evaluations}
+        self.last_checkpoint_step = self.core.env_steps
+        self._rate_mark = (time.monotonic(), self.core.env_steps, self.core.update_steps)
+        run = self.run
+        if run.results:
+            last = max(self.evaluated_steps, default=0)
+            dropped = drop_rows_after(run.results, run.task, run.algorithm, run.seed, last)
+            if dropped:
+                self.log(f"{run.results}: dropped {dropped} row(s) past step {last}, written after the checkpoint "
+                         "this run resumes from")
+        core = self.core
+        self.log(f"resumed from {self.checkpoint_path}: {core.env_steps} transitions, {core.update_steps} updates, "
+                 f"policy v{core.policy_version}")
+        return tensors, extra
+
+    # ---- demonstrations --------------------------------------------------------------------------------
+    @property
+    def ready(self) -> bool:
+        """Demonstrations set, or not needed: transitions may be trained on."""
+        return not self.core.needs_demonstrations
+
+    def load_demonstrations(self) -> bool:
+        """Set D_E from `run.demos` (checked against the task's name and dims) unless the checkpoint brought
+        it. True when the session is ready; False when the algorithm still waits for demonstrations."""
+        run = self.run
+        if run.demos and self.core.demo_size == 0:
+            demos = load_demonstrations(run.demos, self.spec.obs_dim, self.spec.act_dim, run.demo_trajectories,
+                                        task=run.task)
+            self.set_demonstrations(demos, run.demos)
+        return self.ready
+
+    def set_demonstrations(self, demos: Demonstrations, source: str) -> dict[str, float]:
+        t0 = time.monotonic()
+        stats = self.core.set_demonstrations(demos)
+        summary = ", ".join(f"{k} {v:.4g}" for k, v in stats.items())
+        self.log(f"demonstrations set from {source}: {len(demos)} transitions, {demos.n_trajectories} trajectories "
+                 f"({time.monotonic() - t0:.1f} s{'; ' + summary if summary else ''})")
+        for h in self.hooks:
+            h.on_demonstrations(self.core.update_steps, self.core.env_steps, stats)
+        return stats
+
+    def start(self) -> None:
+        """Announce the set-up session to the hooks (once the demonstrations are set, when there are any)."""
+        for h in self.hooks:
+            h.on_start(self.run, self.algo_cfg, dict(self.core.demo_stats))
+
+    # ---- transitions and updates -----------------------------------------------------------------------
+    def consume(self, t: Transition, lockstep: bool = True) -> CoreReport:
+        """One accepted transition. Lockstep: stored, then the K updates it makes due; free-running: stored
+        only (the caller runs `update_budget()` updates as time allows)."""
+        if not lockstep:
+            self.core.observe(t)
+            return CoreReport()
+        report = self.core.add_transition(t)
+        self._report(report)
+        return report
+
+    def update_budget(self, replay_ratio: float = 0.0) -> int:
+        """Free-running: updates that may run now, as due by the algorithm, at most `replay_ratio` (0: K)
+        per transition after warm-up."""
+        core, cfg = self.core, self.core.cfg
+        if core.algo.updates_due(core.env_steps) <= 0:
+            return 0
+        ratio = replay_ratio or cfg.updates_per_step
+        allowed = int(ratio * (core.env_steps - cfg.warmup_steps + 1))
+        return max(0, allowed - core.update_steps)
+
+    def update(self, n: int) -> CoreReport:
+        report = self.core.update(n)
+        self._report(report)
+        return report
+
+    def _report(self, report: CoreReport) -> None:
+        if report.stats is None or not self.hooks:
+            return
+        core = self.core
+        for h in self.hooks:
+            h.on_learner(core.update_steps, core.env_steps, report.stats, len(core.algo.replay), core.policy_version)
+
+    # ---- results ---------------------------------------------------------------------------------------
+    def record_episode(self, record: EpisodeRecord) -> None:
+        for h in self.hooks:
+            h.on_episode(record)
+
+    def record_evaluation(self, record: EvaluationRecord) -> bool:
+        """Append one evaluation to the results CSV and tell the hooks; False (nothing written) for a step
+        already recorded, as a re-sent result is."""
+        if record.env_step in self.evaluated_steps:
+            return False
+        record.commit = record.commit or self.commit
+        self.evaluations.append(record)
+        self.evaluated_steps.add(record.env_step)
+        if self.run.results:
+            append_csv(self.run.results, record)
+        for h in self.hooks:
+            h.on_evaluation(record)
+        return True
+
+    @property
+    def finished(self) -> bool:
+        """The step budget is consumed and, with evaluations, the final one (at total_steps) is recorded."""
+        run = self.run
+        if self.core.env_steps < run.total_steps:
+            return False
+        return run.eval_episodes <= 0 or max(self.evaluated_steps, default=-1) >= run.total_steps
+
+    # ---- checkpoints -----------------------------------------------------------------------------------
+    def checkpoint_due(self) -> bool:
+        """Every `checkpoint_interval` environment steps, never right before an evaluation round (the sim
+        checkpoints between training steps only, so both sides checkpoint at the same step)."""
+        run, step = self.run, self.core.env_steps
+        return (self.checkpoint_path is not None and step - self.last_checkpoint_step >= run.checkpoint_interval
+                and not evaluation_due(step, run.total_steps, run.eval_interval, run.eval_episodes))
+
+    def checkpoint(self, extra_tensors: dict[str, torch.Tensor] | None = None, extra_state: dict | None = None,
+                   path: str | Path | None = None) -> None:
+        """Save the core, the evaluations so far and the caller's own state (to `path` or checkpoint_path)."""
+        target = Path(path) if path is not None else self.checkpoint_path
+        if target is None:
+            raise ValueError("this session has no checkpoint path")
+        extra = {"evaluations": [e.row() for e in self.evaluations], "evaluated": sorted(self.evaluated_steps),
+                 "commit": self.commit, **(extra_state or {})}
+        self.core.save(target, extra_tensors, extra)
+        if path is None or target == self.checkpoint_path:
+            self.last_checkpoint_step = self.core.env_steps
+        for h in self.hooks:
+            h.on_checkpoint(str(target), self.core.env_steps)
+
+    # ---- progress --------------------------------------------------------------------------------------
+    def progress(self) -> dict[str, float]:
+        """Steps, rates over the time since the previous call (at least 1 s), the last evaluation's mean
+        return and the time left at the current step rate."""
+        core, now = self.core, time.monotonic()
+        t0, s0, u0 = self._rate_mark
+        if now - t0 >= 1.0:
+            self._rates = ((core.env_steps - s0) / (now - t0), (core.update_steps - u0) / (now - t0))
+            self._rate_mark = (now, core.env_steps, core.update_steps)
+        steps_s, updates_s = self._rates
+        left = max(self.run.total_steps - core.env_steps, 0)
+        last = self.evaluations[-1] if self.evaluations else None
+        return {"env_step": core.env_steps, "total_steps": self.run.total_steps, "update_step": core.update_steps,
+                "steps_per_s": steps_s, "updates_per_s": updates_s,
+                "last_eval_step": last.env_step if last else -1,
+                "last_eval_return": last.mean_return if last else float("nan"),
+                "seconds_left": left / steps_s if steps_s > 0 else float("nan"),
+                "elapsed": now - self.started}
+
+    def close(self) -> None:
+        """The run ends here (normally or on a stop): the hooks flush what they buffer."""
+        for h in self.hooks:
+            h.on_close()
+
+
+def format_progress(p: dict[str, float], label: str = "") -> str:
+    """One line: `label step 12,000/100,000 | 85 steps/s | 84 upd/s | eval 1234.5 @10,000 | 17m left`."""
+    evaluation = (f"eval {p['last_eval_return']:.1f} @{int(p['last_eval_step']):,}" if p["last_eval_step"] >= 0
+                  else "eval -")
+    left = p["seconds_left"]
+    left_text = "-" if left != left else (f"{left / 3600:.1f}h" if left >= 5400 else f"{left / 60:.0f}m"
+                                          if left >= 90 else f"{left:.0f}s")
+    head = f"{label} " if label else ""
+    return (f"{head}step {int(p['env_step']):,}/{int(p['total_steps']):,} | {p['steps_per_s']:.0f} steps/s | "
+            f"{p['updates_per_s']:.0f} upd/s | {evaluation} | {left_text} left")
