@@ -17,7 +17,6 @@ import torch
 
 from dac_ros.config import RunConfig
 from dac_ros.evaluation import EpisodeRecord, EvaluationRecord
-from dac_ros.trainer import InProcessTrainer
 from dac_ros.viz import (
     APPLICATION_ID,
     RunLogger,
@@ -44,6 +43,8 @@ def one_thread():
 
 
 def _train(run: RunConfig, out: Path, run_id: str):
+    from dac_ros.trainer import InProcessTrainer  # here: the unit tests below need no trainer
+
     logger = RunLogger(run_id, "trainer", sink="rrd", out_dir=out, learner_every=LEARNER_EVERY,
                        robot_train_every=ROBOT_TRAIN_EVERY, quiet=True)
     trainer = InProcessTrainer(run, hooks=[logger])
@@ -336,6 +337,28 @@ def test_blueprint_read_back(tmp_path):
     asked = RunLogger("bp", "sim", sink="rrd", out_dir=tmp_path, blueprint=True, quiet=True)
     asked.close()
     assert set(load_blueprint(asked.rrd_path)) == set(LAYOUT)
+
+
+def test_hooks_map_to_log_methods(tmp_path):
+    """The RunHooks a session calls, without a trainer: demonstrations' support once (on_demonstrations
+    before on_start, as the session calls them), the run's config, a learner window, an episode, a flush."""
+    from types import SimpleNamespace
+
+    lg = RunLogger("hooks", "trainer", sink="rrd", out_dir=tmp_path, learner_every=2, quiet=True)
+    run = SimpleNamespace(task="InvertedPendulum-v5", algorithm="dac", seed=3, total_steps=100, reward_delay=10)
+    lg.on_demonstrations(0, 0, {"rnd/support_on_demos": 0.5})
+    lg.on_start(run, None, {"rnd/support_on_demos": 0.5})
+    for u in (1, 2):
+        lg.on_learner(u, 10 + u, {"loss/q": float(u)}, replay_size=u, policy_version=u)
+    lg.on_episode(EpisodeRecord("t", 0, 12, False, 0, 2.0, 1.5, 12))
+    lg.on_close()
+    lg.close()
+    rec = load_rrd(lg.rrd_path)
+    assert rec.entities["/__properties/run"].static["task"] == ["InvertedPendulum-v5"]
+    assert rec.entities["/__properties/run"].static["seed"] == [3]
+    assert rec.scalars("learner/support/demo", "update_step") == [(0, 0.5), (2, 0.5)]  # at 0, then each window
+    assert rec.scalars("learner/loss/q", "update_step") == [(2, 1.5)]
+    assert rec.scalars("sim/episode/true_return") == [(12, 2.0)]
 
 
 # ---- several processes, one recording ---------------------------------------------------------------
