@@ -1,6 +1,9 @@
 """Loading a demonstration set D_E from a file: a rosbag2 MCAP bag (directory or .mcap, see
 dac_ros.bags) or an .npz of arrays (obs, actions, next_obs, rewards, dones, episode_ids; read with
-allow_pickle=False)."""
+allow_pickle=False).
+
+This module imports dac_ros.bags, never the reverse: `DemonstrationError`, the base of every bag error, is
+defined in dac_ros.bags.errors and re-exported here."""
 
 from __future__ import annotations
 
@@ -8,11 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dac_ros.bags import DemonstrationError, read_demonstrations
 from dac_ros.types import Demonstrations
 
-
-class DemonstrationError(ValueError):
-    """A demonstration file that cannot be used (missing, malformed, another task)."""
+__all__ = ["DemonstrationError", "load_demonstrations", "save_npz"]
 
 
 def load_demonstrations(path: str | Path, obs_dim: int | None = None, act_dim: int | None = None,
@@ -25,8 +27,6 @@ def load_demonstrations(path: str | Path, obs_dim: int | None = None, act_dim: i
     if path.suffix == ".npz":
         demos = _load_npz(path)
     else:
-        from dac_ros.bags import read_demonstrations
-
         demos = read_demonstrations(path, task=task)
     if obs_dim is not None and demos.obs.shape[1] != obs_dim:
         raise DemonstrationError(f"{path}: observations have {demos.obs.shape[1]} dims, the task has {obs_dim}")
