@@ -18,7 +18,8 @@ from mcap_ros2.writer import Writer as Ros2Writer
 
 from dac_ros.types import Transition
 
-_U32, _U64, _F32X2 = struct.Struct("<I"), struct.Struct("<Q"), struct.Struct("<ff")
+_U32, _U64, _I64 = struct.Struct("<I"), struct.Struct("<Q"), struct.Struct("<q")
+_F32X2 = struct.Struct("<ff")
 _CDR_LE = b"\x00\x01\x00\x00"
 
 
@@ -39,6 +40,10 @@ class _CdrOut:
         self._align(8)
         self.buf += _U64.pack(v)
 
+    def i64(self, v: int) -> None:
+        self._align(8)
+        self.buf += _I64.pack(v)
+
     def string(self, s: str) -> None:
         b = s.encode()
         self.u32(len(b) + 1)
@@ -55,7 +60,7 @@ def encode_transition(t: Transition) -> bytes:
     w = _CdrOut()
     w.u64(t.seq)
     w.string(t.actor_id)
-    w.u64(t.episode_id)
+    w.i64(t.episode_id)
     w.u32(t.step)
     w.u64(t.policy_version)
     w.string(t.task)
@@ -87,7 +92,7 @@ def decode_transition(data: bytes) -> Transition:
         actor_id = data[o + 4:o + 3 + n].decode() if n else ""
         o += 4 + n
         o += -(o - 4) % 8
-        (episode_id,) = _U64.unpack_from(data, o)
+        (episode_id,) = _I64.unpack_from(data, o)
         (step,) = _U32.unpack_from(data, o + 8)
         o += 12
         o += -(o - 4) % 8

@@ -1,5 +1,5 @@
 """Message definitions as rosbag2 stores them (its LocalMessageDefinitionSource), RIHS01 type hashes, and
-the fields of dac_msgs/Transition the demonstration codec reads."""
+the dac_msgs/Transition definitions the demonstration reader accepts (the current one and the legacy ones)."""
 
 from __future__ import annotations
 
@@ -117,9 +117,50 @@ def msg_fields(definition: str) -> list[tuple[str, str]]:
 # ---- the dac_msgs/Transition definitions the demonstration codec reads ------------------------------------
 
 TRANSITION_FIELDS = [
-    ("uint64", "seq"), ("string", "actor_id"), ("uint64", "episode_id"), ("uint32", "step"),
+    ("uint64", "seq"), ("string", "actor_id"), ("int64", "episode_id"), ("uint32", "step"),
     ("uint64", "policy_version"), ("string", "task"), ("float32[]", "obs"), ("float32[]", "action"),
     ("float32", "reward"), ("float32", "true_reward"), ("float32[]", "next_obs"), ("bool", "terminated"),
     ("bool", "truncated"),
 ]
 """The fields dac_ros.bags.cdr reads and writes, in msgs/msg/Transition.msg order (checked on every read)."""
+
+LEGACY_TRANSITION_DEFINITIONS = {
+    "RIHS01_582f69a8b439090309ef689e28ef201c5ae5b548a59f1e23793d6a02f585da79": (
+        "# One environment step as seen by the learner (also used for demonstrations on /dac/demonstrations).\n"
+        "uint64 seq              # per-actor sequence number, starts at 0 and increases by one per message\n"
+        "string actor_id         # which actor/sim pair produced this step\n"
+        "uint64 episode_id       # per-actor episode counter\n"
+        "uint32 step             # step index inside the episode (0 = first action of the episode)\n"
+        "uint64 policy_version   # version of the policy weights that chose the action (0 = random warm-up)\n"
+        "string task             # task name, e.g. Hopper-v5\n"
+        "float32[] obs           # observation s_t\n"
+        "float32[] action        # action a_t in the environment's action space\n"
+        "float32 reward          # delayed (sparse) reward paid at this step; 0 inside a window\n"
+        "float32 true_reward     # undelayed environment reward (for reporting only; learners must not use it)\n"
+        "float32[] next_obs      # observation s_{t+1} (the true final observation on termination/truncation)\n"
+        "bool terminated         # s_{t+1} is terminal (no bootstrapping)\n"
+        "bool truncated          # the episode was cut by the time limit (bootstrapping allowed)\n"
+    ),
+}
+"""Earlier dac_msgs/Transition definitions whose bags still read, by RIHS01 type hash: the exact .msg text.
+RIHS01_582f...: `uint64 episode_id` (the shipped bags/*/ were written with it); the 8 bytes are read as
+int64, which is the same CDR size and alignment (docs/bags.md, "Reading")."""
+
+
+def transition_definition_problem(definition: str, encoding: str, type_hash: str) -> str | None:
+    """Why a bag's Transition schema (`definition` in `encoding`, channel `type_hash`) is not one the codec
+    reads, or None: the current TRANSITION_FIELDS (any hash, as rosbag2 may not know it), or the fields of a
+    legacy definition with that definition's hash or none."""
+    fields = msg_fields(definition) if encoding == "ros2msg" else []
+    if fields == TRANSITION_FIELDS:
+        return None
+    for legacy_hash, text in LEGACY_TRANSITION_DEFINITIONS.items():
+        if fields == msg_fields(text):
+            if type_hash in ("", legacy_hash):
+                return None
+            return (f"its fields are those of the legacy definition {legacy_hash}, but its type hash is "
+                    f"{type_hash}")
+    missing = [f"{t} {n}" for t, n in TRANSITION_FIELDS if (t, n) not in fields]
+    extra = [f"{t} {n}" for t, n in fields if (t, n) not in TRANSITION_FIELDS]
+    return (f"missing: {', '.join(missing) or '-'}; extra: {', '.join(extra) or '-'}"
+            f"{'' if missing or extra else '; fields in another order'}")

@@ -1,5 +1,5 @@
-"""The demonstrations of a bag: its dac_msgs/Transition topic (decoded by the flat
-codec), `read_transitions` and `read_demonstrations` (D_E, Section 3.2 of the paper)."""
+"""The demonstrations of a bag: its dac_msgs/Transition topic (current or legacy definition, decoded by the
+flat codec), `read_transitions` and `read_demonstrations` (D_E, Section 3.2 of the paper)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from dac_ros.bags.errors import (
 )
 from dac_ros.bags.layout import DEMO_TOPIC, TRANSITION_TYPE
 from dac_ros.bags.reader import _Bag, _iter_raw, _open, _require_messages
-from dac_ros.bags.schema import TRANSITION_FIELDS, msg_fields
+from dac_ros.bags.schema import transition_definition_problem
 from dac_ros.bags.validate import validate_transitions
 from dac_ros.types import Demonstrations, Transition
 
@@ -40,14 +40,11 @@ def _transition_topic(bag: _Bag) -> tuple[Channel, Schema]:
     if type_name != TRANSITION_TYPE or ch.message_encoding != "cdr":
         raise UnknownMessageTypeError(f"{bag.mcap_path}: unknown message type {type_name!r} ({ch.message_encoding}) "
                                       f"on {ch.topic}; demonstrations must be {TRANSITION_TYPE} (cdr)")
-    fields = msg_fields(schema.data.decode(errors="replace")) if schema.encoding == "ros2msg" else []
-    if fields != TRANSITION_FIELDS:
-        missing = [f"{t} {n}" for t, n in TRANSITION_FIELDS if (t, n) not in fields]
-        extra = [f"{t} {n}" for t, n in fields if (t, n) not in TRANSITION_FIELDS]
-        raise UnknownMessageTypeError(
-            f"{bag.mcap_path}: the bag's {TRANSITION_TYPE} definition ({schema.encoding}) is not the one this "
-            f"dac_ros reads (missing: {', '.join(missing) or '-'}; extra: {', '.join(extra) or '-'}"
-            f"{'' if missing or extra else '; fields in another order'})")
+    problem = transition_definition_problem(schema.data.decode(errors="replace"), schema.encoding,
+                                            ch.metadata.get("topic_type_hash", ""))
+    if problem:
+        raise UnknownMessageTypeError(f"{bag.mcap_path}: the bag's {TRANSITION_TYPE} definition ({schema.encoding}) "
+                                      f"is not the one this dac_ros reads ({problem})")
     return ch, schema
 
 

@@ -73,8 +73,9 @@ class BagWriter:
         self.closed = False
 
     def add_topic(self, topic: str, type_name: str, offered_qos: list[dict] | None = None,
-                  definition: str | None = None) -> None:
-        """Register `topic` of `type_name` (definition looked up when not given); a no-op when known."""
+                  definition: str | None = None, type_hash: str | None = None) -> None:
+        """Register `topic` of `type_name` (definition and RIHS01 type hash looked up when not given); a no-op
+        when known."""
         if topic in self.topics:
             if self.topics[topic].type != type_name:
                 raise ValueError(f"{topic} is already {self.topics[topic].type}, not {type_name}")
@@ -82,7 +83,7 @@ class BagWriter:
         if type_name not in self._schemas:
             text = definition if definition is not None else message_definition(type_name)
             self._schemas[type_name] = (self._mcap.register_schema(type_name, "ros2msg", text.encode()), text)
-        type_hash = type_description_hash(type_name)
+        type_hash = type_description_hash(type_name) if type_hash is None else type_hash
         offered = list(offered_qos or [])
         schema_id, text = self._schemas[type_name]
         channel = self._mcap.register_channel(topic, "cdr", schema_id,
