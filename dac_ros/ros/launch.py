@@ -14,6 +14,7 @@ Launch arguments (every other name:=value becomes `-p name:=value` on every node
     params_file:=PATH   a ROS 2 parameters YAML for every node
     grace:=S            seconds the others get once one node finished (default 60)
     nodes:=LIST         the nodes to start (default learner,actor,sim)
+    progress:=S         seconds between progress lines drawn from /dac/status (default 10; 0: none)
 """
 
 from __future__ import annotations
@@ -31,9 +32,11 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from dac_ros.config import RerunConfig, rerun_param
+
 NODES = {"learner": "learner_node", "actor": "actor_node", "sim": "sim_node"}
 """Node name -> console script, in start order (the learner first: it publishes the initial policy)."""
-LAUNCH_ARGS = {"run_id", "output", "domain_id", "bag", "params_file", "grace", "nodes"}
+LAUNCH_ARGS = {"run_id", "output", "domain_id", "bag", "params_file", "grace", "nodes", "progress"}
 STOP_TIMEOUTS = (10.0, 5.0)
 """Seconds after SIGINT before SIGTERM, and after SIGTERM before SIGKILL."""
 
@@ -101,8 +104,11 @@ class Launcher:
         params.setdefault("checkpoint_dir", str(self.output / "checkpoints"))
         params["run_id"] = self.run_id
         if self.output.name == self.run_id:  # Rerun part files into <output>/rerun (dac_ros.viz layout)
-            params.setdefault("rerun_dir", str(self.output.parent))
+            params.setdefault(rerun_param("out_dir"), str(self.output.parent))
+        self.rerun = RerunConfig.from_params(params).resolved()  # ValueError naming a bad rerun parameter
         self.grace = float(launch.get("grace", "60"))
+        self.progress_period = float(launch.get("progress", "10"))
+        self.monitor = None
         if "domain_id" in launch:
             self.domain = int(launch["domain_id"])
         elif os.environ.get("ROS_DOMAIN_ID"):
@@ -156,6 +162,32 @@ class Launcher:
             child.reader = threading.Thread(target=self.relay, args=(child, logs / f"{child.name}.log"), daemon=True)
             child.reader.start()
             self.log(f"started {child.name} (pid {child.proc.pid})")
+        if self.progress_period > 0 and any(c.name == "learner" for c in self.children):
+            self.start_monitor()
+
+    def start_monitor(self) -> None:
+        """The progress line's source: a listener on the run's domain (none where rclpy cannot start)."""
+        from dac_ros.config import RunConfig
+
+        for name, value in self.env().items():
+            if name in ("RMW_IMPLEMENTATION", "ROS_AUTOMATIC_DISCOVERY_RANGE", "AMENT_PREFIX_PATH"):
+                os.environ.setdefault(name, value)
+        total = int(self.params.get("total_steps", RunConfig.total_steps))
+        try:
+            from dac_ros.ros.progress import ProgressMonitor
+
+            self.monitor = ProgressMonitor(self.domain, total)
+        except Exception as e:  # progress is a convenience: the run goes on without it
+            self.log(f"no progress line ({type(e).__name__}: {e})")
+        self.progress_shown = (time.monotonic(), "")
+
+    def show_progress(self) -> None:
+        if self.monitor is None or time.monotonic() - self.progress_shown[0] < self.progress_period:
+            return
+        line = self.monitor.line()
+        if line and line != self.progress_shown[1]:
+            self.log(line)
+        self.progress_shown = (time.monotonic(), line or self.progress_shown[1])
 
     def relay(self, child: Child, path: Path) -> None:
         """Copy a child's output to our stdout (prefixed) and to its log file."""
@@ -199,6 +231,7 @@ class Launcher:
                 self.stop_all("", 0)  # helpers still running
                 self.log("all nodes finished")
                 return 0
+            self.show_progress()
             if finished_at is not None and time.monotonic() - finished_at > self.grace:
                 stuck = [c for c in essential if c.code is None]
                 self.dump_stacks(stuck)
@@ -248,11 +281,16 @@ class Launcher:
         return code
 
     def report(self) -> None:
+        if self.monitor is not None:
+            line = self.monitor.line()
+            self.monitor.close()
+            if line:
+                self.log(f"last progress: {line}")
         results, ckpt = Path(self.params["results"]), Path(self.params["checkpoint_dir"])
         self.log(f"results: {results}" + ("" if results.exists() else " (none written)"))
         self.log(f"checkpoints: {ckpt}" + ("" if ckpt.exists() else " (none written)"))
         self.log(f"logs: {self.output / 'logs'}")
-        rrd = Path(self.params.get("rerun_dir") or os.environ.get("DAC_RERUN_DIR") or "runs") / self.run_id / "rerun"
+        rrd = Path(self.rerun.out_dir) / self.run_id / "rerun"
         if rrd.exists():
             self.log(f"rerun: {rrd} (open with: rerun {rrd}/*.rrd)")
 

@@ -29,7 +29,6 @@ from dac_ros.ros.convert import (
     request_to_msg,
     status_msg,
     transition_to_msg,
-    u64,
 )
 from dac_ros.ros.node_main import DacNode
 from dac_ros.ros.node_main import main as node_main
@@ -128,7 +127,7 @@ class SimNode(DacNode):
             return
         if msg.seq != req.seq:
             return self.reject("task", f"{where}: no such request (pending seq {req.seq})")
-        if msg.episode_id != u64(req.episode_id):
+        if msg.episode_id != req.episode_id:
             return self.reject("task", f"{where}: episode {msg.episode_id}, the request is episode {req.episode_id}")
         c.accepted += 1
         c.last_seq = msg.seq
