@@ -1,14 +1,24 @@
 """Typed hyperparameters: Section 5.1 defaults and the per-task values of Table 1.
 
-Every field has a one-line docstring. ROS parameters (`--ros-args -p name:=value`, `--params-file`)
-map onto the same fields by name (see `dac_ros.ros.params`).
+Every field has a one-line docstring and its allowed values as field metadata (`dac_ros.params`: a
+range, choices or a check), validated when a config is built, wherever its values come from. The
+`dac-train` flags (`dac_ros.train_cli`) and the ROS parameters (`--ros-args -p name:=value`,
+`--params-file`; `dac_ros.ros.params`) are generated from the same fields, by name.
+
+Table 1 lives only in `TASKS`: the task-specific fields of `DACConfig` have no default, so a DAC config
+comes from `DACConfig.for_task(task)` or `config_for("dac", task)`. `CONFIGS` maps algorithm names to
+their config classes; the algorithms (`dac_ros.algos`) refer to these classes, not the reverse.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
+
+from dac_ros.params import Range, check_field, checked, chosen, convert, field_types, ranged, split_assignment, validate
 
 
 @dataclass(frozen=True)
@@ -56,61 +66,97 @@ def task_spec(name: str) -> TaskSpec:
     raise ValueError(f"unknown task {name!r}; known tasks: {known}")
 
 
+def _known_task(name: str) -> None:
+    task_spec(name)  # ValueError naming the known tasks
+
+
+def _known_algorithm(name: str) -> None:
+    config_class(name)  # ValueError naming the known algorithms
+
+
+def _device(name: str) -> None:
+    if name not in ("auto", "cpu", "cuda") and not (name.startswith("cuda:") and name[5:].isdigit()):
+        raise ValueError(f"{name!r} is not auto, cpu, cuda or cuda:N")
+
+
+def _build(cls: type, values: dict[str, Any]) -> Any:
+    """cls(**values) with a clear error for names that are not fields of `cls`."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ValueError(f"{cls.__name__} has no field(s) {unknown}; fields: {sorted(names)}")
+    return cls(**values)
+
+
 @dataclass
 class AlgoConfig:
     """Hyperparameters shared by every algorithm of the project (Section 5.1)."""
 
     hidden: tuple[int, ...] = (256, 256)
     """Section 5.1: two hidden layers of 256 units, ReLU."""
-    lr: float = 3e-4
+    lr: float = ranged(3e-4, 0.0, 1.0, low_open=True)
     """Section 5.1: Adam learning rate for all networks."""
-    gamma: float = 0.99
+    gamma: float = ranged(0.99, 0.0, 1.0)
     """Discount (the paper does not state it; 0.99 as in the SAC code it builds on)."""
-    tau: float = 0.005
+    tau: float = ranged(0.005, 0.0, 1.0)
     """Polyak rate of the target networks (not stated in the paper; SAC's value)."""
-    batch_size: int = 256
-    """Table 1: batch size."""
-    updates_per_step: int = 1
+    batch_size: int = ranged(256, 1)
+    """Table 1: batch size (256 for every task; config_for takes it from TASKS)."""
+    updates_per_step: int = ranged(1, 0, 1000)
     """Section 5.1: K, gradient updates per environment step."""
     warmup_steps: int = 5000
     """Uniform random actions before training starts (not stated in the paper)."""
     replay_size: int = 1_000_000
     """Replay buffer capacity."""
-    device: str = "auto"
-    """'auto' (CUDA when present), 'cpu' or 'cuda'."""
+    device: str = checked("auto", _device)
+    """'auto' (CUDA when present), 'cpu', 'cuda' or 'cuda:N'."""
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @classmethod
+    def task_defaults(cls, spec: TaskSpec) -> dict[str, Any]:
+        """The values of this config that depend on the task: Table 1's batch size."""
+        return {"batch_size": spec.batch_size}
+
+    @classmethod
+    def for_task(cls, task: str, **overrides: Any) -> AlgoConfig:
+        """The config for `task` (`task_defaults`) with `overrides` applied."""
+        return _build(cls, {**cls.task_defaults(task_spec(task)), **overrides})
 
 
 @dataclass
 class SACConfig(AlgoConfig):
     """Soft Actor-Critic (Haarnoja et al. 2018, with automatic temperature)."""
 
-    init_entropy_coef: float = 1.0
+    init_entropy_coef: float = ranged(1.0, 0.0, low_open=True)
     """Initial entropy temperature."""
     autotune_entropy: bool = True
     """Learn the temperature towards target entropy -|A|."""
-    target_update_interval: int = 1
+    target_update_interval: int = ranged(1, 1)
     """Updates between target network Polyak steps."""
 
 
 @dataclass
 class DACConfig(AlgoConfig):
-    """Demonstration Actor Critic (Section 4.2, Algorithm 1, Table 1)."""
+    """Demonstration Actor Critic (Section 4.2, Algorithm 1, Table 1). alpha, mu and M have no default:
+    they are the task's (DACConfig.for_task, config_for)."""
 
-    alpha: float = 2.0
+    alpha: float = field(kw_only=True, metadata={"range": Range(0.0)})
     """Table 1: extrinsic reward scale coefficient (multiplies r in the Q target, Eq. 10)."""
-    mu: float = 100.0
+    mu: float = field(kw_only=True, metadata={"range": Range(0.0)})
     """Table 1: temperature of the support estimate exp(-mu * err), Eq. 15."""
-    M: float = 1.5
+    M: float = field(kw_only=True, metadata={"range": Range(0.0, low_open=True)})
     """Table 1: upper bound of the augmented reward; the reward is clipped to (0, M) (Appendix D)."""
     twin_q: bool = True
     """Two Q networks, min taken in Eq. 9 and Eq. 13 (as the SAC code DAC builds on); False: one Q."""
     disc_hidden: tuple[int, ...] = (256, 256)
     """Discriminator D_w(s, a) hidden layers."""
-    disc_updates_per_step: int = 1
+    disc_updates_per_step: int = ranged(1, 0, 1000)
     """Discriminator updates per inner iteration k (Algorithm 1 line 6)."""
     rnd_hidden: tuple[int, ...] = (256, 256)
     """Hidden layers of the RND label and predictor networks (Eq. 14)."""
-    rnd_output_dim: int = 1
+    rnd_output_dim: int = ranged(1, 1)
     """RND output size; the paper's f maps a state to a scalar."""
     rnd_epochs: int = 200
     """Epochs of predictor training on the demonstration states before RL starts (Eq. 14)."""
@@ -126,37 +172,34 @@ class DACConfig(AlgoConfig):
     """Ablation (Fig. 2): False removes the KL augmented reward from the V target (Eq. 9)."""
     use_kl_policy_loss: bool = True
     """Ablation (Fig. 2): False removes the direct KL term from the policy loss (Eq. 13)."""
-    disc_logit_clip: float = 20.0
+    disc_logit_clip: float = ranged(20.0, 0.0, low_open=True)
     """|log D/(1-D)| clip inside the policy loss to keep gradients finite (numerical guard)."""
 
     @classmethod
-    def for_task(cls, task: str, **overrides: Any) -> DACConfig:
-        """Table 1 values of `task` (alpha, mu, M, batch) with `overrides` applied."""
-        spec = task_spec(task)
-        base = dict(alpha=spec.alpha, mu=spec.mu, M=spec.M, batch_size=spec.batch_size)
-        base.update(overrides)
-        return cls(**base)
+    def task_defaults(cls, spec: TaskSpec) -> dict[str, Any]:
+        """Table 1 values of the task: alpha, mu, M and the batch size."""
+        return dict(alpha=spec.alpha, mu=spec.mu, M=spec.M, batch_size=spec.batch_size)
 
 
 @dataclass
 class RunConfig:
     """What a training run does around the algorithm: task, seed, evaluation, publishing."""
 
-    task: str = "Hopper-v5"
-    """Gymnasium task id."""
-    algorithm: str = "dac"
-    """dac, sac, ... (see dac_ros.algos.ALGORITHMS)."""
-    seed: int = 0
+    task: str = checked("Hopper-v5", _known_task)
+    """Gymnasium task id (one of TASKS or TEST_TASKS)."""
+    algorithm: str = checked("dac", _known_algorithm)
+    """dac, sac, gail, pofd, pofd_bc or ddpgfd (CONFIGS)."""
+    seed: int = ranged(0, 0, 2**31 - 1)
     """Seed of everything (environment, networks, sampling)."""
-    total_steps: int = 100_000
+    total_steps: int = ranged(100_000, 1)
     """Environment steps of training."""
     reward_delay: int = 10
     """N: delayed reward window (Section 5.1); 0 or 1 gives the dense reward."""
     eval_interval: int = 10_000
-    """Section 5.1: evaluate every this many environment steps."""
-    eval_episodes: int = 10
+    """Section 5.1: evaluate every this many environment steps (0: only at the end)."""
+    eval_episodes: int = ranged(10, 0, 10_000)
     """Section 5.1: episodes per evaluation."""
-    weights_interval: int = 1
+    weights_interval: int = ranged(1, 1)
     """W: emit policy weights every W updates."""
     demos: str = ""
     """Demonstration bag (directory or .mcap) or .npz; empty for none."""
@@ -164,36 +207,105 @@ class RunConfig:
     """Use at most this many demonstration trajectories (0 = all)."""
     checkpoint_dir: str = ""
     """Directory for checkpoints; empty disables checkpointing."""
-    checkpoint_interval: int = 50_000
-    """Environment steps between checkpoints."""
+    checkpoint_interval: int = ranged(10_000, 1)
+    """Environment steps between checkpoints (10k: a killed run loses minutes, not hours)."""
     results: str = ""
     """CSV file the evaluation rows are appended to; empty disables."""
     algo: dict[str, Any] = field(default_factory=dict)
-    """Overrides of the algorithm config fields."""
+    """Overrides of the algorithm config fields (checked against config_for(algorithm, task))."""
+
+    def __post_init__(self) -> None:
+        validate(self)
+        config_for(self.algorithm, self.task, self.algo)  # ValueError naming a bad override
 
 
-def config_for(algorithm: str, task: str, overrides: dict[str, Any] | None = None) -> AlgoConfig:
-    """The algorithm's config for `task` with Table 1 values where the algorithm uses them."""
-    from dac_ros.algos import ALGORITHMS
+@dataclass
+class RerunConfig:
+    """How a process logs its part of the run's Rerun recording (the options of dac_ros.viz.RunLogger).
+    As ROS parameters each field is `rerun_<field>`, except `sink` (`rerun`) and `out_dir` (`rerun_dir`):
+    RERUN_PARAMS. Empty strings are unset; `resolved()` fills sink and out_dir from the environment."""
 
-    if algorithm not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {algorithm!r}; known: {', '.join(sorted(ALGORITHMS))}")
-    cls = ALGORITHMS[algorithm].config_cls
-    overrides = dict(overrides or {})
-    if hasattr(cls, "for_task"):
-        return cls.for_task(task, **overrides)
-    spec = task_spec(task)
-    overrides.setdefault("batch_size", spec.batch_size)
-    return replace_checked(cls(), overrides)
+    sink: str = ""
+    """rrd | serve | viewer | connect | none, or serve+rrd ... ('': $DAC_RERUN, else rrd)."""
+    out_dir: str = ""
+    """Root of the run directories for .rrd files ('': $DAC_RERUN_DIR, else runs)."""
+    learner_every: int = ranged(100, 1)
+    """Learner statistics are averaged and logged every this many updates."""
+    flush_s: float | None = None
+    """Buffered scalars and robot frames are sent at least this often, in seconds (unset: 5 for rrd alone, 1 live)."""
+    robot_train_every: int = 20
+    """Draw every step of one training episode in this many (0: never)."""
+    robot_eval_episodes: int = 1
+    """Draw every step of this many evaluation episodes per round (0: all)."""
+    grpc_port: int = ranged(9876, 1, 65535)
+    """Port of the gRPC server (sink serve) or of the native viewer (sink viewer)."""
+    web_port: int = ranged(9090, 1, 65535)
+    """Port of the web viewer (sink serve)."""
+    bind: str = "0.0.0.0"
+    """Address the serve sink listens on (0.0.0.0: reachable from other machines)."""
+    connect: str = ""
+    """URL for sink connect ('': rerun+http://127.0.0.1:<grpc_port>/proxy)."""
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> RerunConfig:
+        """From ROS parameter or launch argument values keyed by RERUN_PARAMS names (others are ignored;
+        None and '' are unset); strings are parsed. ValueError naming the parameter otherwise."""
+        values = {}
+        for name, key in RERUN_PARAMS.items():
+            value = params.get(name)
+            if value is None or value == "":
+                continue
+            try:
+                values[key] = convert(value, field_types(cls)[key])
+            except ValueError as e:
+                raise ValueError(f"parameter {name}: {e}") from None
+        return cls(**values)
+
+    def resolved(self, environ: Mapping[str, str] = os.environ) -> RerunConfig:
+        """A copy with sink and out_dir set: from $DAC_RERUN and $DAC_RERUN_DIR when empty, else rrd and runs."""
+        return dataclasses.replace(self, sink=self.sink or environ.get("DAC_RERUN") or "rrd",
+                                   out_dir=self.out_dir or environ.get("DAC_RERUN_DIR") or "runs")
 
 
-def replace_checked(cfg: Any, overrides: dict[str, Any]) -> Any:
-    """dataclasses.replace with a clear error for unknown fields."""
-    names = {f.name for f in dataclasses.fields(cfg)}
-    unknown = sorted(set(overrides) - names)
-    if unknown:
-        raise ValueError(f"{type(cfg).__name__} has no field(s) {unknown}; fields: {sorted(names)}")
-    return dataclasses.replace(cfg, **overrides)
+def rerun_param(name: str) -> str:
+    """The ROS parameter / launch argument of the RerunConfig field `name`: rerun_<name>, but rerun (sink) and
+    rerun_dir (out_dir)."""
+    return {"sink": "rerun", "out_dir": "rerun_dir"}.get(name, f"rerun_{name}")
+
+
+RERUN_PARAMS: dict[str, str] = {rerun_param(f.name): f.name for f in dataclasses.fields(RerunConfig)}
+"""ROS parameter / launch argument name -> RerunConfig field: rerun, rerun_dir, rerun_learner_every, ..."""
+
+
+def config_class(algorithm: str) -> type[AlgoConfig]:
+    """The config class of `algorithm`; ValueError naming the known algorithms otherwise."""
+    if algorithm not in CONFIGS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; known: {', '.join(sorted(CONFIGS))}")
+    return CONFIGS[algorithm]
+
+
+def config_for(algorithm: str, task: str, overrides: Mapping[str, Any] | None = None) -> AlgoConfig:
+    """The algorithm's config for `task` (Table 1 values where the algorithm uses them) with `overrides`
+    applied; every value is checked (ValueError '<Config>.<field>: <reason>')."""
+    return config_class(algorithm).for_task(task, **dict(overrides or {}))
+
+
+def replace_checked(cfg: Any, overrides: Mapping[str, Any]) -> Any:
+    """dataclasses.replace with a clear error for unknown fields (the result is validated)."""
+    return _build(type(cfg), {**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.init},
+                              **overrides})
+
+
+def parse_overrides(algorithm: str, task: str, items: list[str] | Mapping[str, Any]) -> dict[str, Any]:
+    """Overrides of the algorithm config of (algorithm, task) from FIELD=VALUE strings (or a mapping),
+    each converted to its field's type and checked (ValueError '<Config>.<field>: <reason>')."""
+    cls = config_class(algorithm)
+    task_spec(task)
+    pairs = items.items() if isinstance(items, Mapping) else (split_assignment(i) for i in items)
+    return {key: check_field(cls, key, value) for key, value in pairs}
 
 
 # ---- baselines other than SAC (docs/baselines.md) ----------------------------------------------------
@@ -209,11 +321,11 @@ al. 2018); POfD and POfD+BC use the same. Tasks not listed use 1000."""
 class OnPolicyConfig(AlgoConfig):
     """Shared by GAIL, POfD and POfD+BC: rollouts of the current policy, GAE(lambda), TRPO or PPO."""
 
-    rollout_steps: int = 1000
+    rollout_steps: int = ranged(1000, 1)
     """Appendix D: state-action pairs collected per iteration (1000; 5000 for Ant and Humanoid)."""
-    policy_optimizer: str = "trpo"
+    policy_optimizer: str = chosen("trpo", ("trpo", "ppo"))
     """'trpo' (the GAIL code the paper ran) or 'ppo' (clipped surrogate)."""
-    gae_lambda: float = 0.97
+    gae_lambda: float = ranged(0.97, 0.0, 1.0)
     """GAE(lambda) of the advantages (0.97 as in the GAIL code)."""
     norm_adv: bool = True
     """Standardise the advantages over the rollout before the policy step."""
@@ -221,31 +333,31 @@ class OnPolicyConfig(AlgoConfig):
     """V regresses on value targets standardised by the running mean/std of all targets so far, and its
     output is de-standardised for GAE (interpretation: without it POfD's value fit fell behind on
     Pendulum-v1, whose returns grow to -1000, and TRPO followed bad advantages; docs/baselines.md)."""
-    max_kl: float = 0.01
+    max_kl: float = ranged(0.01, 0.0, low_open=True)
     """TRPO: trust region radius delta on the mean KL(pi_old || pi) (the GAIL code's 0.01)."""
-    cg_iters: int = 10
+    cg_iters: int = ranged(10, 1)
     """TRPO: conjugate-gradient iterations for F x = g."""
     cg_damping: float = 0.1
     """TRPO: damping added to the Fisher-vector product."""
-    line_search_steps: int = 10
+    line_search_steps: int = ranged(10, 1)
     """TRPO: backtracking fractions 1, 1/2, ..., 1/2^(n-1) of the full natural step."""
     ppo_epochs: int = 10
     """PPO: epochs over the rollout per iteration."""
     clip_coef: float = 0.2
     """PPO: ratio clip epsilon."""
-    max_grad_norm: float = 0.5
+    max_grad_norm: float = ranged(0.5, 0.0, low_open=True)
     """PPO: gradient-norm clip of the policy and value steps."""
     ent_coef: float = 0.0
     """Entropy bonus weight (GAIL's lambda, POfD's lambda_2); the pre-tanh Gaussian's entropy."""
     value_epochs: int = 5
     """Epochs of value regression on the GAE returns per iteration."""
-    batch_size: int = 64
+    batch_size: int = ranged(64, 1)
     """Minibatch size of the value regression and of PPO's epochs."""
     disc_hidden: tuple[int, ...] = (100, 100)
     """Occupancy discriminator D(s, a) hidden layers (the GAIL code's 100x100)."""
     disc_epochs: int = 1
     """Discriminator epochs over the rollout per iteration (each minibatch against as many expert pairs)."""
-    disc_batch_size: int = 250
+    disc_batch_size: int = ranged(250, 1)
     """Discriminator minibatch (policy pairs; the same number of expert pairs)."""
     warmup_steps: int = 0
     """No uniform-random warm-up: every transition of a rollout must come from the current policy."""
@@ -253,12 +365,9 @@ class OnPolicyConfig(AlgoConfig):
     """Unused by on-policy algorithms: they keep only the current rollout (rollout_steps transitions)."""
 
     @classmethod
-    def for_task(cls, task: str, **overrides: Any) -> OnPolicyConfig:
-        """Appendix D's rollout size of `task` (1000 when not listed) with `overrides` applied."""
-        task_spec(task)
-        base: dict[str, Any] = {"rollout_steps": ONPOLICY_ROLLOUT_STEPS.get(task, 1000)}
-        base.update(overrides)
-        return replace_checked(cls(), base)
+    def task_defaults(cls, spec: TaskSpec) -> dict[str, Any]:
+        """Appendix D's rollout size of the task (1000 when not listed); batch_size is a minibatch, not Table 1's."""
+        return {"rollout_steps": ONPOLICY_ROLLOUT_STEPS.get(spec.env_id, 1000)}
 
 
 @dataclass
@@ -272,13 +381,13 @@ class POfDConfig(OnPolicyConfig):
 
     lambda1: float = 0.1
     """Initial weight lambda1 of the occupancy-matching term (reward bonus -lambda1 log D)."""
-    lambda1_decay: float = 0.99
+    lambda1_decay: float = ranged(0.99, 0.0, 1.0)
     """lambda1 is multiplied by this after every iteration (interpretation of POfD's decaying lambda1)."""
     lambda1_min: float = 0.0
     """Floor of the decayed lambda1."""
     bc_weight: float = 0.0
     """Weight of the behaviour-cloning loss -log pi(a_E|s_E) (0 for POfD; see POfDBCConfig)."""
-    bc_batch_size: int = 1000
+    bc_batch_size: int = ranged(1000, 1)
     """Demonstration pairs per BC term (TRPO: one sample per iteration; PPO: per minibatch, batch_size)."""
 
 
@@ -294,7 +403,7 @@ class POfDBCConfig(POfDConfig):
 class DDPGfDConfig(AlgoConfig):
     """DDPGfD (Vecerik et al. 2017): DDPG with D_E kept in a prioritised replay, 1-step + n-step losses."""
 
-    n_step: int = 10
+    n_step: int = ranged(10, 1)
     """n of the n-step return (DQfD's 10; Vecerik et al. mix 1-step and n-step losses)."""
     n_step_loss_weight: float = 1.0
     """lambda_1: weight of the n-step TD loss beside the 1-step loss."""
@@ -304,7 +413,7 @@ class DDPGfDConfig(AlgoConfig):
     """L2 weight on the actor's weight matrices (sum of squares)."""
     per_alpha: float = 0.6
     """Prioritised replay: sampling probability proportional to p^alpha (Schaul et al. 2016)."""
-    per_beta0: float = 0.4
+    per_beta0: float = ranged(0.4, 0.0, 1.0)
     """Importance-sampling exponent at the start, annealed linearly to 1."""
     per_beta_updates: int = 100_000
     """Updates over which beta goes from per_beta0 to 1."""
@@ -316,3 +425,8 @@ class DDPGfDConfig(AlgoConfig):
     """Updates on the demonstrations alone before the first RL update (0: none)."""
     warmup_steps: int = 0
     """No random warm-up: updates start once the replay (demonstrations included) holds a batch."""
+
+
+CONFIGS: dict[str, type[AlgoConfig]] = {"dac": DACConfig, "sac": SACConfig, "gail": GAILConfig, "pofd": POfDConfig,
+                                        "pofd_bc": POfDBCConfig, "ddpgfd": DDPGfDConfig}
+"""Algorithm name -> its config class (dac_ros.algos.ALGORITHMS holds the algorithms of the same names)."""

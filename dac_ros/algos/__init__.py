@@ -1,4 +1,6 @@
-"""Algorithm registry: every entry follows the contract of `dac_ros.algos.base.Algorithm`."""
+"""Algorithm registry: every entry follows the contract of `dac_ros.algos.base.Algorithm`. Its config class
+(`config_cls`) is `dac_ros.config.CONFIGS[name]`: the algorithms refer to their configs, the configs know
+nothing of the algorithms (tests/test_config.py checks that both registries agree)."""
 
 from dac_ros.algos.base import Algorithm
 from dac_ros.algos.dac import DAC
