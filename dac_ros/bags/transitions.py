@@ -72,13 +72,10 @@ def _transitions(bag: _Bag, validate: bool) -> list[Transition]:
 
 
 def _task_dims(task: str) -> tuple[int, int]:
-    from dac_ros.envs import env_dims, make_env
+    from dac_ros.envs import env_spec
 
-    env = make_env(task, 1)
-    try:
-        return env_dims(env)[:2]
-    finally:
-        env.close()
+    spec = env_spec(task)
+    return spec.obs_dim, spec.act_dim
 
 
 def read_demonstrations(path: str | os.PathLike, task: str | None = None) -> Demonstrations:
