@@ -59,9 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     for f in dataclasses.fields(RunConfig):
         if f.name in SKIPPED:
             continue
-        default = getattr(base, f.name)
+        default, metavar = getattr(base, f.name), "N" if types_[f.name] is int else f.name.upper()
         p.add_argument(*flags(f.name), dest=f.name, type=_reader(f, types_[f.name]), default=default,
-                       metavar="N" if types_[f.name] is int else f.name.upper(), help=f"{docs.get(f.name, '')} (default: {default!r})")
+                       metavar=metavar, help=f"{docs.get(f.name, '')} (default: {default!r})")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--set", nargs="*", action="extend", default=[], metavar="FIELD=VALUE",
                    help="algorithm config overrides, e.g. warmup_steps=1000 use_kl_reward=false")
