@@ -109,7 +109,3 @@ def env_spec(task: str) -> EnvSpec:
     finally:
         env.close()
 
-
-def env_dims(env: gym.Env) -> tuple[int, int, np.ndarray, np.ndarray]:
-    """(obs_dim, act_dim, action_low, action_high) of a Box-Box environment."""
-    return EnvSpec.of_env(env).dims()
