@@ -1,5 +1,5 @@
 """What the nodes check, without DDS: transition validation and sequence tracking, the completion rules
-of a streamed demonstration set, parameter validation, the launcher's arguments and the ros2 shim."""
+of a streamed demonstration set and parameter validation (the launcher and the ros2 shim: test_launch.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from dac_ros.config import RunConfig
-from dac_ros.ros import cli, launch
 from dac_ros.ros.checks import Counters, DemoCollector, TransitionChecker, check_policy_arch
 from dac_ros.ros.params import coerce, field_docs
 from dac_ros.types import Transition
@@ -33,6 +32,7 @@ def test_checker_accepts_in_order_counts_gaps_and_rejects_duplicates():
     assert c.check(transition(0, actor="actor1")).ok  # sequences are per actor
     k = c.counters
     assert (k.received, k.accepted, k.gaps, k.duplicates, k.rejected, k.last_seq) == (8, 5, 2, 3, 3, 0)
+    assert Counters().reject("shape", "x") == "x"  # the reason comes back, for the log line
 
 
 @pytest.mark.parametrize("bad, kind, words", [
@@ -107,38 +107,3 @@ def test_parameter_values_are_converted():
     assert coerce("hidden", [64, 64], (256, 256)) == (64, 64)
     assert coerce("task", TASK, "Hopper-v5") == TASK
     assert field_docs(RunConfig)["reward_delay"].startswith("N: delayed reward window")
-
-
-def test_launcher_arguments():
-    assert launch.parse_args(["task:=Ant-v5", "bag:=bags/ant", "hidden:=[64,64]"]) == (
-        {"bag": "bags/ant"}, {"task": "Ant-v5", "hidden": "[64,64]"})
-    with pytest.raises(ValueError, match="expected name:=value"):
-        launch.parse_args(["task=Ant-v5"])
-    with pytest.raises(ValueError, match="not both"):
-        launch.Launcher(["bag:=x", "demos:=y.npz"])
-    assert 1 <= launch.default_domain("some-run") <= 100
-    assert launch.describe_exit(-9) == "exit code -9 (killed by SIGKILL)"
-    assert launch.describe_exit(0, stopped=True) == "exit code 0 (clean shutdown)"
-
-
-def test_launcher_passes_parameters_run_id_and_outputs(tmp_path):
-    launcher = launch.Launcher(["task:=Walker2d-v5", "seed:=4", f"output:={tmp_path}", "run_id:=r1", "domain_id:=42",
-                                "bag:=bags/walker"])
-    names = [c.name for c in launcher.children]
-    assert names == ["learner", "actor", "sim", "bag_player"] and launcher.domain == 42
-    cmd = launcher.children[0].cmd
-    for p in ("task:=Walker2d-v5", "seed:=4", "run_id:=r1", f"results:={tmp_path / 'results.csv'}",
-              f"checkpoint_dir:={tmp_path / 'checkpoints'}"):
-        assert p in cmd
-    assert launcher.children[3].cmd[1:4] == ["bag", "play", "bags/walker"]
-
-
-def test_ros2_shim_usage_errors(capsys):
-    assert cli.main(["run", "sim_node", "no_such_exe"]) == 2
-    assert "has: actor_node, sim_node" in capsys.readouterr().err
-    assert cli.main(["launch", "dac_ros", "nope"]) == 2
-    assert cli.main(["pkg", "executables", "learner_node"]) == 0
-    assert "learner_node learner_node" in capsys.readouterr().out
-    assert cli.main(["bag", "info", "/nonexistent/bag"]) != 0  # dispatched to dac_ros.ros.bag_cli
-    assert "/nonexistent/bag" in capsys.readouterr().err
-    assert Counters().reject("shape", "x") == "x"

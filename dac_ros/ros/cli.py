@@ -6,6 +6,11 @@
     ros2 topic list [-t]                     topics seen on the graph (with types)
     ros2 topic echo TOPIC [--once] [--count N] [--full]   print messages (QoS from dac_ros.ros.topics)
     ros2 pkg executables [PKG]               what `ros2 run` can start
+
+A real ROS 2 `ros2` (ros2cli, e.g. an apt-installed Jazzy) is never shadowed: when one is on PATH (after this
+venv's bin), or under /opt/ros/<distro>/bin (jazzy first; its setup.bash is sourced), every command is
+handed to it unchanged. DAC_ROS2_SHIM=1 keeps this shim's own commands even then; `dac-launch` and
+`dac-bag` are the launcher and bag tools under names no ROS 2 install uses.
 """
 
 from __future__ import annotations
@@ -13,12 +18,53 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.metadata as md
+import os
+import shutil
 import sys
 import time
+from pathlib import Path
 
 RUNNABLE = ("sim_node", "learner_node", "dac_ros")
 """Packages listed by `ros2 pkg executables` (any installed distribution can be named in `ros2 run`)."""
 LAUNCH_FILES = {"train": "dac_ros.ros.launch", "train.launch.py": "dac_ros.ros.launch"}
+ROS_ROOT = Path("/opt/ros")
+"""Where apt installs ROS 2 distributions: /opt/ros/<distro>/bin/ros2 beside /opt/ros/<distro>/setup.bash."""
+FORCE_SHIM = "DAC_ROS2_SHIM"
+"""Environment variable: 1 keeps this shim's own commands even where a real ros2 is installed."""
+SHIM_MARKER = b"dac_ros.ros.cli"
+"""Bytes in a `ros2` console script of this project (any venv's): such a ros2 is a shim, not ros2cli."""
+
+
+def _is_real_ros2(path: Path) -> bool:
+    """An executable file named ros2 that is not a console script of this shim."""
+    if not (path.is_file() and os.access(path, os.X_OK)):
+        return False
+    try:
+        with path.open("rb") as f:
+            return SHIM_MARKER not in f.read(4096)
+    except OSError:
+        return False
+
+
+def real_ros2(search_path: str | None = None) -> list[str] | None:
+    """The command that runs a real ROS 2 `ros2`, or None where there is none.
+
+    The first `ros2` on `search_path` (default $PATH) that is not this shim; else /opt/ros/<distro>/bin/ros2
+    (jazzy, the release of the wheels, before the others), run after sourcing that distro's setup.bash
+    (an apt install not sourced in this shell cannot import ros2cli otherwise)."""
+    search_path = os.environ.get("PATH", "") if search_path is None else search_path
+    for folder in search_path.split(os.pathsep):
+        candidate = Path(folder or ".") / "ros2"
+        if _is_real_ros2(candidate):
+            return [str(candidate)]
+    installs = sorted(ROS_ROOT.glob("*/bin/ros2"), key=lambda p: (p.parts[-3] != "jazzy", p.parts[-3]))
+    for candidate in installs:
+        setup = candidate.parent.parent / "setup.bash"
+        if _is_real_ros2(candidate) and setup.is_file():
+            # source with no positional arguments (setup scripts may read them), then exec ros2 with ours
+            script = 'setup=$1; shift; args=("$@"); set --; source "$setup" && exec "${args[@]}"'
+            return [shutil.which("bash") or "/bin/bash", "-c", script, "ros2", str(setup), str(candidate)]
+    return None
 
 
 def _console_scripts(package: str) -> dict[str, md.EntryPoint]:
@@ -154,6 +200,11 @@ COMMANDS = {"run": cmd_run, "launch": cmd_launch, "bag": cmd_bag, "topic": cmd_t
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    real = None if os.environ.get(FORCE_SHIM) == "1" else real_ros2()
+    if real is not None:  # an installed ROS 2 serves every command; this shim must not hide it
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.execv(real[0], [*real, *argv])
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
         print(__doc__, file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
         return 0 if argv and argv[0] in ("-h", "--help") else 2
