@@ -6,6 +6,7 @@
   <description>dac_ros learner_node</description>
   <maintainer email="maintainers@dac-ros.dev">dac_ros maintainers</maintainer>
   <license>Apache-2.0</license>
+  <exec_depend>dac_ros</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>dac_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
