@@ -8,6 +8,7 @@ sinks (`sinks.open_recording`), the time-stamped scalar buffer (`stream.Stream`)
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import os
 import sys
 import threading
@@ -326,26 +327,18 @@ def _close_all() -> None:
 # The factory for nodes, the launcher and the trainer
 # ---------------------------------------------------------------------------------------------
 ENV_SINK, ENV_RUN_ID, ENV_DIR = "DAC_RERUN", "DAC_RUN_ID", "DAC_RERUN_DIR"
-_PARAM_KEYS = {"learner_every": int, "flush_s": float, "robot_train_every": int, "robot_eval_episodes": int,
-               "grpc_port": int, "web_port": int, "bind": str, "connect": str}
-
-
 def make_logger(params: Mapping[str, Any] | None = None, *, node: str, **overrides: Any) -> RunLogger:
-    """A RunLogger from node/launcher parameters, e.g. a dict of ROS parameter values:
+    """A RunLogger from node/launcher parameters, e.g. a dict of ROS parameter values: `run_id` (env DAC_RUN_ID;
+    default a fresh one: give every node the same) and the Rerun options of `dac_ros.config.RerunConfig`
+    under their parameter names (`rerun`, `rerun_dir`, `rerun_<field>`; `dac_ros.config.RERUN_PARAMS`), with
+    its defaults and environment fallbacks. Empty strings count as unset. `overrides` go to RunLogger."""
+    from dac_ros.config import RerunConfig
 
-        rerun      sink: rrd | serve | viewer | connect | none (or serve+rrd ...); env DAC_RERUN; default rrd
-        run_id     the run's id; env DAC_RUN_ID; default a fresh one (give every node the same)
-        rerun_dir  root of run directories; env DAC_RERUN_DIR; default runs
-        rerun_<x>  any of learner_every, flush_s, robot_train_every, robot_eval_episodes, grpc_port,
-                   web_port, bind, connect (e.g. rerun_grpc_port:=9877)
-    Empty strings count as unset (ROS string parameters default to ''). `overrides` go to RunLogger."""
-    p = {k: v for k, v in (params or {}).items() if v is not None and v != ""}
-    kwargs: dict[str, Any] = {}
-    for key, cast in _PARAM_KEYS.items():
-        if f"rerun_{key}" in p:
-            kwargs[key] = cast(p[f"rerun_{key}"])
+    p = dict(params or {})
+    cfg = RerunConfig.from_params(p).resolved()
+    kwargs: dict[str, Any] = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+    kwargs["connect"] = cfg.connect or None
     kwargs.update(overrides)
-    sink = kwargs.pop("sink", None) or p.get("rerun") or os.environ.get(ENV_SINK) or "rrd"
+    sink, out_dir = kwargs.pop("sink"), kwargs.pop("out_dir")
     run_id = kwargs.pop("run_id", None) or p.get("run_id") or os.environ.get(ENV_RUN_ID) or new_run_id()
-    out_dir = kwargs.pop("out_dir", None) or p.get("rerun_dir") or os.environ.get(ENV_DIR) or "runs"
     return RunLogger(str(run_id), node, str(sink), out_dir=out_dir, **kwargs)
