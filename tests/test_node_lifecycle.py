@@ -30,15 +30,19 @@ def test_armed_watchdog_ends_a_hung_shutdown_with_the_nodes_exit_code_and_its_st
 
 
 def test_disarmed_watchdog_lets_the_process_run_on():
+    """Each timer thread is joined: it ends either cancelled (the process runs on) or by firing, which ends the
+    process with the watchdog's code. Armed for 20 s, so a slow machine cannot fire one before the disarm; a
+    broken disarm still fires well within run_python's 60 s."""
     p = run_python("""
-        import time
         from dac_ros.ros.node_main import ExitWatchdog
         w = ExitWatchdog()
-        w.arm(0.3, 3, "x")
+        w.arm(20, 3, "x")
+        first = w.timer
+        w.arm(20, 4, "y")  # re-arming replaces the first
+        second = w.timer
+        first.join()
         w.disarm()
-        w.arm(0.3, 4, "y")  # re-arming replaces the first
-        w.disarm()
-        time.sleep(1.5)
+        second.join()
         print("ran on")
         """)
     assert p.returncode == 0 and "ran on" in p.stdout, p.stderr
@@ -46,20 +50,32 @@ def test_disarmed_watchdog_lets_the_process_run_on():
 
 
 def test_launcher_dumps_the_stacks_of_a_node_that_outlives_its_grace(tmp_path, capsys):
+    """The quick node finishes only once the stuck one has its SIGUSR1 handler (a ready file), so the grace
+    time counts from a stuck node that can answer, however slowly either process started."""
     launcher = Launcher(["task:=InvertedPendulum-v5", "grace:=1", f"output:={tmp_path / 'run'}", "domain_id:=1"])
-    stuck = textwrap.dedent("""
-        import faulthandler, signal, sys, time
+    ready = tmp_path / "stuck.ready"
+    stuck = textwrap.dedent(f"""
+        import faulthandler, pathlib, signal, sys, time
         faulthandler.register(signal.SIGUSR1, all_threads=True)
         print("stuck up", flush=True)
+        pathlib.Path({str(ready)!r}).touch()
         def waiting_for_ever():
             while True:
                 time.sleep(0.05)
         waiting_for_ever()
         """)
-    launcher.children = [Child("quick", [sys.executable, "-c", "print('quick done')"]),
-                         Child("stuck", [sys.executable, "-c", stuck])]
+    quick = textwrap.dedent(f"""
+        import pathlib, time
+        while not pathlib.Path({str(ready)!r}).exists():
+            time.sleep(0.05)
+        print("quick done")
+        """)
+    launcher.children = [Child("quick", [sys.executable, "-c", quick]), Child("stuck", [sys.executable, "-c", stuck])]
     launcher.start()
     code = launcher.supervise()
+    for child in launcher.children:  # every relayed line is in our stdout and in the log files
+        child.reader.join(timeout=120)
+        assert not child.reader.is_alive(), f"{child.name}'s output still not drained"
     out = capsys.readouterr().out
     assert code == 1
     assert "stuck has not finished; its stacks (SIGUSR1) follow" in out
