@@ -26,8 +26,9 @@ import numpy as np
 REQUIRED = ("task", "algorithm", "seed", "env_step", "mean_return")
 # DAC blue as in the paper; the baselines in fixed colours so that figures are comparable
 COLORS = {"dac": "#1f77b4", "sac": "#ff7f0e", "gail": "#2ca02c", "pofd": "#d62728", "pofd_bc": "#9467bd",
-          "ddpgfd": "#8c564b"}
-LABELS = {"dac": "DAC", "sac": "SAC", "gail": "GAIL", "pofd": "POfD", "pofd_bc": "POfD+BC", "ddpgfd": "DDPGfD"}
+          "ddpgfd": "#8c564b", "dac_no_kl_reward": "#17becf", "dac_no_kl_policy": "#e377c2"}
+LABELS = {"dac": "DAC", "sac": "SAC", "gail": "GAIL", "pofd": "POfD", "pofd_bc": "POfD+BC", "ddpgfd": "DDPGfD",
+          "dac_no_kl_reward": "DAC w/o KL reward", "dac_no_kl_policy": "DAC w/o KL policy loss"}
 _TASK_ORDER = ("Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5")
 
 
@@ -143,9 +144,11 @@ def load_curves(paths: Sequence[str | os.PathLike], labels: dict[str, str] | Non
 def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathLike, *, demo_line: bool = True,
                          dpi: int = 100, panel_size: tuple[float, float] = (4.5, 3.5), cols: int | None = None,
                          title: str | None = None, labels: dict[str, str] | None = None,
-                         curves: list[Curve] | None = None) -> Path:
+                         curves: list[Curve] | None = None,
+                         demo_values: dict[str, tuple[float | None, str]] | None = None) -> Path:
     """Read the CSVs (or take `curves` already read), draw one panel per task and write a PNG of
-    (cols * panel_w * dpi) x (rows * panel_h * dpi) pixels to `out`. Returns the path."""
+    (cols * panel_w * dpi) x (rows * panel_h * dpi) pixels to `out`. Returns the path. `demo_values`:
+    per task the dashed line's (return, legend label) in place of Table 1's (e.g. a bag's measured mean)."""
     curves = curves if curves is not None else load_curves(paths, labels)
     tasks = sorted({c.task for c in curves}, key=_task_key)
     ncols = cols or min(len(tasks), 3)
@@ -169,9 +172,9 @@ def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathL
             ax.plot(c.steps, c.mean, color=color, lw=1.6, label=label,
                     marker="o" if len(c.steps) < 3 else None, ms=4)  # a lone point is visible too
             ax.fill_between(c.steps, c.mean - c.std, c.mean + c.std, color=color, alpha=0.2, lw=0)
-        quality = demo_quality(task) if demo_line else None
-        if quality is not None:
-            ax.axhline(quality, color="0.35", ls="--", lw=1.0, label="demonstrations (Table 1)")
+        quality, demo_label = (demo_values or {}).get(task) or (demo_quality(task), "demonstrations (Table 1)")
+        if demo_line and quality is not None:
+            ax.axhline(quality, color="0.35", ls="--", lw=1.0, label=demo_label)
         ax.set_title(task)
         ax.set_xlabel("environment steps")
         ax.set_ylabel("evaluation return")

@@ -1,0 +1,256 @@
+"""dac-study (dac_ros.study): the plan and its order, the summary's numbers on hand-written CSVs, and a tiny
+study under an embedded local Ray that is killed after its first finished trial and started again."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dac_ros.evaluation import EvaluationRecord, append_csv
+from dac_ros.study import BEGIN, END, StudyError, main, parse_seeds, plan, summary_markdown, write_summary
+
+ROOT = Path(__file__).resolve().parent.parent
+TASKS = ("InvertedPendulum-v5", "Hopper-v5")  # MuJoCo tasks: a checkpoint holds the simulator state
+METHODS = ("sac", "dac")
+STEPS = 1500
+
+
+# ---- the plan --------------------------------------------------------------------------------------------
+
+def test_seeds_parse_ranges_and_lists_and_reject_garbage():
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert parse_seeds("0,2,5-6,2") == [0, 2, 5, 6]
+    for bad in ("", "a", "3-1", "0-"):
+        with pytest.raises(StudyError, match="--seeds"):
+            parse_seeds(bad)
+
+
+def _plan(tmp_path, order, methods=("dac", "sac", "gail", "dac_no_kl_reward"), seeds=range(5), **kw):
+    return plan(["Hopper-v5", "HalfCheetah-v5"], list(methods), list(seeds), 200_000, tmp_path / "out",
+                tmp_path / "state", order=order, **kw)
+
+
+def test_seed_major_order_and_ablations_only_on_halfcheetah(tmp_path):
+    trials = _plan(tmp_path, "seed-major")
+    assert len(trials) == 5 * (3 * 2 + 1)  # the ablation on HalfCheetah-v5 only
+    assert [t.seed for t in trials] == sorted(t.seed for t in trials)
+    ablation = [t for t in trials if t.method == "dac_no_kl_reward"]
+    assert {t.task for t in ablation} == {"HalfCheetah-v5"}
+    assert all(t.algorithm == "dac" and t.algo == {"use_kl_reward": False} for t in ablation)
+    first = trials[0]
+    assert first.results == str((tmp_path / "out/Hopper-v5/dac_s0.csv").resolve())
+    assert first.marker == (tmp_path / "state/Hopper-v5/dac_s0/done.json").resolve()
+    assert first.demos.endswith("bags/hopper") and Path(first.demos).is_dir()
+    assert next(t for t in trials if t.method == "sac").demos == ""  # SAC takes no demonstrations
+
+
+def test_cheap_first_gives_every_cell_three_seeds_before_a_fourth_and_on_policy_first(tmp_path):
+    trials = _plan(tmp_path, "cheap-first")
+    seeds = [t.seed for t in trials]
+    first_fourth = seeds.index(3)
+    assert set(seeds[:first_fourth]) == {0, 1, 2} and len(seeds[:first_fourth]) == 3 * 7
+    assert seeds[first_fourth:] == sorted(seeds[first_fourth:])  # then seed 3 in every cell, then seed 4
+    head = [t.method for t in trials[:6]]
+    assert head == ["gail"] * 6  # on-policy GAIL, 2 tasks x 3 seeds, before any off-policy trial
+    assert trials[6].method in ("sac", "dac") and trials[6].seed == 0
+
+
+def test_overrides_go_to_the_methods_that_have_the_field_and_bad_ones_are_named(tmp_path):
+    trials = _plan(tmp_path, "seed-major", seeds=[0],
+                   sets=["hidden=[32,32]", "rnd_epochs=5", "sac:batch_size=64"])
+    by = {(t.task, t.method): t.algo for t in trials}
+    assert by[("Hopper-v5", "dac")] == {"hidden": (32, 32), "rnd_epochs": 5}
+    assert by[("Hopper-v5", "sac")] == {"hidden": (32, 32), "batch_size": 64}
+    assert by[("HalfCheetah-v5", "dac_no_kl_reward")] == {"hidden": (32, 32), "rnd_epochs": 5,
+                                                          "use_kl_reward": False}
+    with pytest.raises(StudyError, match="no method of the study has such a field"):
+        _plan(tmp_path, "seed-major", seeds=[0], sets=["no_such_field=1"])
+    with pytest.raises(StudyError, match="ddpgfd"):
+        _plan(tmp_path, "seed-major", seeds=[0], sets=["ddpgfd:hidden=[3]"])
+    with pytest.raises(StudyError, match="use_kl_reward"):
+        _plan(tmp_path, "seed-major", seeds=[0], sets=["dac_no_kl_reward:use_kl_reward=true"])
+    with pytest.raises(StudyError, match="unknown"):
+        _plan(tmp_path, "seed-major", methods=["dac", "bc"], seeds=[0])
+    assert main(["--tasks", "Hopper-v5", "--methods", "sac", "--set", "nope=1", "--dry-run"]) == 2
+
+
+# ---- the summary on hand-written CSVs ---------------------------------------------------------------------
+
+def _write(out: Path, task: str, method: str, seed: int, curve: dict[int, float], algorithm: str | None = None):
+    for step, value in curve.items():
+        append_csv(out / task / f"{method}_s{seed}.csv",
+                   EvaluationRecord(task, algorithm or method, seed, step, step, [value, value], "abc"))
+
+
+def test_summary_returns_auc_rank_and_seed_counts(tmp_path):
+    out = tmp_path / "study"
+    demo = 2837.7575107982793  # bags/hopper's recorded mean return
+    steps = [50_000, 100_000, 150_000, 200_000]
+    _write(out, "Hopper-v5", "dac", 0, dict(zip(steps, [100, 200, 300, 400])))
+    _write(out, "Hopper-v5", "dac", 1, dict(zip(steps, [300, 400, 500, 600])))
+    _write(out, "Hopper-v5", "sac", 0, dict(zip(steps, [1000, 1000, 1000, 1000])))
+    _write(out, "Hopper-v5", "sac", 1, {50_000: 0.0})  # a partial seed: counted at 50k, not in the AUC
+    _write(out, "Hopper-v5", "dac_no_kl_policy", 0, {50_000: 7.0}, algorithm="dac")
+    text = summary_markdown(out)
+    rows = {tuple(c.strip() for c in line.strip("|").split("|")[:2]): line for line in text.splitlines()
+            if line.startswith("| Hopper-v5 |")}
+    dac = rows[("Hopper-v5", "DAC")]
+    # 50k: seeds 100 and 300 -> 200 +- 100; AUC of seed 0 over [50k, 200k] = 250, of seed 1 = 450
+    assert "200 ± 100 (2)" in dac and "500 ± 100 (2)" in dac
+    assert f"{350 / demo:.2f} ± {100 / demo:.2f} (2)" in dac
+    sac = rows[("Hopper-v5", "SAC")]
+    assert "500 ± 500 (2)" in sac and "1000 ± 0 (1)" in sac and f"{1000 / demo:.2f} ± 0.00 (1)" in sac
+    assert "DAC w/o KL policy loss" in text  # the ablation's rows (algorithm dac) under its own name
+    rank = next(line for line in text.splitlines() if line.startswith("| Hopper-v5 | 200k |"))
+    assert "| 2 of 2 | SAC (1000) | 2 of 2 |" in rank
+    assert "DAC is not first at 200k; SAC leads with 1000 against DAC's 500" in text
+    seeds = text.split("### Seeds per cell")[1]
+    assert "| Hopper-v5 | 2 | 1 + 1 (to 50k) | 0 + 1 (to 50k) |" in seeds
+
+    readme = out / "README.md"
+    readme.write_text(f"# Study\n\nprose before\n\n{BEGIN}\nold table\n{END}\n\nprose after\n")
+    write_summary(out)
+    write_summary(out)
+    text = readme.read_text()
+    assert text.startswith("# Study\n\nprose before\n\n") and text.endswith(f"{END}\n\nprose after\n")
+    assert text.count(BEGIN) == 1 and "old table" not in text and "normalised AUC" in text
+
+
+def test_a_row_in_the_wrong_file_is_named(tmp_path):
+    out = tmp_path / "study"
+    _write(out, "Hopper-v5", "dac", 0, {10_000: 1.0})
+    _write(out, "Hopper-v5", "sac", 1, {10_000: 1.0}, algorithm="dac")
+    from dac_ros.plots import PlotError
+
+    with pytest.raises(PlotError, match="sac_s1.csv"):
+        summary_markdown(out)
+
+
+# ---- a tiny study under local Ray, killed and resumed --------------------------------------------------
+
+def _demos(tmp_path: Path, task: str) -> str:
+    """Random-action demonstrations of `task` (their quality does not matter here)."""
+    import gymnasium as gym
+
+    from dac_ros.demos import save_npz
+    from dac_ros.types import Demonstrations
+
+    env = gym.make(task)
+    rng = np.random.default_rng(0)
+    rows: dict[str, list] = {k: [] for k in ("obs", "actions", "next_obs", "rewards", "dones", "episode_ids")}
+    returns = {}
+    for ep in range(3):
+        obs, _ = env.reset(seed=ep)
+        total, done = 0.0, False
+        for _ in range(50):
+            action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+            nxt, r, term, trunc, _ = env.step(action)
+            for k, v in zip(rows, (obs, action, nxt, r, float(term), ep)):
+                rows[k].append(v)
+            total, obs, done = total + r, nxt, term or trunc
+            if done:
+                break
+        returns[ep] = total
+    arrays = {k: np.asarray(v, dtype=np.int64 if k == "episode_ids" else np.float32) for k, v in rows.items()}
+    path = tmp_path / f"{task}.npz"
+    save_npz(path, Demonstrations(**arrays, returns=returns))
+    return f"{task}={path}"
+
+
+def _study_cmd(tmp_path: Path, demos: list[str]) -> list[str]:
+    return [sys.executable, "-m", "dac_ros.study", "--tasks", ",".join(TASKS), "--methods", ",".join(METHODS),
+            "--seeds", "0", "--steps", str(STEPS), "--out", str(tmp_path / "out"), "--state", str(tmp_path / "state"),
+            "--cpus", "1", "--max-concurrent", "1", "--eval-interval", "500", "--eval-episodes", "1",
+            "--checkpoint-interval", "500", "--demos", *demos,
+            "--set", "hidden=[32,32]", "batch_size=64", "warmup_steps=300", "dac:rnd_epochs=5",
+            "dac:disc_hidden=[32,32]", "dac:rnd_hidden=[32,32]"]
+
+
+def _rows(path: Path) -> list[int]:
+    with path.open(newline="") as f:
+        return [int(r["env_step"]) for r in csv.DictReader(f)]
+
+
+def _wait_for(predicate, proc: subprocess.Popen, log: Path, what: str, limit: float = 120.0) -> None:
+    """Until `predicate()`; fails (with the driver's log) if the driver exits first or `limit` s pass (a hang
+    guard, not a timing assertion)."""
+    deadline = time.monotonic() + limit
+    while not predicate():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            pytest.fail(f"waiting for {what}: driver rc={proc.poll()}; log:\n{log.read_text()[-4000:]}")
+        time.sleep(0.05)
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    """SIGKILL the driver and everything it started (its Ray), and wait until none is left."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        return
+    proc.wait()
+    while True:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.05)
+
+
+def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
+    demos = [_demos(tmp_path, task) for task in TASKS]
+    cmd = _study_cmd(tmp_path, demos)
+    out, state = tmp_path / "out", tmp_path / "state"
+    first = state / TASKS[0] / f"{METHODS[0]}_s0"
+    second_ckpt = state / TASKS[0] / f"{METHODS[1]}_s0" / "ckpt" / "state.json"
+    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
+    log = tmp_path / "first.log"
+    with log.open("w") as f:
+        proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    try:
+        # the first trial (seed-major order) finished, the second one checkpointed midway: kill everything
+        _wait_for(lambda: (first / "done.json").exists() and second_ckpt.exists(), proc, log,
+                  "the first trial's done.json and the second's checkpoint")
+    finally:
+        _kill_group(proc)
+    marker = json.loads((first / "done.json").read_text())
+    assert marker["starts"] == 1 and marker["env_step"] == STEPS and marker["steps"] == STEPS
+    first_csv = out / TASKS[0] / f"{METHODS[0]}_s0.csv"
+    first_stat = first_csv.stat()
+    assert _rows(first_csv) == [500, 1000, 1500]
+    assert not (state / TASKS[0] / f"{METHODS[1]}_s0" / "done.json").exists()
+
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert again.returncode == 0, again.stdout[-4000:] + again.stderr[-4000:]
+    assert "4 trials, 1 already done, 3 to run" in again.stdout
+    assert "4/4 trials done" in again.stdout
+    # the finished trial was not run again: its marker, start count and CSV are as they were
+    assert json.loads((first / "done.json").read_text()) == marker
+    assert first_csv.stat().st_mtime_ns == first_stat.st_mtime_ns
+    second = json.loads((state / TASKS[0] / f"{METHODS[1]}_s0" / "done.json").read_text())
+    assert second["starts"] == 2 and second["resumed_from_step"] >= 500  # continued from its checkpoint
+    for task in TASKS:
+        for method in METHODS:
+            path = out / task / f"{method}_s0.csv"
+            assert _rows(path) == [500, 1000, 1500], path  # every evaluation once, none lost or repeated
+            with path.open(newline="") as f:
+                assert {r["algorithm"] for r in csv.DictReader(f)} == {method}
+    # a third start finds nothing to do
+    third = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert third.returncode == 0 and "4 already done, 0 to run" in third.stdout
+
+    assert main(["summary", "--out", str(out), "--steps", str(STEPS)]) == 0
+    text = (out / "README.md").read_text()
+    for task in TASKS:
+        assert f"| {task} | DAC |" in text and f"| {task} | SAC |" in text
+        assert f"| {task} | 1 | 1 |" in text  # one complete seed per cell
+    assert main(["plot", "--out", str(out)]) == 0
+    assert (out / "fig1.png").stat().st_size > 10_000 and not (out / "fig2.png").exists()
