@@ -3,8 +3,8 @@
 # on Hopper-v5 by default, with the shipped demonstrations streamed by `ros2 bag play`.
 # Usage: bash scripts/run_main.sh [name:=value ...]     e.g. task:=Walker2d-v5 seed:=1 total_steps:=200000
 # Runs the set-up first (idempotent); results, checkpoints and logs go to runs/<run_id>/ (printed at the end).
-# Until a bag for the task is shipped in bags/, a TEMPORARY stand-in is used: uniform-random trajectories
-# in runs/placeholder_demos/<task>.npz, loudly announced; they are NOT expert demonstrations.
+# The demonstrations are bags/<task> (Hopper, HalfCheetah, Walker2d, Ant, Humanoid ship); another task needs
+# bag:= or demos:=.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -22,39 +22,16 @@ done
 name="$(echo "${task%-v*}" | tr '[:upper:]' '[:lower:]')"   # Hopper-v5 -> hopper (bags/README.md)
 
 demo_args=()
-if [[ -n "$demo_given" ]]; then
-  :
-elif [[ -f "bags/$name/metadata.yaml" ]]; then
-  demo_args=("bag:=bags/$name")
-else
-  placeholder="runs/placeholder_demos/$task.npz"
-  echo "run_main: WARNING: no shipped demonstrations for $task (bags/$name); using $placeholder," \
-       "uniform-random trajectories that stand in until the expert bags ship (not the paper's setting)" >&2
-  if [[ ! -f "$placeholder" ]]; then
-    python - "$task" "$placeholder" <<'EOF'
-import sys
-from pathlib import Path
-
-import numpy as np
-
-from dac_ros.config import task_spec
-from dac_ros.demos import save_npz
-from dac_ros.simloop import SimLoop
-from dac_ros.types import Demonstrations
-
-task, out = sys.argv[1], Path(sys.argv[2])
-loop = SimLoop(task, seed=12345, total_steps=10**9, warmup_steps=10**9, eval_interval=0, eval_episodes=0)
-rng = np.random.default_rng(12345)
-transitions = []
-while loop.episode_id < task_spec(task).demo_trajectories:
-    loop.request()
-    transitions.append(loop.feed(rng.uniform(loop.action_low, loop.action_high)).transition)
-out.parent.mkdir(parents=True, exist_ok=True)
-save_npz(out, Demonstrations.from_transitions(transitions))
-print(f"run_main: wrote {out} ({len(transitions)} random transitions)", file=sys.stderr)
-EOF
+if [[ -z "$demo_given" ]]; then
+  if [[ ! -f "bags/$name/metadata.yaml" ]]; then
+    shipped="$(for m in bags/*/metadata.yaml; do basename "$(dirname "$m")"; done | tr '\n' ' ')"
+    echo "run_main: no demonstrations for task $task: bags/$name is not shipped (shipped: ${shipped% });" \
+         "give bag:=PATH (streamed) or demos:=PATH (read by the learner)" >&2
+    exit 2
   fi
-  demo_args=("demos:=$placeholder")
+  demo_args=("bag:=bags/$name")
 fi
 
-exec ros2 launch dac_ros train task:="$task" algorithm:=dac "${demo_args[@]}" "$@"
+# dac-launch, not `ros2 launch dac_ros train`: next to a ROS 2 install the venv's ros2 hands every command to
+# the real ros2 (dac_ros/ros/cli.py), whose `ros2 launch` knows nothing of this launcher.
+exec dac-launch task:="$task" algorithm:=dac "${demo_args[@]}" "$@"
