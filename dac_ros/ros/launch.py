@@ -2,29 +2,44 @@
 would do), with the same parameters, one run id and one ROS_DOMAIN_ID; optionally a bag player that
 streams the demonstrations. Stops every process cleanly on Ctrl-C/SIGTERM, or as soon as one dies (saying
 which, why and with what exit code); once one node finished, the others get `grace` seconds to finish.
+Each run claims its ROS domain and its output folder on this host (lock files held while the launcher
+runs), so two runs started at once never share either; at the end every node's exit code and the
+FATAL/ERROR lines it logged are reported, and a FATAL line or traceback makes the exit code non-zero.
 
 Usage (after `bash scripts/setup.sh && source scripts/env.sh`):
     ros2 launch dac_ros train task:=Hopper-v5 seed:=0 demos:=bags/hopper total_steps:=1000000
     dac-launch task:=InvertedPendulum-v5 algorithm:=sac total_steps:=5000 hidden:=[64,64]
 Launch arguments (every other name:=value becomes `-p name:=value` on every node):
-    run_id:=ID          default <task>_<algorithm>_s<seed>_<date>-<time>
+    run_id:=ID          default <task>_<algorithm>_s<seed>_<date>-<time>, with -2, -3, ... when that folder exists
     output:=DIR         default runs/<run_id>: results.csv, checkpoints/, logs/<node>.log, launch.json
-    domain_id:=N        ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID, else one derived from run_id)
+                        (one launcher at a time: a second one for the same folder is refused)
+    domain_id:=N        ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID, else a free one, first trying the one
+                        derived from run_id); refused when another run on this host holds it
+    discovery:=RANGE    ROS_AUTOMATIC_DISCOVERY_RANGE: localhost (default), subnet, off, system_default
+                        (default: $ROS_AUTOMATIC_DISCOVERY_RANGE, else localhost)
+    peers:=H1;H2        ROS_STATIC_PEERS, hosts or addresses (';' or ',' between them; default: $ROS_STATIC_PEERS)
     bag:=PATH           stream this demonstration bag to the learner (`ros2 bag play PATH`) instead of demos:=
     params_file:=PATH   a ROS 2 parameters YAML for every node
     grace:=S            seconds the others get once one node finished (default 60)
     nodes:=LIST         the nodes to start (default learner,actor,sim)
     progress:=S         seconds between progress lines drawn from /dac/status (default 10; 0: none)
+Exit code: 0 when every node finished cleanly; a node's own code (128+signal when killed) when it died; 1 when a
+node logged FATAL or a traceback (even if it then exited 0), did not finish within grace, or did not stop
+cleanly when asked; 130 (SIGINT) or 143 (SIGTERM) when interrupted and every node stopped cleanly; 2 for bad
+launch arguments or a domain or output folder in use.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import zlib
@@ -36,9 +51,19 @@ from dac_ros.config import RerunConfig, rerun_param
 
 NODES = {"learner": "learner_node", "actor": "actor_node", "sim": "sim_node"}
 """Node name -> console script, in start order (the learner first: it publishes the initial policy)."""
-LAUNCH_ARGS = {"run_id", "output", "domain_id", "bag", "params_file", "grace", "nodes", "progress"}
+LAUNCH_ARGS = {"run_id", "output", "domain_id", "bag", "params_file", "grace", "nodes", "progress", "discovery",
+               "peers"}
 STOP_TIMEOUTS = (10.0, 5.0)
 """Seconds after SIGINT before SIGTERM, and after SIGTERM before SIGKILL."""
+DOMAINS = range(1, 101)
+"""The domains a launcher picks from (ids up to 101 keep Fast DDS's ports out of Linux's ephemeral range)."""
+DOMAIN_LOCKS_ENV = "DAC_ROS_DOMAIN_LOCKS"
+"""Overrides the per-host folder of domain lock files (default <tmp>/dac_ros_domains, as tests/conftest.py)."""
+DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "OFF", "SYSTEM_DEFAULT")
+OUTPUT_LOCK = "launch.lock"
+"""The lock file in a run's output folder, held by the launcher that writes into it (its pid in launch.json)."""
+PROBLEM = re.compile(r"^(?:\x1b\[[0-9;]*m)*(?:\[(FATAL|ERROR)\]|(Traceback) \(most recent call last\))")
+"""A relayed line that reports a failure: an rcutils FATAL/ERROR log line (colour codes allowed) or a traceback."""
 
 
 @dataclass
@@ -51,6 +76,24 @@ class Child:
     tail: deque = field(default_factory=lambda: deque(maxlen=15))
     code: int | None = None
     reader: threading.Thread | None = None
+    fatal: int = 0
+    """FATAL lines and tracebacks in its output."""
+    errors: int = 0
+    """ERROR lines in its output."""
+    first_problem: str = ""
+    stopped: bool = False
+    """Stopped by the launcher (rather than exiting on its own)."""
+
+    def scan(self, line: str) -> None:
+        m = PROBLEM.match(line)
+        if m is None:
+            return
+        if m.group(1) == "ERROR":
+            self.errors += 1
+        else:
+            self.fatal += 1
+        if not self.first_problem:
+            self.first_problem = line.strip()
 
 
 def parse_args(argv: list[str]) -> tuple[dict[str, str], dict[str, str]]:
@@ -69,6 +112,147 @@ def parse_args(argv: list[str]) -> tuple[dict[str, str], dict[str, str]]:
 def default_domain(run_id: str) -> int:
     """A ROS_DOMAIN_ID in 1..100 derived from the run id (concurrent runs on one host stay apart)."""
     return zlib.crc32(run_id.encode()) % 100 + 1
+
+
+def domain_lock_dir() -> Path:
+    return Path(os.environ.get(DOMAIN_LOCKS_ENV) or Path(tempfile.gettempdir()) / "dac_ros_domains")
+
+
+def lock_holder(path: Path) -> int | None:
+    """The pid holding a flock on `path` (from /proc/locks; None if unknown or not held)."""
+    try:
+        st = path.stat()
+        locks = Path("/proc/locks").read_text()
+    except OSError:
+        return None
+    for line in locks.splitlines():
+        fields = line.split()
+        if len(fields) > 5 and fields[1] == "FLOCK" and fields[4].isdigit():
+            dev_ino = fields[5].split(":")
+            if len(dev_ino) == 3 and dev_ino[2] == str(st.st_ino) \
+                    and int(dev_ino[0], 16) == os.major(st.st_dev) and int(dev_ino[1], 16) == os.minor(st.st_dev):
+                return int(fields[4])
+    return None
+
+
+def ancestors() -> set[int]:
+    """The pids of this process's parent, its parent, ... (Linux /proc)."""
+    found, pid = set(), os.getppid()
+    while pid > 1 and pid not in found:
+        found.add(pid)
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+            pid = int(stat.rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            break
+    return found
+
+
+def describe_holder(path: Path, pid: int | None) -> str:
+    """'run R (launcher pid P, output O)' from the lock's .json beside it, else 'pid P (its command line)'."""
+    if pid is None:
+        return "another process"
+    try:
+        info = json.loads(path.with_suffix(".json").read_text())
+        if info.get("pid") == pid:
+            return f"run {info['run_id']} (launcher pid {pid}, output {info['output']})"
+    except (OSError, ValueError, KeyError, AttributeError):
+        pass
+    try:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
+    except OSError:
+        cmdline = ""
+    return f"pid {pid}" + (f" ({cmdline[:200]})" if cmdline else "")
+
+
+def try_lock(path: Path) -> int | None:
+    """A file descriptor holding an exclusive flock on `path` (created if need be), or None when another open
+    file holds it. The lock lasts until the descriptor is closed or this process ends."""
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            os.fchmod(fd, 0o666)  # other users' launchers share the folder
+        except OSError:
+            pass
+    except PermissionError:  # another user's lock file: a read-only descriptor locks as well
+        fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def claim_domain(explicit: int | None, preferred: int, source: str = "domain_id") -> tuple[int, int]:
+    """(domain, descriptor of its held lock file `<domain_lock_dir()>/<N>.lock`).
+
+    `explicit`: that domain or a ValueError naming the run (or process) that holds it; a lock held by one of
+    this process's ancestors counts as ours (a test or script that reserved the domain and started us in it;
+    tests/conftest.py does). Otherwise the first free one of DOMAINS from `preferred` on."""
+    folder = domain_lock_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        os.chmod(folder, 0o1777)  # like /tmp: every user's launchers claim here, nobody removes others' files
+    except OSError:
+        pass
+    if explicit is not None:
+        path = folder / f"{explicit}.lock"
+        fd = try_lock(path)
+        if fd is not None:
+            return explicit, fd
+        holder = lock_holder(path)
+        if holder is not None and holder in ancestors():
+            return explicit, os.open(path, os.O_RDONLY)  # reserved for us by whoever started us
+        raise ValueError(f"{source} {explicit}: ROS domain in use on this host by {describe_holder(path, holder)} "
+                         f"(lock {path}); two runs in one domain disturb each other: choose another domain_id:=, "
+                         "or leave it out to get a free one")
+    start = DOMAINS.index(preferred) if preferred in DOMAINS else 0
+    for k in range(len(DOMAINS)):
+        domain = DOMAINS[(start + k) % len(DOMAINS)]
+        fd = try_lock(folder / f"{domain}.lock")
+        if fd is not None:
+            return domain, fd
+    raise ValueError(f"no free ROS domain in {DOMAINS.start}..{DOMAINS.stop - 1} on this host (every one is "
+                     f"claimed under {folder}); give domain_id:= explicitly")
+
+
+def discovery_range(launch: dict[str, str]) -> tuple[str, str]:
+    """(ROS_AUTOMATIC_DISCOVERY_RANGE value, where it came from); ValueError for an unknown one."""
+    if "discovery" in launch:
+        value, source = launch["discovery"], "discovery:="
+    elif os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        value, source = os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"], "$ROS_AUTOMATIC_DISCOVERY_RANGE"
+    else:
+        return "LOCALHOST", "default"
+    if value.strip().upper() not in DISCOVERY_RANGES:
+        raise ValueError(f"{source} {value!r}: expected one of {', '.join(r.lower() for r in DISCOVERY_RANGES)}")
+    return value.strip().upper(), source
+
+
+def static_peers(launch: dict[str, str]) -> str | None:
+    """ROS_STATIC_PEERS for the nodes ('a;b'), "" for none, None to leave the environment's as it is."""
+    if "peers" not in launch:
+        return None
+    peers = [p.strip() for p in re.split(r"[;,]", launch["peers"]) if p.strip()]
+    if any(c.isspace() for p in peers for c in p):
+        raise ValueError(f"peers:={launch['peers']!r}: expected host names or addresses separated by ';' or ','")
+    return ";".join(peers)
+
+
+def timestamp() -> str:
+    """The <date>-<time> of a default run id."""
+    return time.strftime("%Y%m%d-%H%M%S")
+
+
+def parse_domain(value: str, source: str) -> int:
+    try:
+        domain = int(value)
+    except ValueError:
+        raise ValueError(f"{source} {value!r}: expected an integer ROS domain id in 0..232") from None
+    if not 0 <= domain <= 232:
+        raise ValueError(f"{source} {domain}: must be in 0..232")
+    return domain
 
 
 def executable(name: str) -> str:
@@ -94,54 +278,110 @@ def describe_exit(code: int, stopped: bool = False) -> str:
 
 class Launcher:
     def __init__(self, argv: list[str]):
+        """Parses and checks the arguments; claims nothing (`claim()` takes the domain and the output folder)."""
         launch, params = parse_args(argv)
+        self.launch, self.given = launch, params
         task, algorithm, seed = params.get("task", "Hopper-v5"), params.get("algorithm", "dac"), params.get("seed", "0")
-        self.run_id = launch.get("run_id") or f"{task}_{algorithm}_s{seed}_{time.strftime('%Y%m%d-%H%M%S')}"
-        self.output = Path(launch.get("output") or Path("runs") / self.run_id)
+        self.default_run_id = not launch.get("run_id") and not launch.get("output")
+        """Both run id and output folder default: claim() may add -2, -3, ... to the run id."""
         if launch.get("bag") and params.get("demos"):
             raise ValueError("give bag:= (streamed) or demos:= (read by the learner), not both")
-        params.setdefault("results", str(self.output / "results.csv"))
-        params.setdefault("checkpoint_dir", str(self.output / "checkpoints"))
-        params["run_id"] = self.run_id
-        if self.output.name == self.run_id:  # Rerun part files into <output>/rerun (dac_ros.viz layout)
-            params.setdefault(rerun_param("out_dir"), str(self.output.parent))
-        self.rerun = RerunConfig.from_params(params).resolved()  # ValueError naming a bad rerun parameter
         self.grace = float(launch.get("grace", "60"))
         self.progress_period = float(launch.get("progress", "10"))
         self.monitor = None
+        self.explicit_domain: tuple[int, str] | None = None
+        """(domain, where it came from) when given by domain_id:= or $ROS_DOMAIN_ID."""
         if "domain_id" in launch:
-            self.domain = int(launch["domain_id"])
+            self.explicit_domain = (parse_domain(launch["domain_id"], "domain_id:="), "domain_id")
         elif os.environ.get("ROS_DOMAIN_ID"):
-            self.domain = int(os.environ["ROS_DOMAIN_ID"])
-        else:
-            self.domain = default_domain(self.run_id)
-        if not 0 <= self.domain <= 232:
-            raise ValueError(f"domain_id {self.domain}: must be in 0..232")
-        ros_args = ["--ros-args"]
-        if "params_file" in launch:
-            ros_args += ["--params-file", launch["params_file"]]
-        for name, value in params.items():
-            ros_args += ["-p", f"{name}:={value if value else repr('')}"]  # rcl cannot parse an empty value
-        self.params = params
+            self.explicit_domain = (parse_domain(os.environ["ROS_DOMAIN_ID"], "$ROS_DOMAIN_ID"), "$ROS_DOMAIN_ID")
+        self.discovery, self.discovery_source = discovery_range(launch)
+        self.peers = static_peers(launch)
         wanted = [n.strip() for n in launch.get("nodes", ",".join(NODES)).split(",") if n.strip()]
         unknown = sorted(set(wanted) - set(NODES))
         if unknown:
             raise ValueError(f"nodes: unknown {unknown}; known: {', '.join(NODES)}")
-        self.children = [Child(n, [executable(NODES[n]), *ros_args, "-r", f"__node:={n}"])
-                         for n in NODES if n in wanted]
-        if launch.get("bag"):
-            self.children.append(Child("bag_player", [executable("ros2"), "bag", "play", launch["bag"], "--rate", "0",
-                                                      "--topics", "/dac/demonstrations", "--wait-for-subscribers",
-                                                      "1", "--linger", "5"], essential=False))
+        self.wanted = wanted
+        self.configure(launch.get("run_id") or f"{task}_{algorithm}_s{seed}_{timestamp()}")
+        self.locks: list[int] = []
+        """Descriptors of the held lock files (domain, output folder)."""
         self.stop_reason = ""
         self.stop_code = 0
+
+    def configure(self, run_id: str) -> None:
+        """The run id, output folder, node parameters and command lines (again when claim() renames the run)."""
+        self.run_id = run_id
+        self.output = Path(self.launch.get("output") or Path("runs") / run_id)
+        params = dict(self.given)
+        params.setdefault("results", str(self.output / "results.csv"))
+        params.setdefault("checkpoint_dir", str(self.output / "checkpoints"))
+        params["run_id"] = run_id
+        if self.output.name == run_id:  # Rerun part files into <output>/rerun (dac_ros.viz layout)
+            params.setdefault(rerun_param("out_dir"), str(self.output.parent))
+        self.rerun = RerunConfig.from_params(params).resolved()  # ValueError naming a bad rerun parameter
+        self.domain = self.explicit_domain[0] if self.explicit_domain else default_domain(run_id)
+        """The run's domain: provisional until claim()."""
+        ros_args = ["--ros-args"]
+        if "params_file" in self.launch:
+            ros_args += ["--params-file", self.launch["params_file"]]
+        for name, value in params.items():
+            ros_args += ["-p", f"{name}:={value if value else repr('')}"]  # rcl cannot parse an empty value
+        self.params = params
+        self.children = [Child(n, [executable(NODES[n]), *ros_args, "-r", f"__node:={n}"])
+                         for n in NODES if n in self.wanted]
+        if self.launch.get("bag"):
+            self.children.append(Child("bag_player", [executable("ros2"), "bag", "play", self.launch["bag"], "--rate",
+                                                      "0", "--topics", "/dac/demonstrations", "--wait-for-subscribers",
+                                                      "1", "--linger", "5"], essential=False))
+
+    def claim(self) -> None:
+        """Takes this host's locks on the run's output folder and ROS domain, held until release() or exit.
+
+        The default run id gets -2, -3, ... while its folder exists (another run of the same second, or
+        one before it); a given run_id:=/output:= keeps its folder (a restart resumes there), and a second
+        launcher for a folder in use is refused, naming the run that holds it. The domain: the given one
+        (refused when another run holds it) or the first free one from the run id's derived one on."""
+        if self.default_run_id:
+            base, k = self.run_id, 1
+            while True:
+                try:
+                    self.output.mkdir(parents=True)
+                    break
+                except FileExistsError:
+                    k += 1
+                    self.configure(f"{base}-{k}")
+        self.output.mkdir(parents=True, exist_ok=True)
+        lock = self.output / OUTPUT_LOCK
+        fd = try_lock(lock)
+        if fd is None:
+            raise ValueError(f"output {self.output}: in use by {describe_holder(lock, lock_holder(lock))} "
+                             f"(lock {lock}); one launcher writes into a run's folder at a time: wait for it to "
+                             "end, or give another run_id:= or output:=")
+        self.locks.append(fd)
+        explicit, source = self.explicit_domain or (None, "domain_id")
+        self.domain, fd = claim_domain(explicit, self.domain, source)
+        self.locks.append(fd)
+        info = json.dumps({"run_id": self.run_id, "pid": os.getpid(), "output": str(self.output),
+                           "domain_id": self.domain})
+        try:  # describe_holder's source (advisory: it names a pid that holds the lock); start() writes launch.json
+            (domain_lock_dir() / f"{self.domain}.json").write_text(info)
+        except OSError:
+            pass
+
+    def release(self) -> None:
+        for fd in self.locks:
+            os.close(fd)
+        self.locks = []
 
     def env(self) -> dict[str, str]:
         env = dict(os.environ)
         env["ROS_DOMAIN_ID"] = str(self.domain)
         env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
         env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = self.discovery
+        if self.peers is not None:
+            env["ROS_STATIC_PEERS"] = self.peers
+        env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; where set it would override the range
         env["PYTHONUNBUFFERED"] = "1"
         return env
 
@@ -152,9 +392,13 @@ class Launcher:
         logs = self.output / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         (self.output / "launch.json").write_text(json.dumps(
-            {"run_id": self.run_id, "domain_id": self.domain, "params": self.params,
-             "commands": {c.name: c.cmd for c in self.children}}, indent=1))
-        self.log(f"run {self.run_id}: ROS_DOMAIN_ID={self.domain}, output {self.output}")
+            {"run_id": self.run_id, "pid": os.getpid(), "output": str(self.output), "domain_id": self.domain,
+             "discovery": self.discovery,
+             "static_peers": env_peers if (env_peers := self.env().get("ROS_STATIC_PEERS")) else "",
+             "params": self.params, "commands": {c.name: c.cmd for c in self.children}}, indent=1))
+        peers = self.env().get("ROS_STATIC_PEERS")
+        self.log(f"run {self.run_id}: ROS_DOMAIN_ID={self.domain}, output {self.output}, discovery "
+                 f"{self.discovery}" + (f", static peers {peers}" if peers else ""))
         env = self.env()
         for child in self.children:
             child.proc = subprocess.Popen(child.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
@@ -169,9 +413,13 @@ class Launcher:
         """The progress line's source: a listener on the run's domain (none where rclpy cannot start)."""
         from dac_ros.config import RunConfig
 
-        for name, value in self.env().items():
-            if name in ("RMW_IMPLEMENTATION", "ROS_AUTOMATIC_DISCOVERY_RANGE", "AMENT_PREFIX_PATH"):
-                os.environ.setdefault(name, value)
+        env = self.env()
+        for name in ("RMW_IMPLEMENTATION", "AMENT_PREFIX_PATH"):
+            os.environ.setdefault(name, env[name])
+        for name in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS"):  # the monitor sees what the nodes see
+            if name in env:
+                os.environ[name] = env[name]
+        os.environ.pop("ROS_LOCALHOST_ONLY", None)
         total = int(self.params.get("total_steps", RunConfig.total_steps))
         try:
             from dac_ros.ros.progress import ProgressMonitor
@@ -194,6 +442,7 @@ class Launcher:
         with path.open("w") as f:
             for line in child.proc.stdout:
                 child.tail.append(line.rstrip())
+                child.scan(line)
                 f.write(line)
                 f.flush()
                 sys.stdout.write(f"[{child.name}] {line}")
@@ -205,6 +454,24 @@ class Launcher:
             self.stop_code = 128 + signum
 
     def supervise(self) -> int:
+        """Runs the nodes to the end; the launcher's exit code (see the module's docstring)."""
+        return self.verdict(self.watch())
+
+    def verdict(self, code: int) -> int:
+        """`watch()`'s code, made to say what the nodes' output says: a finished (0) or interrupted
+        (128+signal) run whose essential nodes logged FATAL or a traceback, or did not stop cleanly, is 1.
+        A node that died keeps its own code."""
+        interrupted = code == self.stop_code and self.stop_code != 0
+        if code != 0 and not interrupted:
+            return code
+        bad = [c.name for c in self.children if c.essential and (c.fatal or (c.code not in (0, None)))]
+        if bad:
+            self.log(f"exit code 1: {', '.join(bad)} logged FATAL or a traceback, or did not stop cleanly"
+                     + (f" (after {self.stop_reason})" if interrupted else ""))
+            return 1
+        return code
+
+    def watch(self) -> int:
         finished_at = None
         while True:
             if self.stop_reason:
@@ -274,13 +541,21 @@ class Launcher:
             self.log(f"{', '.join(c.name for c in alive if c.proc.poll() is None)} still running after "
                      f"{sig.name}; escalating")
         for c in alive:
-            c.code = c.proc.returncode
+            c.code, c.stopped = c.proc.returncode, True
             if c.reader is not None:
                 c.reader.join(timeout=2)
             self.log(f"{c.name} stopped with {describe_exit(c.code, stopped=True)}")
         return code
 
     def report(self) -> None:
+        for c in self.children:
+            state = ("not started" if c.proc is None else "still running" if c.code is None
+                     else describe_exit(c.code, c.stopped))
+            problems = "no FATAL/ERROR lines"
+            if c.fatal or c.errors:
+                problems = (f"logged {c.fatal + c.errors} fatal/error line(s) ({c.fatal} FATAL or traceback, "
+                            f"{c.errors} ERROR), the first: {c.first_problem}")
+            self.log(f"{c.name}: {state}; {problems}")
         if self.monitor is not None:
             line = self.monitor.line()
             self.monitor.close()
@@ -302,17 +577,22 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         launcher = Launcher(argv)
+        launcher.claim()
     except ValueError as e:
         print(f"dac-launch: {e}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGINT, launcher.request_stop)
-    signal.signal(signal.SIGTERM, launcher.request_stop)
-    launcher.start()
     try:
-        code = launcher.supervise()
+        signal.signal(signal.SIGINT, launcher.request_stop)
+        signal.signal(signal.SIGTERM, launcher.request_stop)
+        launcher.start()
+        try:
+            code = launcher.supervise()
+        finally:
+            launcher.report()
+        launcher.log(f"exit code {code}")
+        return code
     finally:
-        launcher.report()
-    return code
+        launcher.release()
 
 
 if __name__ == "__main__":
