@@ -7,7 +7,7 @@ export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 # Discovery stays on this host unless asked otherwise (DDS here has no authentication: docs/ros.md, "A run
 # across machines"). Set ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET and/or ROS_STATIC_PEERS="host1;host2" before
 # sourcing (or give dac-launch discovery:= / peers:=) to reach nodes on other hosts; ROS_STATIC_PEERS is left
-# as it is, and the deprecated ROS_LOCALHOST_ONLY, which would override the range, is dropped.
+# as it is, and the deprecated ROS_LOCALHOST_ONLY (rcl ignores range and peers where it is 1) is dropped.
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 unset ROS_LOCALHOST_ONLY
 unset _dac_root
