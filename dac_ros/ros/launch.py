@@ -125,14 +125,16 @@ def lock_holder(path: Path) -> int | None:
         locks = Path("/proc/locks").read_text()
     except OSError:
         return None
+    same_inode = None
     for line in locks.splitlines():
         fields = line.split()
         if len(fields) > 5 and fields[1] == "FLOCK" and fields[4].isdigit():
             dev_ino = fields[5].split(":")
-            if len(dev_ino) == 3 and dev_ino[2] == str(st.st_ino) \
-                    and int(dev_ino[0], 16) == os.major(st.st_dev) and int(dev_ino[1], 16) == os.minor(st.st_dev):
-                return int(fields[4])
-    return None
+            if len(dev_ino) == 3 and dev_ino[2] == str(st.st_ino):
+                if (int(dev_ino[0], 16), int(dev_ino[1], 16)) == (os.major(st.st_dev), os.minor(st.st_dev)):
+                    return int(fields[4])
+                same_inode = int(fields[4])  # overlay file systems may list another device number
+    return same_inode
 
 
 def ancestors() -> set[int]:
@@ -575,10 +577,13 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] in ("-h", "--help"):
         print(__doc__)
         return 0
+    launcher = None
     try:
         launcher = Launcher(argv)
         launcher.claim()
     except ValueError as e:
+        if launcher is not None:
+            launcher.release()
         print(f"dac-launch: {e}", file=sys.stderr)
         return 2
     try:
