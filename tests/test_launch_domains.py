@@ -236,3 +236,27 @@ def test_bad_discovery_peers_and_domain_arguments_are_refused(host, monkeypatch)
         launch.Launcher(["domain_id:=x", "discovery:=localhost"])
     code, out = run(host, "discovery:=wide")
     assert code == 2 and "dac-launch: discovery:= 'wide'" in out
+
+
+def test_nodes_of_a_killed_launcher_do_not_stay_behind(host):
+    proc = start(host, "run_id:=k", FAKE_MODE="wait")
+    files = [host["dir"] / "runs" / "k" / f"fake_{n}.json" for n in launch.NODES]
+    wait_for(files, [proc])
+    pids = [json.loads(f.read_text())["pid"] for f in files]
+    proc.kill()  # SIGKILL: the launcher cannot stop its nodes itself
+    proc.communicate(timeout=300)
+    deadline = time.monotonic() + 300  # a bound for a broken run only
+    alive = pids
+    while alive:
+        assert time.monotonic() < deadline, f"nodes {alive} outlived their SIGKILLed launcher"
+        alive = [pid for pid in alive if _running(pid)]
+        time.sleep(0.05)
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    state = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] if Path(f"/proc/{pid}").exists() else "X"
+    return state not in ("Z", "X")  # a zombie has ended (its parent, the launcher, is gone)

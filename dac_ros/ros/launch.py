@@ -96,6 +96,18 @@ class Child:
             self.first_problem = line.strip()
 
 
+def stop_with_parent() -> None:
+    """In a child before exec (Linux): SIGTERM when the launcher dies, even by SIGKILL, so no node of a
+    killed launcher stays behind in a domain that no lock holds any more. Elsewhere: nothing."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def parse_args(argv: list[str]) -> tuple[dict[str, str], dict[str, str]]:
     """(launch arguments, node parameters) from name:=value items; ValueError for anything else."""
     launch, params = {}, {}
@@ -404,7 +416,8 @@ class Launcher:
         env = self.env()
         for child in self.children:
             child.proc = subprocess.Popen(child.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-                                          start_new_session=True, text=True, bufsize=1, errors="replace")
+                                          start_new_session=True, text=True, bufsize=1, errors="replace",
+                                          preexec_fn=stop_with_parent)
             child.reader = threading.Thread(target=self.relay, args=(child, logs / f"{child.name}.log"), daemon=True)
             child.reader.start()
             self.log(f"started {child.name} (pid {child.proc.pid})")
