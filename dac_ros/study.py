@@ -175,8 +175,9 @@ def plan(tasks: list[str], methods: list[str], seeds: list[int], steps: int, out
     """The trials of the study, in the order they are started.
 
     seed-major: seed by seed (each seed on every task and method before the next seed). cheap-first: the
-    first FIRST_ROUND_SEEDS seeds of every cell before another seed of any, within that the on-policy
-    methods first, then SAC and DDPGfD, then DAC; then the further seeds one round at a time, likewise."""
+    first FIRST_ROUND_SEEDS seeds of every cell before another seed of any; within that round the on-policy
+    methods (all their seeds) first, then the off-policy ones seed by seed (SAC and DDPGfD before DAC in
+    each); then the further seeds one round at a time, likewise."""
     from dac_ros.config import task_spec
 
     if steps <= 0:
@@ -215,7 +216,8 @@ def plan(tasks: list[str], methods: list[str], seeds: list[int], steps: int, out
                               str((out / task / f"{method}_s{seed}.csv").resolve()),
                               str((state / task / f"{method}_s{seed}" / "ckpt").resolve()), algo, **run_fields)
                 rnd = max(0, si - FIRST_ROUND_SEEDS + 1)
-                key = (si, ti, mi) if order == "seed-major" else (rnd, COST_TIER[method], si, ti, mi)
+                tier = COST_TIER[method]
+                key = (si, ti, mi) if order == "seed-major" else (rnd, tier > 0, si, tier, ti, mi)
                 trials.append((key, trial))
     unused = sorted(set(common) - used)
     if unused:

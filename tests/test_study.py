@@ -61,7 +61,8 @@ def test_cheap_first_gives_every_cell_three_seeds_before_a_fourth_and_on_policy_
     assert seeds[first_fourth:] == sorted(seeds[first_fourth:])  # then seed 3 in every cell, then seed 4
     head = [t.method for t in trials[:6]]
     assert head == ["gail"] * 6  # on-policy GAIL, 2 tasks x 3 seeds, before any off-policy trial
-    assert trials[6].method in ("sac", "dac") and trials[6].seed == 0
+    rest = [(t.seed, t.method) for t in trials[6:first_fourth]]  # then the off-policy cells seed by seed
+    assert rest == sorted(rest, key=lambda sm: sm[0]) and rest[0] == (0, "sac") and rest[-1][0] == 2
 
 
 def test_overrides_go_to_the_methods_that_have_the_field_and_bad_ones_are_named(tmp_path):
