@@ -41,6 +41,13 @@ SAC = {"algorithm": "sac"}
 RUN_TIMEOUT = 150
 
 
+@pytest.fixture(autouse=True)
+def project_ros2(monkeypatch):
+    """`ros2 run`, `ros2 launch dac_ros train` and the launcher's `ros2 bag play` are the venv shim's commands
+    under test: a ROS 2 install on the machine must not take them over (dac_ros.ros.cli)."""
+    monkeypatch.setenv("DAC_ROS2_SHIM", "1")
+
+
 # ---- helpers ---------------------------------------------------------------------------------------------
 def demo_transitions(episodes: int = 4, seed: int = 11) -> list[TransitionData]:
     """Stand-in demonstrations (random actions: the protocol, not the policy, is under test)."""
@@ -167,15 +174,19 @@ def test_lockstep_run_delivers_every_transition_once_in_order(nodes, probe, tmp_
 
 def test_sim_holds_its_ack_timeout_while_the_learner_waits_for_late_demonstrations(nodes, probe, tmp_path):
     """Demonstrations published seconds after the sim's first transition, with a 0.5 s ack timeout: the
-    learner reports it is collecting them, so the sim re-sends nothing and nothing counts as a duplicate."""
+    learner reports it is collecting them, so the sim re-sends nothing and nothing counts as a duplicate.
+    Before the demonstrations go out the timeout becomes 120 s: a late ack on a loaded machine, once the
+    learner trains, is a legitimate re-send and not what this test is about."""
     total = 300
     params = {**BASE, **DAC, "total_steps": total, "warmup_steps": 200, "eval_interval": 1000, "ack_timeout": 0.5}
     board = Board(probe)
     procs = start_system(nodes, params)
     probe.spin_until(lambda: 0 in board.transitions and board.get("learner", "state", "") == "demonstrations",
                      60, "the first transition and a learner collecting demonstrations", board.describe)
-    probe.spin(3.0)  # six ack timeouts
+    probe.spin(3.0)  # at least six ack timeouts of holding (a slower machine only holds longer)
     assert board.get("sim", "env_step", -1) <= 1, board.describe()  # the sim is still waiting for its ack
+    assert board.get("sim", "gaps") == 0 and "re-sending" not in procs[2].log(), board.describe()
+    assert set_parameter(probe, "sim", "ack_timeout", 120.0).successful
     demos = demo_transitions(episodes=2)
     demo_pub = probe.node.create_publisher(Transition, topics.DEMONSTRATIONS, topics.DEMONSTRATIONS_QOS)
     marker_pub = probe.node.create_publisher(Status, topics.STATUS, topics.STATUS_QOS)
@@ -252,7 +263,10 @@ def test_restarted_actor_gets_latest_weights_and_run_continues(nodes, probe, tmp
 
     s = board.status["learner"]
     assert s.env_step == total and s.gaps == 0 and s.update_step == total - warmup + 1
-    assert sorted(board.transitions) == list(range(total))
+    # the learner got every transition once (its counters); the probe, whose discovery of the sim may end
+    # after the sim's first steps on a loaded machine (seen: from seq 437), every one from then on
+    first = min(board.transitions)
+    assert first < stalled_at and sorted(board.transitions) == list(range(first, total)), board.describe()
     for seq, m in board.transitions.items():  # after the restart too: the latched latest weights were used
         assert m.policy_version == expected_version(seq, warmup), f"transition {seq} acted with v{m.policy_version}"
     assert board.status["actor"].policy_version == s.policy_version
@@ -287,7 +301,9 @@ def test_bad_input_is_rejected_counted_and_the_run_goes_on(nodes, probe, tmp_pat
     hopper = TanhGaussianPolicy(11, 3, (8, 8), -np.ones(3), np.ones(3))
     layout, data = pack_module(hopper, {"kind": "TanhGaussianPolicy", "obs_dim": 11, "act_dim": 3, "hidden": [8, 8]})
     policy.publish(weights_to_msg(PolicyWeightsData(10**9, "sac", "Hopper-v5", 11, 3, layout, data)))
-    probe.spin(0.5)
+    # the actor has it (keep last 1: the next weights would replace it in the publisher's history)
+    probe.spin_until(lambda: board.get("actor", "rejected_task") >= 1, 60, "the actor to refuse Hopper's weights",
+                     board.describe)
     small = TanhGaussianPolicy(4, 1, (8, 8), -3 * np.ones(1), 3 * np.ones(1))
     layout, data = pack_module(small, {"kind": "TanhGaussianPolicy", "obs_dim": 4, "act_dim": 1, "hidden": [8, 8]})
     policy.publish(weights_to_msg(PolicyWeightsData(10**9 + 1, "sac", TASK, 4, 1, layout, data)))
