@@ -110,6 +110,10 @@ class AlgoConfig:
     """Replay buffer capacity."""
     device: str = checked("auto", _device)
     """'auto' (CUDA when present), 'cpu', 'cuda' or 'cuda:N'."""
+    compile: bool = False
+    """torch.compile each off-policy update (forward, backward, Adam); eager when False or unavailable."""
+    precision: str = chosen("fp32", ("fp32", "bf16"))
+    """Hidden-layer matmuls in float32, or bfloat16 autocast (refused on CPUs without native bf16)."""
 
     def __post_init__(self) -> None:
         validate(self)
@@ -151,7 +155,8 @@ class DACConfig(AlgoConfig):
     twin_q: bool = True
     """Two Q networks, min taken in Eq. 9 and Eq. 13 (as the SAC code DAC builds on); False: one Q."""
     disc_hidden: tuple[int, ...] = (256, 256)
-    """Discriminator D_w(s, a) hidden layers."""
+    """Discriminator D_w(s, a) hidden layers (interpretation: the paper sizes only the policy and value
+    networks, 2x256 in Section 5.1; the discriminator gets the same)."""
     disc_updates_per_step: int = ranged(1, 0, 1000)
     """Discriminator updates per inner iteration k (Algorithm 1 line 6)."""
     rnd_hidden: tuple[int, ...] = (256, 256)

@@ -9,18 +9,49 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # the SAC code's clamp of log std; the paper gives no bounds
 
 
-def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation=nn.ReLU) -> nn.Sequential:
-    """Feed-forward network: Linear-ReLU blocks then a linear output (Section 5.1: 2x256, ReLU)."""
+class MLP(nn.Sequential):
+    """nn.Sequential whose hidden-to-hidden Linear layers (indices in `hidden_layers`) run under bfloat16
+    autocast when `bf16_hidden` is set (AlgoConfig.precision, dac_ros/compiled.py); float32 otherwise."""
+
+    bf16_hidden = False
+
+    def __init__(self, *layers: nn.Module, hidden_layers: tuple[int, ...] = ()):
+        super().__init__(*layers)
+        self.hidden_layers = hidden_layers
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for i, layer in enumerate(self):
+            x = bf16_matmul(layer, x) if self.bf16_hidden and i in self.hidden_layers else layer(x)
+        return x
+
+
+def bf16_matmul(layer: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """layer(x) under bfloat16 autocast, returned as float32."""
+    with torch.autocast(x.device.type, dtype=torch.bfloat16):
+        return layer(x).float()
+
+
+def set_hidden_bf16(module: nn.Module, on: bool = True) -> None:
+    """Run the hidden-to-hidden layers of every MLP and QEnsemble inside `module` in bfloat16."""
+    for m in module.modules():
+        if isinstance(m, (MLP, QEnsemble)):
+            m.bf16_hidden = on
+
+
+def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation=nn.ReLU, out_hidden: bool = False) -> MLP:
+    """Feed-forward network: Linear-ReLU blocks then a linear output (Section 5.1: 2x256, ReLU).
+    `out_hidden`: the output layer is itself hidden-to-hidden (a policy trunk), so bf16 may apply to it."""
     layers: list[nn.Module] = []
     last = in_dim
     for width in hidden:
         layers += [nn.Linear(last, width), activation()]
         last = width
     layers.append(nn.Linear(last, out_dim))
-    return nn.Sequential(*layers)
+    linear = [i for i, m in enumerate(layers) if isinstance(m, nn.Linear)]
+    return MLP(*layers, hidden_layers=tuple(linear[1:] if out_hidden else linear[1:-1]))
 
 
 class EnsembleLinear(nn.Module):
@@ -50,10 +81,13 @@ class QEnsemble(nn.Module):
         self.layers = nn.ModuleList(EnsembleLinear(n, a, b) for a, b in zip(dims[:-1], dims[1:]))
         self.n = n
 
+    bf16_hidden = False
+    """Hidden-to-hidden layers under bfloat16 autocast (set_hidden_bf16)."""
+
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         x = torch.cat([obs, act], dim=-1)
-        for layer in self.layers[:-1]:
-            x = F.relu(layer(x))
+        for i, layer in enumerate(self.layers[:-1]):
+            x = F.relu(bf16_matmul(layer, x) if self.bf16_hidden and i > 0 else layer(x))
         return self.layers[-1](x).squeeze(-1)
 
 
@@ -74,7 +108,7 @@ class TanhGaussianPolicy(nn.Module):
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], action_low, action_high):
         super().__init__()
-        self.trunk = mlp(obs_dim, hidden[:-1], hidden[-1]) if len(hidden) > 1 else nn.Identity()
+        self.trunk = mlp(obs_dim, hidden[:-1], hidden[-1], out_hidden=True) if len(hidden) > 1 else nn.Identity()
         trunk_out = hidden[-1] if len(hidden) > 1 else obs_dim
         self.head = nn.Linear(trunk_out, 2 * act_dim)
         self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)

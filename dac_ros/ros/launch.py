@@ -344,7 +344,7 @@ class Launcher:
         self.children = [Child(n, [executable(NODES[n]), *ros_args, "-r", f"__node:={n}"])
                          for n in NODES if n in self.wanted]
         if self.launch.get("bag"):
-            self.children.append(Child("bag_player", [executable("ros2"), "bag", "play", self.launch["bag"], "--rate",
+            self.children.append(Child("bag_player", [executable("dac-bag"), "play", self.launch["bag"], "--rate",
                                                       "0", "--topics", "/dac/demonstrations", "--wait-for-subscribers",
                                                       "1", "--linger", "5"], essential=False))
 
