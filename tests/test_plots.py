@@ -112,3 +112,25 @@ def test_bad_csv_raises_clear_error(tmp_path):
         read_points(tmp_path / "nope.csv")
     assert not (tmp_path / "x.png").exists()
     assert main([str(missing), "-o", str(tmp_path / "x.png")]) == 2
+
+
+def test_demo_line_at_table1_or_at_the_given_value(tmp_path, monkeypatch):
+    import matplotlib.axes
+
+    lines = []
+    real = matplotlib.axes.Axes.axhline
+
+    def spy(self, y=0, *args, **kwargs):
+        lines.append((y, kwargs.get("label")))
+        return real(self, y, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "axhline", spy)
+    paths = _write_results(tmp_path)
+    plot_learning_curves(paths, tmp_path / "a.png")
+    assert sorted(lines) == [(2431.0, "demonstrations (Table 1)"), (2648.0, "demonstrations (Table 1)")]
+    lines.clear()
+    plot_learning_curves(paths, tmp_path / "b.png", demo_values={"Hopper-v5": (2837.8, "demonstrations (bag)")})
+    assert sorted(lines) == [(2431.0, "demonstrations (Table 1)"), (2837.8, "demonstrations (bag)")]
+    lines.clear()
+    plot_learning_curves(paths, tmp_path / "c.png", demo_line=False, demo_values={"Hopper-v5": (1.0, "x")})
+    assert lines == []

@@ -191,19 +191,30 @@ def _wait_for(predicate, proc: subprocess.Popen, log: Path, what: str, limit: fl
         time.sleep(0.05)
 
 
-def _kill_group(proc: subprocess.Popen) -> None:
-    """SIGKILL the driver and everything it started (its Ray), and wait until none is left."""
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        return
-    proc.wait()
-    while True:
+def _session(sid: int) -> list[int]:
+    """The processes of session `sid` (the driver's: its Ray, whose workers have process groups of their own)."""
+    pids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
-            os.killpg(proc.pid, 0)
-        except ProcessLookupError:
-            return
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":  # fields after the name: state, ppid, pgrp, session
+            pids.append(int(stat.parent.name))
+    return pids
+
+
+def _kill_session(proc: subprocess.Popen) -> None:
+    """SIGKILL the driver and everything it started (its Ray, workers included), and wait until none is left."""
+    while pids := _session(proc.pid):
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        proc.poll()  # reaps the driver
         time.sleep(0.05)
+    proc.wait()
 
 
 def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
@@ -221,7 +232,7 @@ def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
         _wait_for(lambda: (first / "done.json").exists() and second_ckpt.exists(), proc, log,
                   "the first trial's done.json and the second's checkpoint")
     finally:
-        _kill_group(proc)
+        _kill_session(proc)
     marker = json.loads((first / "done.json").read_text())
     assert marker["starts"] == 1 and marker["env_step"] == STEPS and marker["steps"] == STEPS
     first_csv = out / TASKS[0] / f"{METHODS[0]}_s0.csv"
@@ -255,3 +266,30 @@ def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
         assert f"| {task} | 1 | 1 |" in text  # one complete seed per cell
     assert main(["plot", "--out", str(out)]) == 0
     assert (out / "fig1.png").stat().st_size > 10_000 and not (out / "fig2.png").exists()
+
+
+def test_plot_draws_fig1_without_the_ablations_and_fig2_with_them(tmp_path, monkeypatch):
+    import dac_ros.plots
+    from dac_ros.study import plot_study
+
+    out = tmp_path / "study"
+    for task, method in (("Hopper-v5", "dac"), ("Hopper-v5", "gail"), ("HalfCheetah-v5", "dac"),
+                         ("HalfCheetah-v5", "dac_no_kl_reward"), ("HalfCheetah-v5", "dac_no_kl_policy")):
+        for seed in (0, 1):
+            _write(out, task, method, seed, {10_000: 10.0 + seed, 20_000: 20.0 + seed},
+                   algorithm="dac" if method.startswith("dac") else method)
+    calls = {}
+    real = dac_ros.plots.plot_learning_curves
+
+    def spy(paths, path, **kw):
+        calls[Path(path).name] = ({(c.task, c.algorithm) for c in kw["curves"]}, kw["demo_values"])
+        return real(paths, path, **kw)
+
+    monkeypatch.setattr(dac_ros.plots, "plot_learning_curves", spy)
+    assert [p.name for p in plot_study(out)] == ["fig1.png", "fig2.png"]
+    assert calls["fig1.png"][0] == {("Hopper-v5", "dac"), ("Hopper-v5", "gail"), ("HalfCheetah-v5", "dac")}
+    assert calls["fig2.png"][0] == {("HalfCheetah-v5", m) for m in ("dac", "dac_no_kl_reward", "dac_no_kl_policy")}
+    demo = calls["fig1.png"][1]
+    assert demo["Hopper-v5"][0] == pytest.approx(2837.7575107982793)  # bags/hopper's recorded mean
+    assert demo["HalfCheetah-v5"][0] == pytest.approx(4225.51709853788)
+    assert all((out / name).stat().st_size > 10_000 for name in calls)
