@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from dac_ros.checkpoint import optimizer_from_flat, optimizer_to_flat
+from dac_ros.compiled import UpdateRunner, check_precision
 from dac_ros.config import AlgoConfig
 from dac_ros.envs import EnvSpec
 from dac_ros.replay import ReplayBuffer
@@ -64,6 +65,9 @@ class Algorithm:
         self.obs_dim, self.act_dim = spec.obs_dim, spec.act_dim
         self.action_low, self.action_high = spec.action_low, spec.action_high
         self.device = resolve_device(cfg.device)
+        check_precision(cfg.precision, self.device)
+        if cfg.compile or cfg.precision != "fp32":  # dac_ros/compiled.py: wraps the subclass's update()
+            self.update = UpdateRunner(self, self.update)
         torch.manual_seed(seed)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(seed)
