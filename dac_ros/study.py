@@ -478,7 +478,7 @@ def plot_study(out: Path, dpi: int = 100) -> list[Path]:
     fig1 = [c for c in curves if c.algorithm not in ABLATIONS]
     if fig1:
         written.append(plot_learning_curves([], out / "fig1.png", curves=fig1, dpi=dpi, demo_values=demo_lines,
-                                            title="Delayed reward (N = 10): evaluation return, mean, std over seeds"))
+                                            title="Delayed reward, N = 10"))
     fig2 = [c for c in curves if c.task == "HalfCheetah-v5" and c.algorithm in ("dac", *ABLATIONS)]
     if any(c.algorithm in ABLATIONS for c in fig2):
         written.append(plot_learning_curves([], out / "fig2.png", curves=fig2, dpi=dpi, demo_values=demo_lines,
