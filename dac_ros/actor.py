@@ -7,6 +7,7 @@ random numbers in the same order (lockstep equivalence)."""
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import torch
@@ -16,11 +17,18 @@ from dac_ros.networks import DeterministicPolicy, TanhGaussianPolicy
 from dac_ros.weights import PolicyWeights, WeightsError, unpack_into
 
 POLICY_KINDS = {"TanhGaussianPolicy": TanhGaussianPolicy, "DeterministicPolicy": DeterministicPolicy}
+VERSION_WINDOW = 1_000_000
+"""Largest plausible step of the policy version within one learner incarnation (a version further ahead is
+refused: accepted, it would freeze the policy until the learner caught up)."""
+INCARNATION_AHEAD_MS = 3_600_000
+"""A learner incarnation (its start time in ms) more than this ahead of the actor's clock is refused."""
 
 
 class PolicyActor:
-    def __init__(self, spec: EnvSpec, seed: int = 0, exploration_noise: float = 0.1, arch: dict | None = None):
-        """`arch`: the policy architecture to accept; None locks onto the first weights received."""
+    def __init__(self, spec: EnvSpec, seed: int = 0, exploration_noise: float = 0.1, arch: dict | None = None,
+                 run_id: str | None = None):
+        """`arch`: the policy architecture to accept; None locks onto the first weights received. `run_id`:
+        accept weights of this run only (None: any)."""
         self.spec, self.task, self.obs_dim, self.act_dim = spec, spec.task, spec.obs_dim, spec.act_dim
         self.action_low, self.action_high = spec.action_low, spec.action_high
         self.rng = np.random.default_rng(seed + 1_000_003)  # warm-up actions
@@ -29,6 +37,9 @@ class PolicyActor:
         self.policy: torch.nn.Module | None = None
         self.arch: dict | None = arch
         self.version = 0
+        self.incarnation = 0
+        """The learner incarnation the held weights come from (docs/ros.md, "Faults and restarts")."""
+        self.run_id = run_id
 
     def load_weights(self, w: PolicyWeights) -> None:
         """Load `w`; raises WeightsError (naming what differs) and keeps the current policy otherwise."""
@@ -37,8 +48,20 @@ class PolicyActor:
             raise WeightsError(f"{where}: for task {w.task!r}, this actor runs {self.task!r}")
         if w.obs_dim != self.obs_dim or w.act_dim != self.act_dim:
             raise WeightsError(f"{where}: dims {w.obs_dim}/{w.act_dim}, this task has {self.obs_dim}/{self.act_dim}")
-        if w.version <= self.version:
-            raise WeightsError(f"{where}: not newer than the held version {self.version}")
+        if self.run_id is not None and w.run_id != self.run_id:
+            raise WeightsError(f"{where}: of run {w.run_id!r}, this actor serves run {self.run_id!r}", "peer")
+        if w.incarnation != self.incarnation:
+            if w.incarnation < self.incarnation:
+                raise WeightsError(f"{where}: from learner incarnation {w.incarnation}, older than the held "
+                                   f"{self.incarnation}", "duplicate")
+            if w.incarnation > time.time() * 1000 + INCARNATION_AHEAD_MS:
+                raise WeightsError(f"{where}: learner incarnation {w.incarnation} lies in the future", "peer")
+            # a restarted learner: its versions continue from its checkpoint, below the held one
+        elif w.version <= self.version:
+            raise WeightsError(f"{where}: not newer than the held version {self.version}", "duplicate")
+        elif self.version > 0 and w.version - self.version > VERSION_WINDOW:
+            raise WeightsError(f"{where}: {w.version - self.version} versions ahead of the held v{self.version} "
+                               f"(at most {VERSION_WINDOW})", "peer")
         try:
             arch = json.loads(w.layout)["arch"]
             cls = POLICY_KINDS[arch["kind"]]
@@ -52,7 +75,7 @@ class PolicyActor:
         else:
             policy = self.policy
             unpack_into(policy, arch, w.layout, w.data, where)  # leaves policy unchanged on error
-        self.policy, self.arch, self.version = policy, arch, w.version
+        self.policy, self.arch, self.version, self.incarnation = policy, arch, w.version, w.incarnation
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False, warmup: bool = False) -> np.ndarray:

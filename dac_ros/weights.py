@@ -12,7 +12,14 @@ from torch import nn
 
 
 class WeightsError(ValueError):
-    """A weight blob that does not fit the receiving policy (architecture, task, size, values)."""
+    """A weight blob that does not fit the receiving policy (architecture, task, size, values).
+
+    `kind`: "task" (does not fit), "duplicate" (not newer than the held weights) or "peer" (not of this
+    run, or a version or incarnation outside a plausible window)."""
+
+    def __init__(self, message: str, kind: str = "task"):
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass
@@ -29,6 +36,10 @@ class PolicyWeights:
     data: np.ndarray
     """float32, all tensors flattened in layout order."""
     update_step: int = 0
+    run_id: str = ""
+    """Run of the learner that produced them ("" in process)."""
+    incarnation: int = 0
+    """Learner start (ms since the epoch; 0 in process): a restarted learner's weights replace older ones."""
 
 
 def pack_module(module: nn.Module, arch: dict) -> tuple[str, np.ndarray]:

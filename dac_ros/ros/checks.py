@@ -12,7 +12,7 @@ import numpy as np
 
 from dac_ros.types import Demonstrations, Transition
 
-KINDS = ("shape", "nonfinite", "task", "duplicate", "other")
+KINDS = ("shape", "nonfinite", "task", "duplicate", "peer", "other")
 """Why a message (or a parameter change) is rejected; each has its Status counter (other: `rejected` only)."""
 
 
@@ -30,6 +30,7 @@ class Counters:
     gaps: int = 0
     last_seq: int = 0
     last_error: str = ""
+    rejected_peer: int = 0
 
     def reject(self, kind: str, reason: str) -> str:
         """Count one rejection of `kind` (see KINDS); returns `reason`."""
@@ -37,7 +38,7 @@ class Counters:
             raise ValueError(f"unknown rejection kind {kind!r}")
         self.rejected += 1
         attr = {"shape": "rejected_shape", "nonfinite": "rejected_nonfinite", "task": "rejected_task",
-                "duplicate": "duplicates"}.get(kind)
+                "duplicate": "duplicates", "peer": "rejected_peer"}.get(kind)
         if attr:
             setattr(self, attr, getattr(self, attr) + 1)
         self.last_error = reason
@@ -72,9 +73,15 @@ def check_vector(name: str, values: np.ndarray, dim: int) -> tuple[str, str] | N
     return ("nonfinite", f"non-finite {bad}") if bad else None
 
 
+SEQ_WINDOW = 1_000_000
+"""Largest plausible jump of an actor's transition seq; a seq further ahead of the last accepted one is
+refused (kind "peer"): accepted, it would make every real transition after it a duplicate."""
+
+
 class TransitionChecker:
     """Validates transitions (task, dims, finite values) and tracks each actor's sequence numbers:
-    a seq at or below the last accepted one is a duplicate (rejected), a jump is a gap (counted, accepted)."""
+    a seq at or below the last accepted one is a duplicate (rejected), a jump is a gap (counted, accepted),
+    a jump beyond SEQ_WINDOW is refused (a forged or broken peer)."""
 
     def __init__(self, task: str, obs_dim: int, act_dim: int, what: str = "transition",
                  counters: Counters | None = None):
@@ -105,6 +112,8 @@ class TransitionChecker:
             last = self.last_seq.get(t.actor_id)
             if last is not None and t.seq <= last:
                 problem = "duplicate", f"seq already seen (last accepted {last})"
+            elif last is not None and t.seq - last > SEQ_WINDOW:
+                problem = "peer", f"seq {t.seq - last} ahead of the last accepted {last} (at most {SEQ_WINDOW})"
         if problem is not None:
             kind, reason = problem
             return Verdict(False, kind, c.reject(kind, f"{where}: {reason}"))

@@ -67,11 +67,12 @@ def action_msg(obs: dac_msgs.Observation, actor_id: str, action: np.ndarray, pol
 def weights_to_msg(w: PolicyWeights) -> dac_msgs.PolicyWeights:
     return dac_msgs.PolicyWeights(version=int(w.version), algorithm=w.algorithm, task=w.task,
                                   obs_dim=int(w.obs_dim), act_dim=int(w.act_dim), layout=w.layout, data=f32(w.data),
-                                  update_step=int(w.update_step))
+                                  update_step=int(w.update_step), run_id=w.run_id, incarnation=int(w.incarnation))
 
 
 def msg_to_weights(m: dac_msgs.PolicyWeights) -> PolicyWeights:
-    return PolicyWeights(m.version, m.algorithm, m.task, m.obs_dim, m.act_dim, m.layout, np32(m.data), m.update_step)
+    return PolicyWeights(m.version, m.algorithm, m.task, m.obs_dim, m.act_dim, m.layout, np32(m.data), m.update_step,
+                         m.run_id, m.incarnation)
 
 
 # ---- results ----------------------------------------------------------------------------------------
@@ -99,17 +100,25 @@ def msg_to_evaluation(m: dac_msgs.EvaluationResult, commit: str = "") -> Evaluat
 
 
 # ---- acks and status --------------------------------------------------------------------------------
-def ack_msg(actor_id: str, seq: int, env_step: int, update_step: int, policy_version: int) -> dac_msgs.TrainerAck:
-    return dac_msgs.TrainerAck(actor_id=actor_id, seq=int(seq), env_step=int(env_step),
-                               update_step=int(update_step), policy_version=int(policy_version))
+def ack_msg(actor_id: str, seq: int, env_step: int, update_step: int, policy_version: int, run_id: str = "",
+            incarnation: int = 0, next_seq: int | None = None, durable_seq: int = -1, durable_eval_step: int = -1,
+            nack: bool = False) -> dac_msgs.TrainerAck:
+    """The learner's ack of transition `seq` (next_seq: seq + 1 unless given), or with `nack` its position."""
+    return dac_msgs.TrainerAck(run_id=run_id, incarnation=int(incarnation), actor_id=actor_id, seq=int(max(seq, 0)),
+                               nack=bool(nack), next_seq=int(min(seq + 1, 2**63 - 1) if next_seq is None else next_seq),
+                               durable_seq=int(durable_seq), durable_eval_step=int(durable_eval_step),
+                               env_step=int(env_step), update_step=int(update_step),
+                               policy_version=int(policy_version))
 
 
 def status_msg(node: str, state: str, counters: Counters, env_step: int = 0, update_step: int = 0,
-               policy_version: int = 0, replay_size: int = 0, demo_size: int = 0) -> dac_msgs.Status:
+               policy_version: int = 0, replay_size: int = 0, demo_size: int = 0, run_id: str = "",
+               incarnation: int = 0) -> dac_msgs.Status:
     c = counters
     return dac_msgs.Status(
-        node=node, state=state, env_step=int(env_step), update_step=int(update_step),
+        node=node, run_id=run_id, incarnation=int(incarnation), state=state, env_step=int(env_step),
+        update_step=int(update_step),
         policy_version=int(policy_version), replay_size=int(replay_size), demo_size=int(demo_size),
         received=c.received, accepted=c.accepted, rejected=c.rejected, rejected_shape=c.rejected_shape,
         rejected_nonfinite=c.rejected_nonfinite, rejected_task=c.rejected_task, duplicates=c.duplicates,
-        gaps=c.gaps, last_seq=c.last_seq, last_error=c.last_error[:1000])
+        rejected_peer=c.rejected_peer, gaps=c.gaps, last_seq=c.last_seq, last_error=c.last_error[:1000])

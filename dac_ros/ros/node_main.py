@@ -1,5 +1,9 @@
 """What every node shares: the base class (parameters, Status, counted rejections) and main(): rclpy.init,
-spin until the node is finished or shut down (Ctrl-C, SIGTERM), a clean shutdown either way."""
+spin until the node is finished or stopped (Ctrl-C, SIGTERM), a clean shutdown either way.
+
+SIGINT and SIGTERM only set a flag (rclpy's own handlers are off): the callback running then completes, so
+the node is never interrupted inside an update, and `close()` saves a consistent final state. A second
+signal raises KeyboardInterrupt at once (the user insists)."""
 
 from __future__ import annotations
 
@@ -17,6 +21,7 @@ import rclpy
 from dac_msgs.msg import Status
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from dac_ros.ros.checks import Counters
 from dac_ros.ros.params import RERUN, NodeParameters
@@ -103,11 +108,15 @@ class DacNode(Node):
         self.viz = make_logger({k: self.params[k] for k in ("run_id", *RERUN) if k in self.params.values},
                                node=name)
         """This node's part of the run's Rerun recording (dac_ros.viz.RunLogger; sink 'none': no-ops)."""
+        self.run_id = self.params["run_id"] if "run_id" in self.params.values else ""
+        self.incarnation = 0
+        """Learner: its start time in ms (Status, PolicyWeights, TrainerAck); 0 for the other nodes."""
+        self.stopped = False
+        """Set by SIGINT/SIGTERM: the node stops after the running callback and close() saves its state."""
         self.status_pub = self.create_publisher(Status, STATUS, STATUS_QOS)
         self._status_timer = self.create_timer(self.params["status_period"], self.publish_status)
-        run_id = self.params["run_id"] if "run_id" in self.params.values else ""
         self.get_logger().info(f"{self.params.run.algorithm} on {self.params.run.task}, seed {self.params.run.seed}"
-                               + (f", run {run_id}" if run_id else ""))
+                               + (f", run {self.run_id}" if self.run_id else ""))
 
     # ---- Status ---------------------------------------------------------------------------------------
     def status(self) -> Status:
@@ -150,8 +159,17 @@ class DacNode(Node):
             self.watchdog.arm(self.linger + SPIN_DOWN_TIMEOUT, exit_code, "leaving the spin loop")
         self.finished, self.exit_code = True, exit_code
 
+    def fatal(self, message: str, exit_code: int = 2) -> None:
+        """Log `message` as FATAL and finish with `exit_code` (a run that cannot go on, e.g. wrong-task
+        demonstrations: the same message and exit code as at start-up)."""
+        print(f"[FATAL] {message}", file=sys.stderr, flush=True)
+        self.set_state("error")
+        self.counters.last_error = message[:1000]
+        self.finish(exit_code)
+
     def close(self) -> None:
-        """Called once before the node is destroyed (normal exit, Ctrl-C or SIGTERM)."""
+        """Called once before the node is destroyed (normal exit, Ctrl-C or SIGTERM); subclasses save their
+        final state first (`self.stopped` tells a stop from the end of the run)."""
         self.viz.close()
 
 
@@ -160,21 +178,36 @@ def main(node_factory: Callable[[], DacNode], args: list[str] | None = None) -> 
     entry point: once the node is closed, a watchdog ends the process should the rest of shutting down hang."""
     ros_environment()
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: every thread's stack to stderr
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node: DacNode | None = None
     executor = None
     code = 1  # an exception escaping below: Python exits with 1
+    signals: list[int] = []
+
+    def on_signal(signum, frame) -> None:
+        if signals:  # the second one: stop now
+            raise KeyboardInterrupt
+        signals.append(signum)
+        if node is not None:
+            node.stopped = True
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
             node = node_factory()
+            node.stopped = bool(signals)
         except ValueError as e:  # ParameterError, DemonstrationError, CheckpointError: cannot start
             print(f"[FATAL] {e}", file=sys.stderr, flush=True)
             code = 2
             return code
         executor = make_executor()
         executor.add_node(node)
-        while rclpy.ok() and not node.finished:
+        while rclpy.ok() and not node.finished and not node.stopped:
             executor.spin_once(timeout_sec=0.2)
+        if node.stopped:
+            node.get_logger().info(f"{signal.Signals(signals[0]).name if signals else 'stop'}: stopping")
+            code = 0  # a requested stop is a clean exit; close() saves the node's state
+            return code
         deadline = time.monotonic() + node.linger
         while rclpy.ok() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
@@ -187,6 +220,7 @@ def main(node_factory: Callable[[], DacNode], args: list[str] | None = None) -> 
         if node is not None:
             node.watchdog.disarm()
             try:
+                node.stopped = node.stopped or bool(signals)
                 node.close()
             finally:
                 # left armed through interpreter exit: the executor, the node's DDS entities and rclpy go now
@@ -196,3 +230,5 @@ def main(node_factory: Callable[[], DacNode], args: list[str] | None = None) -> 
                     executor.shutdown(timeout_sec=5.0)
                 node.destroy_node()
         rclpy.try_shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)

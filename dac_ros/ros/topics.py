@@ -47,6 +47,9 @@ DEMONSTRATIONS_QOS = _qos(0, DurabilityPolicy.TRANSIENT_LOCAL, HistoryPolicy.KEE
 all: a learner that starts after the player still receives the whole set."""
 POLICY_QOS = _qos(1, DurabilityPolicy.TRANSIENT_LOCAL)
 """Policy weights: reliable + transient_local + keep last 1: a late or restarted actor gets the latest."""
+POLICY_SUB_QOS = _qos(10, DurabilityPolicy.TRANSIENT_LOCAL)
+"""Policy weights (subscribers): keep last 10, as one history serves every writer of the topic: a forged or
+stray message arriving with the learner's must not push the learner's out before it is read."""
 RESULTS_QOS = _qos(100)
 """EpisodeResult and EvaluationResult: reliable, volatile, keep last 100."""
 STATUS_QOS = _qos(1, DurabilityPolicy.TRANSIENT_LOCAL)
@@ -56,7 +59,7 @@ STATUS_SUB_QOS = _qos(100, DurabilityPolicy.TRANSIENT_LOCAL)
 
 QOS: dict[str, QoSProfile] = {
     OBSERVATION: STEP_QOS, ACTION: STEP_QOS, TRAINER_ACK: STEP_QOS, TRANSITIONS: TRANSITIONS_QOS,
-    DEMONSTRATIONS: DEMONSTRATIONS_QOS, POLICY: POLICY_QOS, EPISODES: RESULTS_QOS, EVALUATIONS: RESULTS_QOS,
+    DEMONSTRATIONS: DEMONSTRATIONS_QOS, POLICY: POLICY_SUB_QOS, EPISODES: RESULTS_QOS, EVALUATIONS: RESULTS_QOS,
     STATUS: STATUS_SUB_QOS,
 }
 """The QoS a subscriber (e.g. `ros2 topic echo`) should request on each topic."""

@@ -3,7 +3,9 @@
 lockstep mode a TrainerAck per transition once its K updates are done. Demonstrations come from a file
 (`demos:=bag-or.npz`) or the /dac/demonstrations stream (complete on the player's end marker, on
 `demo_count`, or after `demo_idle_timeout` s without a new one); DAC starts updating only once they are set.
-Evaluation rows go to `results` (CSV), checkpoints to `checkpoint_dir`, resumed from there on start.
+Evaluation rows go to `results` (CSV), checkpoints to `checkpoint_dir`, resumed from there on start and
+written on a stop (SIGINT/SIGTERM). A restarted learner (a new `incarnation`) asks each sim for what it
+lacks (a nack with the seq it needs next); docs/ros.md, "Faults and restarts".
 
 Usage (after `bash scripts/setup.sh && source scripts/env.sh`):
     ros2 run learner_node learner_node --ros-args -p task:=Hopper-v5 -p demos:=bags/hopper \
@@ -13,6 +15,7 @@ Usage (after `bash scripts/setup.sh && source scripts/env.sh`):
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from collections import deque
 from pathlib import Path
@@ -21,10 +24,11 @@ import torch
 from dac_msgs.msg import EvaluationResult, PolicyWeights, Status, TrainerAck, Transition
 
 from dac_ros.core import CoreReport, TrainingCore
+from dac_ros.demos import load_demonstrations
 from dac_ros.envs import env_spec
 from dac_ros.hooks import RunHooks
 from dac_ros.ros import topics
-from dac_ros.ros.checks import DemoCollector, TransitionChecker
+from dac_ros.ros.checks import SEQ_WINDOW, DemoCollector, TransitionChecker
 from dac_ros.ros.convert import ack_msg, msg_to_evaluation, msg_to_transition, status_msg, weights_to_msg
 from dac_ros.ros.node_main import DacNode
 from dac_ros.ros.node_main import main as node_main
@@ -39,6 +43,11 @@ DONE_GRACE = 2.0
 """Free-running: seconds after the sim's 'done' for in-flight transitions before the learner stops."""
 LOCKSTEP_DONE_GRACE = 10.0
 """Lockstep: seconds after the sim's 'done' before the learner stops without its last messages."""
+AWAIT_TIMEOUT = 10.0
+"""Seconds a nacked sim has to re-send the seq asked for; after that a later seq is accepted as a gap
+(a sim that keeps no log of its transitions cannot re-send)."""
+NACK_PERIOD = 1.0
+"""Seconds between repeated nacks while waiting for a sim to re-send."""
 
 
 class LearnerViz(RunHooks):
@@ -66,19 +75,36 @@ class LearnerNode(DacNode):
         self.session = RunSession(run, spec, checkpoint_path=checkpoint_path, hooks=[LearnerViz(self.viz)],
                                   log=self.get_logger().info)
         self.checker = TransitionChecker(run.task, spec.obs_dim, spec.act_dim, counters=self.counters)
+        self.incarnation = time.time_ns() // 1_000_000
         self.consumed: dict[str, int] = {}  # last consumed (trained on, acked) seq per actor
+        self.durable: dict[str, int] = {}  # last seq per actor in the latest checkpoint
+        self.durable_eval = -1  # latest evaluation step in the latest checkpoint
+        self.contacted: set[str] = set()  # actors heard from since this incarnation started
+        self.awaiting: dict[str, list] = {}  # actor -> [seq asked for, since, last nack]: re-send from there
+        self.fit: threading.Thread | None = None  # the demonstration set-up (DAC: the RND fit), off the executor
+        self.fit_error: BaseException | None = None
+        self.wrong_demos: tuple[str, float] | None = None  # (task, when) of demonstrations of another task
         self.queue: deque[TransitionData] = deque()  # accepted, waiting for the demonstrations
+        self.closed = False
         self.sim_done_at: float | None = None
         self.waiting_logged = time.monotonic()
         self.started = time.monotonic()
         resumed = self.session.resume()
         if resumed is not None:
             _, extra = resumed
-            self.checker.last_seq = {k: int(v) for k, v in extra.get("last_seq", {}).items()}
             self.consumed = {k: int(v) for k, v in extra.get("consumed", {}).items()}
+            self.checker.last_seq = dict(self.consumed)  # accepted but queued ones were not saved
+            self.durable = dict(self.consumed)
+            self.durable_eval = max(self.session.evaluated_steps, default=-1)
+
+        self.policy_pub = self.create_publisher(PolicyWeights, topics.POLICY, topics.POLICY_QOS)
+        self.ack_pub = self.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.STEP_QOS)
 
         self.collector: DemoCollector | None = None
-        if not self.session.load_demonstrations():
+        if run.demos and self.core.demo_size == 0:
+            demos = load_demonstrations(run.demos, spec.obs_dim, spec.act_dim, run.demo_trajectories, task=run.task)
+            self.start_fit(demos, run.demos)
+        elif not self.session.ready:
             demo_checker = TransitionChecker(run.task, spec.obs_dim, spec.act_dim, "demonstration",
                                              counters=self.counters)
             self.collector = DemoCollector(demo_checker, p["demo_count"], p["demo_idle_timeout"])
@@ -87,15 +113,13 @@ class LearnerNode(DacNode):
             self.create_timer(0.1, self.check_demonstrations)
             self.get_logger().info(f"waiting for demonstrations on {topics.DEMONSTRATIONS}")
 
-        self.policy_pub = self.create_publisher(PolicyWeights, topics.POLICY, topics.POLICY_QOS)
-        self.ack_pub = self.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.STEP_QOS)
         self.create_subscription(Transition, topics.TRANSITIONS, self.on_transition, topics.TRANSITIONS_QOS)
         self.create_subscription(EvaluationResult, topics.EVALUATIONS, self.on_evaluation, topics.RESULTS_QOS)
         self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
         if not self.lockstep:
             self.create_timer(0.001, self.train_slice)
         self.create_timer(0.5, self.on_tick)
-        if self.session.ready:
+        if self.ready:
             self.session.start()
         self.publish_weights(self.core.weights())
         self.set_state(self.train_state())
@@ -110,7 +134,7 @@ class LearnerNode(DacNode):
     @property
     def ready(self) -> bool:
         """Demonstrations set (or not needed): transitions may be consumed."""
-        return self.session.ready
+        return self.fit is None and self.session.ready
 
     def train_state(self) -> str:
         if not self.ready:
@@ -122,7 +146,8 @@ class LearnerNode(DacNode):
         demo_size = core.demo_size if self.collector is None or self.ready else len(self.collector.transitions)
         return status_msg(self.get_name(), self.state, self.counters, env_step=core.env_steps,
                           update_step=core.update_steps, policy_version=core.policy_version,
-                          replay_size=len(core.algo.replay), demo_size=demo_size)
+                          replay_size=len(core.algo.replay), demo_size=demo_size, run_id=self.run_id,
+                          incarnation=self.incarnation)
 
     # ---- demonstrations -------------------------------------------------------------------------------
     def on_demonstration(self, msg: Transition) -> None:
@@ -130,14 +155,27 @@ class LearnerNode(DacNode):
             self.counters.received += 1
             return self.reject("duplicate", f"demonstration seq {msg.seq} from {msg.actor_id!r}: the demonstration "
                                             f"set is already complete ({self.core.demo_size} transitions)")
-        verdict = self.collector.add(msg_to_transition(msg), time.monotonic())
+        t = msg_to_transition(msg)
+        verdict = self.collector.add(t, time.monotonic())
         if not verdict.ok:
             self.log_rejection(verdict.kind, verdict.reason)
+            if verdict.kind == "task" and t.task != self.params.run.task:
+                self.wrong_demos = (t.task, time.monotonic())
         elif verdict.gap:
             self.get_logger().warning(verdict.reason)
 
     def check_demonstrations(self) -> None:
-        if self.ready or self.collector is None or not self.collector.complete(time.monotonic()):
+        if self.fit is not None:
+            return self.check_fit()
+        if self.ready or self.collector is None:
+            return
+        now, c = time.monotonic(), self.collector
+        if self.wrong_demos is not None and not c.transitions and (
+                c.expected is not None or now - self.wrong_demos[1] > max(c.idle_timeout, 1.0)):
+            # the stream is over (end marker, or idle) and brought only another task's: as from a file
+            return self.fatal(f"{topics.DEMONSTRATIONS}: demonstrations of {self.wrong_demos[0]!r}, expected "
+                              f"{self.params.run.task!r}")
+        if not c.complete(now):
             return
         try:
             demos = self.collector.demonstrations(self.params.run.demo_trajectories)
@@ -145,24 +183,52 @@ class LearnerNode(DacNode):
             self.reject("other", f"demonstration stream unusable: {e}; waiting for more")
             self.collector.done_reason = ""
             return
-        self.set_demonstrations(demos, f"{topics.DEMONSTRATIONS} ({self.collector.done_reason})")
-        while self.queue:
-            self.consume(self.queue.popleft())
+        self.start_fit(demos, f"{topics.DEMONSTRATIONS} ({self.collector.done_reason})")
 
-    def set_demonstrations(self, demos, source: str) -> None:
-        self.session.set_demonstrations(demos, source)
+    def start_fit(self, demos, source: str) -> None:
+        """Set D_E on a thread of its own (DAC fits its support estimate, Eq. 14), so Status keeps flowing and
+        transitions are queued meanwhile; check_fit() goes on once it is done."""
+        threads = torch.get_num_threads()
+
+        def work() -> None:
+            torch.set_num_threads(threads)  # the thread count of the node (float summation order)
+            try:
+                self.session.set_demonstrations(demos, source)
+            except BaseException as e:  # reported on the executor thread
+                self.fit_error = e
+
+        self.get_logger().info(f"setting {len(demos)} demonstration transitions from {source}")
+        self.fit = threading.Thread(target=work, name="demonstrations", daemon=True)
+        self.fit.start()
+        if not hasattr(self, "_fit_timer"):
+            self._fit_timer = self.create_timer(0.05, self.check_fit)
+
+    def check_fit(self) -> None:
+        if self.fit is None or self.fit.is_alive():
+            return
+        self.fit.join()
+        self.fit = None
+        self.destroy_timer(self._fit_timer)
+        if self.fit_error is not None:
+            return self.fatal(f"setting the demonstrations failed: {self.fit_error!r}", 1)
         self.session.start()
         self.set_state(self.train_state())
+        while self.queue:
+            self.consume(self.queue.popleft())
 
     # ---- transitions ----------------------------------------------------------------------------------
     def on_transition(self, msg: Transition) -> None:
         t = msg_to_transition(msg)
+        if not self.in_sequence(t):
+            self.counters.received += 1
+            return
         verdict = self.checker.check(t)
         if not verdict.ok:
             self.log_rejection(verdict.kind, verdict.reason)
             if verdict.kind == "duplicate" and self.lockstep and t.seq <= self.consumed.get(t.actor_id, -1):
                 self.ack(t)  # the sim re-sent it: its ack was lost or late
             return
+        self.contacted.add(t.actor_id)
         if verdict.gap:
             self.get_logger().warning(verdict.reason)
         if not self.ready:
@@ -170,19 +236,57 @@ class LearnerNode(DacNode):
             return
         self.consume(t)
 
+    def in_sequence(self, t: TransitionData) -> bool:
+        """Go-back-N after a restart: an actor this learner knows (from its checkpoint) whose first transition
+        is not the one it needs next gets a nack naming it, and what the sim sends until that seq comes is
+        dropped uncounted (the sim re-sends it all, in order). False: drop `t`."""
+        a, now = t.actor_id, time.monotonic()
+        wait = self.awaiting.get(a)
+        if wait is not None:
+            if t.seq < wait[0]:
+                return False  # sent before the sim saw the nack; it re-sends from wait[0]
+            if t.seq > wait[0] and now - wait[1] < AWAIT_TIMEOUT:
+                return False
+            del self.awaiting[a]
+            if t.seq > wait[0]:
+                self.get_logger().warning(f"{a!r} did not re-send seq {wait[0]} within {AWAIT_TIMEOUT:g} s "
+                                          f"(a sim without a log of its transitions?); accepting seq {t.seq}")
+            return True
+        last = self.checker.last_seq.get(a)
+        if a in self.contacted or last is None or t.seq == last + 1 or abs(t.seq - last) > SEQ_WINDOW:
+            return True
+        self.awaiting[a] = [last + 1, now, now]
+        self.get_logger().info(f"{a!r} sends seq {t.seq}, this learner needs seq {last + 1} next (it resumed "
+                               f"from its checkpoint); asking for it")
+        self.contacted.add(a)
+        self.ack_pub.publish(self.ack_for(a, last, nack=True))
+        return False
+
     def consume(self, t: TransitionData) -> None:
         """Train on one accepted transition (lockstep: its K updates, then the ack)."""
         report = self.session.consume(t, self.lockstep)
         self.consumed[t.actor_id] = t.seq
+        self.maybe_checkpoint()  # before the ack, which then tells the sim it may forget the transition
         if self.lockstep:
             self.ack(t)  # first: the sim asks for the next action while the weights travel (the actor waits)
             self.report(report)
-        self.maybe_checkpoint()
         self.check_done()
 
     def ack(self, t: TransitionData) -> None:
+        self.ack_pub.publish(self.ack_for(t.actor_id, t.seq))
+
+    def ack_for(self, actor_id: str, seq: int, nack: bool = False) -> TrainerAck:
+        """The ack of `seq` (or, nack, the request to re-send from the seq this learner needs next), with the
+        position the sim may forget its transitions and evaluations up to."""
         core = self.core
-        self.ack_pub.publish(ack_msg(t.actor_id, t.seq, core.env_steps, core.update_steps, core.policy_version))
+        if self.session.checkpoint_path is not None:
+            durable, durable_eval = self.durable.get(actor_id, -1), self.durable_eval
+        else:  # nothing to recover from after a restart: everything consumed is as good as durable
+            durable, durable_eval = self.consumed.get(actor_id, -1), max(self.session.evaluated_steps, default=-1)
+        wait = self.awaiting.get(actor_id)
+        next_seq = wait[0] if wait is not None else self.checker.last_seq.get(actor_id, -1) + 1
+        return ack_msg(actor_id, seq, core.env_steps, core.update_steps, core.policy_version, self.run_id,
+                       self.incarnation, next_seq, durable, durable_eval, nack)
 
     def report(self, report: CoreReport) -> None:
         if report.weights is not None:
@@ -191,6 +295,7 @@ class LearnerNode(DacNode):
             self.set_state("training")
 
     def publish_weights(self, weights) -> None:
+        weights.run_id, weights.incarnation = self.run_id, self.incarnation
         self.policy_pub.publish(weights_to_msg(weights))
 
     def train_slice(self) -> None:
@@ -209,6 +314,15 @@ class LearnerNode(DacNode):
             self.waiting_logged = time.monotonic()
             self.get_logger().info(f"still waiting for demonstrations: {len(self.collector.transitions)} received, "
                                    f"{len(self.queue)} transitions queued")
+        now = time.monotonic()
+        for a, wait in self.awaiting.items():
+            if now - wait[2] >= NACK_PERIOD:  # the nack was lost, or the sim started after it
+                wait[2] = now
+                self.ack_pub.publish(self.ack_for(a, self.checker.last_seq.get(a, 0), nack=True))
+        if not self.lockstep and self.state != "done":  # free-running: the position, so sims forget what is durable
+            for a, seq in self.consumed.items():
+                if a not in self.awaiting:
+                    self.ack_pub.publish(self.ack_for(a, seq))
         grace = DONE_GRACE if not self.lockstep else LOCKSTEP_DONE_GRACE
         if self.sim_done_at is not None and time.monotonic() - self.sim_done_at > grace:
             if self.lockstep:
@@ -259,6 +373,7 @@ class LearnerNode(DacNode):
         if self.session.checkpoint_path is not None:
             self.checkpoint()
         self.session.close()
+        self.closed = True
         core = self.core
         self.set_state("done")
         self.get_logger().info(f"done: {core.env_steps} transitions, {core.update_steps} updates, policy "
@@ -273,7 +388,23 @@ class LearnerNode(DacNode):
             self.checkpoint()
 
     def checkpoint(self) -> None:
-        self.session.checkpoint(extra_state={"last_seq": self.checker.last_seq, "consumed": self.consumed})
+        """The core at its consumed position (transitions accepted but queued are not in it: the sims
+        re-send them)."""
+        self.session.checkpoint(extra_state={"last_seq": dict(self.consumed), "consumed": dict(self.consumed)})
+        self.durable = dict(self.consumed)
+        self.durable_eval = max(self.session.evaluated_steps, default=-1)
+
+    def close(self) -> None:
+        """On a stop (SIGINT/SIGTERM) before the end: a final checkpoint at the consumed position, then the
+        results and Rerun flushed; a restart with the same parameters continues from there."""
+        if not self.closed:
+            self.closed = True
+            if self.state not in ("done", "error") and self.session.checkpoint_path is not None and self.ready:
+                self.checkpoint()
+                self.get_logger().info(f"stopped: checkpoint at {self.core.env_steps} transitions, "
+                                       f"{self.core.update_steps} updates in {self.session.checkpoint_path}")
+            self.session.close()
+        super().close()
 
 
 def main(args: list[str] | None = None) -> int:

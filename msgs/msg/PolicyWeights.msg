@@ -1,5 +1,7 @@
 # Learner -> actors: versioned policy weights, published reliable + transient_local (keep last 1).
-uint64 version          # strictly increasing policy version (1 = first weights after initialisation)
+uint64 version          # policy version (1 = first weights after initialisation), increasing within one incarnation
+string run_id           # run of the learner that produced them (an actor takes weights of its own run only)
+uint64 incarnation      # learner start, ms since the epoch: a restarted learner's weights replace the held ones
 string algorithm        # algorithm that produced the weights, e.g. dac
 string task             # task the policy acts in
 uint32 obs_dim          # observation dimension the policy expects

@@ -39,34 +39,39 @@ class ActorNode(DacNode):
         self.actor_id = p["actor_id"]
         spec = env_spec(run.task)
         self.obs_dim, self.act_dim = spec.obs_dim, spec.act_dim
-        self.actor = PolicyActor(spec, seed=run.seed)
+        self.actor = PolicyActor(spec, seed=run.seed, run_id=self.run_id)  # weights of this run's learner only
         self.answers: OrderedDict[int, Action] = OrderedDict()
         self.waiting: Observation | None = None  # lockstep: needs a newer policy than the one held
         self.sim_done = False
         self.env_step = 0  # of the latest Observation (the time of the actor's Rerun series)
         self.action_pub = self.create_publisher(Action, topics.ACTION, topics.STEP_QOS)
-        self.create_subscription(PolicyWeights, topics.POLICY, self.on_weights, topics.POLICY_QOS)
+        self.create_subscription(PolicyWeights, topics.POLICY, self.on_weights, topics.POLICY_SUB_QOS)
         self.create_subscription(Observation, topics.OBSERVATION, self.on_observation, topics.STEP_QOS)
         self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
         self.set_state("waiting")
 
     def status(self) -> Status:
-        return status_msg(self.get_name(), self.state, self.counters, policy_version=self.actor.version)
+        return status_msg(self.get_name(), self.state, self.counters, policy_version=self.actor.version,
+                          run_id=self.run_id)
 
     def on_weights(self, msg: PolicyWeights) -> None:
         self.counters.received += 1
+        if msg.run_id != self.run_id:
+            return self.reject("peer", f"policy weights v{msg.version} of run {msg.run_id!r}, this actor serves run "
+                                       f"{self.run_id!r}")
         problem = check_policy_arch(msg.layout, self.params.algo.hidden) if msg.task == self.actor.task else ""
         if problem:
             return self.reject("task", f"policy weights v{msg.version} from {msg.algorithm or '?'}: {problem}")
         try:
             self.actor.load_weights(msg_to_weights(msg))
         except WeightsError as e:  # the held policy stays
-            kind = "duplicate" if "not newer" in str(e) else "task"
-            return self.reject(kind, str(e))
+            return self.reject(e.kind, str(e))
         self.counters.accepted += 1
         self.viz.log_scalars(f"actor/{self.actor_id}", {"policy_version": msg.version}, env_step=self.env_step)
-        if self.state == "waiting":
-            self.get_logger().info(f"policy v{msg.version} received ({len(msg.data)} floats)")
+        if self.state == "waiting" or msg.incarnation != self.incarnation:
+            self.get_logger().info(f"policy v{msg.version} received ({len(msg.data)} floats"
+                                   + (", a restarted learner's" if self.incarnation else "") + ")")
+            self.incarnation = msg.incarnation
             self.set_state("acting")
         if self.waiting is not None and self.actor.version >= self.waiting.min_policy_version:
             self.answer(self.waiting)

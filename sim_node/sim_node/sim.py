@@ -6,6 +6,8 @@ Usage (after `bash scripts/setup.sh && source scripts/env.sh`; with an actor and
     ros2 run sim_node sim_node --ros-args -p task:=Hopper-v5 -p seed:=0 -p mode:=lockstep
 Lockstep (default): after each Transition the sim waits for the learner's TrainerAck before the next
 Observation, and asks the actor for the acked policy version. Free-running: no acks, own pace (rate_hz).
+Every transition and evaluation stays in a log (also in the checkpoint) until the learner says it is in
+its checkpoint, so a restarted learner gets again what it lost (docs/ros.md, "Faults and restarts").
 """
 
 from __future__ import annotations
@@ -14,17 +16,21 @@ import json
 import os
 import sys
 import time
+from collections import OrderedDict, deque
 from pathlib import Path
 
 import numpy as np
 from dac_msgs.msg import Action, EpisodeResult, EvaluationResult, Observation, Status, TrainerAck, Transition
 from rclpy.duration import Duration
 
+from dac_ros.evaluation import EvaluationRecord
 from dac_ros.ros import topics
 from dac_ros.ros.checks import check_action
 from dac_ros.ros.convert import (
     episode_to_msg,
     evaluation_to_msg,
+    msg_to_evaluation,
+    msg_to_transition,
     np32,
     request_to_msg,
     status_msg,
@@ -33,9 +39,29 @@ from dac_ros.ros.convert import (
 from dac_ros.ros.node_main import DacNode
 from dac_ros.ros.node_main import main as node_main
 from dac_ros.simloop import ActRequest, SimLoop
+from dac_ros.types import Transition as TransitionData
 
 SETTINGS = ["mode", "actor_id", "run_id", "status_period", "exit_on_done", "action_timeout", "ack_timeout",
             "rate_hz"]
+REPLAY_BURST = 100
+"""Free-running: logged transitions re-sent per 10 ms tick after a learner's nack (its reader keeps 1000)."""
+LOG_LIMIT = 50_000
+"""Free-running: the sim pauses when this many transitions wait for the learner's checkpoint (a learner
+that is down); lockstep never gets near it (the learner checkpoints every checkpoint_interval)."""
+
+
+def transition_to_json(t: TransitionData) -> dict:
+    return {"seq": t.seq, "actor_id": t.actor_id, "episode_id": t.episode_id, "step": t.step,
+            "policy_version": t.policy_version, "task": t.task, "obs": t.obs.tolist(), "action": t.action.tolist(),
+            "reward": t.reward, "true_reward": t.true_reward, "next_obs": t.next_obs.tolist(),
+            "terminated": t.terminated, "truncated": t.truncated}
+
+
+def transition_from_json(d: dict) -> TransitionData:
+    return TransitionData(int(d["seq"]), str(d["actor_id"]), int(d["episode_id"]), int(d["step"]),
+                          int(d["policy_version"]), str(d["task"]), np.asarray(d["obs"], np.float32),
+                          np.asarray(d["action"], np.float32), float(d["reward"]), float(d["true_reward"]),
+                          np.asarray(d["next_obs"], np.float32), bool(d["terminated"]), bool(d["truncated"]))
 
 
 class SimNode(DacNode):
@@ -48,6 +74,13 @@ class SimNode(DacNode):
                             run.eval_interval, run.eval_episodes, actor_id=self.actor_id, algorithm=run.algorithm)
         self.min_policy_version = 1 if self.lockstep else 0  # lockstep: the learner's initial weights
         self.update_step = 0
+        self.log: OrderedDict[int, Transition] = OrderedDict()  # published, not yet in the learner's checkpoint
+        self.eval_log: dict[int, EvaluationResult] = {}  # the same for evaluations, by env step
+        self.learner_incarnation = 0  # of the learner whose acks are taken (0: none heard yet)
+        self.learner_next: int | None = None  # the seq that learner needs next from this sim
+        self.replaying = False  # re-sending logged transitions the learner lacks; no new steps meanwhile
+        self.replay: deque[int] = deque()  # free-running: seqs still to re-send
+        self.eval_snapshot: dict | None = None  # the loop's state when the running evaluation round began
         self.checkpoint_path = Path(run.checkpoint_dir) / f"sim_{self.actor_id}.json" if run.checkpoint_dir else None
         self.last_checkpoint_step = 0
         if self.checkpoint_path is not None and self.checkpoint_path.exists():
@@ -83,7 +116,7 @@ class SimNode(DacNode):
     # ---- Status ---------------------------------------------------------------------------------------
     def status(self) -> Status:
         return status_msg(self.get_name(), self.state, self.counters, env_step=self.loop.env_step,
-                          update_step=self.update_step, policy_version=self.min_policy_version)
+                          update_step=self.update_step, policy_version=self.min_policy_version, run_id=self.run_id)
 
     def step_state(self) -> str:
         if self.loop.done:
@@ -100,7 +133,9 @@ class SimNode(DacNode):
         return actor and learner
 
     def next_request(self) -> None:
-        """Ask the actor for the next action, or finish."""
+        """Ask the actor for the next action, or finish (not while re-sending what a learner lacks)."""
+        if self.replaying or (not self.lockstep and len(self.log) >= LOG_LIMIT):
+            return  # on_tick asks again
         req = self.loop.request()
         if req is None:
             self.on_done()
@@ -141,32 +176,94 @@ class SimNode(DacNode):
         out = self.loop.feed(action, policy_version)
         self.viz.log_sim(self.loop, req, out)
         self.last_step = time.monotonic()
+        skip = False
         if out.transition is not None:  # first: the learner's work is on the critical path
-            self.transition_msg = transition_to_msg(out.transition)
-            self.transition_pub.publish(self.transition_msg)
-            self.transition_sent = self.last_step
+            msg = transition_to_msg(out.transition)
+            self.log[msg.seq] = msg
+            # a restarted sim catching up with a learner that has this seq already: it needs no re-send
+            skip = self.lockstep and self.learner_next is not None and msg.seq < self.learner_next
+            if not skip:
+                self.transition_msg = msg
+                self.transition_sent = self.last_step
+                if not self.replaying:  # else it goes in order, after those the learner lacks
+                    self.transition_pub.publish(msg)
+                elif not self.lockstep:
+                    self.replay.append(msg.seq)
+            if self.loop.evaluating:  # an evaluation round begins: a stop during it resumes from here
+                self.eval_snapshot = self.loop_state()
         if out.episode is not None:
             self.episode_pub.publish(episode_to_msg(out.episode))
         if out.evaluation is not None:
             e = out.evaluation
-            self.evaluation_pub.publish(evaluation_to_msg(e))
+            self.eval_log[e.env_step] = evaluation_to_msg(e)
+            self.evaluation_pub.publish(self.eval_log[e.env_step])
             self.get_logger().info(f"evaluation at step {e.env_step} (policy v{e.policy_version}): return "
                                    f"{e.mean_return:.1f} +- {e.std_return:.1f} over {len(e.returns)} episodes")
         if out.transition is not None:
-            if self.lockstep:
+            if self.lockstep and not skip:
                 return  # on_ack continues
             self.transition_msg = None
             self.maybe_checkpoint()
         self.next_request()
 
     def on_ack(self, msg: TrainerAck) -> None:
-        pending = self.transition_msg
-        if pending is None or msg.actor_id != self.actor_id or msg.seq != pending.seq:
-            return  # a re-ack of an earlier transition, or another pair's
-        self.transition_msg = None
-        self.min_policy_version, self.update_step = msg.policy_version, msg.update_step
-        self.maybe_checkpoint()
-        self.next_request()
+        """An ack (lockstep), a free-running learner's position, or a nack: re-send from msg.next_seq."""
+        if msg.actor_id != self.actor_id:
+            return  # another pair's
+        if msg.run_id != self.run_id:
+            self.counters.received += 1
+            return self.reject("peer", f"ack of seq {msg.seq} from a learner of run {msg.run_id!r}, this sim "
+                                       f"serves run {self.run_id!r}")
+        if msg.incarnation < self.learner_incarnation:
+            return  # from a learner that has since restarted, still in flight
+        if msg.incarnation != self.learner_incarnation:
+            if self.learner_incarnation:
+                self.get_logger().info(f"the learner restarted (incarnation {msg.incarnation}); it needs seq "
+                                       f"{msg.next_seq} next, this sim is at {self.loop.transition_seq}")
+            self.learner_incarnation, self.learner_next = msg.incarnation, msg.next_seq
+            for e in self.eval_log.values():  # the learner records each evaluation once
+                self.evaluation_pub.publish(e)
+        elif msg.nack or self.learner_next is None:
+            self.learner_next = msg.next_seq
+        else:
+            self.learner_next = max(self.learner_next, msg.next_seq)
+        while self.log and next(iter(self.log)) <= msg.durable_seq:  # in seq order
+            self.log.popitem(last=False)
+        for step in [s for s in self.eval_log if s <= msg.durable_eval_step]:
+            del self.eval_log[step]
+        if self.lockstep:
+            self.min_policy_version, self.update_step = msg.policy_version, msg.update_step
+        behind = self.learner_next < self.loop.transition_seq
+        if msg.nack and behind:
+            self.get_logger().info(f"the learner asks for seq {self.learner_next} on; re-sending "
+                                   f"{self.loop.transition_seq - self.learner_next} transition(s) from the log")
+            self.replaying = True
+            self.replay = deque(s for s in self.log if s >= self.learner_next)
+        if not self.lockstep:
+            return
+        if behind:
+            if self.replaying or msg.nack:
+                self.resend(self.learner_next)
+            return
+        self.replaying = False
+        if self.transition_msg is not None:
+            self.transition_msg = None
+            self.maybe_checkpoint()
+            if self.request is None and self.state != "done":
+                self.next_request()
+
+    def resend(self, seq: int) -> None:
+        """Lockstep: publish logged transition `seq` (or the first logged after it) and wait for its ack."""
+        msg = self.log.get(seq)
+        if msg is None:
+            later = [s for s in self.log if s >= seq]
+            if not later:
+                return
+            self.get_logger().warning(f"the learner needs seq {seq}, the oldest this sim kept is {later[0]}")
+            msg = self.log[later[0]]
+        self.transition_msg = msg
+        self.transition_pub.publish(msg)
+        self.transition_sent = time.monotonic()
 
     def on_rate(self) -> None:
         if self.stored_action is not None:
@@ -177,6 +274,8 @@ class SimNode(DacNode):
     def on_status(self, msg: Status) -> None:
         """A learner still collecting its demonstrations queues our transition without acking it: hold the
         ack timeout (no re-send) while its Status says so, and for three status periods after the last."""
+        if msg.run_id != self.run_id:
+            return
         if msg.state == topics.LEARNER_DEMOS_STATE:
             self.learner_busy_until = time.monotonic() + 3 * max(self.params["status_period"], 1.0)
             self.busy_learner = msg.node
@@ -191,8 +290,27 @@ class SimNode(DacNode):
             if self.peers_ready():
                 self.started = now
                 self.get_logger().info("peers matched; stepping")
-                self.next_request()
+                for e in self.eval_log.values():  # restored: evaluations the learner may not have
+                    self.evaluation_pub.publish(e)
+                if self.log:  # restored: ask the learner where it is with the oldest it may lack
+                    self.set_state(self.step_state())
+                    self.replaying = not self.lockstep
+                    if self.lockstep:
+                        self.resend(next(iter(self.log)))
+                    else:
+                        self.replay = deque(self.log)
+                else:
+                    self.next_request()
             return
+        if not self.lockstep and (self.replaying or len(self.log) >= LOG_LIMIT):
+            for _ in range(min(REPLAY_BURST, len(self.replay))):
+                seq = self.replay.popleft()
+                if seq in self.log:
+                    self.transition_pub.publish(self.log[seq])
+            if not self.replay:
+                self.replaying = False
+            if self.request is None and self.stored_action is None and self.state != "done":
+                self.next_request()
         if self.request is not None and self.stored_action is None and now - self.obs_sent > p["action_timeout"]:
             self.obs_resends += 1
             self.counters.gaps += 1
@@ -205,10 +323,12 @@ class SimNode(DacNode):
         elif self.transition_msg is not None and now - self.transition_sent > p["ack_timeout"]:
             self.transition_resends += 1
             self.counters.gaps += 1
-            self.log_rejection("timeout", f"no ack for transition seq {self.transition_msg.seq} within "
+            seq = self.transition_msg.seq
+            if self.learner_next is not None and self.learner_next < self.loop.transition_seq:
+                seq = self.learner_next  # the first the learner lacks
+            self.log_rejection("timeout", f"no ack for transition seq {seq} within "
                                           f"{p['ack_timeout']} s; re-sending it ({self.transition_resends} re-sends)")
-            self.transition_pub.publish(self.transition_msg)
-            self.transition_sent = now
+            self.resend(seq)
 
     def on_done(self) -> None:
         if self.state == "done":
@@ -224,27 +344,67 @@ class SimNode(DacNode):
             self.finish(0)
 
     # ---- checkpoint / resume --------------------------------------------------------------------------
+    def loop_state(self) -> dict:
+        """The SimLoop's state between training steps: a pending (unanswered) request and an evaluation round
+        that has just become due are left out (the restored loop asks for the same request again; `restore`
+        starts the round anew)."""
+        loop = self.loop
+        saved = loop._pending, loop.eval_pending, loop.eval_obs
+        loop._pending, loop.eval_pending = None, None  # SimLoop.state_dict refuses them; restored below
+        try:
+            return loop.state_dict()
+        finally:
+            loop._pending, loop.eval_pending, loop.eval_obs = saved
+
     def maybe_checkpoint(self, force: bool = False) -> None:
         """Same rule as the in-process trainer: between training steps, every checkpoint_interval steps."""
         if self.checkpoint_path is None or self.loop.evaluating:
             return
         if force or self.loop.env_step - self.last_checkpoint_step >= self.params.run.checkpoint_interval:
-            state = {"loop": self.loop.state_dict(), "min_policy_version": self.min_policy_version}
-            self.checkpoint_path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self.checkpoint_path.with_name(self.checkpoint_path.name + ".tmp")
-            tmp.write_text(json.dumps(state))
-            os.replace(tmp, self.checkpoint_path)
-            self.last_checkpoint_step = self.loop.env_step
+            self.write_checkpoint(self.loop_state(), evaluating=False)
+
+    def write_checkpoint(self, loop_state: dict, evaluating: bool) -> None:
+        """The loop, the version to ask for, and the transitions and evaluations the learner has not yet
+        checkpointed (JSON, written atomically)."""
+        state = {"loop": loop_state, "evaluating": evaluating, "min_policy_version": self.min_policy_version,
+                 "log": [transition_to_json(msg_to_transition(m)) for m in self.log.values()],
+                 "evaluations": [msg_to_evaluation(e).row() for e in self.eval_log.values()]}
+        self.checkpoint_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.checkpoint_path.with_name(self.checkpoint_path.name + ".tmp")
+        tmp.write_text(json.dumps(state))
+        os.replace(tmp, self.checkpoint_path)
+        self.last_checkpoint_step = self.loop.env_step
 
     def restore(self, path: Path) -> None:
         try:
             state = json.loads(path.read_text())
             self.loop.load_state_dict(state["loop"])
             self.min_policy_version = int(state["min_policy_version"])
+            for d in state.get("log", []):
+                t = transition_from_json(d)
+                self.log[t.seq] = transition_to_msg(t)
+            for row in state.get("evaluations", []):
+                e = EvaluationRecord.from_row(row)
+                self.eval_log[e.env_step] = evaluation_to_msg(e)
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise ValueError(f"{path}: cannot resume the sim from it ({e!r})") from None
+        if state.get("evaluating"):  # stopped during an evaluation round: run it again
+            self.loop.eval_pending, self.loop.eval_obs = [], None
         self.last_checkpoint_step = self.loop.env_step
-        self.get_logger().info(f"resumed from {path} at step {self.loop.env_step}")
+        self.get_logger().info(f"resumed from {path} at step {self.loop.env_step} ({len(self.log)} transition(s) "
+                               f"and {len(self.eval_log)} evaluation(s) kept for the learner)")
+
+    def close(self) -> None:
+        """On a stop (SIGINT/SIGTERM) before the end: a final checkpoint (during an evaluation round, the state
+        it began in), so a restart continues from here."""
+        if self.checkpoint_path is not None and self.state not in ("done", "waiting", "starting"):
+            if self.loop.evaluating:
+                if self.eval_snapshot is not None:
+                    self.write_checkpoint(self.eval_snapshot, evaluating=True)
+            else:
+                self.write_checkpoint(self.loop_state(), evaluating=False)
+            self.get_logger().info(f"stopped: checkpoint at step {self.loop.env_step} in {self.checkpoint_path}")
+        super().close()
 
 
 def main(args: list[str] | None = None) -> int:

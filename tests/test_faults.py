@@ -1,0 +1,214 @@
+"""Faults over real DDS (docs/ros.md, "Faults and restarts"): a stop and a restart, a learner killed and
+restarted while sim and actor run, forged transitions and weights, wrong-task demonstrations, and Status
+during a demonstration fit. Small settings; every wait is on an event with a generous bound."""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy  # noqa: F401  (fail loudly, not skip, when ROS is not importable)
+from dac_msgs.msg import PolicyWeights, Status, Transition
+from test_ros_system import (
+    BASE,
+    DAC,
+    RUN_TIMEOUT,
+    SAC,
+    TASK,
+    Board,
+    demo_transitions,
+    expected_version,
+    start_system,
+    wait_for_exit,
+)
+
+from dac_ros.demos import save_npz
+from dac_ros.ros import topics
+from dac_ros.ros.convert import transition_to_msg, weights_to_msg
+from dac_ros.types import Demonstrations
+from dac_ros.types import Transition as TransitionData
+from dac_ros.weights import PolicyWeights as PolicyWeightsData
+from dac_ros.weights import pack_module
+
+pytestmark = pytest.mark.dds
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def rows(path: Path) -> list[int]:
+    """The env steps of a results CSV's rows, in file order."""
+    return [int(r.split(",")[3]) for r in path.read_text().splitlines()[1:]]
+
+
+def assert_clean(*procs) -> None:
+    for p in procs:
+        log = p.log()
+        assert "Traceback" not in log and "[FATAL]" not in log and "Exception" not in log, f"{p.name}:\n{log[-3000:]}"
+
+
+def test_stop_writes_checkpoints_and_a_restart_continues_at_the_step(nodes, probe, tmp_path):
+    """SIGINT to every node mid-run (as the launcher forwards Ctrl-C): final checkpoints, no tracebacks;
+    started again with the same parameters, the run continues where it stopped: every transition trained
+    on exactly once (K=1 update each after warm-up) and every evaluation row written once."""
+    total, warmup = 1500, 400
+    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 500, "eval_episodes": 1,
+              "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 10_000, "run_id": "stop",
+              "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0}
+    board = Board(probe)
+    first = start_system(nodes, params)
+    probe.spin_until(lambda: board.get("learner", "env_step") >= 700, RUN_TIMEOUT, "700 steps", board.describe)
+    for p in first:
+        p.kill(signal.SIGINT)
+    for p in first:
+        assert p.wait(60) == 0, p.log()[-3000:]
+    assert_clean(*first)
+    learner_log = first[0].log()
+    assert "stopped: checkpoint at" in learner_log and "stopped: checkpoint at step" in first[2].log()
+    stopped_at = int(learner_log.split("stopped: checkpoint at ")[1].split(" ")[0])
+    assert 700 <= stopped_at < total
+    assert rows(tmp_path / "results.csv") == [500]
+
+    second = start_system(nodes, params)
+    wait_for_exit(probe, board, second)
+    assert_clean(*second)
+    assert f"{stopped_at} transitions consumed so far" in second[0].log()
+    s = board.status["learner"]
+    assert s.env_step == total and s.update_step == total - warmup + 1, board.describe()
+    assert s.gaps == 0 and s.rejected == 0, board.describe()
+    assert rows(tmp_path / "results.csv") == [500, 1000, 1500]
+    assert sorted(board.transitions) == list(range(total))
+
+
+def test_learner_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
+    """SIGKILL of the learner after a checkpoint, a new learner with the same parameters, sim and actor left
+    running: the sim re-sends what the new learner lacks, which retrains it as the old one did, so every
+    transition is trained on once, acted on with the expected policy version, and every row is written."""
+    total, warmup = 2000, 400
+    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 500, "eval_episodes": 1,
+              "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 300, "run_id": "kill",
+              "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0}
+    board = Board(probe)
+    learner, actor, sim = start_system(nodes, params)
+    probe.spin_until(lambda: board.get("learner", "env_step") >= 1150, RUN_TIMEOUT, "1150 steps", board.describe)
+    learner.kill(signal.SIGKILL)
+    assert learner.wait(10) == -signal.SIGKILL
+    killed_at = board.get("sim", "env_step")
+    restarted = nodes("learner_node", params, name="learner")
+    wait_for_exit(probe, board, [restarted, actor, sim])
+    assert_clean(restarted, actor, sim)
+    log = restarted.log()
+    resumed_at = int(log.split("resumed from ")[1].split(": ")[1].split(" ")[0])
+    assert resumed_at < killed_at, (resumed_at, killed_at)  # the sim had to re-send
+    assert "asking for it" in log or resumed_at == killed_at
+    s = board.status["learner"]
+    assert s.env_step == total and s.update_step == total - warmup + 1, board.describe()
+    assert s.gaps == 0, board.describe()
+    assert sorted(board.transitions) == list(range(total))
+    for seq, m in board.transitions.items():  # the actor acted on the restarted learner's weights
+        assert m.policy_version == expected_version(seq, warmup), f"transition {seq} acted with v{m.policy_version}"
+    assert board.status["actor"].policy_version == s.policy_version
+    assert sorted(rows(tmp_path / "results.csv")) == [500, 1000, 1500, 2000]
+    assert len(set(rows(tmp_path / "results.csv"))) == 4
+
+
+def test_forged_transition_seq_far_ahead_is_rejected_and_poisons_nothing(nodes, probe, tmp_path):
+    total, warmup = 800, 300
+    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 0, "eval_episodes": 1}
+    board = Board(probe)
+    procs = start_system(nodes, params)
+    pub = probe.node.create_publisher(Transition, topics.TRANSITIONS, topics.TRANSITIONS_QOS)
+    probe.spin_until(lambda: board.get("learner", "env_step") >= 100 and pub.get_subscription_count() >= 1,
+                     RUN_TIMEOUT, "100 steps", board.describe)
+    forged = TransitionData(10**9, "actor0", 0, 0, 0, TASK, np.zeros(4, np.float32), np.zeros(1, np.float32), 0.0,
+                            0.0, np.zeros(4, np.float32), False, False)
+    pub.publish(transition_to_msg(forged))
+    probe.spin_until(lambda: board.get("learner", "rejected_peer") >= 1, 60, "the forged seq's rejection",
+                     board.describe)
+    wait_for_exit(probe, board, procs)
+    s = board.status["learner"]
+    assert s.env_step == total and s.update_step == total - warmup + 1 and s.duplicates == 0 and s.gaps == 0
+    assert (s.rejected_peer, s.rejected) == (1, 1)
+    assert "ahead of the last accepted" in procs[0].log()
+
+
+def test_forged_policy_weights_are_rejected_and_poison_nothing(nodes, probe, tmp_path):
+    """A version far ahead from the run's own learner incarnation, and weights of another run: both refused;
+    the actor keeps following the learner (every transition acted on with the expected version)."""
+    total, warmup = 800, 300
+    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 0, "eval_episodes": 1,
+              "run_id": "forge"}
+    board = Board(probe)
+    procs = start_system(nodes, params)
+    pub = probe.node.create_publisher(PolicyWeights, topics.POLICY, topics.POLICY_QOS)
+    probe.spin_until(lambda: board.get("learner", "env_step") >= warmup + 50 and pub.get_subscription_count() >= 2,
+                     RUN_TIMEOUT, "training", board.describe)
+    from dac_ros.networks import TanhGaussianPolicy
+
+    policy = TanhGaussianPolicy(4, 1, (32, 32), -3 * np.ones(1), 3 * np.ones(1))
+    layout, data = pack_module(policy, {"kind": "TanhGaussianPolicy", "obs_dim": 4, "act_dim": 1, "hidden": [32, 32]})
+    incarnation = board.status["learner"].incarnation
+    assert incarnation > 0
+    for k, run_id in enumerate(("forge", "another-run"), 1):  # one at a time: the topic keeps the last only
+        pub.publish(weights_to_msg(PolicyWeightsData(10**9, "sac", TASK, 4, 1, layout, data, 0, run_id, incarnation)))
+        probe.spin_until(lambda k=k: board.get("actor", "rejected_peer") >= k, 60, f"forged weights {k}'s rejection",
+                         board.describe)
+    wait_for_exit(probe, board, procs)
+    s, a = board.status["learner"], board.status["actor"]
+    assert s.env_step == total and a.policy_version == s.policy_version
+    assert a.rejected_peer == 2
+    for seq, m in board.transitions.items():
+        assert m.policy_version == expected_version(seq, warmup), f"transition {seq} acted with v{m.policy_version}"
+    log = procs[1].log()
+    assert "versions ahead of the held" in log and "of run 'another-run'" in log
+
+
+def test_wrong_task_demonstrations_are_refused_from_a_file(nodes, tmp_path):
+    learner = nodes("learner_node", {**BASE, **DAC, "task": "HalfCheetah-v5", "demos": str(ROOT / "bags/walker2d")})
+    assert learner.wait(120) == 2, learner.log()[-3000:]
+    assert "[FATAL]" in learner.log() and "demonstrations of 'Walker2d-v5', expected 'HalfCheetah-v5'" in learner.log()
+
+
+def test_wrong_task_demonstrations_are_refused_from_the_stream(nodes, probe, tmp_path):
+    learner = nodes("learner_node", {**BASE, **DAC, "task": "HalfCheetah-v5", "demo_idle_timeout": 2.0})
+    demo_pub = probe.node.create_publisher(Transition, topics.DEMONSTRATIONS, topics.DEMONSTRATIONS_QOS)
+    marker_pub = probe.node.create_publisher(Status, topics.STATUS, topics.STATUS_QOS)
+    rng = np.random.default_rng(0)
+    for seq in range(20):  # Walker2d-v5 has HalfCheetah-v5's dims (17/6): only the name tells them apart
+        demo_pub.publish(transition_to_msg(TransitionData(
+            seq, "expert", 0, seq, 0, "Walker2d-v5", rng.standard_normal(17).astype(np.float32),
+            rng.uniform(-1, 1, 6).astype(np.float32), 1.0, 1.0, rng.standard_normal(17).astype(np.float32),
+            False, False)))
+    marker_pub.publish(Status(node=topics.DEMOS_DONE_NODE, state=topics.DEMOS_DONE_STATE, demo_size=20))
+    probe.spin_until(lambda: not learner.alive(), 120, "the learner to refuse the stream",
+                     lambda: learner.log()[-3000:])
+    assert learner.proc.returncode == 2, learner.log()[-3000:]
+    log = learner.log()
+    assert "[FATAL]" in log and "demonstrations of 'Walker2d-v5', expected 'HalfCheetah-v5'" in log
+
+
+def test_status_flows_while_the_learner_fits_its_demonstrations(nodes, probe, tmp_path):
+    """The RND fit (Eq. 14) runs off the executor thread: the learner's Status keeps coming meanwhile, and
+    the sim (lockstep) neither re-sends nor sees its transition rejected."""
+    base = demo_transitions(episodes=40)
+    demos = Demonstrations.from_transitions([TransitionData(
+        i, "expert", i // len(base), i % len(base), 0, TASK, t.obs, t.action, t.reward, t.true_reward, t.next_obs,
+        t.terminated, t.truncated) for i, t in enumerate(base * 20)])
+    path = tmp_path / "demos.npz"
+    save_npz(path, demos)
+    params = {**BASE, **DAC, "rnd_hidden": [256, 256], "rnd_epochs": 400, "total_steps": 300, "warmup_steps": 200,
+              "eval_interval": 0, "eval_episodes": 1, "demos": str(path), "ack_timeout": 0.5, "status_period": 0.1}
+    seen: list[str] = []
+    probe.node.create_subscription(Status, topics.STATUS, lambda m: seen.append(m.state) if m.node == "learner"
+                                   else None, topics.STATUS_SUB_QOS)
+    board = Board(probe)
+    procs = start_system(nodes, params)
+    wait_for_exit(probe, board, procs)
+    fitting = seen.index(topics.LEARNER_DEMOS_STATE)
+    after = next(i for i, s in enumerate(seen) if s in ("warmup", "training"))
+    assert after - fitting >= 3, seen[:40]  # periodic Status while the set-up ran
+    log = procs[0].log()
+    assert "demonstrations set from" in log
+    assert board.status["sim"].gaps == 0 and board.status["learner"].rejected == 0, board.describe()
+    assert "re-sending" not in procs[2].log() and "rejected" not in log
