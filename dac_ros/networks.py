@@ -220,8 +220,13 @@ class RNDSupport(nn.Module):
         return (self.predictor(x) - self.label(x)).pow(2).sum(-1)
 
     def fit(self, demo_obs: torch.Tensor, epochs: int, lr: float, batch_size: int,
-            generator: torch.Generator | None = None) -> list[float]:
-        """Eq. 14: psi* = argmin 1/N sum ||f_hat(s_i; psi) - f(s_i)||^2 over the demonstration states."""
+            generator: torch.Generator | None = None, window: int = 5, min_gain: float = 0.1) -> list[float]:
+        """Eq. 14: psi* = argmin 1/N sum ||f_hat(s_i; psi) - f(s_i)||^2 over the demonstration states.
+
+        At most `epochs` epochs: the fit stops once the mean epoch loss of the last `window` epochs is less
+        than `min_gain` (10%) below that of the `window` before (converged; interpretation: the paper gives
+        no schedule, and on Hopper's demonstrations the loss is flat from about epoch 20 of 200, so the
+        remaining epochs only cost time). `window=0` runs every epoch. Deterministic for a given generator."""
         if self.normalize:
             self.obs_mean.copy_(demo_obs.mean(0))
             self.obs_std.copy_(demo_obs.std(0).clamp_min(1e-6))
@@ -239,6 +244,10 @@ class RNDSupport(nn.Module):
                 opt.step()
                 total += loss.detach() * idx.numel()
             losses.append(float(total) / n)
+            if window > 0 and len(losses) >= 2 * window:
+                recent, before = sum(losses[-window:]), sum(losses[-2 * window:-window])
+                if recent > (1.0 - min_gain) * before:
+                    break
         return losses
 
     def forward(self, obs: torch.Tensor, mu: float) -> torch.Tensor:

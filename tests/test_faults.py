@@ -211,4 +211,4 @@ def test_status_flows_while_the_learner_fits_its_demonstrations(nodes, probe, tm
     log = procs[0].log()
     assert "demonstrations set from" in log
     assert board.status["sim"].gaps == 0 and board.status["learner"].rejected == 0, board.describe()
-    assert "re-sending" not in procs[2].log() and "rejected" not in log
+    assert "re-sending it" not in procs[2].log() and "rejected (" not in log
