@@ -31,7 +31,8 @@ class ProgressMonitor:
         self._rates = (0.0, 0.0)
         self._eval: tuple[int, float] | None = None
         self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=[], context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)  # not the launcher's name:=value arguments
         self.node = rclpy.create_node("launch_progress", context=self.context)
         self.node.create_subscription(Status, topics.STATUS, self._on_status, topics.STATUS_SUB_QOS)
         self.node.create_subscription(EvaluationResult, topics.EVALUATIONS, self._on_evaluation, topics.RESULTS_QOS)
