@@ -46,9 +46,20 @@ def optimizer_from_flat(prefix: str, opt: torch.optim.Optimizer, tensors: dict[s
     opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
 
 
-def save_checkpoint(path: str | os.PathLike, tensors: dict[str, torch.Tensor], state: dict) -> None:
-    """Write atomically: into a temporary sibling directory, then rename over `path`."""
+def checkpoint_exists(path: str | os.PathLike) -> bool:
+    """Whether `path` holds a checkpoint. A save killed between its two renames leaves only `<path>.old`,
+    the previous complete checkpoint: it is moved back into place first."""
     path = Path(path)
+    old = path.with_name(path.name + ".old")
+    if not path.exists() and (old / TENSORS).is_file() and (old / STATE).is_file():
+        old.rename(path)
+    return (path / TENSORS).is_file() and (path / STATE).is_file()
+
+
+def save_checkpoint(path: str | os.PathLike, tensors: dict[str, torch.Tensor], state: dict) -> None:
+    """Write atomically: into a temporary sibling directory, then rename over `path` (see checkpoint_exists)."""
+    path = Path(path)
+    checkpoint_exists(path)
     tmp = path.with_name(path.name + ".tmp")
     tmp.mkdir(parents=True, exist_ok=True)
     save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp / TENSORS))
@@ -66,7 +77,7 @@ def save_checkpoint(path: str | os.PathLike, tensors: dict[str, torch.Tensor], s
 
 def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:
     path = Path(path)
-    if not (path / TENSORS).is_file() or not (path / STATE).is_file():
+    if not checkpoint_exists(path):
         raise CheckpointError(f"{path}: not a checkpoint (needs {TENSORS} and {STATE})")
     try:
         tensors = load_file(str(path / TENSORS))

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import torch
 
+from dac_ros.checkpoint import checkpoint_exists
 from dac_ros.config import RunConfig, config_for, task_spec
 from dac_ros.core import CoreReport, TrainingCore
 from dac_ros.demos import load_demonstrations
@@ -51,7 +52,7 @@ class RunSession:
     # ---- resume ----------------------------------------------------------------------------------------
     @property
     def has_checkpoint(self) -> bool:
-        return self.checkpoint_path is not None and (self.checkpoint_path / "state.json").exists()
+        return self.checkpoint_path is not None and checkpoint_exists(self.checkpoint_path)
 
     def resume(self) -> tuple[dict[str, torch.Tensor], dict] | None:
         """Restore from the checkpoint when there is one: the core (D_E and DAC's fitted support estimate

@@ -171,6 +171,8 @@ class SimLoop:
         if self._pending is not None or self.eval_pending is not None:
             raise RuntimeError("SimLoop can be checkpointed between training steps only")
         base = self.env.unwrapped
+        if not hasattr(base, "data") or not hasattr(base, "set_state"):
+            raise ValueError(f"{self.task}: only MuJoCo environments can be checkpointed (no qpos/qvel state)")
         limit = _find_wrapper(self.env, gym.wrappers.TimeLimit)
         return {
             "counters": [self.env_step, self.transition_seq, self.request_seq, self.episode_id, self.episode_step,

@@ -268,6 +268,7 @@ def run_trial(config: dict) -> None:
     import torch
     from ray import tune
 
+    from dac_ros.checkpoint import checkpoint_exists
     from dac_ros.config import RunConfig
     from dac_ros.evaluation import current_commit
     from dac_ros.trainer import InProcessTrainer
@@ -279,7 +280,7 @@ def run_trial(config: dict) -> None:
     results.parent.mkdir(parents=True, exist_ok=True)
     if read_marker(trial) is not None:  # finished in an earlier study that Tune did not see end
         return
-    if not (Path(trial.checkpoint_dir) / "state.json").exists() and results.exists():
+    if not checkpoint_exists(trial.checkpoint_dir) and results.exists():
         results.unlink()  # rows of a start killed before its first checkpoint: this start writes them anew
     starts_path = trial.trial_dir / "starts.json"
     try:

@@ -199,3 +199,24 @@ def make_demo_npz(tmp_path) -> str:
                                   np.array(nxt_l, np.float32), np.array(rew_l, np.float32),
                                   np.array(done_l, np.float32), np.array(ep_l), returns))
     return str(path)
+
+
+def test_a_save_killed_between_its_renames_leaves_the_previous_checkpoint_in_use(tmp_path):
+    from dac_ros.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoint
+
+    path = tmp_path / "ckpt"
+    save_checkpoint(path, {"x": torch.ones(2)}, {"step": 1})
+    path.rename(tmp_path / "ckpt.old")  # where a kill after the first rename leaves it
+    assert checkpoint_exists(path)
+    tensors, state = load_checkpoint(path)
+    assert state == {"step": 1} and torch.equal(tensors["x"], torch.ones(2))
+    save_checkpoint(path, {"x": torch.zeros(2)}, {"step": 2})
+    assert load_checkpoint(path)[1] == {"step": 2} and not (tmp_path / "ckpt.old").exists()
+
+
+def test_a_non_mujoco_sim_refuses_a_checkpoint_by_name():
+    from dac_ros.simloop import SimLoop
+
+    loop = SimLoop("Pendulum-v1", total_steps=10, warmup_steps=10, eval_episodes=0)
+    with pytest.raises(ValueError, match="Pendulum-v1: only MuJoCo environments can be checkpointed"):
+        loop.state_dict()
