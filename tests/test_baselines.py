@@ -14,17 +14,9 @@ from torch.nn import functional as F
 
 from dac_ros.algos.ddpgfd import DDPGfD, NStepBuilder, StepRecord, demonstration_records
 from dac_ros.algos.gail import GAIL
-from dac_ros.algos.onpolicy import (
-    Rollout,
-    compute_gae,
-    conjugate_gradient,
-    flat_grad,
-    gaussian_kl,
-    ppo_policy_loss,
-    surrogate_objective,
-    trpo_step,
-)
+from dac_ros.algos.onpolicy import Rollout, compute_gae, ppo_policy_loss
 from dac_ros.algos.pofd import POfD, POfDBC, bc_loss, pofd_reward
+from dac_ros.algos.trpo import conjugate_gradient, flat_grad, gaussian_kl, surrogate_objective, trpo_step
 from dac_ros.config import DDPGfDConfig, GAILConfig, POfDBCConfig, POfDConfig, RunConfig, config_for
 from dac_ros.envs import EnvSpec
 from dac_ros.networks import TanhGaussianPolicy

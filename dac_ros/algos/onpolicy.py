@@ -24,9 +24,9 @@ from typing import Any, NamedTuple
 import torch
 from torch import nn
 from torch.nn import functional as F
-from torch.nn.utils import parameters_to_vector
 
 from dac_ros.algos.base import Algorithm, Stats, discriminator_step, make_adam
+from dac_ros.algos.trpo import gaussian_kl, surrogate_objective, trpo_step
 from dac_ros.config import OnPolicyConfig
 from dac_ros.envs import EnvSpec
 from dac_ros.networks import Discriminator, TanhGaussianPolicy, VNetwork
@@ -74,94 +74,10 @@ def ppo_policy_loss(logp: torch.Tensor, logp_old: torch.Tensor, advantages: torc
     return torch.max(pg_loss1, pg_loss2).mean(), ratio
 
 
-def surrogate_objective(logp: torch.Tensor, logp_old: torch.Tensor, advantages: torch.Tensor) -> torch.Tensor:
-    """TRPO's surrogate L(theta) = E[pi(a|s) / pi_old(a|s) * A] (Schulman et al. 2015, Eq. 14)."""
-    return ((logp - logp_old).exp() * advantages).mean()
-
-
-def gaussian_kl(mean_old: torch.Tensor, log_std_old: torch.Tensor, mean: torch.Tensor,
-                log_std: torch.Tensor) -> torch.Tensor:
-    """Mean over states of KL(N_old || N) of diagonal Gaussians. tanh and the affine action map are
-    bijections, so this is also the KL of the squashed TanhGaussianPolicy distributions."""
-    var_old, var = (2 * log_std_old).exp(), (2 * log_std).exp()
-    kl = log_std - log_std_old + (var_old + (mean_old - mean).pow(2)) / (2 * var) - 0.5
-    return kl.sum(-1).mean()
-
-
 def gaussian_entropy(log_std: torch.Tensor) -> torch.Tensor:
     """Mean entropy of the pre-tanh Gaussian, sum_i (log sigma_i + 0.5 log(2 pi e))."""
     return (log_std + 0.5 * (1.0 + math.log(2 * math.pi))).sum(-1).mean()
 
-
-def flat_grad(y: torch.Tensor, params: list[nn.Parameter], **kwargs) -> torch.Tensor:
-    grads = torch.autograd.grad(y, params, **kwargs)
-    return torch.cat([g.reshape(-1) for g in grads])
-
-
-def set_flat_params(params: list[nn.Parameter], flat: torch.Tensor) -> None:
-    """Copy `flat` into `params` in place (parameters keep their own storage)."""
-    offset = 0
-    for p in params:
-        n = p.numel()
-        p.copy_(flat[offset:offset + n].view_as(p))
-        offset += n
-
-
-def conjugate_gradient(fvp, b: torch.Tensor, iters: int) -> torch.Tensor:
-    """Solve F x = b by `iters` conjugate-gradient steps (no host sync: degenerate steps become no-ops)."""
-    x = torch.zeros_like(b)
-    r, p = b.clone(), b.clone()
-    rr = r @ r
-    for _ in range(iters):
-        Ap = fvp(p)
-        pAp = p @ Ap
-        alpha = torch.where(pAp > 0, rr / pAp.clamp_min(1e-30), torch.zeros_like(rr))
-        x = x + alpha * p
-        r = r - alpha * Ap
-        rr_new = r @ r
-        beta = torch.where(rr > 0, rr_new / rr.clamp_min(1e-30), torch.zeros_like(rr))
-        p = r + beta * p
-        rr = rr_new
-    return x
-
-
-def trpo_step(params: list[nn.Parameter], objective, kl, max_kl: float, cg_iters: int, damping: float,
-              line_search_steps: int) -> Stats:
-    """One TRPO update of `params` (Schulman et al. 2015, Appendix C): maximise objective() subject to
-    kl() <= max_kl, both closures evaluated at the current parameters.
-
-    g = grad L; x ~ F^-1 g by conjugate gradient with Fisher-vector products F v = grad(grad(KL) . v) + damping v;
-    full step s = sqrt(2 delta / x'Fx) x (so 0.5 s'Fs = delta); then the first fraction 1/2^k of s with
-    KL <= 1.5 delta and L improved is taken (none: parameters unchanged)."""
-    objective_old = objective()
-    g = flat_grad(objective_old, params)
-    kl_grad = flat_grad(kl(), params, create_graph=True)
-
-    def fvp(v: torch.Tensor) -> torch.Tensor:
-        return flat_grad(kl_grad @ v, params, retain_graph=True) + damping * v
-
-    x = conjugate_gradient(fvp, g, cg_iters)
-    shs = 0.5 * (x @ fvp(x)).detach()
-    fullstep = x * torch.sqrt(max_kl / shs.clamp_min(1e-12))
-    expected_improve = (g @ fullstep).detach()
-    objective_old = objective_old.detach()
-    with torch.no_grad():
-        theta_old = parameters_to_vector(params).clone()
-        fracs = 0.5 ** torch.arange(line_search_steps, dtype=theta_old.dtype, device=theta_old.device)
-        improves, kls = [], []
-        for k in range(line_search_steps):
-            set_flat_params(params, theta_old + fracs[k] * fullstep)
-            improves.append(objective() - objective_old)
-            kls.append(kl())
-        improve, kl_values = torch.stack(improves), torch.stack(kls)
-        accept = (improve > 0) & (kl_values <= 1.5 * max_kl) & torch.isfinite(improve) & torch.isfinite(kl_values)
-        first = torch.argmax(accept.to(torch.int32))  # the largest accepted fraction
-        frac = torch.where(accept.any(), fracs[first], torch.zeros_like(fracs[0]))
-        set_flat_params(params, theta_old + frac * fullstep)
-        taken = accept.any()
-    return {"trpo/step_fraction": frac, "trpo/kl": torch.where(taken, kl_values[first], torch.zeros_like(frac)),
-            "trpo/improve": torch.where(taken, improve[first], torch.zeros_like(frac)),
-            "trpo/expected_improve": expected_improve, "trpo/accepted": taken.float()}
 
 
 # ---- the on-policy algorithm -------------------------------------------------------------------------
