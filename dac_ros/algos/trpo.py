@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torch.nn.utils import parameters_to_vector
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from dac_ros.algos.base import Stats
 
@@ -28,16 +28,6 @@ def gaussian_kl(mean_old: torch.Tensor, log_std_old: torch.Tensor, mean: torch.T
 def flat_grad(y: torch.Tensor, params: list[nn.Parameter], **kwargs) -> torch.Tensor:
     grads = torch.autograd.grad(y, params, **kwargs)
     return torch.cat([g.reshape(-1) for g in grads])
-
-
-def set_flat_params(params: list[nn.Parameter], flat: torch.Tensor) -> None:
-    """Copy `flat` into `params` in place. Not torch.nn.utils.vector_to_parameters: that makes every parameter
-    a view of one vector, and safetensors refuses to save tensors that share memory (checkpoints)."""
-    offset = 0
-    for p in params:
-        n = p.numel()
-        p.copy_(flat[offset:offset + n].view_as(p))
-        offset += n
 
 
 def conjugate_gradient(fvp, b: torch.Tensor, iters: int) -> torch.Tensor:
@@ -83,14 +73,14 @@ def trpo_step(params: list[nn.Parameter], objective, kl, max_kl: float, cg_iters
         fracs = 0.5 ** torch.arange(line_search_steps, dtype=theta_old.dtype, device=theta_old.device)
         improves, kls = [], []
         for k in range(line_search_steps):
-            set_flat_params(params, theta_old + fracs[k] * fullstep)
+            vector_to_parameters(theta_old + fracs[k] * fullstep, params)
             improves.append(objective() - objective_old)
             kls.append(kl())
         improve, kl_values = torch.stack(improves), torch.stack(kls)
         accept = (improve > 0) & (kl_values <= 1.5 * max_kl) & torch.isfinite(improve) & torch.isfinite(kl_values)
         first = torch.argmax(accept.to(torch.int32))  # the largest accepted fraction
         frac = torch.where(accept.any(), fracs[first], torch.zeros_like(fracs[0]))
-        set_flat_params(params, theta_old + frac * fullstep)
+        vector_to_parameters(theta_old + frac * fullstep, params)
         taken = accept.any()
     return {"trpo/step_fraction": frac, "trpo/kl": torch.where(taken, kl_values[first], torch.zeros_like(frac)),
             "trpo/improve": torch.where(taken, improve[first], torch.zeros_like(frac)),
