@@ -65,6 +65,10 @@ class SimLoop:
         self.episode_delayed = 0.0
         self.eval_round = 0
         self.eval_pending: list[float] | None = None  # returns of the running evaluation round
+        self.eval_step = 0  # the env step the running round is labelled with (its row's env_step)
+        self.eval_queue: list[int] = []  # labels of rounds scheduled after the running one
+        self.evaluated_step = -1  # label of the latest finished round
+        self.scheduled_step = -1  # label of the latest round begun or queued (rounds go in step order, once each)
         self.eval_obs: np.ndarray | None = None
         self.eval_episode_return = 0.0
         self.eval_episode_delayed = 0.0
@@ -139,9 +143,41 @@ class SimLoop:
         else:
             self.obs = next_obs
         if evaluation_due(self.env_step, self.total_steps, self.eval_interval, self.eval_episodes):
-            self.eval_pending = []
-            self.eval_obs = None
+            self.schedule_evaluation(self.env_step)
         return result
+
+    # ---- the evaluation schedule ---------------------------------------------------------------------
+    def schedule_evaluation(self, step: int) -> bool:
+        """Queue the evaluation round labelled `step` (a step of the run's schedule, `evaluation_due`); it
+        begins at once when no round runs. The loop schedules its own rounds at its own steps; a fleet's
+        evaluating sim adds those the learner's step count reaches first (`schedule_until`). A step at or
+        below one already scheduled is ignored (False): every step is evaluated once, in order."""
+        if self.eval_episodes <= 0 or step <= self.scheduled_step:
+            return False
+        self.scheduled_step = step
+        self.eval_queue.append(step)
+        if self.eval_pending is None:
+            self._begin_round()
+        return True
+
+    def schedule_until(self, step: int) -> list[int]:
+        """Schedule every step of the run's evaluation schedule up to `step` (at most total_steps) not yet
+        scheduled; the steps queued."""
+        if self.eval_episodes <= 0:
+            return []
+        step = min(step, self.total_steps)
+        due = []
+        if self.eval_interval > 0:
+            first = (self.scheduled_step // self.eval_interval + 1) * self.eval_interval
+            due = list(range(max(first, self.eval_interval), step + 1, self.eval_interval))
+        if step == self.total_steps and (not due or due[-1] != step):
+            due.append(step)
+        return [s for s in due if self.schedule_evaluation(s)]
+
+    def _begin_round(self) -> None:
+        self.eval_step = self.eval_queue.pop(0)
+        self.eval_pending = []
+        self.eval_obs = None
 
     def _eval_step(self, action: np.ndarray, policy_version: int) -> StepResult:
         next_obs, reward, terminated, truncated, info = self.eval_env.step(action)
@@ -158,15 +194,31 @@ class SimLoop:
                                            self.eval_episode_step)
             self.eval_obs = None
             if len(self.eval_pending) == self.eval_episodes:
-                result.evaluation = EvaluationRecord(self.task, self.algorithm, self.seed, self.env_step,
+                result.evaluation = EvaluationRecord(self.task, self.algorithm, self.seed, self.eval_step,
                                                      policy_version, list(self.eval_pending))
                 self.eval_pending = None
                 self.eval_round += 1
+                self.evaluated_step = self.eval_step
+                if self.eval_queue:
+                    self._begin_round()
         else:
             self.eval_obs = np.asarray(next_obs, dtype=np.float32)
         return result
 
     # ---- checkpointing (exact resume, also mid-episode) -------------------------------------------
+    def checkpoint_state(self) -> dict:
+        """`state_dict()` between training steps, also while a request waits for its action or an evaluation
+        round has just begun (no evaluation step taken yet): both are left out, so the restored loop asks for
+        the same request again, and the round is the caller's to schedule again."""
+        if self.eval_pending or (self.eval_pending is not None and self.eval_obs is not None):
+            raise RuntimeError("SimLoop.checkpoint_state: an evaluation round is under way")
+        saved = self._pending, self.eval_pending
+        self._pending, self.eval_pending = None, None
+        try:
+            return self.state_dict()
+        finally:
+            self._pending, self.eval_pending = saved
+
     def state_dict(self) -> dict:
         if self._pending is not None or self.eval_pending is not None:
             raise RuntimeError("SimLoop can be checkpointed between training steps only")
@@ -182,7 +234,7 @@ class SimLoop:
             "elapsed": getattr(limit, "_elapsed_steps", 0),
             "np_random": json.dumps(base.np_random.bit_generator.state),
             "qpos": base.data.qpos.tolist(), "qvel": base.data.qvel.tolist(), "time": float(base.data.time),
-            "obs": self.obs.tolist(),
+            "obs": self.obs.tolist(), "evaluated": self.evaluated_step,
         }
 
     def load_state_dict(self, s: dict) -> None:
@@ -199,7 +251,15 @@ class SimLoop:
         base.set_state(np.asarray(s["qpos"]), np.asarray(s["qvel"]))
         base.data.time = s["time"]
         self.obs = np.asarray(s["obs"], dtype=np.float32)
-        self._pending, self.eval_pending = None, None
+        self._pending, self.eval_pending, self.eval_queue = None, None, []
+        if "evaluated" in s:
+            self.evaluated_step = int(s["evaluated"])
+        else:  # a state from before the schedule was saved: the loop's own rounds up to its step were run
+            done = self.eval_episodes > 0 and self.env_step >= self.total_steps
+            interval = self.eval_interval if self.eval_episodes > 0 else 0
+            self.evaluated_step = (self.env_step if done else (self.env_step // interval * interval if interval
+                                                               else -1))
+        self.scheduled_step = self.evaluated_step
 
 
 def _find_wrapper(env: gym.Env, cls: type):

@@ -22,6 +22,8 @@ Launch arguments (every other name:=value becomes `-p name:=value` on every node
     params_file:=PATH   a ROS 2 parameters YAML for every node
     grace:=S            seconds the others get once one node finished (default 60)
     nodes:=LIST         the nodes to start (default learner,actor,sim)
+    actors:=N           sim/actor pairs feeding the one learner (default 1): actor, sim, then actor1, sim1, ... with
+                        -p pair:=i (their own observation/action topics, actor id actor<i>, seed + i * 15485863)
     progress:=S         seconds between progress lines drawn from /dac/status (default 10; 0: none)
 Exit code: 0 when every node finished cleanly; a node's own code (128+signal when killed) when it died; 1 when a
 node logged FATAL or a traceback (even if it then exited 0), did not finish within grace, or did not stop
@@ -52,7 +54,7 @@ from dac_ros.config import RerunConfig, rerun_param
 NODES = {"learner": "learner_node", "actor": "actor_node", "sim": "sim_node"}
 """Node name -> console script, in start order (the learner first: it publishes the initial policy)."""
 LAUNCH_ARGS = {"run_id", "output", "domain_id", "bag", "params_file", "grace", "nodes", "progress", "discovery",
-               "peers"}
+               "peers", "actors"}
 STOP_TIMEOUTS = (10.0, 5.0)
 """Seconds after SIGINT before SIGTERM, and after SIGTERM before SIGKILL."""
 DOMAINS = range(1, 101)
@@ -316,6 +318,12 @@ class Launcher:
         if unknown:
             raise ValueError(f"nodes: unknown {unknown}; known: {', '.join(NODES)}")
         self.wanted = wanted
+        try:
+            self.actors = int(launch.get("actors", "1"))
+        except ValueError:
+            self.actors = 0
+        if not 1 <= self.actors <= 64:
+            raise ValueError(f"actors:={launch['actors']!r}: expected a number of sim/actor pairs in 1..64")
         self.configure(launch.get("run_id") or f"{task}_{algorithm}_s{seed}_{timestamp()}")
         self.locks: list[int] = []
         """Descriptors of the held lock files (domain, output folder)."""
@@ -343,6 +351,9 @@ class Launcher:
         self.params = params
         self.children = [Child(n, [executable(NODES[n]), *ros_args, "-r", f"__node:={n}"])
                          for n in NODES if n in self.wanted]
+        for i in range(1, self.actors):  # pairs 1..N-1 after pair 0 (actor before sim, as above)
+            self.children += [Child(f"{n}{i}", [executable(NODES[n]), *ros_args, "-p", f"pair:={i}", "-r",
+                                                f"__node:={n}{i}"]) for n in ("actor", "sim") if n in self.wanted]
         if self.launch.get("bag"):
             self.children.append(Child("bag_player", [executable("dac-bag"), "play", self.launch["bag"], "--rate",
                                                       "0", "--topics", "/dac/demonstrations", "--wait-for-subscribers",

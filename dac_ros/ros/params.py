@@ -37,6 +37,10 @@ class NodeSettings:
     policy version); free: every node runs at its own rate."""
     actor_id: str = "actor0"
     """Id of the sim/actor pair (Observation.actor_id, Transition.actor_id)."""
+    pair: int = ranged(0, 0, 9999)
+    """sim, actor: index of the sim/actor pair in a fleet; pair i > 0 uses /dac/pair<i>/observation and
+    /dac/pair<i>/action, actor id actor<i> (unless actor_id is given) and seed + i * 15485863 (only pair 0's sim
+    evaluates)."""
     run_id: str = ""
     """Shared id of the run (set by the launcher), logged by every node."""
     status_period: float = ranged(1.0, 0.0, low_open=True, **RUNTIME_FIELD)

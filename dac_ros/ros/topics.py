@@ -23,12 +23,42 @@ EVALUATIONS = "/dac/evaluations"
 STATUS = "/dac/status"
 """every node -> anyone: dac_msgs/Status, health and counters; latched (each node's latest)."""
 
+PAIR_SEED_STRIDE = 15_485_863
+"""Pair i of a fleet seeds its training environment and its actor with `seed + i * PAIR_SEED_STRIDE` (a large
+odd prime, the millionth; unlike 1_000_003 and 2_000_003 it is no offset PolicyActor adds to its seed), so pairs
+of runs with seeds below it never share a stream; pair 0 keeps `seed`."""
+PAIR_TOPICS = (OBSERVATION, ACTION)
+"""The topics each sim/actor pair of a fleet has to itself (pair i > 0: `/dac/pair<i>/...`); every other topic
+is shared by the run and its messages carry the actor id."""
+
+
+def pair_topic(topic: str, pair: int) -> str:
+    """`topic` for sim/actor pair `pair`: unchanged for pair 0, `/dac/pair<i>/<name>` for the others."""
+    if pair == 0 or topic not in PAIR_TOPICS:
+        return topic
+    return f"/dac/pair{pair}/{topic.rsplit('/', 1)[1]}"
+
+
+def pair_actor_id(pair: int, actor_id: str = "actor0") -> str:
+    """The actor id of pair `pair`: `actor_id` as given, except the default `actor0` on pair i > 0 becomes
+    `actor<i>`."""
+    return f"actor{pair}" if pair and actor_id == "actor0" else actor_id
+
+
+def pair_seed(seed: int, pair: int) -> int:
+    """The seed of pair `pair`'s training environment and actor (`seed` for pair 0)."""
+    return seed + pair * PAIR_SEED_STRIDE
+
+
 DEMOS_DONE_STATE = "done"
 """Status.state of the demonstration end marker (the bag player's: Status.demo_size = transitions sent)."""
 DEMOS_DONE_NODE = "bag_player"
 """Default Status.node of the demonstration end marker (`dac-bag play --node-name`)."""
 LEARNER_DEMOS_STATE = "demonstrations"
 """Learner Status.state while it collects its demonstration set (a lockstep sim holds its ack timeout)."""
+FINISHING_STATE = "finishing"
+"""Sim Status.state once the learner's step budget is reached: it takes no more steps and ends when the
+learner's Status says done (a fleet's pairs end together)."""
 
 
 def _qos(depth: int, durability: DurabilityPolicy = DurabilityPolicy.VOLATILE,

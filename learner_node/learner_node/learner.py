@@ -5,7 +5,9 @@ lockstep mode a TrainerAck per transition once its K updates are done. Demonstra
 `demo_count`, or after `demo_idle_timeout` s without a new one); DAC starts updating only once they are set.
 Evaluation rows go to `results` (CSV), checkpoints to `checkpoint_dir`, resumed from there on start and
 written on a stop (SIGINT/SIGTERM). A restarted learner (a new `incarnation`) asks each sim for what it
-lacks (a nack with the seq it needs next); docs/ros.md, "Faults and restarts".
+lacks (a nack with the seq it needs next); docs/ros.md, "Faults and restarts". A fleet of sim/actor pairs
+feeds it on the shared topics (per-actor seqs); the run ends when it consumed total_steps from all of them
+and recorded the final evaluation: it says `done`, and every sim and actor ends (docs/ros.md, "A fleet").
 
 Usage (after `bash scripts/setup.sh && source scripts/env.sh`):
     ros2 run learner_node learner_node --ros-args -p task:=Hopper-v5 -p demos:=bags/hopper \
@@ -77,6 +79,9 @@ class LearnerNode(DacNode):
         self.checker = TransitionChecker(run.task, spec.obs_dim, spec.act_dim, counters=self.counters)
         self.incarnation = time.time_ns() // 1_000_000
         self.consumed: dict[str, int] = {}  # last consumed (trained on, acked) seq per actor
+        self.consumed_count: dict[str, int] = {}  # transitions consumed per actor by this incarnation
+        self.first_consumed: dict[str, int] = {}  # the first seq this incarnation consumed per actor
+        self.over_budget = 0  # transitions that came after the step budget was consumed (not trained on)
         self.durable: dict[str, int] = {}  # last seq per actor in the latest checkpoint
         self.durable_eval = -1  # latest evaluation step in the latest checkpoint
         self.contacted: set[str] = set()  # actors heard from since this incarnation started
@@ -263,9 +268,21 @@ class LearnerNode(DacNode):
         return False
 
     def consume(self, t: TransitionData) -> None:
-        """Train on one accepted transition (lockstep: its K updates, then the ack)."""
+        """Train on one accepted transition (lockstep: its K updates, then the ack). Past the step budget
+        (total_steps from all pairs together) a transition is not trained on; lockstep acks it with the count,
+        which tells its sim that the budget is reached."""
+        if self.core.env_steps >= self.params.run.total_steps:
+            self.over_budget += 1
+            if self.over_budget == 1:
+                self.get_logger().info(f"step budget reached ({self.core.env_steps} transitions); later ones (first: "
+                                       f"seq {t.seq} from {t.actor_id!r}) are not trained on")
+            if self.lockstep:
+                self.ack(t)
+            return
         report = self.session.consume(t, self.lockstep)
         self.consumed[t.actor_id] = t.seq
+        self.consumed_count[t.actor_id] = self.consumed_count.get(t.actor_id, 0) + 1
+        self.first_consumed.setdefault(t.actor_id, t.seq)
         self.maybe_checkpoint()  # before the ack, which then tells the sim it may forget the transition
         if self.lockstep:
             self.ack(t)  # first: the sim asks for the next action while the weights travel (the actor waits)
@@ -357,14 +374,10 @@ class LearnerNode(DacNode):
                 self.check_done()
 
     def check_done(self) -> None:
-        """Lockstep: done once the final evaluation is in (it follows the last ack), or, without
-        evaluations, once the sim reports done."""
-        if self.state == "done" or not self.lockstep:
-            return
-        if self.params.run.eval_episodes > 0:
-            if self.session.finished:
-                self.done()
-        elif self.sim_done_at is not None:
+        """Done once the step budget is consumed and, with evaluations, the final one (at total_steps) is in:
+        the run's end, for one pair or a fleet, in both modes (a sim's `done` ends it only after the grace of
+        on_tick, when something never came)."""
+        if self.state != "done" and self.session.finished:
             self.done()
 
     def done(self) -> None:
@@ -376,9 +389,12 @@ class LearnerNode(DacNode):
         self.closed = True
         core = self.core
         self.set_state("done")
+        per_actor = ", ".join(f"{a} {n} (seq {self.first_consumed[a]}..{self.consumed[a]})"
+                              for a, n in sorted(self.consumed_count.items()))
         self.get_logger().info(f"done: {core.env_steps} transitions, {core.update_steps} updates, policy "
                                f"v{core.policy_version} in {time.monotonic() - self.started:.1f} s; "
-                               f"{self.counters.rejected} rejected, {self.counters.gaps} missing")
+                               f"{self.counters.rejected} rejected, {self.counters.gaps} missing; consumed per actor: "
+                               f"{per_actor or 'none'}; {self.over_budget} past the budget")
         if self.params["exit_on_done"]:
             self.finish(0)
 

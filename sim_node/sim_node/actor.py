@@ -5,7 +5,8 @@ an Action: uniform random in warm-up, the deterministic mean in evaluation, a po
 Usage (after `bash scripts/setup.sh && source scripts/env.sh`):
     ros2 run sim_node actor_node --ros-args -p task:=Hopper-v5 -p seed:=0
 In lockstep mode an Observation is answered only once the actor holds its min_policy_version. A re-sent
-Observation (same seq) gets the same cached Action again: no new random draw.
+Observation (same seq) gets the same cached Action again: no new random draw. In a fleet, `-p pair:=i` (i > 0)
+serves /dac/pair<i>/observation with actor id actor<i> and seed + i * 15485863 (docs/ros.md, "A fleet").
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from dac_ros.ros.node_main import DacNode
 from dac_ros.ros.node_main import main as node_main
 from dac_ros.weights import WeightsError
 
-SETTINGS = ["mode", "actor_id", "run_id", "status_period", "exit_on_done", "threads"]
+SETTINGS = ["mode", "actor_id", "pair", "run_id", "status_period", "exit_on_done", "threads"]
 CACHE = 64
 """Answered Observations remembered for idempotent re-answers."""
 
@@ -36,17 +37,20 @@ class ActorNode(DacNode):
         p, run = self.params, self.params.run
         torch.set_num_threads(p["threads"] or 1)
         self.lockstep = p["mode"] == "lockstep"
-        self.actor_id = p["actor_id"]
+        self.pair = p["pair"]
+        self.actor_id = topics.pair_actor_id(self.pair, p["actor_id"])
         spec = env_spec(run.task)
         self.obs_dim, self.act_dim = spec.obs_dim, spec.act_dim
-        self.actor = PolicyActor(spec, seed=run.seed, run_id=self.run_id)  # weights of this run's learner only
+        self.actor = PolicyActor(spec, seed=topics.pair_seed(run.seed, self.pair),
+                                 run_id=self.run_id)  # weights of this run's learner only
         self.answers: OrderedDict[int, Action] = OrderedDict()
         self.waiting: Observation | None = None  # lockstep: needs a newer policy than the one held
         self.sim_done = False
         self.env_step = 0  # of the latest Observation (the time of the actor's Rerun series)
-        self.action_pub = self.create_publisher(Action, topics.ACTION, topics.STEP_QOS)
+        self.action_pub = self.create_publisher(Action, topics.pair_topic(topics.ACTION, self.pair), topics.STEP_QOS)
         self.create_subscription(PolicyWeights, topics.POLICY, self.on_weights, topics.POLICY_SUB_QOS)
-        self.create_subscription(Observation, topics.OBSERVATION, self.on_observation, topics.STEP_QOS)
+        self.create_subscription(Observation, topics.pair_topic(topics.OBSERVATION, self.pair), self.on_observation,
+                                 topics.STEP_QOS)
         self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
         self.set_state("waiting")
 
@@ -110,9 +114,11 @@ class ActorNode(DacNode):
         self.counters.last_seq = msg.seq
 
     def on_status(self, msg: Status) -> None:
-        """Exit once the sim is done (its Status 'done' with every step taken)."""
-        if (msg.node != self.get_name() and msg.state == "done" and msg.env_step >= self.params.run.total_steps
-                and not self.sim_done):
+        """Exit once the run is done: a node's Status 'done' with every step taken (a single pair's sim), or the
+        learner's 'done' (a fleet: the learner ends the run, its sims end with it)."""
+        learner_done = msg.incarnation > 0 and msg.run_id == self.run_id
+        if (msg.node != self.get_name() and msg.state == "done" and not self.sim_done
+                and (msg.env_step >= self.params.run.total_steps or learner_done)):
             self.sim_done = True
             self.get_logger().info(f"{msg.node} is done; actor stopping")
             self.set_state("done")

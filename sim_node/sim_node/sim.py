@@ -8,6 +8,9 @@ Lockstep (default): after each Transition the sim waits for the learner's Traine
 Observation, and asks the actor for the acked policy version. Free-running: no acks, own pace (rate_hz).
 Every transition and evaluation stays in a log (also in the checkpoint) until the learner says it is in
 its checkpoint, so a restarted learner gets again what it lost (docs/ros.md, "Faults and restarts").
+A fleet: `-p pair:=i` (i > 0) gives the pair its own topics, actor id and seed; only pair 0 evaluates, at the
+steps of the run's schedule its own or the learner's step count reaches first; every sim stops once the
+learner's step budget is reached and ends with the learner (docs/ros.md, "A fleet").
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from dac_ros.ros.node_main import main as node_main
 from dac_ros.simloop import ActRequest, SimLoop
 from dac_ros.types import Transition as TransitionData
 
-SETTINGS = ["mode", "actor_id", "run_id", "status_period", "exit_on_done", "action_timeout", "ack_timeout",
+SETTINGS = ["mode", "actor_id", "pair", "run_id", "status_period", "exit_on_done", "action_timeout", "ack_timeout",
             "rate_hz"]
 REPLAY_BURST = 100
 """Free-running: logged transitions re-sent per 10 ms tick after a learner's nack (its reader keeps 1000)."""
@@ -69,9 +72,15 @@ class SimNode(DacNode):
         super().__init__("sim", SETTINGS)
         p, run = self.params, self.params.run
         self.lockstep = p["mode"] == "lockstep"
-        self.actor_id = p["actor_id"]
-        self.loop = SimLoop(run.task, run.seed, run.reward_delay, run.total_steps, p.algo.warmup_steps,
-                            run.eval_interval, run.eval_episodes, actor_id=self.actor_id, algorithm=run.algorithm)
+        self.pair = p["pair"]
+        self.actor_id = topics.pair_actor_id(self.pair, p["actor_id"])
+        self.evaluator = self.pair == 0  # one evaluation schedule per run: pair 0's sim runs it
+        # every sim may take the whole budget (total_steps) itself; the learner's count ends a fleet's run
+        self.loop = SimLoop(run.task, topics.pair_seed(run.seed, self.pair), run.reward_delay, run.total_steps,
+                            p.algo.warmup_steps, run.eval_interval, run.eval_episodes if self.evaluator else 0,
+                            actor_id=self.actor_id, algorithm=run.algorithm)
+        self.learner_steps = 0  # transitions the learner consumed, all pairs together (its acks and Status)
+        self.learner_done = False
         self.min_policy_version = 1 if self.lockstep else 0  # lockstep: the learner's initial weights
         self.update_step = 0
         self.log: OrderedDict[int, Transition] = OrderedDict()  # published, not yet in the learner's checkpoint
@@ -80,20 +89,22 @@ class SimNode(DacNode):
         self.learner_next: int | None = None  # the seq that learner needs next from this sim
         self.replaying = False  # re-sending logged transitions the learner lacks; no new steps meanwhile
         self.replay: deque[int] = deque()  # free-running: seqs still to re-send
-        self.eval_snapshot: dict | None = None  # the loop's state when the running evaluation round began
+        self.eval_snapshot: tuple[dict, int] | None = None  # (loop state, label) when the running round began
         self.checkpoint_path = Path(run.checkpoint_dir) / f"sim_{self.actor_id}.json" if run.checkpoint_dir else None
         self.last_checkpoint_step = 0
         if self.checkpoint_path is not None and self.checkpoint_path.exists():
             self.restore(self.checkpoint_path)
 
-        self.obs_pub = self.create_publisher(Observation, topics.OBSERVATION, topics.STEP_QOS)
+        self.obs_topic, self.action_topic = (topics.pair_topic(t, self.pair) for t in (topics.OBSERVATION,
+                                                                                      topics.ACTION))
+        self.obs_pub = self.create_publisher(Observation, self.obs_topic, topics.STEP_QOS)
         self.transition_pub = self.create_publisher(Transition, topics.TRANSITIONS, topics.TRANSITIONS_QOS)
         self.episode_pub = self.create_publisher(EpisodeResult, topics.EPISODES, topics.RESULTS_QOS)
         self.evaluation_pub = self.create_publisher(EvaluationResult, topics.EVALUATIONS, topics.RESULTS_QOS)
-        self.create_subscription(Action, topics.ACTION, self.on_action, topics.STEP_QOS)
+        self.create_subscription(Action, self.action_topic, self.on_action, topics.STEP_QOS)
         if self.lockstep:
             self.create_subscription(TrainerAck, topics.TRAINER_ACK, self.on_ack, topics.STEP_QOS)
-            self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
+        self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
         self.learner_busy_until = 0.0  # lockstep: the learner is collecting demonstrations until then
         self.busy_learner = ""
 
@@ -110,8 +121,11 @@ class SimNode(DacNode):
         if not self.lockstep and p["rate_hz"] > 0:
             self.rate_timer = self.create_timer(1.0 / p["rate_hz"], self.on_rate)
         self.set_state("waiting")
-        self.get_logger().info(f"{p['mode']} mode, actor {self.actor_id!r}, {run.total_steps} steps from step "
-                               f"{self.loop.env_step}; waiting for the actor and the learner")
+        self.get_logger().info(f"{p['mode']} mode, actor {self.actor_id!r}"
+                               + (f" (pair {self.pair}: {self.obs_topic}, {self.action_topic}, seed "
+                                  f"{self.loop.seed}, no evaluations)" if self.pair else "")
+                               + f", {run.total_steps} steps from step {self.loop.env_step}; waiting for the actor "
+                               f"and the learner")
 
     # ---- Status ---------------------------------------------------------------------------------------
     def status(self) -> Status:
@@ -123,12 +137,14 @@ class SimNode(DacNode):
             return "done"
         if self.loop.evaluating:
             return "evaluating"
+        if self.budget_reached:
+            return topics.FINISHING_STATE
         return "warmup" if self.loop.env_step < self.loop.warmup_steps else "training"
 
     # ---- the step cycle -------------------------------------------------------------------------------
     def peers_ready(self) -> bool:
         """An actor and a learner are matched (free-running too: the first transitions must not go to nobody)."""
-        actor = self.obs_pub.get_subscription_count() > 0 and self.count_publishers(topics.ACTION) > 0
+        actor = self.obs_pub.get_subscription_count() > 0 and self.count_publishers(self.action_topic) > 0
         learner = self.transition_pub.get_subscription_count() > 0 and self.count_publishers(topics.TRAINER_ACK) > 0
         return actor and learner
 
@@ -136,10 +152,11 @@ class SimNode(DacNode):
         """Ask the actor for the next action, or finish (not while re-sending what a learner lacks)."""
         if self.replaying or (not self.lockstep and len(self.log) >= LOG_LIMIT):
             return  # on_tick asks again
+        if self.budget_reached and not self.loop.evaluating:
+            return self.finish_run()
         req = self.loop.request()
-        if req is None:
-            self.on_done()
-            return
+        if req is None:  # this sim took the whole budget itself (a single pair)
+            return self.on_done() if self.evaluator else self.finish_run()
         self.request = req
         self.obs_msg = request_to_msg(req, self.actor_id, self.min_policy_version)
         self.obs_pub.publish(self.obs_msg)
@@ -189,11 +206,13 @@ class SimNode(DacNode):
                     self.transition_pub.publish(msg)
                 elif not self.lockstep:
                     self.replay.append(msg.seq)
-            if self.loop.evaluating:  # an evaluation round begins: a stop during it resumes from here
-                self.eval_snapshot = self.loop_state()
+            if self.loop.evaluating:
+                self.snapshot_round()
         if out.episode is not None:
             self.episode_pub.publish(episode_to_msg(out.episode))
         if out.evaluation is not None:
+            if self.loop.evaluating:  # the next scheduled round begins at once
+                self.snapshot_round()
             e = out.evaluation
             self.eval_log[e.env_step] = evaluation_to_msg(e)
             self.evaluation_pub.publish(self.eval_log[e.env_step])
@@ -233,6 +252,9 @@ class SimNode(DacNode):
             del self.eval_log[step]
         if self.lockstep:
             self.min_policy_version, self.update_step = msg.policy_version, msg.update_step
+        self.heard_learner(msg.env_step)  # before the next request: a round it makes due comes first
+        if self.state == "done":
+            return
         behind = self.learner_next < self.loop.transition_seq
         if msg.nack and behind:
             self.get_logger().info(f"the learner asks for seq {self.learner_next} on; re-sending "
@@ -251,6 +273,40 @@ class SimNode(DacNode):
             self.maybe_checkpoint()
             if self.request is None and self.state != "done":
                 self.next_request()
+
+    # ---- the run's end and its evaluation schedule ----------------------------------------------------
+    @property
+    def budget_reached(self) -> bool:
+        """The learner consumed the run's step budget (total_steps, all pairs together)."""
+        return self.learner_steps >= self.params.run.total_steps
+
+    def heard_learner(self, steps: int) -> None:
+        """The learner's consumed count (an ack; free-running also its Status). The evaluating sim queues the
+        rounds of the run's schedule it reaches (one schedule on the learner's count; in a single lockstep pair
+        it equals the sim's own, which schedules the same rounds first)."""
+        self.learner_steps = steps
+        if self.evaluator:
+            was = self.loop.evaluating
+            if self.loop.schedule_until(steps) and not was:
+                self.snapshot_round()
+        if (not self.lockstep and self.budget_reached and self.request is None and self.stored_action is None
+                and self.state not in ("waiting", "starting", "done") and not self.replaying):
+            self.next_request()
+
+    def finish_run(self) -> None:
+        """No more training steps: the learner's budget is reached (or this sim took all of it). The evaluating
+        sim is done (its last round ran); the others end with the learner, so no pair hangs or leaves early."""
+        if self.evaluator or self.learner_done:
+            return self.on_done()
+        if self.state != topics.FINISHING_STATE:
+            self.maybe_checkpoint(force=True)
+            self.set_state(topics.FINISHING_STATE)
+            self.get_logger().info(f"the learner's step budget is reached ({self.learner_steps} transitions); "
+                                   f"this sim took {self.loop.env_step} steps and ends with the learner")
+
+    def snapshot_round(self) -> None:
+        """An evaluation round begins: a stop during it resumes from here (and runs the round again)."""
+        self.eval_snapshot = (self.loop.checkpoint_state(), self.loop.eval_step)
 
     def resend(self, seq: int) -> None:
         """Lockstep: publish logged transition `seq` (or the first logged after it) and wait for its ack."""
@@ -273,8 +329,20 @@ class SimNode(DacNode):
 
     def on_status(self, msg: Status) -> None:
         """A learner still collecting its demonstrations queues our transition without acking it: hold the
-        ack timeout (no re-send) while its Status says so, and for three status periods after the last."""
+        ack timeout (no re-send) while its Status says so, and for three status periods after the last. The
+        learner's `done` ends this sim; free-running, its count also tells the budget and the schedule."""
         if msg.run_id != self.run_id:
+            return
+        if msg.incarnation > 0 and msg.incarnation >= self.learner_incarnation:  # a learner's
+            if msg.state == "done":
+                self.learner_done = True
+                if self.state not in ("waiting", "starting", "done"):
+                    self.get_logger().info(f"the learner is done ({msg.env_step} transitions); sim stopping")
+                    self.on_done()
+                return
+            if not self.lockstep and self.state not in ("waiting", "starting", "done"):
+                self.heard_learner(msg.env_step)
+        if not self.lockstep:
             return
         if msg.state == topics.LEARNER_DEMOS_STATE:
             self.learner_busy_until = time.monotonic() + 3 * max(self.params["status_period"], 1.0)
@@ -344,28 +412,16 @@ class SimNode(DacNode):
             self.finish(0)
 
     # ---- checkpoint / resume --------------------------------------------------------------------------
-    def loop_state(self) -> dict:
-        """The SimLoop's state between training steps: a pending (unanswered) request and an evaluation round
-        that has just become due are left out (the restored loop asks for the same request again; `restore`
-        starts the round anew)."""
-        loop = self.loop
-        saved = loop._pending, loop.eval_pending, loop.eval_obs
-        loop._pending, loop.eval_pending = None, None  # SimLoop.state_dict refuses them; restored below
-        try:
-            return loop.state_dict()
-        finally:
-            loop._pending, loop.eval_pending, loop.eval_obs = saved
-
     def maybe_checkpoint(self, force: bool = False) -> None:
         """Same rule as the in-process trainer: between training steps, every checkpoint_interval steps."""
         if self.checkpoint_path is None or self.loop.evaluating:
             return
         if force or self.loop.env_step - self.last_checkpoint_step >= self.params.run.checkpoint_interval:
-            self.write_checkpoint(self.loop_state(), evaluating=False)
+            self.write_checkpoint(self.loop.checkpoint_state(), evaluating=False)
 
-    def write_checkpoint(self, loop_state: dict, evaluating: bool) -> None:
+    def write_checkpoint(self, loop_state: dict, evaluating: int | bool) -> None:
         """The loop, the version to ask for, and the transitions and evaluations the learner has not yet
-        checkpointed (JSON, written atomically)."""
+        checkpointed (JSON, written atomically); `evaluating`: the label of the round a stop interrupted."""
         state = {"loop": loop_state, "evaluating": evaluating, "min_policy_version": self.min_policy_version,
                  "log": [transition_to_json(msg_to_transition(m)) for m in self.log.values()],
                  "evaluations": [msg_to_evaluation(e).row() for e in self.eval_log.values()]}
@@ -388,8 +444,11 @@ class SimNode(DacNode):
                 self.eval_log[e.env_step] = evaluation_to_msg(e)
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise ValueError(f"{path}: cannot resume the sim from it ({e!r})") from None
-        if state.get("evaluating"):  # stopped during an evaluation round: run it again
-            self.loop.eval_pending, self.loop.eval_obs = [], None
+        evaluating = state.get("evaluating")
+        if evaluating:  # stopped during an evaluation round: run it again (True: a checkpoint without its label)
+            label = self.loop.env_step if evaluating is True else int(evaluating)
+            self.loop.scheduled_step = min(self.loop.scheduled_step, label - 1)
+            self.loop.schedule_evaluation(label)
         self.last_checkpoint_step = self.loop.env_step
         self.get_logger().info(f"resumed from {path} at step {self.loop.env_step} ({len(self.log)} transition(s) "
                                f"and {len(self.eval_log)} evaluation(s) kept for the learner)")
@@ -400,9 +459,9 @@ class SimNode(DacNode):
         if self.checkpoint_path is not None and self.state not in ("done", "waiting", "starting"):
             if self.loop.evaluating:
                 if self.eval_snapshot is not None:
-                    self.write_checkpoint(self.eval_snapshot, evaluating=True)
+                    self.write_checkpoint(*self.eval_snapshot)
             else:
-                self.write_checkpoint(self.loop_state(), evaluating=False)
+                self.write_checkpoint(self.loop.checkpoint_state(), evaluating=False)
             self.get_logger().info(f"stopped: checkpoint at step {self.loop.env_step} in {self.checkpoint_path}")
         super().close()
 
