@@ -82,6 +82,9 @@ class LearnerNode(DacNode):
         self.consumed_count: dict[str, int] = {}  # transitions consumed per actor by this incarnation
         self.first_consumed: dict[str, int] = {}  # the first seq this incarnation consumed per actor
         self.over_budget = 0  # transitions that came after the step budget was consumed (not trained on)
+        self.collecting: list[float] = []  # monotonic times of the first consumed transition and of the budget
+        self.last_join: tuple[float, int, str] | None = None  # (time, consumed before it, actor) of the latest
+        # actor to send its first transition: the rate from there on is the whole fleet's
         self.durable: dict[str, int] = {}  # last seq per actor in the latest checkpoint
         self.durable_eval = -1  # latest evaluation step in the latest checkpoint
         self.contacted: set[str] = set()  # actors heard from since this incarnation started
@@ -282,7 +285,11 @@ class LearnerNode(DacNode):
         report = self.session.consume(t, self.lockstep)
         self.consumed[t.actor_id] = t.seq
         self.consumed_count[t.actor_id] = self.consumed_count.get(t.actor_id, 0) + 1
-        self.first_consumed.setdefault(t.actor_id, t.seq)
+        if t.actor_id not in self.first_consumed:
+            self.first_consumed[t.actor_id] = t.seq
+            self.last_join = (time.monotonic(), self.core.env_steps - 1, t.actor_id)
+        if not self.collecting or self.core.env_steps == self.params.run.total_steps:
+            self.collecting.append(time.monotonic())
         self.maybe_checkpoint()  # before the ack, which then tells the sim it may forget the transition
         if self.lockstep:
             self.ack(t)  # first: the sim asks for the next action while the weights travel (the actor waits)
@@ -395,6 +402,13 @@ class LearnerNode(DacNode):
                                f"v{core.policy_version} in {time.monotonic() - self.started:.1f} s; "
                                f"{self.counters.rejected} rejected, {self.counters.gaps} missing; consumed per actor: "
                                f"{per_actor or 'none'}; {self.over_budget} past the budget")
+        if len(self.collecting) == 2:
+            n, seconds = sum(self.consumed_count.values()), self.collecting[1] - self.collecting[0]
+            joined, before, actor = self.last_join
+            after, window = core.env_steps - before - 1, self.collecting[1] - joined
+            self.get_logger().info(f"collected {n} transitions in {seconds:.2f} s from the first to the last "
+                                   f"({(n - 1) / max(seconds, 1e-9):.1f} steps/s); {after} in {window:.2f} s after "
+                                   f"the last of {len(self.consumed_count)} actor(s) joined ({actor}, after {before})")
         if self.params["exit_on_done"]:
             self.finish(0)
 
