@@ -1,19 +1,25 @@
-"""Learner throughput: updates/s of this project's DAC and SAC against Stable-Baselines3's SAC on the same
-task (batch 256, 256x256 networks, same thread count), and env steps/s of the in-process trainer with one
-update per step, measured side by side in one invocation and printed as ratios. Each figure is also a
-fraction of the FLOP roofline: FLOPs per update (counted by torch's FlopCounterMode) times updates/s over
-the matmul peak measured in the same run.
+"""Learner throughput: updates/s of this project's SAC, DAC and DDPGfD, eager and compiled
+(`AlgoConfig.compile`, dac_ros/compiled.py), against Stable-Baselines3's SAC (PyTorch) and SBX's SAC
+(`sbx-rl`, Stable-Baselines3 in JAX, its update one jit-compiled XLA program) on the same task (batch
+256, 256x256 networks, same thread count), and env steps/s of the in-process trainer with one update per
+step, measured side by side in one invocation and printed as ratios. Each figure is also a fraction of
+the FLOP roofline: FLOPs per update (counted by torch's FlopCounterMode on the eager update; SBX is
+taken to do SB3's FLOPs, the same networks and losses) times updates/s over the matmul peak measured in
+the same run. The CPU model, its vector/matrix extensions and the load average are printed with it.
 
 Usage:
+    bash benchmarks/setup_sbx.sh   # once: SBX pinned into build/sbx-venv (never the project venv)
     .venv/bin/python benchmarks/bench_throughput.py [--task Hopper-v5] [--threads 2] [--updates 300]
-Stable-Baselines3 is installed into the venv for this benchmark only (pinned below) when missing.
-Last line: one JSON object with the figures.
+Stable-Baselines3 is installed into the venv for this benchmark only (pinned below) when missing; SBX runs
+in a subprocess of build/sbx-venv that prints one JSON line (`--sbx-worker`), pinned to --threads CPUs.
+Last line: one JSON object with the figures (keys sb3_sac, sbx_sac, sac, dac, ddpgfd, ensemble).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -24,6 +30,25 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 SB3 = "stable-baselines3==2.9.2"
+SBX_PYTHON = "build/sbx-venv/bin/python"
+EXTENSIONS = ("sse4_2", "avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "avx512_fp16", "amx_tile",
+              "amx_bf16", "amx_int8")
+"""CPU flags that decide matmul speed (printed with the figures)."""
+
+
+def machine() -> dict:
+    """CPU model, its vector/matrix extensions and the load average."""
+    from dac_ros.compiled import cpu_flags
+
+    model = "unknown"
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), model)
+    except OSError:
+        pass
+    flags = cpu_flags()
+    return {"cpu": model, "cores": os.cpu_count(), "extensions": [e for e in EXTENSIONS if e in flags],
+            "loadavg": [round(x, 2) for x in os.getloadavg()], "torch": torch.__version__}
 
 
 def matmul_peak(threads: int) -> float:
@@ -44,15 +69,16 @@ OFF_POLICY = ("sac", "dac", "ddpgfd")
 """Algorithms with one gradient update per environment step (updates/s measured on a filled replay)."""
 
 
-def ours(name: str, task: str, updates: int) -> dict:
+def ours(name: str, task: str, updates: int, compile: bool = False) -> dict:
     """updates/s and FLOPs per update (off-policy algorithms) and in-process trainer env steps/s (all)."""
-    out = {"env_steps_per_s": trainer_steps(name, task, updates if name in OFF_POLICY else 3000)}
+    out = {"env_steps_per_s": trainer_steps(name, task, updates if name in OFF_POLICY else 3000, compile=compile)}
     if name in OFF_POLICY:
-        out.update(update_rate(name, task, updates))
+        out.update(update_rate(name, task, updates, compile=compile))
     return out
 
 
-def update_rate(name: str, task: str, updates: int) -> dict:
+def filled_algorithm(name: str, task: str, **overrides):
+    """`name` on `task` with 2000 random transitions (and random demonstrations) stored, not yet updated."""
     from dac_ros.algos import ALGORITHMS
     from dac_ros.config import config_for
     from dac_ros.envs import env_spec
@@ -60,7 +86,7 @@ def update_rate(name: str, task: str, updates: int) -> dict:
 
     spec = env_spec(task)
     obs_dim, act_dim, low, high = spec.dims()
-    cfg = config_for(name, task, {"warmup_steps": 0, "device": "cpu"})
+    cfg = config_for(name, task, {"warmup_steps": 0, "device": "cpu", **overrides})
     if hasattr(cfg, "rnd_epochs"):
         cfg.rnd_epochs = 1
     algo = ALGORITHMS[name](spec, cfg, seed=0)
@@ -71,11 +97,20 @@ def update_rate(name: str, task: str, updates: int) -> dict:
         algo.observe(Transition(i, "bench", i // 100, i % 100, 1, task, rng.normal(size=obs_dim).astype(np.float32),
                                 rng.uniform(low, high).astype(np.float32), 1.0, 1.0,
                                 rng.normal(size=obs_dim).astype(np.float32), False, i % 100 == 99))
+    return algo
+
+
+def update_rate(name: str, task: str, updates: int, compile: bool = False, precision: str = "fp32") -> dict:
+    algo = filled_algorithm(name, task, compile=False, precision=precision)
     for _ in range(10):
         algo.update()
-    with FlopCounterMode(display=False) as fc:
+    with FlopCounterMode(display=False) as fc:  # the eager update: the compiled one does the same arithmetic
         algo.update()
     flops = fc.get_total_flops()
+    if compile:
+        algo = filled_algorithm(name, task, compile=True, precision=precision)
+        for _ in range(10):  # the first call compiles (announced with its time), later ones specialise
+            algo.update()
     t = time.perf_counter()
     for _ in range(updates):
         algo.update()
@@ -93,7 +128,7 @@ def synthetic_demonstrations(obs_dim: int, act_dim: int, low, high, n: int = 250
                           np.zeros(n, np.float32), np.repeat(np.arange(25), n // 25), {})
 
 
-def trainer_steps(name: str, task: str, steps: int, rerun: bool = False) -> float:
+def trainer_steps(name: str, task: str, steps: int, rerun: bool = False, compile: bool = False) -> float:
     """Env steps/s of the in-process trainer, one update per step, after a 1000-step warm-up."""
     import tempfile
 
@@ -108,7 +143,9 @@ def trainer_steps(name: str, task: str, steps: int, rerun: bool = False) -> floa
         demos = tempfile.mktemp(suffix=".npz")
         save_npz(demos, synthetic_demonstrations(*env_spec(task).dims()))
     overrides = {"warmup_steps": 1000, "device": "cpu", **({"rnd_epochs": 1} if name == "dac" else {})}
-    run = RunConfig(task=task, algorithm=name, total_steps=1000 + steps, eval_interval=0, eval_episodes=0,
+    if name in OFF_POLICY:
+        overrides["compile"] = compile
+    run = RunConfig(task=task, algorithm=name, total_steps=1100 + steps, eval_interval=0, eval_episodes=0,
                     demos=demos, algo=overrides)
     hooks = []
     if rerun:
@@ -116,7 +153,7 @@ def trainer_steps(name: str, task: str, steps: int, rerun: bool = False) -> floa
 
         hooks.append(RunLogger("bench", "learner", sink="rrd", path=tempfile.mkdtemp()))
     trainer = InProcessTrainer(run, hooks=hooks)
-    trainer.train(steps=1000)
+    trainer.train(steps=1100)  # 1000 random steps, then 100 with updates (a compiled update compiles here)
     t = time.perf_counter()
     trainer.train(steps=steps)
     return steps / (time.perf_counter() - t)
@@ -147,6 +184,41 @@ def sb3_sac(task: str, updates: int) -> dict:
             "env_steps_per_s": steps_per_s}
 
 
+def sbx_sac(task: str, updates: int, threads: int) -> dict:
+    """SBX's SAC, measured like sb3_sac, in build/sbx-venv (benchmarks/setup_sbx.sh) as a subprocess."""
+    if not os.path.exists(SBX_PYTHON):
+        subprocess.run(["bash", "benchmarks/setup_sbx.sh"], check=True)
+    cmd = [SBX_PYTHON, __file__, "--sbx-worker", "--task", task, "--updates", str(updates), "--threads", str(threads)]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def sbx_worker(task: str, updates: int, threads: int) -> None:
+    """Runs inside build/sbx-venv: SBX SAC with SB3's settings, one JSON line (flops: SB3's, filled in by main)."""
+    os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:threads]))  # XLA's threads on --threads CPUs
+    import gymnasium as gym
+    import jax
+    from sbx import SAC
+
+    env = gym.make(task)
+    model = SAC("MlpPolicy", env, batch_size=256, learning_starts=1000, train_freq=1, gradient_steps=1,
+                policy_kwargs={"net_arch": [256, 256]}, seed=0, verbose=0)
+    model.learn(total_timesteps=1000)
+    model.learn(total_timesteps=50, reset_num_timesteps=False)  # jit-compiles the update
+    t = time.perf_counter()
+    model.learn(total_timesteps=updates, reset_num_timesteps=False)
+    steps_per_s = updates / (time.perf_counter() - t)
+    for _ in range(5):
+        model.train(gradient_steps=1, batch_size=256)
+    jax.block_until_ready(model.policy.qf_state.params)
+    t = time.perf_counter()
+    for _ in range(updates):  # one update per call, as in training with gradient_steps=1
+        model.train(gradient_steps=1, batch_size=256)
+    jax.block_until_ready(model.policy.qf_state.params)
+    print(json.dumps({"updates_per_s": updates / (time.perf_counter() - t), "env_steps_per_s": steps_per_s,
+                      "jax": jax.__version__}))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="Hopper-v5")
@@ -156,36 +228,77 @@ def main() -> None:
     p.add_argument("--baselines", default="ddpgfd,gail,pofd,pofd_bc",
                    help="further algorithms to report beside DAC (comma-separated; empty for none)")
     p.add_argument("--with-rerun", action="store_true", help="also time DAC's trainer with Rerun logging on")
+    p.add_argument("--no-bf16", action="store_true", help="skip the precision=bf16 row of SAC")
+    p.add_argument("--sbx-worker", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args()
+    if a.sbx_worker:
+        return sbx_worker(a.task, a.updates, a.threads)
     torch.set_num_threads(a.threads)
+    from dac_ros.compiled import compile_available, native_bf16
+
+    info = machine()
+    print(f"machine: {info['cpu']}, {info['cores']} cores, extensions {' '.join(info['extensions'])}; "
+          f"torch {info['torch']}; load average at start {info['loadavg']}")
     names = ["sac", "dac", *(n for n in a.baselines.split(",") if n)]
-    runs: dict[str, list[dict]] = {"sb3_sac": [], **{n: [] for n in names}}
+    modes = {n: ["eager", "compiled"] if n in OFF_POLICY and not compile_available() else ["eager"] for n in names}
+    if compile_available():
+        print(f"torch.compile unavailable ({compile_available()}): eager only")
+    bf16 = not a.no_bf16 and native_bf16(torch.device("cpu"))
+    keys = ["sb3_sac", "sbx_sac", *(f"{n}/{m}" for n in names for m in modes[n]),
+            *(["sac/bf16", "sac/bf16+compiled"] if bf16 else [])]
+    runs: dict[str, list[dict]] = {k: [] for k in keys}
     for _ in range(a.repeats):  # interleaved, so drifting machine load hits every contender alike
         runs["sb3_sac"].append(sb3_sac(a.task, a.updates))
+        runs["sbx_sac"].append(sbx_sac(a.task, a.updates, a.threads))
         for n in names:
-            runs[n].append(ours(n, a.task, a.updates))
+            for m in modes[n]:
+                runs[f"{n}/{m}"].append(ours(n, a.task, a.updates, compile=m == "compiled"))
+        if bf16:  # updates/s only (the trainer's env steps/s would add nothing new)
+            for k, c in (("sac/bf16", False), ("sac/bf16+compiled", True)):
+                r = update_rate("sac", a.task, a.updates, compile=c, precision="bf16")
+                runs[k].append({**r, "env_steps_per_s": float("nan")})
     peak = matmul_peak(a.threads)
-    med = {k: {f: statistics.median(r[f] for r in v) for f in v[0]} for k, v in runs.items()}
-    out = {"task": a.task, "threads": a.threads, "batch": 256, "hidden": [256, 256], "matmul_peak_gflops":
-           peak / 1e9}
-    base = med["sb3_sac"]
-    print(f"{'':8s} {'updates/s':>10s} {'x SB3':>7s} {'env steps/s':>12s} {'x SB3':>7s} {'GFLOP/upd':>10s} "
-          f"{'roofline':>9s}")
+    med = {k: {f: statistics.median(r[f] for r in v) for f in v[0] if f != "jax"} for k, v in runs.items()}
+    med["sbx_sac"]["flops_per_update"] = med["sb3_sac"]["flops_per_update"]  # same networks and losses
+    info["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
+    out = {"task": a.task, "threads": a.threads, "batch": 256, "hidden": [256, 256], "machine": info,
+           "matmul_peak_gflops": round(peak / 1e9, 1), "repeats": a.repeats, "updates": a.updates}
+    base, sbx = med["sb3_sac"], med["sbx_sac"]
+    print(f"matmul peak {peak / 1e9:.1f} GFLOP/s (1024^2 float32, {a.threads} threads); "
+          f"load average at end {info['loadavg_end']}")
+    print(f"{'':18s} {'updates/s':>10s} {'x SB3':>7s} {'x SBX':>7s} {'env steps/s':>12s} {'x SB3':>7s} "
+          f"{'GFLOP/upd':>10s} {'roofline':>9s}")
+    rows = {}
     for k, m in med.items():
         row = {"env_steps_per_s": round(m["env_steps_per_s"], 1),
                "env_steps_ratio_vs_sb3": round(m["env_steps_per_s"] / base["env_steps_per_s"], 3)}
+        if m["env_steps_per_s"] != m["env_steps_per_s"]:  # NaN: not measured (the bf16 rows)
+            row = {"env_steps_per_s": None, "env_steps_ratio_vs_sb3": None}
         if "updates_per_s" in m:
             frac = m["flops_per_update"] * m["updates_per_s"] / peak
             row.update(updates_per_s=round(m["updates_per_s"], 1),
                        updates_ratio_vs_sb3=round(m["updates_per_s"] / base["updates_per_s"], 3),
+                       updates_ratio_vs_sbx=round(m["updates_per_s"] / sbx["updates_per_s"], 3),
                        gflop_per_update=round(m["flops_per_update"] / 1e9, 4), roofline_fraction=round(frac, 4))
-            print(f"{k:8s} {m['updates_per_s']:10.1f} {row['updates_ratio_vs_sb3']:7.2f} "
-                  f"{m['env_steps_per_s']:12.1f} {row['env_steps_ratio_vs_sb3']:7.2f} "
+            steps = "-" if row["env_steps_per_s"] is None else f"{row['env_steps_per_s']:.1f}"
+            steps_ratio = "-" if row["env_steps_per_s"] is None else f"{row['env_steps_ratio_vs_sb3']:.2f}"
+            print(f"{k:18s} {m['updates_per_s']:10.1f} {row['updates_ratio_vs_sb3']:7.2f} "
+                  f"{row['updates_ratio_vs_sbx']:7.2f} {steps:>12s} {steps_ratio:>7s} "
                   f"{m['flops_per_update'] / 1e9:10.3f} {frac:9.1%}")
         else:  # on-policy: one update per rollout, so only env steps/s compare
-            print(f"{k:8s} {'-':>10s} {'-':>7s} {m['env_steps_per_s']:12.1f} {row['env_steps_ratio_vs_sb3']:7.2f} "
-                  f"{'-':>10s} {'-':>9s}")
-        out[k] = row
+            print(f"{k:18s} {'-':>10s} {'-':>7s} {'-':>7s} {m['env_steps_per_s']:12.1f} "
+                  f"{row['env_steps_ratio_vs_sb3']:7.2f} {'-':>10s} {'-':>9s}")
+        rows[k] = row
+    for k in ("sb3_sac", "sbx_sac"):
+        out[k] = rows[k]
+    for n in names:  # the headline figure of each algorithm: its faster mode, with both modes beside it
+        by_mode = {m: rows[f"{n}/{m}"] for m in modes[n]}
+        best = max(by_mode, key=lambda m: by_mode[m].get("updates_per_s", by_mode[m]["env_steps_per_s"]))
+        out[n] = {**by_mode[best], "mode": best, "modes": by_mode}
+    if bf16:
+        out["sac"]["bf16"] = {"eager": rows["sac/bf16"], "compiled": rows["sac/bf16+compiled"]}
+    print("ensemble: many seeds in one process (issue 14, item 2) is not built yet; E in {1, 4, 8} not measured")
+    out["ensemble"] = None
     if a.with_rerun:
         off = statistics.median(trainer_steps("dac", a.task, a.updates) for _ in range(a.repeats))
         on = statistics.median(trainer_steps("dac", a.task, a.updates, rerun=True) for _ in range(a.repeats))
