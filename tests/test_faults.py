@@ -208,7 +208,17 @@ def test_status_flows_while_the_learner_fits_its_demonstrations(nodes, probe, tm
     fitting = seen.index(topics.LEARNER_DEMOS_STATE)
     after = next(i for i, s in enumerate(seen) if s in ("warmup", "training"))
     assert after - fitting >= 3, seen[:40]  # periodic Status while the set-up ran
-    log = procs[0].log()
-    assert "demonstrations set from" in log
-    assert board.status["sim"].gaps == 0 and board.status["learner"].rejected == 0, board.describe()
-    assert "re-sending it" not in procs[2].log() and "rejected (" not in log
+    log, sim_log = procs[0].log(), procs[2].log()
+    fit_end = [ros_log_time(line) for line in log.splitlines() if "demonstrations set from" in line]
+    assert fit_end, log[-2000:]
+    # The hold: nothing is re-sent while the learner fits. After it, an ack later than 0.5 s on a loaded
+    # machine is re-sent as designed, and the learner refuses the copy as a duplicate (nothing else).
+    resent = [ros_log_time(line) for line in sim_log.splitlines() if "re-sending it" in line]
+    assert all(t > fit_end[0] for t in resent), (fit_end, resent)
+    learner = board.status["learner"]
+    assert learner.env_step == 300 and learner.gaps == 0 and learner.rejected == learner.duplicates, board.describe()
+
+
+def ros_log_time(line: str) -> float:
+    """The time stamp of a ROS log line `[LEVEL] [seconds.nanos] [node]: ...`."""
+    return float(line.split("] [", 2)[1])

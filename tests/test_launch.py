@@ -50,7 +50,8 @@ def test_launcher_passes_parameters_run_id_and_outputs(tmp_path):
     for p in ("task:=Walker2d-v5", "seed:=4", "run_id:=r1", f"results:={tmp_path / 'results.csv'}",
               f"checkpoint_dir:={tmp_path / 'checkpoints'}"):
         assert p in cmd
-    assert launcher.children[3].cmd[1:4] == ["bag", "play", "bags/walker"]
+    player = launcher.children[3].cmd
+    assert Path(player[0]).name == "dac-bag" and player[1:3] == ["play", "bags/walker"]  # not ros2: see launch.py
 
 
 def test_ros2_shim_usage_errors(capsys, monkeypatch):

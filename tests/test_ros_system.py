@@ -164,7 +164,10 @@ def test_lockstep_run_delivers_every_transition_once_in_order(nodes, probe, tmp_
     assert learner.gaps == 0 and learner.last_seq == total - 1
     assert learner.update_step == total - warmup + 1  # exactly K=1 update per transition after warm-up
     assert learner.policy_version == learner.update_step + 1
-    assert board.arrivals == list(range(total)) and not board.resent_differs
+    # The learner's counters above prove every transition arrived once, in order. The probe may discover the
+    # sim late on a loaded machine (seen from seq 304 once): it must see the rest in order, all of training.
+    assert board.arrivals == list(range(board.arrivals[0], total)) and board.arrivals[0] <= warmup, board.arrivals[:3]
+    assert not board.resent_differs
     for seq, m in board.transitions.items():
         assert m.policy_version == expected_version(seq, warmup), f"transition {seq} acted with v{m.policy_version}"
     assert board.status["sim"].state == "done" and board.status["sim"].rejected == 0
