@@ -95,6 +95,7 @@ class LearnerNode(DacNode):
         self.queue: deque[TransitionData] = deque()  # accepted, waiting for the demonstrations
         self.closed = False
         self.sim_done_at: float | None = None
+        self.finished_at: float | None = None  # free-running: when the budget and the final evaluation were in
         self.waiting_logged = time.monotonic()
         self.started = time.monotonic()
         resumed = self.session.resume()
@@ -324,12 +325,14 @@ class LearnerNode(DacNode):
 
     def train_slice(self) -> None:
         """Free-running: updates as fast as possible, at most replay_ratio per transition after warm-up."""
-        if not self.ready:
+        if not self.ready or self.state == "done":  # done: the final checkpoint holds every update made
             return
         ratio = self.params["replay_ratio"]
         deadline = time.perf_counter() + TRAIN_SLICE
         while time.perf_counter() < deadline and self.session.update_budget(ratio) > 0:
             self.report(self.session.update(1))
+        if self.session.finished:
+            self.check_done()
 
     def on_tick(self) -> None:
         """Report a wait for demonstrations; stop some seconds after the sim's 'done' (free-running; lockstep
@@ -348,6 +351,8 @@ class LearnerNode(DacNode):
                 if a not in self.awaiting:
                     self.ack_pub.publish(self.ack_for(a, seq))
         grace = DONE_GRACE if not self.lockstep else LOCKSTEP_DONE_GRACE
+        if not self.lockstep:
+            self.check_done()
         if self.sim_done_at is not None and time.monotonic() - self.sim_done_at > grace:
             if self.lockstep:
                 self.get_logger().warning(f"the sim is done but {self.core.env_steps} of "
@@ -384,8 +389,15 @@ class LearnerNode(DacNode):
         """Done once the step budget is consumed and, with evaluations, the final one (at total_steps) is in:
         the run's end, for one pair or a fleet, in both modes (a sim's `done` ends it only after the grace of
         on_tick, when something never came)."""
-        if self.state != "done" and self.session.finished:
-            self.done()
+        if self.state == "done" or not self.session.finished:
+            return
+        if not self.lockstep:  # free-running: the updates still allowed first (at most DONE_GRACE s)
+            if self.finished_at is None:
+                self.finished_at = time.monotonic()
+            if (self.session.update_budget(self.params["replay_ratio"]) > 0
+                    and time.monotonic() - self.finished_at < DONE_GRACE):
+                return
+        self.done()
 
     def done(self) -> None:
         if self.state == "done":
