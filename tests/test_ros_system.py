@@ -329,7 +329,10 @@ def test_bad_input_is_rejected_counted_and_the_run_goes_on(nodes, probe, tmp_pat
 
     wait_for_exit(probe, board, [learner, actor, sim])
     lr, ac, sm = board.status["learner"], board.status["actor"], board.status["sim"]
-    assert lr.env_step == total + 3  # the intruder's three valid transitions were accepted (and trained on)
+    # The intruder's three valid transitions were accepted and count against the learner's budget, so the
+    # learner is done three transitions before the sim's last one (those are acked, not trained on).
+    assert lr.env_step == total
+    assert f"consumed per actor: actor0 {total - 3} (seq 0..{total - 4}), intruder 3" in learner.log()
     assert (lr.rejected_shape, lr.rejected_nonfinite, lr.rejected_task, lr.gaps, lr.duplicates) == (1, 1, 1, 1, 1)
     assert lr.rejected == 4 + 2  # + the two rejected parameter changes
     assert (ac.rejected_task, ac.rejected_shape, ac.rejected) == (2, 1, 4)

@@ -106,7 +106,7 @@ class DacNode(Node):
         from dac_ros.viz import make_logger
 
         self.viz = make_logger({k: self.params[k] for k in ("run_id", *RERUN) if k in self.params.values},
-                               node=name)
+                               node=self.get_name())  # as renamed: sim1 of a fleet writes sim1.rrd
         """This node's part of the run's Rerun recording (dac_ros.viz.RunLogger; sink 'none': no-ops)."""
         self.run_id = self.params["run_id"] if "run_id" in self.params.values else ""
         self.incarnation = 0
