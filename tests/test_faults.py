@@ -55,7 +55,8 @@ def test_stop_writes_checkpoints_and_a_restart_continues_at_the_step(nodes, prob
     total, warmup = 1500, 400
     params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 500, "eval_episodes": 1,
               "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 10_000, "run_id": "stop",
-              "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0}
+              "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0,
+              "transition_readers": 2}  # the learner and this test's probe: it must see every transition
     board = Board(probe)
     first = start_system(nodes, params)
     probe.spin_until(lambda: board.get("learner", "env_step") >= 700, RUN_TIMEOUT, "700 steps", board.describe)
@@ -88,7 +89,8 @@ def test_learner_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
     total, warmup = 2000, 400
     params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 500, "eval_episodes": 1,
               "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 300, "run_id": "kill",
-              "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0}
+              "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0,
+              "transition_readers": 2}  # the learner and this test's probe: it must see every transition
     board = Board(probe)
     learner, actor, sim = start_system(nodes, params)
     probe.spin_until(lambda: board.get("learner", "env_step") >= 1150, RUN_TIMEOUT, "1150 steps", board.describe)

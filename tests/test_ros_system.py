@@ -146,7 +146,7 @@ def test_lockstep_run_delivers_every_transition_once_in_order(nodes, probe, tmp_
     """DAC in lockstep, demonstrations streamed on /dac/demonstrations with the player's end marker."""
     total, warmup = 2000, 1900
     params = {**BASE, **DAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 1000,
-              "eval_episodes": 1, "results": str(tmp_path / "results.csv")}
+              "eval_episodes": 1, "results": str(tmp_path / "results.csv"), "transition_readers": 2}
     board = Board(probe)
     demos = demo_transitions()
     demo_pub = probe.node.create_publisher(Transition, topics.DEMONSTRATIONS, topics.DEMONSTRATIONS_QOS)
@@ -164,10 +164,7 @@ def test_lockstep_run_delivers_every_transition_once_in_order(nodes, probe, tmp_
     assert learner.gaps == 0 and learner.last_seq == total - 1
     assert learner.update_step == total - warmup + 1  # exactly K=1 update per transition after warm-up
     assert learner.policy_version == learner.update_step + 1
-    # The learner's counters above prove every transition arrived once, in order. The probe may discover the
-    # sim late on a loaded machine (seen from seq 304 once): it must see the rest in order, all of training.
-    assert board.arrivals == list(range(board.arrivals[0], total)) and board.arrivals[0] <= warmup, board.arrivals[:3]
-    assert not board.resent_differs
+    assert board.arrivals == list(range(total)) and not board.resent_differs  # the sim waited for the probe
     for seq, m in board.transitions.items():
         assert m.policy_version == expected_version(seq, warmup), f"transition {seq} acted with v{m.policy_version}"
     assert board.status["sim"].state == "done" and board.status["sim"].rejected == 0
@@ -209,7 +206,8 @@ def test_lockstep_over_dds_equals_in_process_trainer(nodes, probe, tmp_path):
     total, warmup = 600, 450
     demos = demo_file(tmp_path / "demos.npz")
     params = {**BASE, **DAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 300,
-              "eval_episodes": 2, "demos": str(demos), "results": str(tmp_path / "dds.csv")}
+              "eval_episodes": 2, "demos": str(demos), "results": str(tmp_path / "dds.csv"),
+              "transition_readers": 2}  # the learner and this test's probe: it must see every transition
     board = Board(probe)
     procs = start_system(nodes, params)
     wait_for_exit(probe, board, procs)

@@ -53,6 +53,9 @@ class NodeSettings:
     """sim: seconds without an Action before the Observation is re-sent."""
     ack_timeout: float = ranged(5.0, 0.0, low_open=True, **RUNTIME_FIELD)
     """sim, lockstep: seconds without a TrainerAck before the Transition is re-sent."""
+    transition_readers: int = ranged(1, 1, 1000)
+    """sim: readers of /dac/transitions matched before the first step (1: the learner; one more for a recorder or
+    a test probe that must see every transition from seq 0)."""
     rate_hz: float = field(default=0.0, metadata=RUNTIME_FIELD)
     """sim, free-running: environment steps per second (0: as fast as the actor answers)."""
     replay_ratio: float = field(default=0.0, metadata=RUNTIME_FIELD)

@@ -44,8 +44,8 @@ from dac_ros.ros.node_main import main as node_main
 from dac_ros.simloop import ActRequest, SimLoop
 from dac_ros.types import Transition as TransitionData
 
-SETTINGS = ["mode", "actor_id", "pair", "run_id", "status_period", "exit_on_done", "action_timeout", "ack_timeout",
-            "rate_hz"]
+SETTINGS = ["mode", "actor_id", "pair", "transition_readers", "run_id", "status_period", "exit_on_done",
+            "action_timeout", "ack_timeout", "rate_hz"]
 REPLAY_BURST = 100
 """Free-running: logged transitions re-sent per 10 ms tick after a learner's nack (its reader keeps 1000)."""
 LOG_LIMIT = 50_000
@@ -145,7 +145,8 @@ class SimNode(DacNode):
     def peers_ready(self) -> bool:
         """An actor and a learner are matched (free-running too: the first transitions must not go to nobody)."""
         actor = self.obs_pub.get_subscription_count() > 0 and self.count_publishers(self.action_topic) > 0
-        learner = self.transition_pub.get_subscription_count() > 0 and self.count_publishers(topics.TRAINER_ACK) > 0
+        readers = self.transition_pub.get_subscription_count() >= self.params["transition_readers"]
+        learner = readers and self.count_publishers(topics.TRAINER_ACK) > 0
         return actor and learner
 
     def next_request(self) -> None:
