@@ -178,7 +178,8 @@ def test_sim_holds_its_ack_timeout_while_the_learner_waits_for_late_demonstratio
     Before the demonstrations go out the timeout becomes 120 s: a late ack on a loaded machine, once the
     learner trains, is a legitimate re-send and not what this test is about."""
     total = 300
-    params = {**BASE, **DAC, "total_steps": total, "warmup_steps": 200, "eval_interval": 1000, "ack_timeout": 0.5}
+    params = {**BASE, **DAC, "total_steps": total, "warmup_steps": 200, "eval_interval": 1000, "ack_timeout": 0.5,
+              "transition_readers": 2}  # the learner and this test's probe
     board = Board(probe)
     procs = start_system(nodes, params)
     probe.spin_until(lambda: 0 in board.transitions and board.get("learner", "state", "") == "demonstrations",
