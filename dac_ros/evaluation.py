@@ -123,3 +123,38 @@ def read_csv(path: str | os.PathLike) -> list[EvaluationRecord]:
             out.append(EvaluationRecord(r["task"], r["algorithm"], int(r["seed"]), int(r["env_step"]),
                                         int(r["policy_version"]), json.loads(r["returns"]), r["commit"]))
     return out
+
+
+def restore_rows(path: str | os.PathLike, records: list[EvaluationRecord]) -> int:
+    """Write back the rows of `records` (one run's evaluations, as its checkpoint holds them) that a results
+    CSV lacks, for instance a file lost with a work tree while the checkpoint survived; the number written.
+    The run's rows end up in step order after the other runs' rows; the file is replaced atomically."""
+    if not records:
+        return 0
+    path = Path(path)
+    run = (records[0].task, records[0].algorithm, records[0].seed)
+    rows: list[dict] = []
+    if path.exists() and path.stat().st_size > 0:
+        with path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+
+    def of_run(r: dict) -> bool:
+        try:
+            return (r["task"], r["algorithm"], int(r["seed"])) == run
+        except (KeyError, TypeError, ValueError):
+            return False
+
+    present = {int(r["env_step"]) for r in rows if of_run(r)}
+    missing = [e for e in records if e.env_step not in present]
+    if not missing:
+        return 0
+    mine = sorted([r for r in rows if of_run(r)] + [e.row() for e in missing], key=lambda r: int(r["env_step"]))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        w.writeheader()
+        w.writerows([r for r in rows if not of_run(r)] + mine)
+    os.replace(tmp, path)
+    return len(missing)
+

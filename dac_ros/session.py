@@ -22,7 +22,14 @@ from dac_ros.config import RunConfig, config_for, task_spec
 from dac_ros.core import CoreReport, TrainingCore
 from dac_ros.demos import load_demonstrations
 from dac_ros.envs import EnvSpec
-from dac_ros.evaluation import EpisodeRecord, EvaluationRecord, append_csv, current_commit, drop_rows_after
+from dac_ros.evaluation import (
+    EpisodeRecord,
+    EvaluationRecord,
+    append_csv,
+    current_commit,
+    drop_rows_after,
+    restore_rows,
+)
 from dac_ros.hooks import RunHooks
 from dac_ros.simloop import evaluation_due
 from dac_ros.types import Demonstrations, Transition
@@ -73,6 +80,9 @@ class RunSession:
             if dropped:
                 self.log(f"{run.results}: dropped {dropped} row(s) past step {last}, written after the checkpoint "
                          "this run resumes from")
+            restored = restore_rows(run.results, self.evaluations)
+            if restored:
+                self.log(f"{run.results}: wrote back {restored} row(s) of the checkpoint that the file lacked")
         core = self.core
         self.log(f"resumed from {self.checkpoint_path}: {core.env_steps} transitions, {core.update_steps} updates, "
                  f"policy v{core.policy_version}")

@@ -113,6 +113,23 @@ def test_resumed_run_rewrites_the_rows_its_killed_predecessor_wrote_after_the_ch
     assert [r.returns for r in rows[1:]] == [e.returns for e in full.evaluations]
 
 
+def test_resumed_run_writes_back_the_rows_a_lost_results_file_held(tmp_path):
+    from dac_ros.evaluation import read_csv
+
+    full = InProcessTrainer(tiny_run(450))
+    full.train()
+    results, ckpt = tmp_path / "results.csv", tmp_path / "ckpt"
+    run = tiny_run(450, results=str(results), checkpoint_dir=str(ckpt), checkpoint_interval=10**9)
+    first = InProcessTrainer(run)
+    first.train(steps=350)  # evaluated at 150 and 300, checkpointed at 350
+    del first
+    results.unlink()  # the results file is lost (a new work tree); the checkpoint survived
+    InProcessTrainer(run).train()
+    rows = read_csv(results)
+    assert [r.env_step for r in rows] == [150, 300, 450]
+    assert [r.returns for r in rows] == [e.returns for e in full.evaluations]
+
+
 def test_request_stop_ends_only_the_running_train_call_and_the_run_continues_unchanged():
     full = InProcessTrainer(tiny_run(300))
     full.train()
