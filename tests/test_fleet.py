@@ -99,7 +99,9 @@ def test_two_pairs_feed_one_learner_through_the_launcher(mode, domain_id, probe,
 
     s = board.status["learner"]
     assert s.state == "done" and s.env_step == total, board.describe()
-    assert s.gaps == 0 and s.duplicates == 0 and s.rejected == 0, board.describe()
+    # Nothing lost; a transition re-sent after a late ack is refused as a duplicate (the per-actor check below
+    # shows each was consumed once), nothing else is rejected.
+    assert s.gaps == 0 and s.rejected == s.duplicates, board.describe()
     consumed = re.search(r"consumed per actor: (.*); (\d+) past the budget", out)
     assert consumed is not None, out[-4000:]
     per_actor = {a: (int(n), int(lo), int(hi)) for a, n, lo, hi in

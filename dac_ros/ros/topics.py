@@ -67,9 +67,12 @@ def _qos(depth: int, durability: DurabilityPolicy = DurabilityPolicy.VOLATILE,
 
 
 STEP_QOS = _qos(10)
-"""Observation, Action, TrainerAck: reliable, volatile, keep last 10 (one message in flight per actor;
+"""Observation, Action: reliable, volatile, keep last 10 (one message in flight per actor;
 the sim re-sends after a timeout)."""
 TRANSITIONS_QOS = _qos(1000)
+ACK_QOS = _qos(1000)
+"""/dac/trainer_ack: every sim of a fleet reads every pair's acks; a deep history keeps a busy sim from
+losing its own ack behind the others' (it would re-send after ack_timeout and stall)."""
 """Transitions: reliable, volatile, keep last 1000 (absorbs a free-running learner's bursts; what still
 overflows shows up as a seq gap)."""
 DEMONSTRATIONS_QOS = _qos(0, DurabilityPolicy.TRANSIENT_LOCAL, HistoryPolicy.KEEP_ALL)
@@ -88,7 +91,7 @@ STATUS_SUB_QOS = _qos(100, DurabilityPolicy.TRANSIENT_LOCAL)
 """Status (subscribers): the latched latest of every node, and room for several nodes' updates."""
 
 QOS: dict[str, QoSProfile] = {
-    OBSERVATION: STEP_QOS, ACTION: STEP_QOS, TRAINER_ACK: STEP_QOS, TRANSITIONS: TRANSITIONS_QOS,
+    OBSERVATION: STEP_QOS, ACTION: STEP_QOS, TRAINER_ACK: ACK_QOS, TRANSITIONS: TRANSITIONS_QOS,
     DEMONSTRATIONS: DEMONSTRATIONS_QOS, POLICY: POLICY_SUB_QOS, EPISODES: RESULTS_QOS, EVALUATIONS: RESULTS_QOS,
     STATUS: STATUS_SUB_QOS,
 }

@@ -107,7 +107,7 @@ class LearnerNode(DacNode):
             self.durable_eval = max(self.session.evaluated_steps, default=-1)
 
         self.policy_pub = self.create_publisher(PolicyWeights, topics.POLICY, topics.POLICY_QOS)
-        self.ack_pub = self.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.STEP_QOS)
+        self.ack_pub = self.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.ACK_QOS)
 
         self.collector: DemoCollector | None = None
         if run.demos and self.core.demo_size == 0:

@@ -103,7 +103,7 @@ class SimNode(DacNode):
         self.evaluation_pub = self.create_publisher(EvaluationResult, topics.EVALUATIONS, topics.RESULTS_QOS)
         self.create_subscription(Action, self.action_topic, self.on_action, topics.STEP_QOS)
         if self.lockstep:
-            self.create_subscription(TrainerAck, topics.TRAINER_ACK, self.on_ack, topics.STEP_QOS)
+            self.create_subscription(TrainerAck, topics.TRAINER_ACK, self.on_ack, topics.ACK_QOS)
         self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
         self.learner_busy_until = 0.0  # lockstep: the learner is collecting demonstrations until then
         self.busy_learner = ""
