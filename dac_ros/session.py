@@ -94,14 +94,21 @@ class RunSession:
         """Demonstrations set, or not needed: transitions may be trained on."""
         return not self.core.needs_demonstrations
 
-    def load_demonstrations(self) -> bool:
-        """Set D_E from `run.demos` (checked against the task's name and dims) unless the checkpoint brought
-        it. True when the session is ready; False when the algorithm still waits for demonstrations."""
+    def demonstrations_file(self) -> Demonstrations | None:
+        """D_E read from `run.demos` (checked against the task's name and dims), or None: no file, or the
+        checkpoint brought the set."""
         run = self.run
-        if run.demos and self.core.demo_size == 0:
-            demos = load_demonstrations(run.demos, self.spec.obs_dim, self.spec.act_dim, run.demo_trajectories,
-                                        task=run.task)
-            self.set_demonstrations(demos, run.demos)
+        if not run.demos or self.core.demo_size:
+            return None
+        return load_demonstrations(run.demos, self.spec.obs_dim, self.spec.act_dim, run.demo_trajectories,
+                                   task=run.task)
+
+    def load_demonstrations(self) -> bool:
+        """Set D_E from `run.demos` (demonstrations_file). True when the session is ready; False when the
+        algorithm still waits for demonstrations."""
+        demos = self.demonstrations_file()
+        if demos is not None:
+            self.set_demonstrations(demos, self.run.demos)
         return self.ready
 
     def set_demonstrations(self, demos: Demonstrations, source: str) -> dict[str, float]:

@@ -26,7 +26,6 @@ import torch
 from dac_msgs.msg import EvaluationResult, PolicyWeights, Status, TrainerAck, Transition
 
 from dac_ros.core import CoreReport, TrainingCore
-from dac_ros.demos import load_demonstrations
 from dac_ros.envs import env_spec
 from dac_ros.hooks import RunHooks
 from dac_ros.ros import topics
@@ -110,8 +109,8 @@ class LearnerNode(DacNode):
         self.ack_pub = self.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.ACK_QOS)
 
         self.collector: DemoCollector | None = None
-        if run.demos and self.core.demo_size == 0:
-            demos = load_demonstrations(run.demos, spec.obs_dim, spec.act_dim, run.demo_trajectories, task=run.task)
+        demos = self.session.demonstrations_file()
+        if demos is not None:
             self.start_fit(demos, run.demos)
         elif not self.session.ready:
             demo_checker = TransitionChecker(run.task, spec.obs_dim, spec.act_dim, "demonstration",
@@ -175,7 +174,7 @@ class LearnerNode(DacNode):
 
     def check_demonstrations(self) -> None:
         if self.fit is not None:
-            return self.check_fit()
+            return  # check_fit's timer goes on once the set-up is done
         if self.ready or self.collector is None:
             return
         now, c = time.monotonic(), self.collector
@@ -209,8 +208,7 @@ class LearnerNode(DacNode):
         self.get_logger().info(f"setting {len(demos)} demonstration transitions from {source}")
         self.fit = threading.Thread(target=work, name="demonstrations", daemon=True)
         self.fit.start()
-        if not hasattr(self, "_fit_timer"):
-            self._fit_timer = self.create_timer(0.05, self.check_fit)
+        self._fit_timer = self.create_timer(0.05, self.check_fit)
 
     def check_fit(self) -> None:
         if self.fit is None or self.fit.is_alive():
