@@ -256,6 +256,7 @@ def test_restarted_actor_gets_latest_weights_and_run_continues(nodes, probe, tmp
     actor.kill(signal.SIGKILL)
     assert actor.wait(10) == -signal.SIGKILL
     probe.spin_until(lambda: board.get("sim", "gaps") >= 3, 30, "the sim to re-send", board.describe)
+    probe.spin(1.0)  # a Status sent before the re-sends began may arrive late on a loaded machine
     stalled_at = board.get("sim", "env_step")
     probe.spin(1.0)
     assert board.get("sim", "env_step") == stalled_at  # waiting for an actor, nothing lost
