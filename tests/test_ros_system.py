@@ -134,7 +134,7 @@ def start_system(nodes, params: dict, actor_params: dict | None = None):
 def set_parameter(probe, node: str, name: str, value):
     """Call NODE/set_parameters for one parameter; the SetParametersResult."""
     client = probe.node.create_client(SetParameters, f"/{node}/set_parameters")
-    probe.spin_until(lambda: client.service_is_ready(), 20, f"/{node}/set_parameters")
+    probe.spin_until(lambda: client.service_is_ready(), 60, f"/{node}/set_parameters")
     future = client.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
     probe.spin_until(future.done, 20, f"/{node}/set_parameters reply")
     probe.node.destroy_client(client)
@@ -276,7 +276,9 @@ def test_restarted_actor_gets_latest_weights_and_run_continues(nodes, probe, tmp
 
 
 def test_bad_input_is_rejected_counted_and_the_run_goes_on(nodes, probe, tmp_path):
-    total, warmup = 800, 700
+    # A long warm-up (fast steps, no updates): the run must outlast the injections and the parameter calls
+    # below, each of which waits for its service's discovery (seconds on a loaded machine).
+    total, warmup = 3000, 2900
     params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 0, "eval_episodes": 1}
     board = Board(probe)
     bad_task = nodes("sim_node", {**params, "task": "Nope-v0"}, name="sim_bad_task")

@@ -246,7 +246,8 @@ class LearnerNode(DacNode):
     def in_sequence(self, t: TransitionData) -> bool:
         """Go-back-N after a restart: an actor this learner knows (from its checkpoint) whose first transition
         is not the one it needs next gets a nack naming it, and what the sim sends until that seq comes is
-        dropped uncounted (the sim re-sends it all, in order). False: drop `t`."""
+        dropped uncounted (the sim re-sends it all, in order). Free-running, the same for a live gap (the
+        reader's queue overflowed): the sim re-sends from its log. False: drop `t`."""
         a, now = t.actor_id, time.monotonic()
         wait = self.awaiting.get(a)
         if wait is not None:
@@ -260,6 +261,13 @@ class LearnerNode(DacNode):
                                           f"(a sim without a log of its transitions?); accepting seq {t.seq}")
             return True
         last = self.checker.last_seq.get(a)
+        if not self.lockstep and a in self.contacted and last is not None and last + 1 < t.seq <= last + SEQ_WINDOW:
+            # free-running, live: the reader's queue overflowed (it keeps 1000); the sim re-sends from its log
+            self.awaiting[a] = [last + 1, now, now]
+            self.get_logger().warning(f"{a!r} sends seq {t.seq}, seq(s) {last + 1}..{t.seq - 1} did not arrive "
+                                      f"(the transition reader overflowed?); asking for them again")
+            self.ack_pub.publish(self.ack_for(a, last, nack=True))
+            return False
         if a in self.contacted or last is None or t.seq == last + 1 or abs(t.seq - last) > SEQ_WINDOW:
             return True
         self.awaiting[a] = [last + 1, now, now]
