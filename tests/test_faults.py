@@ -1,9 +1,12 @@
 """Faults over real DDS (docs/ros.md, "Faults and restarts"): a stop and a restart, a learner killed and
-restarted while sim and actor run, forged transitions and weights, wrong-task demonstrations, and Status
-during a demonstration fit. Small settings; every wait is on an event with a generous bound."""
+restarted while sim and actor run (lockstep and free-running), a sim killed and restarted, a pair of a fleet
+killed and restarted, forged transitions and weights, wrong-task demonstrations, and Status during a
+demonstration fit. Small settings; every wait is on an event with a generous bound."""
 
 from __future__ import annotations
 
+import os
+import re
 import signal
 from pathlib import Path
 
@@ -40,6 +43,22 @@ ROOT = Path(__file__).resolve().parent.parent
 def rows(path: Path) -> list[int]:
     """The env steps of a results CSV's rows, in file order."""
     return [int(r.split(",")[3]) for r in path.read_text().splitlines()[1:]]
+
+
+def consumed_per_actor(log: str) -> tuple[dict[str, tuple[int, int, int]], int]:
+    """The learner's `done:` line: actor -> (transitions consumed by this incarnation, first seq, last seq), and
+    the count past the budget."""
+    m = re.search(r"consumed per actor: (.*); (\d+) past the budget", log)
+    assert m is not None, log[-3000:]
+    per_actor = {a: (int(n), int(lo), int(hi)) for a, n, lo, hi in
+                 re.findall(r"(\S+) (\d+) \(seq (\d+)\.\.(\d+)\)", m.group(1))}
+    return per_actor, int(m.group(2))
+
+
+def assert_rows_once(path: Path, expected: list[int]) -> None:
+    """Every evaluation row of the schedule in the results CSV, each once."""
+    steps = rows(path)
+    assert sorted(steps) == expected and len(set(steps)) == len(steps), steps
 
 
 def assert_clean(*procs) -> None:
@@ -113,6 +132,107 @@ def test_learner_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
     assert board.status["actor"].policy_version == s.policy_version
     assert sorted(rows(tmp_path / "results.csv")) == [500, 1000, 1500, 2000]
     assert len(set(rows(tmp_path / "results.csv"))) == 4
+
+
+def test_sim_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
+    """Lockstep: SIGKILL of the sim mid-run, a new sim with the same parameters, learner and actor left running.
+    The new sim resumes from its checkpoint behind the learner, re-sends its log (duplicates, re-acked) and
+    steps on without publishing what the learner has: every transition trained on once, seqs contiguous, every
+    evaluation row written once."""
+    total, warmup = 2000, 400
+    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 500, "eval_episodes": 1,
+              "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 300, "run_id": "simkill",
+              "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0}
+    board = Board(probe)
+    learner, actor, sim = start_system(nodes, params)
+    probe.spin_until(lambda: board.get("learner", "env_step") >= 1150, RUN_TIMEOUT, "1150 steps", board.describe)
+    sim.kill(signal.SIGKILL)
+    assert sim.wait(10) == -signal.SIGKILL
+    killed_at = board.get("learner", "env_step")
+    restarted = nodes("sim_node", params, name="sim")
+    wait_for_exit(probe, board, [learner, actor, restarted])
+    assert_clean(learner, actor, restarted)
+    resumed_at = int(restarted.log().split("resumed from ")[1].split(" at step ")[1].split(" ")[0])
+    assert 0 < resumed_at <= killed_at, (resumed_at, killed_at)  # behind the learner: it had to catch up
+    s = board.status["learner"]
+    assert s.env_step == total and s.update_step == total - warmup + 1, board.describe()
+    assert s.gaps == 0 and s.rejected == s.duplicates, board.describe()  # only re-sends refused
+    per_actor, past = consumed_per_actor(learner.log())
+    assert per_actor == {"actor0": (total, 0, total - 1)} and past == 0, per_actor
+    assert_rows_once(tmp_path / "results.csv", [500, 1000, 1500, 2000])
+
+
+def test_free_running_learner_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
+    """Free-running: SIGKILL of the learner after a checkpoint while sim and actor step on, a new learner with
+    the same parameters: it nacks the sim's first live transition and the sim re-sends its log from the seq
+    asked for. Every transition consumed once (the old incarnation's up to the checkpoint, the new one's from
+    there, contiguous), no gap, every evaluation row written once (the sim re-publishes the ones the new
+    learner's checkpoint lacks)."""
+    total, warmup = 3000, 400
+    params = {**BASE, **SAC, "mode": "free", "total_steps": total, "warmup_steps": warmup, "eval_interval": 1000,
+              "eval_episodes": 1, "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 500,
+              "run_id": "freekill", "results": str(tmp_path / "results.csv"), "rate_hz": 150.0}
+    board = Board(probe)
+    learner, actor, sim = start_system(nodes, params)
+    probe.spin_until(lambda: board.get("learner", "env_step") >= 1200, RUN_TIMEOUT, "1200 steps", board.describe)
+    learner.kill(signal.SIGKILL)
+    assert learner.wait(10) == -signal.SIGKILL
+    killed_at = board.get("learner", "env_step")
+    restarted = nodes("learner_node", params, name="learner")
+    wait_for_exit(probe, board, [restarted, actor, sim])
+    assert_clean(restarted, actor, sim)
+    log = restarted.log()
+    resumed_at = int(log.split("resumed from ")[1].split(": ")[1].split(" ")[0])
+    assert 0 < resumed_at <= killed_at, (resumed_at, killed_at)
+    s = board.status["learner"]
+    assert s.env_step == total and s.gaps == 0, board.describe()
+    per_actor, past = consumed_per_actor(log)
+    assert per_actor == {"actor0": (total - resumed_at, resumed_at, total - 1)}, per_actor  # from the checkpoint on
+    assert "asking for it" in log or "asking for them again" in log or past == 0
+    assert_rows_once(tmp_path / "results.csv", [1000, 2000, 3000])
+
+
+def test_a_pair_of_a_fleet_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
+    """Two lockstep pairs started by hand as the launcher starts them (`-p pair:=1 -r __node:=sim1`); pair 1's
+    actor and sim SIGKILLed (its machine died) and started again. Pair 0 is held (SIGSTOP) meanwhile, so the
+    fleet's budget is not spent before pair 1 is back. Each pair's seqs are consumed once, contiguous from 0,
+    total_steps in all; every evaluation row once."""
+    total, warmup = 3000, 500
+    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 1000, "eval_episodes": 1,
+              "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 300, "run_id": "fleetkill",
+              "results": str(tmp_path / "results.csv"), "ack_timeout": 5.0}
+    pair1 = {**params, "pair": 1}
+    board = Board(probe)
+    learner, actor, sim = start_system(nodes, params)
+    actor1 = nodes("actor_node", pair1, name="actor1")
+    sim1 = nodes("sim_node", pair1, name="sim1")
+    probe.spin_until(lambda: board.get("sim1", "env_step") >= 800, RUN_TIMEOUT, "800 steps of pair 1",
+                     board.describe)
+    os.kill(sim.pid, signal.SIGSTOP)
+    try:
+        for p in (sim1, actor1):
+            p.kill(signal.SIGKILL)
+            assert p.wait(10) == -signal.SIGKILL
+        held_at = board.get("learner", "env_step")
+        actor1 = nodes("actor_node", pair1, name="actor1")
+        sim1 = nodes("sim_node", pair1, name="sim1")
+        # pair 1 is back once the learner consumes again (only pair 1 can feed it now)
+        probe.spin_until(lambda: board.get("learner", "env_step") >= held_at + 50, RUN_TIMEOUT,
+                         "the restarted pair's transitions", board.describe)
+    finally:
+        os.kill(sim.pid, signal.SIGCONT)
+    procs = [learner, actor, sim, actor1, sim1]
+    wait_for_exit(probe, board, procs)
+    assert_clean(*procs)
+    assert "resumed from" in sim1.log()
+    s = board.status["learner"]
+    assert s.env_step == total and s.gaps == 0 and s.rejected == s.duplicates, board.describe()
+    per_actor, _ = consumed_per_actor(learner.log())
+    assert set(per_actor) == {"actor0", "actor1"}, per_actor
+    assert sum(n for n, _, _ in per_actor.values()) == total
+    for a, (n, lo, hi) in per_actor.items():  # seqs 0..n-1 of each pair, each consumed once
+        assert n > 0 and lo == 0 and hi == n - 1, (a, per_actor[a])
+    assert_rows_once(tmp_path / "results.csv", [1000, 2000, 3000])
 
 
 def test_forged_transition_seq_far_ahead_is_rejected_and_poisons_nothing(nodes, probe, tmp_path):

@@ -94,6 +94,7 @@ class LearnerNode(DacNode):
         self.queue: deque[TransitionData] = deque()  # accepted, waiting for the demonstrations
         self.closed = False
         self.sim_done_at: float | None = None
+        self.last_consumed_at = 0.0  # monotonic time of the latest consumed transition
         self.finished_at: float | None = None  # free-running: when the budget and the final evaluation were in
         self.waiting_logged = time.monotonic()
         self.started = time.monotonic()
@@ -290,6 +291,7 @@ class LearnerNode(DacNode):
                 self.ack(t)
             return
         report = self.session.consume(t, self.lockstep)
+        self.last_consumed_at = time.monotonic()
         self.consumed[t.actor_id] = t.seq
         self.consumed_count[t.actor_id] = self.consumed_count.get(t.actor_id, 0) + 1
         if t.actor_id not in self.first_consumed:
@@ -359,7 +361,10 @@ class LearnerNode(DacNode):
         grace = DONE_GRACE if not self.lockstep else LOCKSTEP_DONE_GRACE
         if not self.lockstep:
             self.check_done()
-        if self.sim_done_at is not None and time.monotonic() - self.sim_done_at > grace:
+        # the grace runs from the sim's done or the latest transition, whichever is later, and not while a sim is
+        # asked to re-send (a restarted learner sees a done sim's latched Status, then gets its log)
+        if (self.sim_done_at is not None and not self.awaiting
+                and time.monotonic() - max(self.sim_done_at, self.last_consumed_at) > grace):
             if self.lockstep:
                 self.get_logger().warning(f"the sim is done but {self.core.env_steps} of "
                                           f"{self.params.run.total_steps} transitions or the final evaluation "

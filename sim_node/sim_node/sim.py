@@ -102,8 +102,8 @@ class SimNode(DacNode):
         self.episode_pub = self.create_publisher(EpisodeResult, topics.EPISODES, topics.RESULTS_QOS)
         self.evaluation_pub = self.create_publisher(EvaluationResult, topics.EVALUATIONS, topics.RESULTS_QOS)
         self.create_subscription(Action, self.action_topic, self.on_action, topics.STEP_QOS)
-        if self.lockstep:
-            self.create_subscription(TrainerAck, topics.TRAINER_ACK, self.on_ack, topics.ACK_QOS)
+        # both modes: lockstep acks, and (free-running too) the learner's durable position and its nacks
+        self.create_subscription(TrainerAck, topics.TRAINER_ACK, self.on_ack, topics.ACK_QOS)
         self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
         self.learner_busy_until = 0.0  # lockstep: the learner is collecting demonstrations until then
         self.busy_learner = ""
@@ -116,6 +116,7 @@ class SimNode(DacNode):
         self.stored_action: tuple[np.ndarray, int] | None = None  # free-running with rate_hz: next tick
         self.obs_resends = self.transition_resends = 0
         self.started = self.last_step = 0.0
+        self.exit_held = False  # done, waiting for the learner before exiting (logged once)
         self.create_timer(0.01, self.on_tick)
         self.rate_timer = None
         if not self.lockstep and p["rate_hz"] > 0:
@@ -236,7 +237,8 @@ class SimNode(DacNode):
                                        f"serves run {self.run_id!r}")
         if msg.incarnation < self.learner_incarnation:
             return  # from a learner that has since restarted, still in flight
-        if msg.incarnation != self.learner_incarnation:
+        new = msg.incarnation != self.learner_incarnation
+        if new:
             if self.learner_incarnation:
                 self.get_logger().info(f"the learner restarted (incarnation {msg.incarnation}); it needs seq "
                                        f"{msg.next_seq} next, this sim is at {self.loop.transition_seq}")
@@ -254,14 +256,20 @@ class SimNode(DacNode):
         if self.lockstep:
             self.min_policy_version, self.update_step = msg.policy_version, msg.update_step
         self.heard_learner(msg.env_step)  # before the next request: a round it makes due comes first
-        if self.state == "done":
-            return
         behind = self.learner_next < self.loop.transition_seq
-        if msg.nack and behind:
+        # a nack; free-running also a restarted learner's first position (a sim that is done sends nothing
+        # the learner could nack)
+        if behind and (msg.nack or (new and not self.lockstep and not self.replaying)):
             self.get_logger().info(f"the learner asks for seq {self.learner_next} on; re-sending "
                                    f"{self.loop.transition_seq - self.learner_next} transition(s) from the log")
             self.replaying = True
             self.replay = deque(s for s in self.log if s >= self.learner_next)
+        if self.state == "done":  # it may still need what the log holds
+            if self.lockstep and behind:  # one by one, each ack asking for the next
+                self.resend(self.learner_next)
+            elif self.lockstep and not behind:
+                self.replaying, self.transition_msg = False, None
+            return self.maybe_exit()
         if not self.lockstep:
             return
         if behind:
@@ -340,7 +348,13 @@ class SimNode(DacNode):
                 if self.state not in ("waiting", "starting", "done"):
                     self.get_logger().info(f"the learner is done ({msg.env_step} transitions); sim stopping")
                     self.on_done()
+                self.maybe_exit()
                 return
+            if (self.lockstep and self.state == "done" and self.learner_incarnation
+                    and msg.incarnation > self.learner_incarnation and self.log and self.transition_msg is None):
+                # a restarted learner, and this sim is done: nothing it sends would make the learner ask for
+                # what it lacks; the oldest logged transition does (an ack or a nack answers it)
+                self.resend(next(iter(self.log)))
             if not self.lockstep and self.state not in ("waiting", "starting", "done"):
                 self.heard_learner(msg.env_step)
         if not self.lockstep:
@@ -407,10 +421,22 @@ class SimNode(DacNode):
         self.set_state("done")
         self.get_logger().info(f"done: {self.loop.env_step} steps in {elapsed:.1f} s; {self.obs_resends} "
                                f"observation and {self.transition_resends} transition re-sends")
-        if self.params["exit_on_done"]:
-            for pub in (self.transition_pub, self.evaluation_pub, self.episode_pub, self.status_pub):
-                pub.wait_for_all_acked(Duration(seconds=5.0))  # reliable: every reader has everything
-            self.finish(0)
+        self.maybe_exit()
+
+    def maybe_exit(self) -> None:
+        """A sim that is done exits once the learner holds everything it published durably (its log is empty)
+        or says it is done: until then a restarted learner may still ask for what the log holds."""
+        if self.state != "done" or not self.params["exit_on_done"] or self.finished:
+            return
+        if self.replaying or ((self.log or self.eval_log) and not self.learner_done):
+            if not self.exit_held:
+                self.exit_held = True
+                self.get_logger().info(f"keeping {len(self.log)} transition(s) and {len(self.eval_log)} "
+                                       f"evaluation(s) the learner has not checkpointed; exiting when it is done")
+            return
+        for pub in (self.transition_pub, self.evaluation_pub, self.episode_pub, self.status_pub):
+            pub.wait_for_all_acked(Duration(seconds=5.0))  # reliable: every reader has everything
+        self.finish(0)
 
     # ---- checkpoint / resume --------------------------------------------------------------------------
     def maybe_checkpoint(self, force: bool = False) -> None:
