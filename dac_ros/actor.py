@@ -24,6 +24,21 @@ INCARNATION_AHEAD_MS = 3_600_000
 """A learner incarnation (its start time in ms) more than this ahead of the actor's clock is refused."""
 
 
+def build_policy(cls, arch: dict, obs_dim: int, act_dim: int, action_low, action_high, where: str) -> torch.nn.Module:
+    """The policy network `arch` describes: its kind, hidden layers and, for a TanhGaussianPolicy, whether it
+    carries a running observation normaliser (`"obs_norm": true`, the on-policy baselines; its statistics
+    arrive with the weights). WeightsError naming `where` for anything else."""
+    obs_norm = arch.get("obs_norm", False)
+    if not isinstance(obs_norm, bool) or (obs_norm and cls is not TanhGaussianPolicy):
+        raise WeightsError(f"{where}: obs_norm {obs_norm!r} is not valid for a {arch['kind']}")
+    try:
+        hidden = tuple(int(h) for h in arch["hidden"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise WeightsError(f"{where}: layout names no hidden layers ({e!r})") from None
+    kwargs = {"obs_norm": True} if obs_norm else {}
+    return cls(obs_dim, act_dim, hidden, action_low, action_high, **kwargs)
+
+
 class PolicyActor:
     def __init__(self, spec: EnvSpec, seed: int = 0, exploration_noise: float = 0.1, arch: dict | None = None,
                  run_id: str | None = None):
@@ -70,7 +85,7 @@ class PolicyActor:
         if self.arch is not None and arch != self.arch:
             raise WeightsError(f"{where}: architecture {arch} differs from this actor's {self.arch}")
         if self.policy is None:
-            policy = cls(self.obs_dim, self.act_dim, tuple(arch["hidden"]), self.action_low, self.action_high)
+            policy = build_policy(cls, arch, self.obs_dim, self.act_dim, self.action_low, self.action_high, where)
             unpack_into(policy, arch, w.layout, w.data, where)
         else:
             policy = self.policy

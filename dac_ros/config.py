@@ -338,6 +338,11 @@ class OnPolicyConfig(AlgoConfig):
     """V regresses on value targets standardised by the running mean/std of all targets so far, and its
     output is de-standardised for GAE (interpretation: without it POfD's value fit fell behind on
     Pendulum-v1, whose returns grow to -1000, and TRPO followed bad advantages; docs/baselines.md)."""
+    obs_norm: bool = True
+    """pi, V and D see states standardised by running mean/std filters (clipped to +-10).
+    The statistics are state: saved in checkpoints, and the policy's travel with its weights to the actors
+    (interpretation, as in the GAIL/TRPO reference code; without it TRPO's step was NaN on Humanoid's unscaled
+    states; docs/baselines.md)."""
     max_kl: float = ranged(0.01, 0.0, low_open=True)
     """TRPO: trust region radius delta on the mean KL(pi_old || pi) (the GAIL code's 0.01)."""
     cg_iters: int = ranged(10, 1)

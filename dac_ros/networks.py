@@ -1,5 +1,6 @@
 """Networks shared by DAC and every baseline: MLPs, the tanh-Gaussian policy (Eq. 12), Q ensembles,
-V, the discriminator D_w(s, a) (Theorem 2) and the RND support estimator (Eq. 14-15)."""
+V, the discriminator D_w(s, a) (Theorem 2), the RND support estimator (Eq. 14-15) and the running observation
+normaliser of the on-policy baselines (`RunningObsNorm`)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,11 @@ from torch import nn
 from torch.nn import functional as F
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # the SAC code's clamp of log std; the paper gives no bounds
+OBS_NORM_CLIP = 10.0
+"""Standardised observations are clipped to [-10, 10] (RunningObsNorm)."""
+OBS_NORM_MIN_VAR = 1e-2
+"""Floor of the variance a RunningObsNorm divides by (std >= 0.1: a dimension that has been constant so far,
+such as Humanoid's contact forces before the first contact, is not blown up when it first moves)."""
 
 
 class MLP(nn.Sequential):
@@ -91,22 +97,69 @@ class QEnsemble(nn.Module):
         return self.layers[-1](x).squeeze(-1)
 
 
-class VNetwork(nn.Module):
-    """State value V_phi(s) (Eq. 9)."""
+class RunningObsNorm(nn.Module):
+    """Running mean and variance of observations and the clipped standardisation
+    clip((s - mean) / sqrt(max(var, OBS_NORM_MIN_VAR)), -OBS_NORM_CLIP, OBS_NORM_CLIP).
 
-    def __init__(self, obs_dim: int, hidden: tuple[int, ...]):
+    The statistics are buffers (float64 `count`, `mean`, `var`: the population variance of every state
+    passed to `update` so far), so they are part of the owning network's state_dict: saved in checkpoints
+    and packed with the policy weights an actor receives (dac_ros/weights.py). `update` merges a batch with
+    Chan et al.'s parallel formula. Before any update the map is the identity clipped to +-10. `forward`
+    uses the statistics cast to the input's dtype first, so a copy holding them as float32 (an actor's,
+    unpacked from the weights) computes the same output bit for bit."""
+
+    def __init__(self, dim: int):
         super().__init__()
-        self.net = mlp(obs_dim, hidden, 1)
+        self.dim = dim
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, obs: torch.Tensor) -> None:
+        """Merge the states `obs` ([B, dim]) into the running statistics."""
+        x = obs.detach().reshape(-1, self.dim).to(self.mean.device, torch.float64)
+        n_b = x.shape[0]
+        if n_b == 0:
+            return
+        mean_b, var_b = x.mean(0), x.var(0, unbiased=False)
+        n = self.count
+        total = n + n_b
+        delta = mean_b - self.mean
+        m2 = self.var * n + var_b * n_b + delta.pow(2) * (n * n_b / total)
+        self.mean.add_(delta * (n_b / total))
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        mean, var = self.mean.to(obs.dtype), self.var.to(obs.dtype)
+        return ((obs - mean) / var.clamp_min(OBS_NORM_MIN_VAR).sqrt()).clamp(-OBS_NORM_CLIP, OBS_NORM_CLIP)
+
+
+class VNetwork(nn.Module):
+    """State value V_phi(s) (Eq. 9). `obs_norm`: s is standardised by its own RunningObsNorm first (the
+    on-policy baselines update it with the same states as their policy's, so V and pi see the same inputs)."""
+
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...], obs_norm: bool = False):
+        super().__init__()
+        self.net = mlp(obs_dim, hidden, 1)
+        self.obs_norm = RunningObsNorm(obs_dim) if obs_norm else None
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.obs_norm is not None:
+            obs = self.obs_norm(obs)
         return self.net(obs).squeeze(-1)
 
 
 class TanhGaussianPolicy(nn.Module):
     """pi_theta(a|s): Gaussian with state-dependent mean and std, squashed by tanh and scaled to the
-    action bounds. Sampling is reparameterised, a = f_theta(eps; s) (Eq. 12)."""
+    action bounds. Sampling is reparameterised, a = f_theta(eps; s) (Eq. 12).
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], action_low, action_high):
+    `obs_norm`: the states are standardised by a RunningObsNorm (buffers `obs_norm.*`, which travel with the
+    weights) before the trunk; the on-policy baselines' `cfg.obs_norm`."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], action_low, action_high,
+                 obs_norm: bool = False):
         super().__init__()
         self.trunk = mlp(obs_dim, hidden[:-1], hidden[-1], out_hidden=True) if len(hidden) > 1 else nn.Identity()
         trunk_out = hidden[-1] if len(hidden) > 1 else obs_dim
@@ -116,8 +169,11 @@ class TanhGaussianPolicy(nn.Module):
         high = torch.tensor(action_high, dtype=torch.float32)
         self.register_buffer("action_scale", (high - low) / 2.0)
         self.register_buffer("action_bias", (high + low) / 2.0)
+        self.obs_norm = RunningObsNorm(obs_dim) if obs_norm else None
 
     def _dist_params(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.obs_norm is not None:
+            obs = self.obs_norm(obs)
         h = self.trunk(obs)
         if not isinstance(self.trunk, nn.Identity):
             h = F.relu(h)
@@ -178,13 +234,19 @@ class DeterministicPolicy(nn.Module):
 
 class Discriminator(nn.Module):
     """D_w(s, a) in (0, 1), returned as its logit log D/(1-D). Trained per Theorem 2 with policy actions
-    labelled 1 and expert actions labelled 0, so the optimal logit equals log pi(a|s)/pi_E(a|s)."""
+    labelled 1 and expert actions labelled 0, so the optimal logit equals log pi(a|s)/pi_E(a|s).
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
+    `obs_norm`: s is standardised by its own RunningObsNorm first (the on-policy baselines' occupancy
+    discriminator; its owner updates the statistics)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], obs_norm: bool = False):
         super().__init__()
         self.net = mlp(obs_dim + act_dim, hidden, 1)
+        self.obs_norm = RunningObsNorm(obs_dim) if obs_norm else None
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        if self.obs_norm is not None:
+            obs = self.obs_norm(obs)
         return self.net(torch.cat([obs, act], dim=-1)).squeeze(-1)
 
 

@@ -203,6 +203,7 @@ def test_discriminator_step_loss_is_the_bce_of_policy_1_expert_0():
     torch.manual_seed(4)
     po, pa, eo, ea = torch.randn(16, 2), torch.randn(16, 1), torch.randn(16, 2) + 1, torch.randn(16, 1) + 1
     before = copy.deepcopy(algo.discriminator)
+    before.obs_norm.update(torch.cat([po, eo]))  # obs_norm: D's statistics take in both batches before the step
     stats = algo.discriminator_step(po, pa, eo, ea)
     with torch.no_grad():
         d_pi = torch.sigmoid(before(po, pa)).numpy().astype(np.float64)
@@ -277,9 +278,11 @@ def test_value_targets_are_standardised_by_running_stats_and_gae_uses_de_standar
     for scale in (-300.0, -900.0):  # returns far from V's initial scale, as on Pendulum-v1
         rollout = data._replace(rewards=data.rewards + scale)
         mean, std = algo.value_mean_std()
+        probe = copy.deepcopy(algo)
+        probe.track_observations(rollout.obs)  # obs_norm: the iteration's V sees the statistics with this rollout
         with torch.no_grad():
-            values = algo.vf(rollout.obs) * std + mean
-            next_values = algo.vf(rollout.next_obs) * std + mean
+            values = probe.vf(rollout.obs) * std + mean
+            next_values = probe.vf(rollout.next_obs) * std + mean
             _, returns = compute_gae(rollout.rewards, values, next_values, rollout.dones, rollout.continues,
                                      algo.cfg.gamma, algo.cfg.gae_lambda)
         seen.append(returns.double())

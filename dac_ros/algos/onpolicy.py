@@ -7,6 +7,9 @@ weights and the actor samples the next rollout with them. The policy does not ch
 so log pi_old(a|s) is recomputed at update time from the stored (s, a).
 
 One iteration, in the order of Ho & Ermon (2016) Alg. 1 and Kang et al. (2018) Alg. 1:
+  0. (cfg.obs_norm) the rollout's states enter the running observation statistics of pi and V
+     (`networks.RunningObsNorm`, part of the policy module, so they reach the actors with its weights); the
+     whole iteration, pi_old included, uses the updated statistics (as OpenAI Baselines' TRPO does);
   1. `pre_policy_step`: the occupancy discriminator step (AdversarialOnPolicy) on the fresh rollout;
   2. `learner_rewards`: the reward the policy maximises (GAIL: -log D; POfD: r - lambda1 log D);
   3. GAE(lambda) advantages and value targets from V_phi (Schulman et al. 2016);
@@ -86,7 +89,7 @@ class OnPolicyAlgorithm(Algorithm):
     policy step (`pre_policy_step`) and an optional auxiliary policy loss (`aux_batch`/`aux_loss`)."""
 
     config_cls = OnPolicyConfig
-    optional_extra = frozenset({"value_stats"})  # checkpoints written before value_norm existed
+    optional_extra = frozenset({"value_stats", "trpo_rejected"})  # checkpoints written before these existed
 
     def __init__(self, spec: EnvSpec, cfg: OnPolicyConfig, seed: int = 0):
         if cfg.policy_optimizer not in ("trpo", "ppo"):
@@ -96,8 +99,9 @@ class OnPolicyAlgorithm(Algorithm):
         super().__init__(spec, cfg, seed)
         obs_dim, act_dim, action_low, action_high = spec.dims()
         h = tuple(cfg.hidden)
-        self.policy = TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high).to(self.device)
-        self.vf = VNetwork(obs_dim, h).to(self.device)
+        self.policy = TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high,
+                                         obs_norm=cfg.obs_norm).to(self.device)
+        self.vf = VNetwork(obs_dim, h, obs_norm=cfg.obs_norm).to(self.device)
         self.v_optimizer = make_adam(self.vf.parameters(), cfg.lr)
         if cfg.policy_optimizer == "ppo":
             self.policy_optimizer = make_adam(self.policy.parameters(), cfg.lr)
@@ -108,6 +112,8 @@ class OnPolicyAlgorithm(Algorithm):
         self.dropped = 0
         self.value_stats = torch.tensor([0.0, 0.0, 0.0], dtype=torch.float64, device=self.device)
         """Running count, mean and sum of squared deviations of the value targets (cfg.value_norm)."""
+        self.trpo_rejected = torch.zeros((), device=self.device)
+        """TRPO updates whose natural step was not finite (parameters kept; `trpo_step`)."""
 
     def make_replay(self) -> ReplayBuffer:
         """The replay buffer of the contract, sized to one iteration's rollout."""
@@ -139,6 +145,21 @@ class OnPolicyAlgorithm(Algorithm):
 
     def clear_rollout(self) -> None:
         self.replay.pos = self.replay.size = 0
+
+    def track_observations(self, obs: torch.Tensor) -> None:
+        """Merge a rollout's states into the running observation statistics of pi and V (cfg.obs_norm; two
+        copies of the same statistics, one in each network)."""
+        for net in (self.policy, self.vf):
+            if net.obs_norm is not None:
+                net.obs_norm.update(obs)
+
+    def policy_arch(self) -> dict[str, Any]:
+        """The base architecture, plus `"obs_norm": true` when the policy carries the observation normaliser
+        (the actor then builds one; its statistics come with the weights)."""
+        arch = super().policy_arch()
+        if self.policy.obs_norm is not None:
+            arch["obs_norm"] = True
+        return arch
 
     def rollout(self) -> Rollout:
         n = len(self.replay)
@@ -196,6 +217,9 @@ class OnPolicyAlgorithm(Algorithm):
         cfg = self.cfg
         data = batch if batch is not None else self.rollout()
         n = data.obs.shape[0]
+
+        # 0. The running observation statistics (identity when cfg.obs_norm is off).
+        self.track_observations(data.obs)
 
         # 1. Discriminator (GAIL / POfD), then 2. the learner's reward with the updated discriminator.
         stats = dict(self.pre_policy_step(data))
@@ -274,6 +298,8 @@ class OnPolicyAlgorithm(Algorithm):
             surrogate_before = objective()
         stats = trpo_step(list(self.policy.parameters()), objective, kl, cfg.max_kl, cfg.cg_iters,
                           cfg.cg_damping, cfg.line_search_steps)
+        self.trpo_rejected += stats["trpo/nonfinite"]
+        stats["trpo/nonfinite_total"] = self.trpo_rejected.clone()
         stats["loss/policy"] = -surrogate_before
         if aux is not None:
             with torch.no_grad():
@@ -311,7 +337,8 @@ class OnPolicyAlgorithm(Algorithm):
 
     # ---- persistence ------------------------------------------------------------------------------------
     def extra_tensors(self) -> dict[str, torch.Tensor]:
-        return {"rollout_info": self.rollout_info, "value_stats": self.value_stats}
+        return {"rollout_info": self.rollout_info, "value_stats": self.value_stats,
+                "trpo_rejected": self.trpo_rejected}
 
     def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
         tensors, meta = super().state_dict()
@@ -319,6 +346,11 @@ class OnPolicyAlgorithm(Algorithm):
         return tensors, meta
 
     def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+        has_norm = "module.policy.obs_norm.mean" in tensors
+        if has_norm != self.cfg.obs_norm:
+            written, this = ("true", "false") if has_norm else ("false", "true")
+            raise ValueError(f"the checkpoint was written with obs_norm={written}, this run has obs_norm={this}: "
+                             f"resume it with obs_norm={written} (dac-train --set obs_norm={written})")
         super().load_state_dict(tensors, meta)
         state = meta["algo_state"]
         self.rollout_version = int(state["rollout_version"])
@@ -338,7 +370,8 @@ class AdversarialOnPolicy(OnPolicyAlgorithm):
     def __init__(self, spec: EnvSpec, cfg: OnPolicyConfig, seed: int = 0):
         super().__init__(spec, cfg, seed)
         obs_dim, act_dim, action_low, action_high = spec.dims()
-        self.discriminator = Discriminator(obs_dim, act_dim, tuple(cfg.disc_hidden)).to(self.device)
+        self.discriminator = Discriminator(obs_dim, act_dim, tuple(cfg.disc_hidden),
+                                           obs_norm=cfg.obs_norm).to(self.device)
         self.disc_optimizer = make_adam(self.discriminator.parameters(), cfg.lr)
 
     def set_demonstrations(self, demos: Demonstrations) -> dict[str, float]:
@@ -353,7 +386,11 @@ class AdversarialOnPolicy(OnPolicyAlgorithm):
 
     def discriminator_step(self, policy_obs: torch.Tensor, policy_actions: torch.Tensor, expert_obs: torch.Tensor,
                            expert_actions: torch.Tensor) -> Stats:
-        """One Adam step on the BCE: policy pairs label 1, expert pairs label 0."""
+        """One Adam step on the BCE: policy pairs label 1, expert pairs label 0. With cfg.obs_norm, D's own
+        running observation statistics first take in both batches' states (as the GAIL reference code's
+        discriminator does with generator and expert states)."""
+        if self.discriminator.obs_norm is not None:
+            self.discriminator.obs_norm.update(torch.cat([policy_obs, expert_obs]))
         return discriminator_step(self.discriminator, self.disc_optimizer, policy_obs, policy_actions, expert_obs,
                                   expert_actions)
 

@@ -55,7 +55,12 @@ def trpo_step(params: list[nn.Parameter], objective, kl, max_kl: float, cg_iters
 
     g = grad L; x ~ F^-1 g by conjugate gradient with Fisher-vector products F v = grad(grad(KL) . v) + damping v;
     full step s = sqrt(2 delta / x'Fx) x (so 0.5 s'Fs = delta); then the first fraction 1/2^k of s with
-    KL <= 1.5 delta and L improved is taken (none: parameters unchanged)."""
+    KL <= 1.5 delta and L improved is taken (none: parameters unchanged).
+
+    A natural step that is not finite (g, x or x'Fx NaN or infinite: an ill-conditioned Fisher matrix, e.g.
+    of a policy saturated by unscaled states) is refused before the line search: the parameters stay as they
+    were and "trpo/nonfinite" is 1. Nothing of a refused or rejected step reaches the parameters: theta_old
+    itself is written back, not theta_old + 0 * s (NaN for a NaN s). No host sync: the checks are tensors."""
     objective_old = objective()
     g = flat_grad(objective_old, params)
     kl_grad = flat_grad(kl(), params, create_graph=True)
@@ -65,8 +70,10 @@ def trpo_step(params: list[nn.Parameter], objective, kl, max_kl: float, cg_iters
 
     x = conjugate_gradient(fvp, g, cg_iters)
     shs = 0.5 * (x @ fvp(x)).detach()
-    fullstep = x * torch.sqrt(max_kl / shs.clamp_min(1e-12))
-    expected_improve = (g @ fullstep).detach()
+    fullstep = (x * torch.sqrt(max_kl / shs.clamp_min(1e-12))).detach()
+    finite = torch.isfinite(g).all() & torch.isfinite(shs) & torch.isfinite(fullstep).all()
+    fullstep = torch.where(finite, fullstep, torch.zeros_like(fullstep))  # refused: every fraction is theta_old
+    expected_improve = g.detach() @ fullstep
     objective_old = objective_old.detach()
     with torch.no_grad():
         theta_old = parameters_to_vector(params).clone()
@@ -79,9 +86,11 @@ def trpo_step(params: list[nn.Parameter], objective, kl, max_kl: float, cg_iters
         improve, kl_values = torch.stack(improves), torch.stack(kls)
         accept = (improve > 0) & (kl_values <= 1.5 * max_kl) & torch.isfinite(improve) & torch.isfinite(kl_values)
         first = torch.argmax(accept.to(torch.int32))  # the largest accepted fraction
-        frac = torch.where(accept.any(), fracs[first], torch.zeros_like(fracs[0]))
-        vector_to_parameters(theta_old + frac * fullstep, params)
-        taken = accept.any()
+        theta_new = theta_old + fracs[first] * fullstep
+        taken = accept.any() & finite & torch.isfinite(theta_new).all()
+        vector_to_parameters(torch.where(taken, theta_new, theta_old), params)
+        frac = torch.where(taken, fracs[first], torch.zeros_like(fracs[0]))
     return {"trpo/step_fraction": frac, "trpo/kl": torch.where(taken, kl_values[first], torch.zeros_like(frac)),
             "trpo/improve": torch.where(taken, improve[first], torch.zeros_like(frac)),
-            "trpo/expected_improve": expected_improve, "trpo/accepted": taken.float()}
+            "trpo/expected_improve": expected_improve, "trpo/accepted": taken.float(),
+            "trpo/nonfinite": (~finite).float()}
