@@ -39,7 +39,7 @@ def optimizer_from_flat(prefix: str, opt: torch.optim.Optimizer, tensors: dict[s
     for key, v in tensors.items():
         if key.startswith(head):
             idx, name = key[len(head):].split(".", 1)
-            state.setdefault(int(idx), {})[name] = v
+            state.setdefault(int(idx), {})[name] = v.clone()  # never the caller's tensor (an in-memory copy)
     for key, v in meta["scalars"].items():
         idx, name = key.split(".", 1)
         state.setdefault(int(idx), {})[name] = v

@@ -250,3 +250,26 @@ def test_table1_values_reach_the_dac_config():
     assert (cfg.alpha, cfg.mu, cfg.updates_per_step) == (0.5, 1.0, 2)
     with pytest.raises(ValueError, match="unknown task"):
         config_for("dac", "Hoper-v5")
+
+
+def test_state_dict_round_trip_in_memory_gives_an_independent_equal_algorithm():
+    """load_state_dict(state_dict()) without a file: the copy owns its optimiser moments (no tensor shared with
+    the original), so both make the same next updates and neither moves the other."""
+    a = make_dac()
+    for i in range(3):
+        a.update(hand_batch(i))
+    b = make_dac()
+    b.load_state_dict(*a.state_dict())
+    sa, sb = a.update(hand_batch(10)), b.update(hand_batch(10))
+    assert {k: float(v) for k, v in sa.items()} == {k: float(v) for k, v in sb.items()}
+    for name, m in a.modules().items():
+        for (k, x), y in zip(m.state_dict().items(), b.modules()[name].state_dict().values()):
+            assert torch.equal(x, y), f"{name}.{k}"
+    a.update(hand_batch(11))  # moves a only
+    moved = [not torch.equal(x, y) for name, m in a.modules().items()
+             for x, y in zip(m.state_dict().values(), b.modules()[name].state_dict().values())]
+    assert any(moved)
+    b.update(hand_batch(11))
+    for name, m in a.modules().items():
+        for (k, x), y in zip(m.state_dict().items(), b.modules()[name].state_dict().values()):
+            assert torch.equal(x, y), f"{name}.{k} after the second update"
