@@ -156,18 +156,34 @@ def phase_dds(a, p: dict, out: Path) -> dict:
         "threads:=1", "rerun:=none", f"output:={run}", f"run_id:={a.run_id}_dds", "progress:=60"]
     resumed = (run / "checkpoints").exists()
     t0 = time.monotonic()
-    with open(out / "launch.log", "a") as log:
-        code = subprocess.call([str(BIN / "ros2"), "launch", "dac_ros", "train", *args], stdout=log,
-                               stderr=subprocess.STDOUT, env=dict(os.environ, DAC_ROS2_SHIM="1"))
-    wall = time.monotonic() - t0
+    if a.collect:  # the launch ran to its end under a runner that did not see it end: read its files
+        code, wall, resumed = launch_exit_code(out / "launch.log"), log_span(run / "logs" / "learner.log"), None
+    else:
+        with open(out / "launch.log", "a") as log:
+            code = subprocess.call([str(BIN / "ros2"), "launch", "dac_ros", "train", *args], stdout=log,
+                                   stderr=subprocess.STDOUT, env=dict(os.environ, DAC_ROS2_SHIM="1"))
+        wall = time.monotonic() - t0
     learner_log = (run / "logs" / "learner.log").read_text(errors="replace") if (run / "logs").exists() else ""
     done = done_line(learner_log)
     rows = results_rows(run / "results.csv")
-    return {"exit_code": code, "wall_s": round(wall, 1), "resumed": resumed, "command": ["ros2", "launch",
+    return {"exit_code": code, "wall_s": None if wall is None else round(wall, 1), "resumed": resumed,
+            "collected": a.collect, "command": ["ros2", "launch",
             "dac_ros", "train", *args], "done": done, "done_check": check_done(done, a.steps),
             "rows_check": check_rows(rows, schedule(p)), "results": str(run / "results.csv"),
             "log_tails": {n: tail(run / "logs" / f"{n}.log") for n in ("learner", "sim", "actor")}
             | {"launch": tail(out / "launch.log", 12)}}
+
+
+def launch_exit_code(log: Path) -> int | None:
+    """The launcher's own last `[launch] exit code N` line (None: it did not end)."""
+    codes = re.findall(r"^\[launch\] exit code (-?\d+)$", log.read_text(errors="replace"), re.M) if log.exists() else []
+    return int(codes[-1]) if codes else None
+
+
+def log_span(log: Path) -> float | None:
+    """Seconds from the first to the last ROS log stamp (`[INFO] [<epoch>]`) of a node's log."""
+    stamps = re.findall(r"\] \[(\d{9,}\.\d+)\]", log.read_text(errors="replace")) if log.exists() else []
+    return round(float(stamps[-1]) - float(stamps[0]), 1) if len(stamps) > 1 else None
 
 
 def phase_inproc(a, p: dict, out: Path) -> dict:
@@ -360,10 +376,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kill-timeout", type=float, default=4 * 3600.0, help="seconds the kill phase may take")
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="further parameters, all phases")
     ap.add_argument("--fresh", action="store_true", help="delete the phases' folders first")
+    ap.add_argument("--collect", action="store_true",
+                    help="dds: read the result of a launch that ran to its end from its files (launch.log, the "
+                         "node logs, results.csv) instead of launching; for a runner stopped while it ran")
     a = ap.parse_args(argv)
     phases = [x for x in a.phases.split(",") if x]
     if bad := [x for x in phases if x not in PHASES]:
         ap.error(f"--phases: unknown {bad}; known {list(PHASES)}")
+    if a.collect and phases != ["dds"]:
+        ap.error("--collect reads the dds phase only: --phases dds")
     p = settings(a)
     a.out.mkdir(parents=True, exist_ok=True)
     summary_path = a.out / "summary.json"
@@ -381,7 +402,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         out.mkdir(parents=True, exist_ok=True)
         print(f"[soak] {name}: {a.steps} steps, output {out}", flush=True)
-        result = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), **runners[name](a, p, out),
+        result = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "steps": a.steps, **runners[name](a, p, out),
                   "commit": machine()["commit"]}
         summary["phases"][name] = result
         summary_path.write_text(json.dumps(summary, indent=1))
