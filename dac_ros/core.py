@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +33,8 @@ class CoreReport:
 
 class TrainingCore:
     def __init__(self, spec: EnvSpec, algorithm: str, seed: int = 0, algo_config: AlgoConfig | None = None,
-                 weights_interval: int = 1):
+                 weights_interval: int = 1, algo: Algorithm | None = None):
+        """`algo`: the algorithm to drive instead of a new one (one seed of an ensemble: dac_ros/ensemble.py)."""
         if algorithm not in ALGORITHMS:
             raise ValueError(f"unknown algorithm {algorithm!r}; known: {', '.join(sorted(ALGORITHMS))}")
         self.spec, self.task, self.algorithm_name, self.seed = spec, spec.task, algorithm, seed
@@ -41,7 +43,7 @@ class TrainingCore:
             raise ValueError(f"weights_interval must be >= 1, got {weights_interval}")
         self.weights_interval = weights_interval
         self.obs_dim, self.act_dim = spec.obs_dim, spec.act_dim
-        self.algo: Algorithm = ALGORITHMS[algorithm](spec, self.cfg, seed)
+        self.algo: Algorithm = algo if algo is not None else ALGORITHMS[algorithm](spec, self.cfg, seed)
         self.env_steps = 0
         self.update_steps = 0
         self.policy_version = 1  # version 1: the initial weights, before any update
@@ -74,10 +76,15 @@ class TrainingCore:
 
     def update(self, n: int) -> CoreReport:
         """Run `n` updates; the report carries the weights when a new policy version was emitted."""
+        return self.record_updates(self.algo.update() for _ in range(n))
+
+    def record_updates(self, stats: Iterable[Stats]) -> CoreReport:
+        """Count updates already run (their stats, in order): steps, policy versions, and the weights when a
+        new version was emitted. `update` runs them; an ensemble runs them for all its seeds at once."""
         report = CoreReport()
         emitted = False
-        for _ in range(n):
-            report.stats = self.algo.update()
+        for s in stats:
+            report.stats = s
             self.update_steps += 1
             report.updates += 1
             if self.update_steps % self.weights_interval == 0:

@@ -4,7 +4,9 @@ normaliser of the on-policy baselines (`RunningObsNorm`)."""
 
 from __future__ import annotations
 
+import copy
 import math
+from collections.abc import Callable
 
 import torch
 from torch import nn
@@ -61,15 +63,18 @@ def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation=nn.ReLU, 
 
 
 class EnsembleLinear(nn.Module):
-    """`n` independent linear layers evaluated in one batched matmul (twin Q in one kernel)."""
+    """`n` independent linear layers evaluated in one batched matmul (twin Q in one kernel; the seeds of an
+    ensemble, `stack_seeds`). `init=False` leaves the parameters uninitialised (they are filled by the caller)
+    and draws nothing from torch's global RNG."""
 
-    def __init__(self, n: int, in_dim: int, out_dim: int):
+    def __init__(self, n: int, in_dim: int, out_dim: int, init: bool = True):
         super().__init__()
         self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim))
         self.bias = nn.Parameter(torch.empty(n, 1, out_dim))
-        bound = 1.0 / math.sqrt(in_dim)  # nn.Linear's default initialisation, per member
-        nn.init.uniform_(self.weight, -bound, bound)
-        nn.init.uniform_(self.bias, -bound, bound)
+        if init:
+            bound = 1.0 / math.sqrt(in_dim)  # nn.Linear's default initialisation, per member
+            nn.init.uniform_(self.weight, -bound, bound)
+            nn.init.uniform_(self.bias, -bound, bound)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # x: [n, B, in] (or [B, in], broadcast to every member)
@@ -79,7 +84,11 @@ class EnsembleLinear(nn.Module):
 
 
 class QEnsemble(nn.Module):
-    """`n` Q(s, a) networks; forward returns [n, B]."""
+    """`n` Q(s, a) networks; forward returns [n, B]. With `seeds` = E > 0 (set by `stack_seeds`) the n members
+    are E seeds' groups of n / E, seed-major: inputs are [E, B, .], each seed's input goes to its own group,
+    and forward returns [E, n / E, B]."""
+
+    seeds = 0
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], n: int = 2):
         super().__init__()
@@ -92,9 +101,13 @@ class QEnsemble(nn.Module):
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         x = torch.cat([obs, act], dim=-1)
+        if self.seeds:  # [E, B, d] -> [E * q, B, d]: seed e's input for each of its q members
+            e, q = self.seeds, self.n // self.seeds
+            x = x.unsqueeze(1).expand(e, q, *x.shape[1:]).reshape(self.n, *x.shape[1:])
         for i, layer in enumerate(self.layers[:-1]):
             x = F.relu(bf16_matmul(layer, x) if self.bf16_hidden and i > 0 else layer(x))
-        return self.layers[-1](x).squeeze(-1)
+        out = self.layers[-1](x).squeeze(-1)
+        return out.reshape(self.seeds, self.n // self.seeds, *out.shape[1:]) if self.seeds else out
 
 
 class RunningObsNorm(nn.Module):
@@ -196,7 +209,7 @@ class TanhGaussianPolicy(nn.Module):
         if deterministic:
             u = mean
         else:
-            eps = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
+            eps = normal_draws(mean, generator)
             u = mean + std * eps  # Eq. 12: a = f_theta(eps; s)
         y = torch.tanh(u)
         # Gaussian log-density of u minus the log-Jacobian of a = scale * tanh(u) + bias.
@@ -214,6 +227,15 @@ class TanhGaussianPolicy(nn.Module):
         log_prob = (-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
         log_prob = log_prob - (2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))).sum(-1)
         return log_prob - torch.log(self.action_scale).sum()
+
+
+def normal_draws(like: torch.Tensor, generator: torch.Generator | list[torch.Generator] | None) -> torch.Tensor:
+    """Standard normals shaped like `like`. A list of E generators (an ensemble, `like` is [E, ...]): seed e's
+    draws come from generator e, shaped like[e], so member e consumes the numbers that seed e alone would."""
+    if isinstance(generator, (list, tuple)):
+        return torch.stack([torch.randn(like.shape[1:], generator=g, dtype=like.dtype, device=like.device)
+                            for g in generator])
+    return torch.randn(like.shape, generator=generator, dtype=like.dtype, device=like.device)
 
 
 class DeterministicPolicy(nn.Module):
@@ -252,8 +274,9 @@ class Discriminator(nn.Module):
 
 def discriminator_loss(logit_policy: torch.Tensor, logit_expert: torch.Tensor) -> torch.Tensor:
     """Theorem 2: maximise E_pi[log D] + E_piE[log(1 - D)], i.e. minimise the binary cross-entropy
-    with label 1 for policy actions and 0 for expert actions (stable logit form)."""
-    return F.softplus(-logit_policy).mean() + F.softplus(logit_expert).mean()
+    with label 1 for policy actions and 0 for expert actions (stable logit form). Means over the last axis:
+    a scalar for [B] logits, one loss per seed for an ensemble's [E, B]."""
+    return F.softplus(-logit_policy).mean(-1) + F.softplus(logit_expert).mean(-1)
 
 
 class RNDSupport(nn.Module):
@@ -323,3 +346,64 @@ def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
         t = list(target.parameters())
         s = list(source.parameters())
         torch._foreach_lerp_(t, s, tau)
+
+
+# ---- seed ensembles: E single-seed modules as one module with a seed axis in front ----------------------------
+
+def stack_seeds(members: list[nn.Module]) -> nn.Module:
+    """One module computing E single-seed modules of the same structure at once (inputs and outputs get a seed
+    axis in front: [E, B, .]). Every nn.Linear becomes an EnsembleLinear over the E seeds (weight [E, in, out],
+    slice e = member e's weight transposed), every EnsembleLinear of q members one of E * q (seed-major), a
+    QEnsemble learns its `seeds`, an RNDSupport's standardisation buffers become [E, 1, obs]; other buffers (the
+    action bounds) are shared and must be equal. Parameters keep their members' requires_grad."""
+    n = len(members)
+    ens = copy.deepcopy(members[0])
+    for name, m in members[0].named_modules():
+        parts = [mm.get_submodule(name) if name else mm for mm in members]
+        if isinstance(m, RunningObsNorm):
+            raise ValueError("stack_seeds: a RunningObsNorm (the on-policy baselines' obs_norm) has no seed axis")
+        if isinstance(m, (nn.Linear, EnsembleLinear)):
+            if isinstance(m, nn.Linear):
+                new = EnsembleLinear(n, m.in_features, m.out_features, init=False)
+                w = torch.stack([p.weight.detach().t() for p in parts])
+                b = torch.stack([p.bias.detach().unsqueeze(0) for p in parts])
+            else:
+                q, a, o = m.weight.shape
+                new = EnsembleLinear(n * q, a, o, init=False)
+                w = torch.cat([p.weight.detach() for p in parts])
+                b = torch.cat([p.bias.detach() for p in parts])
+            with torch.no_grad():
+                new.weight.copy_(w)
+                new.bias.copy_(b)
+            new.requires_grad_(m.weight.requires_grad)
+            parent, _, child = name.rpartition(".")
+            setattr(ens.get_submodule(parent) if parent else ens, child, new.to(m.weight.device))
+        elif isinstance(m, QEnsemble):
+            target = ens.get_submodule(name) if name else ens
+            target.n, target.seeds = m.n * n, n
+        elif isinstance(m, RNDSupport):
+            target = ens.get_submodule(name) if name else ens
+            for buf in ("obs_mean", "obs_std"):
+                setattr(target, buf, torch.stack([getattr(p, buf).unsqueeze(0) for p in parts]))
+    return ens
+
+
+def member_views(ens: nn.Module, skeleton: nn.Module) -> dict[str, Callable[[torch.Tensor, int], torch.Tensor]]:
+    """For every key of `skeleton.state_dict()` (a single-seed module of `ens`'s structure, `stack_seeds`), a
+    function (tensor of ens under that key, or one shaped like it, e) -> view of seed e's slice in the skeleton's
+    shape. Views, so `copy_` into one writes seed e's part of the ensemble tensor."""
+    views: dict[str, Callable[[torch.Tensor, int], torch.Tensor]] = {}
+    for key, s in skeleton.state_dict().items():
+        prefix, _, attr = key.rpartition(".")
+        owner = ens.get_submodule(prefix) if prefix else ens
+        single = skeleton.get_submodule(prefix) if prefix else skeleton
+        if isinstance(owner, EnsembleLinear) and isinstance(single, nn.Linear):
+            views[key] = (lambda t, e: t[e].t()) if attr == "weight" else (lambda t, e: t[e, 0])
+        elif isinstance(owner, EnsembleLinear):
+            q = single.weight.shape[0]
+            views[key] = lambda t, e, q=q: t[e * q:(e + 1) * q]
+        elif tuple(ens.state_dict()[key].shape) == tuple(s.shape):
+            views[key] = lambda t, e: t  # shared (the action bounds)
+        else:
+            views[key] = lambda t, e, shape=tuple(s.shape): t[e].view(shape)
+    return views

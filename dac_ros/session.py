@@ -37,14 +37,15 @@ from dac_ros.types import Demonstrations, Transition
 
 class RunSession:
     def __init__(self, run: RunConfig, spec: EnvSpec, checkpoint_path: str | Path | None = None,
-                 hooks: Iterable[RunHooks] = (), log: Callable[[str], None] | None = None):
+                 hooks: Iterable[RunHooks] = (), log: Callable[[str], None] | None = None, algo=None):
+        """`algo`: an algorithm for the core to drive instead of a new one (TrainingCore)."""
         task_spec(run.task)
         if spec.task and spec.task != run.task:
             raise ValueError(f"environment spec is for {spec.task!r}, the run is {run.task!r}")
         self.run, self.spec = run, spec
         self.algo_cfg = config_for(run.algorithm, run.task, run.algo)
         self.core = TrainingCore(spec, run.algorithm, seed=run.seed, algo_config=self.algo_cfg,
-                                 weights_interval=run.weights_interval)
+                                 weights_interval=run.weights_interval, algo=algo)
         self.checkpoint_path = Path(checkpoint_path) if checkpoint_path else None
         self.hooks: list[RunHooks] = list(hooks)
         self.log = log or (lambda message: print(message, flush=True))
@@ -134,7 +135,7 @@ class RunSession:
             self.core.observe(t)
             return CoreReport()
         report = self.core.add_transition(t)
-        self._report(report)
+        self.report(report)
         return report
 
     def update_budget(self, replay_ratio: float = 0.0) -> int:
@@ -149,10 +150,11 @@ class RunSession:
 
     def update(self, n: int) -> CoreReport:
         report = self.core.update(n)
-        self._report(report)
+        self.report(report)
         return report
 
-    def _report(self, report: CoreReport) -> None:
+    def report(self, report: CoreReport) -> None:
+        """Tell the hooks what the updates of a report did."""
         if report.stats is None or not self.hooks:
             return
         core = self.core

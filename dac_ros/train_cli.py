@@ -5,6 +5,11 @@ Usage:
         --results runs/hopper_dac.csv --checkpoint-dir runs/ckpt/hopper_dac_s0
 A run killed midway resumes from its checkpoint when started again with the same arguments.
 
+`--seeds 0-4` (or `0,2,5`) trains those seeds of the run as one vectorised model in this process (sac and
+dac; dac_ros/ensemble.py): each seed writes its own results CSV and checkpoint, in the single-seed formats, at
+the paths of --results and --checkpoint-dir with '{seed}' replaced by the seed (or, without '{seed}', '_s<seed>'
+added: runs/x.csv -> runs/x_s3.csv); --seed is then ignored.
+
 The flags are generated from the RunConfig fields, so they cannot drift from them: each field is a flag
 of its name with '-' for '_' (`--reward-delay`), with the field's default and its docstring as help;
 `--steps` is `--total-steps`. `--set FIELD=VALUE ...` overrides fields of the algorithm's config
@@ -63,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(*flags(f.name), dest=f.name, type=_reader(f, types_[f.name]), default=default,
                        metavar=metavar, help=f"{docs.get(f.name, '')} (default: {default!r})")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--seeds", default="", metavar="A-B|A,B,..",
+                   help="train these seeds as one vectorised model (sac, dac); per-seed results and checkpoints "
+                        "at the paths with '{seed}' replaced (or '_s<seed>' added)")
     p.add_argument("--set", nargs="*", action="extend", default=[], metavar="FIELD=VALUE",
                    help="algorithm config overrides, e.g. warmup_steps=1000 use_kl_reward=false")
     return p
@@ -82,6 +90,11 @@ def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)  # a bad flag value: argparse's message and exit code 2
     try:
         run = run_config(a)
+        seeds = None
+        if a.seeds:
+            from dac_ros.ensemble import parse_seeds
+
+            seeds = parse_seeds(a.seeds)
     except ValueError as e:
         print(f"dac-train: {e}", file=sys.stderr)
         return 2
@@ -93,14 +106,19 @@ def main(argv: list[str] | None = None) -> int:
     if a.threads:
         torch.set_num_threads(a.threads)
     try:
-        trainer = InProcessTrainer(run, progress=True)
+        if seeds is not None:
+            from dac_ros.ensemble import EnsembleTrainer
+
+            per_seed = EnsembleTrainer(run, seeds, progress=True).train()
+        else:
+            per_seed = {None: InProcessTrainer(run, progress=True).train()}
     except (ValueError, CheckpointError) as e:
         print(f"dac-train: {e}", file=sys.stderr)
         return 2
-    evals = trainer.train()
-    for e in evals:
-        print(json.dumps({"env_step": e.env_step, "mean_return": round(e.mean_return, 2),
-                          "std_return": round(e.std_return, 2)}))
+    for seed, evals in per_seed.items():
+        for e in evals:
+            row = {"env_step": e.env_step, "mean_return": round(e.mean_return, 2), "std_return": round(e.std_return, 2)}
+            print(json.dumps(row if seed is None else {"seed": seed, **row}))
     return 0
 
 

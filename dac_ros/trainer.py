@@ -12,28 +12,34 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 from dac_ros.actor import PolicyActor
+from dac_ros.algos import Algorithm
 from dac_ros.checkpoint import CheckpointError
 from dac_ros.config import RunConfig, config_for, task_spec
-from dac_ros.core import TrainingCore, numpy_rng_state, set_numpy_rng_state
+from dac_ros.core import CoreReport, TrainingCore, numpy_rng_state, set_numpy_rng_state
+from dac_ros.envs import EnvSpec
 from dac_ros.evaluation import EpisodeRecord, EvaluationRecord
 from dac_ros.hooks import RunHooks
 from dac_ros.session import RunSession
-from dac_ros.simloop import SimLoop
+from dac_ros.simloop import SimLoop, StepResult
 
 
 class InProcessTrainer:
     """The sim loop and the actor of a run, driving its RunSession by direct calls."""
 
-    def __init__(self, run: RunConfig, hooks: Iterable[RunHooks] = (), progress: bool = False):
+    def __init__(self, run: RunConfig, hooks: Iterable[RunHooks] = (), progress: bool = False,
+                 algo: Callable[[EnvSpec], Algorithm] | None = None):
+        """`algo`: makes the algorithm for the task's spec instead of the session (one seed of an ensemble,
+        dac_ros/ensemble.py)."""
         self.run = run
         task_spec(run.task)
         warmup = config_for(run.algorithm, run.task, run.algo).warmup_steps
         self.loop = SimLoop(run.task, run.seed, run.reward_delay, run.total_steps, warmup, run.eval_interval,
                             run.eval_episodes, algorithm=run.algorithm)
-        self.session = RunSession(run, self.loop.spec, checkpoint_path=run.checkpoint_dir or None, hooks=hooks)
+        self.session = RunSession(run, self.loop.spec, checkpoint_path=run.checkpoint_dir or None, hooks=hooks,
+                                  algo=algo(self.loop.spec) if algo is not None else None)
         self.actor = PolicyActor(self.loop.spec, seed=run.seed)
         self.actor.load_weights(self.core.weights())
         self.episodes: list[EpisodeRecord] = []
@@ -60,27 +66,43 @@ class InProcessTrainer:
         return self.session.evaluations
 
     # ---- one step of the sim-actor-learner cycle ------------------------------------------------
-    def step(self) -> bool:
-        """Advance by one request; False when the run is finished."""
+    def step(self, learn: bool = True) -> StepResult | None:
+        """Advance by one request; None when the run is finished. `learn=False`: a transition is stored only
+        (an ensemble runs the updates for all its seeds, then calls `learned`)."""
         req = self.loop.request()
         if req is None:
-            return False
+            return None
         action = self.actor.act(req.obs, deterministic=req.evaluation, warmup=req.warmup)
         out = self.loop.feed(action, 0 if req.warmup else self.actor.version)
         for h in self.session.hooks:
             h.on_sim_step(self.loop, req, out)
         if out.transition is not None:
-            report = self.session.consume(out.transition)
-            if report.weights is not None:
-                self.actor.load_weights(report.weights)
+            if not learn:
+                self.session.consume(out.transition, lockstep=False)
+            else:
+                report = self.session.consume(out.transition)
+                if report.weights is not None:
+                    self.actor.load_weights(report.weights)
         if out.episode is not None:
             self.episodes.append(out.episode)
             self.session.record_episode(out.episode)
         if out.evaluation is not None:
             self.session.record_evaluation(out.evaluation)
-        if out.transition is not None and not self.loop.evaluating and self.session.checkpoint_due():
+        if learn and out.transition is not None:
+            self.after_transition()
+        return out
+
+    def after_transition(self) -> None:
+        """What follows a training transition's updates: a checkpoint when one is due."""
+        if not self.loop.evaluating and self.session.checkpoint_due():
             self.checkpoint()
-        return True
+
+    def learned(self, report: CoreReport) -> None:
+        """The updates an ensemble ran after this seed's transition (`step(learn=False)`)."""
+        self.session.report(report)
+        if report.weights is not None:
+            self.actor.load_weights(report.weights)
+        self.after_transition()
 
     def train(self, steps: int | None = None) -> list[EvaluationRecord]:
         """Run until `steps` more training transitions (or the end of the run)."""
@@ -96,7 +118,7 @@ class InProcessTrainer:
         while self.loop.env_step < target or self.loop.evaluating:
             if self._stop and not self.loop.evaluating:
                 break
-            if not self.step():
+            if self.step() is None:
                 break
             if bar is not None and self.loop.env_step - shown >= 200 and time.monotonic() - t_shown >= 1.0:
                 bar.update(self.loop.env_step - shown)

@@ -3,6 +3,9 @@ benchmarks treat DAC and every baseline alike through it."""
 
 from __future__ import annotations
 
+import copy
+import types
+from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -44,11 +47,11 @@ def discriminator_step(discriminator: nn.Module, optimizer: torch.optim.Optimize
 
     logit_policy = discriminator(policy_obs, policy_actions)
     logit_expert = discriminator(expert_obs, expert_actions)
-    loss = discriminator_loss(logit_policy, logit_expert)
+    loss = discriminator_loss(logit_policy, logit_expert)  # one per seed for an ensemble: summed, never averaged
     optimizer.zero_grad(set_to_none=True)
-    loss.backward()
+    loss.sum().backward()
     optimizer.step()
-    accuracy = 0.5 * ((logit_policy > 0).float().mean() + (logit_expert < 0).float().mean())
+    accuracy = 0.5 * ((logit_policy > 0).float().mean(-1) + (logit_expert < 0).float().mean(-1))
     return {"loss/discriminator": loss.detach(), "discriminator/accuracy": accuracy.detach()}
 
 
@@ -59,8 +62,20 @@ class Algorithm:
     config_cls: ClassVar[type[AlgoConfig]] = AlgoConfig
     uses_demonstrations: ClassVar[bool] = False
     """True when the algorithm needs D_E before training (set_demonstrations)."""
+    supports_ensemble: ClassVar[bool] = False
+    """True when `seeds` may hold several seeds (SAC, DAC: docs/algorithm.md, "Many seeds in one process")."""
 
-    def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int = 0):
+    def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int = 0, seeds: Sequence[int] | None = None):
+        """`seeds`: E seeds trained as one vectorised model (E = 1, the default, is `[seed]`: no seed axis).
+        Each seed keeps its own generator, replay and demonstration set; networks get a seed axis in front."""
+        self.seeds = [int(s) for s in seeds] if seeds is not None else [seed]
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"{type(self).__name__}: seeds must be distinct and at least one, got {self.seeds}")
+        self.n_seeds = len(self.seeds)
+        if self.n_seeds > 1 and not self.supports_ensemble:
+            raise ValueError(f"{self.name} trains one seed per process; several seeds in one model "
+                             f"(seeds={self.seeds}) need sac or dac")
+        seed = self.seeds[0]
         self.spec, self.cfg, self.seed = spec, cfg, seed
         self.obs_dim, self.act_dim = spec.obs_dim, spec.act_dim
         self.action_low, self.action_high = spec.action_low, spec.action_high
@@ -69,13 +84,65 @@ class Algorithm:
         if cfg.compile or cfg.precision != "fp32":  # dac_ros/compiled.py: wraps the subclass's update()
             self.update = UpdateRunner(self, self.update)
         torch.manual_seed(seed)
-        self.generator = torch.Generator(device=self.device)
-        self.generator.manual_seed(seed)
-        self.replay = self.make_replay()
-        self.demos: Batch | None = None
-        """D_E as tensors, for the algorithms that sample it (part of the state)."""
+        self.generators = [torch.Generator(device=self.device).manual_seed(s) for s in self.seeds]
+        """One generator per seed: its replay sampling, demonstration sampling and policy noise."""
+        self.generator: Any = self.generators[0] if self.n_seeds == 1 else self.generators
+        """E = 1: the generator; E > 1: the list, which the policy's sampling draws from seed by seed."""
+        self.replays = [self.make_replay() for _ in self.seeds]
+        self.replay = self.replays[0] if self.n_seeds == 1 else None
+        self.demo_sets: list[Batch | None] = [None] * self.n_seeds
+        """D_E as tensors per seed, for the algorithms that sample it (part of the state)."""
+        self.skeletons: dict[str, nn.Module] = {}
+        """E > 1: a single-seed module per network (the layout of one seed's slice; `member_module`)."""
         self.updates = 0
         self.policy: nn.Module
+
+    @property
+    def demos(self) -> Batch | None:
+        """D_E as tensors (E = 1; an ensemble keeps one set per seed in `demo_sets`)."""
+        if self.n_seeds != 1:
+            raise AttributeError("an ensemble keeps its demonstration sets per seed in demo_sets")
+        return self.demo_sets[0]
+
+    @demos.setter
+    def demos(self, value: Batch | None) -> None:
+        if self.n_seeds != 1:
+            raise AttributeError("an ensemble keeps its demonstration sets per seed in demo_sets")
+        self.demo_sets[0] = value
+
+    # ---- the seed axis ------------------------------------------------------------------------------
+    def add_networks(self, build: Callable[[], dict[str, nn.Module]]) -> None:
+        """Set the networks `build()` makes as attributes. E = 1: built once, under torch's global RNG seeded
+        with the seed (as always). E > 1: built once per seed e with the global RNG seeded with seed e, so each
+        seed's networks start exactly as that seed's alone would, then stacked (`networks.stack_seeds`)."""
+        from dac_ros.networks import stack_seeds
+
+        if self.n_seeds == 1:
+            built = build()
+        else:
+            per_seed = []
+            for s in self.seeds:
+                torch.manual_seed(s)
+                per_seed.append(build())
+            self.skeletons = {k: copy.deepcopy(v).to(self.device) for k, v in per_seed[0].items()}
+            built = {k: stack_seeds([p[k] for p in per_seed]) for k in per_seed[0]}
+        for k, m in built.items():
+            setattr(self, k, m.to(self.device))
+
+    @property
+    def seed_shape(self) -> tuple[int, ...]:
+        """Shape of one value per seed: () for E = 1, (E,) for an ensemble."""
+        return () if self.n_seeds == 1 else (self.n_seeds,)
+
+    def per_seed(self, draw: Callable[[int], Any]) -> Any:
+        """draw(0) for E = 1; for an ensemble draw(e) for each seed e in turn, stacked on a new first axis
+        (tensors, or Batches field by field): seed e's draws use seed e's generator and data only."""
+        if self.n_seeds == 1:
+            return draw(0)
+        parts = [draw(e) for e in range(self.n_seeds)]
+        if isinstance(parts[0], Batch):
+            return Batch(*(torch.stack(f) for f in zip(*parts)))
+        return torch.stack(parts)
 
     def make_replay(self):
         """The transition store of this algorithm (uniform replay D of cfg.replay_size by default; the
@@ -98,7 +165,8 @@ class Algorithm:
         return self.cfg.updates_per_step
 
     def sample(self) -> Batch:
-        return self.replay.sample(self.cfg.batch_size, self.generator)
+        """A batch of replay D per seed ([B, .], or [E, B, .] for an ensemble)."""
+        return self.per_seed(lambda e: self.replays[e].sample(self.cfg.batch_size, self.generators[e]))
 
     # ---- learning -----------------------------------------------------------------------------
     def update(self, batch: Batch | None = None) -> Stats:
@@ -133,7 +201,10 @@ class Algorithm:
 
     def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         """The whole algorithm state as (tensors, JSON-able meta): networks, optimisers, free tensors, the
-        replay, D_E and the sampling generator. Subclasses with plain-value state extend `meta["algo_state"]`."""
+        replay, D_E and the sampling generator. Subclasses with plain-value state extend `meta["algo_state"]`.
+        An ensemble's state is one such state per seed (`member_state_dict`)."""
+        if self.n_seeds != 1:
+            raise RuntimeError(f"an ensemble of seeds {self.seeds} is saved per seed: member_state_dict(e)")
         tensors: dict[str, torch.Tensor] = {}
         meta: dict[str, Any] = {"optimizers": {}}
         for name, m in self.modules().items():
@@ -154,6 +225,8 @@ class Algorithm:
 
     def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
         """Restore what `state_dict` wrote; KeyError/RuntimeError/ValueError when it does not fit."""
+        if self.n_seeds != 1:
+            raise RuntimeError(f"an ensemble of seeds {self.seeds} is restored per seed: load_member_state_dict")
         for name, m in self.modules().items():
             head = f"module.{name}."
             m.load_state_dict({k[len(head):]: v for k, v in tensors.items() if k.startswith(head)})
@@ -168,6 +241,119 @@ class Algorithm:
         if "demos.obs" in tensors:
             self.demos = Batch(*(tensors[f"demos.{f}"].to(self.device) for f in Batch._fields))
         self.generator.set_state(tensors["rng.algo"])
+
+    # ---- one seed of an ensemble, in the single-seed formats -------------------------------------------
+    def _member_maps(self) -> tuple[dict[str, dict[str, Callable]], dict[str, list[Callable]]]:
+        """Slice views of every module key and of every optimiser parameter (member_views)."""
+        if getattr(self, "_maps", None) is None:
+            from dac_ros.networks import member_views
+
+            views = {name: member_views(m, self.skeletons[name]) for name, m in self.modules().items()}
+            by_param: dict[int, Callable] = {}
+            for name, m in self.modules().items():
+                for k, p in m.named_parameters():
+                    by_param[id(p)] = views[name][k]
+            for v in self.extra_tensors().values():
+                by_param[id(v)] = lambda t, e: t[e]
+            opt_views = {name: [by_param[id(p)] for g in opt.param_groups for p in g["params"]]
+                         for name, opt in self.optimizers().items()}
+            self._maps = (views, opt_views)
+        return self._maps
+
+    def member_module(self, name: str, e: int) -> nn.Module:
+        """Network `name` of seed e as a single-seed module (E = 1: the network itself; otherwise the skeleton,
+        loaded with seed e's slice: a copy, written back with `put_member_module`)."""
+        if self.n_seeds == 1:
+            return getattr(self, name)
+        views, _ = self._member_maps()
+        sk = self.skeletons[name]
+        sk.load_state_dict({k: views[name][k](v, e) for k, v in getattr(self, name).state_dict().items()})
+        return sk
+
+    def put_member_module(self, name: str, e: int, module: nn.Module) -> None:
+        """Write a single-seed module into seed e's slice of network `name` (no-op for E = 1)."""
+        if self.n_seeds == 1:
+            return
+        views, _ = self._member_maps()
+        own = getattr(self, name).state_dict()
+        with torch.no_grad():
+            for k, v in module.state_dict().items():
+                views[name][k](own[k], e).copy_(v)
+
+    def member_policy_state(self, e: int) -> tuple[str, np.ndarray]:
+        """(layout, data) of seed e's policy, exactly what a single-seed run of seed e would send."""
+        if self.n_seeds == 1:
+            return self.policy_state()
+        return pack_module(self.member_module("policy", e), self.policy_arch())
+
+    def member_state_dict(self, e: int) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        """Seed e's state in the format of a single-seed run's `state_dict` (its slice of every network,
+        optimiser moment and free tensor, its replay, D_E and generator): a single-seed run can load it."""
+        if self.n_seeds == 1:
+            return self.state_dict()
+        views, opt_views = self._member_maps()
+        tensors: dict[str, torch.Tensor] = {}
+        meta: dict[str, Any] = {"optimizers": {}}
+        for name, m in self.modules().items():
+            for k, v in m.state_dict().items():
+                tensors[f"module.{name}.{k}"] = views[name][k](v, e).detach().cpu().clone().contiguous()
+        for name, opt in self.optimizers().items():
+            sd = opt.state_dict()
+            state = {idx: {k: (v if k == "step" or not torch.is_tensor(v) else opt_views[name][idx](v, e))
+                           for k, v in st.items()} for idx, st in sd["state"].items()}
+            shim = types.SimpleNamespace(state_dict=lambda sd=sd, state=state: {"state": state,
+                                                                                "param_groups": sd["param_groups"]})
+            t, om = optimizer_to_flat(f"optim.{name}", shim)
+            tensors.update({k: v.clone() for k, v in t.items()})
+            meta["optimizers"][name] = om
+        for name, v in self.extra_tensors().items():
+            tensors[f"extra.{name}"] = v.detach()[e].cpu().reshape(-1).clone()
+        tensors.update(self.replays[e].state_dict())
+        if self.demo_sets[e] is not None:
+            for f, v in self.demo_sets[e]._asdict().items():
+                tensors[f"demos.{f}"] = v.cpu().contiguous()
+        tensors["rng.algo"] = self.generators[e].get_state()
+        return tensors, meta
+
+    def load_member_state_dict(self, e: int, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
+        """Restore seed e from a state in the single-seed format (`member_state_dict`, or a single-seed run's
+        `state_dict`); KeyError/ValueError when it does not fit."""
+        if self.n_seeds == 1:
+            return self.load_state_dict(tensors, meta)
+        views, opt_views = self._member_maps()
+
+        def put(dst: torch.Tensor, src: torch.Tensor, what: str) -> None:
+            if tuple(dst.shape) != tuple(src.shape):
+                raise ValueError(f"{what}: shape {tuple(src.shape)}, this network has {tuple(dst.shape)}")
+            dst.copy_(src)
+
+        with torch.no_grad():
+            for name, m in self.modules().items():
+                for k, v in m.state_dict().items():
+                    put(views[name][k](v, e), tensors[f"module.{name}.{k}"], f"module.{name}.{k}")
+            for name, opt in self.optimizers().items():
+                params = [p for g in opt.param_groups for p in g["params"]]
+                head = f"optim.{name}.state."
+                for key, v in tensors.items():
+                    if not key.startswith(head):
+                        continue
+                    idx, k = key[len(head):].split(".", 1)
+                    p = params[int(idx)]
+                    st = opt.state[p]
+                    if k == "step":
+                        st["step"] = v.clone().to(p.device if opt.defaults.get("fused") else v.device)
+                    else:
+                        if k not in st:
+                            st[k] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                        put(opt_views[name][int(idx)](st[k], e), v.to(p.device), key)
+            for name, v in self.extra_tensors().items():
+                if f"extra.{name}" not in tensors and name in self.optional_extra:
+                    continue
+                v[e].copy_(tensors[f"extra.{name}"].reshape(()))
+        self.replays[e].load_state_dict(tensors)
+        if "demos.obs" in tensors:
+            self.demo_sets[e] = Batch(*(tensors[f"demos.{f}"].to(self.device) for f in Batch._fields))
+        self.generators[e].set_state(tensors["rng.algo"])
 
     def check_demonstrations(self, demos: Demonstrations, label: str, unit: str = "transition") -> None:
         """ValueError naming what is wrong with a demonstration set for this task: empty, or other dims."""

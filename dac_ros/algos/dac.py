@@ -9,6 +9,10 @@ Interpretations (each a config field, see docs/algorithm.md):
 - alpha scales the extrinsic reward inside the Q target (Eq. 10), Table 1's "extrinsic reward scale";
 - Eq. 13 uses the raw logit, clipped to +-disc_logit_clip only as a numerical guard;
 - no entropy term outside the support by default (Eq. 9/13 have none); entropy_outside_support adds one.
+
+E-aware as SAC (`seeds`, docs/algorithm.md "Many seeds in one process"): for E > 1 every tensor has a seed
+axis in front, each loss is a per-seed batch mean summed over the seeds, D_E is sampled per seed with that
+seed's generator, and the RND predictor of Eq. 14 is fitted per seed, as that seed alone would fit it.
 """
 
 from __future__ import annotations
@@ -35,40 +39,56 @@ class DAC(Algorithm):
     config_cls = DACConfig
     uses_demonstrations = True
 
-    def __init__(self, spec: EnvSpec, cfg: DACConfig, seed: int = 0):
-        super().__init__(spec, cfg, seed)
+    supports_ensemble = True
+
+    def __init__(self, spec: EnvSpec, cfg: DACConfig, seed: int = 0, seeds=None):
+        super().__init__(spec, cfg, seed, seeds)
         obs_dim, act_dim, action_low, action_high = spec.dims()
         h = tuple(cfg.hidden)
-        self.policy = TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high).to(self.device)
-        self.qf = QEnsemble(obs_dim, act_dim, h, n=2 if cfg.twin_q else 1).to(self.device)
-        self.vf = VNetwork(obs_dim, h).to(self.device)
-        self.vf_target = VNetwork(obs_dim, h).to(self.device)
-        self.vf_target.load_state_dict(self.vf.state_dict())
-        self.vf_target.requires_grad_(False)
-        self.discriminator = Discriminator(obs_dim, act_dim, tuple(cfg.disc_hidden)).to(self.device)
-        self.support = RNDSupport(obs_dim, tuple(cfg.rnd_hidden), cfg.rnd_output_dim, cfg.rnd_normalize)
-        self.support.to(self.device)
+
+        def networks():
+            nets = {"policy": TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high)}  # in this order:
+            nets["qf"] = QEnsemble(obs_dim, act_dim, h, n=2 if cfg.twin_q else 1)  # each draws from torch's RNG
+            nets["vf"] = VNetwork(obs_dim, h)
+            vf_target = VNetwork(obs_dim, h)
+            vf_target.load_state_dict(nets["vf"].state_dict())
+            vf_target.requires_grad_(False)
+            nets["vf_target"] = vf_target
+            nets["discriminator"] = Discriminator(obs_dim, act_dim, tuple(cfg.disc_hidden))
+            nets["support"] = RNDSupport(obs_dim, tuple(cfg.rnd_hidden), cfg.rnd_output_dim, cfg.rnd_normalize)
+            return nets
+
+        self.add_networks(networks)
         self.policy_optimizer = make_adam(self.policy.parameters(), cfg.lr)
         self.q_optimizer = make_adam(self.qf.parameters(), cfg.lr)
         self.v_optimizer = make_adam(self.vf.parameters(), cfg.lr)
         self.disc_optimizer = make_adam(self.discriminator.parameters(), cfg.lr)
 
     # ---- Algorithm 1, line 2: the support estimate from D_E --------------------------------------
-    def set_demonstrations(self, demos: Demonstrations) -> dict[str, float]:
+    def set_demonstrations(self, demos: Demonstrations, member: int = 0) -> dict[str, float]:
+        """D_E of seed `member` (0 for E = 1) and its support estimate, fitted with that seed's generator."""
         self.check_demonstrations(demos, "DAC")
-        self.demos = demo_tensors(demos, self.device)
-        losses = self.support.fit(self.demos.obs, self.cfg.rnd_epochs, self.cfg.lr, self.cfg.batch_size,
-                                  self.generator)  # Eq. 14
+        d = self.demo_sets[member] = demo_tensors(demos, self.device)
+        support = self.member_module("support", member)
+        losses = support.fit(d.obs, self.cfg.rnd_epochs, self.cfg.lr, self.cfg.batch_size,
+                             self.generators[member])  # Eq. 14
+        self.put_member_module("support", member, support)
         with torch.no_grad():
-            ind = self.support(self.demos.obs, self.cfg.mu)
+            ind = support(d.obs, self.cfg.mu)
         return {"rnd/final_loss": losses[-1] if losses else float("nan"),
                 "rnd/support_on_demos": float(ind.mean())}
 
     def sample_demos(self) -> Batch:
-        assert self.demos is not None, "set_demonstrations() must run before training DAC"
-        n = self.demos.obs.shape[0]
-        idx = torch.randint(0, n, (self.cfg.batch_size,), generator=self.generator, device=self.device)
-        return Batch(*(t[idx] for t in self.demos))
+        """A batch of D_E per seed, drawn with the seed's generator ([B, .], or [E, B, .])."""
+        assert all(d is not None for d in self.demo_sets), "set_demonstrations() must run before training DAC"
+
+        def draw(e: int) -> Batch:
+            d = self.demo_sets[e]
+            idx = torch.randint(0, d.obs.shape[0], (self.cfg.batch_size,), generator=self.generators[e],
+                                device=self.device)
+            return Batch(*(t[idx] for t in d))
+
+        return self.per_seed(draw)
 
     def support_indicator(self, obs: torch.Tensor) -> torch.Tensor:
         """Eq. 15: 1[s in supp rho_E] ~ exp(-mu ||f_hat(s) - f(s)||^2)."""
@@ -101,7 +121,7 @@ class DAC(Algorithm):
         self.discriminator.requires_grad_(False)
         actions_pi, log_pi, mean_pi, log_std_pi = self.policy.sample(data.obs, generator=self.generator)
         logit_pi = self.discriminator(data.obs, actions_pi)  # log D/(1-D) ~ log pi/pi_E (Theorem 2)
-        q_pi = self.qf(data.obs, actions_pi).min(0).values
+        q_pi = self.qf(data.obs, actions_pi).min(-2).values
 
         # Eq. 13: J_pi = E[ind(s) * log D/(1-D) - Q(s, f_theta(eps; s))]
         kl_term = ind * logit_pi.clamp(-cfg.disc_logit_clip, cfg.disc_logit_clip)
@@ -110,11 +130,12 @@ class DAC(Algorithm):
             policy_loss = policy_loss + kl_term
         if cfg.entropy_outside_support > 0:
             policy_loss = policy_loss + cfg.entropy_outside_support * (1.0 - ind) * log_pi
-        policy_loss = policy_loss.mean()
+        policy_loss = policy_loss.mean(-1)  # one per seed; summed for the step
         if cfg.policy_reg > 0:  # the SAC code's Gaussian-parameter regulariser (config.DACConfig.policy_reg)
-            policy_loss = policy_loss + cfg.policy_reg * 0.5 * (log_std_pi.pow(2).mean() + mean_pi.pow(2).mean())
+            policy_loss = policy_loss + cfg.policy_reg * 0.5 * (log_std_pi.pow(2).mean((-2, -1))
+                                                                + mean_pi.pow(2).mean((-2, -1)))
         self.policy_optimizer.zero_grad(set_to_none=True)
-        policy_loss.backward()
+        policy_loss.sum().backward()
         self.policy_optimizer.step()
         self.qf.requires_grad_(True)
         self.discriminator.requires_grad_(True)
@@ -128,25 +149,25 @@ class DAC(Algorithm):
             if cfg.entropy_outside_support > 0:
                 v_target = v_target - cfg.entropy_outside_support * (1.0 - ind) * log_pi.detach()
         v = self.vf(data.obs)
-        v_loss = 0.5 * (v - v_target).pow(2).mean()
+        v_loss = 0.5 * (v - v_target).pow(2).mean(-1)
         self.v_optimizer.zero_grad(set_to_none=True)
-        v_loss.backward()
+        v_loss.sum().backward()
         self.v_optimizer.step()
 
         # Eq. 10: Q_hat = alpha * r + gamma * E[V_target(s')] (alpha: Table 1's extrinsic reward scale).
         with torch.no_grad():
             q_hat = cfg.alpha * data.rewards + (1.0 - data.dones) * cfg.gamma * self.vf_target(data.next_obs)
-        q = self.qf(data.obs, data.actions)
-        q_loss = 0.5 * (q - q_hat).pow(2).mean(1).sum()
+        q = self.qf(data.obs, data.actions)  # [(E,) 1 or 2, B]
+        q_loss = 0.5 * (q - q_hat.unsqueeze(-2)).pow(2).mean(-1).sum(-1)
         self.q_optimizer.zero_grad(set_to_none=True)
-        q_loss.backward()
+        q_loss.sum().backward()
         self.q_optimizer.step()
 
         polyak_update(self.vf_target, self.vf, cfg.tau)
         self.updates += 1
         stats.update({
             "loss/policy": policy_loss.detach(), "loss/v": v_loss.detach(), "loss/q": q_loss.detach(),
-            "kl_reward": kl_reward.mean(), "support/replay": ind.mean(), "q_mean": q.detach().mean(),
-            "log_ratio": logit_pi.detach().mean(), "policy/log_std": log_std_pi.detach().mean(),
+            "kl_reward": kl_reward.mean(-1), "support/replay": ind.mean(-1), "q_mean": q.detach().mean((-2, -1)),
+            "log_ratio": logit_pi.detach().mean(-1), "policy/log_std": log_std_pi.detach().mean((-2, -1)),
         })
         return stats

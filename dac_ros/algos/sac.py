@@ -1,6 +1,11 @@
 """Soft Actor-Critic (Haarnoja et al. 2018; twin Q with target networks and automatic temperature).
 
-The paper's first baseline, and the way this project trains its expert demonstrators (dense reward)."""
+The paper's first baseline, and the way this project trains its expert demonstrators (dense reward).
+
+E-aware (`seeds`, docs/algorithm.md "Many seeds in one process"): for E > 1 every tensor of the update has a
+seed axis in front ([E, B, .]; Q values [E, 2, B]); each loss is a per-seed mean over the batch, summed over
+the seeds (never averaged: seed e's gradient is then exactly its own, and Adam is elementwise). For E = 1 there
+is no seed axis and the same lines compute the single-seed losses."""
 
 from __future__ import annotations
 
@@ -18,17 +23,24 @@ class SAC(Algorithm):
     name = "sac"
     config_cls = SACConfig
 
-    def __init__(self, spec: EnvSpec, cfg: SACConfig, seed: int = 0):
-        super().__init__(spec, cfg, seed)
+    supports_ensemble = True
+
+    def __init__(self, spec: EnvSpec, cfg: SACConfig, seed: int = 0, seeds=None):
+        super().__init__(spec, cfg, seed, seeds)
         obs_dim, act_dim, action_low, action_high = spec.dims()
         h = tuple(cfg.hidden)
-        self.policy = TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high).to(self.device)
-        self.qf = QEnsemble(obs_dim, act_dim, h, n=2).to(self.device)
-        self.qf_target = QEnsemble(obs_dim, act_dim, h, n=2).to(self.device)
-        self.qf_target.load_state_dict(self.qf.state_dict())
-        self.qf_target.requires_grad_(False)
-        self.log_alpha = torch.tensor(float(np.log(cfg.init_entropy_coef)), device=self.device,
-                                      requires_grad=True)
+
+        def networks():
+            policy = TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high)
+            qf = QEnsemble(obs_dim, act_dim, h, n=2)
+            qf_target = QEnsemble(obs_dim, act_dim, h, n=2)
+            qf_target.load_state_dict(qf.state_dict())
+            qf_target.requires_grad_(False)
+            return {"policy": policy, "qf": qf, "qf_target": qf_target}
+
+        self.add_networks(networks)
+        self.log_alpha = torch.full(self.seed_shape, float(np.log(cfg.init_entropy_coef)), device=self.device,
+                                    requires_grad=True)
         self.target_entropy = -float(act_dim)
         self.policy_optimizer = make_adam(self.policy.parameters(), cfg.lr)
         self.q_optimizer = make_adam(self.qf.parameters(), cfg.lr)
@@ -40,38 +52,39 @@ class SAC(Algorithm):
     def update(self, batch: Batch | None = None) -> Stats:
         cfg = self.cfg
         data = batch if batch is not None else self.sample()
-        alpha = self.log_alpha.detach().exp()
+        alpha = self.log_alpha.detach().exp()  # one per seed
+        alpha_b = alpha.unsqueeze(-1)  # against [(E,) B]
 
         # ALGO LOGIC: soft Q target with the min of the twin target networks.
         with torch.no_grad():
             next_actions, next_log_pi = self.policy(data.next_obs, generator=self.generator)
-            min_qf_next_target = self.qf_target(data.next_obs, next_actions).min(0).values
-            min_qf_next_target = min_qf_next_target - alpha * next_log_pi
+            min_qf_next_target = self.qf_target(data.next_obs, next_actions).min(-2).values
+            min_qf_next_target = min_qf_next_target - alpha_b * next_log_pi
             next_q_value = data.rewards + (1.0 - data.dones) * cfg.gamma * min_qf_next_target
-        qf_values = self.qf(data.obs, data.actions)
-        qf_loss = 0.5 * (qf_values - next_q_value).pow(2).mean(1).sum()
+        qf_values = self.qf(data.obs, data.actions)  # [(E,) 2, B]
+        qf_loss = 0.5 * (qf_values - next_q_value.unsqueeze(-2)).pow(2).mean(-1).sum(-1)
         self.q_optimizer.zero_grad(set_to_none=True)
-        qf_loss.backward()
+        qf_loss.sum().backward()
         self.q_optimizer.step()
 
         # ALGO LOGIC: policy, reparameterised through the (frozen) Q networks.
         self.qf.requires_grad_(False)
         pi, log_pi = self.policy(data.obs, generator=self.generator)
-        min_qf_pi = self.qf(data.obs, pi).min(0).values
-        policy_loss = (alpha * log_pi - min_qf_pi).mean()
+        min_qf_pi = self.qf(data.obs, pi).min(-2).values
+        policy_loss = (alpha_b * log_pi - min_qf_pi).mean(-1)
         self.policy_optimizer.zero_grad(set_to_none=True)
-        policy_loss.backward()
+        policy_loss.sum().backward()
         self.policy_optimizer.step()
         self.qf.requires_grad_(True)
 
         if cfg.autotune_entropy:
-            alpha_loss = -(self.log_alpha * (log_pi.detach() + self.target_entropy)).mean()
+            alpha_loss = -(self.log_alpha.unsqueeze(-1) * (log_pi.detach() + self.target_entropy)).mean(-1)
             self.alpha_optimizer.zero_grad(set_to_none=True)
-            alpha_loss.backward()
+            alpha_loss.sum().backward()
             self.alpha_optimizer.step()
 
         self.updates += 1
         if self.updates % cfg.target_update_interval == 0:
             polyak_update(self.qf_target, self.qf, cfg.tau)
         return {"loss/q": qf_loss.detach(), "loss/policy": policy_loss.detach(), "alpha": alpha,
-                "q_mean": qf_values.detach().mean(), "entropy": -log_pi.detach().mean()}
+                "q_mean": qf_values.detach().mean((-2, -1)), "entropy": -log_pi.detach().mean(-1)}
