@@ -229,6 +229,7 @@ def main() -> None:
                    help="further algorithms to report beside DAC (comma-separated; empty for none)")
     p.add_argument("--with-rerun", action="store_true", help="also time DAC's trainer with Rerun logging on")
     p.add_argument("--no-bf16", action="store_true", help="skip the precision=bf16 row of SAC")
+    p.add_argument("--ensemble", default="1,4,8", help="ensemble sizes E of sac and dac ('' skips them)")
     p.add_argument("--sbx-worker", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.sbx_worker:
@@ -297,8 +298,16 @@ def main() -> None:
         out[n] = {**by_mode[best], "mode": best, "modes": by_mode}
     if bf16:
         out["sac"]["bf16"] = {"eager": rows["sac/bf16"], "compiled": rows["sac/bf16+compiled"]}
-    print("ensemble: many seeds in one process (issue 14, item 2) is not built yet; E in {1, 4, 8} not measured")
-    out["ensemble"] = None
+    if a.ensemble:  # per-seed updates/s of E seeds as one model (benchmarks/bench_ensemble.py)
+        from bench_ensemble import measure
+
+        sizes = sorted({1, *(int(x) for x in a.ensemble.split(","))})
+        out["ensemble"] = measure(a.task, sizes, a.updates, a.repeats)
+        for n, by in out["ensemble"].items():
+            print(f"ensemble {n}: per-seed updates/s " + ", ".join(
+                f"E={e} {r:.1f} ({r / by[1]:.2f}x E=1, {r / base['updates_per_s']:.2f}x SB3)" for e, r in by.items()))
+    else:
+        out["ensemble"] = None
     if a.with_rerun:
         off = statistics.median(trainer_steps("dac", a.task, a.updates) for _ in range(a.repeats))
         on = statistics.median(trainer_steps("dac", a.task, a.updates, rerun=True) for _ in range(a.repeats))
