@@ -29,30 +29,20 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 def filled_ensemble(name: str, task: str, n_seeds: int):
     """`name` on `task` for seeds 0..E-1, each seed's replay holding 2000 random transitions (DAC: random
     demonstrations, one RND epoch per seed), not yet updated."""
-    from bench_throughput import synthetic_demonstrations
+    from bench_throughput import fill
 
     from dac_ros.algos import ALGORITHMS
     from dac_ros.config import config_for
     from dac_ros.ensemble import SeedView
     from dac_ros.envs import env_spec
-    from dac_ros.types import Transition
 
-    spec = env_spec(task)
-    obs_dim, act_dim, low, high = spec.dims()
     cfg = config_for(name, task, {"warmup_steps": 0, "device": "cpu"})
     if hasattr(cfg, "rnd_epochs"):
         cfg.rnd_epochs = 1
-    seeds = list(range(n_seeds))
-    algo = ALGORITHMS[name](spec, cfg, seed=0, seeds=seeds)
-    views = [SeedView(algo, e) for e in range(n_seeds)] if n_seeds > 1 else [algo]
+    algo = ALGORITHMS[name](env_spec(task), cfg, seed=0, seeds=list(range(n_seeds)))
     rng = np.random.default_rng(0)
-    for v in views:
-        if algo.uses_demonstrations:
-            v.set_demonstrations(synthetic_demonstrations(obs_dim, act_dim, low, high))
-        for i in range(2000):  # consecutive steps of 100-step episodes
-            v.observe(Transition(i, "bench", i // 100, i % 100, 1, task, rng.normal(size=obs_dim).astype(np.float32),
-                                 rng.uniform(low, high).astype(np.float32), 1.0, 1.0,
-                                 rng.normal(size=obs_dim).astype(np.float32), False, i % 100 == 99))
+    for v in [SeedView(algo, e) for e in range(n_seeds)] if n_seeds > 1 else [algo]:
+        fill(v, algo.uses_demonstrations, task, rng)
     return algo
 
 

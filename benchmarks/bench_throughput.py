@@ -82,22 +82,29 @@ def filled_algorithm(name: str, task: str, **overrides):
     from dac_ros.algos import ALGORITHMS
     from dac_ros.config import config_for
     from dac_ros.envs import env_spec
-    from dac_ros.types import Transition
 
     spec = env_spec(task)
-    obs_dim, act_dim, low, high = spec.dims()
     cfg = config_for(name, task, {"warmup_steps": 0, "device": "cpu", **overrides})
     if hasattr(cfg, "rnd_epochs"):
         cfg.rnd_epochs = 1
     algo = ALGORITHMS[name](spec, cfg, seed=0)
-    rng = np.random.default_rng(0)
-    if algo.uses_demonstrations:
+    fill(algo, algo.uses_demonstrations, task, np.random.default_rng(0))
+    return algo
+
+
+def fill(algo, demonstrations: bool, task: str, rng: np.random.Generator) -> None:
+    """Random demonstrations (if `demonstrations`) and 2000 random transitions into `algo` (an algorithm or
+    one seed of an ensemble, dac_ros.ensemble.SeedView)."""
+    from dac_ros.envs import env_spec
+    from dac_ros.types import Transition
+
+    obs_dim, act_dim, low, high = env_spec(task).dims()
+    if demonstrations:
         algo.set_demonstrations(synthetic_demonstrations(obs_dim, act_dim, low, high))
     for i in range(2000):  # consecutive steps of 100-step episodes
         algo.observe(Transition(i, "bench", i // 100, i % 100, 1, task, rng.normal(size=obs_dim).astype(np.float32),
                                 rng.uniform(low, high).astype(np.float32), 1.0, 1.0,
                                 rng.normal(size=obs_dim).astype(np.float32), False, i % 100 == 99))
-    return algo
 
 
 def update_rate(name: str, task: str, updates: int, compile: bool = False, precision: str = "fp32") -> dict:

@@ -173,3 +173,15 @@ def probe(domain_id) -> Iterator[Probe]:
     p = Probe(domain_id)
     yield p
     p.close()
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Small networks: one torch thread is fastest (and leaves the CPU to others); restored after the test.
+    Modules use it with `pytestmark = pytest.mark.usefixtures("one_torch_thread")`."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -27,13 +27,7 @@ TASK = "InvertedPendulum-v5"
 LOW, HIGH = np.array([-2.0], dtype=np.float32), np.array([2.0], dtype=np.float32)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small networks: one torch thread is fastest (and leaves the CPU to others)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def transition(seq, episode, step, obs, action, reward, next_obs, terminated=False, truncated=False, version=1):

@@ -67,6 +67,25 @@ def assert_clean(*procs) -> None:
         assert "Traceback" not in log and "[FATAL]" not in log and "Exception" not in log, f"{p.name}:\n{log[-3000:]}"
 
 
+def run_killing_one(nodes, probe, board, params: dict, victim: str, at: int, killed_from: str):
+    """start_system; SIGKILL `victim` (learner, actor or sim) once the learner consumed `at`; a new one with the
+    same parameters; the run to its end, every node exiting cleanly. (learner, actor, sim) as the run ended, and
+    `killed_from`'s env_step at the kill."""
+    procs = dict(zip(("learner", "actor", "sim"), start_system(nodes, params)))
+    probe.spin_until(lambda: board.get("learner", "env_step") >= at, RUN_TIMEOUT, f"{at} steps", board.describe)
+    procs[victim].kill(signal.SIGKILL)
+    assert procs[victim].wait(10) == -signal.SIGKILL
+    killed_at = board.get(killed_from, "env_step")
+    procs[victim] = nodes(f"{victim}_node", params, name=victim)
+    wait_for_exit(probe, board, list(procs.values()))
+    assert_clean(*procs.values())
+    return procs["learner"], procs["actor"], procs["sim"], killed_at
+
+
+def learner_resumed_at(log: str) -> int:
+    return int(log.split("resumed from ")[1].split(": ")[1].split(" ")[0])
+
+
 def test_stop_writes_checkpoints_and_a_restart_continues_at_the_step(nodes, probe, tmp_path):
     """SIGINT to every node mid-run (as the launcher forwards Ctrl-C): final checkpoints, no tracebacks;
     started again with the same parameters, the run continues where it stopped: every transition trained
@@ -111,16 +130,9 @@ def test_learner_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
               "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0,
               "transition_readers": 2}  # the learner and this test's probe: it must see every transition
     board = Board(probe)
-    learner, actor, sim = start_system(nodes, params)
-    probe.spin_until(lambda: board.get("learner", "env_step") >= 1150, RUN_TIMEOUT, "1150 steps", board.describe)
-    learner.kill(signal.SIGKILL)
-    assert learner.wait(10) == -signal.SIGKILL
-    killed_at = board.get("sim", "env_step")
-    restarted = nodes("learner_node", params, name="learner")
-    wait_for_exit(probe, board, [restarted, actor, sim])
-    assert_clean(restarted, actor, sim)
+    restarted, actor, sim, killed_at = run_killing_one(nodes, probe, board, params, "learner", 1150, "sim")
     log = restarted.log()
-    resumed_at = int(log.split("resumed from ")[1].split(": ")[1].split(" ")[0])
+    resumed_at = learner_resumed_at(log)
     assert resumed_at < killed_at, (resumed_at, killed_at)  # the sim had to re-send
     assert "asking for it" in log or resumed_at == killed_at
     s = board.status["learner"]
@@ -144,14 +156,7 @@ def test_sim_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
               "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 300, "run_id": "simkill",
               "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0}
     board = Board(probe)
-    learner, actor, sim = start_system(nodes, params)
-    probe.spin_until(lambda: board.get("learner", "env_step") >= 1150, RUN_TIMEOUT, "1150 steps", board.describe)
-    sim.kill(signal.SIGKILL)
-    assert sim.wait(10) == -signal.SIGKILL
-    killed_at = board.get("learner", "env_step")
-    restarted = nodes("sim_node", params, name="sim")
-    wait_for_exit(probe, board, [learner, actor, restarted])
-    assert_clean(learner, actor, restarted)
+    learner, actor, restarted, killed_at = run_killing_one(nodes, probe, board, params, "sim", 1150, "learner")
     resumed_at = int(restarted.log().split("resumed from ")[1].split(" at step ")[1].split(" ")[0])
     assert 0 < resumed_at <= killed_at, (resumed_at, killed_at)  # behind the learner: it had to catch up
     s = board.status["learner"]
@@ -173,16 +178,9 @@ def test_free_running_learner_killed_and_restarted_loses_nothing(nodes, probe, t
               "eval_episodes": 1, "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 500,
               "run_id": "freekill", "results": str(tmp_path / "results.csv"), "rate_hz": 150.0}
     board = Board(probe)
-    learner, actor, sim = start_system(nodes, params)
-    probe.spin_until(lambda: board.get("learner", "env_step") >= 1200, RUN_TIMEOUT, "1200 steps", board.describe)
-    learner.kill(signal.SIGKILL)
-    assert learner.wait(10) == -signal.SIGKILL
-    killed_at = board.get("learner", "env_step")
-    restarted = nodes("learner_node", params, name="learner")
-    wait_for_exit(probe, board, [restarted, actor, sim])
-    assert_clean(restarted, actor, sim)
+    restarted, actor, sim, killed_at = run_killing_one(nodes, probe, board, params, "learner", 1200, "learner")
     log = restarted.log()
-    resumed_at = int(log.split("resumed from ")[1].split(": ")[1].split(" ")[0])
+    resumed_at = learner_resumed_at(log)
     assert 0 < resumed_at <= killed_at, (resumed_at, killed_at)
     s = board.status["learner"]
     assert s.env_step == total and s.gaps == 0, board.describe()

@@ -26,12 +26,7 @@ SCALE = torch.logspace(0, 3.6, D)
 """Per-dimension magnitudes from 1 to ~4000, as Humanoid-v5's unscaled states (up to ~3785 seen)."""
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def humanoid_scale_rollout(seed: int, n: int = N) -> Rollout:
