@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy  # noqa: F401  (fail loudly, not skip, when ROS is not importable)
-from dac_msgs.msg import PolicyWeights, Status, Transition
+from dac_msgs.msg import PolicyWeights, Status, TrainerAck, Transition
 from test_ros_system import (
     BASE,
     DAC,
@@ -29,7 +29,7 @@ from test_ros_system import (
 
 from dac_ros.demos import save_npz
 from dac_ros.ros import topics
-from dac_ros.ros.convert import transition_to_msg, weights_to_msg
+from dac_ros.ros.convert import ack_msg, transition_to_msg, weights_to_msg
 from dac_ros.types import Demonstrations
 from dac_ros.types import Transition as TransitionData
 from dac_ros.weights import PolicyWeights as PolicyWeightsData
@@ -231,6 +231,32 @@ def test_a_pair_of_a_fleet_killed_and_restarted_loses_nothing(nodes, probe, tmp_
     for a, (n, lo, hi) in per_actor.items():  # seqs 0..n-1 of each pair, each consumed once
         assert n > 0 and lo == 0 and hi == n - 1, (a, per_actor[a])
     assert_rows_once(tmp_path / "results.csv", [1000, 2000, 3000])
+
+
+def test_a_done_sim_asked_to_resend_exits_when_the_learner_is_done(nodes, probe, tmp_path):
+    """Free-running: the learner (here the probe) nacks the sim's first seq once the sim is done, then says it is
+    done itself. The sim ends its re-send and exits 0 (it used to keep replaying for a learner that had left and
+    never exit: a fleet whose learner ended hung on its sims)."""
+    total, run_id, incarnation = 200, "nackdone", 7
+    params = {**BASE, **SAC, "mode": "free", "total_steps": total, "warmup_steps": total, "eval_interval": 0,
+              "eval_episodes": 1, "run_id": run_id}
+    board = Board(probe)  # reads the transitions: the sim's reader
+    acks = probe.node.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.ACK_QOS)
+    status = probe.node.create_publisher(Status, topics.STATUS, topics.STATUS_QOS)
+
+    def learner_status(state: str, steps: int) -> None:
+        status.publish(Status(node="learner", run_id=run_id, incarnation=incarnation, state=state, env_step=steps))
+
+    learner_status("training", 0)
+    actor, sim = nodes("actor_node", params), nodes("sim_node", params)
+    probe.spin_until(lambda: board.get("sim", "state") == "done", RUN_TIMEOUT, "the sim's done", board.describe)
+    assert sorted(board.transitions) == list(range(total))
+    acks.publish(ack_msg("actor0", 0, 0, 0, 0, run_id, incarnation, next_seq=0, nack=True))
+    probe.spin_until(lambda: "re-sending" in sim.log(), 60, "the sim's re-send", lambda: sim.log()[-3000:])
+    learner_status("done", total)
+    wait_for_exit(probe, board, [sim, actor])
+    assert "the learner asks for seq 0 on" in sim.log()
+    assert_clean(sim, actor)
 
 
 def test_forged_transition_seq_far_ahead_is_rejected_and_poisons_nothing(nodes, probe, tmp_path):

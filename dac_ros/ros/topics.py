@@ -70,11 +70,11 @@ STEP_QOS = _qos(10)
 """Observation, Action: reliable, volatile, keep last 10 (one message in flight per actor;
 the sim re-sends after a timeout)."""
 TRANSITIONS_QOS = _qos(1000)
+"""Transitions: reliable, volatile, keep last 1000 (absorbs a free-running learner's bursts; what still
+overflows shows up as a seq gap, which the learner nacks)."""
 ACK_QOS = _qos(1000)
 """/dac/trainer_ack: every sim of a fleet reads every pair's acks; a deep history keeps a busy sim from
 losing its own ack behind the others' (it would re-send after ack_timeout and stall)."""
-"""Transitions: reliable, volatile, keep last 1000 (absorbs a free-running learner's bursts; what still
-overflows shows up as a seq gap)."""
 DEMONSTRATIONS_QOS = _qos(0, DurabilityPolicy.TRANSIENT_LOCAL, HistoryPolicy.KEEP_ALL)
 """Demonstrations: reliable + transient_local (as `dac-bag play` offers them, keeping the whole bag), keep
 all: a learner that starts after the player still receives the whole set."""

@@ -49,6 +49,9 @@ AWAIT_TIMEOUT = 10.0
 (a sim that keeps no log of its transitions cannot re-send)."""
 NACK_PERIOD = 1.0
 """Seconds between repeated nacks while waiting for a sim to re-send."""
+POSITION_EVERY = 100
+"""Free-running: the learner's position goes to a pair's sim every this many of its transitions consumed (and
+every tick): it moves the sim's re-send window (sim_node.sim.REPLAY_WINDOW) and lets it forget what is durable."""
 
 
 class LearnerViz(RunHooks):
@@ -300,6 +303,8 @@ class LearnerNode(DacNode):
         if not self.collecting or self.core.env_steps == self.params.run.total_steps:
             self.collecting.append(time.monotonic())
         self.maybe_checkpoint()  # before the ack, which then tells the sim it may forget the transition
+        if not self.lockstep and self.consumed_count[t.actor_id] % POSITION_EVERY == 0:
+            self.ack(t)
         if self.lockstep:
             self.ack(t)  # first: the sim asks for the next action while the weights travel (the actor waits)
             self.report(report)

@@ -47,7 +47,11 @@ from dac_ros.types import Transition as TransitionData
 SETTINGS = ["mode", "actor_id", "pair", "transition_readers", "run_id", "status_period", "exit_on_done",
             "action_timeout", "ack_timeout", "rate_hz"]
 REPLAY_BURST = 100
-"""Free-running: logged transitions re-sent per 10 ms tick after a learner's nack (its reader keeps 1000)."""
+"""Free-running: logged transitions re-sent per 10 ms tick after a learner's nack."""
+REPLAY_WINDOW = 200
+"""Free-running re-send window: at most this many seqs past the learner's acknowledged position in flight, so
+the re-sends of a fleet's sims together stay within the learner's reader (it keeps 1000) instead of pushing
+out the very seq it asked for (which made it ask again: a re-send storm)."""
 LOG_LIMIT = 50_000
 """Free-running: the sim pauses when this many transitions wait for the learner's checkpoint (a learner
 that is down); lockstep never gets near it (the learner checkpoints every checkpoint_interval)."""
@@ -259,7 +263,7 @@ class SimNode(DacNode):
         behind = self.learner_next < self.loop.transition_seq
         # a nack; free-running also a restarted learner's first position (a sim that is done sends nothing
         # the learner could nack)
-        if behind and (msg.nack or (new and not self.lockstep and not self.replaying)):
+        if behind and not self.learner_done and (msg.nack or (new and not self.lockstep and not self.replaying)):
             self.get_logger().info(f"the learner asks for seq {self.learner_next} on; re-sending "
                                    f"{self.loop.transition_seq - self.learner_next} transition(s) from the log")
             self.replaying = True
@@ -345,6 +349,8 @@ class SimNode(DacNode):
         if msg.incarnation > 0 and msg.incarnation >= self.learner_incarnation:  # a learner's
             if msg.state == "done":
                 self.learner_done = True
+                self.replaying = False  # a done learner asks for nothing more
+                self.replay.clear()
                 if self.state not in ("waiting", "starting", "done"):
                     self.get_logger().info(f"the learner is done ({msg.env_step} transitions); sim stopping")
                     self.on_done()
@@ -386,10 +392,13 @@ class SimNode(DacNode):
                     self.next_request()
             return
         if not self.lockstep and (self.replaying or len(self.log) >= LOG_LIMIT):
-            for _ in range(min(REPLAY_BURST, len(self.replay))):
+            base = self.learner_next if self.learner_next is not None else (self.replay[0] if self.replay else 0)
+            sent = 0
+            while self.replay and sent < REPLAY_BURST and self.replay[0] < base + REPLAY_WINDOW:
                 seq = self.replay.popleft()
-                if seq in self.log:
+                if seq >= base and seq in self.log:  # below base: the learner has it
                     self.transition_pub.publish(self.log[seq])
+                    sent += 1
             if not self.replay:
                 self.replaying = False
             if self.request is None and self.stored_action is None and self.state != "done":
@@ -428,7 +437,7 @@ class SimNode(DacNode):
         or says it is done: until then a restarted learner may still ask for what the log holds."""
         if self.state != "done" or not self.params["exit_on_done"] or self.finished:
             return
-        if self.replaying or ((self.log or self.eval_log) and not self.learner_done):
+        if not self.learner_done and (self.replaying or self.log or self.eval_log):
             if not self.exit_held:
                 self.exit_held = True
                 self.get_logger().info(f"keeping {len(self.log)} transition(s) and {len(self.eval_log)} "
