@@ -259,6 +259,51 @@ def test_a_done_sim_asked_to_resend_exits_when_the_learner_is_done(nodes, probe,
     assert_clean(sim, actor)
 
 
+def test_a_done_lockstep_sim_re_sends_its_log_to_a_restarted_learner(nodes, probe, tmp_path):
+    """Lockstep: the learner (the probe) acks every transition without making it durable, so the sim that is
+    done keeps its log. A restarted learner (a newer incarnation's Status) gets the oldest logged transition
+    unasked and then, one per ack, the rest in order, the same transitions; its `done` ends the sim (exit 0)."""
+    total, run_id = 120, "donere"
+    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": total, "eval_interval": 0, "eval_episodes": 1,
+              "run_id": run_id}
+    board = Board(probe)
+    acks = probe.node.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.ACK_QOS)
+    status = probe.node.create_publisher(Status, topics.STATUS, topics.STATUS_QOS)
+    learner = {"incarnation": 1}
+    received: list[tuple[int, int]] = []  # (incarnation acking it, seq), in arrival order
+
+    def on_transition(m: Transition) -> None:
+        inc = learner["incarnation"]
+        received.append((inc, m.seq))
+        acks.publish(ack_msg(m.actor_id, m.seq, m.seq + 1, 0, 1, run_id, inc))  # durable_seq -1: keep it all
+
+    probe.node.create_subscription(Transition, topics.TRANSITIONS, on_transition, topics.TRANSITIONS_QOS)
+
+    def learner_status(state: str) -> None:
+        status.publish(Status(node="learner", run_id=run_id, incarnation=learner["incarnation"], state=state))
+
+    learner_status("training")
+    from dac_ros.networks import TanhGaussianPolicy
+
+    weights = probe.node.create_publisher(PolicyWeights, topics.POLICY, topics.POLICY_QOS)  # the initial policy
+    layout, data = pack_module(TanhGaussianPolicy(4, 1, (32, 32), -3 * np.ones(1), 3 * np.ones(1)),
+                               {"kind": "TanhGaussianPolicy", "obs_dim": 4, "act_dim": 1, "hidden": [32, 32]})
+    weights.publish(weights_to_msg(PolicyWeightsData(1, "sac", TASK, 4, 1, layout, data, 0, run_id, 1)))
+    actor, sim = nodes("actor_node", params), nodes("sim_node", params)
+    probe.spin_until(lambda: board.get("sim", "state") == "done", RUN_TIMEOUT, "the sim's done", board.describe)
+    assert [s for i, s in received if i == 1] == list(range(total))
+    probe.spin(1.0)
+    assert sim.alive(), sim.log()[-3000:]  # it keeps the log the learner has not made durable
+    learner["incarnation"] = 2
+    learner_status("training")
+    probe.spin_until(lambda: [s for i, s in received if i == 2] == list(range(total)), 120,
+                     "the whole log re-sent to the new learner", lambda: f"{received[-20:]}\n{sim.log()[-3000:]}")
+    learner_status("done")
+    wait_for_exit(probe, board, [sim, actor])
+    assert_clean(sim, actor)
+    assert board.resent_differs == []  # the same transitions, not new steps
+
+
 def test_forged_transition_seq_far_ahead_is_rejected_and_poisons_nothing(nodes, probe, tmp_path):
     total, warmup = 800, 300
     params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 0, "eval_episodes": 1}
