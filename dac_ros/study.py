@@ -4,11 +4,11 @@ environment steps, five seeds, on Ray Tune; then the figures and the summary tab
     dac-study --tasks Hopper-v5,HalfCheetah-v5 --methods dac,sac,gail --seeds 0-4 --steps 200000 \
         [--out benchmarks/results/study] [--state runs/study] [--address ray://HOST:10001] \
         [--cpus-per-trial 1] [--gpus-per-trial auto] [--max-concurrent N] [--order seed-major|cheap-first] \
-        [--set FIELD=VALUE | METHOD:FIELD=VALUE ...] [--eval-interval 10000 --eval-episodes 10]
+        [--ensemble 1] [--set FIELD=VALUE | METHOD:FIELD=VALUE ...] [--eval-interval 10000 --eval-episodes 10]
     dac-study plot    [--out benchmarks/results/study]     # fig1.png, fig2.png
     dac-study summary [--out benchmarks/results/study]     # the tables of README.md, between its markers
 
-One Ray Tune trial per (task, method, seed), each the in-process trainer (dac_ros.trainer) with its
+One Ray Tune trial per (task, method, seed) by default, each the in-process trainer (dac_ros.trainer) with its
 checkpoint in <state>/<task>/<method>_s<seed>/ckpt/ every 10k steps and its evaluation rows (Section 5.1)
 in <out>/<task>/<method>_s<seed>.csv. A finished trial leaves done.json beside ckpt/ (which it removes unless
 --keep-checkpoints) and a later study skips it; a killed study started again with the same command resumes
@@ -17,11 +17,23 @@ runs embedded in this process (nothing to start by hand); --address joins a runn
 need this checkout importable (PYTHONPATH is handed to the workers when set). Methods: the six of Fig. 1
 and the two Fig. 2 ablations of DAC, dac_no_kl_reward (use_kl_reward=false) and dac_no_kl_policy
 (use_kl_policy_loss=false), which run only on --ablation-tasks (HalfCheetah-v5, as in Fig. 2).
+
+--ensemble N: one trial trains up to N seeds of a (task, method) as one vectorised model (dac_ros/ensemble.py;
+sac, dac and the two ablations; the other methods stay one seed a trial), with --cpus-per-trial CPUs whatever
+its seeds. The groups are consecutive seeds of the plan (`group_trials`; with cheap-first none spans the
+third seed of its cell, so every cell still gets three seeds before any gets a fourth: --ensemble 5, seeds
+0-4, trains 0-2 then 3-4) and are named for their seeds (Hopper-v5/dac_s0-2). Every seed keeps the files of
+a trial of its own: its CSV, its single-seed checkpoint in <state>/<task>/<method>_s<seed>/ckpt/ and its
+done.json, so a study with another --ensemble (1 included) and the summary see the same files. The group
+is the unit of scheduling, the seed the unit of work: a restarted study forms the same groups, skips the
+seeds with done.json and trains the rest of each group together from their checkpoints (seeds whose
+checkpoints stand at different steps first catch up to one step: `train_group`).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -227,6 +239,74 @@ def plan(tasks: list[str], methods: list[str], seeds: list[int], steps: int, out
     return [t for _, t in sorted(trials, key=lambda kt: kt[0])]
 
 
+def seed_label(seeds: list[int] | tuple[int, ...]) -> str:
+    """[0, 1, 2] -> '0-2'; [0, 2, 5, 6] -> '0,2,5-6' (runs of consecutive seeds as ranges)."""
+    parts: list[str] = []
+    i = 0
+    while i < len(seeds):
+        j = i
+        while j + 1 < len(seeds) and seeds[j + 1] == seeds[j] + 1:
+            j += 1
+        parts.append(str(seeds[i]) if j == i else f"{seeds[i]}-{seeds[j]}")
+        i = j + 1
+    return ",".join(parts)
+
+
+@dataclass(frozen=True)
+class Group:
+    """The seeds of one (task, method) that one Ray Tune trial trains, as one ensemble (dac_ros/ensemble.py)
+    when it holds several; every seed keeps the files of a trial of its own (Trial: CSV, ckpt/, done.json)."""
+
+    trials: tuple[Trial, ...]
+
+    @property
+    def task(self) -> str:
+        return self.trials[0].task
+
+    @property
+    def method(self) -> str:
+        return self.trials[0].method
+
+    @property
+    def seeds(self) -> list[int]:
+        return [t.seed for t in self.trials]
+
+    @property
+    def name(self) -> str:
+        """Hopper-v5/dac_s0-2 (a group of one seed: the trial's own name, Hopper-v5/dac_s0)."""
+        return f"{self.task}/{self.method}_s{seed_label(self.seeds)}"
+
+
+def supports_ensemble(method: str) -> bool:
+    """Whether the method's algorithm trains several seeds in one model (SAC, DAC and the DAC ablations)."""
+    from dac_ros.algos import ALGORITHMS
+
+    return bool(getattr(ALGORITHMS[METHODS[method][0]], "supports_ensemble", False))
+
+
+def group_trials(trials: list[Trial], ensemble: int = 1, order: str = "seed-major") -> list[Group]:
+    """The Ray Tune trials of a plan (`plan`'s order): the seeds of each (task, method) whose algorithm
+    supports an ensemble in groups of up to `ensemble` consecutive seeds of the plan, every other method
+    one seed a group. A group starts where its first seed stands in the plan. With cheap-first no group
+    holds seeds from both sides of the FIRST_ROUND_SEEDS-th seed of its cell, so every cell still gets its
+    first FIRST_ROUND_SEEDS seeds before any cell gets another (e.g. --ensemble 5, seeds 0-4: 0-2, then 3-4).
+    The groups depend only on the plan, never on which seeds are done, so a restarted study forms the same
+    ones (a group's finished seeds are skipped when it runs: `train_group`)."""
+    if ensemble < 1:
+        raise StudyError(f"--ensemble {ensemble}: expected at least 1 (seeds per trial)")
+    cells: dict[tuple[str, str], list[list[int]]] = {}  # (task, method) -> groups, as indices into `trials`
+    for i, t in enumerate(trials):
+        chunks = cells.setdefault((t.task, t.method), [])
+        size = ensemble if supports_ensemble(t.method) else 1
+        index = sum(len(c) for c in chunks)  # the seed's place in its cell (plans list a cell's seeds in order)
+        boundary = order == "cheap-first" and index == FIRST_ROUND_SEEDS
+        if not chunks or len(chunks[-1]) >= size or boundary:
+            chunks.append([])
+        chunks[-1].append(i)
+    groups = sorted((c for chunks in cells.values() for c in chunks), key=lambda c: c[0])
+    return [Group(tuple(trials[i] for i in c)) for c in groups]
+
+
 def read_marker(trial: Trial) -> dict | None:
     """The done.json of a trial finished with at least its steps, else None."""
     try:
@@ -263,69 +343,180 @@ def _evaluation_observer(trainer_cls, callback) -> dict:
 
 
 def run_trial(config: dict) -> None:
-    """Ray Tune function trainable: train one (task, method, seed), resuming from its checkpoint; write
-    done.json at the end. Reports env_step and mean_return after every evaluation."""
+    """Ray Tune function trainable: train one group of seeds (config["group"]: its trials as dicts, as
+    `run_study` hands them; config["trial"]: one trial) with `train_group`, reporting to Tune."""
     import torch
     from ray import tune
 
-    from dac_ros.checkpoint import checkpoint_exists
+    trials = [Trial(**t) for t in (config.get("group") or [config["trial"]])]
+    torch.set_num_threads(trials[0].threads)
+    train_group(trials, tune.report)
+
+
+def checkpoint_step(trial: Trial) -> int:
+    """The environment step of the trial's checkpoint (0 without one)."""
+    from dac_ros.checkpoint import STATE, CheckpointError, checkpoint_exists
+
+    if not checkpoint_exists(trial.checkpoint_dir):
+        return 0
+    path = Path(trial.checkpoint_dir) / STATE
+    try:
+        return int(json.loads(path.read_text())["counters"][0])
+    except (OSError, ValueError, KeyError, IndexError, TypeError) as e:
+        raise CheckpointError(f"{path}: no environment step counter ({e!r})") from None
+
+
+def _run_config(trial: Trial, results: str | None = None, checkpoint_dir: str | None = None):
     from dac_ros.config import RunConfig
-    from dac_ros.evaluation import current_commit
+
+    return RunConfig(task=trial.task, algorithm=trial.algorithm, seed=trial.seed, total_steps=trial.steps,
+                     reward_delay=trial.reward_delay, demos=trial.demos, eval_interval=trial.eval_interval,
+                     eval_episodes=trial.eval_episodes, results=results or trial.results,
+                     checkpoint_dir=checkpoint_dir or trial.checkpoint_dir,
+                     checkpoint_interval=trial.checkpoint_interval, algo=dict(trial.algo))
+
+
+def _reporter(seeds: list[int], report, t0: float):
+    """A RunHooks observer that calls `report` once every seed of `seeds` has its evaluation at a step: the
+    step, the mean return over the seeds (a seed's own with one seed) and each seed's."""
+    from dac_ros.hooks import RunHooks
+
+    class Report(RunHooks):
+        def __init__(self):
+            self.pending: dict[int, dict[int, float]] = {}
+
+        def on_evaluation(self, record) -> None:
+            got = self.pending.setdefault(record.env_step, {})
+            got[record.seed] = record.mean_return
+            if len(got) == len(seeds):
+                del self.pending[record.env_step]
+                metrics = {"env_step": record.env_step, "mean_return": float(np.mean(list(got.values()))),
+                           "elapsed_s": time.time() - t0}
+                if len(seeds) > 1:
+                    metrics.update({f"return_s{s}": got[s] for s in seeds})
+                report(metrics)
+
+    return Report()
+
+
+def _trainer(trials: list[Trial], report, t0: float):
+    """The trainer of these seeds of one cell: one seed, an InProcessTrainer (the single-seed code path);
+    several, an EnsembleTrainer, whose members have the seeds' own results and checkpoint paths."""
     from dac_ros.trainer import InProcessTrainer
 
-    trial = Trial(**config["trial"])
-    torch.set_num_threads(trial.threads)
-    trial.trial_dir.mkdir(parents=True, exist_ok=True)
-    results = Path(trial.results)
-    results.parent.mkdir(parents=True, exist_ok=True)
-    if read_marker(trial) is not None:  # finished in an earlier study that Tune did not see end
-        return
-    if not checkpoint_exists(trial.checkpoint_dir) and results.exists():
-        results.unlink()  # rows of a start killed before its first checkpoint: this start writes them anew
-    starts_path = trial.trial_dir / "starts.json"
-    try:
-        starts = int(json.loads(starts_path.read_text()).get("starts", 0)) + 1
-    except (OSError, ValueError):
-        starts = 1
-    _write_json(starts_path, {"starts": starts})  # a counter of trainer starts (resumes and retries count)
-    run = RunConfig(task=trial.task, algorithm=trial.algorithm, seed=trial.seed, total_steps=trial.steps,
-                    reward_delay=trial.reward_delay, demos=trial.demos, eval_interval=trial.eval_interval,
-                    eval_episodes=trial.eval_episodes, results=trial.results, checkpoint_dir=trial.checkpoint_dir,
-                    checkpoint_interval=trial.checkpoint_interval, algo=dict(trial.algo))
+    hook = _reporter([t.seed for t in trials], report, t0)
+    if len(trials) == 1:
+        return InProcessTrainer(_run_config(trials[0]), **_evaluation_observer(InProcessTrainer, hook.on_evaluation))
+    from dac_ros.ensemble import EnsembleTrainer
+
+    first = trials[0]
+    for t in trials[1:]:
+        same = dataclasses.replace(t, seed=first.seed, results=first.results, checkpoint_dir=first.checkpoint_dir)
+        if same != first:
+            raise StudyError(f"{t.name} and {first.name} differ in more than seed and paths: not one ensemble")
+    results = str(Path(first.results).parent / f"{first.method}_s{{seed}}.csv")
+    checkpoints = str(first.trial_dir.parent / f"{first.method}_s{{seed}}" / "ckpt")
+    ensemble = EnsembleTrainer(_run_config(first, results, checkpoints), [t.seed for t in trials], hooks=[hook])
+    for t, m in zip(trials, ensemble.members):
+        if (m.run.results, m.run.checkpoint_dir) != (t.results, t.checkpoint_dir):
+            ensemble.close()
+            raise StudyError(f"{t.name}: the ensemble's paths {m.run.results}, {m.run.checkpoint_dir} are not the "
+                             f"trial's {t.results}, {t.checkpoint_dir} (is '{{seed}}' in --out or --state?)")
+    return ensemble
+
+
+def _members(trainer) -> list:
+    return list(getattr(trainer, "members", [trainer]))
+
+
+def train_group(trials: list[Trial], report=None) -> list[Trial]:
+    """Train the unfinished seeds of a group (one (task, method), `group_trials`) to their steps, resuming
+    each from its checkpoint, and write each seed's done.json; returns the seeds trained.
+
+    The group is the unit of scheduling, its seeds the unit of work: seeds with done.json are skipped (left as
+    they are), the others train together, one ensemble (EnsembleTrainer) when they are several. An ensemble
+    resumes from one step, so seeds whose checkpoints stand at different steps (a study killed between the
+    seeds' checkpoint saves of one step, or one run before with another --ensemble) first catch up: those
+    furthest behind train (as an ensemble of their own, or alone) to the next seed's step, and so on, then all
+    of them on together. A seed trained alone for a stretch differs from its run in an ensemble at float32
+    rounding only (docs/algorithm.md, "Many seeds in one process"). `report(metrics)` gets env_step and
+    mean_return (over the seeds) after each evaluation step."""
+    from dac_ros.checkpoint import checkpoint_exists
+    from dac_ros.evaluation import current_commit
+
+    report = report or (lambda metrics: None)
+    for t in trials:
+        t.trial_dir.mkdir(parents=True, exist_ok=True)
+        Path(t.results).parent.mkdir(parents=True, exist_ok=True)
+    todo = [t for t in trials if read_marker(t) is None]  # finished in an earlier study that Tune did not see end
+    starts: dict[int, int] = {}
+    for t in todo:
+        if not checkpoint_exists(t.checkpoint_dir) and Path(t.results).exists():
+            Path(t.results).unlink()  # rows of a start killed before its first checkpoint: this start writes them anew
+        starts_path = t.trial_dir / "starts.json"
+        try:
+            starts[t.seed] = int(json.loads(starts_path.read_text()).get("starts", 0)) + 1
+        except (OSError, ValueError):
+            starts[t.seed] = 1
+        _write_json(starts_path, {"starts": starts[t.seed]})  # trainer starts (resumes and retries count)
+    if not todo:
+        return []
     t0 = time.time()
-
-    def report(e) -> None:
-        tune.report({"env_step": e.env_step, "mean_return": e.mean_return, "elapsed_s": time.time() - t0})
-
-    trainer = InProcessTrainer(run, **_evaluation_observer(InProcessTrainer, report))
-    start_step = trainer.loop.env_step
+    at = {t.seed: checkpoint_step(t) for t in todo}
+    start_step = dict(at)
+    while len(set(at.values())) > 1:  # catch up: the seeds furthest behind to the next step of another seed
+        low, step = sorted(set(at.values()))[:2]
+        behind = [t for t in todo if at[t.seed] == low]
+        trainer = _trainer(behind, report, t0)
+        try:
+            trainer.train(step - low)
+        finally:
+            trainer.close()
+        for t, m in zip(behind, _members(trainer)):
+            if m.loop.env_step != step:
+                raise RuntimeError(f"{t.name}: caught up to step {m.loop.env_step}, not {step}")
+            at[t.seed] = step
+    trainer = _trainer(todo, report, t0)
     try:
         trainer.train()
     finally:
         if hasattr(trainer, "close"):
             trainer.close()
-    if trainer.loop.env_step < trial.steps:
-        raise RuntimeError(f"{trial.name}: training ended at step {trainer.loop.env_step} of {trial.steps}")
-    last = trainer.evaluations[-1] if trainer.evaluations else None
-    commit = getattr(trainer, "commit", None) or current_commit()
-    _write_json(trial.marker, {
-        "task": trial.task, "method": trial.method, "algorithm": trial.algorithm, "seed": trial.seed,
-        "steps": trial.steps, "env_step": trainer.loop.env_step, "commit": commit, "starts": starts,
-        "evaluations": len(trainer.evaluations), "final_mean_return": last.mean_return if last else None,
-        "resumed_from_step": start_step, "seconds_this_start": round(time.time() - t0, 1),
-        "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "algo": trial.algo,
-    })
-    if not trial.keep_checkpoint:
-        shutil.rmtree(trial.checkpoint_dir, ignore_errors=True)
+    members = _members(trainer)
+    for t, m in zip(todo, members):
+        if m.loop.env_step < t.steps:
+            raise RuntimeError(f"{t.name}: training ended at step {m.loop.env_step} of {t.steps}")
+    for t, m in zip(todo, members):
+        last = m.evaluations[-1] if m.evaluations else None
+        commit = getattr(m, "commit", None) or current_commit()
+        marker = {
+            "task": t.task, "method": t.method, "algorithm": t.algorithm, "seed": t.seed,
+            "steps": t.steps, "env_step": m.loop.env_step, "commit": commit, "starts": starts[t.seed],
+            "evaluations": len(m.evaluations), "final_mean_return": last.mean_return if last else None,
+            "resumed_from_step": start_step[t.seed], "seconds_this_start": round(time.time() - t0, 1),
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "algo": t.algo,
+        }
+        if len(todo) > 1:
+            marker["ensemble"] = [u.seed for u in todo]  # the seeds it finished with, in one model
+        _write_json(t.marker, marker)
+        if not t.keep_checkpoint:
+            shutil.rmtree(t.checkpoint_dir, ignore_errors=True)
+    return todo
 
 
 # ---- the driver ----------------------------------------------------------------------------------------
+
+def _config_name(config: dict) -> str:
+    """The group's name (Hopper-v5/dac_s0-2) of a Tune trial's config."""
+    items = config.get("group") or [config["trial"]]
+    return f"{items[0]['task']}/{items[0]['method']}_s{seed_label([t['seed'] for t in items])}"
+
 
 def _progress_callback(total: int, skipped: int):
     from ray import tune
 
     class Progress(tune.Callback):
-        """One line per trial event: trials done / running / pending / failed."""
+        """One line per trial event: trials (groups of seeds) done / running / pending / failed."""
 
         def __init__(self):
             self.done, self.running, self.failed = skipped, set(), set()
@@ -339,8 +530,7 @@ def _progress_callback(total: int, skipped: int):
 
         @staticmethod
         def name(trial) -> str:
-            t = trial.config["trial"]
-            return f"{t['task']}/{t['method']}_s{t['seed']}"
+            return _config_name(trial.config)
 
         def on_trial_start(self, iteration, trials, trial, **info):
             self.running.add(trial.trial_id)
@@ -367,10 +557,12 @@ def _progress_callback(total: int, skipped: int):
     return Progress()
 
 
-def run_study(trials: list[Trial], *, address: str = "", cpus: int | None = None, cpus_per_trial: float = 1,
-              gpus_per_trial: float | None = None, max_concurrent: int | None = None, retries: int = 1,
-              state: Path, verbose: int = 0) -> int:
-    """Run the trials without done.json on Ray Tune; 0 when every trial of the plan is done, 1 otherwise."""
+def run_study(groups: list[Group] | list[Trial], *, address: str = "", cpus: int | None = None,
+              cpus_per_trial: float = 1, gpus_per_trial: float | None = None, max_concurrent: int | None = None,
+              retries: int = 1, state: Path, verbose: int = 0) -> int:
+    """Run the groups (`group_trials`; a Trial is a group of one) with a seed lacking done.json on Ray Tune,
+    one Tune trial per group, each with `cpus_per_trial` CPUs whatever its number of seeds; 0 when every seed
+    of the plan is done, 1 otherwise."""
     import logging
 
     import ray
@@ -378,10 +570,17 @@ def run_study(trials: list[Trial], *, address: str = "", cpus: int | None = None
 
     from dac_ros import study as this  # the trainable by module reference, also when run as __main__
 
-    todo = [t for t in trials if read_marker(t) is None]
-    skipped = len(trials) - len(todo)
-    print(f"dac-study: {len(trials)} trials, {skipped} already done, {len(todo)} to run "
-          f"(state {state}, results {Path(trials[0].results).parent.parent})", flush=True)
+    groups = [g if isinstance(g, Group) else Group((g,)) for g in groups]
+    trials = [t for g in groups for t in g.trials]
+    todo = [g for g in groups if any(read_marker(t) is None for t in g.trials)]
+    skipped = len(groups) - len(todo)
+    where = f"(state {state}, results {Path(trials[0].results).parent.parent})"
+    if len(groups) == len(trials):  # one seed a trial
+        print(f"dac-study: {len(trials)} trials, {skipped} already done, {len(todo)} to run {where}", flush=True)
+    else:
+        left = sum(read_marker(t) is None for t in trials)
+        print(f"dac-study: {len(groups)} trials of {len(trials)} seeds, {skipped} already done, {len(todo)} to run "
+              f"({left} seeds) {where}", flush=True)
     if not todo:
         return 0
     threads = str(max(1, int(cpus_per_trial)))
@@ -401,29 +600,33 @@ def run_study(trials: list[Trial], *, address: str = "", cpus: int | None = None
         resources = {"cpu": cpus_per_trial, "gpu": gpus_per_trial}
         print(f"dac-study: Ray {ray.__version__}, cluster {ray.cluster_resources()}, per trial {resources}, "
               f"at most {max_concurrent or 'as many as fit'} at once", flush=True)
+
+        def dirname(tr) -> str:
+            return _config_name(tr.config).replace("/", "_").replace(",", "_")
+
         tuner = tune.Tuner(
             tune.with_resources(this.run_trial, resources),
-            param_space={"trial": tune.grid_search([asdict(t) for t in todo])},
-            tune_config=tune.TuneConfig(
-                max_concurrent_trials=max_concurrent,
-                trial_name_creator=lambda tr: "{task}_{method}_s{seed}".format(**tr.config["trial"]),
-                trial_dirname_creator=lambda tr: "{task}_{method}_s{seed}".format(**tr.config["trial"])),
+            param_space={"group": tune.grid_search([[asdict(t) for t in g.trials] for g in todo])},
+            tune_config=tune.TuneConfig(max_concurrent_trials=max_concurrent, trial_name_creator=dirname,
+                                        trial_dirname_creator=dirname),
             run_config=tune.RunConfig(
                 name=time.strftime("study_%Y%m%d_%H%M%S"), storage_path=str((state / "tune").resolve()),
                 failure_config=tune.FailureConfig(max_failures=retries), verbose=verbose,
-                callbacks=[_progress_callback(len(trials), skipped)]))
+                callbacks=[_progress_callback(len(groups), skipped)]))
         grid = tuner.fit()
         errors = {}
         for result in grid:
             if result.error is not None:
-                t = result.config["trial"]
-                errors[f"{t['task']}/{t['method']}_s{t['seed']}"] = result.error
+                items = result.config.get("group") or [result.config["trial"]]
+                for t in items:
+                    errors[f"{t['task']}/{t['method']}_s{t['seed']}"] = result.error
     finally:
         ray.shutdown()
     missing = [t.name for t in trials if read_marker(t) is None]
     for name in missing:
         print(f"dac-study: NOT DONE {name}: {errors.get(name, 'no done.json (stopped?)')}", file=sys.stderr)
-    print(f"dac-study: {len(trials) - len(missing)}/{len(trials)} trials done"
+    unit = "trials" if len(groups) == len(trials) else "seeds"
+    print(f"dac-study: {len(trials) - len(missing)}/{len(trials)} {unit} done"
           + (f", {len(missing)} not done" if missing else ""), flush=True)
     return 1 if missing else 0
 
@@ -694,6 +897,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gpus-per-trial", default="auto", help="a fraction, or auto (shared by the trials at once)")
     p.add_argument("--max-concurrent", type=int, default=0, help="trials at once (0: as many as fit)")
     p.add_argument("--order", default="seed-major", choices=("seed-major", "cheap-first"))
+    p.add_argument("--ensemble", type=int, default=1, metavar="N",
+                   help="up to N seeds of a (task, method) per trial, trained as one model (sac, dac and the "
+                        "ablations; other methods one seed a trial); 1: one seed a trial")
     p.add_argument("--ablation-tasks", default="HalfCheetah-v5", help="tasks of dac_no_kl_* ('all': every task)")
     p.add_argument("--set", nargs="*", action="extend", default=[], metavar="[METHOD:]FIELD=VALUE",
                    help="algorithm config overrides, e.g. hidden=[32,32] dac:rnd_epochs=5")
@@ -718,14 +924,17 @@ def main(argv: list[str] | None = None) -> int:
                       eval_interval=a.eval_interval, eval_episodes=a.eval_episodes,
                       checkpoint_interval=a.checkpoint_interval, threads=max(1, int(a.cpus_per_trial)),
                       keep_checkpoint=a.keep_checkpoints)
+        groups = group_trials(trials, a.ensemble, a.order)
     except (StudyError, ValueError) as e:
         print(f"dac-study: {e}", file=sys.stderr)
         return 2
     if a.dry_run:
-        for t in trials:
-            print(f"{t.name}{'  (done)' if read_marker(t) else ''}  {t.algo or ''}")
+        for g in groups:
+            done = [t.seed for t in g.trials if read_marker(t)]
+            mark = "" if not done else "  (done)" if len(done) == len(g.trials) else f"  (done: s{seed_label(done)})"
+            print(f"{g.name}{mark}  {g.trials[0].algo or ''}")
         return 0
-    return run_study(trials, address=a.address, cpus=a.cpus or None, cpus_per_trial=a.cpus_per_trial,
+    return run_study(groups, address=a.address, cpus=a.cpus or None, cpus_per_trial=a.cpus_per_trial,
                      gpus_per_trial=gpus, max_concurrent=a.max_concurrent or None, retries=a.retries,
                      state=Path(a.state), verbose=a.verbose)
 

@@ -1,5 +1,7 @@
-"""dac-study (dac_ros.study): the plan and its order, the summary's numbers on hand-written CSVs, and a tiny
-study under an embedded local Ray that is killed after its first finished trial and started again."""
+"""dac-study (dac_ros.study): the plan and its order, the groups of seeds of --ensemble, the summary's numbers
+on hand-written CSVs, a group with a seed done and seeds at different checkpoint steps trained without Ray,
+and tiny studies under an embedded local Ray that are killed midway and started again (one seed a trial,
+and two seeds in one ensemble trial, whose rows are those of `dac-train --seeds`)."""
 
 from __future__ import annotations
 
@@ -16,7 +18,19 @@ import numpy as np
 import pytest
 
 from dac_ros.evaluation import EvaluationRecord, append_csv
-from dac_ros.study import BEGIN, END, StudyError, main, parse_seeds, plan, summary_markdown, write_summary
+from dac_ros.study import (
+    BEGIN,
+    END,
+    FIRST_ROUND_SEEDS,
+    StudyError,
+    group_trials,
+    main,
+    parse_seeds,
+    plan,
+    seed_label,
+    summary_markdown,
+    write_summary,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 TASKS = ("InvertedPendulum-v5", "Hopper-v5")  # MuJoCo tasks: a checkpoint holds the simulator state
@@ -82,6 +96,67 @@ def test_overrides_go_to_the_methods_that_have_the_field_and_bad_ones_are_named(
     with pytest.raises(StudyError, match="unknown"):
         _plan(tmp_path, "seed-major", methods=["dac", "bc"], seeds=[0])
     assert main(["--tasks", "Hopper-v5", "--methods", "sac", "--set", "nope=1", "--dry-run"]) == 2
+
+
+def test_ensemble_1_is_one_seed_a_trial_in_the_plan_order(tmp_path):
+    for order in ("seed-major", "cheap-first"):
+        trials = _plan(tmp_path, order)
+        groups = group_trials(trials, 1, order)
+        assert [g.trials for g in groups] == [(t,) for t in trials]
+        assert [g.name for g in groups] == [t.name for t in trials]  # Hopper-v5/dac_s0, as before groups
+
+
+def _cells_seeds(groups) -> dict[tuple[str, str], list[list[int]]]:
+    out: dict[tuple[str, str], list[list[int]]] = {}
+    for g in groups:
+        out.setdefault((g.task, g.method), []).append(g.seeds)
+    return out
+
+
+def test_groups_of_the_ensemble_methods_only_each_seed_once(tmp_path):
+    methods = ("dac", "sac", "gail", "ddpgfd", "dac_no_kl_reward")
+    trials = _plan(tmp_path, "seed-major", methods=methods)
+    groups = group_trials(trials, 2, "seed-major")
+    assert sorted(t.name for g in groups for t in g.trials) == sorted(t.name for t in trials)  # each seed once
+    cells = _cells_seeds(groups)
+    for (task, method), seeds in cells.items():
+        if method in ("gail", "ddpgfd"):  # no ensemble: one seed a trial
+            assert seeds == [[0], [1], [2], [3], [4]], (task, method)
+        else:
+            assert seeds == [[0, 1], [2, 3], [4]], (task, method)
+    assert [g.seeds[0] for g in groups] == sorted(g.seeds[0] for g in groups)  # seed-major by first seed
+    names = {g.name for g in groups}
+    assert {"Hopper-v5/dac_s0-1", "HalfCheetah-v5/dac_no_kl_reward_s2-3", "Hopper-v5/sac_s4",
+            "Hopper-v5/gail_s3"} <= names
+    for g in groups:  # one cell a group, every field but the seed's own shared
+        assert {(t.task, t.method, t.algorithm, t.steps, t.demos, tuple(sorted(t.algo.items()))) for t in g.trials} \
+            == {(g.task, g.method, g.trials[0].algorithm, 200_000, g.trials[0].demos,
+                 tuple(sorted(g.trials[0].algo.items())))}
+    with pytest.raises(StudyError, match="--ensemble 0"):
+        group_trials(trials, 0)
+    assert main(["--tasks", "Hopper-v5", "--methods", "sac", "--ensemble", "0", "--dry-run"]) == 2
+
+
+@pytest.mark.parametrize("ensemble, expected", [(2, [[0, 1], [2], [3, 4]]), (3, [[0, 1, 2], [3, 4]]),
+                                                (5, [[0, 1, 2], [3, 4]])])
+def test_cheap_first_groups_keep_three_seeds_in_every_cell_before_a_fourth(tmp_path, ensemble, expected):
+    trials = _plan(tmp_path, "cheap-first")
+    groups = group_trials(trials, ensemble, "cheap-first")
+    assert {k: v for k, v in _cells_seeds(groups).items() if k[1] != "gail"} == {
+        (task, m): expected for task in ("Hopper-v5", "HalfCheetah-v5") for m in ("dac", "sac")} | {
+        ("HalfCheetah-v5", "dac_no_kl_reward"): expected}
+    # before the first group holding a fourth seed, every cell holds its first three
+    first_late = next(i for i, g in enumerate(groups) if max(g.seeds) >= FIRST_ROUND_SEEDS)
+    early = _cells_seeds(groups[:first_late])
+    assert len(early) == 7 and all(sorted(sum(v, [])) == [0, 1, 2] for v in early.values())
+    assert all(max(g.seeds) < FIRST_ROUND_SEEDS for g in groups[:first_late])
+    head = groups[:6]  # on-policy GAIL first (2 tasks x 3 seeds, one seed a trial)
+    assert [(g.method, len(g.seeds)) for g in head] == [("gail", 1)] * 6
+    assert groups[6].name == f"Hopper-v5/sac_s{seed_label(expected[0])}"
+
+
+def test_seed_label():
+    assert seed_label([0, 1, 2]) == "0-2" and seed_label([3]) == "3" and seed_label([0, 2, 5, 6]) == "0,2,5-6"
 
 
 # ---- the summary on hand-written CSVs ---------------------------------------------------------------------
@@ -266,6 +341,111 @@ def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
         assert f"| {task} | 1 | 1 |" in text  # one complete seed per cell
     assert main(["plot", "--out", str(out)]) == 0
     assert (out / "fig1.png").stat().st_size > 10_000 and not (out / "fig2.png").exists()
+
+
+# ---- seeds of one (task, method) in one trial (--ensemble) ------------------------------------------------
+
+TINY_SETS = ["hidden=[32,32]", "batch_size=64", "warmup_steps=300"]
+
+
+def test_a_group_skips_its_done_seed_and_brings_the_others_to_one_step_first(tmp_path, monkeypatch,
+                                                                            one_torch_thread):
+    """Seed 0 done, seed 1 checkpointed at step 600, seed 2 not started: seed 2 alone to 600, then 1 and 2 as
+    one ensemble to the end; seed 0's files are not touched. Without Ray (`train_group` is the trial's body)."""
+    import dac_ros.ensemble
+    from dac_ros import study
+    from dac_ros.trainer import InProcessTrainer
+
+    steps = 1000
+    trials = plan(["InvertedPendulum-v5"], ["sac"], [0, 1, 2], steps, tmp_path / "out", tmp_path / "state",
+                  sets=TINY_SETS, eval_interval=500, eval_episodes=1, checkpoint_interval=500)
+    t0, t1, t2 = trials
+    t0.trial_dir.mkdir(parents=True)
+    t0.marker.write_text(json.dumps({"steps": steps, "by": "hand"}))
+    before = t0.marker.read_text()
+    alone = InProcessTrainer(study._run_config(t1))
+    alone.train(600)  # checkpoints at step 600 (its evaluation at 500 in its CSV)
+    alone.close()
+    assert study.checkpoint_step(t1) == 600 and study.checkpoint_step(t2) == 0
+
+    ensembles = []
+
+    class Spy(dac_ros.ensemble.EnsembleTrainer):
+        def __init__(self, run, seeds, **kw):
+            ensembles.append(list(seeds))
+            super().__init__(run, seeds, **kw)
+
+    monkeypatch.setattr(dac_ros.ensemble, "EnsembleTrainer", Spy)
+    reports = []
+    assert [t.seed for t in study.train_group(trials, reports.append)] == [1, 2]
+    assert ensembles == [[1, 2]]  # seed 2 caught up alone (the single-seed trainer), then one ensemble
+    assert [r["env_step"] for r in reports] == [500, 1000]
+    assert "return_s1" not in reports[0] and {"return_s1", "return_s2"} <= set(reports[1])
+    assert reports[1]["mean_return"] == pytest.approx((reports[1]["return_s1"] + reports[1]["return_s2"]) / 2)
+    assert t0.marker.read_text() == before and not Path(t0.results).exists()  # the done seed: untouched
+    assert not (t0.trial_dir / "starts.json").exists()
+    for t, resumed in ((t1, 600), (t2, 0)):
+        marker = json.loads(t.marker.read_text())
+        assert (marker["seed"], marker["env_step"], marker["ensemble"]) == (t.seed, steps, [1, 2])
+        assert marker["resumed_from_step"] == resumed and marker["starts"] == 1
+        assert _rows(Path(t.results)) == [500, 1000]  # each evaluation once
+        assert not Path(t.checkpoint_dir).exists()
+    assert study.train_group(trials, reports.append) == [] and len(reports) == 2  # all done: nothing runs
+
+
+def _csv(path: Path) -> list[dict]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_ensemble_study_killed_midway_resumes_and_writes_what_dac_train_seeds_writes(tmp_path, one_torch_thread):
+    """--ensemble 2: SAC seeds 0 and 1 of one task as one trial, killed once both seeds have checkpointed,
+    started again; then each seed's CSV is the one `dac-train --seeds 0-1` writes (the same rows, commit
+    included)."""
+    from dac_ros.train_cli import main as train_main
+
+    task, out, state = "InvertedPendulum-v5", tmp_path / "out", tmp_path / "state"
+    common = ["--eval-interval", "500", "--eval-episodes", "1", "--checkpoint-interval", "500"]
+    cmd = [sys.executable, "-m", "dac_ros.study", "--tasks", task, "--methods", "sac", "--seeds", "0-1",
+           "--steps", str(STEPS), "--out", str(out), "--state", str(state), "--cpus", "1", "--ensemble", "2",
+           *common, "--set", *TINY_SETS]
+    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
+    dirs = [state / task / f"sac_s{s}" for s in (0, 1)]
+
+    def both_checkpointed() -> bool:  # at one step, before the end
+        try:
+            at = {json.loads((d / "ckpt" / "state.json").read_text())["counters"][0] for d in dirs}
+        except (OSError, ValueError, KeyError):
+            return False
+        return len(at) == 1 and 0 < at.pop() < STEPS
+
+    log = tmp_path / "first.log"
+    with log.open("w") as f:
+        proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    try:
+        _wait_for(both_checkpointed, proc, log, "both seeds' checkpoints at one step")
+    finally:
+        _kill_session(proc)
+    assert "started InvertedPendulum-v5/sac_s0-1" in log.read_text()
+    assert not any((d / "done.json").exists() for d in dirs)
+
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert again.returncode == 0, again.stdout[-4000:] + again.stderr[-4000:]
+    assert "1 trials of 2 seeds, 0 already done, 1 to run (2 seeds)" in again.stdout
+    assert "finished InvertedPendulum-v5/sac_s0-1" in again.stdout and "2/2 seeds done" in again.stdout
+    for seed, d in enumerate(dirs):
+        marker = json.loads((d / "done.json").read_text())
+        assert (marker["seed"], marker["env_step"], marker["ensemble"], marker["starts"]) == (seed, STEPS, [0, 1], 2)
+        assert marker["resumed_from_step"] >= 500  # continued from its checkpoint
+        assert _rows(out / task / f"sac_s{seed}.csv") == [500, 1000, 1500]  # every evaluation once
+    third = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert third.returncode == 0 and "1 already done, 0 to run" in third.stdout
+
+    ref = tmp_path / "dac_train"
+    assert train_main(["--task", task, "--algorithm", "sac", "--seeds", "0-1", "--steps", str(STEPS), *common,
+                       "--results", str(ref / "sac_s{seed}.csv"), "--threads", "1", "--set", *TINY_SETS]) == 0
+    for seed in (0, 1):
+        assert _csv(out / task / f"sac_s{seed}.csv") == _csv(ref / f"sac_s{seed}.csv"), seed
 
 
 def test_plot_draws_fig1_without_the_ablations_and_fig2_with_them(tmp_path, monkeypatch):
