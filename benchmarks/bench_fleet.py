@@ -13,7 +13,8 @@ pairs start one after another; before that fewer pairs collect), over that time 
 after the last of K actor(s) joined`; the budget grows with the pairs, `--steps` + `--per-pair` each). Every
 node has one torch thread; no evaluation, no checkpoints, no Rerun. Besides steps/s each run reports the CPU
 seconds of all its processes per wall second (`cores`: how much of the machine the run used) and per 1000
-steps (where the time goes), and the per-actor split. Prints the CPU count and the load average before and
+steps (where the time goes; also by role, the learner, the sims and the actors, read from /proc while
+the nodes run), and the per-actor split. Prints the CPU count and the load average before and
 after (other jobs on the machine share its cores). Last line: one JSON object.
 
     .venv/bin/python benchmarks/bench_fleet.py [--task Hopper-v5] [--steps 4000] [--train-steps 2000]
@@ -32,10 +33,46 @@ import resource
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+class RoleCPU(threading.Thread):
+    """CPU seconds of each node a launcher started, by role (learner, sim, actor), read from /proc every
+    `period` s while it runs (the last reading of each process counts: up to `period` s of a node's last CPU
+    time is missed)."""
+
+    def __init__(self, launcher_pid: int, period: float = 0.25):
+        super().__init__(daemon=True)
+        self.pid, self.period, self.last, self.done = launcher_pid, period, {}, threading.Event()
+
+    def run(self) -> None:
+        while not self.done.is_set():
+            try:
+                children = Path(f"/proc/{self.pid}/task/{self.pid}/children").read_text().split()
+            except OSError:
+                children = []
+            for c in children:
+                try:
+                    stat = Path(f"/proc/{c}/stat").read_text().rsplit(")", 1)[1].split()
+                    args = Path(f"/proc/{c}/cmdline").read_bytes().split(b"\0")
+                except OSError:
+                    continue
+                node = next((a.decode()[len("__node:="):] for a in args if a.startswith(b"__node:=")), None)
+                # a zombie (exited, not yet reaped) has no command line: it keeps the role read before
+                role = re.sub(r"\d+$", "", node) if node else self.last.get(c, ("other", 0.0))[0]
+                self.last[c] = (role, (int(stat[11]) + int(stat[12])) / TICK)
+            self.done.wait(self.period)
+
+    def by_role(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for role, cpu in self.last.values():
+            out[role] = out.get(role, 0.0) + cpu
+        return out
 
 
 def run_fleet(task: str, steps: int, pairs: int, mode: str, train: bool, warmup: int, domain: int,
@@ -53,7 +90,14 @@ def run_fleet(task: str, steps: int, pairs: int, mode: str, train: bool, warmup:
                                                       f"run_id:={name}", f"actors:={pairs}", "progress:=0"]
     cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.monotonic()
-    run = subprocess.run([str(BIN / "dac-launch"), *args], capture_output=True, text=True, timeout=900)
+    proc = subprocess.Popen([str(BIN / "dac-launch"), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    roles = RoleCPU(proc.pid)
+    roles.start()
+    stdout, stderr = proc.communicate(timeout=900)
+    roles.done.set()
+    roles.join()
+    run = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
     wall = time.monotonic() - t0
     cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     m = re.search(r"\[learner\]: collected (\d+) transitions in ([\d.]+) s .*; (\d+) in ([\d.]+) s after the last "
@@ -71,6 +115,7 @@ def run_fleet(task: str, steps: int, pairs: int, mode: str, train: bool, warmup:
             "wall_s": round(wall, 1), "cpu_s": round(cpu, 1),
             "cores": round(cpu / wall, 2), "cpu_ms_per_step": round(1000 * cpu / n, 2),
             "updates": int(updates.group(1)) if updates else -1,
+            "cpu_ms_per_step_by_role": {k: round(1000 * v / n, 2) for k, v in sorted(roles.by_role().items())},
             "per_actor": {k: int(v) for k, v in sorted(split.items())}}
 
 
@@ -107,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"{'train' if train else 'collect':7s} {mode:8s} {n} pair(s): {r['steps_per_s']:7.1f} "
                           f"steps/s ({r['window_steps']} in {r['window_s']:.1f} s with all {r['actors_joined']} "
                           f"joined, budget {steps}; run {r['wall_s']:.0f} s, {r['cores']:.2f} "
-                          f"cores, {r['cpu_ms_per_step']:.2f} CPU ms/step, {r['updates']} updates; per actor "
+                          f"cores, {r['cpu_ms_per_step']:.2f} CPU ms/step {r['cpu_ms_per_step_by_role']}, "
+                          f"{r['updates']} updates; per actor "
                           f"{r['per_actor']}; load {r['load_average']:.2f})", flush=True)
     load_after = os.getloadavg()
     print(f"load average after: {load_after[0]:.2f} {load_after[1]:.2f} {load_after[2]:.2f}")
