@@ -292,6 +292,7 @@ def _kill_session(proc: subprocess.Popen) -> None:
     proc.wait()
 
 
+@pytest.mark.xdist_group("ray")  # one local Ray at a time (scripts/test.sh runs tests in parallel)
 def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
     demos = [_demos(tmp_path, task) for task in TASKS]
     cmd = _study_cmd(tmp_path, demos)
@@ -398,6 +399,7 @@ def _csv(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+@pytest.mark.xdist_group("ray")  # one local Ray at a time (scripts/test.sh runs tests in parallel)
 def test_ensemble_study_killed_midway_resumes_and_writes_what_dac_train_seeds_writes(tmp_path, one_torch_thread):
     """--ensemble 2: SAC seeds 0 and 1 of one task as one trial, killed once both seeds have checkpointed,
     started again; then each seed's CSV is the one `dac-train --seeds 0-1` writes (the same rows, commit
