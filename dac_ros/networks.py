@@ -194,22 +194,26 @@ class TanhGaussianPolicy(nn.Module):
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def forward(
-        self, obs: torch.Tensor, deterministic: bool = False, generator: torch.Generator | None = None
+        self, obs: torch.Tensor, deterministic: bool = False, generator: torch.Generator | None = None,
+        eps: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Returns (action, log pi(action|s)); deterministic uses the mean (log pi is then of the mean)."""
-        action, log_prob, _, _ = self.sample(obs, deterministic, generator)
+        action, log_prob, _, _ = self.sample(obs, deterministic, generator, eps)
         return action, log_prob
 
     def sample(
-        self, obs: torch.Tensor, deterministic: bool = False, generator: torch.Generator | None = None
+        self, obs: torch.Tensor, deterministic: bool = False, generator: torch.Generator | None = None,
+        eps: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(action, log pi(action|s), pre-tanh mean, log std) from one forward pass."""
+        """(action, log pi(action|s), pre-tanh mean, log std) from one forward pass. `eps`: the standard
+        normals of Eq. 12, drawn beforehand (the compiled update, dac_ros/compiled.py); else drawn here."""
         mean, log_std = self._dist_params(obs)
         std = log_std.exp()
         if deterministic:
             u = mean
         else:
-            eps = normal_draws(mean, generator)
+            if eps is None:
+                eps = normal_draws(mean, generator)
             u = mean + std * eps  # Eq. 12: a = f_theta(eps; s)
         y = torch.tanh(u)
         # Gaussian log-density of u minus the log-Jacobian of a = scale * tanh(u) + bias.

@@ -1,7 +1,10 @@
-"""AlgoConfig.compile and AlgoConfig.precision (dac_ros/compiled.py): same seed, same result within a mode;
-the announced eager fallback; bf16 refused without native support."""
+"""AlgoConfig.compile and AlgoConfig.precision (dac_ros/compiled.py): each off-policy update is one compiled
+graph; same seed, same result within a mode; close to eager; ensembles; checkpoints resume exactly; the
+announced eager fallback; bf16 refused without native support."""
 
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 import pytest
@@ -18,21 +21,27 @@ SMALL = {"hidden": (32, 32), "warmup_steps": 0, "device": "cpu", "batch_size": 6
 EXTRA = {"dac": {"disc_hidden": (32, 32), "rnd_hidden": (32, 32), "rnd_epochs": 1}}
 
 
-def trained(name: str, updates: int = 4, **overrides) -> object:
+def trained(name: str, updates: int = 4, seeds=None, **overrides) -> object:
+    """`name` on Pendulum with small networks, random demonstrations and 300 random transitions (per seed for
+    an ensemble of `seeds`), after `updates` updates."""
     spec = env_spec(TASK)
     od, ad, lo, hi = spec.dims()
-    algo = ALGORITHMS[name](spec, config_for(name, TASK, {**SMALL, **EXTRA.get(name, {}), **overrides}), seed=3)
-    rng = np.random.default_rng(0)
-    if algo.uses_demonstrations:
-        n = 200
-        algo.set_demonstrations(Demonstrations(
-            rng.normal(size=(n, od)).astype(np.float32), rng.uniform(lo, hi, (n, ad)).astype(np.float32),
-            rng.normal(size=(n, od)).astype(np.float32), np.zeros(n, np.float32), np.zeros(n, np.float32),
-            np.repeat(np.arange(4), n // 4), {}))
-    for i in range(300):
-        algo.observe(Transition(i, "test", i // 50, i % 50, 1, TASK, rng.normal(size=od).astype(np.float32),
-                                rng.uniform(lo, hi).astype(np.float32), 1.0, 1.0,
-                                rng.normal(size=od).astype(np.float32), False, i % 50 == 49))
+    cfg = config_for(name, TASK, {**SMALL, **EXTRA.get(name, {}), **overrides})
+    algo = ALGORITHMS[name](spec, cfg, **({"seeds": seeds} if seeds else {"seed": 3}))
+    for e in range(algo.n_seeds):
+        rng = np.random.default_rng(e)
+        if algo.uses_demonstrations:
+            n = 200
+            demos = Demonstrations(
+                rng.normal(size=(n, od)).astype(np.float32), rng.uniform(lo, hi, (n, ad)).astype(np.float32),
+                rng.normal(size=(n, od)).astype(np.float32), np.zeros(n, np.float32), np.zeros(n, np.float32),
+                np.repeat(np.arange(4), n // 4), {})
+            algo.set_demonstrations(demos, member=e) if seeds else algo.set_demonstrations(demos)
+        for i in range(300):
+            t = Transition(i, "test", i // 50, i % 50, 1, TASK, rng.normal(size=od).astype(np.float32),
+                           rng.uniform(lo, hi).astype(np.float32), 1.0, 1.0,
+                           rng.normal(size=od).astype(np.float32), False, i % 50 == 49)
+            algo.replays[e].add_transition(t) if seeds else algo.observe(t)
     for _ in range(updates):
         algo.update()
     return algo
@@ -42,17 +51,100 @@ def parameters(algo) -> list[torch.Tensor]:
     return [p.detach().clone() for m in algo.modules().values() for p in m.parameters()]
 
 
+def generator_states(algo) -> list[torch.Tensor]:
+    return [g.get_state() for g in algo.generators]
+
+
+def optimizer_states(algo) -> list[torch.Tensor]:
+    return [v for opt in algo.optimizers().values() for st in opt.state_dict()["state"].values() for v in st.values()]
+
+
+def graph_count(algo) -> int:
+    """Graphs dynamo makes of one compiled gradient step of `algo` (torch._dynamo.explain on graph_step)."""
+    runner = compiled.GraphUpdate(algo)
+    counts = []
+
+    def run(inputs):  # explain runs the step: on copies of the state, then the step itself on the state
+        def state():
+            nets = {n: {k: p.detach().clone() for k, p in m.named_parameters()} for n, m in algo.modules().items()}
+            extra = {k: v.detach().clone() for k, v in algo.extra_tensors().items()}
+            opts = {n: {k: v if k == "hyper" else [t.clone() for t in v]
+                        for k, v in {**compiled.adam_state(o), "hyper": runner.hyper[n]}.items()}
+                    for n, o in algo.optimizers().items()}
+            return nets, extra, opts
+
+        explained = torch._dynamo.explain(algo.graph_step)(*state(), inputs)
+        counts.append((explained.graph_count, [r.reason for r in explained.break_reasons]))
+        return runner.run(inputs)
+
+    algo.graph_update(run)
+    assert counts and all(c == counts[0] for c in counts)
+    assert not counts[0][1], counts[0][1]
+    return counts[0][0]
+
+
+UPDATES = 150
+"""Updates in the compiled-against-eager comparison (small networks)."""
+RTOL, ATOL = 1e-3, 1e-5
+"""Tolerance of compiled against eager parameters after 2 * UPDATES updates (seen after 300: largest absolute
+difference 1.2e-7 for SAC, 8.9e-8 for DAC)."""
+CLOSE_UPDATES = {"ddpgfd": 50}
+"""DDPGfD's prioritised replay turns rounding into other samples once priorities cross (seen: the same
+parameters to 6e-8 after 60 updates, 1e-2 apart after 300), so its eager comparison stops at 50 updates."""
+
+
 @pytest.mark.parametrize("name", ["sac", "dac", "ddpgfd"])
-def test_compiled_update_is_deterministic_and_close_to_eager(name, capsys):
-    a, b = trained(name, compile=True), trained(name, compile=True)
+def test_compiled_update_is_one_graph(name):
+    assert graph_count(trained(name, updates=2)) == 1
+
+
+@pytest.mark.parametrize("name", ["sac", "dac", "ddpgfd"])
+def test_compiled_update_is_deterministic_resumes_exactly_and_is_close_to_eager(name, capsys):
+    a = trained(name, UPDATES, compile=True)
     assert "update in" in capsys.readouterr().err  # the compile time is announced
+    checkpoint = copy.deepcopy(a.state_dict())
+    b = trained(name, UPDATES, compile=True)  # same seed, run again: bit-identical
     for p, q in zip(parameters(a), parameters(b)):
         assert torch.equal(p, q)
-    eager = trained(name, compile=False)
-    # The random draws run outside the compiled kernels, from the algorithm's generator, as in eager mode.
-    assert torch.equal(a.generator.get_state(), eager.generator.get_state())
+    for p, q in zip(optimizer_states(a), optimizer_states(b)):
+        assert torch.equal(p, q)
+    for _ in range(3):  # b moves on, then resumes from a's checkpoint: it must continue exactly as a does
+        b.update()
+    assert any(not torch.equal(p, q) for p, q in zip(parameters(a), parameters(b)))
+    b.load_state_dict(*checkpoint)
+    b.updates = a.updates  # the update counter (DDPGfD's beta) travels in the training core's counters
+    for _ in range(UPDATES):
+        sa, sb = a.update(), b.update()
+    assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+    for p, q in zip(parameters(a), parameters(b)):
+        assert torch.equal(p, q)
+    for p, q in zip(optimizer_states(a), optimizer_states(b)):
+        assert torch.equal(p, q)
+    steps = {float(st["step"]) for opt in a.optimizers().values() for st in opt.state_dict()["state"].values()}
+    assert steps == {2.0 * UPDATES + getattr(a, "pretrain_steps", 0)}  # Adam's own state, stepped in place
+
+    if name in CLOSE_UPDATES:
+        a = trained(name, CLOSE_UPDATES[name], compile=True)
+    eager = trained(name, CLOSE_UPDATES.get(name, 2 * UPDATES), compile=False)
+    # The random draws run outside the graph, from the algorithm's generator, in eager mode's order.
+    assert all(torch.equal(g, h) for g, h in zip(generator_states(a), generator_states(eager)))
     for p, q in zip(parameters(a), parameters(eager)):
-        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
+    for p, q in zip(optimizer_states(a), optimizer_states(eager)):
+        torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
+
+
+@pytest.mark.parametrize("name", ["sac", "dac"])
+def test_compiled_ensemble_is_one_graph_and_close_to_eager(name):
+    seeds = [3, 5]
+    assert graph_count(trained(name, updates=2, seeds=seeds)) == 1
+    a, eager = trained(name, 50, seeds=seeds, compile=True), trained(name, 50, seeds=seeds, compile=False)
+    assert all(torch.equal(g, h) for g, h in zip(generator_states(a), generator_states(eager)))
+    assert len(a.generators) == 2
+    for p, q in zip(parameters(a), parameters(eager)):
+        torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
+    for p, q in zip(optimizer_states(a), optimizer_states(eager)):
+        torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
 
 
 def test_compile_falls_back_to_eager_announced(monkeypatch, capsys):

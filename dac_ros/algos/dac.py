@@ -20,6 +20,7 @@ from __future__ import annotations
 import torch
 
 from dac_ros.algos.base import Algorithm, Stats, discriminator_step, make_adam
+from dac_ros.compiled import adam_, call, grad_and_aux, polyak_
 from dac_ros.config import DACConfig
 from dac_ros.envs import EnvSpec
 from dac_ros.networks import (
@@ -28,6 +29,8 @@ from dac_ros.networks import (
     RNDSupport,
     TanhGaussianPolicy,
     VNetwork,
+    discriminator_loss,
+    normal_draws,
     polyak_update,
 )
 from dac_ros.replay import demo_tensors
@@ -40,6 +43,9 @@ class DAC(Algorithm):
     uses_demonstrations = True
 
     supports_ensemble = True
+    graph_optimizers = {"policy_optimizer": "policy", "q_optimizer": "qf", "v_optimizer": "vf",
+                        "disc_optimizer": "discriminator"}
+    """compile=true: the network each optimiser steps (dac_ros/compiled.py, GraphUpdate)."""
 
     def __init__(self, spec: EnvSpec, cfg: DACConfig, seed: int = 0, seeds=None):
         super().__init__(spec, cfg, seed, seeds)
@@ -169,5 +175,96 @@ class DAC(Algorithm):
             "loss/policy": policy_loss.detach(), "loss/v": v_loss.detach(), "loss/q": q_loss.detach(),
             "kl_reward": kl_reward.mean(-1), "support/replay": ind.mean(-1), "q_mean": q.detach().mean((-2, -1)),
             "log_ratio": logit_pi.detach().mean(-1), "policy/log_std": log_std_pi.detach().mean((-2, -1)),
+        })
+        return stats
+
+    # ---- compile=true: the same update as one graph (dac_ros/compiled.py) ----------------------------------------
+    def graph_update(self, run, batch: Batch | None = None, demo_batch: Batch | None = None) -> Stats:
+        """`update` with the sampling and the policy noise drawn here, in its order (per discriminator step a
+        D_E batch, then the noise of its policy actions; then the replay batch, then the noise of Eq. 12),
+        and the gradient step one compiled graph (`run`)."""
+        demos = []
+        for _ in range(self.cfg.disc_updates_per_step):
+            d = demo_batch if demo_batch is not None else self.sample_demos()
+            demos.append((d, normal_draws(d.actions, self.generator)))
+        data = batch if batch is not None else self.sample()
+        stats = run({"demos": demos, "data": data, "eps": normal_draws(data.actions, self.generator)})
+        self.updates += 1
+        return stats
+
+    def graph_step(self, nets, extra, opts, inputs) -> Stats:
+        """`update`'s losses and steps on tensors, in its order: discriminator (Theorem 2), policy (Eq. 13)
+        through the updated discriminator and Q (not differentiated: frozen), V (Eq. 9), Q (Eq. 10), Polyak of
+        V_target; every Adam step in place."""
+        cfg, data = self.cfg, inputs["data"]
+        policy, qf, vf, vf_target, disc = (nets[k] for k in ("policy", "qf", "vf", "vf_target", "discriminator"))
+        stats: Stats = {}
+        for d, eps in inputs["demos"]:  # Algorithm 1 line 6: policy actions (label 1) against expert actions (0)
+            policy_actions, _ = call(self.policy, policy, d.obs, eps=eps)
+
+            def disc_loss(w, d=d, policy_actions=policy_actions):
+                logit_policy = call(self.discriminator, w, d.obs, policy_actions)
+                logit_expert = call(self.discriminator, w, d.obs, d.actions)
+                loss = discriminator_loss(logit_policy, logit_expert)
+                return loss.sum(), (loss, logit_policy, logit_expert)
+
+            grads, (loss, logit_policy, logit_expert) = grad_and_aux(disc_loss, disc)
+            adam_(disc, grads, opts["disc_optimizer"])
+            accuracy = 0.5 * ((logit_policy > 0).float().mean(-1) + (logit_expert < 0).float().mean(-1))
+            stats.update({"loss/discriminator": loss, "discriminator/accuracy": accuracy})
+
+        ind = call(self.support, nets["support"], data.obs, cfg.mu)  # Eq. 15
+
+        def pi_loss(p):
+            actions_pi, log_pi, mean_pi, log_std_pi = call(self.policy, p, data.obs, method="sample",
+                                                           eps=inputs["eps"])  # Eq. 12
+            logit_pi = call(self.discriminator, disc, data.obs, actions_pi)  # log D/(1-D) ~ log pi/pi_E
+            q_pi = call(self.qf, qf, data.obs, actions_pi).min(-2).values
+            # Eq. 13: J_pi = E[ind(s) * log D/(1-D) - Q(s, f_theta(eps; s))]
+            loss = -q_pi
+            if cfg.use_kl_policy_loss:
+                loss = loss + ind * logit_pi.clamp(-cfg.disc_logit_clip, cfg.disc_logit_clip)
+            if cfg.entropy_outside_support > 0:
+                loss = loss + cfg.entropy_outside_support * (1.0 - ind) * log_pi
+            loss = loss.mean(-1)
+            if cfg.policy_reg > 0:
+                loss = loss + cfg.policy_reg * 0.5 * (log_std_pi.pow(2).mean((-2, -1)) + mean_pi.pow(2).mean((-2, -1)))
+            return loss.sum(), (loss, log_pi, logit_pi, q_pi, log_std_pi)
+
+        grads, (policy_loss, log_pi, logit_pi, q_pi, log_std_pi) = grad_and_aux(pi_loss, policy)
+        adam_(policy, grads, opts["policy_optimizer"])
+
+        # Eq. 9: V target E_a~pi[Q(s, a) + ind(s) (M - log D/(1-D))], augmented reward clipped to (0, M).
+        kl_reward = self.kl_reward(ind, logit_pi)
+        v_target = q_pi
+        if cfg.use_kl_reward:
+            v_target = v_target + kl_reward
+        if cfg.entropy_outside_support > 0:
+            v_target = v_target - cfg.entropy_outside_support * (1.0 - ind) * log_pi
+
+        def v_loss_fn(w):
+            loss = 0.5 * (call(self.vf, w, data.obs) - v_target).pow(2).mean(-1)
+            return loss.sum(), loss
+
+        grads, v_loss = grad_and_aux(v_loss_fn, vf)
+        adam_(vf, grads, opts["v_optimizer"])
+
+        # Eq. 10: Q_hat = alpha * r + gamma * E[V_target(s')]
+        q_hat = cfg.alpha * data.rewards + (1.0 - data.dones) * cfg.gamma * call(self.vf_target, vf_target,
+                                                                                 data.next_obs)
+
+        def q_loss_fn(w):
+            q = call(self.qf, w, data.obs, data.actions)  # [(E,) 1 or 2, B]
+            loss = 0.5 * (q - q_hat.unsqueeze(-2)).pow(2).mean(-1).sum(-1)
+            return loss.sum(), (loss, q)
+
+        grads, (q_loss, q) = grad_and_aux(q_loss_fn, qf)
+        adam_(qf, grads, opts["q_optimizer"])
+
+        polyak_(vf_target, vf, cfg.tau)
+        stats.update({
+            "loss/policy": policy_loss, "loss/v": v_loss, "loss/q": q_loss, "kl_reward": kl_reward.mean(-1),
+            "support/replay": ind.mean(-1), "q_mean": q.mean((-2, -1)), "log_ratio": logit_pi.mean(-1),
+            "policy/log_std": log_std_pi.mean((-2, -1)),
         })
         return stats

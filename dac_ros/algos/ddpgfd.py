@@ -25,6 +25,7 @@ import torch
 from torch import nn
 
 from dac_ros.algos.base import Algorithm, Stats, make_adam
+from dac_ros.compiled import adam_, call, grad_and_aux, polyak_
 from dac_ros.config import DDPGfDConfig
 from dac_ros.envs import EnvSpec
 from dac_ros.networks import DeterministicPolicy, QEnsemble, polyak_update
@@ -131,6 +132,8 @@ class DDPGfD(Algorithm):
     name = "ddpgfd"
     config_cls = DDPGfDConfig
     uses_demonstrations = True
+    graph_optimizers = {"policy_optimizer": "policy", "q_optimizer": "qf"}
+    """compile=true: the network each optimiser steps (dac_ros/compiled.py, GraphUpdate)."""
 
     def __init__(self, spec: EnvSpec, cfg: DDPGfDConfig, seed: int = 0):
         super().__init__(spec, cfg, seed)
@@ -199,12 +202,17 @@ class DDPGfD(Algorithm):
         self.updates += 1
         return stats
 
+    def prioritized(self, data: Batch | PrioritizedBatch) -> PrioritizedBatch:
+        """A plain batch as a PrioritizedBatch: 1-step only, unit weights, no priorities."""
+        if isinstance(data, PrioritizedBatch):
+            return data
+        ones = torch.ones_like(data.rewards)
+        return PrioritizedBatch(*data, data.rewards, data.next_obs, data.dones, self.cfg.gamma * ones, ones,
+                                None, torch.zeros_like(data.rewards))
+
     def learn(self, data: Batch | PrioritizedBatch) -> Stats:
         cfg = self.cfg
-        if not isinstance(data, PrioritizedBatch):  # a plain batch: 1-step only, unit weights, no priorities
-            ones = torch.ones_like(data.rewards)
-            data = PrioritizedBatch(*data, data.rewards, data.next_obs, data.dones, cfg.gamma * ones, ones,
-                                    None, torch.zeros_like(data.rewards))
+        data = self.prioritized(data)
         w = data.weights
 
         # ALGO LOGIC: 1-step and n-step targets from the target actor and critic.
@@ -240,6 +248,69 @@ class DDPGfD(Algorithm):
         return {"loss/q": q_loss.detach(), "loss/q_1step": loss_1.detach(), "loss/q_nstep": loss_n.detach(),
                 "loss/policy": policy_loss.detach(), "q_mean": q.detach().mean(),
                 "replay/demo_fraction": data.is_demo.mean(), "per/weight_mean": w.mean()}
+
+    # ---- compile=true: the same update as one graph (dac_ros/compiled.py) ----------------------------------------
+    def graph_update(self, run, batch: Batch | PrioritizedBatch | None = None) -> Stats:
+        """`update` with the prioritised sampling (its float totals and beta change every update) and the
+        priority update done here, and each gradient step (pre-training's too) one compiled graph (`run`)."""
+        def learn(data: Batch | PrioritizedBatch) -> Stats:
+            data = self.prioritized(data)
+            stats = run({"data": data._replace(indices=None)})
+            td_abs = stats.pop("td_abs")
+            if data.indices is not None:  # p_i = |delta_1| + eps (+ eps_D)
+                self.replay.update_priorities(data.indices, td_abs)
+            return stats
+
+        stats: Stats = {}
+        if self.pretrain_steps < self.cfg.pretrain_updates and self.replay.n_demo:
+            pre: Stats = {}
+            while self.pretrain_steps < self.cfg.pretrain_updates:
+                pre = learn(self.replay.sample(self.cfg.batch_size, self.generator, self.beta(), demo_only=True))
+                self.pretrain_steps += 1
+            stats.update({f"pretrain/{k}": v for k, v in pre.items()})
+        data = batch if batch is not None else self.replay.sample(self.cfg.batch_size, self.generator, self.beta())
+        stats.update(learn(data))
+        self.updates += 1
+        return stats
+
+    def graph_step(self, nets, extra, opts, inputs) -> Stats:
+        """`learn`'s losses and steps on tensors: the critic step, the actor step through the updated critic
+        (not differentiated: frozen), the Polyak steps; every Adam step in place."""
+        cfg, data = self.cfg, inputs["data"]
+        policy, qf, policy_target, qf_target = (nets[k] for k in ("policy", "qf", "policy_target", "qf_target"))
+        w = data.weights
+
+        def target(obs):  # Q'(s, mu'(s))
+            return call(self.qf_target, qf_target, obs, call(self.policy_target, policy_target, obs)[0])[0]
+
+        y_1 = data.rewards + (1.0 - data.dones) * cfg.gamma * target(data.next_obs)
+        y_n = data.n_rewards + (1.0 - data.n_dones) * data.n_discounts * target(data.n_next_obs)
+
+        def critic_loss(p):
+            q = call(self.qf, p, data.obs, data.actions)[0]
+            td_1, td_n = y_1 - q, y_n - q
+            loss_1 = (w * td_1.pow(2)).mean()
+            loss_n = (w * td_n.pow(2)).mean()
+            critic_l2 = l2_weights([v for k, v in p.items() if k.endswith("weight")])
+            loss = loss_1 + cfg.n_step_loss_weight * loss_n + cfg.critic_l2 * critic_l2
+            return loss, (loss, loss_1, loss_n, q, td_1)
+
+        grads, (q_loss, loss_1, loss_n, q, td_1) = grad_and_aux(critic_loss, qf)
+        adam_(qf, grads, opts["q_optimizer"])
+
+        def actor_loss(p):
+            q_pi = call(self.qf, qf, data.obs, call(self.policy, p, data.obs)[0])[0]
+            loss = -q_pi.mean() + cfg.actor_l2 * l2_weights([v for k, v in p.items() if k.endswith("weight")])
+            return loss, loss
+
+        grads, policy_loss = grad_and_aux(actor_loss, policy)
+        adam_(policy, grads, opts["policy_optimizer"])
+
+        polyak_(qf_target, qf, cfg.tau)
+        polyak_(policy_target, policy, cfg.tau)
+        return {"loss/q": q_loss, "loss/q_1step": loss_1, "loss/q_nstep": loss_n, "loss/policy": policy_loss,
+                "q_mean": q.mean(), "replay/demo_fraction": data.is_demo.mean(), "per/weight_mean": w.mean(),
+                "td_abs": td_1.abs()}
 
     # ---- persistence --------------------------------------------------------------------------------
     def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:

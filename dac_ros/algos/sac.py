@@ -13,9 +13,10 @@ import numpy as np
 import torch
 
 from dac_ros.algos.base import Algorithm, Stats, make_adam
+from dac_ros.compiled import adam_, call, grad_and_aux, polyak_
 from dac_ros.config import SACConfig
 from dac_ros.envs import EnvSpec
-from dac_ros.networks import QEnsemble, TanhGaussianPolicy, polyak_update
+from dac_ros.networks import QEnsemble, TanhGaussianPolicy, normal_draws, polyak_update
 from dac_ros.types import Batch
 
 
@@ -24,6 +25,8 @@ class SAC(Algorithm):
     config_cls = SACConfig
 
     supports_ensemble = True
+    graph_optimizers = {"policy_optimizer": "policy", "q_optimizer": "qf", "alpha_optimizer": "log_alpha"}
+    """compile=true: the network (or free tensor) each optimiser steps (dac_ros/compiled.py, GraphUpdate)."""
 
     def __init__(self, spec: EnvSpec, cfg: SACConfig, seed: int = 0, seeds=None):
         super().__init__(spec, cfg, seed, seeds)
@@ -88,3 +91,60 @@ class SAC(Algorithm):
             polyak_update(self.qf_target, self.qf, cfg.tau)
         return {"loss/q": qf_loss.detach(), "loss/policy": policy_loss.detach(), "alpha": alpha,
                 "q_mean": qf_values.detach().mean((-2, -1)), "entropy": -log_pi.detach().mean(-1)}
+
+    # ---- compile=true: the same update as one graph (dac_ros/compiled.py) ----------------------------------------
+    def graph_update(self, run, batch: Batch | None = None) -> Stats:
+        """`update` with the sampling and the policy noise drawn here, in its order (replay, then the noise of
+        the next actions, then that of the policy loss), and the gradient step one compiled graph (`run`)."""
+        data = batch if batch is not None else self.sample()
+        inputs = {"data": data, "next_eps": normal_draws(data.actions, self.generator),
+                  "eps": normal_draws(data.actions, self.generator),
+                  "polyak": (self.updates + 1) % self.cfg.target_update_interval == 0}
+        stats = run(inputs)
+        self.updates += 1
+        return stats
+
+    def graph_step(self, nets, extra, opts, inputs) -> Stats:
+        """`update`'s losses and steps on tensors: the Q step, the policy step through the updated Q (not
+        differentiated: frozen), the temperature step, the Polyak step; every Adam step in place."""
+        cfg, data = self.cfg, inputs["data"]
+        policy, qf, qf_target = nets["policy"], nets["qf"], nets["qf_target"]
+        log_alpha = {"log_alpha": extra["log_alpha"]}
+        alpha = log_alpha["log_alpha"].exp()
+        alpha_b = alpha.unsqueeze(-1)
+
+        # soft Q target with the min of the twin target networks
+        next_actions, next_log_pi = call(self.policy, policy, data.next_obs, eps=inputs["next_eps"])
+        min_qf_next_target = call(self.qf_target, qf_target, data.next_obs, next_actions).min(-2).values
+        min_qf_next_target = min_qf_next_target - alpha_b * next_log_pi
+        next_q_value = data.rewards + (1.0 - data.dones) * cfg.gamma * min_qf_next_target
+
+        def q_loss(q):
+            qf_values = call(self.qf, q, data.obs, data.actions)  # [(E,) 2, B]
+            loss = 0.5 * (qf_values - next_q_value.unsqueeze(-2)).pow(2).mean(-1).sum(-1)
+            return loss.sum(), (loss, qf_values)
+
+        grads, (qf_loss, qf_values) = grad_and_aux(q_loss, qf)
+        adam_(qf, grads, opts["q_optimizer"])
+
+        def pi_loss(p):  # reparameterised through the updated Q networks, which are not differentiated
+            pi, log_pi = call(self.policy, p, data.obs, eps=inputs["eps"])
+            min_qf_pi = call(self.qf, qf, data.obs, pi).min(-2).values
+            loss = (alpha_b * log_pi - min_qf_pi).mean(-1)
+            return loss.sum(), (loss, log_pi)
+
+        grads, (policy_loss, log_pi) = grad_and_aux(pi_loss, policy)
+        adam_(policy, grads, opts["policy_optimizer"])
+
+        if cfg.autotune_entropy:
+            def alpha_loss(a):
+                loss = -(a["log_alpha"].unsqueeze(-1) * (log_pi + self.target_entropy)).mean(-1)
+                return loss.sum(), loss
+
+            grads, _ = grad_and_aux(alpha_loss, log_alpha)
+            adam_(log_alpha, grads, opts["alpha_optimizer"])
+
+        if inputs["polyak"]:
+            polyak_(qf_target, qf, cfg.tau)
+        return {"loss/q": qf_loss, "loss/policy": policy_loss, "alpha": alpha,
+                "q_mean": qf_values.mean((-2, -1)), "entropy": -log_pi.mean(-1)}

@@ -1,0 +1,62 @@
+"""updates/s of SAC, DAC and DDPGfD with `compile=false` (eager) against `compile=true` (each update one
+compiled graph, dac_ros/compiled.py), side by side in one invocation: bench_throughput.py's measurement
+(Hopper-v5, batch 256, 2x256, filled replay, 10 updates of warm-up, the compile announced with its time)
+without the SB3/SBX baselines, interleaved over the repeats, the median printed with the load average.
+
+Usage: .venv/bin/python benchmarks/bench_compile.py [--threads 1] [--updates 200] [--repeats 2] [--algos sac,dac]
+Last line: one JSON object with the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_throughput import machine, update_rate  # noqa: E402
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", default="Hopper-v5")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--updates", type=int, default=200)
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--algos", default="sac,dac,ddpgfd")
+    a = p.parse_args()
+    torch.set_num_threads(a.threads)
+    from dac_ros.compiled import compile_available
+
+    if compile_available():
+        raise SystemExit(f"torch.compile unavailable ({compile_available()}): nothing to compare")
+    info = machine()
+    print(f"machine: {info['cpu']}, {info['cores']} cores; torch {info['torch']}; {a.threads} thread(s); "
+          f"load average at start {info['loadavg']}", flush=True)
+    names = [n for n in a.algos.split(",") if n]
+    runs: dict[str, list[float]] = {f"{n}/{m}": [] for n in names for m in ("eager", "compiled")}
+    for _ in range(a.repeats):  # interleaved, so drifting load hits both modes alike
+        for n in names:
+            for m in ("eager", "compiled"):
+                r = update_rate(n, a.task, a.updates, compile=m == "compiled")["updates_per_s"]
+                runs[f"{n}/{m}"].append(r)
+                print(f"  {n}/{m}: {r:.1f} updates/s", flush=True)
+    end = [round(x, 2) for x in os.getloadavg()]
+    print(f"load average at end {end}")
+    print(f"{'':16s} {'updates/s':>10s} {'x eager':>8s}   runs")
+    out = {"task": a.task, "threads": a.threads, "updates": a.updates, "repeats": a.repeats, "machine": info,
+           "loadavg_end": end}
+    for k, v in runs.items():
+        n = k.split("/")[0]
+        med, base = statistics.median(v), statistics.median(runs[f"{n}/eager"])
+        print(f"{k:16s} {med:10.1f} {med / base:8.2f}   {' '.join(f'{x:.1f}' for x in v)}")
+        out[k] = {"updates_per_s": round(med, 1), "x_eager": round(med / base, 3), "runs": [round(x, 1) for x in v]}
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
