@@ -26,9 +26,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def filled_ensemble(name: str, task: str, n_seeds: int):
+def filled_ensemble(name: str, task: str, n_seeds: int, **overrides):
     """`name` on `task` for seeds 0..E-1, each seed's replay holding 2000 random transitions (DAC: random
-    demonstrations, one RND epoch per seed), not yet updated."""
+    demonstrations, one RND epoch per seed), not yet updated; `overrides`: config fields (compile, precision)."""
     from bench_throughput import fill
 
     from dac_ros.algos import ALGORITHMS
@@ -36,7 +36,7 @@ def filled_ensemble(name: str, task: str, n_seeds: int):
     from dac_ros.ensemble import SeedView
     from dac_ros.envs import env_spec
 
-    cfg = config_for(name, task, {"warmup_steps": 0, "device": "cpu"})
+    cfg = config_for(name, task, {"warmup_steps": 0, "device": "cpu", **overrides})
     if hasattr(cfg, "rnd_epochs"):
         cfg.rnd_epochs = 1
     algo = ALGORITHMS[name](env_spec(task), cfg, seed=0, seeds=list(range(n_seeds)))
@@ -46,9 +46,9 @@ def filled_ensemble(name: str, task: str, n_seeds: int):
     return algo
 
 
-def per_seed_rate(name: str, task: str, n_seeds: int, updates: int) -> float:
-    algo = filled_ensemble(name, task, n_seeds)
-    for _ in range(5):
+def per_seed_rate(name: str, task: str, n_seeds: int, updates: int, **overrides) -> float:
+    algo = filled_ensemble(name, task, n_seeds, **overrides)
+    for _ in range(5):  # compile=true: the first compiles (announced with its time)
         algo.update()
     t = time.perf_counter()
     for _ in range(updates):
@@ -56,13 +56,19 @@ def per_seed_rate(name: str, task: str, n_seeds: int, updates: int) -> float:
     return n_seeds * updates / (time.perf_counter() - t)
 
 
-def measure(task: str, sizes: list[int], updates: int, repeats: int, names=("sac", "dac")) -> dict:
-    """Median per-seed updates/s by algorithm and E (interleaved repeats)."""
-    runs = {n: {e: [] for e in sizes} for n in names}
+MODES = {"": {}, "/compiled": {"compile": True}, "/bf16": {"precision": "bf16"},
+         "/bf16+compiled": {"compile": True, "precision": "bf16"}}
+"""Label suffix -> config overrides of the modes measure() can time ("" is eager float32)."""
+
+
+def measure(task: str, sizes: list[int], updates: int, repeats: int, names=("sac", "dac"), modes=("",)) -> dict:
+    """Median per-seed updates/s by algorithm (+ mode suffix, MODES) and E (interleaved repeats)."""
+    runs = {n + m: {e: [] for e in sizes} for n in names for m in modes}
     for _ in range(repeats):
         for n in names:
-            for e in sizes:
-                runs[n][e].append(per_seed_rate(n, task, e, max(10, updates // e)))
+            for m in modes:
+                for e in sizes:
+                    runs[n + m][e].append(per_seed_rate(n, task, e, max(10, updates // e), **MODES[m]))
     return {n: {e: round(statistics.median(v), 1) for e, v in by.items()} for n, by in runs.items()}
 
 

@@ -236,7 +236,7 @@ def main() -> None:
                    help="further algorithms to report beside DAC (comma-separated; empty for none)")
     p.add_argument("--with-rerun", action="store_true", help="also time DAC's trainer with Rerun logging on")
     p.add_argument("--no-bf16", action="store_true", help="skip the precision=bf16 row of SAC")
-    p.add_argument("--ensemble", default="1,4,8", help="ensemble sizes E of sac and dac ('' skips them)")
+    p.add_argument("--ensemble", default="1,4,5,8", help="ensemble sizes E of sac and dac ('' skips them)")
     p.add_argument("--sbx-worker", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.sbx_worker:
@@ -309,7 +309,10 @@ def main() -> None:
         from bench_ensemble import measure
 
         sizes = sorted({1, *(int(x) for x in a.ensemble.split(","))})
-        out["ensemble"] = measure(a.task, sizes, a.updates, a.repeats)
+        compiled = "compiled" in modes["sac"]  # eager, compiled, and bf16 (compiled where it can be)
+        ens_modes = ["", *(["/compiled"] if compiled else []),
+                     *([("/bf16+compiled" if compiled else "/bf16")] if bf16 else [])]
+        out["ensemble"] = measure(a.task, sizes, a.updates, a.repeats, modes=ens_modes)
         for n, by in out["ensemble"].items():
             print(f"ensemble {n}: per-seed updates/s " + ", ".join(
                 f"E={e} {r:.1f} ({r / by[1]:.2f}x E=1, {r / base['updates_per_s']:.2f}x SB3)" for e, r in by.items()))
