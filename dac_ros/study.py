@@ -591,6 +591,10 @@ def run_study(groups: list[Group] | list[Trial], *, address: str = "", cpus: int
     if address:
         ray.init(address=address, **init)
     else:  # "local": a Ray of its own, never one another study or `ray start` left on this machine
+        # Interpretation: trials run at the study's own priority. Ray's default nices its workers to 15, so a
+        # trial beside any other job got a sliver of a core (seen: a 7 s run took 2 min). RAY_worker_niceness
+        # set by the user wins.
+        os.environ.setdefault("RAY_worker_niceness", "0")
         ray.init(address="local", num_cpus=cpus or os.cpu_count() or 1, **init)
     try:
         if gpus_per_trial is None:  # a GPU fraction where the cluster has GPUs: as many trials per GPU as run at once

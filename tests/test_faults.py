@@ -249,7 +249,9 @@ def test_a_done_sim_asked_to_resend_exits_when_the_learner_is_done(nodes, probe,
 
     learner_status("training", 0)
     actor, sim = nodes("actor_node", params), nodes("sim_node", params)
-    probe.spin_until(lambda: board.get("sim", "state") == "done", RUN_TIMEOUT, "the sim's done", board.describe)
+    # the sim's done Status and its last Transitions come on different topics, in no fixed order: wait for both
+    probe.spin_until(lambda: board.get("sim", "state") == "done" and len(board.transitions) >= total, RUN_TIMEOUT,
+                     "the sim's done and its transitions", board.describe)
     assert sorted(board.transitions) == list(range(total))
     acks.publish(ack_msg("actor0", 0, 0, 0, 0, run_id, incarnation, next_seq=0, nack=True))
     probe.spin_until(lambda: "re-sending" in sim.log(), 60, "the sim's re-send", lambda: sim.log()[-3000:])
