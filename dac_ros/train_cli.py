@@ -73,13 +73,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "at the paths with '{seed}' replaced (or '_s<seed>' added)")
     p.add_argument("--set", nargs="*", action="extend", default=[], metavar="FIELD=VALUE",
                    help="algorithm config overrides, e.g. warmup_steps=1000 use_kl_reward=false")
+    p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
+                   help="each off-policy update one compiled graph (--set compile=true), or eager (--no-compile); "
+                        "default: the config's (eager)")
     return p
 
 
 def run_config(args: argparse.Namespace) -> RunConfig:
     """The RunConfig of parsed arguments; ValueError naming a bad --set field, its value and range."""
     try:
-        algo = parse_overrides(args.algorithm, args.task, args.set)
+        items = list(args.set) + ([] if getattr(args, "compile", None) is None else [f"compile={args.compile}"])
+        algo = parse_overrides(args.algorithm, args.task, items)
     except ValueError as e:
         raise ValueError(f"--set: {e}") from None
     return RunConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(RunConfig)

@@ -147,6 +147,17 @@ def test_cli_keeps_the_existing_flag_spellings():
     assert train_cli.build_parser().parse_args(["--total-steps", "9"]).total_steps == 9
 
 
+def test_cli_compile_switch_sets_the_algorithm_config():
+    def algo(*argv: str) -> dict:
+        return train_cli.run_config(train_cli.build_parser().parse_args(["--task", TASK, *argv])).algo
+
+    assert algo() == {}  # the config's own default (eager)
+    assert algo("--compile") == {"compile": True}
+    assert algo("--no-compile") == {"compile": False}
+    assert algo("--set", "warmup_steps=10", "--compile") == {"warmup_steps": 10, "compile": True}
+    assert config_for("dac", TASK, algo("--compile")).compile is True
+
+
 def test_cli_refuses_out_of_range_values_with_exit_code_2(capsys):
     assert train_cli.main(["--task", TASK, "--set", "lr=5"]) == 2
     err = capsys.readouterr().err
