@@ -160,7 +160,7 @@ def trainer_steps(name: str, task: str, steps: int, rerun: bool = False, compile
 
         hooks.append(RunLogger("bench", "learner", sink="rrd", path=tempfile.mkdtemp()))
     trainer = InProcessTrainer(run, hooks=hooks)
-    trainer.train(steps=1100)  # 1000 random steps, then 100 with updates (a compiled update compiles here)
+    trainer.train(steps=1100)  # 1000 random steps, then 100 with updates (compiled at start-up: warm_up)
     t = time.perf_counter()
     trainer.train(steps=steps)
     return steps / (time.perf_counter() - t)

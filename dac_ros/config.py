@@ -88,6 +88,19 @@ def _build(cls: type, values: dict[str, Any]) -> Any:
     return cls(**values)
 
 
+COMPILE_ENV = "DAC_COMPILE"
+"""Environment variable that sets AlgoConfig.compile where no config, flag or parameter does ("0" or "1")."""
+
+
+def default_compile() -> bool:
+    """AlgoConfig.compile's default: on, unless DAC_COMPILE=0 (the test suite's setting: a cold compile costs
+    30-70 s per algorithm instance). ValueError naming the variable for any other value."""
+    value = os.environ.get(COMPILE_ENV, "1").strip().lower()
+    if value not in ("0", "1", "true", "false"):
+        raise ValueError(f"{COMPILE_ENV}={os.environ[COMPILE_ENV]!r}: expected 0 or 1 (or true/false)")
+    return value in ("1", "true")
+
+
 @dataclass
 class AlgoConfig:
     """Hyperparameters shared by every algorithm of the project (Section 5.1)."""
@@ -110,8 +123,10 @@ class AlgoConfig:
     """Replay buffer capacity."""
     device: str = checked("auto", _device)
     """'auto' (CUDA when present), 'cpu', 'cuda' or 'cuda:N'."""
-    compile: bool = False
-    """torch.compile each off-policy update (forward, backward, Adam); eager when False or unavailable."""
+    compile: bool = field(default_factory=default_compile)
+    """torch.compile each off-policy update as one graph (forward, backward, Adam; compiled at start-up,
+    `Algorithm.warm_up`); eager when False or where torch.compile is unavailable (announced). Default on
+    (`DAC_COMPILE=0` makes eager the default)."""
     precision: str = chosen("fp32", ("fp32", "bf16"))
     """Hidden-layer matmuls in float32, or bfloat16 autocast (refused on CPUs without native bf16)."""
 
@@ -326,6 +341,9 @@ al. 2018); POfD and POfD+BC use the same. Tasks not listed use 1000."""
 class OnPolicyConfig(AlgoConfig):
     """Shared by GAIL, POfD and POfD+BC: rollouts of the current policy, GAE(lambda), TRPO or PPO."""
 
+    compile: bool = False
+    """Off by default here: the on-policy updates have no one-graph form (compile=true wraps their update in
+    torch.compile as dynamo splits it)."""
     rollout_steps: int = ranged(1000, 1)
     """Appendix D: state-action pairs collected per iteration (1000; 5000 for Ant and Humanoid)."""
     policy_optimizer: str = chosen("trpo", ("trpo", "ppo"))

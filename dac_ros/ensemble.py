@@ -128,6 +128,9 @@ class EnsembleTrainer:
                                                              checkpoint_dir=seed_path(run.checkpoint_dir, s, n)),
                                          hooks=hooks, algo=view(e))
                         for e, s in enumerate(self.seeds)]
+        if self.algo is not None and cfg.compile:  # once for all seeds (SeedView has no warm-up of its own)
+            print(f"compiling the {run.algorithm} update of seeds {self.seeds} before the run starts", flush=True)
+            self.algo.warm_up()
         steps = {m.core.env_steps for m in self.members}
         if len(steps) > 1:
             raise CheckpointError("the seeds' checkpoints are at different steps "

@@ -57,6 +57,18 @@ class RunSession:
         self._rate_mark = (self.started, 0, 0)  # (time, env_steps, update_steps) of the last progress sample
         self._rates = (0.0, 0.0)
 
+    # ---- compile at start-up -------------------------------------------------------------------------------
+    def warm_up(self) -> None:
+        """compile=true: compile the update now, before the run's first transition (Algorithm.warm_up: on
+        synthetic data, every piece of state left as it was). A seed of an ensemble has none of its own: the
+        ensemble compiles once for all its seeds."""
+        algo = self.core.algo
+        if not getattr(self.algo_cfg, "compile", False) or not hasattr(algo, "warm_up"):
+            return
+        self.log(f"compiling the {self.run.algorithm} update before the run starts (compile=true; eager: "
+                 "compile:=false or --no-compile)")
+        algo.warm_up()
+
     # ---- resume ----------------------------------------------------------------------------------------
     @property
     def has_checkpoint(self) -> bool:

@@ -49,6 +49,7 @@ class InProcessTrainer:
         # as the learner node does: restoring first skips re-fitting the RND predictor only to overwrite it.
         if self.session.has_checkpoint:
             self.restore()
+        self.session.warm_up()
         if not self.session.load_demonstrations():
             raise ValueError(f"{run.algorithm} needs demonstrations: set demos to a bag or .npz")
         self.session.start()

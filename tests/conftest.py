@@ -17,6 +17,11 @@ from pathlib import Path
 
 import pytest
 
+os.environ.setdefault("DAC_COMPILE", "0")
+"""Eager updates by default in the tests and the nodes they start (AlgoConfig.compile's default is on): a cold
+compile costs 30-70 s per algorithm instance. The compiled path has its own tests (test_compiled.py, the compiled
+lockstep-over-DDS test), which set compile explicitly."""
+
 ROOT = Path(__file__).resolve().parent.parent
 VENV_BIN = Path(sys.executable).parent
 DOMAINS = range(1, 101)

@@ -173,3 +173,46 @@ def test_bf16_hidden_layers_run_in_bfloat16_and_stay_near_fp32():
     assert any(not torch.equal(p, q) for p, q in zip(a, b))
     for p, q in zip(a, b):
         torch.testing.assert_close(p, q, rtol=0.05, atol=5e-3)
+
+
+def state_snapshot(algo) -> list[torch.Tensor]:
+    """Every tensor an update may change, and torch's global RNG."""
+    return [*parameters(algo), *generator_states(algo), torch.get_rng_state(),
+            *(v.detach().clone() for v in algo.extra_tensors().values()),
+            *(b.clone() for m in algo.modules().values() for b in m.buffers())]
+
+
+@pytest.mark.parametrize("name,seeds,demos_first", [("sac", None, True), ("dac", None, True),
+                                                    ("dac", None, False), ("ddpgfd", None, True),
+                                                    ("dac", [3, 5], True)])
+def test_warm_up_compiles_at_start_up_and_changes_nothing(name, seeds, demos_first, capsys):
+    """Algorithm.warm_up (the learner node's, before it spins): the compile happens there, on synthetic data;
+    every piece of state is as before; the updates after it run the graph compiled there (no recompile) and
+    equal those of a run that compiled at its first update, bit for bit."""
+    a = trained(name, 0, seeds=seeds, compile=True)
+    if not demos_first and a.uses_demonstrations:  # the learner node warms up before D_E arrives
+        a.demo_sets = [None] * a.n_seeds
+    before, replay_sizes = state_snapshot(a), [len(r) for r in a.replays]
+    assert not optimizer_states(a)  # no update yet: Adam has no state
+    seconds = a.warm_up()
+    assert seconds is not None and seconds > 0
+    assert "update in" in capsys.readouterr().err  # the compile is announced once, here
+    after = state_snapshot(a)
+    assert len(before) == len(after) and all(torch.equal(x, y) for x, y in zip(before, after))
+    assert [len(r) for r in a.replays] == replay_sizes and a.updates == 0
+    assert optimizer_states(a) and all(not v.any() for v in optimizer_states(a))  # step 0, zero moments
+    assert a.warm_up() is None  # compiled already
+    if not demos_first:
+        return
+    graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
+    for _ in range(5):
+        a.update()
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == graphs  # no recompile at the first update
+    assert "update in" not in capsys.readouterr().err
+    b = trained(name, 5, seeds=seeds, compile=True)  # compiled at its first update
+    for p, q in zip(state_snapshot(a) + optimizer_states(a), state_snapshot(b) + optimizer_states(b)):
+        assert torch.equal(p, q)
+
+
+def test_warm_up_does_nothing_eagerly():
+    assert trained("dac", 0, compile=False).warm_up() is None

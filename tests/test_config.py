@@ -151,11 +151,24 @@ def test_cli_compile_switch_sets_the_algorithm_config():
     def algo(*argv: str) -> dict:
         return train_cli.run_config(train_cli.build_parser().parse_args(["--task", TASK, *argv])).algo
 
-    assert algo() == {}  # the config's own default (eager)
+    assert algo() == {}  # the config's own default
     assert algo("--compile") == {"compile": True}
     assert algo("--no-compile") == {"compile": False}
     assert algo("--set", "warmup_steps=10", "--compile") == {"warmup_steps": 10, "compile": True}
     assert config_for("dac", TASK, algo("--compile")).compile is True
+    assert config_for("dac", TASK, algo("--no-compile")).compile is False
+
+
+def test_compile_is_on_by_default_for_the_off_policy_updates_and_dac_compile_sets_the_default(monkeypatch):
+    monkeypatch.delenv("DAC_COMPILE", raising=False)
+    assert [config_for(a, TASK).compile for a in ("dac", "sac", "ddpgfd", "gail", "pofd", "pofd_bc")] == \
+        [True, True, True, False, False, False]  # the on-policy updates have no one-graph form
+    monkeypatch.setenv("DAC_COMPILE", "0")
+    assert config_for("dac", TASK).compile is False
+    assert config_for("dac", TASK, {"compile": True}).compile is True  # an explicit setting wins
+    monkeypatch.setenv("DAC_COMPILE", "fast")
+    with pytest.raises(ValueError, match="DAC_COMPILE='fast': expected 0 or 1"):
+        config_for("sac", TASK)
 
 
 def test_cli_refuses_out_of_range_values_with_exit_code_2(capsys):

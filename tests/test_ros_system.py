@@ -202,19 +202,21 @@ def test_sim_holds_its_ack_timeout_while_the_learner_waits_for_late_demonstratio
     assert "re-sending" not in procs[2].log()
 
 
-def test_lockstep_over_dds_equals_in_process_trainer(nodes, probe, tmp_path):
-    """Same seed and RunConfig: the same transitions, evaluation returns and final policy as InProcessTrainer."""
+@pytest.mark.parametrize("compile_update", [False, True], ids=["eager", "compiled"])
+def test_lockstep_over_dds_equals_in_process_trainer(compile_update, nodes, probe, tmp_path):
+    """Same seed and RunConfig: the same transitions, evaluation returns and final policy as InProcessTrainer,
+    eagerly and with the update compiled (compile:=true: the learner node compiles before it spins)."""
     total, warmup = 600, 450
     demos = demo_file(tmp_path / "demos.npz")
-    params = {**BASE, **DAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 300,
-              "eval_episodes": 2, "demos": str(demos), "results": str(tmp_path / "dds.csv"),
+    params = {**BASE, **DAC, "compile": compile_update, "total_steps": total, "warmup_steps": warmup,
+              "eval_interval": 300, "eval_episodes": 2, "demos": str(demos), "results": str(tmp_path / "dds.csv"),
               "transition_readers": 2}  # the learner and this test's probe: it must see every transition
     board = Board(probe)
     procs = start_system(nodes, params)
-    wait_for_exit(probe, board, procs)
+    wait_for_exit(probe, board, procs, RUN_TIMEOUT + (300 if compile_update else 0))  # a cold compile: 30-70 s
 
     algo = {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()
-            if k in ("hidden", "batch_size", "warmup_steps", "disc_hidden", "rnd_hidden", "rnd_epochs")}
+            if k in ("hidden", "batch_size", "warmup_steps", "disc_hidden", "rnd_hidden", "rnd_epochs", "compile")}
     run = RunConfig(task=TASK, algorithm="dac", seed=3, total_steps=total, eval_interval=300, eval_episodes=2,
                     demos=str(demos), algo=algo)
     threads = torch.get_num_threads()
@@ -244,6 +246,8 @@ def test_lockstep_over_dds_equals_in_process_trainer(nodes, probe, tmp_path):
     final = trainer.core.weights()
     assert board.weights is not None and board.weights.version == final.version
     assert bytes(memoryview(board.weights.data)) == final.data.tobytes(), "final policies differ"
+    learner_log = procs[0].log()
+    assert ("compiling the dac update before the run starts" in learner_log) == compile_update, learner_log[-2000:]
 
 
 def test_restarted_actor_gets_latest_weights_and_run_continues(nodes, probe, tmp_path):

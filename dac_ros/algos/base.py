@@ -4,6 +4,7 @@ benchmarks treat DAC and every baseline alike through it."""
 from __future__ import annotations
 
 import copy
+import time
 import types
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
@@ -172,6 +173,80 @@ class Algorithm:
     def update(self, batch: Batch | None = None) -> Stats:
         """One gradient update on `batch` (sampled from replay when None)."""
         raise NotImplementedError
+
+    # ---- compile=true: the compile at start-up, not at the first update ----------------------------------
+    def warm_up(self) -> float | None:
+        """Compile the update now (compile=true), on synthetic data, and leave every piece of state as it was:
+        parameters and buffers, optimiser state, free tensors, every generator and torch's global RNG, replay,
+        D_E and the counters. The learner node calls it before it spins, so the 30-70 s of a cold compile never
+        block its executor at the first transition. Returns the seconds it took; None when nothing compiles
+        (eager, or already compiled). The first real update then runs the graph compiled here."""
+        runner = self.update
+        if not self.cfg.compile or not isinstance(runner, UpdateRunner) or runner.fn is not None:
+            return None
+        saved = self._volatile_state()
+        gen = torch.Generator().manual_seed(0)  # the synthetic data's own stream: no generator of the run moves
+        b = self.cfg.batch_size
+        low, high = (torch.tensor(np.asarray(x, dtype=np.float32)) for x in (self.action_low, self.action_high))
+        obs = torch.randn(b + 1, self.obs_dim, generator=gen)
+        synthetic = Batch(obs[:-1], low + (high - low) * torch.rand(b, self.act_dim, generator=gen), torch.zeros(b),
+                          obs[1:], torch.zeros(b))
+        replays, replay, demo_sets = self.replays, self.replay, self.demo_sets
+        try:
+            self.replays = [self.warm_up_replay(synthetic) for _ in self.seeds]
+            self.replay = self.replays[0] if self.n_seeds == 1 else None
+            self.demo_sets = [d if d is not None else Batch(*(t.to(self.device) for t in synthetic))
+                              for d in demo_sets]
+            t = time.perf_counter()
+            runner()
+            return time.perf_counter() - t
+        finally:
+            self.replays, self.replay, self.demo_sets = replays, replay, demo_sets
+            self._restore_volatile_state(saved)
+
+    def warm_up_replay(self, data: Batch):
+        """A replay of this algorithm's kind holding the transitions of `data` (for warm_up)."""
+        replay = self.make_replay()
+        for i in range(data.obs.shape[0]):
+            replay.add(data.obs[i], data.actions[i], float(data.rewards[i]), data.next_obs[i], bool(data.dones[i]))
+        return replay
+
+    def _volatile_state(self) -> dict[str, Any]:
+        """Copies of everything an update changes (warm_up)."""
+        opt_state = {name: {id(p): {k: v.clone() if torch.is_tensor(v) else v for k, v in opt.state[p].items()}
+                            for g in opt.param_groups for p in g["params"] if opt.state.get(p)}
+                     for name, opt in self.optimizers().items()}
+        return {"modules": {n: {k: v.detach().clone() for k, v in m.state_dict(keep_vars=True).items()}
+                            for n, m in self.modules().items()},
+                "optimizers": opt_state,
+                "extra": {n: v.detach().clone() for n, v in self.extra_tensors().items()},
+                "generators": [g.get_state() for g in self.generators], "torch": torch.get_rng_state(),
+                "plain": {k: v for k, v in vars(self).items() if isinstance(v, (bool, int, float))}}
+
+    def _restore_volatile_state(self, saved: dict[str, Any]) -> None:
+        """Put back what _volatile_state copied, in place (the tensors keep their identity). Optimiser state
+        an update created stays, zeroed: step 0 with zero moments is what Adam's first step starts from."""
+        with torch.no_grad():
+            for n, m in self.modules().items():
+                for k, v in m.state_dict(keep_vars=True).items():
+                    v.copy_(saved["modules"][n][k])
+            for name, opt in self.optimizers().items():
+                before = saved["optimizers"][name]
+                for g in opt.param_groups:
+                    for p in g["params"]:
+                        for k, v in opt.state.get(p, {}).items():
+                            old = before.get(id(p), {}).get(k)
+                            if torch.is_tensor(v):
+                                v.copy_(old) if old is not None else v.zero_()
+                            else:
+                                opt.state[p][k] = old if old is not None else type(v)(0)
+            for n, v in self.extra_tensors().items():
+                v.copy_(saved["extra"][n])
+        for g, state in zip(self.generators, saved["generators"]):
+            g.set_state(state)
+        torch.set_rng_state(saved["torch"])
+        for k, v in saved["plain"].items():
+            setattr(self, k, v)
 
     # ---- acting -------------------------------------------------------------------------------
     def policy_arch(self) -> dict[str, Any]:

@@ -159,6 +159,14 @@ class DDPGfD(Algorithm):
         return PrioritizedReplay(self.obs_dim, self.act_dim, cfg.replay_size, self.device, cfg.per_alpha,
                                  cfg.per_eps, cfg.per_eps_demo)
 
+    def warm_up_replay(self, data: Batch) -> PrioritizedReplay:
+        """Algorithm.warm_up: the transitions of `data` as 1-step rows of the prioritised buffer."""
+        replay = self.make_replay()
+        for i in range(data.obs.shape[0]):
+            row = (data.obs[i], data.actions[i], float(data.rewards[i]), data.next_obs[i], bool(data.dones[i]))
+            replay.add(*row, *row[2:], self.cfg.gamma)
+        return replay
+
     # ---- data ---------------------------------------------------------------------------------------
     def set_demonstrations(self, demos: Demonstrations) -> dict[str, float]:
         self.check_demonstrations(demos, "DDPGfD")

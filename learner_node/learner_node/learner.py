@@ -109,6 +109,8 @@ class LearnerNode(DacNode):
             self.durable = dict(self.consumed)
             self.durable_eval = max(self.session.evaluated_steps, default=-1)
 
+        self.session.warm_up()  # compile=true: the compile now, before the executor spins (not at the first update)
+
         self.policy_pub = self.create_publisher(PolicyWeights, topics.POLICY, topics.POLICY_QOS)
         self.ack_pub = self.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.ACK_QOS)
 
