@@ -118,20 +118,43 @@ class UpdateRunner:
 Tensors = dict[str, torch.Tensor]
 
 
-def call(module: torch.nn.Module, params: Tensors, *args: Any, method: str = "forward", **kwargs: Any) -> Any:
-    """module.<method>(*args, **kwargs) with the module's parameters replaced by `params` (name -> tensor) for
-    the call: torch.func.functional_call for any method (TanhGaussianPolicy.sample as well as forward)."""
+class FlatParams:
+    """A network's parameters inside the compiled graph: one flat tensor and its layout, a tuple of (name,
+    offset, numel, shape). `views(flat)` gives name -> slice of `flat` in the parameter's shape, so the forward
+    reads the parameters out of the flat tensor and a gradient with respect to it is one flat tensor too."""
+
+    def __init__(self, flat: torch.Tensor, layout: tuple[tuple[str, int, int, tuple[int, ...]], ...]):
+        self.flat, self.layout = flat, layout
+
+    @staticmethod
+    def single(name: str, tensor: torch.Tensor) -> FlatParams:
+        """One free tensor (SAC's log temperature) as a flat network of one parameter (a view of it)."""
+        return FlatParams(tensor.reshape(-1), ((name, 0, tensor.numel(), tuple(tensor.shape)),))
+
+    def views(self, flat: torch.Tensor | None = None) -> Tensors:
+        f = self.flat if flat is None else flat
+        return {k: f[o:o + n].view(shape) for k, o, n, shape in self.layout}
+
+
+def call(module: torch.nn.Module, params: Tensors | FlatParams, *args: Any, method: str = "forward",
+         **kwargs: Any) -> Any:
+    """module.<method>(*args, **kwargs) with the module's parameters replaced by `params` (name -> tensor, or
+    a FlatParams' views) for the call: torch.func.functional_call for any method (TanhGaussianPolicy.sample as
+    well as forward)."""
     from torch.nn.utils.stateless import _reparametrize_module
 
+    if isinstance(params, FlatParams):
+        params = params.views()
     with _reparametrize_module(module, params):
         return getattr(module, method)(*args, **kwargs)
 
 
-def grad_and_aux(loss: Callable[[Tensors], tuple[torch.Tensor, Any]], params: Tensors) -> tuple[Tensors, Any]:
-    """(d loss / d params, aux) of `loss(params) -> (scalar, aux)`; every tensor `loss` reads besides `params`
-    is a constant of the differentiation (the frozen Q of a policy loss)."""
-    grads, (_, aux) = torch.func.grad_and_value(loss, has_aux=True)(params)
-    return grads, aux
+def grad_and_aux(loss: Callable[[Tensors], tuple[torch.Tensor, Any]], params: FlatParams) -> tuple[torch.Tensor, Any]:
+    """(d loss / d params.flat, aux) of `loss(name -> parameter) -> (scalar, aux)`, `loss` reading its
+    parameters as views of the flat tensor; every tensor `loss` reads besides those is a constant of the
+    differentiation (the frozen Q of a policy loss)."""
+    grad, (_, aux) = torch.func.grad_and_value(lambda flat: loss(params.views(flat)), has_aux=True)(params.flat)
+    return grad, aux
 
 
 def adam_hyper(label: str, opt: torch.optim.Optimizer) -> tuple[float, float, float, float]:
@@ -164,30 +187,112 @@ def adam_state(opt: torch.optim.Optimizer) -> dict[str, list[torch.Tensor]]:
     return out
 
 
-def adam_(params: Tensors, grads: Tensors, state: dict[str, Any]) -> None:
-    """One Adam step (Kingma & Ba; torch.optim.Adam's arithmetic, no weight decay) of `params` in place:
+def adam_(params: FlatParams, grad: torch.Tensor, state: dict[str, Any]) -> None:
+    """One Adam step (Kingma & Ba; torch.optim.Adam's arithmetic, no weight decay) of `params.flat` in place,
+    on the flat moments `state["exp_avg"]`, `state["exp_avg_sq"]` (FlatBuffers.bind_adam):
     m <- lerp(m, g, 1 - beta1), v <- beta2 v + (1 - beta2) g^2, t <- t + 1,
     p <- p - lr / (1 - beta1^t) * m / (sqrt(v) / sqrt(1 - beta2^t) + eps), bias corrections in float64.
-    `state`: adam_state's lists (in the order of `params`) and "hyper" (adam_hyper)."""
+    `state["step"]` holds every parameter's step (all equal: bind_adam checks), stepped together; t is its first.
+    "hyper": adam_hyper's (lr, beta1, beta2, eps)."""
     lr, beta1, beta2, eps = state["hyper"]
-    p, g = list(params.values()), [grads[k] for k in params]
-    m, v, steps = state["exp_avg"], state["exp_avg_sq"], state["step"]
+    p, m, v, steps = params.flat, state["exp_avg"], state["exp_avg_sq"], state["step"]
     with torch.no_grad():
-        torch._foreach_add_(steps, 1.0)
-        torch._foreach_lerp_(m, g, 1.0 - beta1)
-        torch._foreach_mul_(v, beta2)
-        torch._foreach_addcmul_(v, g, g, value=1.0 - beta2)
-        for pi, mi, vi, t in zip(p, m, v, steps):
-            t64 = t.to(torch.float64)
-            step_size = (lr / (1.0 - beta1 ** t64)).to(pi.dtype)
-            bias2_sqrt = (1.0 - beta2 ** t64).sqrt().to(pi.dtype)
-            pi.sub_(step_size * mi / (vi.sqrt() / bias2_sqrt + eps))
+        steps.add_(1.0)
+        m.lerp_(grad, 1.0 - beta1)
+        v.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2)
+        t64 = steps[0].to(torch.float64)
+        step_size = (lr / (1.0 - beta1 ** t64)).to(p.dtype)
+        bias2_sqrt = (1.0 - beta2 ** t64).sqrt().to(p.dtype)
+        p.sub_(step_size * m / (v.sqrt() / bias2_sqrt + eps))
 
 
-def polyak_(target: Tensors, source: Tensors, tau: float) -> None:
-    """target <- (1 - tau) target + tau source, in place (networks.polyak_update on tensors)."""
+def polyak_(target: FlatParams, source: FlatParams, tau: float) -> None:
+    """target <- (1 - tau) target + tau source, in place, one op on the flat tensors (networks.polyak_update)."""
+    if [(n, s) for _, _, n, s in target.layout] != [(n, s) for _, _, n, s in source.layout]:
+        raise ValueError("polyak_: target and source parameters are laid out differently")
     with torch.no_grad():
-        torch._foreach_lerp_(list(target.values()), [source[k] for k in target], tau)
+        target.flat.lerp_(source.flat, tau)
+
+
+class FlatBuffers:
+    """compile=true: every network's parameters as views into one contiguous flat tensor per network, and every
+    Adam's exp_avg / exp_avg_sq as views into one flat tensor per optimiser and its per-parameter steps as views
+    (0-d) of one step vector: the tensors themselves stay the module's parameters and torch.optim.Adam's state,
+    so state_dict, checkpoints and eager Adam see the same layout as before. `intact()` says whether they are
+    still views (an optimiser's load_state_dict makes new state tensors): `bind()` then copies them back in."""
+
+    def __init__(self, modules: dict[str, torch.nn.Module], extra: dict[str, torch.Tensor],
+                 optimizers: dict[str, tuple[torch.optim.Optimizer, str]]):
+        self.modules, self.extra, self.optimizers = modules, extra, optimizers
+        self.bind()
+
+    @staticmethod
+    def flatten_(label: str, tensors: list[torch.Tensor]) -> torch.Tensor:
+        """One new buffer holding `tensors`' values, each tensor's .data then a view of its slice."""
+        if len({(t.dtype, t.device) for t in tensors}) > 1:
+            raise ValueError(f"{label}: flat buffers need one dtype and device, got "
+                             f"{sorted({(str(t.dtype), str(t.device)) for t in tensors})}")
+        if not tensors:
+            return torch.zeros(0)
+        flat = torch.cat([t.detach().reshape(-1) for t in tensors])
+        o = 0
+        for t in tensors:
+            t.data = flat[o:o + t.numel()].view(t.shape)
+            o += t.numel()
+        return flat
+
+    def bind(self) -> None:
+        """(Re)build the flat tensors from the current parameters and optimiser state (a copy), rebinding every
+        parameter's .data and every Adam state tensor to their views."""
+        self.flats, layouts, self.params = {}, {}, []
+        for name, m in self.modules.items():
+            named = list(m.named_parameters())
+            self.flats[name] = self.flatten_(name, [p for _, p in named])
+            o, layout = 0, []
+            for k, p in named:
+                layout.append((k, o, p.numel(), tuple(p.shape)))
+                o += p.numel()
+            layouts[name] = tuple(layout)
+            self.params += [(p, p.data_ptr()) for _, p in named]
+        if getattr(self, "layouts", layouts) != layouts:
+            raise ValueError("FlatBuffers.bind: the networks' parameter shapes changed")
+        self.layouts = getattr(self, "layouts", layouts)  # the same object: the compiled graph's guards hold
+        self.opt_state, self.opt_checks = {}, []
+        for name, (opt, owner) in self.optimizers.items():
+            self.opt_state[name] = self.bind_adam(name, opt)
+            self.opt_checks.append((opt, opt.state, [(opt.state[p], opt.state[p]["exp_avg"],
+                                                      opt.state[p]["exp_avg_sq"], opt.state[p]["step"])
+                                                     for p in opt.param_groups[0]["params"]]))
+
+    def bind_adam(self, label: str, opt: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
+        """The optimiser's state (adam_state: created as Adam's first step would) copied into flat exp_avg,
+        exp_avg_sq and step tensors, its per-parameter state then views of them."""
+        state = adam_state(opt)
+        steps = {float(t) for t in state["step"]}
+        if len(steps) > 1:
+            raise ValueError(f"{label}: the compiled update steps all parameters together; their Adam steps "
+                             f"differ ({sorted(steps)})")
+        out = {k: self.flatten_(f"{label}.{k}", state[k]) for k in ("exp_avg", "exp_avg_sq")}
+        out["step"] = torch.stack([t.detach().reshape(()) for t in state["step"]])
+        for i, p in enumerate(opt.param_groups[0]["params"]):
+            st = opt.state[p]
+            for k in ("exp_avg", "exp_avg_sq"):  # flatten_ set .data; the state dict holds the same tensors
+                st[k] = state[k][i]
+            st["step"] = out["step"][i]
+        return out
+
+    def intact(self) -> bool:
+        """Whether every parameter and Adam state tensor is still the view bind() made."""
+        for p, ptr in self.params:
+            if p.data_ptr() != ptr:
+                return False
+        for opt, state_obj, entries in self.opt_checks:
+            if opt.state is not state_obj:
+                return False
+            for st, m, v, t in entries:
+                if st.get("exp_avg") is not m or st.get("exp_avg_sq") is not v or st.get("step") is not t:
+                    return False
+        return True
 
 
 def own_code(method: Callable[..., Any]) -> Callable[..., Any]:
@@ -201,29 +306,45 @@ def own_code(method: Callable[..., Any]) -> Callable[..., Any]:
 class GraphUpdate:
     """compile=true for an algorithm with `graph_update(run, *args, **kwargs)` (the eager driver: sampling,
     draws, counters, priorities; it calls `run(inputs)` once per gradient step) and `graph_step(nets, extra,
-    opts, inputs)` (one gradient step on tensors only, compiled as one graph). `graph_optimizers` maps each
-    optimiser to the network (or free tensor) it steps; checked here against the optimisers' parameters."""
+    opts, inputs)` (one gradient step on tensors only, compiled as one graph; `nets`: name -> FlatParams,
+    `opts`: name -> the flat Adam state and its hyper-parameters). `graph_optimizers` maps each optimiser to
+    the network (or free tensor) it steps; checked here against the optimisers' parameters. The graph's inputs
+    are the flat tensors of FlatBuffers (one per network, three per optimiser), not one per parameter."""
 
     def __init__(self, algo: Any):
         self.algo = algo
         label = type(algo).__name__
         modules, extra = algo.modules(), algo.extra_tensors()
-        self.hyper = {}
+        self.hyper, owners = {}, {}
         for name, opt in algo.optimizers().items():
             owner = algo.graph_optimizers.get(name)
             own = list(modules[owner].parameters()) if owner in modules else [extra[owner]] if owner in extra else []
             if [id(p) for p in opt.param_groups[0]["params"]] != [id(p) for p in own]:
                 raise ValueError(f"{label}.graph_optimizers: {name} does not step exactly the parameters of {owner!r}")
             self.hyper[name] = adam_hyper(f"{label}.{name}", opt)
-        self.step = torch.compile(own_code(algo.graph_step))
+            owners[name] = (opt, owner)
+        self.buffers = FlatBuffers(modules, extra, owners)
+        self.graph = own_code(self.graph_fn)
+        self.step = torch.compile(self.graph)
+
+    def graph_fn(self, nets: Tensors, extra: Tensors, opts: dict[str, Tensors], inputs: dict[str, Any]) -> Any:
+        """The compiled function: the flat tensors wrapped as FlatParams and the hyper-parameters added, then
+        the algorithm's graph_step."""
+        layouts = self.buffers.layouts
+        nets_ = {k: FlatParams(v, layouts[k]) for k, v in nets.items()}
+        opts_ = {k: {**v, "hyper": self.hyper[k]} for k, v in opts.items()}
+        return self.algo.graph_step(nets_, extra, opts_, inputs)
+
+    def inputs(self) -> tuple[Tensors, Tensors, dict[str, Tensors]]:
+        """(nets, extra, opts) of the next step: the flat tensors (rebound first where a load replaced them)."""
+        b = self.buffers
+        if not b.intact():
+            b.bind()
+        return b.flats, {k: v.detach() for k, v in b.extra.items()}, b.opt_state
 
     def run(self, inputs: dict[str, Any]) -> dict[str, torch.Tensor]:
         """One compiled gradient step on the algorithm's current parameters and optimiser state."""
-        a = self.algo
-        nets = {name: {k: p.detach() for k, p in m.named_parameters()} for name, m in a.modules().items()}
-        extra = {k: v.detach() for k, v in a.extra_tensors().items()}
-        opts = {name: {**adam_state(opt), "hyper": self.hyper[name]} for name, opt in a.optimizers().items()}
-        return self.step(nets, extra, opts, inputs)
+        return self.step(*self.inputs(), inputs)
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
         return self.algo.graph_update(self.run, *args, **kwargs)

@@ -56,28 +56,32 @@ def generator_states(algo) -> list[torch.Tensor]:
 
 
 def optimizer_states(algo) -> list[torch.Tensor]:
-    return [v for opt in algo.optimizers().values() for st in opt.state_dict()["state"].values() for v in st.values()]
+    return [v for opt in algo.optimizers().values() for st in opt.state_dict()["state"].values()
+            for _, v in sorted(st.items())]  # by key: a checkpoint read back from disk lists them sorted
 
 
-def graph_count(algo) -> int:
-    """Graphs dynamo makes of one compiled gradient step of `algo` (torch._dynamo.explain on graph_step)."""
+def explained_step(algo):
+    """torch._dynamo.explain of one compiled gradient step of `algo` (GraphUpdate's graph, on copies of the flat
+    state), and the number of tensors passed into it (flat state and inputs); the step then runs on the state."""
     runner = compiled.GraphUpdate(algo)
-    counts = []
+    out = []
 
-    def run(inputs):  # explain runs the step: on copies of the state, then the step itself on the state
-        def state():
-            nets = {n: {k: p.detach().clone() for k, p in m.named_parameters()} for n, m in algo.modules().items()}
-            extra = {k: v.detach().clone() for k, v in algo.extra_tensors().items()}
-            opts = {n: {k: v if k == "hyper" else [t.clone() for t in v]
-                        for k, v in {**compiled.adam_state(o), "hyper": runner.hyper[n]}.items()}
-                    for n, o in algo.optimizers().items()}
-            return nets, extra, opts
-
-        explained = torch._dynamo.explain(algo.graph_step)(*state(), inputs)
-        counts.append((explained.graph_count, [r.reason for r in explained.break_reasons]))
+    def run(inputs):
+        nets, extra, opts = runner.inputs()
+        copies = ({k: v.clone() for k, v in nets.items()}, {k: v.clone() for k, v in extra.items()},
+                  {n: {k: v.clone() for k, v in o.items()} for n, o in opts.items()})
+        leaves = [t for t in torch.utils._pytree.tree_leaves((copies, inputs)) if torch.is_tensor(t)]
+        out.append((torch._dynamo.explain(runner.graph)(*copies, inputs), len(leaves)))
         return runner.run(inputs)
 
     algo.graph_update(run)
+    assert len(out) >= 1
+    return out
+
+
+def graph_count(algo) -> int:
+    """Graphs dynamo makes of one compiled gradient step of `algo` (torch._dynamo.explain on its graph)."""
+    counts = [(e.graph_count, [r.reason for r in e.break_reasons]) for e, _ in explained_step(algo)]
     assert counts and all(c == counts[0] for c in counts)
     assert not counts[0][1], counts[0][1]
     return counts[0][0]
@@ -96,6 +100,69 @@ parameters to 6e-8 after 60 updates, 1e-2 apart after 300), so its eager compari
 @pytest.mark.parametrize("name", ["sac", "dac", "ddpgfd"])
 def test_compiled_update_is_one_graph(name):
     assert graph_count(trained(name, updates=2)) == 1
+
+
+@pytest.mark.parametrize("name", ["sac", "dac", "ddpgfd"])
+def test_compiled_graph_takes_flat_buffers_not_one_tensor_per_parameter(name):
+    algo = trained(name, updates=2)
+    (explained, n_tensors), *_ = explained_step(algo)
+    flat = len(algo.modules()) + len(algo.extra_tensors()) + 3 * len(algo.optimizers())  # + the batch
+    n_params = sum(len(list(m.parameters())) for m in algo.modules().values())
+    assert n_tensors - flat <= 16  # the batch, D_E batch and noise
+    placeholders = [n for g in explained.graphs for n in g.graph.nodes if n.op == "placeholder"]
+    buffers = sum(len(list(m.buffers())) for m in algo.modules().values())  # action bounds, RND statistics
+    assert len(placeholders) <= n_tensors + buffers < n_params + flat  # per parameter: > n_params + 3 per Adam's
+
+
+def assert_flat(algo) -> None:
+    """Every parameter and Adam state tensor of `algo` is a view of its network's / optimiser's flat buffer."""
+    buffers = algo.update.fn.buffers  # the GraphUpdate built at the first compiled update
+    assert buffers.intact()
+
+    def storage(t):
+        return t.untyped_storage().data_ptr()
+
+    for name, m in algo.modules().items():
+        flat = buffers.flats[name]
+        assert all(storage(p) == storage(flat) for p in m.parameters())
+        assert torch.equal(torch.cat([p.detach().reshape(-1) for p in m.parameters()]), flat)
+    for name, opt in algo.optimizers().items():
+        for k, flat in buffers.opt_state[name].items():
+            per_param = [opt.state[p][k] for p in opt.param_groups[0]["params"]]
+            assert all(storage(t) == storage(flat) for t in per_param)
+            assert torch.equal(torch.cat([t.reshape(-1) for t in per_param]), flat)
+
+
+@pytest.mark.parametrize("name", ["sac", "dac"])
+def test_parameters_stay_flat_views_through_checkpoint_resume_and_eager_adam_resumes(name, tmp_path):
+    from dac_ros.checkpoint import load_checkpoint, save_checkpoint
+
+    a = trained(name, 3, compile=True)
+    assert_flat(a)
+    save_checkpoint(tmp_path / "ckpt", *a.state_dict())
+    expected = [trained(name, 3, compile=True) for _ in range(2)]
+    for _ in range(4):
+        a.update()
+    a.load_state_dict(*load_checkpoint(tmp_path / "ckpt"))  # the optimisers' load makes new state tensors
+    assert not a.update.fn.buffers.intact()
+    a.updates = 3
+    for _ in range(4):
+        sa, se = a.update(), expected[0].update()
+        assert all(torch.equal(sa[k], se[k]) for k in sa)
+    assert_flat(a)  # rebound: views again, holding the loaded values, stepped on
+    for p, q in zip(parameters(a), parameters(expected[0])):
+        assert torch.equal(p, q)
+    for p, q in zip(optimizer_states(a), optimizer_states(expected[0])):
+        assert torch.equal(p, q)
+    eager = trained(name, 0, compile=False)  # compile off: eager Adam resumes from the compiled checkpoint
+    eager.load_state_dict(*load_checkpoint(tmp_path / "ckpt"))
+    eager.updates = 3
+    for _ in range(4):
+        eager.update(), expected[1].update()
+    for p, q in zip(parameters(eager), parameters(expected[1])):
+        torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
+    for p, q in zip(optimizer_states(eager), optimizer_states(expected[1])):
+        torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
 
 
 @pytest.mark.parametrize("name", ["sac", "dac", "ddpgfd"])

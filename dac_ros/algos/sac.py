@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from dac_ros.algos.base import Algorithm, Stats, make_adam
-from dac_ros.compiled import adam_, call, grad_and_aux, polyak_
+from dac_ros.compiled import FlatParams, adam_, call, grad_and_aux, polyak_
 from dac_ros.config import SACConfig
 from dac_ros.envs import EnvSpec
 from dac_ros.networks import QEnsemble, TanhGaussianPolicy, normal_draws, polyak_update
@@ -109,8 +109,8 @@ class SAC(Algorithm):
         differentiated: frozen), the temperature step, the Polyak step; every Adam step in place."""
         cfg, data = self.cfg, inputs["data"]
         policy, qf, qf_target = nets["policy"], nets["qf"], nets["qf_target"]
-        log_alpha = {"log_alpha": extra["log_alpha"]}
-        alpha = log_alpha["log_alpha"].exp()
+        log_alpha = FlatParams.single("log_alpha", extra["log_alpha"])
+        alpha = extra["log_alpha"].exp()
         alpha_b = alpha.unsqueeze(-1)
 
         # soft Q target with the min of the twin target networks
