@@ -222,7 +222,7 @@ class FlatBuffers:
     still views (an optimiser's load_state_dict makes new state tensors): `bind()` then copies them back in."""
 
     def __init__(self, modules: dict[str, torch.nn.Module], extra: dict[str, torch.Tensor],
-                 optimizers: dict[str, tuple[torch.optim.Optimizer, str]]):
+                 optimizers: dict[str, torch.optim.Optimizer]):
         self.modules, self.extra, self.optimizers = modules, extra, optimizers
         self.bind()
 
@@ -258,7 +258,7 @@ class FlatBuffers:
             raise ValueError("FlatBuffers.bind: the networks' parameter shapes changed")
         self.layouts = getattr(self, "layouts", layouts)  # the same object: the compiled graph's guards hold
         self.opt_state, self.opt_checks = {}, []
-        for name, (opt, owner) in self.optimizers.items():
+        for name, opt in self.optimizers.items():
             self.opt_state[name] = self.bind_adam(name, opt)
             self.opt_checks.append((opt, opt.state, [(opt.state[p], opt.state[p]["exp_avg"],
                                                       opt.state[p]["exp_avg_sq"], opt.state[p]["step"])
@@ -322,7 +322,7 @@ class GraphUpdate:
             if [id(p) for p in opt.param_groups[0]["params"]] != [id(p) for p in own]:
                 raise ValueError(f"{label}.graph_optimizers: {name} does not step exactly the parameters of {owner!r}")
             self.hyper[name] = adam_hyper(f"{label}.{name}", opt)
-            owners[name] = (opt, owner)
+            owners[name] = opt
         self.buffers = FlatBuffers(modules, extra, owners)
         self.graph = own_code(self.graph_fn)
         self.step = torch.compile(self.graph)
