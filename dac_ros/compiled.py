@@ -19,6 +19,7 @@ layers in bfloat16 (`AlgoConfig.precision`). The update's equations stay in the 
 from __future__ import annotations
 
 import functools
+import math
 import os
 import sys
 import time
@@ -152,9 +153,11 @@ def call(module: torch.nn.Module, params: Tensors | FlatParams, *args: Any, meth
 def grad_and_aux(loss: Callable[[Tensors], tuple[torch.Tensor, Any]], params: FlatParams) -> tuple[torch.Tensor, Any]:
     """(d loss / d params.flat, aux) of `loss(name -> parameter) -> (scalar, aux)`, `loss` reading its
     parameters as views of the flat tensor; every tensor `loss` reads besides those is a constant of the
-    differentiation (the frozen Q of a policy loss)."""
-    grad, (_, aux) = torch.func.grad_and_value(lambda flat: loss(params.views(flat)), has_aux=True)(params.flat)
-    return grad, aux
+    differentiation (the frozen Q of a policy loss). The gradient is taken per parameter and concatenated:
+    inductor writes each into its slice, where the gradient of the slicing itself became one masked sum over
+    every parameter per element."""
+    grads, (_, aux) = torch.func.grad_and_value(loss, has_aux=True)(params.views())
+    return torch.cat([grads[k].reshape(-1) for k, _, _, _ in params.layout]), aux
 
 
 def adam_hyper(label: str, opt: torch.optim.Optimizer) -> tuple[float, float, float, float]:
@@ -187,22 +190,28 @@ def adam_state(opt: torch.optim.Optimizer) -> dict[str, list[torch.Tensor]]:
     return out
 
 
+def adam_bias_corrections(t: float, hyper: tuple[float, float, float, float]) -> tuple[float, float]:
+    """(lr / (1 - beta1^t), sqrt(1 - beta2^t)) of Adam step t, in float64 (Python floats). Computed before
+    the graph and passed in as a tensor: inside it inductor inlined the two float64 pows into the elementwise
+    Adam kernel, once per 16 elements (seen: most of a 70k-parameter Adam kernel's time)."""
+    lr, beta1, beta2, _ = hyper
+    return lr / (1.0 - beta1 ** t), math.sqrt(1.0 - beta2 ** t)
+
+
 def adam_(params: FlatParams, grad: torch.Tensor, state: dict[str, Any]) -> None:
     """One Adam step (Kingma & Ba; torch.optim.Adam's arithmetic, no weight decay) of `params.flat` in place,
     on the flat moments `state["exp_avg"]`, `state["exp_avg_sq"]` (FlatBuffers.bind_adam):
     m <- lerp(m, g, 1 - beta1), v <- beta2 v + (1 - beta2) g^2, t <- t + 1,
-    p <- p - lr / (1 - beta1^t) * m / (sqrt(v) / sqrt(1 - beta2^t) + eps), bias corrections in float64.
-    `state["step"]` holds every parameter's step (all equal: bind_adam checks), stepped together; t is its first.
-    "hyper": adam_hyper's (lr, beta1, beta2, eps)."""
-    lr, beta1, beta2, eps = state["hyper"]
+    p <- p - lr / (1 - beta1^t) * m / (sqrt(v) / sqrt(1 - beta2^t) + eps), the bias corrections in float64
+    (`state["bias"]`: adam_bias_corrections of the new t, in the parameters' dtype). `state["step"]` holds
+    every parameter's step (all equal: bind_adam checks), stepped together. "hyper": adam_hyper's."""
+    _, beta1, beta2, eps = state["hyper"]
     p, m, v, steps = params.flat, state["exp_avg"], state["exp_avg_sq"], state["step"]
+    step_size, bias2_sqrt = state["bias"][0], state["bias"][1]
     with torch.no_grad():
         steps.add_(1.0)
         m.lerp_(grad, 1.0 - beta1)
         v.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2)
-        t64 = steps[0].to(torch.float64)
-        step_size = (lr / (1.0 - beta1 ** t64)).to(p.dtype)
-        bias2_sqrt = (1.0 - beta2 ** t64).sqrt().to(p.dtype)
         p.sub_(step_size * m / (v.sqrt() / bias2_sqrt + eps))
 
 
@@ -332,15 +341,22 @@ class GraphUpdate:
         the algorithm's graph_step."""
         layouts = self.buffers.layouts
         nets_ = {k: FlatParams(v, layouts[k]) for k, v in nets.items()}
-        opts_ = {k: {**v, "hyper": self.hyper[k]} for k, v in opts.items()}
+        bias, names = opts["bias"], [k for k in opts if k != "bias"]
+        opts_ = {k: {**opts[k], "hyper": self.hyper[k], "bias": bias[i]} for i, k in enumerate(names)}
         return self.algo.graph_step(nets_, extra, opts_, inputs)
 
     def inputs(self) -> tuple[Tensors, Tensors, dict[str, Tensors]]:
-        """(nets, extra, opts) of the next step: the flat tensors (rebound first where a load replaced them)."""
+        """(nets, extra, opts) of the next step: the flat tensors (rebound first where a load replaced them),
+        and opts["bias"]: each optimiser's bias corrections of its next step, one row per optimiser."""
         b = self.buffers
         if not b.intact():
             b.bind()
-        return b.flats, {k: v.detach() for k, v in b.extra.items()}, b.opt_state
+        opts: dict[str, Any] = dict(b.opt_state)
+        bias = [adam_bias_corrections(float(st["step"][0]) + 1.0, self.hyper[k]) for k, st in opts.items()]
+        some = next(iter(opts.values()), None)
+        like = b.flats[next(iter(b.flats))] if some is None else b.opt_state[next(iter(opts))]["exp_avg"]
+        opts["bias"] = torch.tensor(bias, dtype=like.dtype, device=like.device).reshape(len(bias), 2)
+        return b.flats, {k: v.detach() for k, v in b.extra.items()}, opts
 
     def run(self, inputs: dict[str, Any]) -> dict[str, torch.Tensor]:
         """One compiled gradient step on the algorithm's current parameters and optimiser state."""

@@ -68,8 +68,7 @@ def explained_step(algo):
 
     def run(inputs):
         nets, extra, opts = runner.inputs()
-        copies = ({k: v.clone() for k, v in nets.items()}, {k: v.clone() for k, v in extra.items()},
-                  {n: {k: v.clone() for k, v in o.items()} for n, o in opts.items()})
+        copies = torch.utils._pytree.tree_map(torch.clone, (nets, extra, opts))
         leaves = [t for t in torch.utils._pytree.tree_leaves((copies, inputs)) if torch.is_tensor(t)]
         out.append((torch._dynamo.explain(runner.graph)(*copies, inputs), len(leaves)))
         return runner.run(inputs)
@@ -106,7 +105,7 @@ def test_compiled_update_is_one_graph(name):
 def test_compiled_graph_takes_flat_buffers_not_one_tensor_per_parameter(name):
     algo = trained(name, updates=2)
     (explained, n_tensors), *_ = explained_step(algo)
-    flat = len(algo.modules()) + len(algo.extra_tensors()) + 3 * len(algo.optimizers())  # + the batch
+    flat = len(algo.modules()) + len(algo.extra_tensors()) + 3 * len(algo.optimizers()) + 1  # + Adam's biases
     n_params = sum(len(list(m.parameters())) for m in algo.modules().values())
     assert n_tensors - flat <= 16  # the batch, D_E batch and noise
     placeholders = [n for g in explained.graphs for n in g.graph.nodes if n.op == "placeholder"]
