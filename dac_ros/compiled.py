@@ -6,7 +6,9 @@ layers in bfloat16 (`AlgoConfig.precision`). The update's equations stay in the 
   gradients through `torch.func.grad_and_value` over the parameters passed in as tensors (a network left out
   of the differentiation is frozen by that alone, no `requires_grad_`), Adam as plain tensor ops on the
   optimiser's own state tensors (`adam_`, in place, so `optimizer.state_dict()` and checkpoints stay valid),
-  and the Polyak step. What is random stays outside the graph: the algorithm's `graph_update` samples the
+  and the Polyak step. Parameters and Adam moments live in one flat buffer per network / optimiser
+  (`FlatBuffers`; the module and optimiser tensors are views of it), so the graph takes a handful of tensors.
+  What is random stays outside the graph: the algorithm's `graph_update` samples the
   replay batch and draws the policy noise from its generators, in eager mode's order, and passes them in as
   tensors (same generator state after every update as eager mode). Same seed, same mode: bit-identical
   parameters; compiled and eager agree to float rounding (other kernels). Algorithms without a `graph_step`

@@ -203,8 +203,12 @@ class DAC(Algorithm):
             policy_actions, _ = call(self.policy, policy, d.obs, eps=eps)
 
             def disc_loss(w, d=d, policy_actions=policy_actions):
-                logit_policy = call(self.discriminator, w, d.obs, policy_actions)
-                logit_expert = call(self.discriminator, w, d.obs, d.actions)
+                # one forward over both action sets (concatenated along the batch): half the matmuls, the
+                # same losses as update's two calls up to float rounding (deviation: batched, compile only)
+                n = d.obs.shape[-2]
+                logits = call(self.discriminator, w, torch.cat([d.obs, d.obs], -2),
+                              torch.cat([policy_actions, d.actions], -2))
+                logit_policy, logit_expert = logits[..., :n], logits[..., n:]
                 loss = discriminator_loss(logit_policy, logit_expert)
                 return loss.sum(), (loss, logit_policy, logit_expert)
 
