@@ -61,7 +61,8 @@ def main() -> None:
               ", ".join(f"{n} {s:.1f} s" for n, s in runs[label].items()), flush=True)
     result = {n: {"cold_s": round(runs["cold"][n], 2), "warm_s": round(runs["warm"][n], 2)} for n in algos}
     for n, r in result.items():
-        print(f"{n:7s} cold {r['cold_s']:6.1f} s   warm {r['warm_s']:6.1f} s   cold/warm {r['cold_s'] / r['warm_s']:.1f}x")
+        ratio = r["cold_s"] / r["warm_s"]
+        print(f"{n:7s} cold {r['cold_s']:6.1f} s   warm {r['warm_s']:6.1f} s   cold/warm {ratio:.1f}x")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
     print(json.dumps(result))
 
