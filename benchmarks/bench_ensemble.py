@@ -56,7 +56,7 @@ def per_seed_rate(name: str, task: str, n_seeds: int, updates: int, **overrides)
     return n_seeds * updates / (time.perf_counter() - t)
 
 
-MODES = {"": {}, "/compiled": {"compile": True}, "/bf16": {"precision": "bf16"},
+MODES = {"": {"compile": False}, "/compiled": {"compile": True}, "/bf16": {"precision": "bf16", "compile": False},
          "/bf16+compiled": {"compile": True, "precision": "bf16"}}
 """Label suffix -> config overrides of the modes measure() can time ("" is eager float32)."""
 
