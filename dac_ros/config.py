@@ -180,6 +180,9 @@ class DACConfig(AlgoConfig):
     """RND output size; the paper's f maps a state to a scalar."""
     rnd_epochs: int = 200
     """Epochs of predictor training on the demonstration states before RL starts (Eq. 14)."""
+    rnd_fit_window: int = ranged(5, 0)
+    """The RND fit stops once the mean loss of its last `rnd_fit_window` epochs is less than 10% below that of
+    the window before (interpretation: Eq. 14's argmin with no schedule given); 0 runs all rnd_epochs."""
     rnd_normalize: bool = True
     """Standardise states with demonstration mean/std before RND (paper silent; scale-invariance)."""
     policy_reg: float = 0.0

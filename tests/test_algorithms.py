@@ -273,3 +273,21 @@ def test_state_dict_round_trip_in_memory_gives_an_independent_equal_algorithm():
     for name, m in a.modules().items():
         for (k, x), y in zip(m.state_dict().items(), b.modules()[name].state_dict().values()):
             assert torch.equal(x, y), f"{name}.{k} after the second update"
+
+
+def test_rnd_fit_window_zero_runs_every_epoch_and_the_default_stops_once_converged():
+    g = torch.Generator().manual_seed(0)
+    demo = torch.randn(600, 11, generator=g)
+    fitted = {}
+    for window in (0, 5):
+        torch.manual_seed(0)  # the same initial networks
+        rnd = RNDSupport(11, (32, 32), out_dim=1, normalize=True)
+        fitted[window] = rnd.fit(demo, epochs=120, lr=1e-3, batch_size=256,
+                                 generator=torch.Generator().manual_seed(1), window=window)
+    assert len(fitted[0]) == 120
+    assert 10 <= len(fitted[5]) < 120  # converged and stopped early
+    assert fitted[0][:len(fitted[5])] == fitted[5]  # the same fit up to the stop
+    dac = make_dac(rnd_fit_window=0)
+    assert dac.cfg.rnd_fit_window == 0
+    with pytest.raises(ValueError, match="rnd_fit_window"):
+        make_dac(rnd_fit_window=-1)

@@ -77,7 +77,7 @@ class DAC(Algorithm):
         d = self.demo_sets[member] = demo_tensors(demos, self.device)
         support = self.member_module("support", member)
         losses = support.fit(d.obs, self.cfg.rnd_epochs, self.cfg.lr, self.cfg.batch_size,
-                             self.generators[member])  # Eq. 14
+                             self.generators[member], window=self.cfg.rnd_fit_window)  # Eq. 14
         self.put_member_module("support", member, support)
         with torch.no_grad():
             ind = support(d.obs, self.cfg.mu)
