@@ -80,6 +80,18 @@ def inductor_cache_dir() -> str:
         return os.environ.get("TORCHINDUCTOR_CACHE_DIR", "torch's default inductor cache")
 
 
+def release_compile_workers() -> None:
+    """Shut down inductor's pool of compile workers (a subprocess and its threads): after the compile at
+    start-up a run needs none, and the learner node should not carry them into its DDS teardown. A later
+    compile starts the pool again."""
+    try:
+        from torch._inductor.async_compile import shutdown_compile_workers
+
+        shutdown_compile_workers()
+    except Exception:  # noqa: BLE001 - a private helper of torch: nothing to release where it is missing
+        pass
+
+
 class UpdateRunner:
     """Algorithm.update as configured: applies the precision to the networks and compiles on the first call
     (so the subclass has built its networks), prints one line with the compile time, and falls back to eager,
