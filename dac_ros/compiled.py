@@ -367,8 +367,8 @@ class GraphUpdate:
             b.bind()
         opts: dict[str, Any] = dict(b.opt_state)
         bias = [adam_bias_corrections(float(st["step"][0]) + 1.0, self.hyper[k]) for k, st in opts.items()]
-        some = next(iter(opts.values()), None)
-        like = b.flats[next(iter(b.flats))] if some is None else b.opt_state[next(iter(opts))]["exp_avg"]
+        first = next(iter(b.opt_state.values()), None)
+        like = first["exp_avg"] if first is not None else b.flats[next(iter(b.flats))]
         opts["bias"] = torch.tensor(bias, dtype=like.dtype, device=like.device).reshape(len(bias), 2)
         return b.flats, {k: v.detach() for k, v in b.extra.items()}, opts
 

@@ -22,7 +22,6 @@ import torch
 from dac_ros.algos import ALGORITHMS, Algorithm
 from dac_ros.algos.base import Stats
 from dac_ros.checkpoint import CheckpointError
-from dac_ros.compiled import release_compile_workers
 from dac_ros.config import RunConfig, config_for
 from dac_ros.envs import EnvSpec
 from dac_ros.evaluation import EvaluationRecord
@@ -132,7 +131,6 @@ class EnsembleTrainer:
         if self.algo is not None and cfg.compile:  # once for all seeds (SeedView has no warm-up of its own)
             print(f"compiling the {run.algorithm} update of seeds {self.seeds} before the run starts", flush=True)
             self.algo.warm_up()
-            release_compile_workers()
         steps = {m.core.env_steps for m in self.members}
         if len(steps) > 1:
             raise CheckpointError("the seeds' checkpoints are at different steps "

@@ -18,7 +18,6 @@ from pathlib import Path
 import torch
 
 from dac_ros.checkpoint import checkpoint_exists
-from dac_ros.compiled import release_compile_workers
 from dac_ros.config import RunConfig, config_for, task_spec
 from dac_ros.core import CoreReport, TrainingCore
 from dac_ros.demos import load_demonstrations
@@ -69,7 +68,6 @@ class RunSession:
         self.log(f"compiling the {self.run.algorithm} update before the run starts (compile=true; eager: "
                  "compile:=false or --no-compile)")
         algo.warm_up()
-        release_compile_workers()
 
     # ---- resume ----------------------------------------------------------------------------------------
     @property

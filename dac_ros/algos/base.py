@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from dac_ros.checkpoint import optimizer_from_flat, optimizer_to_flat
-from dac_ros.compiled import UpdateRunner, check_precision
+from dac_ros.compiled import UpdateRunner, check_precision, release_compile_workers
 from dac_ros.config import AlgoConfig
 from dac_ros.envs import EnvSpec
 from dac_ros.replay import ReplayBuffer
@@ -180,7 +180,8 @@ class Algorithm:
         parameters and buffers, optimiser state, free tensors, every generator and torch's global RNG, replay,
         D_E and the counters. The learner node calls it before it spins, so the 30-70 s of a cold compile never
         block its executor at the first transition. Returns the seconds it took; None when nothing compiles
-        (eager, or already compiled). The first real update then runs the graph compiled here."""
+        (eager, or already compiled). The first real update then runs the graph compiled here. Inductor's
+        compile workers are shut down after it (`compiled.release_compile_workers`)."""
         runner = self.update
         if not self.cfg.compile or not isinstance(runner, UpdateRunner) or runner.fn is not None:
             return None
@@ -203,6 +204,7 @@ class Algorithm:
         finally:
             self.replays, self.replay, self.demo_sets = replays, replay, demo_sets
             self._restore_volatile_state(saved)
+            release_compile_workers()
 
     def warm_up_replay(self, data: Batch):
         """A replay of this algorithm's kind holding the transitions of `data` (for warm_up)."""
@@ -236,8 +238,10 @@ class Algorithm:
                     for p in g["params"]:
                         for k, v in opt.state.get(p, {}).items():
                             old = before.get(id(p), {}).get(k)
-                            if torch.is_tensor(v):
-                                v.copy_(old) if old is not None else v.zero_()
+                            if torch.is_tensor(v) and old is not None:
+                                v.copy_(old)
+                            elif torch.is_tensor(v):
+                                v.zero_()
                             else:
                                 opt.state[p][k] = old if old is not None else type(v)(0)
             for n, v in self.extra_tensors().items():
