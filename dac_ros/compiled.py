@@ -119,7 +119,7 @@ class UpdateRunner:
             print(f"torch.compile unavailable ({reason}); {label} updates run eagerly", file=sys.stderr)
             self.fn = self.eager
             return self.fn(*args, **kwargs)
-        compiled = GraphUpdate(algo) if hasattr(algo, "graph_step") else torch.compile(self.eager)
+        compiled = GraphUpdate(algo) if hasattr(algo, "graph_step") else torch.compile(self.eager, dynamic=False)
         t = time.perf_counter()
         out = compiled(*args, **kwargs)
         print(f"compiled {label} update in {time.perf_counter() - t:.1f} s (cache {inductor_cache_dir()})",
@@ -348,7 +348,11 @@ class GraphUpdate:
             owners[name] = opt
         self.buffers = FlatBuffers(modules, extra, owners)
         self.graph = own_code(self.graph_fn)
-        self.step = torch.compile(self.graph)
+        # dynamic=False: shapes are fixed for a run. Left to dynamo's automatic dynamic shapes, an earlier compile
+        # of graph_fn in the process (another algorithm, seed count or size: the same function name and line)
+        # marked the flat buffers' sizes dynamic, and this graph came out symbolic-shaped: other kernels, other
+        # float rounding, and a result that depended on what had run in the process before
+        self.step = torch.compile(self.graph, dynamic=False)
 
     def graph_fn(self, nets: Tensors, extra: Tensors, opts: dict[str, Tensors], inputs: dict[str, Any]) -> Any:
         """The compiled function: the flat tensors wrapped as FlatParams and the hyper-parameters added, then

@@ -5,6 +5,10 @@ announced eager fallback; bf16 refused without native support."""
 from __future__ import annotations
 
 import copy
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -211,6 +215,37 @@ def test_compiled_ensemble_is_one_graph_and_close_to_eager(name):
         torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
     for p, q in zip(optimizer_states(a), optimizer_states(eager)):
         torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
+
+
+def digest(algo) -> str:
+    """sha256 of every parameter's bytes."""
+    h = hashlib.sha256()
+    for p in parameters(algo):
+        h.update(p.numpy().tobytes())
+    return h.hexdigest()
+
+
+FRESH_DAC = ("import sys, torch; sys.path.insert(0, 'tests'); torch.set_num_threads(1); "
+             "from test_compiled import trained, digest; print(digest(trained('dac', 10, compile=True)))")
+
+
+def test_compiled_result_does_not_depend_on_what_compiled_before_in_the_process():
+    """DAC compiled after DDPGfD and SAC in one process (a test worker, a study worker running trial after
+    trial, a benchmark) equals DAC compiled in a fresh process, bit for bit: GraphUpdate compiles with
+    dynamic=False. Left to dynamo's automatic dynamic shapes, the earlier compiles of the same graph_fn marked
+    the flat buffers' sizes dynamic and DAC's graph came out symbolic-shaped, with other float rounding (seen:
+    the compiled lockstep-over-DDS test failing on a 1-ulp action in CI)."""
+    fresh = subprocess.run([sys.executable, "-c", FRESH_DAC], cwd=Path(__file__).parents[1], capture_output=True,
+                           text=True, timeout=600)
+    assert fresh.returncode == 0, fresh.stderr[-3000:]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        trained("ddpgfd", 1, compile=True)
+        trained("sac", 1, compile=True, batch_size=32)
+        assert digest(trained("dac", 10, compile=True)) == fresh.stdout.split()[-1]
+    finally:
+        torch.set_num_threads(threads)
 
 
 def test_compile_falls_back_to_eager_announced(monkeypatch, capsys):
