@@ -180,9 +180,10 @@ class DACConfig(AlgoConfig):
     """RND output size; the paper's f maps a state to a scalar."""
     rnd_epochs: int = 200
     """Epochs of predictor training on the demonstration states before RL starts (Eq. 14)."""
-    rnd_fit_window: int = ranged(5, 0)
-    """The RND fit stops once the mean loss of its last `rnd_fit_window` epochs is less than 10% below that of
-    the window before (interpretation: Eq. 14's argmin with no schedule given); 0 runs all rnd_epochs."""
+    rnd_fit_window: int = ranged(0, 0)
+    """0 (the default) runs all rnd_epochs (Eq. 14's argmin, approximated by the whole schedule); N > 0 stops
+    the fit once the mean loss of its last N epochs is less than 10% below that of the N before. The default was
+    5 until 3 seeds on delayed Hopper-v5 learned better with the whole fit (results/hopper_delayed_rndfit/)."""
     rnd_normalize: bool = True
     """Standardise states with demonstration mean/std before RND (paper silent; scale-invariance)."""
     policy_reg: float = 0.0

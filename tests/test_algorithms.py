@@ -275,7 +275,7 @@ def test_state_dict_round_trip_in_memory_gives_an_independent_equal_algorithm():
             assert torch.equal(x, y), f"{name}.{k} after the second update"
 
 
-def test_rnd_fit_window_zero_runs_every_epoch_and_the_default_stops_once_converged():
+def test_rnd_fit_window_zero_the_default_runs_every_epoch_and_a_window_stops_once_converged():
     g = torch.Generator().manual_seed(0)
     demo = torch.randn(600, 11, generator=g)
     fitted = {}
@@ -287,7 +287,7 @@ def test_rnd_fit_window_zero_runs_every_epoch_and_the_default_stops_once_converg
     assert len(fitted[0]) == 120
     assert 10 <= len(fitted[5]) < 120  # converged and stopped early
     assert fitted[0][:len(fitted[5])] == fitted[5]  # the same fit up to the stop
-    dac = make_dac(rnd_fit_window=0)
-    assert dac.cfg.rnd_fit_window == 0
+    assert make_dac().cfg.rnd_fit_window == 0  # the default: the whole fit
+    assert make_dac(rnd_fit_window=5).cfg.rnd_fit_window == 5
     with pytest.raises(ValueError, match="rnd_fit_window"):
         make_dac(rnd_fit_window=-1)

@@ -390,7 +390,7 @@ def test_status_flows_while_the_learner_fits_its_demonstrations(nodes, probe, tm
         t.terminated, t.truncated) for i, t in enumerate(base * 20)])
     path = tmp_path / "demos.npz"
     save_npz(path, demos)
-    params = {**BASE, **DAC, "rnd_hidden": [256, 256], "rnd_epochs": 400, "total_steps": 300, "warmup_steps": 200,
+    params = {**BASE, **DAC, "rnd_hidden": [256, 256], "rnd_epochs": 40, "total_steps": 300, "warmup_steps": 200,
               "eval_interval": 0, "eval_episodes": 1, "demos": str(path), "ack_timeout": 0.5, "status_period": 0.1}
     seen: list[str] = []
     probe.node.create_subscription(Status, topics.STATUS, lambda m: seen.append(m.state) if m.node == "learner"
