@@ -235,6 +235,10 @@ class RunConfig:
     """Environment steps between checkpoints (10k: a killed run loses minutes, not hours)."""
     results: str = ""
     """CSV file the evaluation rows are appended to; empty disables."""
+    train_stats: str = ""
+    """CSV file of the learner's statistics, one mean per window (dac_ros/train_stats.py); empty disables."""
+    train_stats_interval: int = ranged(5_000, 1)
+    """Environment steps per window of train_stats."""
     algo: dict[str, Any] = field(default_factory=dict)
     """Overrides of the algorithm config fields (checked against config_for(algorithm, task))."""
 

@@ -125,7 +125,8 @@ class EnsembleTrainer:
 
         n = len(self.seeds)
         self.members = [InProcessTrainer(dataclasses.replace(run, seed=s, results=seed_path(run.results, s, n),
-                                                             checkpoint_dir=seed_path(run.checkpoint_dir, s, n)),
+                                                             checkpoint_dir=seed_path(run.checkpoint_dir, s, n),
+                                                             train_stats=seed_path(run.train_stats, s, n)),
                                          hooks=hooks, algo=view(e))
                         for e, s in enumerate(self.seeds)]
         if self.algo is not None and cfg.compile:  # once for all seeds (SeedView has no warm-up of its own)

@@ -5,6 +5,7 @@ A RunSession owns
 - demonstration set-up, with the task and dimension checks of `dac_ros.demos.load_demonstrations`;
 - resume from its checkpoint, and the one rule for when a checkpoint is due;
 - the results CSV (the evaluation protocol of Section 5.1) and done detection;
+- the learner's statistics CSV (`train_stats`, dac_ros/train_stats.py);
 - the update budget: K per transition in lockstep, capped by `replay_ratio` when free-running;
 - progress (steps/s, updates/s, last evaluation, time left) and its observers (`dac_ros.hooks.RunHooks`).
 """
@@ -32,6 +33,7 @@ from dac_ros.evaluation import (
 )
 from dac_ros.hooks import RunHooks
 from dac_ros.simloop import evaluation_due
+from dac_ros.train_stats import TrainStats
 from dac_ros.types import Demonstrations, Transition
 
 
@@ -52,6 +54,8 @@ class RunSession:
         self.commit = current_commit()
         self.evaluations: list[EvaluationRecord] = []
         self.evaluated_steps: set[int] = set()
+        self.train_stats = (TrainStats(run.train_stats, run.task, run.algorithm, run.seed, run.train_stats_interval,
+                                       self.commit) if run.train_stats else None)
         self.last_checkpoint_step = 0
         self.started = time.monotonic()
         self._rate_mark = (self.started, 0, 0)  # (time, env_steps, update_steps) of the last progress sample
@@ -96,6 +100,9 @@ class RunSession:
             restored = restore_rows(run.results, self.evaluations)
             if restored:
                 self.log(f"{run.results}: wrote back {restored} row(s) of the checkpoint that the file lacked")
+        if self.train_stats is not None:
+            drop_rows_after(run.train_stats, run.task, run.algorithm, run.seed, self.core.env_steps)
+            self.train_stats.restart()
         core = self.core
         self.log(f"resumed from {self.checkpoint_path}: {core.env_steps} transitions, {core.update_steps} updates, "
                  f"policy v{core.policy_version}")
@@ -166,10 +173,12 @@ class RunSession:
         return report
 
     def report(self, report: CoreReport) -> None:
-        """Tell the hooks what the updates of a report did."""
-        if report.stats is None or not self.hooks:
+        """Record the statistics of a report's updates (train_stats) and tell the hooks what they did."""
+        if report.stats is None:
             return
         core = self.core
+        if self.train_stats is not None:
+            self.train_stats.add(report.stats, core.env_steps, core.update_steps)
         for h in self.hooks:
             h.on_learner(core.update_steps, core.env_steps, report.stats, len(core.algo.replay), core.policy_version)
 
@@ -242,7 +251,10 @@ class RunSession:
                 "elapsed": now - self.started}
 
     def close(self) -> None:
-        """The run ends here (normally or on a stop): the hooks flush what they buffer."""
+        """The run ends here (normally or on a stop): the last window of train_stats is written (a resume drops
+        it if it ends past the checkpoint), the hooks flush what they buffer."""
+        if self.train_stats is not None:
+            self.train_stats.flush()
         for h in self.hooks:
             h.on_close()
 

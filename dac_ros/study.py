@@ -10,9 +10,11 @@ environment steps, five seeds, on Ray Tune; then the figures and the summary tab
 
 One Ray Tune trial per (task, method, seed) by default, each the in-process trainer (dac_ros.trainer) with its
 checkpoint in <state>/<task>/<method>_s<seed>/ckpt/ every 10k steps and its evaluation rows (Section 5.1)
-in <out>/<task>/<method>_s<seed>.csv. A finished trial leaves done.json beside ckpt/ (which it removes unless
---keep-checkpoints) and a later study skips it; a killed study started again with the same command resumes
-every unfinished trial from its checkpoint (the trainer drops the rows written after it). By default Ray
+in <out>/<task>/<method>_s<seed>.csv, the learner's statistics (dac_ros/train_stats.py: losses, DAC's support
+estimate on the replay states and KL reward, the policy's log std, ...) in <out>/<task>/train/, same name. A
+finished trial leaves done.json beside ckpt/ (which it removes unless --keep-checkpoints) and a later study
+skips it; a killed study started again with the same command resumes every unfinished trial from its
+checkpoint (the trainer drops the rows written after it). By default Ray
 runs embedded in this process (nothing to start by hand); --address joins a running cluster, whose machines
 need this checkout importable (PYTHONPATH is handed to the workers when set). Methods: the six of Fig. 1
 and the two Fig. 2 ablations of DAC, dac_no_kl_reward (use_kl_reward=false) and dac_no_kl_policy
@@ -96,6 +98,7 @@ class Trial:
     eval_interval: int = 10_000
     eval_episodes: int = 10
     checkpoint_interval: int = 10_000
+    train_stats_interval: int = 5_000
     threads: int = 1
     keep_checkpoint: bool = False
     """Keep ckpt/ of a finished trial (default: removed once done.json is written; it holds the replay)."""
@@ -103,6 +106,11 @@ class Trial:
     @property
     def name(self) -> str:
         return f"{self.task}/{self.method}_s{self.seed}"
+
+    @property
+    def train_stats(self) -> str:
+        """<out>/<task>/train/<method>_s<seed>.csv: the learner's statistics over the run (dac_ros/train_stats.py)."""
+        return str(Path(self.results).parent / "train" / Path(self.results).name)
 
     @property
     def trial_dir(self) -> Path:
@@ -366,13 +374,15 @@ def checkpoint_step(trial: Trial) -> int:
         raise CheckpointError(f"{path}: no environment step counter ({e!r})") from None
 
 
-def _run_config(trial: Trial, results: str | None = None, checkpoint_dir: str | None = None):
+def _run_config(trial: Trial, results: str | None = None, checkpoint_dir: str | None = None,
+                train_stats: str | None = None):
     from dac_ros.config import RunConfig
 
     return RunConfig(task=trial.task, algorithm=trial.algorithm, seed=trial.seed, total_steps=trial.steps,
                      reward_delay=trial.reward_delay, demos=trial.demos, eval_interval=trial.eval_interval,
                      eval_episodes=trial.eval_episodes, results=results or trial.results,
                      checkpoint_dir=checkpoint_dir or trial.checkpoint_dir,
+                     train_stats=train_stats or trial.train_stats, train_stats_interval=trial.train_stats_interval,
                      checkpoint_interval=trial.checkpoint_interval, algo=dict(trial.algo))
 
 
@@ -416,7 +426,9 @@ def _trainer(trials: list[Trial], report, t0: float):
             raise StudyError(f"{t.name} and {first.name} differ in more than seed and paths: not one ensemble")
     results = str(Path(first.results).parent / f"{first.method}_s{{seed}}.csv")
     checkpoints = str(first.trial_dir.parent / f"{first.method}_s{{seed}}" / "ckpt")
-    ensemble = EnsembleTrainer(_run_config(first, results, checkpoints), [t.seed for t in trials], hooks=[hook])
+    stats = str(Path(first.train_stats).parent / f"{first.method}_s{{seed}}.csv")
+    ensemble = EnsembleTrainer(_run_config(first, results, checkpoints, stats), [t.seed for t in trials],
+                               hooks=[hook])
     for t, m in zip(trials, ensemble.members):
         if (m.run.results, m.run.checkpoint_dir) != (t.results, t.checkpoint_dir):
             ensemble.close()
@@ -451,8 +463,9 @@ def train_group(trials: list[Trial], report=None) -> list[Trial]:
     todo = [t for t in trials if read_marker(t) is None]  # finished in an earlier study that Tune did not see end
     starts: dict[int, int] = {}
     for t in todo:
-        if not checkpoint_exists(t.checkpoint_dir) and Path(t.results).exists():
-            Path(t.results).unlink()  # rows of a start killed before its first checkpoint: this start writes them anew
+        if not checkpoint_exists(t.checkpoint_dir):  # rows of a start killed before its first checkpoint:
+            for rows in (Path(t.results), Path(t.train_stats)):  # this start writes them anew
+                rows.unlink(missing_ok=True)
         starts_path = t.trial_dir / "starts.json"
         try:
             starts[t.seed] = int(json.loads(starts_path.read_text()).get("starts", 0)) + 1
@@ -913,6 +926,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval-interval", type=int, default=10_000)
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--checkpoint-interval", type=int, default=10_000)
+    p.add_argument("--train-stats-interval", type=int, default=5_000,
+                   help="environment steps per window of the learner's statistics (<out>/<task>/train/)")
     p.add_argument("--retries", type=int, default=1, help="retries of a failed trial (from its checkpoint)")
     p.add_argument("--keep-checkpoints", action="store_true", help="keep the checkpoint of a finished trial")
     p.add_argument("--dry-run", action="store_true", help="print the trials in order and exit")
@@ -926,7 +941,8 @@ def main(argv: list[str] | None = None) -> int:
                       ablation_tasks=_names(a.ablation_tasks, ["all"], "ablation-tasks"), order=a.order,
                       sets=a.set, demos=_demos_arg(a.demos), reward_delay=a.reward_delay,
                       eval_interval=a.eval_interval, eval_episodes=a.eval_episodes,
-                      checkpoint_interval=a.checkpoint_interval, threads=max(1, int(a.cpus_per_trial)),
+                      checkpoint_interval=a.checkpoint_interval, train_stats_interval=a.train_stats_interval,
+                      threads=max(1, int(a.cpus_per_trial)),
                       keep_checkpoint=a.keep_checkpoints)
         groups = group_trials(trials, a.ensemble, a.order)
     except (StudyError, ValueError) as e:

@@ -382,6 +382,11 @@ def test_launcher_free_running_respects_the_replay_ratio_then_resumes(domain_id,
     assert s.env_step + s.gaps == total and s.gaps == 0
     assert 0 < s.update_step <= cap * (s.env_step - warmup + 1)
     first_updates = s.update_step
+    assert f"learner statistics: {run / 'train_stats.csv'}" in out
+    from dac_ros.train_stats import read_train_stats
+
+    steps, _ = read_train_stats(run / "train_stats.csv")["loss/q"]
+    assert 0 < steps[-1] <= total  # the one window (default 5000 steps) written at the stop, at its last report
     ckpt = run / "checkpoints"
     assert (ckpt / "learner" / "state.json").exists() and (ckpt / "sim_actor0.json").exists()
 
@@ -399,6 +404,8 @@ def test_launcher_free_running_respects_the_replay_ratio_then_resumes(domain_id,
     assert s.env_step == total + more and s.update_step == first_updates + more  # lockstep: K=1 per new step
     rows = (run / "results.csv").read_text().splitlines()
     assert [r.split(",")[3] for r in rows[1:]] == [str(total), str(total + more)]
+    steps, _ = read_train_stats(run / "train_stats.csv")["loss/q"]
+    assert steps[-1] == total + more and (steps[:-1] <= total).all()  # the resumed launch's window appended
     # the resumed launch wrote second parts beside the first launch's, which it left as they were
     assert {p.name for p in (run / "rerun").glob("*.rrd")} == {f"{n}{k}.rrd" for n in ("learner", "sim", "actor")
                                                                for k in ("", ".1")}

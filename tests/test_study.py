@@ -31,6 +31,7 @@ from dac_ros.study import (
     summary_markdown,
     write_summary,
 )
+from dac_ros.train_stats import read_train_stats
 
 ROOT = Path(__file__).resolve().parent.parent
 TASKS = ("InvertedPendulum-v5", "Hopper-v5")  # MuJoCo tasks: a checkpoint holds the simulator state
@@ -246,7 +247,7 @@ def _study_cmd(tmp_path: Path, demos: list[str]) -> list[str]:
     return [sys.executable, "-m", "dac_ros.study", "--tasks", ",".join(TASKS), "--methods", ",".join(METHODS),
             "--seeds", "0", "--steps", str(STEPS), "--out", str(tmp_path / "out"), "--state", str(tmp_path / "state"),
             "--cpus", "1", "--max-concurrent", "1", "--eval-interval", "500", "--eval-episodes", "1",
-            "--checkpoint-interval", "500", "--demos", *demos,
+            "--checkpoint-interval", "500", "--train-stats-interval", "250", "--demos", *demos,
             "--set", "hidden=[32,32]", "batch_size=64", "warmup_steps=300", "dac:rnd_epochs=5",
             "dac:disc_hidden=[32,32]", "dac:rnd_hidden=[32,32]"]
 
@@ -331,6 +332,9 @@ def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
             assert _rows(path) == [500, 1000, 1500], path  # every evaluation once, none lost or repeated
             with path.open(newline="") as f:
                 assert {r["algorithm"] for r in csv.DictReader(f)} == {method}
+            # the learner's statistics, each window once (updates from the 300th step on), through the kill too
+            stats = read_train_stats(out / task / "train" / f"{method}_s0.csv")
+            assert stats["loss/q"][0].tolist() == [500, 750, 1000, 1250, 1500], (task, method)
     # a third start finds nothing to do
     third = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
     assert third.returncode == 0 and "4 already done, 0 to run" in third.stdout

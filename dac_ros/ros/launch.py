@@ -337,6 +337,7 @@ class Launcher:
         params = dict(self.given)
         params.setdefault("results", str(self.output / "results.csv"))
         params.setdefault("checkpoint_dir", str(self.output / "checkpoints"))
+        params.setdefault("train_stats", str(self.output / "train_stats.csv"))
         params["run_id"] = run_id
         if self.output.name == run_id:  # Rerun part files into <output>/rerun (dac_ros.viz layout)
             params.setdefault(rerun_param("out_dir"), str(self.output.parent))
@@ -590,6 +591,9 @@ class Launcher:
         results, ckpt = Path(self.params["results"]), Path(self.params["checkpoint_dir"])
         self.log(f"results: {results}" + ("" if results.exists() else " (none written)"))
         self.log(f"checkpoints: {ckpt}" + ("" if ckpt.exists() else " (none written)"))
+        if self.params.get("train_stats"):
+            stats = Path(self.params["train_stats"])
+            self.log(f"learner statistics: {stats}" + ("" if stats.exists() else " (none written)"))
         self.log(f"logs: {self.output / 'logs'}")
         rrd = Path(self.rerun.out_dir) / self.run_id / "rerun"
         if rrd.exists():
