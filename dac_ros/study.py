@@ -5,7 +5,7 @@ environment steps, five seeds, on Ray Tune; then the figures and the summary tab
         [--out benchmarks/results/study] [--state runs/study] [--address ray://HOST:10001] \
         [--cpus-per-trial 1] [--gpus-per-trial auto] [--max-concurrent N] [--order seed-major|cheap-first] \
         [--ensemble 1] [--set FIELD=VALUE | METHOD:FIELD=VALUE ...] [--eval-interval 10000 --eval-episodes 10]
-    dac-study plot    [--out benchmarks/results/study]     # fig1.png, fig2.png
+    dac-study plot    [--out benchmarks/results/study]     # fig1.png, fig2.png, diagnostics.png
     dac-study summary [--out benchmarks/results/study]     # the tables of README.md, between its markers
 
 One Ray Tune trial per (task, method, seed) by default, each the in-process trainer (dac_ros.trainer) with its
@@ -690,7 +690,8 @@ def demo_return(task: str) -> tuple[float | None, str]:
 
 def plot_study(out: Path, dpi: int = 100) -> list[Path]:
     """fig1.png (the Fig. 1 methods, one panel per task) and fig2.png (HalfCheetah-v5: DAC and its
-    ablations), each with the demonstrations' mean return (the bag's) dashed."""
+    ablations), each with the demonstrations' mean return (the bag's) dashed; diagnostics.png (the learner's
+    statistics, `plot_diagnostics`) when the trials wrote them."""
     from dac_ros.plots import aggregate, plot_learning_curves
 
     curves = aggregate(study_points(out))
@@ -704,7 +705,85 @@ def plot_study(out: Path, dpi: int = 100) -> list[Path]:
     if any(c.algorithm in ABLATIONS for c in fig2):
         written.append(plot_learning_curves([], out / "fig2.png", curves=fig2, dpi=dpi, demo_values=demo_lines,
                                             panel_size=(6.0, 4.0), title="HalfCheetah-v5: DAC without a KL term"))
+    diagnostics = plot_diagnostics(out, dpi)
+    if diagnostics is not None:
+        written.append(diagnostics)
     return written
+
+
+DIAGNOSTICS = (("support/replay", "support estimate on replay states (Eq. 15)"),
+               ("kl_reward", "augmented reward (Eq. 9, clipped)"), ("log_ratio", "log D/(1-D) ~ log pi/pi_E"),
+               ("policy/log_std", "policy log std (mean)"), ("entropy", "policy entropy estimate (SAC)"),
+               ("q_mean", "mean Q on replay"))
+"""The learner statistics of diagnostics.png (dac_ros/train_stats.py names), each with its panel's label."""
+
+
+def train_stats_curves(out: Path) -> dict[tuple[str, str, str], tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
+    """{(task, method, stat): (steps, mean over seeds, std over seeds, seeds)} from <out>/<task>/train/*.csv, at
+    the steps every seed of the cell has; PlotError naming a file that does not parse."""
+    from dac_ros.plots import PlotError
+    from dac_ros.train_stats import read_train_stats
+
+    per_seed: dict[tuple[str, str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
+    for path in sorted(out.glob("*/train/*_s*.csv")):
+        m = re.fullmatch(r"(.+)_s(\d+)\.csv", path.name)
+        if not m:
+            continue
+        task = path.parent.parent.name
+        try:
+            stats = read_train_stats(path)
+        except (OSError, ValueError) as e:
+            raise PlotError(str(e)) from None
+        for stat, (steps, means) in stats.items():
+            per_seed.setdefault((task, m.group(1), stat), []).append((steps, means))
+    curves = {}
+    for key, runs in per_seed.items():
+        common = sorted(set.intersection(*(set(s.tolist()) for s, _ in runs)))
+        if not common:
+            continue
+        vals = np.array([[dict(zip(s.tolist(), v.tolist()))[t] for t in common] for s, v in runs])
+        curves[key] = (np.array(common), vals.mean(0), vals.std(0), len(runs))
+    return curves
+
+
+def plot_diagnostics(out: Path, dpi: int = 100) -> Path | None:
+    """diagnostics.png: per task (columns) the learner statistics of DIAGNOSTICS (rows) over training, mean over
+    seeds with a band of one standard deviation, for every method that reports them; None without train/ data."""
+    from dac_ros.plots import COLORS, LABELS, _algo_key, _task_key
+
+    curves = train_stats_curves(out)
+    stats = [(k, label) for k, label in DIAGNOSTICS if any(key[2] == k for key in curves)]
+    if not stats:
+        return None
+    tasks = sorted({key[0] for key in curves}, key=_task_key)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(stats), len(tasks), figsize=(4.2 * len(tasks), 2.6 * len(stats)), dpi=dpi,
+                             squeeze=False, layout="constrained")
+    for col, task in enumerate(tasks):
+        for row, (stat, label) in enumerate(stats):
+            ax = axes[row][col]
+            for method in sorted({k[1] for k in curves if k[0] == task and k[2] == stat}, key=_algo_key):
+                steps, mean, std, n = curves[(task, method, stat)]
+                color = COLORS.get(method, "0.3")
+                ax.plot(steps, mean, color=color, lw=1.4, label=f"{LABELS.get(method, method)} ({n})")
+                ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+            if row == 0:
+                ax.set_title(task)
+            if col == 0:
+                ax.set_ylabel(label, fontsize=8)
+            ax.grid(alpha=0.3)
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
+            if ax.lines:
+                ax.legend(fontsize=6, loc="best")
+    fig.suptitle("Learner statistics over training (mean over seeds, 5k-step windows)")
+    path = out / "diagnostics.png"
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
 
 
 def _interp_auc(steps: np.ndarray, values: np.ndarray, start: int, end: int) -> float:

@@ -29,6 +29,7 @@ from dac_ros.study import (
     plan,
     seed_label,
     summary_markdown,
+    train_stats_curves,
     write_summary,
 )
 from dac_ros.train_stats import read_train_stats
@@ -346,6 +347,11 @@ def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
         assert f"| {task} | 1 | 1 |" in text  # one complete seed per cell
     assert main(["plot", "--out", str(out)]) == 0
     assert (out / "fig1.png").stat().st_size > 10_000 and not (out / "fig2.png").exists()
+    assert (out / "diagnostics.png").stat().st_size > 10_000
+    curves = train_stats_curves(out)
+    steps, mean, _, n = curves[(TASKS[0], "dac", "support/replay")]
+    assert steps.tolist() == [500, 750, 1000, 1250, 1500] and n == 1 and ((0 <= mean) & (mean <= 1)).all()
+    assert (TASKS[0], "sac", "entropy") in curves and (TASKS[0], "sac", "support/replay") not in curves
 
 
 # ---- seeds of one (task, method) in one trial (--ensemble) ------------------------------------------------
@@ -479,3 +485,21 @@ def test_plot_draws_fig1_without_the_ablations_and_fig2_with_them(tmp_path, monk
     assert demo["Hopper-v5"][0] == pytest.approx(2837.7575107982793)  # bags/hopper's recorded mean
     assert demo["HalfCheetah-v5"][0] == pytest.approx(4225.51709853788)
     assert all((out / name).stat().st_size > 10_000 for name in calls)
+
+
+def test_diagnostics_average_the_seeds_at_common_steps_and_a_bad_stats_file_is_named(tmp_path, capsys):
+    from dac_ros.train_stats import TrainStats
+
+    out = tmp_path / "study"
+    _write(out, "Hopper-v5", "dac", 0, {10_000: 10.0}, algorithm="dac")
+    for seed, (steps, base) in enumerate((((10_000, 15_000), 0.5), ((10_000, 15_000, 20_000), 0.7))):
+        ts = TrainStats(out / "Hopper-v5" / "train" / f"dac_s{seed}.csv", "Hopper-v5", "dac", seed, interval=5000)
+        for step in steps:
+            ts.add({"support/replay": base + step / 1e6}, step, step)
+    steps, mean, std, n = train_stats_curves(out)[("Hopper-v5", "dac", "support/replay")]
+    assert steps.tolist() == [10_000, 15_000] and n == 2  # 20k: only seed 1 has it
+    assert mean.tolist() == pytest.approx([0.61, 0.615]) and std.tolist() == pytest.approx([0.1, 0.1])
+    assert main(["plot", "--out", str(out)]) == 0 and (out / "diagnostics.png").stat().st_size > 10_000
+    (out / "Hopper-v5" / "train" / "dac_s1.csv").write_text("env_step,stat,mean\n5000,kl_reward,x\n")
+    assert main(["plot", "--out", str(out)]) == 2
+    assert "dac_s1.csv:2: bad row" in capsys.readouterr().err
