@@ -56,17 +56,15 @@ def pack_module(module: nn.Module, arch: dict) -> tuple[str, np.ndarray]:
 def unpack_into(module: nn.Module, arch: dict, layout: str, data: np.ndarray, where: str = "weights") -> None:
     """Load (layout, data) into `module`, refusing anything that is not exactly its architecture.
 
-    Raises WeightsError naming `where` and what differs; `module` is unchanged on error."""
-    try:
-        spec = json.loads(layout)
-    except json.JSONDecodeError as e:
-        raise WeightsError(f"{where}: layout is not JSON ({e})") from None
-    if spec.get("arch") != arch:
-        raise WeightsError(f"{where}: architecture {spec.get('arch')} does not match this policy's {arch}")
+    Raises WeightsError naming `where` and what differs; `module` is unchanged on error. A layout already
+    checked against this module's tensors (names and shapes) is not parsed again: a learner sends the same
+    layout with every version, and the in-process actor loads one after every update."""
     own = module.state_dict()
-    names = [t["name"] for t in spec.get("tensors", [])]
-    if names != list(own):
-        raise WeightsError(f"{where}: tensor names {names} do not match {list(own)}")
+    signature = tuple((k, tuple(v.shape)) for k, v in own.items())
+    cached = getattr(module, "_unpack_checked", None)
+    if cached != (layout, json.dumps(arch, sort_keys=True), signature):
+        _check_layout(own, arch, layout, where)
+        module._unpack_checked = (layout, json.dumps(arch, sort_keys=True), signature)  # type: ignore[assignment]
     data = np.asarray(data, dtype=np.float32).reshape(-1)
     expected = sum(v.numel() for v in own.values())
     if data.size != expected:
@@ -74,15 +72,33 @@ def unpack_into(module: nn.Module, arch: dict, layout: str, data: np.ndarray, wh
     if not np.isfinite(data).all():
         bad = int(np.flatnonzero(~np.isfinite(data))[0])
         raise WeightsError(f"{where}: non-finite value at flat index {bad}")
-    new_state = {}
+    flat = torch.from_numpy(data if data.flags.writeable else data.copy())  # read only here; torch wants writable
     offset = 0
-    flat = torch.from_numpy(data.copy())
-    for t in spec["tensors"]:
-        shape = tuple(t["shape"])
-        if shape != tuple(own[t["name"]].shape):
-            raise WeightsError(f"{where}: tensor {t['name']} has shape {shape}, expected "
-                               f"{tuple(own[t['name']].shape)}")
-        n = int(np.prod(shape)) if shape else 1
-        new_state[t["name"]] = flat[offset:offset + n].reshape(shape).to(own[t["name"]].dtype)
-        offset += n
-    module.load_state_dict(new_state)
+    with torch.no_grad():  # what load_state_dict does per tensor (copy_), once every check has passed
+        for v in own.values():
+            n = v.numel()
+            v.copy_(flat[offset:offset + n].view(v.shape))
+            offset += n
+
+
+def _check_layout(own: dict[str, torch.Tensor], arch: dict, layout: str, where: str) -> None:
+    """WeightsError naming `where` unless `layout` is JSON of `arch` with exactly the names and shapes of `own`."""
+    try:
+        spec = json.loads(layout)
+    except json.JSONDecodeError as e:
+        raise WeightsError(f"{where}: layout is not JSON ({e})") from None
+    if not isinstance(spec, dict):
+        raise WeightsError(f"{where}: layout is not a JSON object")
+    if spec.get("arch") != arch:
+        raise WeightsError(f"{where}: architecture {spec.get('arch')} does not match this policy's {arch}")
+    tensors = spec.get("tensors", [])
+    try:
+        names = [t["name"] for t in tensors]
+        shapes = [tuple(t["shape"]) for t in tensors]
+    except (KeyError, TypeError) as e:
+        raise WeightsError(f"{where}: layout tensors are not {{name, shape}} entries ({e!r})") from None
+    if names != list(own):
+        raise WeightsError(f"{where}: tensor names {names} do not match {list(own)}")
+    for name, shape in zip(names, shapes):
+        if shape != tuple(own[name].shape):
+            raise WeightsError(f"{where}: tensor {name} has shape {shape}, expected {tuple(own[name].shape)}")

@@ -216,3 +216,20 @@ def test_seeds_flag_parsing_and_refusals(tmp_path):
     assert seed_path("runs/x.csv", 3, 2) == "runs/x_s3.csv" and seed_path("r/{seed}/x.csv", 3, 2) == "r/3/x.csv"
     with pytest.raises(ValueError, match="ddpgfd trains one seed per process"):
         EnsembleTrainer(ensemble_run(10, tmp_path, algorithm="ddpgfd"), [0, 1])
+
+
+@pytest.mark.parametrize("algorithm", ["sac", "dac"])
+def test_member_policy_blob_is_the_skeletons_exactly(algorithm):
+    """member_policy_state writes seed e's slices straight into the blob; it equals packing seed e's policy as
+    a single-seed module, byte for byte, also after updates."""
+    from dac_ros.weights import pack_module
+
+    ens = make(algorithm, seeds=[3, 4, 9])
+    for e, s in enumerate([3, 4, 9]):
+        prepare(ens, e, s)
+    for _ in range(3):
+        ens.update()
+    for e in range(3):
+        layout, data = ens.member_policy_state(e)
+        ref_layout, ref = pack_module(ens.member_module("policy", e), ens.policy_arch())
+        assert layout == ref_layout and data.dtype == ref.dtype and data.tobytes() == ref.tobytes()

@@ -237,3 +237,39 @@ def test_a_non_mujoco_sim_refuses_a_checkpoint_by_name():
     loop = SimLoop("Pendulum-v1", total_steps=10, warmup_steps=10, eval_episodes=0)
     with pytest.raises(ValueError, match="Pendulum-v1: only MuJoCo environments can be checkpointed"):
         loop.state_dict()
+
+
+def test_unpack_checks_a_new_layout_again_and_every_blob_after_a_checked_one():
+    """unpack_into parses and checks a layout once per module; what it skips after that cannot let a bad
+    blob through: a different layout is checked again, and size and finiteness are checked on every blob."""
+    import json
+
+    from dac_ros.networks import TanhGaussianPolicy
+    from dac_ros.weights import pack_module, unpack_into
+
+    arch = {"kind": "TanhGaussianPolicy", "obs_dim": 4, "act_dim": 1, "hidden": [8, 8]}
+    src = TanhGaussianPolicy(4, 1, (8, 8), -np.ones(1), np.ones(1))
+    dst = TanhGaussianPolicy(4, 1, (8, 8), -np.ones(1), np.ones(1))
+    layout, data = pack_module(src, arch)
+    unpack_into(dst, arch, layout, data)
+    assert all(torch.equal(a, b) for a, b in zip(src.state_dict().values(), dst.state_dict().values()))
+    before = [v.clone() for v in dst.state_dict().values()]
+    spec = json.loads(layout)
+    matrix = next(t for t in spec["tensors"] if len(t["shape"]) == 2 and t["shape"][0] != t["shape"][1])
+    matrix["shape"] = matrix["shape"][::-1]  # same size, other shape
+    with pytest.raises(WeightsError, match="has shape"):
+        unpack_into(dst, arch, json.dumps(spec), data * 2)
+    with pytest.raises(WeightsError, match="floats"):
+        unpack_into(dst, arch, layout, data[:-1])
+    bad = data.copy()
+    bad[3] = np.inf
+    with pytest.raises(WeightsError, match="non-finite value at flat index 3"):
+        unpack_into(dst, arch, layout, bad)
+    with pytest.raises(WeightsError, match="architecture"):
+        unpack_into(dst, {**arch, "hidden": [8, 9]}, layout, data)
+    assert all(torch.equal(a, b) for a, b in zip(before, dst.state_dict().values()))  # unchanged by every refusal
+    frozen = (data * 3).copy()
+    frozen.flags.writeable = False  # as a blob straight from a message buffer
+    unpack_into(dst, arch, layout, frozen)
+    loaded = torch.cat([v.reshape(-1) for v in dst.state_dict().values()])
+    assert torch.equal(loaded, torch.from_numpy(frozen.copy()))

@@ -363,7 +363,14 @@ class Algorithm:
         """(layout, data) of seed e's policy, exactly what a single-seed run of seed e would send."""
         if self.n_seeds == 1:
             return self.policy_state()
-        return pack_module(self.member_module("policy", e), self.policy_arch())
+        views, _ = self._member_maps()
+        if getattr(self, "_policy_layout", None) is None:  # the skeleton's layout and tensor order, once
+            self._policy_layout = (pack_module(self.skeletons["policy"], self.policy_arch())[0],
+                                   list(self.skeletons["policy"].state_dict()))
+        layout, names = self._policy_layout
+        own = self.policy.state_dict()  # seed e's slices straight into the blob, no copy through the skeleton
+        data = torch.cat([views["policy"][k](own[k], e).detach().to("cpu", torch.float32).reshape(-1) for k in names])
+        return layout, data.numpy()
 
     def member_state_dict(self, e: int) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         """Seed e's state in the format of a single-seed run's `state_dict` (its slice of every network,
