@@ -13,6 +13,8 @@ layers in bfloat16 (`AlgoConfig.precision`). The update's equations stay in the 
   tensors (same generator state after every update as eager mode). Same seed, same mode: bit-identical
   parameters; compiled and eager agree to float rounding (other kernels). Algorithms without a `graph_step`
   have their whole `update` wrapped in torch.compile, split by dynamo where it cannot trace.
+- CUDA: the bias corrections of Adam inside the graph (`BIAS_IN_GRAPH`), and with `cuda_graphs` (default) the
+  graph replayed as CUDA graphs (mode "reduce-overhead") on flat buffers marked static (`FlatBuffers.mark_static`).
 - precision "bf16": the hidden-to-hidden matmuls run under bfloat16 autocast (`networks.MLP`,
   `networks.QEnsemble`); the input layer (17 wide on Hopper) and the narrow output heads stay float32,
   as does everything else. Refused with a ValueError where the hardware has no native bfloat16.
@@ -212,6 +214,20 @@ def adam_bias_corrections(t: float, hyper: tuple[float, float, float, float]) ->
     return lr / (1.0 - beta1 ** t), math.sqrt(1.0 - beta2 ** t)
 
 
+def adam_bias_tensor(t: torch.Tensor, hyper: tuple[float, float, float, float]) -> torch.Tensor:
+    """adam_bias_corrections of step `t` (a 0-d tensor) as a tensor, in float64, inside the graph: on CUDA,
+    where reading the step to the host would wait for the device every update (`BIAS_IN_GRAPH`)."""
+    lr, beta1, beta2, _ = hyper
+    t = t.double()
+    return torch.stack([lr / (1.0 - beta1 ** t), torch.sqrt(1.0 - beta2 ** t)])
+
+
+BIAS_IN_GRAPH: bool | None = None
+"""Where GraphUpdate computes Adam's bias corrections: None (the default) inside the graph on CUDA and on the
+host on the CPU (bit-identical to eager torch.optim.Adam's float64 arithmetic there); True / False force it
+(tests: the in-graph form agrees with the host one to float rounding)."""
+
+
 def adam_(params: FlatParams, grad: torch.Tensor, state: dict[str, Any]) -> None:
     """One Adam step (Kingma & Ba; torch.optim.Adam's arithmetic, no weight decay) of `params.flat` in place,
     on the flat moments `state["exp_avg"]`, `state["exp_avg_sq"]` (FlatBuffers.bind_adam):
@@ -279,6 +295,7 @@ class FlatBuffers:
             self.params += [(p, p.data_ptr()) for _, p in named]
         if getattr(self, "layouts", layouts) != layouts:
             raise ValueError("FlatBuffers.bind: the networks' parameter shapes changed")
+        self.static = getattr(self, "static", False)
         self.layouts = getattr(self, "layouts", layouts)  # the same object: the compiled graph's guards hold
         self.opt_state, self.opt_checks = {}, []
         for name, opt in self.optimizers.items():
@@ -286,6 +303,18 @@ class FlatBuffers:
             self.opt_checks.append((opt, opt.state, [(opt.state[p], opt.state[p]["exp_avg"],
                                                       opt.state[p]["exp_avg_sq"], opt.state[p]["step"])
                                                      for p in opt.param_groups[0]["params"]]))
+        if self.static:
+            self.mark_static()
+
+    def mark_static(self) -> None:
+        """CUDA graphs: declare every flat tensor a static input (torch._dynamo.mark_static_address), which the
+        graph may then update in place without cudagraph trees copying it or skipping the graph; again after
+        every bind() (a load's new tensors re-record the graph)."""
+        self.static = True
+        tensors = [*self.flats.values(), *self.extra.values()]
+        tensors += [t for st in self.opt_state.values() for t in st.values()]
+        for t in tensors:
+            torch._dynamo.mark_static_address(t)
 
     def bind_adam(self, label: str, opt: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
         """The optimiser's state (adam_state: created as Adam's first step would) copied into flat exp_avg,
@@ -347,19 +376,30 @@ class GraphUpdate:
             self.hyper[name] = adam_hyper(f"{label}.{name}", opt)
             owners[name] = opt
         self.buffers = FlatBuffers(modules, extra, owners)
+        cuda = any(t.is_cuda for t in self.buffers.flats.values())
+        self.bias_in_graph = cuda if BIAS_IN_GRAPH is None else BIAS_IN_GRAPH
+        self.cudagraphs = cuda and bool(getattr(algo.cfg, "cuda_graphs", False))
+        """compile=true on CUDA: replayed as CUDA graphs (mode "reduce-overhead"), on static flat buffers."""
+        if self.cudagraphs:
+            self.buffers.mark_static()
         self.graph = own_code(self.graph_fn)
         # dynamic=False: shapes are fixed for a run. Left to dynamo's automatic dynamic shapes, an earlier compile
         # of graph_fn in the process (another algorithm, seed count or size: the same function name and line)
         # marked the flat buffers' sizes dynamic, and this graph came out symbolic-shaped: other kernels, other
         # float rounding, and a result that depended on what had run in the process before
-        self.step = torch.compile(self.graph, dynamic=False)
+        self.step = torch.compile(self.graph, dynamic=False, mode="reduce-overhead" if self.cudagraphs else None)
 
     def graph_fn(self, nets: Tensors, extra: Tensors, opts: dict[str, Tensors], inputs: dict[str, Any]) -> Any:
         """The compiled function: the flat tensors wrapped as FlatParams and the hyper-parameters added, then
         the algorithm's graph_step."""
         layouts = self.buffers.layouts
         nets_ = {k: FlatParams(v, layouts[k]) for k, v in nets.items()}
-        bias, names = opts["bias"], [k for k in opts if k != "bias"]
+        names = [k for k in opts if k != "bias"]
+        if "bias" in opts:
+            bias = opts["bias"]
+        else:  # bias_in_graph: from each optimiser's step vector, for the step about to be taken
+            bias = [adam_bias_tensor(opts[k]["step"][0] + 1.0, self.hyper[k]).to(opts[k]["exp_avg"].dtype)
+                    for k in names]
         opts_ = {k: {**opts[k], "hyper": self.hyper[k], "bias": bias[i]} for i, k in enumerate(names)}
         return self.algo.graph_step(nets_, extra, opts_, inputs)
 
@@ -370,6 +410,8 @@ class GraphUpdate:
         if not b.intact():
             b.bind()
         opts: dict[str, Any] = dict(b.opt_state)
+        if self.bias_in_graph:
+            return b.flats, {k: v.detach() for k, v in b.extra.items()}, opts
         bias = [adam_bias_corrections(float(st["step"][0]) + 1.0, self.hyper[k]) for k, st in opts.items()]
         first = next(iter(b.opt_state.values()), None)
         like = first["exp_avg"] if first is not None else b.flats[next(iter(b.flats))]
@@ -377,8 +419,13 @@ class GraphUpdate:
         return b.flats, {k: v.detach() for k, v in b.extra.items()}, opts
 
     def run(self, inputs: dict[str, Any]) -> dict[str, torch.Tensor]:
-        """One compiled gradient step on the algorithm's current parameters and optimiser state."""
-        return self.step(*self.inputs(), inputs)
+        """One compiled gradient step on the algorithm's current parameters and optimiser state. CUDA graphs:
+        each call a new step of the graph tree, its outputs copied (the next replay overwrites them)."""
+        if not self.cudagraphs:
+            return self.step(*self.inputs(), inputs)
+        torch.compiler.cudagraph_mark_step_begin()
+        out = self.step(*self.inputs(), inputs)
+        return {k: v.clone() if torch.is_tensor(v) else v for k, v in out.items()}
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
         return self.algo.graph_update(self.run, *args, **kwargs)

@@ -129,6 +129,9 @@ class AlgoConfig:
     (`DAC_COMPILE=0` makes eager the default)."""
     precision: str = chosen("fp32", ("fp32", "bf16"))
     """Hidden-layer matmuls in float32, or bfloat16 autocast (refused on CPUs without native bf16)."""
+    cuda_graphs: bool = True
+    """compile=true on a CUDA device: the compiled update replayed as CUDA graphs (torch.compile mode
+    "reduce-overhead", dac_ros/compiled.py); no effect on the CPU."""
 
     def __post_init__(self) -> None:
         validate(self)

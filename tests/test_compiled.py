@@ -317,3 +317,20 @@ def test_warm_up_compiles_at_start_up_and_changes_nothing(name, seeds, demos_fir
 
 def test_warm_up_does_nothing_eagerly():
     assert trained("dac", 0, compile=False).warm_up() is None
+
+
+@pytest.mark.parametrize("name", ["sac", "ddpgfd"])
+def test_bias_corrections_inside_the_graph_agree_with_the_host_ones(name, monkeypatch):
+    """The CUDA form of the compiled update (Adam's bias corrections computed from the step vectors inside the
+    graph, no host read per update; `compiled.BIAS_IN_GRAPH`), run here on the CPU: one graph still, and the
+    same training as the host form to float rounding, Adam's step counters exactly."""
+    host = trained(name, 60, compile=True)
+    monkeypatch.setattr(compiled, "BIAS_IN_GRAPH", True)
+    assert graph_count(trained(name, updates=2)) == 1
+    inside = trained(name, 60, compile=True)
+    assert inside.update.fn.bias_in_graph and not host.update.fn.bias_in_graph
+    assert not inside.update.fn.cudagraphs  # CUDA graphs only on a CUDA device
+    for p, q in zip(parameters(host), parameters(inside)):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
+    assert [float(t) for t in optimizer_states(host) if t.dim() == 0] == \
+        [float(t) for t in optimizer_states(inside) if t.dim() == 0]
