@@ -59,12 +59,17 @@ METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "pofd_bc": ("pofd_bc", {}), "ddpgfd": ("ddpgfd", {}),
     "dac_no_kl_reward": ("dac", {"use_kl_reward": False}),
     "dac_no_kl_policy": ("dac", {"use_kl_policy_loss": False}),
+    "dac_policy_reg": ("dac", {"policy_reg": 1e-3}),
 }
 FIG1_METHODS = ("dac", "sac", "gail", "pofd", "pofd_bc", "ddpgfd")
 ABLATIONS = ("dac_no_kl_reward", "dac_no_kl_policy")
+VARIANTS = ("dac_policy_reg",)
+"""Labelled variants of DAC, never the default and not in `--methods all` (named to run): dac_policy_reg adds
+the SAC code's Gaussian-parameter regulariser (policy_reg=1e-3, docs/algorithm.md "Policy std") against the
+collapse of the policy's std that Eq. 13 alone lets happen. Drawn in fig1.png as their own curves, not ranked."""
 # cost per environment step, cheapest first: on-policy (one update per 1000 steps), then the off-policy ones
 COST_TIER = {"gail": 0, "pofd": 0, "pofd_bc": 0, "sac": 1, "ddpgfd": 1, "dac": 2, "dac_no_kl_reward": 2,
-             "dac_no_kl_policy": 2}
+             "dac_no_kl_policy": 2, "dac_policy_reg": 2}
 DEMO_BAGS = {"Hopper-v5": "bags/hopper", "HalfCheetah-v5": "bags/halfcheetah", "Walker2d-v5": "bags/walker2d",
              "Ant-v5": "bags/ant", "Humanoid-v5": "bags/humanoid"}
 PAPER_TASKS = tuple(DEMO_BAGS)
@@ -982,7 +987,8 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="dac-study", description=__doc__.split("\n\n")[0])
     p.add_argument("--tasks", default=",".join(PAPER_TASKS), help="comma-separated, or 'all' (the five)")
-    p.add_argument("--methods", default="all", help=f"comma-separated of {', '.join(METHODS)}, or 'all'")
+    p.add_argument("--methods", default="all", help=f"comma-separated of {', '.join(METHODS)}, or 'all' (all but "
+                   f"the variants: {', '.join(VARIANTS)})")
     p.add_argument("--seeds", default="0-4")
     p.add_argument("--steps", type=int, default=200_000)
     p.add_argument("--out", default=DEFAULT_OUT, help="results: <out>/<task>/<method>_s<seed>.csv")
@@ -1014,7 +1020,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     try:
         tasks = _names(a.tasks, PAPER_TASKS, "tasks")
-        methods = _names(a.methods, list(METHODS), "methods")
+        methods = _names(a.methods, [m for m in METHODS if m not in VARIANTS], "methods")
         gpus = None if a.gpus_per_trial == "auto" else float(a.gpus_per_trial)
         trials = plan(tasks, methods, parse_seeds(a.seeds), a.steps, Path(a.out), Path(a.state),
                       ablation_tasks=_names(a.ablation_tasks, ["all"], "ablation-tasks"), order=a.order,

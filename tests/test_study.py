@@ -81,6 +81,25 @@ def test_cheap_first_gives_every_cell_three_seeds_before_a_fourth_and_on_policy_
     assert rest == sorted(rest, key=lambda sm: sm[0]) and rest[0] == (0, "sac") and rest[-1][0] == 2
 
 
+def test_variants_run_only_when_named_with_their_override_and_are_not_ranked(tmp_path, capsys):
+    from dac_ros.study import VARIANTS
+
+    assert main(["--tasks", "Hopper-v5", "--methods", "all", "--seeds", "0", "--dry-run", "--out",
+                 str(tmp_path / "o"), "--state", str(tmp_path / "s")]) == 0
+    listed = capsys.readouterr().out
+    assert "Hopper-v5/dac_s0" in listed and not any(v in listed for v in VARIANTS)
+    trials = _plan(tmp_path, "seed-major", methods=["dac", "dac_policy_reg"], seeds=[0])
+    variant = next(t for t in trials if t.method == "dac_policy_reg")
+    assert variant.algorithm == "dac" and variant.algo == {"policy_reg": 1e-3}
+    out = tmp_path / "study"
+    for method, base in (("dac", 10.0), ("sac", 20.0), ("dac_policy_reg", 30.0)):
+        _write(out, "Hopper-v5", method, 0, {10_000: base, 20_000: base + 1}, algorithm=method[:3])
+    text = summary_markdown(out, budget=20_000, at=(20_000,))
+    assert "| Hopper-v5 | DAC + policy_reg 1e-3 (variant) | 31 ± 0 (1) |" in text
+    rank = next(line for line in text.splitlines() if line.startswith("| Hopper-v5 | 20k |"))
+    assert "2 of 2" in rank and "SAC" in rank  # DAC ranked against the Fig. 1 methods only, not the variant
+
+
 def test_overrides_go_to_the_methods_that_have_the_field_and_bad_ones_are_named(tmp_path):
     trials = _plan(tmp_path, "seed-major", seeds=[0],
                    sets=["hidden=[32,32]", "rnd_epochs=5", "sac:batch_size=64"])
