@@ -296,6 +296,9 @@ class FlatBuffers:
         if getattr(self, "layouts", layouts) != layouts:
             raise ValueError("FlatBuffers.bind: the networks' parameter shapes changed")
         self.static = getattr(self, "static", False)
+        self.extra_inputs = {k: v.detach() for k, v in self.extra.items()}
+        """The free tensors as the graph takes them: detached aliases, made once (a static input is marked on
+        the tensor object, so a fresh alias per update would be a new, unmarked input)."""
         self.layouts = getattr(self, "layouts", layouts)  # the same object: the compiled graph's guards hold
         self.opt_state, self.opt_checks = {}, []
         for name, opt in self.optimizers.items():
@@ -311,7 +314,7 @@ class FlatBuffers:
         graph may then update in place without cudagraph trees copying it or skipping the graph; again after
         every bind() (a load's new tensors re-record the graph)."""
         self.static = True
-        tensors = [*self.flats.values(), *self.extra.values()]
+        tensors = [*self.flats.values(), *self.extra_inputs.values()]
         tensors += [t for st in self.opt_state.values() for t in st.values()]
         for t in tensors:
             torch._dynamo.mark_static_address(t)
@@ -411,12 +414,12 @@ class GraphUpdate:
             b.bind()
         opts: dict[str, Any] = dict(b.opt_state)
         if self.bias_in_graph:
-            return b.flats, {k: v.detach() for k, v in b.extra.items()}, opts
+            return b.flats, b.extra_inputs, opts
         bias = [adam_bias_corrections(float(st["step"][0]) + 1.0, self.hyper[k]) for k, st in opts.items()]
         first = next(iter(b.opt_state.values()), None)
         like = first["exp_avg"] if first is not None else b.flats[next(iter(b.flats))]
         opts["bias"] = torch.tensor(bias, dtype=like.dtype, device=like.device).reshape(len(bias), 2)
-        return b.flats, {k: v.detach() for k, v in b.extra.items()}, opts
+        return b.flats, b.extra_inputs, opts
 
     def run(self, inputs: dict[str, Any]) -> dict[str, torch.Tensor]:
         """One compiled gradient step on the algorithm's current parameters and optimiser state. CUDA graphs:
