@@ -176,10 +176,12 @@ def test_sim_holds_its_ack_timeout_while_the_learner_waits_for_late_demonstratio
     """Demonstrations published seconds after the sim's first transition, with a 0.5 s ack timeout: the
     learner reports it is collecting them, so the sim re-sends nothing and nothing counts as a duplicate.
     Before the demonstrations go out the timeout becomes 120 s: a late ack on a loaded machine, once the
-    learner trains, is a legitimate re-send and not what this test is about."""
+    learner trains, is a legitimate re-send and not what this test is about. So is a late action (the actor
+    process slower than the 1 s default to answer on a loaded machine: seen once in CI beside a study, a
+    re-sent observation counted as the sim's one gap), hence an action timeout of 60 s here."""
     total = 300
     params = {**BASE, **DAC, "total_steps": total, "warmup_steps": 200, "eval_interval": 1000, "ack_timeout": 0.5,
-              "transition_readers": 2}  # the learner and this test's probe
+              "action_timeout": 60.0, "transition_readers": 2}  # readers: the learner and this test's probe
     board = Board(probe)
     procs = start_system(nodes, params)
     probe.spin_until(lambda: 0 in board.transitions and board.get("learner", "state", "") == "demonstrations",
