@@ -917,11 +917,38 @@ def summary_markdown(out: Path, budget: int = 200_000, at: tuple[int, ...] = SUM
             row.append(f"{len(done)}" + (f" + {len(partial)} (to {_k(max(max(c.runs[s]) for s in partial))})"
                                         if partial else ""))
         lines.append(f"| {task} | " + " | ".join(row) + " |")
+    lines += _diagnostics_table(out, at, label)
     lines += ["", "Demonstrations' mean return per task (dashed in the figures): " + ", ".join(
         f"{t} {demo_return(t)[0]:.0f} ({demo_return(t)[1]})" for t in tasks if demo_return(t)[0] is not None) + "."]
     if commands:
         lines += ["", "### Commands", "", "```", *commands, "```"]
     return "\n".join(lines)
+
+
+SUMMARY_STATS = (("policy/log_std", "policy log std"), ("support/replay", "support on replay states"),
+                 ("kl_reward", "KL reward"), ("entropy", "entropy (SAC)"))
+"""The learner statistics of the summary's diagnostics table (a subset of DIAGNOSTICS)."""
+
+
+def _diagnostics_table(out: Path, at: tuple[int, ...], label: dict[str, str]) -> list[str]:
+    """Markdown lines: per task, method and statistic of SUMMARY_STATS the mean over seeds (seeds) of the 5k-step
+    window ending at each step of `at`; [] without train/ data."""
+    curves = train_stats_curves(out)
+    keys = sorted({(t, m, k) for t, m, k in curves if k in dict(SUMMARY_STATS)})
+    if not keys:
+        return []
+    from dac_ros.plots import _algo_key, _task_key
+
+    lines = ["", "### Learner statistics (`<task>/train/`; mean over seeds of the window ending at the step)", "",
+             "| task | method | statistic | " + " | ".join(_k(s) for s in at) + " |",
+             "|---|---|---|" + "---|" * len(at)]
+    order = [k for k, _ in SUMMARY_STATS]
+    for t, m, k in sorted(keys, key=lambda x: (_task_key(x[0]), _algo_key(x[1]), order.index(x[2]))):
+        steps, mean, _, n = curves[(t, m, k)]
+        at_step = dict(zip(steps.tolist(), mean.tolist()))
+        cells = [f"{at_step[s]:.3g} ({n})" if s in at_step else "–" for s in at]
+        lines.append(f"| {t} | {label.get(m, m)} | {dict(SUMMARY_STATS)[k]} | " + " | ".join(cells) + " |")
+    return lines
 
 
 DEFAULT_COMMANDS = [

@@ -519,6 +519,8 @@ def test_diagnostics_average_the_seeds_at_common_steps_and_a_bad_stats_file_is_n
     assert steps.tolist() == [10_000, 15_000] and n == 2  # 20k: only seed 1 has it
     assert mean.tolist() == pytest.approx([0.61, 0.615]) and std.tolist() == pytest.approx([0.1, 0.1])
     assert main(["plot", "--out", str(out)]) == 0 and (out / "diagnostics.png").stat().st_size > 10_000
+    text = summary_markdown(out, budget=20_000, at=(10_000, 20_000))
+    assert "| Hopper-v5 | DAC | support on replay states | 0.61 (2) | – |" in text  # 20k: not every seed has it
     (out / "Hopper-v5" / "train" / "dac_s1.csv").write_text("env_step,stat,mean\n5000,kl_reward,x\n")
     assert main(["plot", "--out", str(out)]) == 2
     assert "dac_s1.csv:2: bad row" in capsys.readouterr().err
