@@ -774,7 +774,8 @@ def plot_diagnostics(out: Path, dpi: int = 100) -> Path | None:
             for method in sorted({k[1] for k in curves if k[0] == task and k[2] == stat}, key=_algo_key):
                 steps, mean, std, n = curves[(task, method, stat)]
                 color = COLORS.get(method, "0.3")
-                ax.plot(steps, mean, color=color, lw=1.4, label=f"{LABELS.get(method, method)} ({n})")
+                ax.plot(steps, mean, color=color, lw=1.4, label=f"{LABELS.get(method, method)} ({n})",
+                        marker="o" if len(steps) < 3 else None, ms=3)  # a lone window is visible too
                 ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, lw=0)
             if row == 0:
                 ax.set_title(task)
@@ -784,7 +785,7 @@ def plot_diagnostics(out: Path, dpi: int = 100) -> Path | None:
             ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
             if ax.lines:
                 ax.legend(fontsize=6, loc="best")
-    fig.suptitle("Learner statistics over training (mean over seeds, 5k-step windows)")
+    fig.suptitle("Learner statistics (mean, std over seeds)", fontsize=10)
     path = out / "diagnostics.png"
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
