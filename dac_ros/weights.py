@@ -61,10 +61,10 @@ def unpack_into(module: nn.Module, arch: dict, layout: str, data: np.ndarray, wh
     layout with every version, and the in-process actor loads one after every update."""
     own = module.state_dict()
     signature = tuple((k, tuple(v.shape)) for k, v in own.items())
-    cached = getattr(module, "_unpack_checked", None)
-    if cached != (layout, json.dumps(arch, sort_keys=True), signature):
+    key = (layout, json.dumps(arch, sort_keys=True), signature)
+    if getattr(module, "_unpack_checked", None) != key:
         _check_layout(own, arch, layout, where)
-        module._unpack_checked = (layout, json.dumps(arch, sort_keys=True), signature)  # type: ignore[assignment]
+        module._unpack_checked = key  # type: ignore[assignment]
     data = np.asarray(data, dtype=np.float32).reshape(-1)
     expected = sum(v.numel() for v in own.values())
     if data.size != expected:
