@@ -14,6 +14,7 @@ import torch
 
 from dac_ros.envs import EnvSpec
 from dac_ros.networks import DeterministicPolicy, TanhGaussianPolicy
+from dac_ros.numerics import flush_denormals
 from dac_ros.weights import PolicyWeights, WeightsError, unpack_into
 
 POLICY_KINDS = {"TanhGaussianPolicy": TanhGaussianPolicy, "DeterministicPolicy": DeterministicPolicy}
@@ -44,6 +45,7 @@ class PolicyActor:
                  run_id: str | None = None):
         """`arch`: the policy architecture to accept; None locks onto the first weights received. `run_id`:
         accept weights of this run only (None: any)."""
+        flush_denormals()  # the learner's floating-point mode (dac_ros/numerics.py): lockstep equivalence
         self.spec, self.task, self.obs_dim, self.act_dim = spec, spec.task, spec.obs_dim, spec.act_dim
         self.action_low, self.action_high = spec.action_low, spec.action_high
         self.rng = np.random.default_rng(seed + 1_000_003)  # warm-up actions

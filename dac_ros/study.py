@@ -361,6 +361,9 @@ def run_trial(config: dict) -> None:
     import torch
     from ray import tune
 
+    from dac_ros.numerics import flush_denormals
+
+    flush_denormals()  # this thread trains: set before its first tensor op (dac_ros/numerics.py)
     trials = [Trial(**t) for t in (config.get("group") or [config["trial"]])]
     torch.set_num_threads(trials[0].threads)
     train_group(trials, tune.report)

@@ -93,6 +93,9 @@ def run_config(args: argparse.Namespace) -> RunConfig:
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)  # a bad flag value: argparse's message and exit code 2
     try:
+        from dac_ros.numerics import flush_denormals
+
+        flush_denormals()  # before any tensor op, so torch's worker threads inherit the mode
         run = run_config(a)
         seeds = None
         if a.seeds:

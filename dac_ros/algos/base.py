@@ -17,6 +17,7 @@ from dac_ros.checkpoint import optimizer_from_flat, optimizer_to_flat
 from dac_ros.compiled import UpdateRunner, check_precision, release_compile_workers
 from dac_ros.config import AlgoConfig
 from dac_ros.envs import EnvSpec
+from dac_ros.numerics import flush_denormals
 from dac_ros.replay import ReplayBuffer
 from dac_ros.types import Batch, Demonstrations, Transition
 from dac_ros.weights import pack_module
@@ -69,6 +70,7 @@ class Algorithm:
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int = 0, seeds: Sequence[int] | None = None):
         """`seeds`: E seeds trained as one vectorised model (E = 1, the default, is `[seed]`: no seed axis).
         Each seed keeps its own generator, replay and demonstration set; networks get a seed axis in front."""
+        flush_denormals()  # before the first tensor op: dac_ros/numerics.py
         self.seeds = [int(s) for s in seeds] if seeds is not None else [seed]
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"{type(self).__name__}: seeds must be distinct and at least one, got {self.seeds}")
