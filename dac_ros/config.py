@@ -195,6 +195,11 @@ class DACConfig(AlgoConfig):
     implementation; the paper is silent). 0 is Eq. 13 as written; docs/algorithm.md, "Policy std"."""
     entropy_outside_support: float = 0.0
     """Entropy bonus weight on states outside the support (paper: none; Eq. 9/13 have no such term)."""
+    exact_log_pi: bool = False
+    """Eq. 13's KL term differentiated with the policy's exact log-density: ind(s) * (log D/(1-D) + log pi -
+    sg(log pi)). The value stays the discriminator's estimate; the gradient gains the path gradient of log pi,
+    which a discriminator cannot resolve for a narrow pi (measured: 1/700-1/3500 of it, at cosine ~0). False
+    is Eq. 13 as written; docs/algorithm.md, "Policy std"."""
     use_kl_reward: bool = True
     """Ablation (Fig. 2): False removes the KL augmented reward from the V target (Eq. 9)."""
     use_kl_policy_loss: bool = True

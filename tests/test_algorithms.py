@@ -131,6 +131,26 @@ def test_dac_policy_regulariser_adds_the_sac_code_gaussian_penalty():
     assert float(penalty) > 0
 
 
+def test_dac_exact_log_pi_keeps_the_loss_and_adds_the_path_gradient_of_log_pi():
+    """exact_log_pi: Eq. 13's value unchanged, its gradient plus that of mean(ind(s) * log pi(f(eps; s)|s))."""
+    batch = hand_batch(6)
+    losses, first_moments = {}, {}
+    for flag in (False, True):
+        dac = make_dac(disc_updates_per_step=0, exact_log_pi=flag)
+        before = copy.deepcopy(dac)
+        (eps,) = next_normals(dac, 1)
+        losses[flag] = dac.update(batch)["loss/policy"]
+        first_moments[flag] = [dac.policy_optimizer.state[p]["exp_avg"].clone() for p in dac.policy.parameters()]
+    ind = before.support_indicator(batch.obs)
+    _, log_pi, _, _ = before.policy.sample(batch.obs, eps=eps)
+    expected = torch.autograd.grad((ind * log_pi).mean(), list(before.policy.parameters()))
+    beta1 = dac.policy_optimizer.defaults["betas"][0]
+    assert torch.allclose(losses[True], losses[False], atol=1e-6)
+    for m_on, m_off, g in zip(first_moments[True], first_moments[False], expected):  # Adam's m_1 = (1 - b1) g
+        torch.testing.assert_close((m_on - m_off) / (1 - beta1), g, rtol=1e-4, atol=1e-6)
+    assert max(float(g.abs().max()) for g in expected) > 1e-3
+
+
 def test_dac_discriminator_step_is_theorem2_bce():
     dac = make_dac()
     demo = hand_batch(4)

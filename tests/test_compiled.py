@@ -204,6 +204,16 @@ def test_compiled_update_is_deterministic_resumes_exactly_and_is_close_to_eager(
         torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
 
 
+def test_dac_exact_log_pi_compiled_is_close_to_eager_and_moves_the_policy_elsewhere():
+    a = trained("dac", UPDATES, compile=True, exact_log_pi=True)
+    eager = trained("dac", UPDATES, compile=False, exact_log_pi=True)
+    plain = trained("dac", UPDATES, compile=False)
+    for p, q in zip(a.policy.parameters(), eager.policy.parameters()):
+        torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
+    assert any(not torch.allclose(p, q, rtol=RTOL, atol=ATOL)
+               for p, q in zip(eager.policy.parameters(), plain.policy.parameters()))
+
+
 @pytest.mark.parametrize("name", ["sac", "dac"])
 def test_compiled_ensemble_is_one_graph_and_close_to_eager(name):
     seeds = [3, 5]

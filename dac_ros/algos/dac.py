@@ -130,7 +130,10 @@ class DAC(Algorithm):
         q_pi = self.qf(data.obs, actions_pi).min(-2).values
 
         # Eq. 13: J_pi = E[ind(s) * log D/(1-D) - Q(s, f_theta(eps; s))]
-        kl_term = ind * logit_pi.clamp(-cfg.disc_logit_clip, cfg.disc_logit_clip)
+        log_ratio = logit_pi.clamp(-cfg.disc_logit_clip, cfg.disc_logit_clip)
+        if cfg.exact_log_pi:  # same value; the exact path gradient of log pi added (config.DACConfig.exact_log_pi)
+            log_ratio = log_ratio + (log_pi - log_pi.detach())
+        kl_term = ind * log_ratio
         policy_loss = -q_pi
         if cfg.use_kl_policy_loss:
             policy_loss = policy_loss + kl_term
@@ -227,7 +230,10 @@ class DAC(Algorithm):
             # Eq. 13: J_pi = E[ind(s) * log D/(1-D) - Q(s, f_theta(eps; s))]
             loss = -q_pi
             if cfg.use_kl_policy_loss:
-                loss = loss + ind * logit_pi.clamp(-cfg.disc_logit_clip, cfg.disc_logit_clip)
+                log_ratio = logit_pi.clamp(-cfg.disc_logit_clip, cfg.disc_logit_clip)
+                if cfg.exact_log_pi:
+                    log_ratio = log_ratio + (log_pi - log_pi.detach())
+                loss = loss + ind * log_ratio
             if cfg.entropy_outside_support > 0:
                 loss = loss + cfg.entropy_outside_support * (1.0 - ind) * log_pi
             loss = loss.mean(-1)
