@@ -451,7 +451,38 @@ def _members(trainer) -> list:
     return list(getattr(trainer, "members", [trainer]))
 
 
+def lock_trial(t: Trial):
+    """An exclusive lock on the trial's directory (`trial.lock`, flock), held while this process trains it:
+    two study drivers sharing one Ray cluster and one state directory that planned the same trial would
+    otherwise train it twice into one checkpoint. RuntimeError naming the trial and the lock when another
+    process holds it. (flock is per host: drivers on several machines need a state directory of their own.)"""
+    import fcntl
+
+    path = t.trial_dir / "trial.lock"
+    f = open(path, "a")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise RuntimeError(f"{t.name}: another process is training this trial (lock {path} is held); "
+                           "two studies on one state directory must not plan the same trial") from None
+    return f
+
+
 def train_group(trials: list[Trial], report=None) -> list[Trial]:
+    """`_train_group` with every seed's trial locked (`lock_trial`) until it returns."""
+    locks = []
+    try:
+        for t in trials:
+            t.trial_dir.mkdir(parents=True, exist_ok=True)
+            locks.append(lock_trial(t))
+        return _train_group(trials, report)
+    finally:
+        for f in locks:
+            f.close()
+
+
+def _train_group(trials: list[Trial], report=None) -> list[Trial]:
     """Train the unfinished seeds of a group (one (task, method), `group_trials`) to their steps, resuming
     each from its checkpoint, and write each seed's done.json; returns the seeds trained.
 

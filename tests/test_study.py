@@ -55,6 +55,19 @@ def _plan(tmp_path, order, methods=("dac", "sac", "gail", "dac_no_kl_reward"), s
                 tmp_path / "state", order=order, **kw)
 
 
+def test_a_trial_another_process_trains_is_refused_naming_its_lock(tmp_path):
+    from dac_ros.study import lock_trial, train_group
+
+    trial = next(t for t in _plan(tmp_path, "seed-major", methods=["sac"], seeds=[0]) if t.task == "Hopper-v5")
+    trial.trial_dir.mkdir(parents=True)
+    held = lock_trial(trial)  # as another driver's trial would hold it
+    with pytest.raises(RuntimeError, match=r"Hopper-v5/sac_s0: another process is training this trial \(lock "):
+        train_group([trial])
+    assert not Path(trial.results).exists() and not (trial.trial_dir / "starts.json").exists()  # nothing touched
+    held.close()
+    lock_trial(trial).close()  # free again once the holder lets go
+
+
 def test_seed_major_order_and_ablations_only_on_halfcheetah(tmp_path):
     trials = _plan(tmp_path, "seed-major")
     assert len(trials) == 5 * (3 * 2 + 1)  # the ablation on HalfCheetah-v5 only
