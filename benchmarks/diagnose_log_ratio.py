@@ -52,17 +52,12 @@ def measure(algo, obs: torch.Tensor, samples: int, generator: torch.Generator) -
     with torch.no_grad():
         mean, log_std = policy._dist_params(obs)
         ind = algo.support(obs, algo.cfg.mu)
-    eps = torch.randn(mean.shape, generator=generator)
-    u = (mean + log_std.exp() * eps).requires_grad_(True)
+    eps = torch.randn(mean.shape, generator=generator).requires_grad_(True)
     std = log_std.exp()
-    # exact log pi(a|s) of a = scale * tanh(u) + bias, as TanhGaussianPolicy.sample computes it
-    log_pi = (-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * torch.log(torch.tensor(2 * torch.pi))).sum(-1)
-    log_pi = log_pi - (2.0 * (torch.log(torch.tensor(2.0)) - u - torch.nn.functional.softplus(-2.0 * u))).sum(-1)
-    log_pi = log_pi - torch.log(policy.action_scale).sum()
-    (g_log_pi,) = torch.autograd.grad(log_pi.sum(), u)
-    actions = torch.tanh(u) * policy.action_scale + policy.action_bias
+    # the policy's own sample: a = f(eps; s), its exact log pi(a|s); u = mean + std * eps, so d/du = (d/deps) / std
+    actions, log_pi, _, _ = policy.sample(obs, eps=eps)
     logit = disc(obs, actions)
-    (g_logit,) = torch.autograd.grad(logit.sum(), u)
+    g_log_pi, g_logit = (torch.autograd.grad(y.sum(), eps, retain_graph=True)[0] / std for y in (log_pi, logit))
     cos = torch.nn.functional.cosine_similarity(g_logit, g_log_pi, dim=-1)
     q = lambda x: [round(float(v), 4) for v in torch.quantile(x.float(), torch.tensor([0.1, 0.5, 0.9]))]  # noqa: E731
     return {

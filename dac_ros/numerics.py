@@ -42,6 +42,7 @@ def flush_denormals() -> bool:
         return state
     import torch
 
-    state = torch.set_flush_denormal(True) if flush_enabled() else (torch.set_flush_denormal(False) and False)
+    flush = flush_enabled()
+    state = torch.set_flush_denormal(flush) and flush
     _done.flushing = state
     return state
