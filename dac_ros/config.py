@@ -200,6 +200,11 @@ class DACConfig(AlgoConfig):
     sg(log pi)). The value stays the discriminator's estimate; the gradient gains the path gradient of log pi,
     which a discriminator cannot resolve for a narrow pi (measured: 1/700-1/3500 of it, at cosine ~0). False
     is Eq. 13 as written; docs/algorithm.md, "Policy std"."""
+    mu_factor: float = ranged(1.0, 0.0, low_open=True)
+    """Multiplies Table 1's mu in Eq. 15 (the indicator exp(-mu * mu_factor * err)). 1 is Table 1. With this
+    RND (a scalar label network under PyTorch's default initialisation, outputs spread 0.06-0.10 over D_E),
+    Table 1's mu scores random-action states 0.90-0.995 (measured, docs/algorithm.md "Support estimator
+    inputs"); 10 keeps D_E at 0.97-1.00 on every task, the paper's criterion for mu."""
     use_kl_reward: bool = True
     """Ablation (Fig. 2): False removes the KL augmented reward from the V target (Eq. 9)."""
     use_kl_policy_loss: bool = True

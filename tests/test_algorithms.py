@@ -151,6 +151,20 @@ def test_dac_exact_log_pi_keeps_the_loss_and_adds_the_path_gradient_of_log_pi():
     assert max(float(g.abs().max()) for g in expected) > 1e-3
 
 
+def test_dac_mu_factor_multiplies_the_mu_of_eq15():
+    """mu_factor: ind(s) = exp(-mu * mu_factor * err(s)); the fit of Eq. 14 is the same (it does not use mu)."""
+    plain, scaled = make_dac(), make_dac(mu_factor=10.0)
+    obs = hand_batch(6).obs
+    err = plain.support.prediction_error(obs)
+    assert torch.equal(err, scaled.support.prediction_error(obs))
+    ind, ind10 = plain.support_indicator(obs), scaled.support_indicator(obs)
+    torch.testing.assert_close(ind, torch.exp(-100.0 * err))
+    torch.testing.assert_close(ind10, torch.exp(-1000.0 * err))
+    assert float((ind - ind10).min()) > 0  # every state scores lower with the larger mu
+    with pytest.raises(ValueError, match="mu_factor"):
+        make_dac(mu_factor=0.0)
+
+
 def test_dac_discriminator_step_is_theorem2_bce():
     dac = make_dac()
     demo = hand_batch(4)

@@ -214,6 +214,15 @@ def test_dac_exact_log_pi_compiled_is_close_to_eager_and_moves_the_policy_elsewh
                for p, q in zip(eager.policy.parameters(), plain.policy.parameters()))
 
 
+def test_dac_mu_factor_reaches_the_compiled_update():
+    a = trained("dac", UPDATES, compile=True, mu_factor=10.0)
+    eager = trained("dac", UPDATES, compile=False, mu_factor=10.0)
+    plain = trained("dac", UPDATES, compile=False)
+    for p, q in zip(parameters(a), parameters(eager)):
+        torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
+    assert any(not torch.allclose(p, q, rtol=RTOL, atol=ATOL) for p, q in zip(parameters(eager), parameters(plain)))
+
+
 @pytest.mark.parametrize("name", ["sac", "dac"])
 def test_compiled_ensemble_is_one_graph_and_close_to_eager(name):
     seeds = [3, 5]

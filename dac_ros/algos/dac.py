@@ -80,7 +80,7 @@ class DAC(Algorithm):
                              self.generators[member], window=self.cfg.rnd_fit_window)  # Eq. 14
         self.put_member_module("support", member, support)
         with torch.no_grad():
-            ind = support(d.obs, self.cfg.mu)
+            ind = support(d.obs, self.support_mu)
         return {"rnd/final_loss": losses[-1] if losses else float("nan"),
                 "rnd/support_on_demos": float(ind.mean())}
 
@@ -96,10 +96,15 @@ class DAC(Algorithm):
 
         return self.per_seed(draw)
 
+    @property
+    def support_mu(self) -> float:
+        """mu of Eq. 15: Table 1's, times mu_factor (1 by default; config.DACConfig.mu_factor)."""
+        return self.cfg.mu * self.cfg.mu_factor
+
     def support_indicator(self, obs: torch.Tensor) -> torch.Tensor:
         """Eq. 15: 1[s in supp rho_E] ~ exp(-mu ||f_hat(s) - f(s)||^2)."""
         with torch.no_grad():
-            return self.support(obs, self.cfg.mu)
+            return self.support(obs, self.support_mu)
 
     def kl_reward(self, ind: torch.Tensor, logit: torch.Tensor) -> torch.Tensor:
         """Augmented reward ind(s) * (M - log D/(1-D)), clipped to (0, M) (Eq. 9, Appendix D)."""
@@ -220,7 +225,7 @@ class DAC(Algorithm):
             accuracy = 0.5 * ((logit_policy > 0).float().mean(-1) + (logit_expert < 0).float().mean(-1))
             stats.update({"loss/discriminator": loss, "discriminator/accuracy": accuracy})
 
-        ind = call(self.support, nets["support"], data.obs, cfg.mu)  # Eq. 15
+        ind = call(self.support, nets["support"], data.obs, self.support_mu)  # Eq. 15
 
         def pi_loss(p):
             actions_pi, log_pi, mean_pi, log_std_pi = call(self.policy, p, data.obs, method="sample",
