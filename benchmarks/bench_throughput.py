@@ -38,16 +38,10 @@ EXTENSIONS = ("sse4_2", "avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", 
 
 def machine() -> dict:
     """CPU model, its vector/matrix extensions and the load average."""
-    from dac_ros.compiled import cpu_flags
+    from dac_ros.compiled import cpu_flags, cpu_model
 
-    model = "unknown"
-    try:
-        with open("/proc/cpuinfo") as f:
-            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), model)
-    except OSError:
-        pass
     flags = cpu_flags()
-    return {"cpu": model, "cores": os.cpu_count(), "extensions": [e for e in EXTENSIONS if e in flags],
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "extensions": [e for e in EXTENSIONS if e in flags],
             "loadavg": [round(x, 2) for x in os.getloadavg()], "torch": torch.__version__}
 
 

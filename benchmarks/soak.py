@@ -350,8 +350,9 @@ def phase_kill(a, p: dict, out: Path) -> dict:
 
 # ---- main ------------------------------------------------------------------------------------------------
 def machine() -> dict:
-    model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                  if line.startswith("model name")), platform.processor())
+    from dac_ros.compiled import cpu_model
+
+    model = cpu_model()
     sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "dac_ros", "sim_node",
                             "learner_node", "msgs"], cwd=ROOT, capture_output=True, text=True).stdout.strip()

@@ -46,6 +46,26 @@ def cpu_flags() -> set[str]:
     return set()
 
 
+ISA_FLAGS = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_tile", "amx_bf16", "amx_int8")
+"""The vector/matrix extensions that decide which float32/bf16 kernels run (and so their rounding)."""
+
+
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo ("unknown" where that file does not exist)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "unknown")
+    except OSError:
+        return "unknown"
+
+
+def machine_record() -> dict[str, Any]:
+    """What a result depends on of the machine it was computed on: CPU model, extensions, cores, torch."""
+    flags = cpu_flags()
+    return {"cpu": cpu_model(), "isa": [f for f in ISA_FLAGS if f in flags], "cores": os.cpu_count(),
+            "torch": torch.__version__}
+
+
 def native_bf16(device: torch.device) -> bool:
     """True where bfloat16 matmuls run natively: AMX or AVX512-BF16 (oneDNN) on the CPU, Ampere+ on CUDA."""
     if device.type == "cuda":

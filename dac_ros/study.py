@@ -499,6 +499,7 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
     rounding only (docs/algorithm.md, "Many seeds in one process"). `report(metrics)` gets env_step and
     mean_return (over the seeds) after each evaluation step."""
     from dac_ros.checkpoint import checkpoint_exists
+    from dac_ros.compiled import machine_record
     from dac_ros.evaluation import current_commit
 
     report = report or (lambda metrics: None)
@@ -513,10 +514,16 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
                 rows.unlink(missing_ok=True)
         starts_path = t.trial_dir / "starts.json"
         try:
-            starts[t.seed] = int(json.loads(starts_path.read_text()).get("starts", 0)) + 1
-        except (OSError, ValueError):
-            starts[t.seed] = 1
-        _write_json(starts_path, {"starts": starts[t.seed]})  # trainer starts (resumes and retries count)
+            before = json.loads(starts_path.read_text())
+            starts[t.seed] = int(before.get("starts", 0)) + 1
+            history = [h for h in before.get("history", []) if isinstance(h, dict)]
+        except (OSError, ValueError, AttributeError):
+            starts[t.seed], history = 1, []
+        # trainer starts (resumes and retries count), each with the step it starts from and the machine: rows
+        # of one trial may come from several machines, whose float32 kernels round differently
+        history.append({"start": starts[t.seed], "from_step": checkpoint_step(t), "commit": current_commit(),
+                        "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **machine_record()})
+        _write_json(starts_path, {"starts": starts[t.seed], "history": history})
     if not todo:
         return []
     t0 = time.time()
@@ -553,6 +560,7 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
             "evaluations": len(m.evaluations), "final_mean_return": last.mean_return if last else None,
             "resumed_from_step": start_step[t.seed], "seconds_this_start": round(time.time() - t0, 1),
             "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "algo": t.algo,
+            "machine": machine_record(),  # of this last start; starts.json has every start's
         }
         if len(todo) > 1:
             marker["ensemble"] = [u.seed for u in todo]  # the seeds it finished with, in one model

@@ -359,6 +359,11 @@ def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
     assert first_csv.stat().st_mtime_ns == first_stat.st_mtime_ns
     second = json.loads((state / TASKS[0] / f"{METHODS[1]}_s0" / "done.json").read_text())
     assert second["starts"] == 2 and second["resumed_from_step"] >= 500  # continued from its checkpoint
+    # every start is recorded with the step it started from and the machine (whose kernels round the floats)
+    history = json.loads((state / TASKS[0] / f"{METHODS[1]}_s0" / "starts.json").read_text())["history"]
+    assert [h["start"] for h in history] == [1, 2]
+    assert history[0]["from_step"] == 0 and history[1]["from_step"] == second["resumed_from_step"]
+    assert second["machine"]["cpu"] == history[1]["cpu"] != "" and isinstance(second["machine"]["isa"], list)
     for task in TASKS:
         for method in METHODS:
             path = out / task / f"{method}_s0.csv"
