@@ -39,13 +39,6 @@ NOISE = (0.1, 0.3, 1.0, 3.0)
 MU_FACTORS = (1, 10, 100)
 
 
-def restore(path: str):
-    """The DAC algorithm of a checkpoint (eager), its state restored, with the checkpoint's tensors."""
-    from diagnose_log_ratio import restore as restore_dac
-
-    return restore_dac(path)
-
-
 def nearest(x: torch.Tensor, ref: torch.Tensor, chunk: int = 512) -> torch.Tensor:
     """Euclidean distance from each row of x to its nearest row of ref."""
     return torch.cat([torch.cdist(x[i:i + chunk], ref).min(1).values for i in range(0, x.shape[0], chunk)])
@@ -55,14 +48,16 @@ def q(x: torch.Tensor, at=(0.1, 0.5, 0.9)) -> list[float]:
     return [float(f"{v:.4g}") for v in torch.quantile(x.double(), torch.tensor(at, dtype=torch.float64))]
 
 
-def measure(support, mu: float, obs: torch.Tensor, demo_scaled: torch.Tensor) -> dict:
+def measure(support, mu: float, obs: torch.Tensor,
+            demo_scaled: torch.Tensor) -> tuple[dict, torch.Tensor, torch.Tensor]:
+    """The set's figures, and per state its distance to D_E and its indicator at the run's mu."""
     with torch.no_grad():
         err = support.prediction_error(obs)
         dist = nearest(support._scaled(obs), demo_scaled)
     out = {"states": int(obs.shape[0]), "error_q10_50_90": q(err), "nearest_demo_q10_50_90": q(dist)}
     for f in MU_FACTORS:
         out[f"support_mean_mu_x{f}"] = round(float(torch.exp(-mu * f * err).mean()), 4)
-    return out
+    return out, dist, torch.exp(-mu * err)
 
 
 def main() -> None:
@@ -70,6 +65,8 @@ def main() -> None:
     p.add_argument("--checkpoint", action="append", required=True, help="a DAC checkpoint directory (repeatable)")
     p.add_argument("--states", type=int, default=2000, help="states of each set")
     a = p.parse_args()
+    from diagnose_log_ratio import restore  # the DAC algorithm of a checkpoint, its state restored
+
     torch.set_num_threads(1)
     out = {}
     for path in a.checkpoint:
@@ -87,14 +84,12 @@ def main() -> None:
         std = support.obs_std if support.normalize else demo_all.std(0)
         for sigma in NOISE:
             sets[f"demonstrations_noise_{sigma:g}sd"] = demo + sigma * std * torch.randn(demo.shape, generator=g)
+        measured = {k: measure(support, mu, v, demo_scaled) for k, v in sets.items()}
         res = {"task": meta["task"], "seed": meta["seed"], "env_step": int(meta["counters"][0]), "mu": mu,
                "label_output_std_on_demos": round(float(label.std()), 5),
-               "sets": {k: measure(support, mu, v, demo_scaled) for k, v in sets.items()}}
+               "sets": {k: m[0] for k, m in measured.items()}}
         # the agent's latest states by their distance to D_E (quartiles), the indicator in each
-        latest = sets["replay_latest"]
-        with torch.no_grad():
-            d = nearest(support._scaled(latest), demo_scaled)
-            ind = support(latest, mu)
+        _, d, ind = measured["replay_latest"]
         edges = torch.quantile(d.double(), torch.tensor([0.0, 0.25, 0.5, 0.75, 1.0], dtype=torch.float64))
         res["replay_latest_by_distance"] = [
             {"distance": [round(float(lo), 3), round(float(hi), 3)],
