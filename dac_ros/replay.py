@@ -75,6 +75,42 @@ class ReplayBuffer:
         self.pos, self.size = pos, size
 
 
+
+class ScoredReplay(ReplayBuffer):
+    """ReplayBuffer with one float per row that the learner computes once from the row's state and reads back at
+    sampling time: DAC's support indicator of Eq. 15, which depends on s alone through the RND estimate fixed
+    after Eq. 14's fit. A row is unscored (NaN) from its `add` until the learner scores it (`pending`, in the
+    order added); the column is saved with the replay, so a resumed run reads the same values."""
+
+    def __init__(self, obs_dim: int, act_dim: int, capacity: int, device: torch.device | str = "cpu"):
+        super().__init__(obs_dim, act_dim, capacity, device)
+        self.score = torch.full((self.capacity,), float("nan"), device=self.device)
+        self.pending: list[int] = []
+
+    def add(self, obs, action, reward: float, next_obs, done: bool) -> int:
+        i = super().add(obs, action, reward, next_obs, done)
+        self.score[i] = float("nan")
+        self.pending.append(i)
+        return i
+
+    def unscore_all(self) -> None:
+        """Every stored row unscored again (the scoring function changed: a new fit of Eq. 14)."""
+        self.score.fill_(float("nan"))
+        self.pending = list(range(self.size))
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        state = super().state_dict()
+        state["replay.score"] = self.score[:self.size].cpu().contiguous()
+        return state
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        super().load_state_dict(state)
+        self.score.fill_(float("nan"))
+        if "replay.score" in state:  # absent from checkpoints written before the column: every row rescored
+            self.score[:self.size] = state["replay.score"].to(self.device)
+        self.pending = torch.nonzero(torch.isnan(self.score[:self.size])).reshape(-1).tolist()
+
+
 def demo_tensors(demos: Demonstrations, device: torch.device | str) -> Batch:
     """All demonstration pairs as one Batch on `device` (D_E is small: 25 trajectories)."""
     as_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731

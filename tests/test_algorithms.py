@@ -15,7 +15,8 @@ from dac_ros.algos import DAC, SAC
 from dac_ros.config import DACConfig, SACConfig
 from dac_ros.envs import EnvSpec
 from dac_ros.networks import Discriminator, RNDSupport, discriminator_loss
-from dac_ros.types import Batch, Demonstrations
+from dac_ros.replay import ScoredReplay
+from dac_ros.types import Batch, Demonstrations, Transition
 
 OBS, ACT, B = 5, 2, 16
 
@@ -163,6 +164,79 @@ def test_dac_mu_factor_multiplies_the_mu_of_eq15():
     assert float((ind - ind10).min()) > 0  # every state scores lower with the larger mu
     with pytest.raises(ValueError, match="mu_factor"):
         make_dac(mu_factor=0.0)
+
+
+
+def observe_random(algo, n: int, seed: int = 0) -> None:
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        algo.observe(Transition(i, "test", 0, i, 1, "test", rng.normal(size=OBS).astype(np.float32),
+                                rng.uniform(-1, 1, ACT).astype(np.float32), 0.0, 0.0,
+                                rng.normal(size=OBS).astype(np.float32), False, False))
+
+
+def row_indicator(dac, obs: torch.Tensor) -> torch.Tensor:
+    """Eq. 15 of each state on its own (a batch of one), as the replay stores it."""
+    return torch.stack([dac.support_indicator(obs[i:i + 1])[0] for i in range(obs.shape[0])])
+
+
+def test_dac_replay_stores_each_states_eq15_indicator_and_the_update_reads_it():
+    """Each replay row's support indicator is computed once, on its own, when the row is first sampled; the
+    update on a sampled batch reads those values and gives the losses of the same batch scored in the update."""
+    dac = make_dac(disc_updates_per_step=0)
+    observe_random(dac, 40)
+    replay = dac.replay
+    assert isinstance(replay, ScoredReplay) and replay.pending == list(range(40))
+    assert bool(torch.isnan(replay.score[:40]).all())
+    twin = copy.deepcopy(dac)
+    batch, ind = dac.sample_scored()
+    assert replay.pending == [] and not bool(torch.isnan(replay.score[:40]).any())
+    assert torch.equal(replay.score[:40], row_indicator(dac, replay.obs[:40]))
+    torch.testing.assert_close(ind, dac.support_indicator(batch.obs), rtol=0, atol=1e-5)
+    assert float(ind.max() - ind.min()) > 1e-3  # the states score differently: a column of one value would pass
+
+    stats = copy.deepcopy(twin).update()  # sampled: the stored scores
+    same = twin.sample()  # the same draws, then the batch given: scored in the update
+    expected = twin.update(same)
+    assert torch.equal(same.obs, batch.obs)
+    for k in ("loss/policy", "loss/v", "loss/q", "kl_reward", "support/replay"):
+        torch.testing.assert_close(stats[k], expected[k], rtol=1e-5, atol=1e-5, msg=k)
+
+
+def test_dac_stored_indicator_follows_overwrites_refits_and_checkpoints():
+    """A row overwritten in the ring is scored again; a new fit of Eq. 14 rescores every row; the scores travel
+    in the checkpoint (a resumed run's next update equals the uninterrupted one's exactly), and a checkpoint
+    written before the column existed is rescored row by row on load."""
+    dac = make_dac(replay_size=24)
+    observe_random(dac, 24)
+    dac.score_pending(0)
+    observe_random(dac, 5, seed=1)  # rows 0-4 overwritten
+    assert dac.replay.pending == [0, 1, 2, 3, 4] and bool(torch.isnan(dac.replay.score[:5]).all())
+    dac.score_pending(0)
+    assert torch.equal(dac.replay.score[:24], row_indicator(dac, dac.replay.obs[:24]))
+
+    old = dac.replay.score[:24].clone()
+    dac.set_demonstrations(small_demos(seed=5))  # a new D_E, a new fit
+    assert dac.replay.pending == list(range(24))
+    dac.score_pending(0)
+    assert not torch.equal(dac.replay.score[:24], old)
+    assert torch.equal(dac.replay.score[:24], row_indicator(dac, dac.replay.obs[:24]))
+
+    dac.update()
+    observe_random(dac, 3, seed=2)  # unscored rows in the checkpoint stay unscored after the load
+    tensors, meta = dac.state_dict()
+    assert torch.equal(torch.isnan(tensors["replay.score"]), torch.isnan(dac.replay.score[:24]))
+    resumed = make_dac(replay_size=24)
+    resumed.load_state_dict(tensors, meta)
+    assert resumed.replay.pending == dac.replay.pending
+    a, b = dac.update(), resumed.update()
+    assert {k: float(v) for k, v in a.items()} == {k: float(v) for k, v in b.items()}
+
+    older = make_dac(replay_size=24)
+    older.load_state_dict({k: v for k, v in tensors.items() if k != "replay.score"}, meta)
+    assert older.replay.pending == list(range(24))
+    older.score_pending(0)
+    assert torch.equal(older.replay.score[:24], row_indicator(older, older.replay.obs[:24]))
 
 
 def test_dac_discriminator_step_is_theorem2_bce():

@@ -22,8 +22,10 @@ from dac_ros.types import Demonstrations
 
 OBS, ACT, B, UPDATES = 5, 2, 16, 300
 SPEC = EnvSpec(OBS, ACT, -np.ones(ACT), np.ones(ACT))
-RTOL = 1e-4
-"""Relative tolerance on each loss over UPDATES updates (seen: below 1e-6)."""
+RTOL, FLOOR = 1e-4, 1e-2
+"""Tolerance on each loss over UPDATES updates, relative to max(|loss|, FLOOR): a loss that crosses zero (DAC's
+policy loss: 2.6e-4 at one update, 1.9e-8 apart) is held to 1e-6 absolute, not to a relative error there
+(seen: 1.1e-4 relative to that loss itself; below 2e-6 by this measure)."""
 
 
 def make(algorithm: str, **kw):
@@ -67,8 +69,8 @@ def test_seed_in_ensemble_matches_seed_alone(algorithm):
         # exact before any update: initial networks (the RND predictor after its per-seed fit of Eq. 14)
         mine, theirs = ens.member_state_dict(e)[0], alone[e].state_dict()[0]
         assert set(mine) == set(theirs)
-        for k, v in theirs.items():
-            assert torch.equal(mine[k], v), k
+        for k, v in theirs.items():  # exact; NaN where neither has scored a row yet (replay.score)
+            torch.testing.assert_close(mine[k], v, rtol=0, atol=0, equal_nan=True, msg=k)
     worst = 0.0
     for _ in range(UPDATES):
         stats = ens.update()
@@ -77,7 +79,7 @@ def test_seed_in_ensemble_matches_seed_alone(algorithm):
             for k in LOSSES[algorithm]:
                 assert stats[k].shape == (len(seeds),)
                 a, b = float(stats[k][e]), float(ref[k])
-                worst = max(worst, abs(a - b) / max(abs(b), 1e-6))
+                worst = max(worst, abs(a - b) / max(abs(b), FLOOR))
     assert worst < RTOL, worst
     # the seeds really differ from each other (not one seed copied E times)
     assert float(stats["loss/q"][0]) != float(stats["loss/q"][1])

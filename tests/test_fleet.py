@@ -84,8 +84,9 @@ def test_two_pairs_feed_one_learner_through_the_launcher(mode, domain_id, probe,
     board = Board(probe)
     params = {**BASE, **SAC, "mode": mode, "total_steps": total, "warmup_steps": warmup, "eval_interval": interval,
               "eval_episodes": 1, "ack_timeout": 30.0}
-    if mode == "free":  # headroom for a busy learner: what overflows the transition reader's 1000 is a gap
-        params["rate_hz"] = 250.0
+    if mode == "free":  # headroom for a busy learner: what overflows the transition reader's 1000 is a gap (seen
+        # at 250 Hz per sim: one gap, on 2 cores with three training runs beside the suite)
+        params["rate_hz"] = 100.0
     run = tmp_path / "fleet"
     args = [f"{k}:={v}".replace(" ", "") for k, v in params.items()]
     out = launch(args + [f"domain_id:={domain_id}", f"output:={run}", "run_id:=fleet", "actors:=2"],

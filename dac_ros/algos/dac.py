@@ -17,6 +17,8 @@ seed's generator, and the RND predictor of Eq. 14 is fitted per seed, as that se
 
 from __future__ import annotations
 
+import copy
+
 import torch
 
 from dac_ros.algos.base import Algorithm, Stats, discriminator_step, make_adam
@@ -33,7 +35,7 @@ from dac_ros.networks import (
     normal_draws,
     polyak_update,
 )
-from dac_ros.replay import demo_tensors
+from dac_ros.replay import ScoredReplay, demo_tensors
 from dac_ros.types import Batch, Demonstrations
 
 
@@ -70,6 +72,10 @@ class DAC(Algorithm):
         self.v_optimizer = make_adam(self.vf.parameters(), cfg.lr)
         self.disc_optimizer = make_adam(self.discriminator.parameters(), cfg.lr)
 
+    def make_replay(self):
+        """Uniform replay D with each row's support indicator (Eq. 15) stored beside it (ScoredReplay)."""
+        return ScoredReplay(self.obs_dim, self.act_dim, self.cfg.replay_size, self.device)
+
     # ---- Algorithm 1, line 2: the support estimate from D_E --------------------------------------
     def set_demonstrations(self, demos: Demonstrations, member: int = 0) -> dict[str, float]:
         """D_E of seed `member` (0 for E = 1) and its support estimate, fitted with that seed's generator."""
@@ -79,6 +85,10 @@ class DAC(Algorithm):
         losses = support.fit(d.obs, self.cfg.rnd_epochs, self.cfg.lr, self.cfg.batch_size,
                              self.generators[member], window=self.cfg.rnd_fit_window)  # Eq. 14
         self.put_member_module("support", member, support)
+        self._scorers = None
+        replay = self.replays[member]
+        if isinstance(replay, ScoredReplay):
+            replay.unscore_all()  # scored by the previous fit
         with torch.no_grad():
             ind = support(d.obs, self.support_mu)
         return {"rnd/final_loss": losses[-1] if losses else float("nan"),
@@ -110,6 +120,59 @@ class DAC(Algorithm):
         """Augmented reward ind(s) * (M - log D/(1-D)), clipped to (0, M) (Eq. 9, Appendix D)."""
         return ind * (self.cfg.M - logit).clamp(0.0, self.cfg.M)
 
+    # ---- Eq. 15 once per stored state ----------------------------------------------------------------------
+    def _scorer(self, e: int) -> torch.nn.Module:
+        """Seed e's support estimate as a single-seed module (E = 1: the network itself; otherwise a copy of
+        its slice, kept until the next fit or load)."""
+        if self.n_seeds == 1:
+            return self.support
+        if getattr(self, "_scorers", None) is None:
+            self._scorers = [None] * self.n_seeds
+        if self._scorers[e] is None:
+            self._scorers[e] = copy.deepcopy(self.member_module("support", e))
+        return self._scorers[e]
+
+    def score_pending(self, e: int) -> None:
+        """Eq. 15's indicator of every row of seed e's replay added since it was last scored, each row on its
+        own (a batch of one: the value of a row is the same whenever and with whatever it is scored, so an
+        interrupted run resumed from its checkpoint reads exactly what it would have computed)."""
+        replay = self.replays[e]
+        if not replay.pending:
+            return
+        support, mu = self._scorer(e), self.support_mu
+        with torch.no_grad():
+            for i in replay.pending:
+                replay.score[i] = support(replay.obs[i:i + 1], mu)[0]
+        replay.pending = []
+
+    def sample_scored(self) -> tuple[Batch, torch.Tensor]:
+        """A replay batch per seed (as `sample`, the same draws) and the support indicator of its states, read
+        from the replay's scores (Eq. 15 is a function of s alone with the RND estimate fixed after Eq. 14's
+        fit: each state's indicator computed once when first sampled, not in every update it is drawn in)."""
+        parts = []
+        for e in range(self.n_seeds):
+            self.score_pending(e)
+            replay = self.replays[e]
+            idx = replay.sample_indices(self.cfg.batch_size, self.generators[e])
+            parts.append((replay.batch(idx), replay.score[idx]))
+        if self.n_seeds == 1:
+            return parts[0]
+        return Batch(*(torch.stack(f) for f in zip(*(p[0] for p in parts)))), torch.stack([p[1] for p in parts])
+
+    def batch_and_support(self, batch: Batch | None) -> tuple[Batch, torch.Tensor]:
+        """(replay batch, its support indicator): sampled with stored scores, or `batch` given and scored now."""
+        if batch is None:
+            return self.sample_scored()
+        return batch, self.support_indicator(batch.obs)
+
+    def load_state_dict(self, tensors, meta) -> None:
+        super().load_state_dict(tensors, meta)
+        self._scorers = None
+
+    def load_member_state_dict(self, e, tensors, meta) -> None:
+        super().load_member_state_dict(e, tensors, meta)
+        self._scorers = None
+
     def update_discriminator(self, demo_batch: Batch | None = None) -> Stats:
         """Algorithm 1 line 6 / Theorem 2: policy actions (label 1) against expert actions (label 0) at
         the same demonstrated states."""
@@ -124,8 +187,7 @@ class DAC(Algorithm):
         for _ in range(cfg.disc_updates_per_step):
             stats.update(self.update_discriminator(demo_batch))
 
-        data = batch if batch is not None else self.sample()
-        ind = self.support_indicator(data.obs)
+        data, ind = self.batch_and_support(batch)  # Eq. 15 of each state
 
         # Policy sample a = f_theta(eps; s) (Eq. 12), shared by Eq. 13 and the V target of Eq. 9.
         self.qf.requires_grad_(False)
@@ -195,8 +257,8 @@ class DAC(Algorithm):
         for _ in range(self.cfg.disc_updates_per_step):
             d = demo_batch if demo_batch is not None else self.sample_demos()
             demos.append((d, normal_draws(d.actions, self.generator)))
-        data = batch if batch is not None else self.sample()
-        stats = run({"demos": demos, "data": data, "eps": normal_draws(data.actions, self.generator)})
+        data, ind = self.batch_and_support(batch)
+        stats = run({"demos": demos, "data": data, "ind": ind, "eps": normal_draws(data.actions, self.generator)})
         self.updates += 1
         return stats
 
@@ -225,7 +287,7 @@ class DAC(Algorithm):
             accuracy = 0.5 * ((logit_policy > 0).float().mean(-1) + (logit_expert < 0).float().mean(-1))
             stats.update({"loss/discriminator": loss, "discriminator/accuracy": accuracy})
 
-        ind = call(self.support, nets["support"], data.obs, self.support_mu)  # Eq. 15
+        ind = inputs["ind"]  # Eq. 15 of each state, stored in the replay (sample_scored)
 
         def pi_loss(p):
             actions_pi, log_pi, mean_pi, log_std_pi = call(self.policy, p, data.obs, method="sample",
