@@ -12,13 +12,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import sys
 
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_throughput import machine, update_rate  # noqa: E402
+from bench_throughput import machine, print_paired, update_rate  # noqa: E402
 
 
 def main() -> None:
@@ -45,16 +44,8 @@ def main() -> None:
                 r = update_rate(n, a.task, a.updates, compile=m == "compiled")["updates_per_s"]
                 runs[f"{n}/{m}"].append(r)
                 print(f"  {n}/{m}: {r:.1f} updates/s", flush=True)
-    end = [round(x, 2) for x in os.getloadavg()]
-    print(f"load average at end {end}")
-    print(f"{'':16s} {'updates/s':>10s} {'x eager':>8s}   runs")
-    out = {"task": a.task, "threads": a.threads, "updates": a.updates, "repeats": a.repeats, "machine": info,
-           "loadavg_end": end}
-    for k, v in runs.items():
-        n = k.split("/")[0]
-        med, base = statistics.median(v), statistics.median(runs[f"{n}/eager"])
-        print(f"{k:16s} {med:10.1f} {med / base:8.2f}   {' '.join(f'{x:.1f}' for x in v)}")
-        out[k] = {"updates_per_s": round(med, 1), "x_eager": round(med / base, 3), "runs": [round(x, 1) for x in v]}
+    out = {"task": a.task, "threads": a.threads, "updates": a.updates, "repeats": a.repeats, "machine": info}
+    out.update(print_paired(runs, lambda k: f"{k.split('/')[0]}/eager", "updates/s", "x_eager"))
     print(json.dumps(out))
 
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import sys
 import time
 
@@ -22,7 +21,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_throughput import fill, machine  # noqa: E402
+from bench_throughput import fill, machine, print_paired, random_transition  # noqa: E402
 
 from dac_ros.algos.dac import DAC  # noqa: E402
 from dac_ros.compiled import call  # noqa: E402
@@ -45,7 +44,6 @@ def step_rate(cls, task: str, steps: int, compile: bool) -> float:
     """Training steps per second (observe one transition, then one update) of `cls` on `task`."""
     from dac_ros.config import config_for
     from dac_ros.envs import env_spec
-    from dac_ros.types import Transition
 
     spec = env_spec(task)
     cfg = config_for("dac", task, {"warmup_steps": 0, "device": "cpu", "compile": compile})
@@ -53,12 +51,9 @@ def step_rate(cls, task: str, steps: int, compile: bool) -> float:
     algo = cls(spec, cfg, seed=0)
     rng = np.random.default_rng(0)
     fill(algo, True, task, rng)
-    obs_dim, _, low, high = spec.dims()
 
     def observe(i: int) -> None:
-        algo.observe(Transition(i, "bench", i // 100, i % 100, 1, task, rng.normal(size=obs_dim).astype(np.float32),
-                                rng.uniform(low, high).astype(np.float32), 1.0, 1.0,
-                                rng.normal(size=obs_dim).astype(np.float32), False, i % 100 == 99))
+        algo.observe(random_transition(i, task, rng))
 
     for i in range(10):  # the first update compiles (announced) and scores the 2000 rows of the fill
         observe(2000 + i)
@@ -89,16 +84,8 @@ def main() -> None:
                 r = step_rate(cls, a.task, a.steps, m == "compiled")
                 runs[f"{m}/{k}"].append(r)
                 print(f"  {m}/{k}: {r:.1f} steps/s", flush=True)
-    end = [round(x, 2) for x in os.getloadavg()]
-    print(f"load average at end {end}")
-    print(f"{'':18s} {'steps/s':>8s} {'x batch':>8s}   runs")
-    out = {"task": a.task, "threads": a.threads, "steps": a.steps, "repeats": a.repeats, "machine": info,
-           "loadavg_end": end}
-    for key, v in runs.items():
-        mode = key.split("/")[0]
-        med, base = statistics.median(v), statistics.median(runs[f"{mode}/batch"])
-        print(f"{key:18s} {med:8.1f} {med / base:8.3f}   {' '.join(f'{x:.1f}' for x in v)}")
-        out[key] = {"steps_per_s": round(med, 1), "x_batch": round(med / base, 3), "runs": [round(x, 1) for x in v]}
+    out = {"task": a.task, "threads": a.threads, "steps": a.steps, "repeats": a.repeats, "machine": info}
+    out.update(print_paired(runs, lambda k: f"{k.split('/')[0]}/batch", "steps/s", "x_batch"))
     print(json.dumps(out))
 
 

@@ -45,6 +45,23 @@ def machine() -> dict:
             "loadavg": [round(x, 2) for x in os.getloadavg()], "torch": torch.__version__}
 
 
+def print_paired(runs: dict[str, list[float]], base_of, unit: str, ratio: str) -> dict:
+    """The table of an interleaved A/B benchmark: per key the median of its runs, that median over its
+    baseline's (`base_of(key)`: the key it is compared with) and every run; the load average at the end
+    printed first. Returns {key: {unit: median, ratio: x, "runs": [...]}, "loadavg_end": [...]} for the JSON."""
+    end = [round(x, 2) for x in os.getloadavg()]
+    print(f"load average at end {end}")
+    width = max(len(k) for k in runs) + 2
+    print(f"{'':{width}s} {unit:>10s} {ratio.replace('_', ' '):>8s}   runs")
+    out: dict = {"loadavg_end": end}
+    for key, v in runs.items():
+        med, base = statistics.median(v), statistics.median(runs[base_of(key)])
+        print(f"{key:{width}s} {med:10.1f} {med / base:8.3f}   {' '.join(f'{x:.1f}' for x in v)}")
+        out[key] = {unit.replace("/", "_per_"): round(med, 1), ratio: round(med / base, 3),
+                    "runs": [round(x, 1) for x in v]}
+    return out
+
+
 def matmul_peak(threads: int) -> float:
     """Best FLOP/s of a 1024^2 float32 matmul (the roofline's compute ceiling)."""
     a, b = torch.randn(1024, 1024), torch.randn(1024, 1024)
@@ -90,15 +107,23 @@ def fill(algo, demonstrations: bool, task: str, rng: np.random.Generator) -> Non
     """Random demonstrations (if `demonstrations`) and 2000 random transitions into `algo` (an algorithm or
     one seed of an ensemble, dac_ros.ensemble.SeedView)."""
     from dac_ros.envs import env_spec
-    from dac_ros.types import Transition
 
     obs_dim, act_dim, low, high = env_spec(task).dims()
     if demonstrations:
         algo.set_demonstrations(synthetic_demonstrations(obs_dim, act_dim, low, high))
-    for i in range(2000):  # consecutive steps of 100-step episodes
-        algo.observe(Transition(i, "bench", i // 100, i % 100, 1, task, rng.normal(size=obs_dim).astype(np.float32),
-                                rng.uniform(low, high).astype(np.float32), 1.0, 1.0,
-                                rng.normal(size=obs_dim).astype(np.float32), False, i % 100 == 99))
+    for i in range(2000):
+        algo.observe(random_transition(i, task, rng))
+
+
+def random_transition(i: int, task: str, rng: np.random.Generator):
+    """Step i of consecutive 100-step episodes of random states and actions in `task`'s shapes."""
+    from dac_ros.envs import env_spec
+    from dac_ros.types import Transition
+
+    obs_dim, _, low, high = env_spec(task).dims()
+    return Transition(i, "bench", i // 100, i % 100, 1, task, rng.normal(size=obs_dim).astype(np.float32),
+                      rng.uniform(low, high).astype(np.float32), 1.0, 1.0,
+                      rng.normal(size=obs_dim).astype(np.float32), False, i % 100 == 99)
 
 
 def update_rate(name: str, task: str, updates: int, compile: bool = False, precision: str = "fp32") -> dict:
