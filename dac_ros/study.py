@@ -623,6 +623,17 @@ def _progress_callback(total: int, skipped: int):
     return Progress()
 
 
+def experiment_name(when: float | None = None, host: str | None = None, pid: int | None = None) -> str:
+    """Ray Tune's experiment name of one driver: its start (UTC, to the second), host and process id. Two drivers
+    started in the same second on one cluster (seen: two `--address` drivers launched together) otherwise share
+    the experiment's folders, and each one's artifact sync deletes the other's files."""
+    import socket
+
+    stamp = time.strftime("%Y%m%d_%H%M%S", time.gmtime(time.time() if when is None else when))
+    host = re.sub(r"[^A-Za-z0-9-]+", "-", host if host is not None else socket.gethostname()).strip("-") or "host"
+    return f"study_{stamp}_{host}_{os.getpid() if pid is None else pid}"
+
+
 def run_study(groups: list[Group] | list[Trial], *, address: str = "", cpus: int | None = None,
               cpus_per_trial: float = 1, gpus_per_trial: float | None = None, max_concurrent: int | None = None,
               retries: int = 1, state: Path, verbose: int = 0) -> int:
@@ -680,7 +691,7 @@ def run_study(groups: list[Group] | list[Trial], *, address: str = "", cpus: int
             tune_config=tune.TuneConfig(max_concurrent_trials=max_concurrent, trial_name_creator=dirname,
                                         trial_dirname_creator=dirname),
             run_config=tune.RunConfig(
-                name=time.strftime("study_%Y%m%d_%H%M%S"), storage_path=str((state / "tune").resolve()),
+                name=experiment_name(), storage_path=str((state / "tune").resolve()),
                 failure_config=tune.FailureConfig(max_failures=retries), verbose=verbose,
                 callbacks=[_progress_callback(len(groups), skipped)]))
         grid = tuner.fit()

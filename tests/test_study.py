@@ -23,6 +23,7 @@ from dac_ros.study import (
     END,
     FIRST_ROUND_SEEDS,
     StudyError,
+    experiment_name,
     group_trials,
     main,
     parse_seeds,
@@ -66,6 +67,17 @@ def test_a_trial_another_process_trains_is_refused_naming_its_lock(tmp_path):
     assert not Path(trial.results).exists() and not (trial.trial_dir / "starts.json").exists()  # nothing touched
     held.close()
     lock_trial(trial).close()  # free again once the holder lets go
+
+
+def test_two_drivers_started_in_one_second_get_their_own_experiment():
+    """Ray Tune's experiment folder is per driver: the same second on one host (two pids) or on two hosts gives
+    different names, each one path component."""
+    t = 1_766_000_000.0
+    names = {experiment_name(t, "node-a", 100), experiment_name(t, "node-a", 101), experiment_name(t, "node-b", 100)}
+    assert len(names) == 3
+    odd = experiment_name(t, "my host.example/x", 7)
+    assert "/" not in odd and " " not in odd and odd.endswith("_7") and odd.startswith("study_2025")
+    assert experiment_name(t, "node-a", 100) == experiment_name(t, "node-a", 100)  # a function of its inputs
 
 
 def test_seed_major_order_and_ablations_only_on_halfcheetah(tmp_path):
