@@ -62,20 +62,22 @@ METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "dac_policy_reg": ("dac", {"policy_reg": 1e-3}),
     "dac_exact_log_pi": ("dac", {"exact_log_pi": True}),
     "dac_exact_log_pi_mu_x10": ("dac", {"exact_log_pi": True, "mu_factor": 10.0}),
+    "ddpgfd_n1": ("ddpgfd", {"n_step": 1}),
 }
 FIG1_METHODS = ("dac", "sac", "gail", "pofd", "pofd_bc", "ddpgfd")
 ABLATIONS = ("dac_no_kl_reward", "dac_no_kl_policy")
-VARIANTS = ("dac_policy_reg", "dac_exact_log_pi", "dac_exact_log_pi_mu_x10")
-"""Labelled variants of DAC, never the default and not in `--methods all` (named to run), against the collapse
+VARIANTS = ("dac_policy_reg", "dac_exact_log_pi", "dac_exact_log_pi_mu_x10", "ddpgfd_n1")
+"""Labelled variants, never the default and not in `--methods all` (named to run). Of DAC, against the collapse
 of the policy's std that Eq. 13 alone lets happen (docs/algorithm.md "Policy std"): dac_policy_reg adds the SAC
 code's Gaussian-parameter regulariser (policy_reg=1e-3); dac_exact_log_pi differentiates the KL term's log pi
 part exactly (exact_log_pi=true); dac_exact_log_pi_mu_x10 adds, against the support estimate that scores nearly
-every state as demonstrated (docs/algorithm.md "Support estimator inputs"), 10x Table 1's mu in Eq. 15. Drawn in
-fig1.png as their own curves, not ranked."""
+every state as demonstrated (docs/algorithm.md "Support estimator inputs"), 10x Table 1's mu in Eq. 15. Of
+DDPGfD, ddpgfd_n1 (n_step=1: both TD losses 1-step) tests whether its lead comes from a 10-step return that spans the
+reward delay N = 10 (docs/baselines.md). Drawn in fig1.png as their own curves, not ranked."""
 # cost per environment step, cheapest first: on-policy (one update per 1000 steps), then the off-policy ones
 COST_TIER = {"gail": 0, "pofd": 0, "pofd_bc": 0, "sac": 1, "ddpgfd": 1, "dac": 2, "dac_no_kl_reward": 2,
              "dac_no_kl_policy": 2, "dac_policy_reg": 2, "dac_exact_log_pi": 2,
-             "dac_exact_log_pi_mu_x10": 2}
+             "dac_exact_log_pi_mu_x10": 2, "ddpgfd_n1": 1}
 DEMO_BAGS = {"Hopper-v5": "bags/hopper", "HalfCheetah-v5": "bags/halfcheetah", "Walker2d-v5": "bags/walker2d",
              "Ant-v5": "bags/ant", "Humanoid-v5": "bags/humanoid"}
 PAPER_TASKS = tuple(DEMO_BAGS)

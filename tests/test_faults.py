@@ -261,6 +261,49 @@ def test_a_done_sim_asked_to_resend_exits_when_the_learner_is_done(nodes, probe,
     assert_clean(sim, actor)
 
 
+def test_a_done_free_running_sim_re_sends_a_tail_the_learner_lacks(nodes, probe, tmp_path):
+    """Free-running: the learner (here the probe) lost the sim's last 3 transitions; nothing later comes that
+    would show it a gap. It sends its position every 0.5 s from the start, as a learner does (next seq: the one
+    after the latest it has, never past 197; no nack). Once the sim is done and that position stands still for
+    TAIL_STALL (2 s from the sim's done), the sim re-sends 197..199 (the same transitions) and nothing below. The learner's `done` then ends
+    it (exit 0)."""
+    total, run_id, incarnation, have = 200, "tail", 7, 197
+    params = {**BASE, **SAC, "mode": "free", "total_steps": total, "warmup_steps": total, "eval_interval": 0,
+              "eval_episodes": 1, "run_id": run_id, "rate_hz": 100.0}  # 2 s of steps: positions come meanwhile
+    board = Board(probe)
+    acks = probe.node.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.ACK_QOS)
+    status = probe.node.create_publisher(Status, topics.STATUS, topics.STATUS_QOS)
+    arrivals: list[int] = []
+    probe.node.create_subscription(Transition, topics.TRANSITIONS, lambda m: arrivals.append(m.seq),
+                                   topics.TRANSITIONS_QOS)
+
+    def learner_status(state: str, steps: int) -> None:
+        status.publish(Status(node="learner", run_id=run_id, incarnation=incarnation, state=state, env_step=steps))
+
+    def position() -> None:  # durable_seq -1: the sim keeps its log
+        next_seq = min(max(arrivals, default=-1) + 1, have)
+        acks.publish(ack_msg("actor0", max(next_seq - 1, 0), next_seq, 0, 0, run_id, incarnation, next_seq=next_seq))
+
+    learner_status("training", 0)
+    timer = probe.node.create_timer(0.5, position)
+    actor, sim = nodes("actor_node", params), nodes("sim_node", params)
+    probe.spin_until(lambda: board.get("sim", "state") == "done" and len(set(arrivals)) >= total, RUN_TIMEOUT,
+                     "the sim's done and its transitions", board.describe)
+    sent = len(arrivals)
+    assert sorted(set(arrivals)) == list(range(total)), arrivals
+    probe.spin_until(lambda: len(arrivals) >= sent + total - have, 30, "the tail re-sent",
+                     lambda: f"{arrivals[sent:]}\n{sim.log()[-3000:]}")
+    probe.spin(1.0)
+    tail = arrivals[sent:]
+    assert tail[:total - have] == list(range(have, total)) and min(tail) >= have, tail  # nothing the learner has
+    assert board.resent_differs == []  # the same transitions, not new steps
+    assert f"position stays at seq {have}" in sim.log(), sim.log()[-3000:]
+    timer.cancel()
+    learner_status("done", total)
+    wait_for_exit(probe, board, [sim, actor])
+    assert_clean(sim, actor)
+
+
 def test_a_done_lockstep_sim_re_sends_its_log_to_a_restarted_learner(nodes, probe, tmp_path):
     """Lockstep: the learner (the probe) acks every transition without making it durable, so the sim that is
     done keeps its log. A restarted learner (a newer incarnation's Status) gets the oldest logged transition

@@ -116,6 +116,8 @@ def test_variants_run_only_when_named_with_their_override_and_are_not_ranked(tmp
     trials = _plan(tmp_path, "seed-major", methods=["dac", "dac_policy_reg"], seeds=[0])
     variant = next(t for t in trials if t.method == "dac_policy_reg")
     assert variant.algorithm == "dac" and variant.algo == {"policy_reg": 1e-3}
+    n1 = _plan(tmp_path, "seed-major", methods=["ddpgfd_n1"], seeds=[0])[0]  # a baseline's variant
+    assert n1.algorithm == "ddpgfd" and n1.algo == {"n_step": 1} and n1.results.endswith("ddpgfd_n1_s0.csv")
     out = tmp_path / "study"
     for method, base in (("dac", 10.0), ("sac", 20.0), ("dac_policy_reg", 30.0)):
         _write(out, "Hopper-v5", method, 0, {10_000: base, 20_000: base + 1}, algorithm=method[:3])

@@ -41,7 +41,10 @@ SETTINGS = ["mode", "run_id", "status_period", "exit_on_done", "threads", "repla
 TRAIN_SLICE = 0.02
 """Free-running: seconds of updates per timer callback before incoming messages are served again."""
 DONE_GRACE = 2.0
-"""Free-running: seconds after the sim's 'done' for in-flight transitions before the learner stops."""
+"""Free-running: seconds of the updates still allowed once the budget and the final evaluation are in."""
+FREE_DONE_GRACE = 6.0
+"""Free-running: seconds after the sim's 'done' (or the latest transition) before the learner stops short of
+its budget; a done sim re-sends a lost tail after sim_node.sim.TAIL_STALL (2 s) of its position standing still."""
 LOCKSTEP_DONE_GRACE = 10.0
 """Lockstep: seconds after the sim's 'done' before the learner stops without its last messages."""
 AWAIT_TIMEOUT = 10.0
@@ -365,7 +368,7 @@ class LearnerNode(DacNode):
             for a, seq in self.consumed.items():
                 if a not in self.awaiting:
                     self.ack_pub.publish(self.ack_for(a, seq))
-        grace = DONE_GRACE if not self.lockstep else LOCKSTEP_DONE_GRACE
+        grace = FREE_DONE_GRACE if not self.lockstep else LOCKSTEP_DONE_GRACE
         if not self.lockstep:
             self.check_done()
         # the grace runs from the sim's done or the latest transition, whichever is later, and not while a sim is

@@ -52,6 +52,10 @@ REPLAY_WINDOW = 200
 """Free-running re-send window: at most this many seqs past the learner's acknowledged position in flight, so
 the re-sends of a fleet's sims together stay within the learner's reader (it keeps 1000) instead of pushing
 out the very seq it asked for (which made it ask again: a re-send storm)."""
+TAIL_STALL = 2.0
+"""Free-running, done: seconds the learner's position may stay below this sim's last seq (its acks still coming),
+counted from the later of its last move and this sim's done, before the sim re-sends the tail. Lost last
+transitions leave no later seq that would show the learner a gap."""
 LOG_LIMIT = 50_000
 """Free-running: the sim pauses when this many transitions wait for the learner's checkpoint (a learner
 that is down); lockstep never gets near it (the learner checkpoints every checkpoint_interval)."""
@@ -91,6 +95,8 @@ class SimNode(DacNode):
         self.eval_log: dict[int, EvaluationResult] = {}  # the same for evaluations, by env step
         self.learner_incarnation = 0  # of the learner whose acks are taken (0: none heard yet)
         self.learner_next: int | None = None  # the seq that learner needs next from this sim
+        self.learner_next_since = 0.0  # monotonic time learner_next last changed (free-running: a stalled tail)
+        self.done_at = 0.0  # monotonic time this sim became done
         self.replaying = False  # re-sending logged transitions the learner lacks; no new steps meanwhile
         self.replay: deque[int] = deque()  # free-running: seqs still to re-send
         self.eval_snapshot: tuple[dict, int] | None = None  # (loop state, label) when the running round began
@@ -242,6 +248,7 @@ class SimNode(DacNode):
         if msg.incarnation < self.learner_incarnation:
             return  # from a learner that has since restarted, still in flight
         new = msg.incarnation != self.learner_incarnation
+        before = self.learner_next
         if new:
             if self.learner_incarnation:
                 self.get_logger().info(f"the learner restarted (incarnation {msg.incarnation}); it needs seq "
@@ -253,6 +260,8 @@ class SimNode(DacNode):
             self.learner_next = msg.next_seq
         else:
             self.learner_next = max(self.learner_next, msg.next_seq)
+        if self.learner_next != before:
+            self.learner_next_since = time.monotonic()
         while self.log and next(iter(self.log)) <= msg.durable_seq:  # in seq order
             self.log.popitem(last=False)
         for step in [s for s in self.eval_log if s <= msg.durable_eval_step]:
@@ -263,11 +272,20 @@ class SimNode(DacNode):
         behind = self.learner_next < self.loop.transition_seq
         # a nack; free-running also a restarted learner's first position (a sim that is done sends nothing
         # the learner could nack)
+        stalled = (not self.lockstep and self.state == "done" and not msg.nack and not new and not self.replaying
+                   and time.monotonic() - max(self.learner_next_since, self.done_at) > TAIL_STALL)
         if behind and not self.learner_done and (msg.nack or (new and not self.lockstep and not self.replaying)):
             self.get_logger().info(f"the learner asks for seq {self.learner_next} on; re-sending "
                                    f"{self.loop.transition_seq - self.learner_next} transition(s) from the log")
-            self.replaying = True
-            self.replay = deque(s for s in self.log if s >= self.learner_next)
+            self.replay_from(self.learner_next)
+        elif behind and not self.learner_done and stalled:
+            # this sim is done and the learner's position has stayed below its last seq: the tail was lost
+            self.get_logger().warning(f"the learner's position stays at seq {self.learner_next} "
+                                      f"{TAIL_STALL:g} s after this sim's done, which sent up to seq {self.loop.transition_seq - 1}; "
+                                      f"re-sending {self.loop.transition_seq - self.learner_next} transition(s) "
+                                      f"from the log")
+            self.replay_from(self.learner_next)
+            self.learner_next_since = time.monotonic()  # the next try only after another stall
         if self.state == "done":  # it may still need what the log holds
             if self.lockstep and behind:  # one by one, each ack asking for the next
                 self.resend(self.learner_next)
@@ -320,6 +338,11 @@ class SimNode(DacNode):
     def snapshot_round(self) -> None:
         """An evaluation round begins: a stop during it resumes from here (and runs the round again)."""
         self.eval_snapshot = (self.loop.checkpoint_state(), self.loop.eval_step)
+
+    def replay_from(self, seq: int) -> None:
+        """Re-send the logged transitions from `seq` on, in order, taking no new step meanwhile."""
+        self.replaying = True
+        self.replay = deque(s for s in self.log if s >= seq)
 
     def resend(self, seq: int) -> None:
         """Lockstep: publish logged transition `seq` (or the first logged after it) and wait for its ack."""
@@ -428,6 +451,7 @@ class SimNode(DacNode):
         elapsed = time.monotonic() - self.started
         self.maybe_checkpoint(force=True)
         self.set_state("done")
+        self.done_at = time.monotonic()
         self.get_logger().info(f"done: {self.loop.env_step} steps in {elapsed:.1f} s; {self.obs_resends} "
                                f"observation and {self.transition_resends} transition re-sends")
         self.maybe_exit()
