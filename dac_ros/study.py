@@ -5,7 +5,7 @@ environment steps, five seeds, on Ray Tune; then the figures and the summary tab
         [--out benchmarks/results/study] [--state runs/study] [--address ray://HOST:10001] \
         [--cpus-per-trial 1] [--gpus-per-trial auto] [--max-concurrent N] [--order seed-major|cheap-first] \
         [--ensemble 1] [--set FIELD=VALUE | METHOD:FIELD=VALUE ...] [--eval-interval 10000 --eval-episodes 10]
-    dac-study plot    [--out benchmarks/results/study]     # fig1.png, fig2.png, diagnostics.png
+    dac-study plot    [--out benchmarks/results/study]     # fig1.png, fig2.png, variants.png, diagnostics.png
     dac-study summary [--out benchmarks/results/study]     # the tables of README.md, between its markers
 
 One Ray Tune trial per (task, method, seed) by default, each the in-process trainer (dac_ros.trainer) with its
@@ -73,7 +73,8 @@ code's Gaussian-parameter regulariser (policy_reg=1e-3); dac_exact_log_pi differ
 part exactly (exact_log_pi=true); dac_exact_log_pi_mu_x10 adds, against the support estimate that scores nearly
 every state as demonstrated (docs/algorithm.md "Support estimator inputs"), 10x Table 1's mu in Eq. 15. Of
 DDPGfD, ddpgfd_n1 (n_step=1: both TD losses 1-step) tests whether its lead comes from a 10-step return that spans the
-reward delay N = 10 (docs/baselines.md). Drawn in fig1.png as their own curves, not ranked."""
+reward delay N = 10 (docs/baselines.md). Drawn in variants.png beside the method each changes
+(not in fig1.png), listed in the tables, not ranked."""
 # cost per environment step, cheapest first: on-policy (one update per 1000 steps), then the off-policy ones
 COST_TIER = {"gail": 0, "pofd": 0, "pofd_bc": 0, "sac": 1, "ddpgfd": 1, "dac": 2, "dac_no_kl_reward": 2,
              "dac_no_kl_policy": 2, "dac_policy_reg": 2, "dac_exact_log_pi": 2,
@@ -755,15 +756,16 @@ def demo_return(task: str) -> tuple[float | None, str]:
 
 
 def plot_study(out: Path, dpi: int = 100) -> list[Path]:
-    """fig1.png (the Fig. 1 methods, one panel per task) and fig2.png (HalfCheetah-v5: DAC and its
-    ablations), each with the demonstrations' mean return (the bag's) dashed; diagnostics.png (the learner's
-    statistics, `plot_diagnostics`) when the trials wrote them."""
+    """fig1.png (the Fig. 1 methods, one panel per task), fig2.png (HalfCheetah-v5: DAC and its ablations) and
+    variants.png (per task with a variant: each variant beside the method it changes), each with the
+    demonstrations' mean return (the bag's) dashed; diagnostics.png (the learner's statistics,
+    `plot_diagnostics`) when the trials wrote them."""
     from dac_ros.plots import aggregate, plot_learning_curves
 
     curves = aggregate(study_points(out))
     demo_lines = {c.task: (demo_return(c.task)[0], "demonstrations (bag mean)") for c in curves}
     written = []
-    fig1 = [c for c in curves if c.algorithm not in ABLATIONS]
+    fig1 = [c for c in curves if c.algorithm not in ABLATIONS and c.algorithm not in VARIANTS]
     if fig1:
         written.append(plot_learning_curves([], out / "fig1.png", curves=fig1, dpi=dpi, demo_values=demo_lines,
                                             title="Delayed reward, N = 10"))
@@ -771,6 +773,13 @@ def plot_study(out: Path, dpi: int = 100) -> list[Path]:
     if any(c.algorithm in ABLATIONS for c in fig2):
         written.append(plot_learning_curves([], out / "fig2.png", curves=fig2, dpi=dpi, demo_values=demo_lines,
                                             panel_size=(6.0, 4.0), title="HalfCheetah-v5: DAC without a KL term"))
+    variants = [(c.task, c.algorithm) for c in curves if c.algorithm in VARIANTS]
+    bases = {(task, METHODS[v][0]) for task, v in variants}
+    shown = [c for c in curves if (c.task, c.algorithm) in {*variants, *bases}]
+    if variants:
+        written.append(plot_learning_curves([], out / "variants.png", curves=shown, dpi=dpi,
+                                            demo_values=demo_lines, panel_size=(6.0, 4.0),
+                                            title="Labelled variants beside the method each changes"))
     diagnostics = plot_diagnostics(out, dpi)
     if diagnostics is not None:
         written.append(diagnostics)

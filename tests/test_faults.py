@@ -265,8 +265,8 @@ def test_a_done_free_running_sim_re_sends_a_tail_the_learner_lacks(nodes, probe,
     """Free-running: the learner (here the probe) lost the sim's last 3 transitions; nothing later comes that
     would show it a gap. It sends its position every 0.5 s from the start, as a learner does (next seq: the one
     after the latest it has, never past 197; no nack). Once the sim is done and that position stands still for
-    TAIL_STALL (2 s from the sim's done), the sim re-sends 197..199 (the same transitions) and nothing below. The learner's `done` then ends
-    it (exit 0)."""
+    TAIL_STALL (2 s from the sim's done), the sim re-sends 197..199 (the same transitions) and nothing below.
+    The learner's `done` then ends it (exit 0)."""
     total, run_id, incarnation, have = 200, "tail", 7, 197
     params = {**BASE, **SAC, "mode": "free", "total_steps": total, "warmup_steps": total, "eval_interval": 0,
               "eval_episodes": 1, "run_id": run_id, "rate_hz": 100.0}  # 2 s of steps: positions come meanwhile

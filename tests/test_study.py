@@ -33,6 +33,9 @@ from dac_ros.study import (
     train_stats_curves,
     write_summary,
 )
+from dac_ros.study import (
+    METHODS as STUDY_METHODS,
+)
 from dac_ros.train_stats import read_train_stats
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -511,16 +514,18 @@ def test_ensemble_study_killed_midway_resumes_and_writes_what_dac_train_seeds_wr
         assert _csv(out / task / f"sac_s{seed}.csv") == _csv(ref / f"sac_s{seed}.csv"), seed
 
 
-def test_plot_draws_fig1_without_the_ablations_and_fig2_with_them(tmp_path, monkeypatch):
+def test_plot_draws_fig1_without_the_ablations_and_variants_fig2_and_variants_png_with_them(tmp_path, monkeypatch):
     import dac_ros.plots
     from dac_ros.study import plot_study
 
     out = tmp_path / "study"
     for task, method in (("Hopper-v5", "dac"), ("Hopper-v5", "gail"), ("HalfCheetah-v5", "dac"),
-                         ("HalfCheetah-v5", "dac_no_kl_reward"), ("HalfCheetah-v5", "dac_no_kl_policy")):
+                         ("HalfCheetah-v5", "dac_no_kl_reward"), ("HalfCheetah-v5", "dac_no_kl_policy"),
+                         ("Hopper-v5", "dac_exact_log_pi"), ("HalfCheetah-v5", "ddpgfd"),
+                         ("HalfCheetah-v5", "ddpgfd_n1")):
         for seed in (0, 1):
             _write(out, task, method, seed, {10_000: 10.0 + seed, 20_000: 20.0 + seed},
-                   algorithm="dac" if method.startswith("dac") else method)
+                   algorithm=STUDY_METHODS[method][0])
     calls = {}
     real = dac_ros.plots.plot_learning_curves
 
@@ -529,8 +534,11 @@ def test_plot_draws_fig1_without_the_ablations_and_fig2_with_them(tmp_path, monk
         return real(paths, path, **kw)
 
     monkeypatch.setattr(dac_ros.plots, "plot_learning_curves", spy)
-    assert [p.name for p in plot_study(out)] == ["fig1.png", "fig2.png"]
-    assert calls["fig1.png"][0] == {("Hopper-v5", "dac"), ("Hopper-v5", "gail"), ("HalfCheetah-v5", "dac")}
+    assert [p.name for p in plot_study(out)] == ["fig1.png", "fig2.png", "variants.png"]
+    assert calls["fig1.png"][0] == {("Hopper-v5", "dac"), ("Hopper-v5", "gail"), ("HalfCheetah-v5", "dac"),
+                                    ("HalfCheetah-v5", "ddpgfd")}
+    assert calls["variants.png"][0] == {("Hopper-v5", "dac"), ("Hopper-v5", "dac_exact_log_pi"),
+                                        ("HalfCheetah-v5", "ddpgfd"), ("HalfCheetah-v5", "ddpgfd_n1")}
     assert calls["fig2.png"][0] == {("HalfCheetah-v5", m) for m in ("dac", "dac_no_kl_reward", "dac_no_kl_policy")}
     demo = calls["fig1.png"][1]
     assert demo["Hopper-v5"][0] == pytest.approx(2837.7575107982793)  # bags/hopper's recorded mean

@@ -280,10 +280,10 @@ class SimNode(DacNode):
             self.replay_from(self.learner_next)
         elif behind and not self.learner_done and stalled:
             # this sim is done and the learner's position has stayed below its last seq: the tail was lost
-            self.get_logger().warning(f"the learner's position stays at seq {self.learner_next} "
-                                      f"{TAIL_STALL:g} s after this sim's done, which sent up to seq {self.loop.transition_seq - 1}; "
-                                      f"re-sending {self.loop.transition_seq - self.learner_next} transition(s) "
-                                      f"from the log")
+            last, missing = self.loop.transition_seq - 1, self.loop.transition_seq - self.learner_next
+            self.get_logger().warning(f"the learner's position stays at seq {self.learner_next} {TAIL_STALL:g} s "
+                                      f"after this sim's done, which sent up to seq {last}; re-sending "
+                                      f"{missing} transition(s) from the log")
             self.replay_from(self.learner_next)
             self.learner_next_since = time.monotonic()  # the next try only after another stall
         if self.state == "done":  # it may still need what the log holds
