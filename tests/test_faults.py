@@ -5,6 +5,7 @@ demonstration fit. Small settings; every wait is on an event with a generous bou
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import signal
@@ -302,6 +303,39 @@ def test_a_done_free_running_sim_re_sends_a_tail_the_learner_lacks(nodes, probe,
     learner_status("done", total)
     wait_for_exit(probe, board, [sim, actor])
     assert_clean(sim, actor)
+
+
+def test_a_free_running_learner_asks_a_new_sim_for_the_first_transitions_it_missed(nodes, probe, tmp_path):
+    """Free-running: a sim's first transitions can be lost before the learner's reader has matched the sim's
+    writer (DDS matching is not symmetric; seen at a run's start as 'seq 2 ...: 2 seq(s) missing (0..1)', which
+    left a whole run 2 short). The learner (here fed by the probe in the sim's place) first hears actor0 at seq 2:
+    it nacks for seq 0 and drops seqs 2..5 uncounted; the stream again from 0 is consumed once, no gap."""
+    total, run_id = 40, "firstlost"
+    params = {**BASE, **SAC, "mode": "free", "total_steps": total, "warmup_steps": total, "eval_interval": 0,
+              "eval_episodes": 0, "run_id": run_id}  # no final evaluation: the budget ends the run
+    board = Board(probe)
+    nacks: list[int] = []
+    probe.node.create_subscription(TrainerAck, topics.TRAINER_ACK,
+                                   lambda m: nacks.append(m.next_seq) if m.nack else None, topics.ACK_QOS)
+    pub = probe.node.create_publisher(Transition, topics.TRANSITIONS, topics.TRANSITIONS_QOS)
+    stream = [dataclasses.replace(t, seq=i, actor_id="actor0") for i, t in enumerate(demo_transitions(10)[:total])]
+    learner = nodes("learner_node", params, name="learner")
+    probe.spin_until(lambda: pub.get_subscription_count() >= 1 and board.get("learner", "state", "") == "warmup",
+                     RUN_TIMEOUT, "the learner's reader", board.describe)
+    probe.spin(1.0)  # the learner's reader matches the probe's writer too
+    for t in stream[2:6]:
+        pub.publish(transition_to_msg(t))
+    probe.spin_until(lambda: 0 in nacks, 30, "the learner's nack for seq 0", lambda: learner.log()[-3000:])
+    assert board.get("learner", "env_step") == 0  # seqs 2..5 dropped, not consumed
+    for t in stream:
+        pub.publish(transition_to_msg(t))
+    wait_for_exit(probe, board, [learner])
+    s = board.status["learner"]
+    assert (s.env_step, s.gaps, s.duplicates) == (total, 0, 0), board.describe()
+    per_actor, past = consumed_per_actor(learner.log())
+    assert per_actor == {"actor0": (total, 0, total - 1)} and past == 0, per_actor
+    assert "asking for them" in learner.log()
+    assert_clean(learner)
 
 
 def test_a_done_lockstep_sim_re_sends_its_log_to_a_restarted_learner(nodes, probe, tmp_path):

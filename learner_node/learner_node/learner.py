@@ -52,6 +52,10 @@ AWAIT_TIMEOUT = 10.0
 (a sim that keeps no log of its transitions cannot re-send)."""
 NACK_PERIOD = 1.0
 """Seconds between repeated nacks while waiting for a sim to re-send."""
+FIRST_SEQS = 1000
+"""Free-running: an actor first heard at a seq in 1..FIRST_SEQS-1 lost its first transitions (the sim's writer
+matched this learner's reader before the reader matched the writer: DDS matching is not symmetric); the
+learner asks for seq 0, which the sim keeps in its log. From a seq this far on, a sim joined mid-run."""
 POSITION_EVERY = 100
 """Free-running: the learner's position goes to a pair's sim every this many of its transitions consumed (and
 every tick): it moves the sim's re-send window (sim_node.sim.REPLAY_WINDOW) and lets it forget what is durable."""
@@ -256,7 +260,8 @@ class LearnerNode(DacNode):
         """Go-back-N after a restart: an actor this learner knows (from its checkpoint) whose first transition
         is not the one it needs next gets a nack naming it, and what the sim sends until that seq comes is
         dropped uncounted (the sim re-sends it all, in order). Free-running, the same for a live gap (the
-        reader's queue overflowed): the sim re-sends from its log. False: drop `t`."""
+        reader's queue overflowed) and for an actor first heard at a seq in 1..FIRST_SEQS-1 (its first
+        transitions lost at the start): the sim re-sends from its log. False: drop `t`."""
         a, now = t.actor_id, time.monotonic()
         wait = self.awaiting.get(a)
         if wait is not None:
@@ -276,6 +281,13 @@ class LearnerNode(DacNode):
             self.get_logger().warning(f"{a!r} sends seq {t.seq}, seq(s) {last + 1}..{t.seq - 1} did not arrive "
                                       f"(the transition reader overflowed?); asking for them again")
             self.ack_pub.publish(self.ack_for(a, last, nack=True))
+            return False
+        if not self.lockstep and last is None and 0 < t.seq < FIRST_SEQS:
+            self.awaiting[a] = [0, now, now]
+            self.contacted.add(a)
+            self.get_logger().warning(f"{a!r} sends seq {t.seq} first, seq(s) 0..{t.seq - 1} did not arrive (sent "
+                                      f"before this learner's reader matched?); asking for them")
+            self.ack_pub.publish(self.ack_for(a, -1, nack=True))
             return False
         if a in self.contacted or last is None or t.seq == last + 1 or abs(t.seq - last) > SEQ_WINDOW:
             return True
