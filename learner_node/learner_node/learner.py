@@ -277,25 +277,25 @@ class LearnerNode(DacNode):
         last = self.checker.last_seq.get(a)
         if not self.lockstep and a in self.contacted and last is not None and last + 1 < t.seq <= last + SEQ_WINDOW:
             # free-running, live: the reader's queue overflowed (it keeps 1000); the sim re-sends from its log
-            self.awaiting[a] = [last + 1, now, now]
-            self.get_logger().warning(f"{a!r} sends seq {t.seq}, seq(s) {last + 1}..{t.seq - 1} did not arrive "
-                                      f"(the transition reader overflowed?); asking for them again")
-            self.ack_pub.publish(self.ack_for(a, last, nack=True))
-            return False
+            return self.ask_from(a, last + 1, now, self.get_logger().warning, f"{a!r} sends seq {t.seq}, seq(s) "
+                                 f"{last + 1}..{t.seq - 1} did not arrive (the transition reader overflowed?); "
+                                 f"asking for them again")
         if not self.lockstep and last is None and 0 < t.seq < FIRST_SEQS:
-            self.awaiting[a] = [0, now, now]
-            self.contacted.add(a)
-            self.get_logger().warning(f"{a!r} sends seq {t.seq} first, seq(s) 0..{t.seq - 1} did not arrive (sent "
-                                      f"before this learner's reader matched?); asking for them")
-            self.ack_pub.publish(self.ack_for(a, -1, nack=True))
-            return False
+            return self.ask_from(a, 0, now, self.get_logger().warning, f"{a!r} sends seq {t.seq} first, seq(s) "
+                                 f"0..{t.seq - 1} did not arrive (sent before this learner's reader matched?); "
+                                 f"asking for them")
         if a in self.contacted or last is None or t.seq == last + 1 or abs(t.seq - last) > SEQ_WINDOW:
             return True
-        self.awaiting[a] = [last + 1, now, now]
-        self.get_logger().info(f"{a!r} sends seq {t.seq}, this learner needs seq {last + 1} next (it resumed "
-                               f"from its checkpoint); asking for it")
-        self.contacted.add(a)
-        self.ack_pub.publish(self.ack_for(a, last, nack=True))
+        return self.ask_from(a, last + 1, now, self.get_logger().info, f"{a!r} sends seq {t.seq}, this learner "
+                             f"needs seq {last + 1} next (it resumed from its checkpoint); asking for it")
+
+    def ask_from(self, actor_id: str, seq: int, now: float, log, message: str) -> bool:
+        """Wait for `actor_id`'s sim to re-send from `seq` (a nack now, repeated by on_tick); False: drop the
+        transition that showed the need."""
+        self.awaiting[actor_id] = [seq, now, now]
+        self.contacted.add(actor_id)
+        log(message)
+        self.ack_pub.publish(self.ack_for(actor_id, seq - 1, nack=True))
         return False
 
     def consume(self, t: TransitionData) -> None:
