@@ -126,15 +126,16 @@ class PrioritizedReplay:
         self.capacity, self.n_demo = capacity, n_demo
         total = capacity + n_demo
         d = self.device
-        self.obs = torch.zeros(total, self.obs_dim, device=d)
-        self.actions = torch.zeros(total, self.act_dim, device=d)
-        self.rewards = torch.zeros(total, device=d)
-        self.next_obs = torch.zeros(total, self.obs_dim, device=d)
-        self.dones = torch.zeros(total, device=d)
-        self.n_rewards = torch.zeros(total, device=d)
-        self.n_next_obs = torch.zeros(total, self.obs_dim, device=d)
-        self.n_dones = torch.zeros(total, device=d)
-        self.n_discounts = torch.zeros(total, device=d)
+        # torch.empty, as replay.ReplayBuffer: rows are read only below n_demo + size, after they are written
+        self.obs = torch.empty(total, self.obs_dim, device=d)
+        self.actions = torch.empty(total, self.act_dim, device=d)
+        self.rewards = torch.empty(total, device=d)
+        self.next_obs = torch.empty(total, self.obs_dim, device=d)
+        self.dones = torch.empty(total, device=d)
+        self.n_rewards = torch.empty(total, device=d)
+        self.n_next_obs = torch.empty(total, self.obs_dim, device=d)
+        self.n_dones = torch.empty(total, device=d)
+        self.n_discounts = torch.empty(total, device=d)
         self.tree = SumTree(total)
         self.pos = 0  # next agent slot, relative to n_demo
         self.size = 0  # agent transitions held

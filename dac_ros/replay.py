@@ -16,11 +16,14 @@ class ReplayBuffer:
     def __init__(self, obs_dim: int, act_dim: int, capacity: int, device: torch.device | str = "cpu"):
         self.capacity, self.device = int(capacity), torch.device(device)
         self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.obs = torch.zeros(self.capacity, obs_dim, device=self.device)
-        self.actions = torch.zeros(self.capacity, act_dim, device=self.device)
-        self.rewards = torch.zeros(self.capacity, device=self.device)
-        self.next_obs = torch.zeros(self.capacity, obs_dim, device=self.device)
-        self.dones = torch.zeros(self.capacity, device=self.device)
+        # torch.empty, not zeros: rows are only read below `size`, after they are written, and an untouched
+        # page costs no memory (a 1M-row Humanoid-v5 replay held 2.8 GB from its first step with zeros;
+        # benchmarks/bench_replay_memory.py)
+        self.obs = torch.empty(self.capacity, obs_dim, device=self.device)
+        self.actions = torch.empty(self.capacity, act_dim, device=self.device)
+        self.rewards = torch.empty(self.capacity, device=self.device)
+        self.next_obs = torch.empty(self.capacity, obs_dim, device=self.device)
+        self.dones = torch.empty(self.capacity, device=self.device)
         self.pos = 0
         self.size = 0
 

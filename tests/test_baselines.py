@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import copy
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -512,6 +515,39 @@ def test_prioritized_replay_state_round_trip():
     np.testing.assert_allclose(other.tree.sums, buf.tree.sums)
     for f in PrioritizedReplay.FIELDS:
         assert torch.equal(getattr(other, f), getattr(buf, f))
+
+
+MEMORY_PROBE = """
+import os, sys, numpy as np, torch
+from dac_ros.prioritized import PrioritizedReplay
+from dac_ros.replay import ReplayBuffer, ScoredReplay
+def rss():
+    return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+kind, base = sys.argv[1], rss()
+replay = {"uniform": ReplayBuffer, "scored": ScoredReplay, "prioritized": PrioritizedReplay}[kind](348, 17, 1_000_000)
+built = rss() - base
+o, a = np.ones(348, np.float32), np.ones(17, np.float32)
+for i in range(2000):
+    replay.add(o * i, a, float(i), o, False, *((0.0, o, False, 0.99) if kind == "prioritized" else ()))
+g = torch.Generator().manual_seed(0)
+idx = replay.sample_indices(256, g)
+obs = replay.obs[torch.as_tensor(idx)]
+assert bool((obs[:, 0] == torch.as_tensor(idx, dtype=torch.float32)).all()), "a sampled row is not the row written"
+print(built, rss() - base)
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="reads the resident set size from Linux /proc")
+@pytest.mark.parametrize("kind", ["uniform", "scored", "prioritized"])
+def test_a_replay_holds_memory_only_for_the_rows_written(kind):
+    """A 1M-row replay of Humanoid-v5's dimensions (2.7 GB of storage, 4.1 GB prioritised) costs resident memory
+    only as rows are written (torch.empty), and every sampled row is one that was written. In a fresh process,
+    so that the resident set size measures this replay alone."""
+    done = subprocess.run([sys.executable, "-c", MEMORY_PROBE, kind], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    built, filled = (int(x) for x in done.stdout.split())
+    assert built < 64 * 2 ** 20, f"{kind}: {built / 2 ** 20:.0f} MiB resident right after construction"
+    assert filled < 128 * 2 ** 20, f"{kind}: {filled / 2 ** 20:.0f} MiB resident after 2,000 rows"
 
 
 # ---- through the in-process trainer, with checkpoint round trips ----------------------------------------
