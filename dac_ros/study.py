@@ -330,12 +330,45 @@ def group_trials(trials: list[Trial], ensemble: int = 1, order: str = "seed-majo
 
 
 def read_marker(trial: Trial) -> dict | None:
-    """The done.json of a trial finished with at least its steps, else None."""
+    """The done.json of a trial finished with at least its steps; else, where the results CSV already holds
+    the trial's whole curve, a marker saying so (`curve_marker`); else None."""
     try:
         marker = json.loads(trial.marker.read_text())
     except (OSError, ValueError):
+        marker = None
+    if isinstance(marker, dict) and int(marker.get("steps", 0)) >= trial.steps:
+        return marker
+    return curve_marker(trial)
+
+
+def curve_steps(trial: Trial) -> list[int]:
+    """The environment steps of the trial's rows in its results CSV (none for a missing or unreadable file)."""
+    from dac_ros.evaluation import read_csv
+
+    try:
+        rows = read_csv(trial.results)
+    except (OSError, KeyError, ValueError):
+        return []
+    run = (trial.task, trial.algorithm, trial.seed)
+    return sorted(r.env_step for r in rows if (r.task, r.algorithm, r.seed) == run)
+
+
+def curve_marker(trial: Trial) -> dict | None:
+    """A trial is done, without its done.json, when its results CSV holds every evaluation of the run to its
+    steps (`evaluation_due`, the trainer's own rule): a fresh clone carries the committed CSVs but not
+    <state>, and a study started there must neither train those trials again nor delete their rows."""
+    from dac_ros.simloop import evaluation_due
+
+    if trial.eval_episodes <= 0:
         return None
-    return marker if isinstance(marker, dict) and int(marker.get("steps", 0)) >= trial.steps else None
+    every = range(trial.eval_interval, trial.steps + 1, trial.eval_interval) if trial.eval_interval > 0 else ()
+    due = [s for s in sorted({*every, trial.steps})
+           if evaluation_due(s, trial.steps, trial.eval_interval, trial.eval_episodes)]
+    have = set(curve_steps(trial))
+    if not due or not set(due) <= have:
+        return None
+    return {"task": trial.task, "method": trial.method, "seed": trial.seed, "steps": trial.steps,
+            "env_step": max(have), "evaluations": len(due), "from": "results CSV (no done.json in <state>)"}
 
 
 def _write_json(path: Path, data: dict) -> None:
@@ -513,6 +546,9 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
     starts: dict[int, int] = {}
     for t in todo:
         if not checkpoint_exists(t.checkpoint_dir):  # rows of a start killed before its first checkpoint:
+            if steps := curve_steps(t):  # (or of a run whose <state> this machine lacks)
+                print(f"dac-study: {t.name}: its CSV has rows to step {steps[-1]} but {t.checkpoint_dir} has no "
+                      f"checkpoint: trained again from step 0, rows written anew", flush=True)
             for rows in (Path(t.results), Path(t.train_stats)):  # this start writes them anew
                 rows.unlink(missing_ok=True)
         starts_path = t.trial_dir / "starts.json"

@@ -262,6 +262,35 @@ def test_a_row_in_the_wrong_file_is_named(tmp_path):
         summary_markdown(out)
 
 
+def test_a_trial_whose_csv_holds_its_whole_curve_is_done_without_its_marker_and_left_as_it_is(tmp_path, capsys):
+    """A fresh clone has the committed CSVs but no <state>: a trial whose CSV has every evaluation to its
+    steps counts as done (the trainer's rows are not deleted, nothing trains); a gap or a missing last row
+    does not, and rows of another seed or method in the file do not count."""
+    from dac_ros import study
+
+    trial, other = plan(["Hopper-v5"], ["sac"], [0, 1], 1500, tmp_path / "out", tmp_path / "state",
+                        eval_interval=500)
+    path = Path(trial.results)
+    for step in (500, 1000):
+        append_csv(path, EvaluationRecord("Hopper-v5", "sac", 0, step, step, [1.0], "c0ffee"))
+    append_csv(path, EvaluationRecord("Hopper-v5", "dac", 0, 1500, 1500, [1.0], "c0ffee"))  # not this run's
+    append_csv(Path(other.results), EvaluationRecord("Hopper-v5", "sac", 1, 1500, 1500, [1.0], "c0ffee"))
+    assert study.read_marker(trial) is None and study.read_marker(other) is None  # 1500 missing; only 1500
+    append_csv(path, EvaluationRecord("Hopper-v5", "sac", 0, 1500, 1500, [2.0], "c0ffee"))
+    marker = study.read_marker(trial)
+    assert marker["env_step"] == 1500 and marker["evaluations"] == 3 and "results CSV" in marker["from"]
+    assert not trial.marker.exists()
+    before = path.read_bytes()
+    assert study.train_group([trial]) == [] and path.read_bytes() == before  # nothing trained or deleted
+    assert main(["--tasks", "Hopper-v5", "--methods", "sac", "--seeds", "0-1", "--steps", "1500",
+                 "--eval-interval", "500", "--out", str(tmp_path / "out"), "--state", str(tmp_path / "state"),
+                 "--dry-run"]) == 0
+    assert capsys.readouterr().out.splitlines()[:2] == ["Hopper-v5/sac_s0  (done)  ", "Hopper-v5/sac_s1  "]
+    # a longer study wants more of the curve
+    longer, = plan(["Hopper-v5"], ["sac"], [0], 2000, tmp_path / "out", tmp_path / "state", eval_interval=500)
+    assert study.read_marker(longer) is None
+
+
 # ---- a tiny study under local Ray, killed and resumed --------------------------------------------------
 
 def _demos(tmp_path: Path, task: str) -> str:
@@ -390,9 +419,12 @@ def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
             # the learner's statistics, each window once (updates from the 300th step on), through the kill too
             stats = read_train_stats(out / task / "train" / f"{method}_s0.csv")
             assert stats["loss/q"][0].tolist() == [500, 750, 1000, 1250, 1500], (task, method)
-    # a third start finds nothing to do
-    third = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
-    assert third.returncode == 0 and "4 already done, 0 to run" in third.stdout
+    # a third start finds nothing to do, also without the state directory (a fresh clone has only the CSVs)
+    stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*.csv")}
+    fresh = [tmp_path / "fresh_state" if arg == str(state) else arg for arg in cmd]
+    third = subprocess.run(fresh, capture_output=True, text=True, env=env, timeout=120)
+    assert third.returncode == 0 and "4 already done, 0 to run" in third.stdout, third.stdout + third.stderr
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*.csv")} == stamps
 
     assert main(["summary", "--out", str(out), "--steps", str(STEPS)]) == 0
     text = (out / "README.md").read_text()
