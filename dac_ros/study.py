@@ -1064,6 +1064,9 @@ DEFAULT_COMMANDS = [
     "dac-study plot && dac-study summary",
     "# any cell alone, e.g. POfD on Walker2d-v5, seed 3",
     "dac-study --tasks Walker2d-v5 --methods pofd --seeds 3 --steps 200000",
+    "# a finished cell again, into another folder (a seed whose CSV here is complete counts as done)",
+    "dac-study --tasks Hopper-v5 --methods dac --seeds 0-2 --steps 200000 --ensemble 3 \\\n"
+    "    --out runs/repro --state runs/repro/state",
 ]
 
 
