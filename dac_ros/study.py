@@ -14,7 +14,10 @@ in <out>/<task>/<method>_s<seed>.csv, the learner's statistics (dac_ros/train_st
 estimate on the replay states and KL reward, the policy's log std, ...) in <out>/<task>/train/, same name. A
 finished trial leaves done.json beside ckpt/ (which it removes unless --keep-checkpoints) and a later study
 skips it; a killed study started again with the same command resumes every unfinished trial from its
-checkpoint (the trainer drops the rows written after it). By default Ray
+checkpoint (the trainer drops the rows written after it). The trainer writes a trial's rows to
+<state>/<task>/<method>_s<seed>/rows/, and the study copies them to <out> after each evaluation once they
+reach as far as the rows there (`publish_rows`): a seed trained again from step 0 keeps its earlier curve
+in <out> until the new run passes it. By default Ray
 runs embedded in this process (nothing to start by hand); --address joins a running cluster, whose machines
 need this checkout importable (PYTHONPATH is handed to the workers when set). Methods: the six of Fig. 1
 and the two Fig. 2 ablations of DAC, dac_no_kl_reward (use_kl_reward=false) and dac_no_kl_policy
@@ -35,6 +38,7 @@ checkpoints stand at different steps first catch up to one step: `train_group`).
 from __future__ import annotations
 
 import argparse
+import csv
 import dataclasses
 import json
 import math
@@ -129,12 +133,24 @@ class Trial:
     @property
     def trial_dir(self) -> Path:
         """<state>/<task>/<method>_s<seed>: the checkpoint (ckpt/, replaced whole at every save, so nothing
-        else may live in it), done.json and starts.json."""
+        else may live in it), rows/ (`staged`), done.json and starts.json."""
         return Path(self.checkpoint_dir).parent
 
     @property
     def marker(self) -> Path:
         return self.trial_dir / "done.json"
+
+    @property
+    def staged(self) -> tuple[Path, Path]:
+        """<trial_dir>/rows/results.csv and rows/train_stats.csv: where the trainer writes the trial's rows.
+        `publish_rows` copies them over `results` and `train_stats` once they reach as far as the rows there,
+        so a seed trained again from step 0 leaves its earlier curve in <out> until the new one passes it."""
+        rows = self.trial_dir / "rows"
+        return rows / "results.csv", rows / "train_stats.csv"
+
+    @property
+    def published(self) -> tuple[Path, Path]:
+        return Path(self.results), Path(self.train_stats)
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -371,6 +387,59 @@ def curve_marker(trial: Trial) -> dict | None:
             "env_step": max(have), "evaluations": len(due), "from": "results CSV (no done.json in <state>)"}
 
 
+def last_row_step(path: Path, trial: Trial) -> int:
+    """The last environment step of the trial's rows in a results or learner-statistics CSV (both have task,
+    algorithm, seed and env_step columns); -1 for a missing or unreadable file or one without its rows."""
+    try:
+        with path.open(newline="") as f:
+            steps = [int(r["env_step"]) for r in csv.DictReader(f)
+                     if (r.get("task"), r.get("algorithm"), r.get("seed")) == (trial.task, trial.algorithm,
+                                                                                str(trial.seed))]
+    except (OSError, KeyError, TypeError, ValueError, csv.Error):
+        return -1
+    return max(steps, default=-1)
+
+
+def publish_rows(trial: Trial, final: bool = False) -> list[Path]:
+    """Copy the trial's staged rows (`Trial.staged`) over its files in <out> (`Trial.published`), each file
+    where its staged copy reaches at least as far (last env_step) as the published one, or, with `final` (the
+    trial is done), where the staged copy exists; atomically (a summary read meanwhile sees either file
+    whole). Returns the files replaced. A seed trained again from step 0 thus keeps its earlier rows in <out>
+    until the new run passes them, and a study drawn meanwhile never sees a curve shorter than before."""
+    done = []
+    for staged, out in zip(trial.staged, trial.published):
+        have = last_row_step(staged, trial)
+        if not staged.exists() or (not final and (have < 0 or have < last_row_step(out, trial))):
+            continue
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(out.name + ".publish")
+        shutil.copyfile(staged, tmp)
+        os.replace(tmp, out)
+        done.append(out)
+    return done
+
+
+def stage_rows(trial: Trial) -> None:
+    """Before a start of the trial: a fresh one (no checkpoint) begins with no staged rows, leaving the rows
+    in <out> where they are (said when there are some); one resuming from a checkpoint keeps its staged rows,
+    or, where there are none (a run checkpointed by a study that wrote to <out> itself), starts from a copy
+    of the published files, which the session then cuts back to the checkpoint (`RunSession.resume`)."""
+    from dac_ros.checkpoint import checkpoint_exists
+
+    if not checkpoint_exists(trial.checkpoint_dir):
+        shutil.rmtree(trial.staged[0].parent, ignore_errors=True)  # rows of a start killed before its checkpoint
+        if (last := last_row_step(Path(trial.results), trial)) >= 0:  # (or of a run whose <state> is lost)
+            print(f"dac-study: {trial.name}: its CSV has rows to step {last} but {trial.checkpoint_dir} has no "
+                  f"checkpoint: trained again from step 0; the rows in {trial.results} stay until the new run "
+                  "passes them", flush=True)
+    else:
+        for staged, out in zip(trial.staged, trial.published):
+            if not staged.exists() and out.exists():
+                staged.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(out, staged)
+    trial.staged[0].parent.mkdir(parents=True, exist_ok=True)
+
+
 def _write_json(path: Path, data: dict) -> None:
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(data, indent=1) + "\n")
@@ -459,14 +528,37 @@ def _reporter(seeds: list[int], report, t0: float):
     return Report()
 
 
+def _publisher(trials: list[Trial]):
+    """A RunHooks observer that publishes a seed's staged rows (`publish_rows`) after each of its evaluations."""
+    from dac_ros.hooks import RunHooks
+
+    by_seed = {t.seed: t for t in trials}
+
+    class Publish(RunHooks):
+        def on_evaluation(self, record) -> None:
+            if (t := by_seed.get(record.seed)) is not None:
+                publish_rows(t)
+
+    return Publish()
+
+
 def _trainer(trials: list[Trial], report, t0: float):
     """The trainer of these seeds of one cell: one seed, an InProcessTrainer (the single-seed code path);
-    several, an EnsembleTrainer, whose members have the seeds' own results and checkpoint paths."""
+    several, an EnsembleTrainer, whose members have the seeds' own checkpoint paths. Each writes its rows to
+    the seed's staged files (`Trial.staged`), published to <out> after every evaluation."""
     from dac_ros.trainer import InProcessTrainer
 
-    hook = _reporter([t.seed for t in trials], report, t0)
+    hook, publish = _reporter([t.seed for t in trials], report, t0), _publisher(trials)
     if len(trials) == 1:
-        return InProcessTrainer(_run_config(trials[0]), **_evaluation_observer(InProcessTrainer, hook.on_evaluation))
+        t = trials[0]
+        results, stats = (str(p) for p in t.staged)
+
+        def observe(record) -> None:
+            publish.on_evaluation(record)
+            hook.on_evaluation(record)
+
+        return InProcessTrainer(_run_config(t, results, train_stats=stats),
+                                **_evaluation_observer(InProcessTrainer, observe))
     from dac_ros.ensemble import EnsembleTrainer
 
     first = trials[0]
@@ -474,16 +566,16 @@ def _trainer(trials: list[Trial], report, t0: float):
         same = dataclasses.replace(t, seed=first.seed, results=first.results, checkpoint_dir=first.checkpoint_dir)
         if same != first:
             raise StudyError(f"{t.name} and {first.name} differ in more than seed and paths: not one ensemble")
-    results = str(Path(first.results).parent / f"{first.method}_s{{seed}}.csv")
-    checkpoints = str(first.trial_dir.parent / f"{first.method}_s{{seed}}" / "ckpt")
-    stats = str(Path(first.train_stats).parent / f"{first.method}_s{{seed}}.csv")
-    ensemble = EnsembleTrainer(_run_config(first, results, checkpoints, stats), [t.seed for t in trials],
-                               hooks=[hook])
+    seed_dir = first.trial_dir.parent / f"{first.method}_s{{seed}}"
+    results, stats = (str(seed_dir / p.relative_to(first.trial_dir)) for p in first.staged)
+    ensemble = EnsembleTrainer(_run_config(first, results, str(seed_dir / "ckpt"), stats), [t.seed for t in trials],
+                               hooks=[publish, hook])
     for t, m in zip(trials, ensemble.members):
-        if (m.run.results, m.run.checkpoint_dir) != (t.results, t.checkpoint_dir):
+        mine = (str(t.staged[0]), t.checkpoint_dir, str(t.staged[1]))
+        if (m.run.results, m.run.checkpoint_dir, m.run.train_stats) != mine:
             ensemble.close()
             raise StudyError(f"{t.name}: the ensemble's paths {m.run.results}, {m.run.checkpoint_dir} are not the "
-                             f"trial's {t.results}, {t.checkpoint_dir} (is '{{seed}}' in --out or --state?)")
+                             f"trial's {mine[0]}, {mine[1]} (is '{{seed}}' in --out or --state?)")
     return ensemble
 
 
@@ -534,7 +626,6 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
     of them on together. A seed trained alone for a stretch differs from its run in an ensemble at float32
     rounding only (docs/algorithm.md, "Many seeds in one process"). `report(metrics)` gets env_step and
     mean_return (over the seeds) after each evaluation step."""
-    from dac_ros.checkpoint import checkpoint_exists
     from dac_ros.compiled import machine_record
     from dac_ros.evaluation import current_commit
 
@@ -545,12 +636,7 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
     todo = [t for t in trials if read_marker(t) is None]  # finished in an earlier study that Tune did not see end
     starts: dict[int, int] = {}
     for t in todo:
-        if not checkpoint_exists(t.checkpoint_dir):  # rows of a start killed before its first checkpoint:
-            if steps := curve_steps(t):  # (or of a run whose <state> this machine lacks)
-                print(f"dac-study: {t.name}: its CSV has rows to step {steps[-1]} but {t.checkpoint_dir} has no "
-                      f"checkpoint: trained again from step 0, rows written anew", flush=True)
-            for rows in (Path(t.results), Path(t.train_stats)):  # this start writes them anew
-                rows.unlink(missing_ok=True)
+        stage_rows(t)
         starts_path = t.trial_dir / "starts.json"
         try:
             before = json.loads(starts_path.read_text())
@@ -591,6 +677,7 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
         if m.loop.env_step < t.steps:
             raise RuntimeError(f"{t.name}: training ended at step {m.loop.env_step} of {t.steps}")
     for t, m in zip(todo, members):
+        publish_rows(t, final=True)  # before done.json: a kill between them leaves a CSV that says done itself
         last = m.evaluations[-1] if m.evaluations else None
         commit = getattr(m, "commit", None) or current_commit()
         marker = {
@@ -604,6 +691,7 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
         if len(todo) > 1:
             marker["ensemble"] = [u.seed for u in todo]  # the seeds it finished with, in one model
         _write_json(t.marker, marker)
+        shutil.rmtree(t.staged[0].parent, ignore_errors=True)
         if not t.keep_checkpoint:
             shutil.rmtree(t.checkpoint_dir, ignore_errors=True)
     return todo

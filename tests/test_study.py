@@ -490,6 +490,51 @@ def test_a_group_skips_its_done_seed_and_brings_the_others_to_one_step_first(tmp
     assert study.train_group(trials, reports.append) == [] and len(reports) == 2  # all done: nothing runs
 
 
+def test_a_seed_trained_again_from_step_0_keeps_its_old_rows_until_the_new_run_passes_them(tmp_path,
+                                                                                        one_torch_thread):
+    """A seed with rows in <out> to step 1000 (from a machine whose <state> is lost) and no checkpoint trains
+    from step 0: its old evaluation and learner-statistics rows stay in <out> while the new run is behind them,
+    the new rows replace them once they reach step 1000, and rows a start killed before its first checkpoint
+    left staged are not carried over. Without Ray (`train_group` is the trial's body)."""
+    from dac_ros import study
+    from dac_ros.train_stats import STATS_FIELDS
+
+    trial, = plan(["InvertedPendulum-v5"], ["sac"], [0], 1500, tmp_path / "out", tmp_path / "state",
+                  sets=TINY_SETS, eval_interval=500, eval_episodes=1, checkpoint_interval=500,
+                  train_stats_interval=250)
+    results, stats = Path(trial.results), Path(trial.train_stats)
+    for step in (500, 1000):
+        append_csv(results, EvaluationRecord("InvertedPendulum-v5", "sac", 0, step, step, [-7.0], "01d"))
+    stats.parent.mkdir(parents=True)
+    with stats.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=STATS_FIELDS)
+        w.writeheader()
+        w.writerows({"task": "InvertedPendulum-v5", "algorithm": "sac", "seed": 0, "env_step": step,
+                     "update_step": step, "updates": 250, "stat": "loss/q", "mean": "1", "commit": "01d"}
+                    for step in (500, 750, 1000))
+    staged_results, staged_stats = trial.staged
+    staged_results.parent.mkdir(parents=True)
+    append_csv(staged_results, EvaluationRecord("InvertedPendulum-v5", "sac", 0, 9000, 9000, [5.0], "dead"))
+    seen = {}
+
+    def report(metrics):  # after each evaluation step, once its rows are published (or not)
+        seen[metrics["env_step"]] = ([(r["env_step"], r["commit"]) for r in _csv(results)],
+                                     {r["commit"] for r in _csv(stats)})
+
+    assert [t.seed for t in study.train_group([trial], report)] == [0]
+    assert sorted(seen) == [500, 1000, 1500]
+    assert seen[500] == ([("500", "01d"), ("1000", "01d")], {"01d"})  # the new run is behind: old rows stay
+    new_commit = {c for _, c in seen[1000][0]}
+    assert len(new_commit) == 1 and new_commit != {"01d"} and [s for s, _ in seen[1000][0]] == ["500", "1000"]
+    assert "01d" not in seen[1000][1]  # its statistics reached step 1000 too (windows 250 ... 1000)
+    assert _rows(results) == [500, 1000, 1500]  # the dead start's staged row 9000 was not carried over
+    assert [float(r["returns"].strip("[]")) != -7.0 for r in _csv(results)] == [True] * 3
+    assert read_train_stats(stats)["loss/q"][0].tolist() == [500, 750, 1000, 1250, 1500]
+    marker = json.loads(trial.marker.read_text())
+    assert marker["env_step"] == 1500 and marker["resumed_from_step"] == 0
+    assert not staged_results.parent.exists() and not Path(trial.checkpoint_dir).exists()
+
+
 def _csv(path: Path) -> list[dict]:
     with path.open(newline="") as f:
         return list(csv.DictReader(f))
