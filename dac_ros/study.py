@@ -679,7 +679,8 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
     for t, m in zip(todo, members):
         publish_rows(t, final=True)  # before done.json: a kill between them leaves a CSV that says done itself
         last = m.evaluations[-1] if m.evaluations else None
-        commit = getattr(m, "commit", None) or current_commit()
+        # the commit this start's rows carry (the session's, read when it began), not the checkout's HEAD now
+        commit = getattr(getattr(m, "session", None), "commit", None) or current_commit()
         marker = {
             "task": t.task, "method": t.method, "algorithm": t.algorithm, "seed": t.seed,
             "steps": t.steps, "env_step": m.loop.env_step, "commit": commit, "starts": starts[t.seed],

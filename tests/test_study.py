@@ -532,6 +532,7 @@ def test_a_seed_trained_again_from_step_0_keeps_its_old_rows_until_the_new_run_p
     assert read_train_stats(stats)["loss/q"][0].tolist() == [500, 750, 1000, 1250, 1500]
     marker = json.loads(trial.marker.read_text())
     assert marker["env_step"] == 1500 and marker["resumed_from_step"] == 0
+    assert {marker["commit"]} == {r["commit"] for r in _csv(results)} == new_commit  # the rows' own commit
     assert not staged_results.parent.exists() and not Path(trial.checkpoint_dir).exists()
 
 
