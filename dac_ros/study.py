@@ -145,8 +145,11 @@ class Trial:
         """<trial_dir>/rows/results.csv and rows/train_stats.csv: where the trainer writes the trial's rows.
         `publish_rows` copies them over `results` and `train_stats` once they reach as far as the rows there,
         so a seed trained again from step 0 leaves its earlier curve in <out> until the new one passes it."""
-        rows = self.trial_dir / "rows"
-        return rows / "results.csv", rows / "train_stats.csv"
+        return self.rows_dir / "results.csv", self.rows_dir / "train_stats.csv"
+
+    @property
+    def rows_dir(self) -> Path:
+        return self.trial_dir / "rows"
 
     @property
     def published(self) -> tuple[Path, Path]:
@@ -408,9 +411,10 @@ def publish_rows(trial: Trial, final: bool = False) -> list[Path]:
     until the new run passes them, and a study drawn meanwhile never sees a curve shorter than before."""
     done = []
     for staged, out in zip(trial.staged, trial.published):
-        have = last_row_step(staged, trial)
-        if not staged.exists() or (not final and (have < 0 or have < last_row_step(out, trial))):
+        if not staged.exists():
             continue
+        if not final and last_row_step(staged, trial) < max(0, last_row_step(out, trial)):
+            continue  # behind the rows in <out> (or none of its own yet): they stay
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(out.name + ".publish")
         shutil.copyfile(staged, tmp)
@@ -427,17 +431,16 @@ def stage_rows(trial: Trial) -> None:
     from dac_ros.checkpoint import checkpoint_exists
 
     if not checkpoint_exists(trial.checkpoint_dir):
-        shutil.rmtree(trial.staged[0].parent, ignore_errors=True)  # rows of a start killed before its checkpoint
+        shutil.rmtree(trial.rows_dir, ignore_errors=True)  # rows of a start killed before its checkpoint
         if (last := last_row_step(Path(trial.results), trial)) >= 0:  # (or of a run whose <state> is lost)
             print(f"dac-study: {trial.name}: its CSV has rows to step {last} but {trial.checkpoint_dir} has no "
                   f"checkpoint: trained again from step 0; the rows in {trial.results} stay until the new run "
                   "passes them", flush=True)
-    else:
-        for staged, out in zip(trial.staged, trial.published):
-            if not staged.exists() and out.exists():
-                staged.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copyfile(out, staged)
-    trial.staged[0].parent.mkdir(parents=True, exist_ok=True)
+        return
+    trial.rows_dir.mkdir(parents=True, exist_ok=True)
+    for staged, out in zip(trial.staged, trial.published):
+        if not staged.exists() and out.exists():
+            shutil.copyfile(out, staged)
 
 
 def _write_json(path: Path, data: dict) -> None:
@@ -692,7 +695,7 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
         if len(todo) > 1:
             marker["ensemble"] = [u.seed for u in todo]  # the seeds it finished with, in one model
         _write_json(t.marker, marker)
-        shutil.rmtree(t.staged[0].parent, ignore_errors=True)
+        shutil.rmtree(t.rows_dir, ignore_errors=True)
         if not t.keep_checkpoint:
             shutil.rmtree(t.checkpoint_dir, ignore_errors=True)
     return todo
