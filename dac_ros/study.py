@@ -900,7 +900,7 @@ def plot_study(out: Path, dpi: int = 100) -> list[Path]:
     fig2 = [c for c in curves if c.task == "HalfCheetah-v5" and c.algorithm in ("dac", *ABLATIONS)]
     if any(c.algorithm in ABLATIONS for c in fig2):
         written.append(plot_learning_curves([], out / "fig2.png", curves=fig2, dpi=dpi, demo_values=demo_lines,
-                                            panel_size=(6.0, 4.0), title="HalfCheetah-v5: DAC without a KL term"))
+                                            panel_size=(6.0, 4.0), title="DAC without one KL term, N = 10"))
     variants = [(c.task, c.algorithm) for c in curves if c.algorithm in VARIANTS]
     bases = {(task, METHODS[v][0]) for task, v in variants}
     shown = [c for c in curves if (c.task, c.algorithm) in {*variants, *bases}]
