@@ -29,6 +29,35 @@ def test_armed_watchdog_ends_a_hung_shutdown_with_the_nodes_exit_code_and_its_st
     assert "hung_teardown" in p.stderr  # the stack names where it hung
 
 
+def test_armed_watchdog_ends_a_shutdown_hung_in_c_holding_the_gil_with_the_nodes_exit_code():
+    """The hang CI saw once: rclpy's C++ node destroy never returned and held the GIL, so no Python timer
+    could run. A PyDLL call holds the GIL the same way; the native timer still ends the process with the
+    node's code (not faulthandler's 1), after faulthandler printed the stacks."""
+    p = run_python("""
+        import ctypes
+        from dac_ros.ros.node_main import ExitWatchdog
+        def hung_in_c_holding_the_gil():
+            ctypes.PyDLL(None).sleep(600)  # libc sleep without releasing the GIL
+        ExitWatchdog().arm(0.5, 3, "shutting down")
+        hung_in_c_holding_the_gil()
+        """)
+    assert p.returncode == 3, p.stderr
+    assert "hung_in_c_holding_the_gil" in p.stderr  # faulthandler's C-level dump, 5 s after the deadline
+
+
+def test_cancelled_native_exit_timer_does_not_fire():
+    p = run_python("""
+        import time
+        from dac_ros.ros.node_main import _NativeExitTimer
+        t = _NativeExitTimer()
+        assert t.start(0.3, 4)
+        t.cancel()
+        time.sleep(1.0)
+        print("ran on")
+        """)
+    assert p.returncode == 0 and "ran on" in p.stdout, p.stderr
+
+
 def test_disarmed_watchdog_lets_the_process_run_on():
     """Each timer thread is joined: it ends either cancelled (the process runs on) or by firing, which ends the
     process with the watchdog's code. Armed for 20 s, so a slow machine cannot fire one before the disarm; a

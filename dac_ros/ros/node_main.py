@@ -7,8 +7,10 @@ signal raises KeyboardInterrupt at once (the user insists)."""
 
 from __future__ import annotations
 
+import ctypes
 import faulthandler
 import os
+import platform
 import signal
 import sys
 import threading
@@ -57,14 +59,68 @@ def make_executor():
     return SingleThreadedExecutor()
 
 
+class _NativeExitTimer:
+    """A timer that ends the process with `code` without needing the GIL: POSIX timer_create with
+    SIGEV_THREAD, whose notify function is libc's `_exit` and whose value is the code (union sigval is passed
+    in the first integer argument register on x86-64 and aarch64, so `_exit` reads `sival_int`). A teardown
+    hung in C while holding the GIL (a DDS node destroy) starves every Python thread, the watchdog's timer
+    included; this one still fires. Unavailable (not glibc on x86-64/aarch64): `start` returns False."""
+
+    CLOCK_MONOTONIC, SIGEV_THREAD = 1, 2
+
+    class _SigEvent(ctypes.Structure):  # struct sigevent (64 bytes): sigval, signo, notify, then the union
+        _fields_ = [("sival_int", ctypes.c_int), ("_sival_pad", ctypes.c_int), ("signo", ctypes.c_int),
+                    ("notify", ctypes.c_int), ("function", ctypes.c_void_p), ("attribute", ctypes.c_void_p),
+                    ("_pad", ctypes.c_int * 8)]
+
+    class _ITimerSpec(ctypes.Structure):
+        _fields_ = [("interval_sec", ctypes.c_long), ("interval_nsec", ctypes.c_long),
+                    ("value_sec", ctypes.c_long), ("value_nsec", ctypes.c_long)]
+
+    def __init__(self):
+        self.timer_id: ctypes.c_void_p | None = None
+        self.libc = None
+        if sys.platform.startswith("linux") and platform.machine() in ("x86_64", "aarch64"):
+            try:
+                libc = ctypes.CDLL(None, use_errno=True)
+                libc.timer_create, libc.timer_settime, libc.timer_delete, libc._exit  # noqa: B018
+                self.libc = libc
+            except (OSError, AttributeError):
+                self.libc = None
+
+    def start(self, seconds: float, code: int) -> bool:
+        self.cancel()
+        if self.libc is None:
+            return False
+        event = self._SigEvent(sival_int=code, notify=self.SIGEV_THREAD,
+                               function=ctypes.cast(self.libc._exit, ctypes.c_void_p).value)
+        timer_id = ctypes.c_void_p()
+        if self.libc.timer_create(self.CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer_id)) != 0:
+            return False
+        spec = self._ITimerSpec(value_sec=int(seconds), value_nsec=int((seconds % 1) * 1e9))
+        if self.libc.timer_settime(timer_id, 0, ctypes.byref(spec), None) != 0:
+            self.libc.timer_delete(timer_id)
+            return False
+        self.timer_id = timer_id
+        return True
+
+    def cancel(self) -> None:
+        if self.timer_id is not None:
+            self.libc.timer_delete(self.timer_id)
+            self.timer_id = None
+
+
 class ExitWatchdog:
     """Ends the process with the node's exit code should shutting down hang (a DDS or executor teardown that
     never returns, and that neither SIGINT nor SIGTERM can interrupt): it first prints every thread's stack.
-    A Python timer does it; faulthandler's C-level timer, 5 s later, covers a hang that holds the GIL
-    (that one exits with 1)."""
+    A Python timer does it; for a hang that holds the GIL (seen once in CI: an actor's `destroy_node`, inside
+    rclpy's C++ node destroy), faulthandler's C-level timer prints the stacks 5 s later and a native timer
+    ends the process with the same code 1 s after that (where no native timer is available, faulthandler
+    exits, with code 1)."""
 
     def __init__(self):
         self.timer: threading.Timer | None = None
+        self.native = _NativeExitTimer()
 
     def arm(self, seconds: float, code: int, what: str) -> None:
         self.disarm()
@@ -79,13 +135,15 @@ class ExitWatchdog:
         self.timer = threading.Timer(seconds, fire)
         self.timer.daemon = True
         self.timer.start()
-        faulthandler.dump_traceback_later(seconds + 5.0, exit=True)
+        native = self.native.start(seconds + 6.0, code)
+        faulthandler.dump_traceback_later(seconds + 5.0, exit=not native)
 
     def disarm(self) -> None:
         if self.timer is not None:
             self.timer.cancel()
             self.timer = None
             faulthandler.cancel_dump_traceback_later()
+            self.native.cancel()
 
 
 class DacNode(Node):
