@@ -82,11 +82,11 @@ class _NativeExitTimer:
         self.libc = None
         if sys.platform.startswith("linux") and platform.machine() in ("x86_64", "aarch64"):
             try:
-                libc = ctypes.CDLL(None, use_errno=True)
-                libc.timer_create, libc.timer_settime, libc.timer_delete, libc._exit  # noqa: B018
-                self.libc = libc
-            except (OSError, AttributeError):
-                self.libc = None
+                libc = ctypes.CDLL(None)
+                if all(hasattr(libc, f) for f in ("timer_create", "timer_settime", "timer_delete", "_exit")):
+                    self.libc = libc
+            except OSError:
+                pass
 
     def start(self, seconds: float, code: int) -> bool:
         self.cancel()
