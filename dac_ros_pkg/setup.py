@@ -22,7 +22,6 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/launch", ["launch/train.launch.py"]),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

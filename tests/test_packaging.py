@@ -1,11 +1,9 @@
 """The tree as colcon sees it inside a ROS 2 install: four packages (dac_msgs, the dac_ros library as an
-ament_python package, the two node packages depending on it), and train.launch.py for launch_ros users.
-launch_ros is not among the PyPI wheels: the launch file is compiled and read, never imported."""
+ament_python package, the two node packages depending on it). No launch_ros file ships: launch_ros is not
+among the PyPI wheels, so one could never run in a test here (docs/ros.md, "Next to a ROS 2 install")."""
 
 from __future__ import annotations
 
-import ast
-import importlib.metadata as md
 import os
 import tomllib
 from pathlib import Path
@@ -13,13 +11,9 @@ from pathlib import Path
 import pytest
 from catkin_pkg.package import parse_package
 
-from dac_ros.ros import launch
-from dac_ros.ros.params import find_spec
-
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = {"dac_msgs": "msgs", "dac_ros": "dac_ros_pkg", "learner_node": "learner_node", "sim_node": "sim_node"}
 """Package name -> folder."""
-LAUNCH_FILE = ROOT / "dac_ros_pkg" / "launch" / "train.launch.py"
 
 
 def colcon_discovery(base: Path) -> dict[str, str]:
@@ -58,7 +52,7 @@ def test_package_xml_is_format_3_valid_and_declares_its_dependencies(name):
     assert (pkg.name, pkg.package_format, pkg.version) == (name, 3, "0.1.0")
     runs = {d.name for d in pkg.exec_depends}
     expected = {"dac_msgs": ({"rosidl_default_runtime"}, "ament_cmake"),
-                "dac_ros": ({"rclpy", "rcl_interfaces", "dac_msgs", "launch", "launch_ros"}, "ament_python"),
+                "dac_ros": ({"rclpy", "rcl_interfaces", "dac_msgs"}, "ament_python"),
                 "learner_node": ({"dac_ros", "dac_msgs", "rclpy"}, "ament_python"),
                 "sim_node": ({"dac_ros", "dac_msgs", "rclpy"}, "ament_python")}[name]
     assert expected[0] <= runs and pkg.get_build_type() == expected[1]
@@ -84,7 +78,8 @@ def test_dac_ros_package_installs_the_library_the_launch_file_and_no_ros2(monkey
     assert {"dac_ros", "dac_ros.ros", "dac_ros.algos"} <= set(dist.packages)
     installed = {dest: files for dest, files in dist.data_files}
     assert installed == {"share/ament_index/resource_index/packages": ["resource/dac_ros"],
-                         "share/dac_ros": ["package.xml"], "share/dac_ros/launch": ["launch/train.launch.py"]}
+                         "share/dac_ros": ["package.xml"]}
+    assert not (ROOT / "dac_ros_pkg" / "launch").exists()  # no launch_ros file: none could run here
     for files in installed.values():
         assert all((ROOT / "dac_ros_pkg" / f).is_file() for f in files)
     scripts = {e.split("=")[0].strip(): e.split("=")[1].strip() for e in dist.entry_points["console_scripts"]}
@@ -100,28 +95,3 @@ def test_node_packages_install_their_marker_and_package_xml(folder, monkeypatch)
                                      f"share/{folder}": ["package.xml"]}
     assert (ROOT / folder / "resource" / folder).is_file()
     assert "install_scripts=$base/lib/" + folder in (ROOT / folder / "setup.cfg").read_text()  # for `ros2 run`
-
-
-def launch_file_constants() -> tuple[ast.Module, dict]:
-    source = LAUNCH_FILE.read_text()
-    compile(source, str(LAUNCH_FILE), "exec")
-    tree = ast.parse(source)
-    constants = {node.targets[0].id: ast.literal_eval(node.value) for node in tree.body
-                 if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name)}
-    return tree, constants
-
-
-def test_launch_file_starts_the_three_nodes_with_known_parameters():
-    tree, constants = launch_file_constants()
-    functions = {node.name for node in tree.body if isinstance(node, ast.FunctionDef)}
-    assert "generate_launch_description" in functions
-    imported = {alias.name for node in tree.body if isinstance(node, ast.ImportFrom) for alias in node.names}
-    assert {"Node", "DeclareLaunchArgument", "LaunchDescription"} <= imported
-    # the same nodes, names and start order as dac-launch, each an installed console script of its package
-    assert [(n, exe) for n, _pkg, exe in constants["NODES"]] == list(launch.NODES.items())
-    for _name, package, executable in constants["NODES"]:
-        assert executable in {e.name for e in md.distribution(package).entry_points if e.group == "console_scripts"}
-    # every argument is a node parameter or one of dac-launch's own; the int ones are passed as ints
-    params = {name: find_spec(name) for name in constants["ARGUMENTS"] if name not in launch.LAUNCH_ARGS}
-    assert all(spec is not None for spec in params.values()), params
-    assert {n for n, spec in params.items() if spec.annotation in (int, "int")} == set(constants["INTEGERS"])

@@ -26,7 +26,7 @@ from pathlib import Path
 
 RUNNABLE = ("sim_node", "learner_node", "dac_ros")
 """Packages listed by `ros2 pkg executables` (any installed distribution can be named in `ros2 run`)."""
-LAUNCH_FILES = {"train": "dac_ros.ros.launch", "train.launch.py": "dac_ros.ros.launch"}
+LAUNCH_FILES = {"train": "dac_ros.ros.launch"}
 ROS_ROOT = Path("/opt/ros")
 """Where apt installs ROS 2 distributions: /opt/ros/<distro>/bin/ros2 beside /opt/ros/<distro>/setup.bash."""
 FORCE_SHIM = "DAC_ROS2_SHIM"
