@@ -211,6 +211,21 @@ class DACConfig(AlgoConfig):
     """Ablation (Fig. 2): False removes the direct KL term from the policy loss (Eq. 13)."""
     disc_logit_clip: float = ranged(20.0, 0.0, low_open=True)
     """|log D/(1-D)| clip inside the policy loss to keep gradients finite (numerical guard)."""
+    # ---- switches beyond the paper (docs/algorithm.md, "DAC+: the switches"); each off position is the paper's ----
+    n_step: int = ranged(1, 1, 1000)
+    """Eq. 10's Q-hat with an n-step return: alpha sum_{k<n'} gamma^k r_{t+k} + gamma^{n'} (1 - d) V_target(s_{t+n'})
+    (n' <= n: the window stops at the episode's end). 10 spans the N = 10 reward delay, as DDPGfD's n-step loss does;
+    the augmented reward of Eq. 9 at the n' - 1 intermediate states is left out (it is V's, at s_{t+n'}). 1 is
+    Eq. 10 as written."""
+    demo_batch_fraction: float = ranged(0.0, 0.0, 1.0)
+    """Share of each policy/V/Q batch (Eq. 9, 10, 13) drawn from D_E with its recorded delayed rewards (with
+    n_step, its n-step returns), the rest from replay D; 0.5 is symmetric sampling. 0 is the paper: D alone."""
+    critic_layer_norm: bool = False
+    """LayerNorm (no affine) after every hidden layer of Q and V, before the ReLU. False is Section 5.1's plain MLP."""
+    disc_grad_penalty: float = ranged(0.0, 0.0)
+    """Weight of a zero-centred penalty E[||d/da log D/(1-D)(s, a_u)||^2] on the discriminator loss (Theorem 2),
+    a_u = u a_pi + (1 - u) a_E with u ~ U(0, 1) per pair, against a discriminator that separates the agent from D_E
+    outright (Humanoid-v5). 0 is Theorem 2's loss alone."""
 
     @classmethod
     def task_defaults(cls, spec: TaskSpec) -> dict[str, Any]:

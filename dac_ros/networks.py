@@ -49,13 +49,17 @@ def set_hidden_bf16(module: nn.Module, on: bool = True) -> None:
             m.bf16_hidden = on
 
 
-def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation=nn.ReLU, out_hidden: bool = False) -> MLP:
+def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation=nn.ReLU, out_hidden: bool = False,
+        layer_norm: bool = False) -> MLP:
     """Feed-forward network: Linear-ReLU blocks then a linear output (Section 5.1: 2x256, ReLU).
-    `out_hidden`: the output layer is itself hidden-to-hidden (a policy trunk), so bf16 may apply to it."""
+    `out_hidden`: the output layer is itself hidden-to-hidden (a policy trunk), so bf16 may apply to it.
+    `layer_norm`: a LayerNorm without affine parameters between each hidden Linear and its ReLU
+    (DACConfig.critic_layer_norm)."""
     layers: list[nn.Module] = []
     last = in_dim
     for width in hidden:
-        layers += [nn.Linear(last, width), activation()]
+        layers += [nn.Linear(last, width), *([nn.LayerNorm(width, elementwise_affine=False)] if layer_norm else []),
+                   activation()]
         last = width
     layers.append(nn.Linear(last, out_dim))
     linear = [i for i, m in enumerate(layers) if isinstance(m, nn.Linear)]
@@ -90,11 +94,13 @@ class QEnsemble(nn.Module):
 
     seeds = 0
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], n: int = 2):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], n: int = 2, layer_norm: bool = False):
         super().__init__()
         dims = [obs_dim + act_dim, *hidden, 1]
         self.layers = nn.ModuleList(EnsembleLinear(n, a, b) for a, b in zip(dims[:-1], dims[1:]))
         self.n = n
+        self.layer_norm = layer_norm
+        """A LayerNorm without affine parameters before each hidden ReLU (DACConfig.critic_layer_norm)."""
 
     bf16_hidden = False
     """Hidden-to-hidden layers under bfloat16 autocast (set_hidden_bf16)."""
@@ -105,7 +111,8 @@ class QEnsemble(nn.Module):
             e, q = self.seeds, self.n // self.seeds
             x = x.unsqueeze(1).expand(e, q, *x.shape[1:]).reshape(self.n, *x.shape[1:])
         for i, layer in enumerate(self.layers[:-1]):
-            x = F.relu(bf16_matmul(layer, x) if self.bf16_hidden and i > 0 else layer(x))
+            x = bf16_matmul(layer, x) if self.bf16_hidden and i > 0 else layer(x)
+            x = F.relu(F.layer_norm(x, x.shape[-1:]) if self.layer_norm else x)
         out = self.layers[-1](x).squeeze(-1)
         return out.reshape(self.seeds, self.n // self.seeds, *out.shape[1:]) if self.seeds else out
 
@@ -153,9 +160,9 @@ class VNetwork(nn.Module):
     """State value V_phi(s) (Eq. 9). `obs_norm`: s is standardised by its own RunningObsNorm first (the
     on-policy baselines update it with the same states as their policy's, so V and pi see the same inputs)."""
 
-    def __init__(self, obs_dim: int, hidden: tuple[int, ...], obs_norm: bool = False):
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...], obs_norm: bool = False, layer_norm: bool = False):
         super().__init__()
-        self.net = mlp(obs_dim, hidden, 1)
+        self.net = mlp(obs_dim, hidden, 1, layer_norm=layer_norm)
         self.obs_norm = RunningObsNorm(obs_dim) if obs_norm else None
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import torch
 
+from dac_ros.nstep import NStep, NStepBuilder, load_pending, pending_state, record_of
 from dac_ros.types import Batch, Demonstrations, Transition
 
 
@@ -83,18 +84,52 @@ class ScoredReplay(ReplayBuffer):
     """ReplayBuffer with one float per row that the learner computes once from the row's state and reads back at
     sampling time: DAC's support indicator of Eq. 15, which depends on s alone through the RND estimate fixed
     after Eq. 14's fit. A row is unscored (NaN) from its `add` until the learner scores it (`pending`, in the
-    order added); the column is saved with the replay, so a resumed run reads the same values."""
+    order added); the column is saved with the replay, so a resumed run reads the same values.
 
-    def __init__(self, obs_dim: int, act_dim: int, capacity: int, device: torch.device | str = "cpu"):
+    `n_step` > 1 (config.DACConfig.n_step): every row also keeps its n-step return (`nstep.NStep`), and
+    `add_transition` passes the stream through an NStepBuilder, so a row enters once its window is complete; the
+    builder's open window is saved with the replay. `n_step` = 1 stores exactly what ReplayBuffer stores."""
+
+    N_FIELDS = ("n_rewards", "n_next_obs", "n_dones", "n_discounts")
+
+    def __init__(self, obs_dim: int, act_dim: int, capacity: int, device: torch.device | str = "cpu",
+                 n_step: int = 1, gamma: float = 0.99):
         super().__init__(obs_dim, act_dim, capacity, device)
         self.score = torch.full((self.capacity,), float("nan"), device=self.device)
         self.pending: list[int] = []
+        self.n_step, self.gamma = int(n_step), float(gamma)
+        self.builder = NStepBuilder(self.n_step, self.gamma) if self.n_step > 1 else None
+        if self.builder is not None:
+            self.n_rewards = torch.empty(self.capacity, device=self.device)
+            self.n_next_obs = torch.empty(self.capacity, obs_dim, device=self.device)
+            self.n_dones = torch.empty(self.capacity, device=self.device)
+            self.n_discounts = torch.empty(self.capacity, device=self.device)
 
-    def add(self, obs, action, reward: float, next_obs, done: bool) -> int:
+    def add(self, obs, action, reward: float, next_obs, done: bool, n_reward: float | None = None, n_next_obs=None,
+            n_done: bool | None = None, n_discount: float | None = None) -> int:
+        """Store one row; with n-step columns, the n-step part defaults to the 1-step transition itself."""
         i = super().add(obs, action, reward, next_obs, done)
         self.score[i] = float("nan")
         self.pending.append(i)
+        if self.builder is not None:
+            self.n_rewards[i] = float(reward if n_reward is None else n_reward)
+            self.n_next_obs[i] = torch.as_tensor(next_obs if n_next_obs is None else n_next_obs, dtype=torch.float32)
+            self.n_dones[i] = float(done if n_done is None else n_done)
+            self.n_discounts[i] = self.gamma if n_discount is None else float(n_discount)
         return i
+
+    def add_transition(self, t: Transition) -> int:
+        if self.builder is None:
+            return super().add_transition(t)
+        for row in self.builder.push(record_of(t)):
+            self.add(*row)
+        return (self.pos - 1) % self.capacity
+
+    def nstep(self, idx: torch.Tensor) -> NStep | None:
+        """The n-step part of rows `idx` (None for n_step = 1)."""
+        if self.builder is None:
+            return None
+        return NStep(self.n_rewards[idx], self.n_next_obs[idx], self.n_dones[idx], self.n_discounts[idx])
 
     def unscore_all(self) -> None:
         """Every stored row unscored again (the scoring function changed: a new fit of Eq. 14)."""
@@ -104,6 +139,10 @@ class ScoredReplay(ReplayBuffer):
     def state_dict(self) -> dict[str, torch.Tensor]:
         state = super().state_dict()
         state["replay.score"] = self.score[:self.size].cpu().contiguous()
+        if self.builder is not None:
+            for f in self.N_FIELDS:
+                state[f"replay.{f}"] = getattr(self, f)[:self.size].cpu().contiguous()
+            state.update(pending_state(self.builder, "replay.nstep_pending"))
         return state
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
@@ -112,6 +151,13 @@ class ScoredReplay(ReplayBuffer):
         if "replay.score" in state:  # absent from checkpoints written before the column: every row rescored
             self.score[:self.size] = state["replay.score"].to(self.device)
         self.pending = torch.nonzero(torch.isnan(self.score[:self.size])).reshape(-1).tolist()
+        if self.builder is not None:
+            missing = [f for f in self.N_FIELDS if f"replay.{f}" not in state]
+            if missing:
+                raise ValueError(f"checkpoint replay has no n-step columns {missing}: written with n_step = 1")
+            for f in self.N_FIELDS:
+                getattr(self, f)[:self.size] = state[f"replay.{f}"].to(self.device)
+            load_pending(self.builder, state, "replay.nstep_pending")
 
 
 def demo_tensors(demos: Demonstrations, device: torch.device | str) -> Batch:

@@ -67,10 +67,22 @@ METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "dac_exact_log_pi": ("dac", {"exact_log_pi": True}),
     "dac_exact_log_pi_mu_x10": ("dac", {"exact_log_pi": True, "mu_factor": 10.0}),
     "ddpgfd_n1": ("ddpgfd", {"n_step": 1}),
+    # the screening of DAC's switches (docs/algorithm.md, "DAC+: the switches"): one switch at a time on top of
+    # dac_exact_log_pi, the variant measured to hold the policy's std
+    "dac_elp_n10": ("dac", {"exact_log_pi": True, "n_step": 10}),
+    "dac_elp_demo50": ("dac", {"exact_log_pi": True, "demo_batch_fraction": 0.5}),
+    "dac_elp_ln": ("dac", {"exact_log_pi": True, "critic_layer_norm": True}),
+    "dac_elp_gp10": ("dac", {"exact_log_pi": True, "disc_grad_penalty": 10.0}),
+    "dac_elp_warm1k": ("dac", {"exact_log_pi": True, "warmup_steps": 1000}),
 }
+SCREENING = ("dac_elp_n10", "dac_elp_demo50", "dac_elp_ln", "dac_elp_gp10", "dac_elp_warm1k")
+"""DAC's switches screened one at a time, each on top of dac_exact_log_pi (issue: Hopper-v5, Walker2d-v5 and
+Humanoid-v5 at 100k, 3 seeds): n_step=10 (Eq. 10 with a 10-step return across the N = 10 delay),
+demo_batch_fraction=0.5 (D_E with its delayed rewards in half of each critic batch), critic_layer_norm,
+disc_grad_penalty=10 and warmup_steps=1000. Labelled variants (VARIANTS)."""
 FIG1_METHODS = ("dac", "sac", "gail", "pofd", "pofd_bc", "ddpgfd")
 ABLATIONS = ("dac_no_kl_reward", "dac_no_kl_policy")
-VARIANTS = ("dac_policy_reg", "dac_exact_log_pi", "dac_exact_log_pi_mu_x10", "ddpgfd_n1")
+VARIANTS = ("dac_policy_reg", "dac_exact_log_pi", "dac_exact_log_pi_mu_x10", "ddpgfd_n1", *SCREENING)
 """Labelled variants, never the default and not in `--methods all` (named to run). Of DAC, against the collapse
 of the policy's std that Eq. 13 alone lets happen (docs/algorithm.md "Policy std"): dac_policy_reg adds the SAC
 code's Gaussian-parameter regulariser (policy_reg=1e-3); dac_exact_log_pi differentiates the KL term's log pi
@@ -82,7 +94,7 @@ reward delay N = 10 (docs/baselines.md). Drawn in variants.png beside the method
 # cost per environment step, cheapest first: on-policy (one update per 1000 steps), then the off-policy ones
 COST_TIER = {"gail": 0, "pofd": 0, "pofd_bc": 0, "sac": 1, "ddpgfd": 1, "dac": 2, "dac_no_kl_reward": 2,
              "dac_no_kl_policy": 2, "dac_policy_reg": 2, "dac_exact_log_pi": 2,
-             "dac_exact_log_pi_mu_x10": 2, "ddpgfd_n1": 1}
+             "dac_exact_log_pi_mu_x10": 2, "ddpgfd_n1": 1, **dict.fromkeys(SCREENING, 2)}
 DEMO_BAGS = {"Hopper-v5": "bags/hopper", "HalfCheetah-v5": "bags/halfcheetah", "Walker2d-v5": "bags/walker2d",
              "Ant-v5": "bags/ant", "Humanoid-v5": "bags/humanoid"}
 PAPER_TASKS = tuple(DEMO_BAGS)

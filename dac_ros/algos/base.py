@@ -42,16 +42,19 @@ def make_adam(params, lr: float) -> torch.optim.Adam:
 
 
 def discriminator_step(discriminator: nn.Module, optimizer: torch.optim.Optimizer, policy_obs: torch.Tensor,
-                       policy_actions: torch.Tensor, expert_obs: torch.Tensor, expert_actions: torch.Tensor) -> Stats:
+                       policy_actions: torch.Tensor, expert_obs: torch.Tensor, expert_actions: torch.Tensor,
+                       penalty: Callable[[], torch.Tensor] | None = None) -> Stats:
     """One Adam step on the discriminator BCE (Theorem 2): policy pairs label 1, expert pairs label 0.
-    Shared by DAC (same states, different actions) and the occupancy discriminators of GAIL and POfD."""
+    Shared by DAC (same states, different actions) and the occupancy discriminators of GAIL and POfD.
+    `penalty`: a weighted regulariser (one per seed) added to the loss that is stepped (DAC's disc_grad_penalty);
+    the reported loss stays Theorem 2's."""
     from dac_ros.networks import discriminator_loss
 
     logit_policy = discriminator(policy_obs, policy_actions)
     logit_expert = discriminator(expert_obs, expert_actions)
     loss = discriminator_loss(logit_policy, logit_expert)  # one per seed for an ensemble: summed, never averaged
     optimizer.zero_grad(set_to_none=True)
-    loss.sum().backward()
+    (loss if penalty is None else loss + penalty()).sum().backward()
     optimizer.step()
     accuracy = 0.5 * ((logit_policy > 0).float().mean(-1) + (logit_expert < 0).float().mean(-1))
     return {"loss/discriminator": loss.detach(), "discriminator/accuracy": accuracy.detach()}

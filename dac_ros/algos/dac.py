@@ -35,6 +35,7 @@ from dac_ros.networks import (
     normal_draws,
     polyak_update,
 )
+from dac_ros.nstep import NStep, nstep_rows
 from dac_ros.replay import ScoredReplay, demo_tensors
 from dac_ros.types import Batch, Demonstrations
 
@@ -56,9 +57,10 @@ class DAC(Algorithm):
 
         def networks():
             nets = {"policy": TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high)}  # in this order:
-            nets["qf"] = QEnsemble(obs_dim, act_dim, h, n=2 if cfg.twin_q else 1)  # each draws from torch's RNG
-            nets["vf"] = VNetwork(obs_dim, h)
-            vf_target = VNetwork(obs_dim, h)
+            ln = cfg.critic_layer_norm  # config.DACConfig.critic_layer_norm
+            nets["qf"] = QEnsemble(obs_dim, act_dim, h, n=2 if cfg.twin_q else 1, layer_norm=ln)  # each draws from
+            nets["vf"] = VNetwork(obs_dim, h, layer_norm=ln)  # torch's RNG
+            vf_target = VNetwork(obs_dim, h, layer_norm=ln)
             vf_target.load_state_dict(nets["vf"].state_dict())
             vf_target.requires_grad_(False)
             nets["vf_target"] = vf_target
@@ -73,8 +75,10 @@ class DAC(Algorithm):
         self.disc_optimizer = make_adam(self.discriminator.parameters(), cfg.lr)
 
     def make_replay(self):
-        """Uniform replay D with each row's support indicator (Eq. 15) stored beside it (ScoredReplay)."""
-        return ScoredReplay(self.obs_dim, self.act_dim, self.cfg.replay_size, self.device)
+        """Uniform replay D with each row's support indicator (Eq. 15) stored beside it (ScoredReplay), and its
+        n-step return where n_step > 1."""
+        return ScoredReplay(self.obs_dim, self.act_dim, self.cfg.replay_size, self.device, self.cfg.n_step,
+                            self.cfg.gamma)
 
     # ---- Algorithm 1, line 2: the support estimate from D_E --------------------------------------
     def set_demonstrations(self, demos: Demonstrations, member: int = 0) -> dict[str, float]:
@@ -85,7 +89,7 @@ class DAC(Algorithm):
         losses = support.fit(d.obs, self.cfg.rnd_epochs, self.cfg.lr, self.cfg.batch_size,
                              self.generators[member], window=self.cfg.rnd_fit_window)  # Eq. 14
         self.put_member_module("support", member, support)
-        self._scorers = None
+        self._scorers = self._demo_rows = None
         replay = self.replays[member]
         if isinstance(replay, ScoredReplay):
             replay.unscore_all()  # scored by the previous fit
@@ -145,33 +149,93 @@ class DAC(Algorithm):
                 replay.score[i] = support(replay.obs[i:i + 1], mu)[0]
         replay.pending = []
 
-    def sample_scored(self) -> tuple[Batch, torch.Tensor]:
-        """A replay batch per seed (as `sample`, the same draws) and the support indicator of its states, read
+    @property
+    def demo_rows_per_batch(self) -> int:
+        """Rows of each policy/V/Q batch drawn from D_E (config.DACConfig.demo_batch_fraction; 0 by default)."""
+        return int(round(self.cfg.demo_batch_fraction * self.cfg.batch_size))
+
+    def demo_rows(self, e: int) -> tuple[Batch, NStep | None, torch.Tensor]:
+        """Seed e's D_E as rows of the critic's batches: its transitions with their recorded (delayed) rewards,
+        their n-step returns where n_step > 1 (nstep.nstep_rows), and the support indicator of their states
+        (Eq. 15, fixed after Eq. 14's fit). Built once per fit or load, from D_E and the support estimate alone."""
+        if getattr(self, "_demo_rows", None) is None:
+            self._demo_rows = [None] * self.n_seeds
+        if self._demo_rows[e] is None:
+            d = self.demo_sets[e]
+            assert d is not None, "set_demonstrations() must run before training DAC"
+            rows, nstep = nstep_rows(d, self.cfg.n_step, self.cfg.gamma) if self.cfg.n_step > 1 else (d, None)
+            with torch.no_grad():
+                score = self._scorer(e)(rows.obs, self.support_mu)
+            self._demo_rows[e] = (rows, nstep, score)
+        return self._demo_rows[e]
+
+    def sample_scored(self) -> tuple[Batch, torch.Tensor, NStep | None]:
+        """A replay batch per seed (as `sample`, the same draws), the support indicator of its states, read
         from the replay's scores (Eq. 15 is a function of s alone with the RND estimate fixed after Eq. 14's
-        fit: each state's indicator computed once when first sampled, not in every update it is drawn in)."""
-        parts = []
+        fit: each state's indicator computed once when first sampled, not in every update it is drawn in), and
+        the rows' n-step returns (None for n_step = 1). With demo_batch_fraction > 0 the batch's last rows are
+        D_E's, drawn after the replay's rows with the same generator."""
+        k, parts = self.demo_rows_per_batch, []
         for e in range(self.n_seeds):
             self.score_pending(e)
-            replay = self.replays[e]
-            idx = replay.sample_indices(self.cfg.batch_size, self.generators[e])
-            parts.append((replay.batch(idx), replay.score[idx]))
+            replay, gen = self.replays[e], self.generators[e]
+            idx = replay.sample_indices(self.cfg.batch_size - k, gen)
+            part = (replay.batch(idx), replay.score[idx], replay.nstep(idx))
+            if k:
+                rows, nstep, score = self.demo_rows(e)
+                j = torch.randint(0, rows.obs.shape[0], (k,), generator=gen, device=self.device)
+                cat = lambda a, b, j=j: type(a)(*(torch.cat([x, y[j]]) for x, y in zip(a, b)))  # noqa: E731
+                part = (cat(part[0], rows), torch.cat([part[1], score[j]]),
+                        cat(part[2], nstep) if nstep is not None else None)
+            parts.append(part)
         if self.n_seeds == 1:
             return parts[0]
-        return Batch(*(torch.stack(f) for f in zip(*(p[0] for p in parts)))), torch.stack([p[1] for p in parts])
+        stack = lambda xs: type(xs[0])(*(torch.stack(f) for f in zip(*xs))) if xs[0] is not None else None  # noqa: E731
+        return stack([p[0] for p in parts]), torch.stack([p[1] for p in parts]), stack([p[2] for p in parts])
 
-    def batch_and_support(self, batch: Batch | None) -> tuple[Batch, torch.Tensor]:
-        """(replay batch, its support indicator): sampled with stored scores, or `batch` given and scored now."""
+    def batch_and_support(self, batch: Batch | None,
+                          nstep: NStep | None = None) -> tuple[Batch, torch.Tensor, NStep | None]:
+        """(batch, its support indicator, its n-step part): sampled with stored scores, or `batch` given (with its
+        `nstep`, or None: Eq. 10's 1-step target) and scored now."""
         if batch is None:
             return self.sample_scored()
-        return batch, self.support_indicator(batch.obs)
+        return batch, self.support_indicator(batch.obs), nstep
+
+    def q_target(self, data: Batch, nstep: NStep | None, v_target) -> torch.Tensor:
+        """Eq. 10: Q_hat = alpha * r + gamma * (1 - d) V_target(s') (alpha: Table 1's extrinsic reward scale); with
+        n_step > 1, alpha * sum_{k<n'} gamma^k r_{t+k} + gamma^{n'} (1 - d_{t+n'}) V_target(s_{t+n'})
+        (config.DACConfig.n_step). `v_target`: s -> V_target(s)."""
+        cfg = self.cfg
+        if nstep is None:
+            return cfg.alpha * data.rewards + (1.0 - data.dones) * cfg.gamma * v_target(data.next_obs)
+        return cfg.alpha * nstep.rewards + (1.0 - nstep.dones) * nstep.discounts * v_target(nstep.next_obs)
+
+    def penalty_draws(self, like: torch.Tensor) -> torch.Tensor | None:
+        """u ~ U(0, 1) per discriminator pair of the gradient penalty ([.., B, 1], per seed from its generator);
+        None (nothing drawn) when disc_grad_penalty is 0."""
+        if self.cfg.disc_grad_penalty <= 0:
+            return None
+        shape = (*like.shape[-2:-1], 1)
+        draw = lambda g: torch.rand(shape, generator=g, dtype=like.dtype, device=like.device)  # noqa: E731
+        if self.n_seeds == 1:
+            return draw(self.generator)
+        return torch.stack([draw(g) for g in self.generators])
+
+    def grad_penalty(self, logit_fn, obs: torch.Tensor, policy_actions: torch.Tensor, expert_actions: torch.Tensor,
+                     u: torch.Tensor) -> torch.Tensor:
+        """config.DACConfig.disc_grad_penalty's term, one per seed: E[||d/da logit(s, a_u)||^2], a_u = u a_pi +
+        (1 - u) a_E, differentiable in the discriminator's parameters (`logit_fn`: (s, a) -> log D/(1-D))."""
+        a_u = u * policy_actions + (1.0 - u) * expert_actions
+        grad = torch.func.grad(lambda a: logit_fn(obs, a).sum())(a_u)
+        return grad.pow(2).sum(-1).mean(-1)
 
     def load_state_dict(self, tensors, meta) -> None:
         super().load_state_dict(tensors, meta)
-        self._scorers = None
+        self._scorers = self._demo_rows = None
 
     def load_member_state_dict(self, e, tensors, meta) -> None:
         super().load_member_state_dict(e, tensors, meta)
-        self._scorers = None
+        self._scorers = self._demo_rows = None
 
     def update_discriminator(self, demo_batch: Batch | None = None) -> Stats:
         """Algorithm 1 line 6 / Theorem 2: policy actions (label 1) against expert actions (label 0) at
@@ -179,15 +243,20 @@ class DAC(Algorithm):
         d = demo_batch if demo_batch is not None else self.sample_demos()
         with torch.no_grad():
             policy_actions, _ = self.policy(d.obs, generator=self.generator)
-        return discriminator_step(self.discriminator, self.disc_optimizer, d.obs, policy_actions, d.obs, d.actions)
+        u = self.penalty_draws(d.actions)
+        penalty = None if u is None else (  # config.DACConfig.disc_grad_penalty
+            lambda: self.cfg.disc_grad_penalty * self.grad_penalty(self.discriminator, d.obs, policy_actions,
+                                                                  d.actions, u))
+        return discriminator_step(self.discriminator, self.disc_optimizer, d.obs, policy_actions, d.obs, d.actions,
+                                  penalty)
 
-    def update(self, batch: Batch | None = None, demo_batch: Batch | None = None) -> Stats:
+    def update(self, batch: Batch | None = None, demo_batch: Batch | None = None, nstep: NStep | None = None) -> Stats:
         cfg = self.cfg
         stats: Stats = {}
         for _ in range(cfg.disc_updates_per_step):
             stats.update(self.update_discriminator(demo_batch))
 
-        data, ind = self.batch_and_support(batch)  # Eq. 15 of each state
+        data, ind, nstep = self.batch_and_support(batch, nstep)  # Eq. 15 of each state
 
         # Policy sample a = f_theta(eps; s) (Eq. 12), shared by Eq. 13 and the V target of Eq. 9.
         self.qf.requires_grad_(False)
@@ -232,7 +301,7 @@ class DAC(Algorithm):
 
         # Eq. 10: Q_hat = alpha * r + gamma * E[V_target(s')] (alpha: Table 1's extrinsic reward scale).
         with torch.no_grad():
-            q_hat = cfg.alpha * data.rewards + (1.0 - data.dones) * cfg.gamma * self.vf_target(data.next_obs)
+            q_hat = self.q_target(data, nstep, self.vf_target)
         q = self.qf(data.obs, data.actions)  # [(E,) 1 or 2, B]
         q_loss = 0.5 * (q - q_hat.unsqueeze(-2)).pow(2).mean(-1).sum(-1)
         self.q_optimizer.zero_grad(set_to_none=True)
@@ -249,16 +318,19 @@ class DAC(Algorithm):
         return stats
 
     # ---- compile=true: the same update as one graph (dac_ros/compiled.py) ----------------------------------------
-    def graph_update(self, run, batch: Batch | None = None, demo_batch: Batch | None = None) -> Stats:
+    def graph_update(self, run, batch: Batch | None = None, demo_batch: Batch | None = None,
+                     nstep: NStep | None = None) -> Stats:
         """`update` with the sampling and the policy noise drawn here, in its order (per discriminator step a
-        D_E batch, then the noise of its policy actions; then the replay batch, then the noise of Eq. 12),
-        and the gradient step one compiled graph (`run`)."""
+        D_E batch, then the noise of its policy actions, then the gradient penalty's u; then the replay batch,
+        then the noise of Eq. 12), and the gradient step one compiled graph (`run`)."""
         demos = []
         for _ in range(self.cfg.disc_updates_per_step):
             d = demo_batch if demo_batch is not None else self.sample_demos()
-            demos.append((d, normal_draws(d.actions, self.generator)))
-        data, ind = self.batch_and_support(batch)
-        stats = run({"demos": demos, "data": data, "ind": ind, "eps": normal_draws(data.actions, self.generator)})
+            eps = normal_draws(d.actions, self.generator)
+            demos.append((d, eps, self.penalty_draws(d.actions)))
+        data, ind, nstep = self.batch_and_support(batch, nstep)
+        stats = run({"demos": demos, "data": data, "ind": ind, "nstep": nstep,
+                     "eps": normal_draws(data.actions, self.generator)})
         self.updates += 1
         return stats
 
@@ -269,10 +341,10 @@ class DAC(Algorithm):
         cfg, data = self.cfg, inputs["data"]
         policy, qf, vf, vf_target, disc = (nets[k] for k in ("policy", "qf", "vf", "vf_target", "discriminator"))
         stats: Stats = {}
-        for d, eps in inputs["demos"]:  # Algorithm 1 line 6: policy actions (label 1) against expert actions (0)
+        for d, eps, u in inputs["demos"]:  # Algorithm 1 line 6: policy actions (label 1) against expert actions (0)
             policy_actions, _ = call(self.policy, policy, d.obs, eps=eps)
 
-            def disc_loss(w, d=d, policy_actions=policy_actions):
+            def disc_loss(w, d=d, policy_actions=policy_actions, u=u):
                 # one forward over both action sets (concatenated along the batch): half the matmuls, the
                 # same losses as update's two calls up to float rounding (deviation: batched, compile only)
                 n = d.obs.shape[-2]
@@ -280,7 +352,12 @@ class DAC(Algorithm):
                               torch.cat([policy_actions, d.actions], -2))
                 logit_policy, logit_expert = logits[..., :n], logits[..., n:]
                 loss = discriminator_loss(logit_policy, logit_expert)
-                return loss.sum(), (loss, logit_policy, logit_expert)
+                total = loss
+                if u is not None:  # config.DACConfig.disc_grad_penalty
+                    penalty = self.grad_penalty(lambda s, a: call(self.discriminator, w, s, a), d.obs,
+                                                policy_actions, d.actions, u)
+                    total = loss + cfg.disc_grad_penalty * penalty
+                return total.sum(), (loss, logit_policy, logit_expert)
 
             grads, (loss, logit_policy, logit_expert) = grad_and_aux(disc_loss, disc)
             adam_(disc, grads, opts["disc_optimizer"])
@@ -327,8 +404,7 @@ class DAC(Algorithm):
         adam_(vf, grads, opts["v_optimizer"])
 
         # Eq. 10: Q_hat = alpha * r + gamma * E[V_target(s')]
-        q_hat = cfg.alpha * data.rewards + (1.0 - data.dones) * cfg.gamma * call(self.vf_target, vf_target,
-                                                                                 data.next_obs)
+        q_hat = self.q_target(data, inputs["nstep"], lambda s: call(self.vf_target, vf_target, s))
 
         def q_loss_fn(w):
             q = call(self.qf, w, data.obs, data.actions)  # [(E,) 1 or 2, B]

@@ -18,7 +18,6 @@ consecutive rows of the same trajectory), so a transition enters the replay once
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -29,93 +28,11 @@ from dac_ros.compiled import adam_, call, grad_and_aux, polyak_
 from dac_ros.config import DDPGfDConfig
 from dac_ros.envs import EnvSpec
 from dac_ros.networks import DeterministicPolicy, QEnsemble, polyak_update
+from dac_ros.nstep import NStepBuilder, StepRecord, demonstration_records
 from dac_ros.prioritized import PrioritizedBatch, PrioritizedReplay
 from dac_ros.types import Batch, Demonstrations, Transition
 
-
-@dataclass
-class StepRecord:
-    """What the n-step builder keeps of one transition."""
-
-    obs: np.ndarray
-    action: np.ndarray
-    reward: float
-    next_obs: np.ndarray
-    terminated: bool
-    truncated: bool
-    episode_id: int
-    step: int
-
-    def to_json(self) -> dict:
-        return {"obs": self.obs.tolist(), "action": self.action.tolist(), "reward": self.reward,
-                "next_obs": self.next_obs.tolist(), "terminated": self.terminated, "truncated": self.truncated,
-                "episode_id": self.episode_id, "step": self.step}
-
-    @staticmethod
-    def from_json(d: dict) -> StepRecord:
-        return StepRecord(np.asarray(d["obs"], dtype=np.float32), np.asarray(d["action"], dtype=np.float32),
-                          float(d["reward"]), np.asarray(d["next_obs"], dtype=np.float32), bool(d["terminated"]),
-                          bool(d["truncated"]), int(d["episode_id"]), int(d["step"]))
-
-
-class NStepBuilder:
-    """Turns a stream of transitions into replay rows with their n-step returns.
-
-    A row is emitted when its window of n transitions is complete, or at the end of its episode
-    (termination: no bootstrap; truncation, or a gap in the stream: bootstrap from the last next_obs)."""
-
-    def __init__(self, n: int, gamma: float):
-        if n < 1:
-            raise ValueError(f"n_step must be >= 1, got {n}")
-        self.n, self.gamma = n, gamma
-        self.pending: deque[StepRecord] = deque()
-
-    def push(self, rec: StepRecord) -> list[tuple]:
-        rows: list[tuple] = []
-        if self.pending:
-            last = self.pending[-1]
-            if rec.episode_id != last.episode_id or rec.step != last.step + 1:
-                rows += self.flush()  # the stream skipped: cut the windows, bootstrapping from last.next_obs
-        self.pending.append(rec)
-        if rec.terminated or rec.truncated:
-            rows += self.flush()
-        elif len(self.pending) == self.n:
-            rows.append(self.row(list(self.pending)))
-            self.pending.popleft()
-        return rows
-
-    def flush(self) -> list[tuple]:
-        window = list(self.pending)
-        self.pending.clear()
-        return [self.row(window[i:]) for i in range(len(window))]
-
-    def row(self, window: list[StepRecord]) -> tuple:
-        """(obs, action, r, s', d, sum_k gamma^k r_k, s_{t+n'}, d_{t+n'}, gamma^{n'}) of window[0]."""
-        first, last = window[0], window[-1]
-        n_reward = sum(self.gamma ** k * w.reward for k, w in enumerate(window))
-        return (first.obs, first.action, first.reward, first.next_obs, float(first.terminated), n_reward,
-                last.next_obs, float(last.terminated), self.gamma ** len(window))
-
-
-def demonstration_records(demos: Demonstrations) -> list[StepRecord]:
-    """D_E rows as a stream: a trajectory continues while the episode id stays, the previous row was not
-    terminal and next_obs of a row is the obs of the next one; a trajectory that ends without a terminal
-    row is treated as truncated (bootstrapped)."""
-    records: list[StepRecord] = []
-    segment, step = 0, 0
-    for k in range(len(demos)):
-        if k > 0:
-            contiguous = (demos.episode_ids[k] == demos.episode_ids[k - 1] and not demos.dones[k - 1]
-                          and np.allclose(demos.next_obs[k - 1], demos.obs[k]))
-            if contiguous:
-                step += 1
-            else:
-                segment, step = segment + 1, 0
-        records.append(StepRecord(np.asarray(demos.obs[k], dtype=np.float32),
-                                  np.asarray(demos.actions[k], dtype=np.float32), float(demos.rewards[k]),
-                                  np.asarray(demos.next_obs[k], dtype=np.float32), bool(demos.dones[k]), False,
-                                  segment, step))
-    return records
+__all__ = ["DDPGfD", "NStepBuilder", "StepRecord", "demonstration_records"]
 
 
 def weight_matrices(module: nn.Module) -> list[nn.Parameter]:
