@@ -83,8 +83,16 @@ class Child:
     errors: int = 0
     """ERROR lines in its output."""
     first_problem: str = ""
+    first_problem_at: float | None = None
+    """time.monotonic() of first_problem."""
+    first_problem_after_stop: bool = False
+    """first_problem came after the launcher asked the node to stop (no problem came before)."""
     stopped: bool = False
     """Stopped by the launcher (rather than exiting on its own)."""
+    stop_asked_at: float | None = None
+    """When the launcher first signalled it to stop."""
+    sigint_pending: bool = False
+    """A SIGINT is due but the process still ignores SIGINT (it is starting): sent once it catches it."""
 
     def scan(self, line: str) -> None:
         m = PROBLEM.match(line)
@@ -94,8 +102,19 @@ class Child:
             self.errors += 1
         else:
             self.fatal += 1
-        if not self.first_problem:
-            self.first_problem = line.strip()
+        after_stop = self.stop_asked_at is not None
+        if not self.first_problem or (self.first_problem_after_stop and not after_stop):
+            self.first_problem, self.first_problem_at = line.strip(), time.monotonic()
+            self.first_problem_after_stop = after_stop
+
+    def error_line(self) -> str:
+        """What this process said went wrong: its first FATAL/ERROR line or traceback, else (it failed) its last
+        line of output ('dac-bag: error: ...')."""
+        if self.first_problem:
+            return self.first_problem
+        if self.code not in (0, None):
+            return next((line.strip() for line in reversed(self.tail) if line.strip()), "")
+        return ""
 
 
 def stop_with_parent() -> None:
@@ -271,6 +290,43 @@ def parse_domain(value: str, source: str) -> int:
     return domain
 
 
+def parse_seconds(value: str, source: str) -> float:
+    try:
+        seconds = float(value)
+    except ValueError:
+        raise ValueError(f"{source}{value!r}: expected a number of seconds") from None
+    if not 0 <= seconds < float("inf"):
+        raise ValueError(f"{source}{value!r}: expected a number of seconds >= 0")
+    return seconds
+
+
+def sigint_disposition(pid: int) -> str | None:
+    """'ignored', 'caught' or 'default': what process `pid` does with SIGINT now (Linux /proc/PID/status
+    SigIgn/SigCgt); None where that cannot be read."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return None
+    masks = dict(line.split(":", 1) for line in status.splitlines() if line.startswith(("SigIgn:", "SigCgt:")))
+    try:
+        bit = 1 << (signal.SIGINT - 1)
+        if int(masks["SigIgn"].strip(), 16) & bit:
+            return "ignored"
+        return "caught" if int(masks["SigCgt"].strip(), 16) & bit else "default"
+    except (KeyError, ValueError):
+        return None
+
+
+def start_child() -> None:
+    """In a child before exec: stop with the launcher (`stop_with_parent`), and start with SIGINT ignored, so
+    an interrupt cannot land in the middle of its imports (a KeyboardInterrupt inside `import torch` is a
+    traceback that says nothing of the run). A node catches SIGINT from its first line of main()
+    (dac_ros.ros.node_main), and the launcher sends its SIGINT once the node catches it
+    (`Launcher.interrupt`)."""
+    stop_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def executable(name: str) -> str:
     """The venv's console script `name` (beside this interpreter), else the one on PATH."""
     local = Path(sys.executable).parent / name
@@ -302,8 +358,8 @@ class Launcher:
         """Both run id and output folder default: claim() may add -2, -3, ... to the run id."""
         if launch.get("bag") and params.get("demos"):
             raise ValueError("give bag:= (streamed) or demos:= (read by the learner), not both")
-        self.grace = float(launch.get("grace", "60"))
-        self.progress_period = float(launch.get("progress", "10"))
+        self.grace = parse_seconds(launch.get("grace", "60"), "grace:=")
+        self.progress_period = parse_seconds(launch.get("progress", "10"), "progress:=")
         self.monitor = None
         self.explicit_domain: tuple[int, str] | None = None
         """(domain, where it came from) when given by domain_id:= or $ROS_DOMAIN_ID."""
@@ -360,6 +416,33 @@ class Launcher:
                                                       "0", "--topics", "/dac/demonstrations", "--wait-for-subscribers",
                                                       "1", "--linger", "5"], essential=False))
 
+    def preflight(self) -> None:
+        """The cheap checks, before any lock, folder or node (dac_ros.ros.preflight): every parameter as the nodes
+        will read it (the params file's and the command line's), then the demonstrations (demos:= or bag:=: read
+        in full, schema, task, dimensions). ValueError with the one line to print."""
+        from dac_ros.ros import preflight, schema
+
+        values: dict = {}
+        if "params_file" in self.launch:
+            for node in self.wanted:
+                values.update(schema.read_params_file(self.launch["params_file"], node))
+        values.update({name: schema.ros_value(text) for name, text in self.params.items()})
+        self.run = schema.check_parameters(values)
+        self.demo_transitions = 0
+        demos, source = (self.launch["bag"], "bag:=") if self.launch.get("bag") else (self.run.demos, "demos:=")
+        if demos and "learner" in self.wanted:
+            t = time.monotonic()
+            summary, self.demo_transitions = preflight.check_demos(demos, self.run.task, self.run.demo_trajectories,
+                                                                   source)
+            self.log(f"demonstrations {summary} (checked in {time.monotonic() - t:.1f} s)")
+
+    def check_outputs(self) -> None:
+        """After claim(): every folder the nodes write into is writable, the checkpoints' with free space for a
+        checkpoint of this run (dac_ros.ros.preflight.check_outputs)."""
+        from dac_ros.ros.preflight import check_outputs
+
+        check_outputs(self.run, self.params, self.demo_transitions)
+
     def claim(self) -> None:
         """Takes this host's locks on the run's output folder and ROS domain, held until release() or exit.
 
@@ -367,6 +450,8 @@ class Launcher:
         one before it); a given run_id:=/output:= keeps its folder (a restart resumes there), and a second
         launcher for a folder in use is refused, naming the run that holds it. The domain: the given one
         (refused when another run holds it) or the first free one from the run id's derived one on."""
+        from dac_ros.ros.preflight import check_folder
+
         if self.default_run_id:
             base, k = self.run_id, 1
             while True:
@@ -376,9 +461,14 @@ class Launcher:
                 except FileExistsError:
                     k += 1
                     self.configure(f"{base}-{k}")
-        self.output.mkdir(parents=True, exist_ok=True)
+                except OSError:
+                    break  # check_folder says why, in one line
+        check_folder(self.output, "output")  # created, writable, MIN_FREE free; ValueError naming the folder
         lock = self.output / OUTPUT_LOCK
-        fd = try_lock(lock)
+        try:
+            fd = try_lock(lock)
+        except OSError as e:
+            raise ValueError(f"output {self.output}: cannot create its lock file {lock} ({e.strerror or e})") from None
         if fd is None:
             raise ValueError(f"output {self.output}: in use by {describe_holder(lock, lock_holder(lock))} "
                              f"(lock {lock}); one launcher writes into a run's folder at a time: wait for it to "
@@ -429,7 +519,7 @@ class Launcher:
         for child in self.children:
             child.proc = subprocess.Popen(child.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
                                           start_new_session=True, text=True, bufsize=1, errors="replace",
-                                          preexec_fn=stop_with_parent)
+                                          preexec_fn=start_child)
             child.reader = threading.Thread(target=self.relay, args=(child, logs / f"{child.name}.log"), daemon=True)
             child.reader.start()
             self.log(f"started {child.name} (pid {child.proc.pid})")
@@ -552,16 +642,27 @@ class Launcher:
         alive = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
         if reason:
             self.log(f"stopping {', '.join(c.name for c in alive) or 'nothing'}: {reason}")
+        now = time.monotonic()
+        for c in alive:
+            if c.stop_asked_at is None:
+                c.stop_asked_at = now
         for sig, timeout in ((signal.SIGINT, STOP_TIMEOUTS[0]), (signal.SIGTERM, STOP_TIMEOUTS[1]),
                              (signal.SIGKILL, 5.0)):
             for c in alive:
                 if c.proc.poll() is None:
+                    if sig == signal.SIGINT:
+                        self.interrupt(c)
+                        continue
+                    c.sigint_pending = False
                     try:
                         os.killpg(c.proc.pid, sig)
                     except ProcessLookupError:
                         pass
             deadline = time.monotonic() + timeout
             while time.monotonic() < deadline and any(c.proc.poll() is None for c in alive):
+                for c in alive:
+                    if c.sigint_pending and c.proc.poll() is None:
+                        self.interrupt(c)
                 time.sleep(0.05)
             if all(c.proc.poll() is not None for c in alive):
                 break
@@ -574,6 +675,32 @@ class Launcher:
             self.log(f"{c.name} stopped with {describe_exit(c.code, stopped=True)}")
         return code
 
+    def interrupt(self, child: Child) -> None:
+        """SIGINT to the child process itself (its own workers are its to stop), or, while it still ignores SIGINT
+        (started so, `start_child`: it is importing), as soon as it catches it."""
+        if sigint_disposition(child.proc.pid) == "ignored":
+            child.sigint_pending = True
+            return
+        child.sigint_pending = False
+        try:
+            os.kill(child.proc.pid, signal.SIGINT)
+        except ProcessLookupError:
+            pass
+
+    def first_error(self) -> tuple[str, str] | None:
+        """(process, line) of the run's first real error: the earliest problem logged before the launcher asked
+        anyone to stop, else what the process whose failure stopped the run said; not the lines that the
+        launcher's own stop caused."""
+        before = [c for c in self.children if c.first_problem and not c.first_problem_after_stop]
+        if before:
+            c = min(before, key=lambda c: c.first_problem_at)
+            return c.name, c.first_problem
+        failed = [c for c in self.children if c.code not in (0, None) and not c.stopped]
+        for c in failed:
+            if c.error_line():
+                return c.name, c.error_line()
+        return None
+
     def report(self) -> None:
         for c in self.children:
             state = ("not started" if c.proc is None else "still running" if c.code is None
@@ -581,7 +708,11 @@ class Launcher:
             problems = "no FATAL/ERROR lines"
             if c.fatal or c.errors:
                 problems = (f"logged {c.fatal + c.errors} fatal/error line(s) ({c.fatal} FATAL or traceback, "
-                            f"{c.errors} ERROR), the first: {c.first_problem}")
+                            f"{c.errors} ERROR), the first"
+                            + (" (after it was asked to stop)" if c.first_problem_after_stop else "")
+                            + f": {c.first_problem}")
+            elif c.error_line():
+                problems = f"no FATAL/ERROR lines; its last line: {c.error_line()}"
             self.log(f"{c.name}: {state}; {problems}")
         if self.monitor is not None:
             line = self.monitor.line()
@@ -598,6 +729,9 @@ class Launcher:
         rrd = Path(self.rerun.out_dir) / self.run_id / "rerun"
         if rrd.exists():
             self.log(f"rerun: {rrd} (open with: rerun {rrd}/*.rrd)")
+        first = self.first_error()
+        if first is not None:
+            self.log(f"first error: {first[0]}: {first[1]}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -608,7 +742,9 @@ def main(argv: list[str] | None = None) -> int:
     launcher = None
     try:
         launcher = Launcher(argv)
+        launcher.preflight()
         launcher.claim()
+        launcher.check_outputs()
     except ValueError as e:
         if launcher is not None:
             launcher.release()

@@ -6,127 +6,29 @@ ranges and descriptions come from the dataclass fields (dac_ros.params). Values 
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
-from dac_ros.config import CONFIGS, RERUN_PARAMS, AlgoConfig, RerunConfig, RunConfig, config_for
-from dac_ros.params import check_value, chosen, field_docs, field_types, ranged, validate
+from dac_ros.config import AlgoConfig, RerunConfig, RunConfig, config_for
+from dac_ros.params import field_docs
+from dac_ros.ros.schema import (  # the rclpy-free schema (re-exported: the names this module always had)
+    NODE_SPECS,
+    RERUN,
+    RERUN_SPECS,
+    RUNTIME,
+    NodeSettings,
+    ParameterError,
+    ParamSpec,
+    _specs,
+    coerce,
+    find_spec,
+)
 
-__all__ = ["NodeParameters", "NodeSettings", "ParameterError", "RERUN", "RUNTIME", "coerce", "field_docs"]
-
-
-class ParameterError(ValueError):
-    """A parameter value a node cannot start with (the message names the parameter and why)."""
-
-
-RUNTIME_FIELD = {"runtime": True}
-
-
-@dataclass
-class NodeSettings:
-    """The settings of the DDS nodes beside RunConfig and the algorithm config; each node declares the ones it
-    uses. Fields marked runtime may change while a node runs; the others are fixed at start-up."""
-
-    mode: str = chosen("lockstep", ("lockstep", "free"))
-    """lockstep: the sim waits for the learner's ack of every transition (exact K updates per step, known
-    policy version); free: every node runs at its own rate."""
-    actor_id: str = "actor0"
-    """Id of the sim/actor pair (Observation.actor_id, Transition.actor_id)."""
-    pair: int = ranged(0, 0, 9999)
-    """sim, actor: index of the sim/actor pair in a fleet; pair i > 0 uses /dac/pair<i>/observation and
-    /dac/pair<i>/action, actor id actor<i> (unless actor_id is given) and seed + i * 15485863 (only pair 0's sim
-    evaluates)."""
-    run_id: str = ""
-    """Shared id of the run (set by the launcher), logged by every node."""
-    status_period: float = ranged(1.0, 0.0, low_open=True, **RUNTIME_FIELD)
-    """Seconds between Status messages."""
-    exit_on_done: bool = True
-    """Exit when the run is finished (sim done; learner: all transitions and the final evaluation consumed)."""
-    threads: int = ranged(0, 0, 1024)
-    """torch threads (0: 1 on the sim and actor, torch's default on the learner)."""
-    action_timeout: float = ranged(1.0, 0.0, low_open=True, **RUNTIME_FIELD)
-    """sim: seconds without an Action before the Observation is re-sent."""
-    ack_timeout: float = ranged(5.0, 0.0, low_open=True, **RUNTIME_FIELD)
-    """sim, lockstep: seconds without a TrainerAck before the Transition is re-sent."""
-    transition_readers: int = ranged(1, 1, 1000)
-    """sim: readers of /dac/transitions matched before the first step (1: the learner; one more for a recorder or
-    a test probe that must see every transition from seq 0)."""
-    rate_hz: float = field(default=0.0, metadata=RUNTIME_FIELD)
-    """sim, free-running: environment steps per second (0: as fast as the actor answers)."""
-    replay_ratio: float = field(default=0.0, metadata=RUNTIME_FIELD)
-    """learner, free-running: cap on updates per transition after warm-up (0: K)."""
-    demo_count: int = 0
-    """learner: demonstration transitions to collect from the stream (0: end marker or idle)."""
-    demo_idle_timeout: float = field(default=5.0, metadata=RUNTIME_FIELD)
-    """learner: the demonstration stream is complete after this many seconds without a new transition (0: wait
-    for the end marker or demo_count)."""
-    demo_marker_node: str = "bag_player"
-    """learner: Status.node whose state 'done' ends the demonstration stream."""
-
-    def __post_init__(self) -> None:
-        validate(self)
-
-
-RERUN = list(RERUN_PARAMS)
-"""The Rerun parameters every node declares (rerun, rerun_dir, rerun_<RerunConfig field>)."""
-
-RUNTIME = {f.name for f in dataclasses.fields(NodeSettings) if f.metadata.get("runtime")}
-"""Parameters that may change while a node runs; the others are fixed at start-up."""
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One declared parameter: its default, type annotation and field metadata (range, choices, check)."""
-
-    default: Any
-    annotation: Any
-    metadata: Any
-    doc: str
-
-    def check(self, value: Any) -> Any:
-        """`value` converted and checked; ValueError with the reason."""
-        return check_value(value, self.annotation, self.metadata)
-
-
-def _specs(cls: type, defaults: Any, names: dict[str, str] | None = None) -> dict[str, ParamSpec]:
-    """ParamSpec per field of the dataclass `cls` (defaults from the instance `defaults`), keyed by the
-    parameter name (`names`: parameter -> field; default: the field names)."""
-    docs, types_ = field_docs(cls), field_types(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    names = names or {name: name for name in fields if name != "algo"}
-    return {param: ParamSpec(getattr(defaults, key), types_[key], fields[key].metadata, docs.get(key, ""))
-            for param, key in names.items()}
-
-
-NODE_SPECS = _specs(NodeSettings, NodeSettings())
-RERUN_SPECS = _specs(RerunConfig, RerunConfig(), RERUN_PARAMS)
-
-
-def find_spec(name: str) -> ParamSpec | None:
-    """The parameter `name` as a RunConfig, algorithm config, node or Rerun field (None if none has it)."""
-    for cls in (RunConfig, *CONFIGS.values()):
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        if name in fields and name != "algo":
-            f = fields[name]
-            default = f.default if f.default is not dataclasses.MISSING else None
-            return ParamSpec(default, field_types(cls)[name], f.metadata, "")
-    return NODE_SPECS.get(name) or RERUN_SPECS.get(name)
-
-
-def coerce(name: str, value: Any, default: Any) -> Any:
-    """`value` as the type of parameter `name` (its field's type, range, choices; an unknown name: the type of
-    `default`, numbers >= 0), converted; ValueError with the reason otherwise."""
-    spec = find_spec(name)
-    if spec is None:
-        if default is None:
-            return value
-        spec = ParamSpec(default, type(default) if not isinstance(default, tuple) else tuple[int, ...], {}, "")
-    return spec.check(value)
+__all__ = ["NODE_SPECS", "NodeParameters", "NodeSettings", "ParamSpec", "ParameterError", "RERUN", "RERUN_SPECS",
+           "RUNTIME", "coerce", "field_docs", "find_spec"]
 
 
 class NodeParameters:
