@@ -20,6 +20,7 @@ import importlib
 import importlib.metadata as md
 import os
 import shutil
+import signal
 import sys
 import time
 from pathlib import Path
@@ -86,7 +87,19 @@ def cmd_run(argv: list[str]) -> int:
               file=sys.stderr)
         return 2
     sys.argv = [name, *rest]
-    return _exit_code(scripts[name].load()())
+
+    def starting(signum, frame) -> None:  # Ctrl-C during the imports: no KeyboardInterrupt inside `import torch`
+        print(f"ros2 run: {signal.Signals(signum).name} while {name} was starting; stopped", file=sys.stderr,
+              flush=True)
+        sys.stdout.flush()
+        os._exit(0)
+
+    previous = signal.signal(signal.SIGINT, starting)
+    try:
+        entry = scripts[name].load()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    return _exit_code(entry())
 
 
 def cmd_launch(argv: list[str]) -> int:

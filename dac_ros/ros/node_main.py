@@ -3,7 +3,14 @@ spin until the node is finished or stopped (Ctrl-C, SIGTERM), a clean shutdown e
 
 SIGINT and SIGTERM only set a flag (rclpy's own handlers are off): the callback running then completes, so
 the node is never interrupted inside an update, and `close()` saves a consistent final state. A second
-signal raises KeyboardInterrupt at once (the user insists)."""
+signal raises KeyboardInterrupt at once (the user insists). A signal while the node is still being built
+(resuming, compiling, loading demonstrations) stops it at once, with exit code 0: nothing is saved yet.
+
+Before rclpy starts, main() reads the command line itself (`dac_ros.ros.schema`): `-h`/`--help` prints
+the node's parameters with their types, ranges and defaults and exits 0; an unknown argument, an unknown
+`-p` name, a bad value or a missing params file is one `[FATAL]` line and exit code 2; the learner checks its
+demonstrations and the learner and sim their output folders (`dac_ros.ros.preflight`), so none of these is
+found only after a compile."""
 
 from __future__ import annotations
 
@@ -25,6 +32,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from dac_ros.config import RunConfig
 from dac_ros.ros.checks import Counters
 from dac_ros.ros.params import RERUN, NodeParameters
 from dac_ros.ros.topics import STATUS, STATUS_QOS
@@ -36,6 +44,51 @@ SPIN_DOWN_TIMEOUT = 30.0
 """Seconds a finished node may take, beyond its linger, to leave the spin loop before it exits regardless."""
 TEARDOWN_TIMEOUT = 15.0
 """Seconds the executor, node and rclpy shutdown (and interpreter exit) may take after close()."""
+NODE_NAMES = {"learner_node.learner": "learner", "sim_node.sim": "sim", "sim_node.actor": "actor"}
+"""The module of a node's factory -> the node's default name (its params-file section; which checks it makes)."""
+
+
+class _StopWhileStarting(KeyboardInterrupt):
+    """SIGINT/SIGTERM while the node is being built: it ends there (nothing to save)."""
+
+
+def command_line(node_factory: Callable[[], DacNode], argv: list[str]) -> int | None:
+    """What main() does before rclpy: --help (0), or the checks of the command line, the parameters, the
+    demonstrations (learner) and the output folders (learner, sim), each failure one [FATAL] line (2).
+    None: go on."""
+    from dac_ros.ros import preflight, schema
+
+    module = getattr(node_factory, "__module__", "")
+    default_name = NODE_NAMES.get(module, "")
+    prog = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else default_name or "node"
+    settings = getattr(sys.modules.get(module), "SETTINGS", None)
+    try:
+        args = schema.parse_ros_args(argv, prog)
+        node = args.node_name(default_name)
+        values = schema.command_line_values(args, node)
+        if args.help:
+            task = values.get("task", RunConfig.task)
+            algorithm = values.get("algorithm", RunConfig.algorithm)
+            summary = (sys.modules.get(module).__doc__ or "").strip().split("\n\n")[0] if module in sys.modules else ""
+            try:
+                text = schema.node_help(prog, list(settings or schema.NODE_SPECS), task, algorithm, summary)
+            except ValueError:  # an unknown task or algorithm: the defaults' help, and the reason
+                text = schema.node_help(prog, list(settings or schema.NODE_SPECS), summary=summary)
+            sys.stdout.write(text)
+            return 0
+        run = schema.check_parameters(values)
+        if default_name == "learner":
+            count = 0
+            if run.demos:
+                _, count = preflight.check_demos(run.demos, run.task, run.demo_trajectories, "parameter demos: ")
+            preflight.check_outputs(run, values, count)
+        elif default_name == "sim":
+            for name, folder in preflight.output_folders(values).items():
+                preflight.check_folder(folder, f"parameter {name}:")
+    except ValueError as e:
+        print(f"[FATAL] {e}", file=sys.stderr, flush=True)
+        return 2
+    return None
 
 
 def ros_environment() -> None:
@@ -211,6 +264,13 @@ class DacNode(Node):
             self._status_timer = self.create_timer(value, self.publish_status)
 
     # ---- lifecycle ------------------------------------------------------------------------------------
+    def wait_for_all_acked(self, publishers, seconds: float) -> None:
+        """Reliable publishers: wait (at most `seconds` each) until every reader has every message."""
+        from rclpy.duration import Duration
+
+        for pub in publishers:
+            pub.wait_for_all_acked(Duration(seconds=seconds))
+
     def finish(self, exit_code: int = 0) -> None:
         """Stop spinning (after `linger` seconds) and exit with `exit_code`."""
         if not self.finished:
@@ -231,16 +291,21 @@ class DacNode(Node):
         self.viz.close()
 
 
+def _stopped_while_starting(e: _StopWhileStarting) -> int:
+    name = signal.Signals(e.args[0]).name if e.args else "signal"
+    print(f"[INFO] {name} while starting: stopped before the node was up (nothing to save)", file=sys.stderr,
+          flush=True)
+    return 0
+
+
 def main(node_factory: Callable[[], DacNode], args: list[str] | None = None) -> int:
     """Run one node until it finishes or is shut down; returns the process exit code. Meant as a process's
     entry point: once the node is closed, a watchdog ends the process should the rest of shutting down hang."""
-    ros_environment()
-    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: every thread's stack to stderr
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node: DacNode | None = None
     executor = None
     code = 1  # an exception escaping below: Python exits with 1
     signals: list[int] = []
+    starting = [True]
 
     def on_signal(signum, frame) -> None:
         if signals:  # the second one: stop now
@@ -248,13 +313,35 @@ def main(node_factory: Callable[[], DacNode], args: list[str] | None = None) -> 
         signals.append(signum)
         if node is not None:
             node.stopped = True
+        elif starting[0]:
+            raise _StopWhileStarting(signum)
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        early = command_line(node_factory, list((sys.argv if args is None else args)[1:]))
+    except _StopWhileStarting as e:
+        early = _stopped_while_starting(e)
+    if early is not None:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        return early
+    ros_environment()
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: every thread's stack to stderr
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except _StopWhileStarting as e:
+        return _stopped_while_starting(e)
+    try:
         try:
             node = node_factory()
+            starting[0] = False
             node.stopped = bool(signals)
+        except _StopWhileStarting as e:
+            starting[0] = False
+            code = _stopped_while_starting(e)
+            return code
         except ValueError as e:  # ParameterError, DemonstrationError, CheckpointError: cannot start
+            starting[0] = False
             print(f"[FATAL] {e}", file=sys.stderr, flush=True)
             code = 2
             return code

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -164,6 +165,9 @@ def known_names() -> dict[str, list[str]]:
     return names
 
 
+ROS_BUILTIN = {"use_sim_time", "start_type_description_service"}
+"""Parameters rclpy declares on every node (and qos_overrides.*): accepted, left to rclpy."""
+
 _NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(inf|nan)", re.IGNORECASE)
 
 
@@ -187,6 +191,7 @@ def check_parameters(values: dict[str, Any], where: str = "parameter") -> RunCon
     algorithm's config with the algorithms that have it, a bad value with its field's reason. ValueError
     '<where> NAME: reason' otherwise. Node settings of any node are accepted (one set serves every node)."""
     known = known_names()
+    values = {n: v for n, v in values.items() if n not in ROS_BUILTIN and not n.startswith("qos_overrides.")}
     for name in values:
         if name not in known:
             close = [k for k in sorted(known) if name.lower() in k or k in name.lower()][:5]
@@ -340,7 +345,26 @@ def command_line_values(args: RosArgs, node: str) -> dict[str, Any]:
 
 
 # ---- help ----------------------------------------------------------------------------------------------
-def describe_spec(spec: ParamSpec) -> str:
+def value_choices(name: str) -> tuple[str, ...] | None:
+    """The values a field with a check function allows, where they are a list: task and algorithm."""
+    from dac_ros.config import TASKS, TEST_TASKS
+
+    return {"task": (*TASKS, *TEST_TASKS), "algorithm": tuple(CONFIGS)}.get(name)
+
+
+_CONSTANTS = re.compile(r"\s*\((?:one of )?[A-Z][A-Z0-9_]{2,}(?:,? (?:or |and )?[A-Z][A-Z0-9_]{2,})*\)")
+
+
+def public_doc(name: str, doc: str) -> str:
+    """A field's docstring line for help text: without the names of Python constants ('(one of TASKS or
+    TEST_TASKS)', '(CONFIGS)'), whose values the help lists instead."""
+    doc = _CONSTANTS.sub("", doc).strip()
+    if name == "task" and "Pendulum" not in doc:
+        doc = doc.rstrip(".") + ": the paper's five tasks (Table 1), or a small test task."
+    return doc
+
+
+def describe_spec(spec: ParamSpec, name: str = "") -> str:
     """'float in (0.0, 1.0], default 0.0003' from the field's type and metadata."""
     annotation = spec.annotation
     kind = getattr(annotation, "__name__", str(annotation)).replace("typing.", "")
@@ -348,7 +372,9 @@ def describe_spec(spec: ParamSpec) -> str:
         kind = "list of ints"
     allowed = ""
     meta = spec.metadata or {}
-    if "choices" in meta:
+    if value_choices(name):
+        allowed = f" one of {', '.join(value_choices(name))}"
+    elif "choices" in meta:
         allowed = f" one of {', '.join(meta['choices'])}"
     elif "range" in meta:
         allowed = f" in {meta['range']}"
@@ -374,16 +400,18 @@ def node_help(prog: str, settings: list[str], task: str = RunConfig.task, algori
              ""]
     if summary:
         lines += [summary, ""]
-    lines += [f"Parameters (-p NAME:=VALUE; the defaults shown are those of task:={task} algorithm:={algorithm}; "
-              "give -p task:=... -p algorithm:=... with --help for theirs). Names of another node's settings "
-              "are accepted and ignored; any other unknown name is refused.", ""]
+    lines += [*textwrap.wrap(f"Parameters (-p NAME:=VALUE; the defaults shown are those of task:={task} "
+                             f"algorithm:={algorithm}: add -p task:=... -p algorithm:=... to --help for theirs). "
+                             "Names of another node's settings are accepted and ignored; any other unknown name is "
+                             "refused. (runtime): may change while the node runs.", 110), ""]
     for title, names in groups:
         lines.append(f"{title}:")
         for name in names:
             spec = specs[name]
             runtime = " (runtime)" if name in RUNTIME else ""
-            lines.append(f"  {name}: {describe_spec(spec)}{runtime}")
+            lines.append(f"  {name}: {describe_spec(spec, name)}{runtime}")
             if spec.doc:
-                lines.append(f"      {spec.doc}")
+                lines += textwrap.wrap(public_doc(name, spec.doc), 110, initial_indent="      ",
+                                       subsequent_indent="      ")
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
