@@ -5,7 +5,14 @@
     ros2 bag record|play|info ...            the bag tools (dac_ros.ros.bag_cli)
     ros2 topic list [-t]                     topics seen on the graph (with types)
     ros2 topic echo TOPIC [--once] [--count N] [--full]   print messages (QoS from dac_ros.ros.topics)
+    ros2 topic info TOPIC [-v]               its type, publishers and subscribers (-v: their nodes and QoS)
+    ros2 topic hz TOPIC [--window N] [--duration S]   message rate, printed every second
+    ros2 node list                           nodes seen on the graph
+    ros2 param list NODE | get NODE NAME     a running node's parameters (its parameter services)
+    ros2 interface show dac_msgs/msg/TYPE    a message definition (.msg file)
     ros2 pkg executables [PKG]               what `ros2 run` can start
+
+Any other command or verb needs a full ROS 2 install (ros2cli); the shim says so in one line, exit 2.
 
 A real ROS 2 `ros2` (ros2cli, e.g. an apt-installed Jazzy) is never shadowed: when one is on PATH (after this
 venv's bin), or under /opt/ros/<distro>/bin (jazzy first; its setup.bash is sourced), every command is
@@ -125,9 +132,138 @@ def cmd_pkg(argv: list[str]) -> int:
     return 0
 
 
-def cmd_topic(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="ros2 topic")
+FULL_ROS2 = ("needs a full ROS 2 install (ros2cli: apt install ros-jazzy-ros2cli, then source "
+             "/opt/ros/jazzy/setup.bash); this venv's ros2 shim has: " + ", ".join(["run", "launch", "bag", "topic",
+                                                                                     "node", "param", "interface",
+                                                                                     "pkg"]))
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse whose unknown verbs and arguments are one line: what, and that a full ROS 2 has the rest."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: {message}; {FULL_ROS2 if 'invalid choice' in message else 'see --help'}\n")
+
+
+class _Graph:
+    """An rclpy node in the current domain for the graph commands; closed with the context."""
+
+    def __init__(self, name: str):
+        import rclpy
+
+        from dac_ros.ros.node_main import ros_environment
+
+        ros_environment()
+        self.rclpy = rclpy
+        rclpy.init()
+        self.node = rclpy.create_node(name, start_parameter_services=False)
+
+    def spin(self, seconds: float, until=None) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline and not (until and until()):
+            self.rclpy.spin_once(self.node, timeout_sec=0.05)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()
+        return exc[0] is KeyboardInterrupt  # Ctrl-C ends a command quietly
+
+
+def _full_name(node: str) -> str:
+    return node if node.startswith("/") else "/" + node
+
+
+def cmd_node(argv: list[str]) -> int:
+    p = _Parser(prog="ros2 node")
     sub = p.add_subparsers(dest="verb", required=True)
+    ls = sub.add_parser("list")
+    ls.add_argument("--wait", type=float, default=1.0, help="seconds of discovery before listing (default 1.0)")
+    a = p.parse_args(argv)
+    with _Graph("ros2_node") as g:
+        g.spin(a.wait)
+        for name, ns in sorted(g.node.get_node_names_and_namespaces()):
+            if name != "ros2_node":
+                print(f"{ns.rstrip('/')}/{name}")
+    return 0
+
+
+def cmd_param(argv: list[str]) -> int:
+    p = _Parser(prog="ros2 param")
+    sub = p.add_subparsers(dest="verb", required=True)
+    ls = sub.add_parser("list")
+    ls.add_argument("node")
+    get = sub.add_parser("get")
+    get.add_argument("node")
+    get.add_argument("name")
+    for q in (ls, get):
+        q.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the node (default 5.0)")
+    a = p.parse_args(argv)
+    from rcl_interfaces.srv import GetParameters, ListParameters
+    from rclpy.parameter import parameter_value_to_python
+
+    node = _full_name(a.node)
+    srv_type, srv = (ListParameters, "list_parameters") if a.verb == "list" else (GetParameters, "get_parameters")
+    with _Graph("ros2_param") as g:
+        client = g.node.create_client(srv_type, f"{node}/{srv}")
+        g.spin(a.timeout, client.service_is_ready)
+        if not client.service_is_ready():
+            print(f"ros2 param {a.verb}: node {node} not found (no {node}/{srv} service within {a.timeout:g} s; "
+                  "is ROS_DOMAIN_ID the node's?)", file=sys.stderr)
+            return 1
+        request = srv_type.Request()
+        if a.verb == "get":
+            request.names = [a.name]
+        future = client.call_async(request)
+        g.spin(a.timeout, future.done)
+        if not future.done():
+            print(f"ros2 param {a.verb}: {node} did not answer within {a.timeout:g} s", file=sys.stderr)
+            return 1
+        result = future.result()
+        if a.verb == "list":
+            for name in sorted(result.result.names):
+                print(f"  {name}")
+            return 0
+        if not result.values or result.values[0].type == 0:  # PARAMETER_NOT_SET
+            print(f"ros2 param get: {node} has no parameter {a.name!r}", file=sys.stderr)
+            return 1
+        value = parameter_value_to_python(result.values[0])
+        print(f"{a.name}: {list(value) if isinstance(value, tuple | list) or hasattr(value, 'tolist') else value!r}")
+        return 0
+
+
+def cmd_interface(argv: list[str]) -> int:
+    p = _Parser(prog="ros2 interface")
+    sub = p.add_subparsers(dest="verb", required=True)
+    show = sub.add_parser("show")
+    show.add_argument("type", help="pkg/msg/Type, e.g. dac_msgs/msg/Status")
+    a = p.parse_args(argv)
+    from dac_ros.bags.errors import UnknownMessageTypeError
+    from dac_ros.bags.schema import find_msg_file
+
+    try:
+        sys.stdout.write(find_msg_file(a.type).read_text())
+    except UnknownMessageTypeError as e:
+        print(f"ros2 interface show: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_topic(argv: list[str]) -> int:
+    p = _Parser(prog="ros2 topic")
+    sub = p.add_subparsers(dest="verb", required=True)
+    info = sub.add_parser("info")
+    info.add_argument("topic")
+    info.add_argument("-v", "--verbose", action="store_true", help="each endpoint's node and QoS")
+    info.add_argument("--wait", type=float, default=3.0, help="seconds of discovery at most, until an endpoint is "
+                      "seen (default 3.0)")
+    hz = sub.add_parser("hz")
+    hz.add_argument("topic")
+    hz.add_argument("--window", "-w", type=int, default=10000, help="messages the rate is averaged over "
+                    "(default 10000)")
+    hz.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (default 0: at Ctrl-C)")
     ls = sub.add_parser("list")
     ls.add_argument("-t", "--show-types", action="store_true")
     ls.add_argument("--wait", type=float, default=1.0, help="seconds of discovery before listing")
@@ -137,6 +273,10 @@ def cmd_topic(argv: list[str]) -> int:
     echo.add_argument("--count", type=int, default=0)
     echo.add_argument("--full", action="store_true", help="print arrays in full")
     a = p.parse_args(argv)
+    if a.verb == "info":
+        return topic_info(a)
+    if a.verb == "hz":
+        return topic_hz(a)
 
     import rclpy
 
@@ -182,6 +322,66 @@ def cmd_topic(argv: list[str]) -> int:
         rclpy.try_shutdown()
 
 
+def _topic_type(g: _Graph, topic: str, wait: float) -> str | None:
+    from dac_ros.ros import topics
+
+    def seen() -> str | None:
+        return next((t[0] for n, t in g.node.get_topic_names_and_types() if n == topic), None)
+
+    g.spin(wait, lambda: seen() is not None and g.node.count_publishers(topic) + g.node.count_subscribers(topic) > 0)
+    return seen() or topics.TYPES.get(topic)
+
+
+def topic_info(a) -> int:
+    with _Graph("ros2_topic") as g:
+        type_name = _topic_type(g, a.topic, a.wait)
+        g.spin(0.3)  # the other endpoints of a topic just seen
+        pubs, subs = g.node.get_publishers_info_by_topic(a.topic), g.node.get_subscriptions_info_by_topic(a.topic)
+        if type_name is None and not pubs and not subs:
+            print(f"ros2 topic info: unknown topic {a.topic} (not seen within {a.wait:g} s)", file=sys.stderr)
+            return 1
+        print(f"Type: {type_name}")
+        for label, endpoints in (("Publisher", pubs), ("Subscription", subs)):
+            print(f"{label} count: {len(endpoints)}")
+            if a.verbose:
+                for e in endpoints:
+                    q = e.qos_profile
+                    print(f"  node {e.node_namespace.rstrip('/')}/{e.node_name}: {q.reliability.name}, "
+                          f"{q.durability.name}")  # discovery carries no history or depth
+    return 0
+
+
+def topic_hz(a) -> int:
+    import importlib as _importlib
+    from collections import deque
+
+    from dac_ros.ros import topics
+
+    with _Graph("ros2_topic") as g:
+        type_name = _topic_type(g, a.topic, 5.0)
+        if type_name is None:
+            print(f"ros2 topic hz: no publisher of {a.topic} seen (and not a dac topic)", file=sys.stderr)
+            return 1
+        pkg, ns, cls = type_name.split("/")
+        msg_cls = getattr(_importlib.import_module(f"{pkg}.{ns}"), cls)
+        times: deque[float] = deque(maxlen=max(2, a.window))
+        g.node.create_subscription(msg_cls, a.topic, lambda m: times.append(time.monotonic()),
+                                   topics.QOS.get(a.topic, topics.STEP_QOS))
+        start = shown = time.monotonic()
+        while a.duration <= 0 or time.monotonic() - start < a.duration:
+            g.spin(0.1)
+            if time.monotonic() - shown >= 1.0:
+                shown = time.monotonic()
+                if len(times) >= 2:
+                    gaps = [t1 - t0 for t0, t1 in zip(times, list(times)[1:])]
+                    mean = sum(gaps) / len(gaps)
+                    print(f"average rate: {1.0 / mean:.3f}\n\tmin: {min(gaps):.3f}s max: {max(gaps):.3f}s "
+                          f"window: {len(times)}", flush=True)
+                else:
+                    print("no new messages", flush=True)
+    return 0
+
+
 def format_message(msg, indent: str = "", full: bool = False) -> str:
     """A message as YAML-like text; long arrays shortened unless `full`."""
     lines = []
@@ -208,7 +408,8 @@ def _exit_code(result) -> int:
     return result if isinstance(result, int) else 0
 
 
-COMMANDS = {"run": cmd_run, "launch": cmd_launch, "bag": cmd_bag, "topic": cmd_topic, "pkg": cmd_pkg}
+COMMANDS = {"run": cmd_run, "launch": cmd_launch, "bag": cmd_bag, "topic": cmd_topic, "node": cmd_node,
+            "param": cmd_param, "interface": cmd_interface, "pkg": cmd_pkg}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -218,10 +419,17 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()
         sys.stderr.flush()
         os.execv(real[0], [*real, *argv])
-    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
-        print(__doc__, file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
-        return 0 if argv and argv[0] in ("-h", "--help") else 2
-    return COMMANDS[argv[0]](argv[1:])
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__, file=sys.stdout if argv else sys.stderr)
+        return 0 if argv else 2
+    if argv[0] not in COMMANDS:
+        print(f"ros2 {argv[0]}: {FULL_ROS2}", file=sys.stderr)
+        return 2
+    try:
+        return COMMANDS[argv[0]](argv[1:])
+    except BrokenPipeError:  # `ros2 param list /learner | head`: the reader has gone
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

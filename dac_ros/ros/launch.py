@@ -9,22 +9,8 @@ FATAL/ERROR lines it logged are reported, and a FATAL line or traceback makes th
 Usage (after `bash scripts/setup.sh && source scripts/env.sh`):
     ros2 launch dac_ros train task:=Hopper-v5 seed:=0 demos:=bags/hopper total_steps:=1000000
     dac-launch task:=InvertedPendulum-v5 algorithm:=sac total_steps:=5000 hidden:=[64,64]
-Launch arguments (every other name:=value becomes `-p name:=value` on every node):
-    run_id:=ID          default <task>_<algorithm>_s<seed>_<date>-<time>, with -2, -3, ... when that folder exists
-    output:=DIR         default runs/<run_id>: results.csv, checkpoints/, logs/<node>.log, launch.json
-                        (one launcher at a time: a second one for the same folder is refused)
-    domain_id:=N        ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID, else a free one, first trying the one
-                        derived from run_id); refused when another run on this host holds it
-    discovery:=RANGE    ROS_AUTOMATIC_DISCOVERY_RANGE: localhost (default), subnet, off, system_default
-                        (default: $ROS_AUTOMATIC_DISCOVERY_RANGE, else localhost)
-    peers:=H1;H2        ROS_STATIC_PEERS, hosts or addresses (';' or ',' between them; default: $ROS_STATIC_PEERS)
-    bag:=PATH           stream this demonstration bag to the learner (`ros2 bag play PATH`) instead of demos:=
-    params_file:=PATH   a ROS 2 parameters YAML for every node
-    grace:=S            seconds the others get once one node finished (default 60)
-    nodes:=LIST         the nodes to start (default learner,actor,sim)
-    actors:=N           sim/actor pairs feeding the one learner (default 1): actor, sim, then actor1, sim1, ... with
-                        -p pair:=i (their own observation/action topics, actor id actor<i>, seed + i * 15485863)
-    progress:=S         seconds between progress lines drawn from /dac/status (default 10; 0: none)
+Launch arguments: `dac-launch --show-args` (the table LAUNCH_ARG_DOCS below); every other name:=value is a
+node parameter, given as `-p name:=value` to every node (`learner_node --help` lists them).
 Exit code: 0 when every node finished cleanly; a node's own code (128+signal when killed) when it died; 1 when a
 node logged FATAL or a traceback (even if it then exited 0), did not finish within grace, or did not stop
 cleanly when asked; 130 (SIGINT) or 143 (SIGTERM) when interrupted and every node stopped cleanly; 2 for bad
@@ -53,8 +39,26 @@ from dac_ros.config import RerunConfig, rerun_param
 
 NODES = {"learner": "learner_node", "actor": "actor_node", "sim": "sim_node"}
 """Node name -> console script, in start order (the learner first: it publishes the initial policy)."""
-LAUNCH_ARGS = {"run_id", "output", "domain_id", "bag", "params_file", "grace", "nodes", "progress", "discovery",
-               "peers", "actors"}
+LAUNCH_ARG_DOCS: dict[str, tuple[str, str]] = {
+    "run_id": ("<task>_<algorithm>_s<seed>_<date>-<time>",
+               "id of the run; the default gets -2, -3, ... while that folder exists"),
+    "output": ("runs/<run_id>", "results.csv, checkpoints/, logs/<node>.log, launch.json (one launcher at a time: "
+                                "a second one for the same folder is refused)"),
+    "domain_id": ("$ROS_DOMAIN_ID, else a free one", "ROS_DOMAIN_ID of the run, first trying the one derived from "
+                                                     "run_id; refused when another run on this host holds it"),
+    "discovery": ("$ROS_AUTOMATIC_DISCOVERY_RANGE, else localhost",
+                  "ROS_AUTOMATIC_DISCOVERY_RANGE: localhost, subnet, off or system_default"),
+    "peers": ("$ROS_STATIC_PEERS", "ROS_STATIC_PEERS, hosts or addresses (';' or ',' between them)"),
+    "bag": ("none", "stream this demonstration bag to the learner (dac-bag play PATH) instead of demos:="),
+    "params_file": ("none", "a ROS 2 parameters YAML for every node"),
+    "grace": ("60", "seconds the others get once one node finished"),
+    "nodes": ("learner,actor,sim", "the nodes to start"),
+    "actors": ("1", "sim/actor pairs feeding the one learner: actor, sim, then actor1, sim1, ... with -p pair:=i "
+                    "(their own observation/action topics, actor id actor<i>, seed + i * 15485863); 1..64"),
+    "progress": ("10", "seconds between progress lines drawn from /dac/status (0: none)"),
+}
+"""The launcher's own arguments: name -> (default, what it does); `--show-args` and `--help` print this table."""
+LAUNCH_ARGS = set(LAUNCH_ARG_DOCS)
 STOP_TIMEOUTS = (10.0, 5.0)
 """Seconds after SIGINT before SIGTERM, and after SIGTERM before SIGKILL."""
 DOMAINS = range(1, 101)
@@ -734,10 +738,28 @@ class Launcher:
             self.log(f"first error: {first[0]}: {first[1]}")
 
 
+def show_args() -> str:
+    """The launch arguments, as `ros2 launch ... --show-args` lists a launch file's."""
+    import textwrap
+
+    lines = ["Arguments (pass arguments as '<name>:=<value>'):", ""]
+    for name, (default, text) in LAUNCH_ARG_DOCS.items():
+        lines.append(f"    '{name}':")
+        lines += textwrap.wrap(text, 100, initial_indent="        ", subsequent_indent="        ")
+        lines += [f"        (default: '{default}')", ""]
+    lines += ["    Any other '<name>:=<value>' is a node parameter, given to every node as -p <name>:=<value>",
+              "    (learner_node --help, sim_node --help and actor_node --help list them, with ranges and defaults).",
+              ""]
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] in ("-h", "--help"):
-        print(__doc__)
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__ + "\n" + show_args())
+        return 0
+    if any(a in ("-s", "--show-args", "--show-arguments") for a in argv):
+        print(show_args())
         return 0
     launcher = None
     try:
