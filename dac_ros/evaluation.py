@@ -125,6 +125,23 @@ def read_csv(path: str | os.PathLike) -> list[EvaluationRecord]:
     return out
 
 
+def read_run_rows(path: str | os.PathLike, task: str, algorithm: str, seed: int) -> list[EvaluationRecord]:
+    """One run's rows of a results CSV, in file order (none for a missing or empty file; rows that do not
+    parse, or of other runs, are skipped)."""
+    path = Path(path)
+    if not path.exists() or path.stat().st_size == 0:
+        return []
+    out = []
+    with path.open(newline="") as f:
+        for r in csv.DictReader(f):
+            try:
+                if (r["task"], r["algorithm"], int(r["seed"])) == (task, algorithm, seed):
+                    out.append(EvaluationRecord.from_row(r))
+            except (KeyError, TypeError, ValueError):
+                continue
+    return out
+
+
 def restore_rows(path: str | os.PathLike, records: list[EvaluationRecord]) -> int:
     """Write back the rows of `records` (one run's evaluations, as its checkpoint holds them) that a results
     CSV lacks, for instance a file lost with a work tree while the checkpoint survived; the number written.

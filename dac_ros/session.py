@@ -4,7 +4,8 @@ and everything a run keeps around it. Transport (DDS or a direct call) stays wit
 A RunSession owns
 - demonstration set-up, with the task and dimension checks of `dac_ros.demos.load_demonstrations`;
 - resume from its checkpoint, and the one rule for when a checkpoint is due;
-- the results CSV (the evaluation protocol of Section 5.1) and done detection;
+- the results CSV (the evaluation protocol of Section 5.1), one row per evaluation step of the run, and done
+  detection;
 - the learner's statistics CSV (`train_stats`, dac_ros/train_stats.py);
 - the update budget: K per transition in lockstep, capped by `replay_ratio` when free-running;
 - progress (steps/s, updates/s, last evaluation, time left) and its observers (`dac_ros.hooks.RunHooks`).
@@ -29,12 +30,18 @@ from dac_ros.evaluation import (
     append_csv,
     current_commit,
     drop_rows_after,
+    read_run_rows,
     restore_rows,
 )
 from dac_ros.hooks import RunHooks
 from dac_ros.simloop import evaluation_due
 from dac_ros.train_stats import TrainStats
 from dac_ros.types import Demonstrations, Transition
+
+
+class ResultsConflict(ValueError):
+    """The results CSV already holds a different row for an evaluation step of this run (task, algorithm,
+    seed): the step is not written twice."""
 
 
 class RunSession:
@@ -54,6 +61,13 @@ class RunSession:
         self.commit = current_commit()
         self.evaluations: list[EvaluationRecord] = []
         self.evaluated_steps: set[int] = set()
+        self._held: dict[int, EvaluationRecord] | None = None  # this run's rows in the results CSV, read lazily
+        self.doubled: list[int] = []
+        """Steps the results CSV held twice for this run when read (a file an earlier writer doubled)."""
+        self.conflicts: list[int] = []
+        """Steps refused because the results CSV holds a different row for them (ResultsConflict)."""
+        self.deduplicated: list[int] = []
+        """Steps the results CSV already held identically (a re-sent evaluation after a restart): not written."""
         self.train_stats = (TrainStats(run.train_stats, run.task, run.algorithm, run.seed, run.train_stats_interval,
                                        self.commit) if run.train_stats else None)
         self.last_checkpoint_step = 0
@@ -100,6 +114,7 @@ class RunSession:
             restored = restore_rows(run.results, self.evaluations)
             if restored:
                 self.log(f"{run.results}: wrote back {restored} row(s) of the checkpoint that the file lacked")
+            self._held = None
         if self.train_stats is not None:
             drop_rows_after(run.train_stats, run.task, run.algorithm, run.seed, self.core.env_steps)
             self.train_stats.restart()
@@ -187,19 +202,61 @@ class RunSession:
         for h in self.hooks:
             h.on_episode(record)
 
+    def held_rows(self) -> dict[int, EvaluationRecord]:
+        """This run's rows (task, algorithm, seed) in the results CSV by step, as the file holds them."""
+        if self._held is None:
+            self._held = {}
+            if self.run.results:
+                run = self.run
+                for r in read_run_rows(run.results, run.task, run.algorithm, run.seed):
+                    if r.env_step in self._held and r.env_step not in self.doubled:
+                        self.doubled.append(r.env_step)
+                    self._held[r.env_step] = r
+        return self._held
+
     def record_evaluation(self, record: EvaluationRecord) -> bool:
         """Append one evaluation to the results CSV and tell the hooks; False (nothing written) for a step
-        already recorded, as a re-sent result is."""
-        if record.env_step in self.evaluated_steps:
+        already recorded, as a re-sent result is. The file holds each step of the run once: a step it already
+        holds with the same result (an evaluation re-sent to a learner restarted without a checkpoint) is taken
+        as recorded and not written again; with another result, ResultsConflict (nothing written; the step
+        counts as recorded, in `conflicts`)."""
+        step = record.env_step
+        if step in self.evaluated_steps:
             return False
         record.commit = record.commit or self.commit
+        held = self.held_rows().get(step) if self.run.results else None
+        if held is not None and not same_result(held, record):
+            self.evaluated_steps.add(step)
+            self.conflicts.append(step)
+            raise ResultsConflict(
+                f"{self.run.results} already holds a different row for step {step} of {record.task} "
+                f"{record.algorithm} seed {record.seed} (policy v{held.policy_version}, return "
+                f"{held.mean_return:.2f}; this one v{record.policy_version}, {record.mean_return:.2f}); not written "
+                "(a results file of an earlier run? give this run its own)")
         self.evaluations.append(record)
-        self.evaluated_steps.add(record.env_step)
-        if self.run.results:
+        self.evaluated_steps.add(step)
+        if held is not None:
+            self.deduplicated.append(step)
+            self.log(f"{self.run.results} already holds this evaluation at step {step} (the same result); "
+                     "not written again")
+        elif self.run.results:
             append_csv(self.run.results, record)
+            self.held_rows()[step] = record
         for h in self.hooks:
             h.on_evaluation(record)
         return True
+
+    def results_problems(self) -> str:
+        """'' when the results CSV holds each evaluation step of this run once and no row was refused; else
+        what is wrong, in one line."""
+        problems = []
+        if self.doubled:
+            problems.append(f"{self.run.results} holds step(s) {', '.join(map(str, sorted(self.doubled)))} twice")
+        if self.conflicts:
+            problems.append(f"{len(self.conflicts)} evaluation(s) refused (step(s) "
+                            f"{', '.join(map(str, sorted(self.conflicts)))}): {self.run.results} holds other rows "
+                            "for them")
+        return "; ".join(problems)
 
     @property
     def finished(self) -> bool:
@@ -257,6 +314,13 @@ class RunSession:
             self.train_stats.flush()
         for h in self.hooks:
             h.on_close()
+
+
+def same_result(a: EvaluationRecord, b: EvaluationRecord) -> bool:
+    """The same evaluation: run, step, policy version and every return (the commit may differ)."""
+    return ((a.task, a.algorithm, a.seed, a.env_step, a.policy_version) ==
+            (b.task, b.algorithm, b.seed, b.env_step, b.policy_version) and list(map(float, a.returns)) ==
+            list(map(float, b.returns)))
 
 
 def format_progress(p: dict[str, float], label: str = "") -> str:

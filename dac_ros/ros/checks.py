@@ -10,6 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from dac_ros.link.receiver import SEQ_WINDOW  # the learner's transitions: its Receiver judges their seqs
 from dac_ros.types import Demonstrations, Transition
 
 KINDS = ("shape", "nonfinite", "task", "duplicate", "peer", "other")
@@ -73,9 +74,6 @@ def check_vector(name: str, values: np.ndarray, dim: int) -> tuple[str, str] | N
     return ("nonfinite", f"non-finite {bad}") if bad else None
 
 
-SEQ_WINDOW = 1_000_000
-"""Largest plausible jump of an actor's transition seq; a seq further ahead of the last accepted one is
-refused (kind "peer"): accepted, it would make every real transition after it a duplicate."""
 
 
 class TransitionChecker:
@@ -92,11 +90,9 @@ class TransitionChecker:
     def where(self, t: Transition) -> str:
         return f"{self.what} seq {t.seq} from {t.actor_id!r} (episode {t.episode_id}, step {t.step})"
 
-    def check(self, t: Transition) -> Verdict:
-        """Validate `t` and, when valid, record its seq as accepted."""
-        c = self.counters
-        c.received += 1
-        where = self.where(t)
+    def validate(self, t: Transition) -> tuple[str, str] | None:
+        """(kind, reason) when the content of `t` is invalid (task, dims, finite values), else None; its seq
+        is not judged (the learner's transitions: dac_ros.link.Receiver)."""
         problem = None
         if t.task != self.task:
             problem = "task", f"task {t.task!r}, this learner trains {self.task!r}"
@@ -108,6 +104,14 @@ class TransitionChecker:
                     break
             if problem is None and not (np.isfinite(t.reward) and np.isfinite(t.true_reward)):
                 problem = "nonfinite", f"non-finite reward {t.reward} / true_reward {t.true_reward}"
+        return problem
+
+    def check(self, t: Transition) -> Verdict:
+        """Validate `t` and, when valid, record its seq as accepted."""
+        c = self.counters
+        c.received += 1
+        where = self.where(t)
+        problem = self.validate(t)
         if problem is None:
             last = self.last_seq.get(t.actor_id)
             if last is not None and t.seq <= last:

@@ -6,8 +6,8 @@ Usage (after `bash scripts/setup.sh && source scripts/env.sh`; with an actor and
     ros2 run sim_node sim_node --ros-args -p task:=Hopper-v5 -p seed:=0 -p mode:=lockstep
 Lockstep (default): after each Transition the sim waits for the learner's TrainerAck before the next
 Observation, and asks the actor for the acked policy version. Free-running: no acks, own pace (rate_hz).
-Every transition and evaluation stays in a log (also in the checkpoint) until the learner says it is in
-its checkpoint, so a restarted learner gets again what it lost (docs/ros.md, "Faults and restarts").
+The delivery protocol (the log kept until the learner holds it durably, re-sends, the ack wait) is
+`dac_ros.link.Sender`; this node moves its messages (docs/ros.md, "Faults and restarts").
 A fleet: `-p pair:=i` (i > 0) gives the pair its own topics, actor id and seed; only pair 0 evaluates, at the
 steps of the run's schedule its own or the learner's step count reaches first; every sim stops once the
 learner's step budget is reached and ends with the learner (docs/ros.md, "A fleet").
@@ -19,14 +19,14 @@ import json
 import os
 import sys
 import time
-from collections import OrderedDict, deque
 from pathlib import Path
 
 import numpy as np
 from dac_msgs.msg import Action, EpisodeResult, EvaluationResult, Observation, Status, TrainerAck, Transition
-from rclpy.duration import Duration
 
 from dac_ros.evaluation import EvaluationRecord
+from dac_ros.link import Sender
+from dac_ros.link.store import transition_from_json, transition_to_json
 from dac_ros.ros import topics
 from dac_ros.ros.checks import check_action
 from dac_ros.ros.convert import (
@@ -42,37 +42,9 @@ from dac_ros.ros.convert import (
 from dac_ros.ros.node_main import DacNode
 from dac_ros.ros.node_main import main as node_main
 from dac_ros.simloop import ActRequest, SimLoop
-from dac_ros.types import Transition as TransitionData
 
 SETTINGS = ["mode", "actor_id", "pair", "transition_readers", "run_id", "status_period", "exit_on_done",
             "action_timeout", "ack_timeout", "rate_hz"]
-REPLAY_BURST = 100
-"""Free-running: logged transitions re-sent per 10 ms tick after a learner's nack."""
-REPLAY_WINDOW = 200
-"""Free-running re-send window: at most this many seqs past the learner's acknowledged position in flight, so
-the re-sends of a fleet's sims together stay within the learner's reader (it keeps 1000) instead of pushing
-out the very seq it asked for (which made it ask again: a re-send storm)."""
-TAIL_STALL = 2.0
-"""Free-running, done: seconds the learner's position may stay below this sim's last seq (its acks still coming),
-counted from the later of its last move and this sim's done, before the sim re-sends the tail. Lost last
-transitions leave no later seq that would show the learner a gap."""
-LOG_LIMIT = 50_000
-"""Free-running: the sim pauses when this many transitions wait for the learner's checkpoint (a learner
-that is down); lockstep never gets near it (the learner checkpoints every checkpoint_interval)."""
-
-
-def transition_to_json(t: TransitionData) -> dict:
-    return {"seq": t.seq, "actor_id": t.actor_id, "episode_id": t.episode_id, "step": t.step,
-            "policy_version": t.policy_version, "task": t.task, "obs": t.obs.tolist(), "action": t.action.tolist(),
-            "reward": t.reward, "true_reward": t.true_reward, "next_obs": t.next_obs.tolist(),
-            "terminated": t.terminated, "truncated": t.truncated}
-
-
-def transition_from_json(d: dict) -> TransitionData:
-    return TransitionData(int(d["seq"]), str(d["actor_id"]), int(d["episode_id"]), int(d["step"]),
-                          int(d["policy_version"]), str(d["task"]), np.asarray(d["obs"], np.float32),
-                          np.asarray(d["action"], np.float32), float(d["reward"]), float(d["true_reward"]),
-                          np.asarray(d["next_obs"], np.float32), bool(d["terminated"]), bool(d["truncated"]))
 
 
 class SimNode(DacNode):
@@ -88,22 +60,15 @@ class SimNode(DacNode):
                             p.algo.warmup_steps, run.eval_interval, run.eval_episodes if self.evaluator else 0,
                             actor_id=self.actor_id, algorithm=run.algorithm)
         self.learner_steps = 0  # transitions the learner consumed, all pairs together (its acks and Status)
-        self.learner_done = False
         self.min_policy_version = 1 if self.lockstep else 0  # lockstep: the learner's initial weights
         self.update_step = 0
-        self.log: OrderedDict[int, Transition] = OrderedDict()  # published, not yet in the learner's checkpoint
-        self.eval_log: dict[int, EvaluationResult] = {}  # the same for evaluations, by env step
-        self.learner_incarnation = 0  # of the learner whose acks are taken (0: none heard yet)
-        self.learner_next: int | None = None  # the seq that learner needs next from this sim
-        self.learner_next_since = 0.0  # monotonic time learner_next last changed (free-running: a stalled tail)
-        self.done_at = 0.0  # monotonic time this sim became done
-        self.replaying = False  # re-sending logged transitions the learner lacks; no new steps meanwhile
-        self.replay: deque[int] = deque()  # free-running: seqs still to re-send
+        self.sender: Sender[Transition, EvaluationResult] = Sender(self.lockstep, time.monotonic)
         self.eval_snapshot: tuple[dict, int] | None = None  # (loop state, label) when the running round began
         self.checkpoint_path = Path(run.checkpoint_dir) / f"sim_{self.actor_id}.json" if run.checkpoint_dir else None
         self.last_checkpoint_step = 0
         if self.checkpoint_path is not None and self.checkpoint_path.exists():
             self.restore(self.checkpoint_path)
+        self.sender.head = self.loop.transition_seq
 
         self.obs_topic, self.action_topic = (topics.pair_topic(t, self.pair) for t in (topics.OBSERVATION,
                                                                                       topics.ACTION))
@@ -115,17 +80,14 @@ class SimNode(DacNode):
         # both modes: lockstep acks, and (free-running too) the learner's durable position and its nacks
         self.create_subscription(TrainerAck, topics.TRAINER_ACK, self.on_ack, topics.ACK_QOS)
         self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
-        self.learner_busy_until = 0.0  # lockstep: the learner is collecting demonstrations until then
-        self.busy_learner = ""
+        self.busy_learner = ""  # lockstep: the learner collecting demonstrations (the sender holds its time-out)
 
         self.request: ActRequest | None = None  # waiting for its Action
         self.obs_msg: Observation | None = None
         self.obs_sent = 0.0
-        self.transition_msg: Transition | None = None  # lockstep: waiting for its TrainerAck
-        self.transition_sent = 0.0
         self.stored_action: tuple[np.ndarray, int] | None = None  # free-running with rate_hz: next tick
         self.obs_resends = self.transition_resends = 0
-        self.started = self.last_step = 0.0
+        self.started = 0.0
         self.exit_held = False  # done, waiting for the learner before exiting (logged once)
         self.create_timer(0.01, self.on_tick)
         self.rate_timer = None
@@ -162,7 +124,7 @@ class SimNode(DacNode):
 
     def next_request(self) -> None:
         """Ask the actor for the next action, or finish (not while re-sending what a learner lacks)."""
-        if self.replaying or (not self.lockstep and len(self.log) >= LOG_LIMIT):
+        if self.sender.paused:
             return  # on_tick asks again
         if self.budget_reached and not self.loop.evaluating:
             return self.finish_run()
@@ -204,20 +166,10 @@ class SimNode(DacNode):
         req, self.request = self.request, None
         out = self.loop.feed(action, policy_version)
         self.viz.log_sim(self.loop, req, out)
-        self.last_step = time.monotonic()
-        skip = False
         if out.transition is not None:  # first: the learner's work is on the critical path
             msg = transition_to_msg(out.transition)
-            self.log[msg.seq] = msg
-            # a restarted sim catching up with a learner that has this seq already: it needs no re-send
-            skip = self.lockstep and self.learner_next is not None and msg.seq < self.learner_next
-            if not skip:
-                self.transition_msg = msg
-                self.transition_sent = self.last_step
-                if not self.replaying:  # else it goes in order, after those the learner lacks
-                    self.transition_pub.publish(msg)
-                elif not self.lockstep:
-                    self.replay.append(msg.seq)
+            if self.sender.add(msg.seq, msg):
+                self.transition_pub.publish(msg)
             if self.loop.evaluating:
                 self.snapshot_round()
         if out.episode is not None:
@@ -226,81 +178,45 @@ class SimNode(DacNode):
             if self.loop.evaluating:  # the next scheduled round begins at once
                 self.snapshot_round()
             e = out.evaluation
-            self.eval_log[e.env_step] = evaluation_to_msg(e)
-            self.evaluation_pub.publish(self.eval_log[e.env_step])
+            self.sender.add_evaluation(e.env_step, evaluation_to_msg(e))
+            self.evaluation_pub.publish(self.sender.eval_log[e.env_step])
             self.get_logger().info(f"evaluation at step {e.env_step} (policy v{e.policy_version}): return "
                                    f"{e.mean_return:.1f} +- {e.std_return:.1f} over {len(e.returns)} episodes")
         if out.transition is not None:
-            if self.lockstep and not skip:
-                return  # on_ack continues
-            self.transition_msg = None
+            if self.sender.waiting:
+                return  # lockstep: on_ack continues
             self.maybe_checkpoint()
         self.next_request()
 
     def on_ack(self, msg: TrainerAck) -> None:
-        """An ack (lockstep), a free-running learner's position, or a nack: re-send from msg.next_seq."""
+        """An ack (lockstep), a free-running learner's position, or a nack: the sender decides what follows."""
         if msg.actor_id != self.actor_id:
             return  # another pair's
         if msg.run_id != self.run_id:
             self.counters.received += 1
             return self.reject("peer", f"ack of seq {msg.seq} from a learner of run {msg.run_id!r}, this sim "
                                        f"serves run {self.run_id!r}")
-        if msg.incarnation < self.learner_incarnation:
+        done = self.state == "done"
+        stepping = self.state not in ("done", topics.FINISHING_STATE) and not self.sender.paused
+        out = self.sender.on_ack(msg.incarnation, msg.next_seq, msg.durable_seq, msg.durable_eval_step, msg.nack,
+                                 done, stepping)
+        if out.ignored:
             return  # from a learner that has since restarted, still in flight
-        new = msg.incarnation != self.learner_incarnation
-        before = self.learner_next
-        if new:
-            if self.learner_incarnation:
-                self.get_logger().info(f"the learner restarted (incarnation {msg.incarnation}); it needs seq "
-                                       f"{msg.next_seq} next, this sim is at {self.loop.transition_seq}")
-            self.learner_incarnation, self.learner_next = msg.incarnation, msg.next_seq
-            for e in self.eval_log.values():  # the learner records each evaluation once
-                self.evaluation_pub.publish(e)
-        elif msg.nack or self.learner_next is None:
-            self.learner_next = msg.next_seq
-        else:
-            self.learner_next = max(self.learner_next, msg.next_seq)
-        if self.learner_next != before:
-            self.learner_next_since = time.monotonic()
-        while self.log and next(iter(self.log)) <= msg.durable_seq:  # in seq order
-            self.log.popitem(last=False)
-        for step in [s for s in self.eval_log if s <= msg.durable_eval_step]:
-            del self.eval_log[step]
+        if out.restarted:
+            self.get_logger().info(f"the learner restarted (incarnation {msg.incarnation}); it needs seq "
+                                   f"{msg.next_seq} next, this sim is at {self.loop.transition_seq}")
+        for e in out.evaluations:  # the learner records each evaluation once
+            self.evaluation_pub.publish(e)
         if self.lockstep:
             self.min_policy_version, self.update_step = msg.policy_version, msg.update_step
         self.heard_learner(msg.env_step)  # before the next request: a round it makes due comes first
-        behind = self.learner_next < self.loop.transition_seq
-        # a nack; free-running also a restarted learner's first position (a sim that is done sends nothing
-        # the learner could nack)
-        stalled = (not self.lockstep and self.state == "done" and not msg.nack and not new and not self.replaying
-                   and time.monotonic() - max(self.learner_next_since, self.done_at) > TAIL_STALL)
-        if behind and not self.learner_done and (msg.nack or (new and not self.lockstep and not self.replaying)):
-            self.get_logger().info(f"the learner asks for seq {self.learner_next} on; re-sending "
-                                   f"{self.loop.transition_seq - self.learner_next} transition(s) from the log")
-            self.replay_from(self.learner_next)
-        elif behind and not self.learner_done and stalled:
-            # this sim is done and the learner's position has stayed below its last seq: the tail was lost
-            last, missing = self.loop.transition_seq - 1, self.loop.transition_seq - self.learner_next
-            self.get_logger().warning(f"the learner's position stays at seq {self.learner_next} {TAIL_STALL:g} s "
-                                      f"after this sim's done, which sent up to seq {last}; re-sending "
-                                      f"{missing} transition(s) from the log")
-            self.replay_from(self.learner_next)
-            self.learner_next_since = time.monotonic()  # the next try only after another stall
-        if self.state == "done":  # it may still need what the log holds
-            if self.lockstep and behind:  # one by one, each ack asking for the next
-                self.resend(self.learner_next)
-            elif self.lockstep and not behind:
-                self.replaying, self.transition_msg = False, None
+        if out.note:
+            (self.get_logger().warning if out.warning else self.get_logger().info)(out.note)
+        if out.resend is not None:
+            self.transition_pub.publish(out.resend)
+        if done:
             return self.maybe_exit()
-        if not self.lockstep:
-            return
-        if behind:
-            if self.replaying or msg.nack:
-                self.resend(self.learner_next)
-            return
-        self.replaying = False
-        if self.transition_msg is not None:
-            self.transition_msg = None
+        if out.step_on:
             self.maybe_checkpoint()
             if self.request is None and self.state != "done":
                 self.next_request()
@@ -321,13 +237,13 @@ class SimNode(DacNode):
             if self.loop.schedule_until(steps) and not was:
                 self.snapshot_round()
         if (not self.lockstep and self.budget_reached and self.request is None and self.stored_action is None
-                and self.state not in ("waiting", "starting", "done") and not self.replaying):
+                and self.state not in ("waiting", "starting", "done") and not self.sender.replaying):
             self.next_request()
 
     def finish_run(self) -> None:
         """No more training steps: the learner's budget is reached (or this sim took all of it). The evaluating
         sim is done (its last round ran); the others end with the learner, so no pair hangs or leaves early."""
-        if self.evaluator or self.learner_done:
+        if self.evaluator or self.sender.learner_done:
             return self.on_done()
         if self.state != topics.FINISHING_STATE:
             self.maybe_checkpoint(force=True)
@@ -338,24 +254,6 @@ class SimNode(DacNode):
     def snapshot_round(self) -> None:
         """An evaluation round begins: a stop during it resumes from here (and runs the round again)."""
         self.eval_snapshot = (self.loop.checkpoint_state(), self.loop.eval_step)
-
-    def replay_from(self, seq: int) -> None:
-        """Re-send the logged transitions from `seq` on, in order, taking no new step meanwhile."""
-        self.replaying = True
-        self.replay = deque(s for s in self.log if s >= seq)
-
-    def resend(self, seq: int) -> None:
-        """Lockstep: publish logged transition `seq` (or the first logged after it) and wait for its ack."""
-        msg = self.log.get(seq)
-        if msg is None:
-            later = [s for s in self.log if s >= seq]
-            if not later:
-                return
-            self.get_logger().warning(f"the learner needs seq {seq}, the oldest this sim kept is {later[0]}")
-            msg = self.log[later[0]]
-        self.transition_msg = msg
-        self.transition_pub.publish(msg)
-        self.transition_sent = time.monotonic()
 
     def on_rate(self) -> None:
         if self.stored_action is not None:
@@ -369,30 +267,24 @@ class SimNode(DacNode):
         learner's `done` ends this sim; free-running, its count also tells the budget and the schedule."""
         if msg.run_id != self.run_id:
             return
-        if msg.incarnation > 0 and msg.incarnation >= self.learner_incarnation:  # a learner's
+        if msg.incarnation > 0 and msg.incarnation >= self.sender.incarnation:  # a learner's
+            resend = self.sender.learner_status(msg.incarnation, msg.state == "done", self.state == "done")
+            if resend is not None:
+                self.transition_pub.publish(resend)
             if msg.state == "done":
-                self.learner_done = True
-                self.replaying = False  # a done learner asks for nothing more
-                self.replay.clear()
                 if self.state not in ("waiting", "starting", "done"):
                     self.get_logger().info(f"the learner is done ({msg.env_step} transitions); sim stopping")
                     self.on_done()
-                self.maybe_exit()
-                return
-            if (self.lockstep and self.state == "done" and self.learner_incarnation
-                    and msg.incarnation > self.learner_incarnation and self.log and self.transition_msg is None):
-                # a restarted learner, and this sim is done: nothing it sends would make the learner ask for
-                # what it lacks; the oldest logged transition does (an ack or a nack answers it)
-                self.resend(next(iter(self.log)))
+                return self.maybe_exit()
             if not self.lockstep and self.state not in ("waiting", "starting", "done"):
                 self.heard_learner(msg.env_step)
         if not self.lockstep:
             return
         if msg.state == topics.LEARNER_DEMOS_STATE:
-            self.learner_busy_until = time.monotonic() + 3 * max(self.params["status_period"], 1.0)
+            self.sender.hold_until = time.monotonic() + 3 * max(self.params["status_period"], 1.0)
             self.busy_learner = msg.node
         elif msg.node == self.busy_learner:  # it has its demonstrations now
-            self.learner_busy_until = 0.0
+            self.sender.hold_until = 0.0
 
     def on_tick(self) -> None:
         """Start once the peers are matched; re-send what was not answered in time."""
@@ -402,28 +294,19 @@ class SimNode(DacNode):
             if self.peers_ready():
                 self.started = now
                 self.get_logger().info("peers matched; stepping")
-                for e in self.eval_log.values():  # restored: evaluations the learner may not have
+                evaluations, first = self.sender.start()  # restored: what the learner may lack
+                for e in evaluations:
                     self.evaluation_pub.publish(e)
-                if self.log:  # restored: ask the learner where it is with the oldest it may lack
+                if self.sender.log:  # restored: ask the learner where it is with the oldest it may lack
                     self.set_state(self.step_state())
-                    self.replaying = not self.lockstep
-                    if self.lockstep:
-                        self.resend(next(iter(self.log)))
-                    else:
-                        self.replay = deque(self.log)
+                    if first is not None:
+                        self.transition_pub.publish(first)
                 else:
                     self.next_request()
             return
-        if not self.lockstep and (self.replaying or len(self.log) >= LOG_LIMIT):
-            base = self.learner_next if self.learner_next is not None else (self.replay[0] if self.replay else 0)
-            sent = 0
-            while self.replay and sent < REPLAY_BURST and self.replay[0] < base + REPLAY_WINDOW:
-                seq = self.replay.popleft()
-                if seq >= base and seq in self.log:  # below base: the learner has it
-                    self.transition_pub.publish(self.log[seq])
-                    sent += 1
-            if not self.replay:
-                self.replaying = False
+        if not self.lockstep and self.sender.paused:
+            for m in self.sender.burst():
+                self.transition_pub.publish(m)
             if self.request is None and self.stored_action is None and self.state != "done":
                 self.next_request()
         if self.request is not None and self.stored_action is None and now - self.obs_sent > p["action_timeout"]:
@@ -433,17 +316,13 @@ class SimNode(DacNode):
                                           f"{p['action_timeout']} s; re-sending it ({self.obs_resends} re-sends)")
             self.obs_pub.publish(self.obs_msg)
             self.obs_sent = now
-        if now < self.learner_busy_until:
-            self.transition_sent = now  # the full timeout starts when the learner is ready
-        elif self.transition_msg is not None and now - self.transition_sent > p["ack_timeout"]:
+        again = self.sender.timed_out(p["ack_timeout"])
+        if again is not None:
             self.transition_resends += 1
             self.counters.gaps += 1
-            seq = self.transition_msg.seq
-            if self.learner_next is not None and self.learner_next < self.loop.transition_seq:
-                seq = self.learner_next  # the first the learner lacks
-            self.log_rejection("timeout", f"no ack for transition seq {seq} within "
+            self.log_rejection("timeout", f"no ack for transition seq {again.seq} within "
                                           f"{p['ack_timeout']} s; re-sending it ({self.transition_resends} re-sends)")
-            self.resend(seq)
+            self.transition_pub.publish(again)
 
     def on_done(self) -> None:
         if self.state == "done":
@@ -451,7 +330,7 @@ class SimNode(DacNode):
         elapsed = time.monotonic() - self.started
         self.maybe_checkpoint(force=True)
         self.set_state("done")
-        self.done_at = time.monotonic()
+        self.sender.finished()
         self.get_logger().info(f"done: {self.loop.env_step} steps in {elapsed:.1f} s; {self.obs_resends} "
                                f"observation and {self.transition_resends} transition re-sends")
         self.maybe_exit()
@@ -461,14 +340,13 @@ class SimNode(DacNode):
         or says it is done: until then a restarted learner may still ask for what the log holds."""
         if self.state != "done" or not self.params["exit_on_done"] or self.finished:
             return
-        if not self.learner_done and (self.replaying or self.log or self.eval_log):
+        if self.sender.holding:
             if not self.exit_held:
                 self.exit_held = True
-                self.get_logger().info(f"keeping {len(self.log)} transition(s) and {len(self.eval_log)} "
+                self.get_logger().info(f"keeping {len(self.sender.log)} transition(s) and {len(self.sender.eval_log)} "
                                        f"evaluation(s) the learner has not checkpointed; exiting when it is done")
             return
-        for pub in (self.transition_pub, self.evaluation_pub, self.episode_pub, self.status_pub):
-            pub.wait_for_all_acked(Duration(seconds=5.0))  # reliable: every reader has everything
+        self.wait_for_all_acked([self.transition_pub, self.evaluation_pub, self.episode_pub, self.status_pub], 5.0)
         self.finish(0)
 
     # ---- checkpoint / resume --------------------------------------------------------------------------
@@ -483,8 +361,8 @@ class SimNode(DacNode):
         """The loop, the version to ask for, and the transitions and evaluations the learner has not yet
         checkpointed (JSON, written atomically); `evaluating`: the label of the round a stop interrupted."""
         state = {"loop": loop_state, "evaluating": evaluating, "min_policy_version": self.min_policy_version,
-                 "log": [transition_to_json(msg_to_transition(m)) for m in self.log.values()],
-                 "evaluations": [msg_to_evaluation(e).row() for e in self.eval_log.values()]}
+                 "log": [transition_to_json(msg_to_transition(m)) for m in self.sender.log.values()],
+                 "evaluations": [msg_to_evaluation(e).row() for e in self.sender.eval_log.values()]}
         self.checkpoint_path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.checkpoint_path.with_name(self.checkpoint_path.name + ".tmp")
         tmp.write_text(json.dumps(state))
@@ -498,10 +376,10 @@ class SimNode(DacNode):
             self.min_policy_version = int(state["min_policy_version"])
             for d in state.get("log", []):
                 t = transition_from_json(d)
-                self.log[t.seq] = transition_to_msg(t)
+                self.sender.log[t.seq] = transition_to_msg(t)
             for row in state.get("evaluations", []):
                 e = EvaluationRecord.from_row(row)
-                self.eval_log[e.env_step] = evaluation_to_msg(e)
+                self.sender.add_evaluation(e.env_step, evaluation_to_msg(e))
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise ValueError(f"{path}: cannot resume the sim from it ({e!r})") from None
         evaluating = state.get("evaluating")
@@ -510,8 +388,8 @@ class SimNode(DacNode):
             self.loop.scheduled_step = min(self.loop.scheduled_step, label - 1)
             self.loop.schedule_evaluation(label)
         self.last_checkpoint_step = self.loop.env_step
-        self.get_logger().info(f"resumed from {path} at step {self.loop.env_step} ({len(self.log)} transition(s) "
-                               f"and {len(self.eval_log)} evaluation(s) kept for the learner)")
+        self.get_logger().info(f"resumed from {path} at step {self.loop.env_step} ({len(self.sender.log)} "
+                               f"transition(s) and {len(self.sender.eval_log)} evaluation(s) kept for the learner)")
 
     def close(self) -> None:
         """On a stop (SIGINT/SIGTERM) before the end: a final checkpoint (during an evaluation round, the state
