@@ -74,6 +74,7 @@ METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "dac_elp_ln": ("dac", {"exact_log_pi": True, "critic_layer_norm": True}),
     "dac_elp_gp10": ("dac", {"exact_log_pi": True, "disc_grad_penalty": 10.0}),
     "dac_elp_warm1k": ("dac", {"exact_log_pi": True, "warmup_steps": 1000}),
+    "rlpd": ("rlpd", {}), "rlpd_utd5": ("rlpd", {"updates_per_step": 5}),
 }
 SCREENING = ("dac_elp_n10", "dac_elp_demo50", "dac_elp_ln", "dac_elp_gp10", "dac_elp_warm1k")
 """DAC's switches screened one at a time, each on top of dac_exact_log_pi (issue: Hopper-v5, Walker2d-v5 and
@@ -81,6 +82,10 @@ Humanoid-v5 at 100k, 3 seeds): n_step=10 (Eq. 10 with a 10-step return across th
 demo_batch_fraction=0.5 (D_E with its delayed rewards in half of each critic batch), critic_layer_norm,
 disc_grad_penalty=10 and warmup_steps=1000. Labelled variants (VARIANTS)."""
 FIG1_METHODS = ("dac", "sac", "gail", "pofd", "pofd_bc", "ddpgfd")
+MODERN = ("rlpd", "rlpd_utd5")
+"""RLPD (docs/baselines.md "RLPD"), the modern anchor beside the paper's six: in fig1.png and ranked with them in the
+summary; run only when named (not in `--methods all`). rlpd_utd5 is RLPD at update-to-data ratio 5, labelled, for
+machines where the published ratio of 20 is beyond the study's compute."""
 ABLATIONS = ("dac_no_kl_reward", "dac_no_kl_policy")
 VARIANTS = ("dac_policy_reg", "dac_exact_log_pi", "dac_exact_log_pi_mu_x10", "ddpgfd_n1", *SCREENING)
 """Labelled variants, never the default and not in `--methods all` (named to run). Of DAC, against the collapse
@@ -94,7 +99,7 @@ reward delay N = 10 (docs/baselines.md). Drawn in variants.png beside the method
 # cost per environment step, cheapest first: on-policy (one update per 1000 steps), then the off-policy ones
 COST_TIER = {"gail": 0, "pofd": 0, "pofd_bc": 0, "sac": 1, "ddpgfd": 1, "dac": 2, "dac_no_kl_reward": 2,
              "dac_no_kl_policy": 2, "dac_policy_reg": 2, "dac_exact_log_pi": 2,
-             "dac_exact_log_pi_mu_x10": 2, "ddpgfd_n1": 1, **dict.fromkeys(SCREENING, 2)}
+             "dac_exact_log_pi_mu_x10": 2, "ddpgfd_n1": 1, **dict.fromkeys(SCREENING, 2), **dict.fromkeys(MODERN, 3)}
 DEMO_BAGS = {"Hopper-v5": "bags/hopper", "HalfCheetah-v5": "bags/halfcheetah", "Walker2d-v5": "bags/walker2d",
              "Ant-v5": "bags/ant", "Humanoid-v5": "bags/humanoid"}
 PAPER_TASKS = tuple(DEMO_BAGS)
@@ -908,22 +913,38 @@ def plot_study(out: Path, dpi: int = 100) -> list[Path]:
     fig1 = [c for c in curves if c.algorithm not in ABLATIONS and c.algorithm not in VARIANTS]
     if fig1:
         written.append(plot_learning_curves([], out / "fig1.png", curves=fig1, dpi=dpi, demo_values=demo_lines,
-                                            title="Delayed reward, N = 10"))
+                                            panel_size=(4.8, 5.0), title="Delayed reward, N = 10"))
     fig2 = [c for c in curves if c.task == "HalfCheetah-v5" and c.algorithm in ("dac", *ABLATIONS)]
     if any(c.algorithm in ABLATIONS for c in fig2):
         written.append(plot_learning_curves([], out / "fig2.png", curves=fig2, dpi=dpi, demo_values=demo_lines,
-                                            panel_size=(6.0, 4.0), title="DAC without one KL term, N = 10"))
+                                            panel_size=(6.0, 5.0), title="DAC without one KL term, N = 10"))
     variants = [(c.task, c.algorithm) for c in curves if c.algorithm in VARIANTS]
     bases = {(task, METHODS[v][0]) for task, v in variants}
     shown = [c for c in curves if (c.task, c.algorithm) in {*variants, *bases}]
     if variants:
         written.append(plot_learning_curves([], out / "variants.png", curves=shown, dpi=dpi,
-                                            demo_values=demo_lines, panel_size=(6.0, 4.0),
+                                            demo_values=demo_lines, panel_size=(6.0, 6.0),
                                             title="Labelled variants beside the method each changes"))
     diagnostics = plot_diagnostics(out, dpi)
     if diagnostics is not None:
         written.append(diagnostics)
+    profiles = plot_profiles(out, dpi=dpi)
+    if profiles is not None:
+        written.append(profiles)
     return written
+
+
+def plot_profiles(out: Path, step: int = 200_000, dpi: int = 100) -> Path | None:
+    """profiles.png: rliable's performance profiles of the normalised scores at `step`, over the five paper tasks
+    and per task, for the methods with seeds on all five (dac_ros.study_stats.write_profiles); None if none."""
+    from dac_ros.plots import _algo_key
+    from dac_ros.study_stats import write_profiles
+
+    cells = study_cells(out)
+    tasks = [t for t in PAPER_TASKS if any(k[0] == t for k in cells)]
+    methods = sorted({m for _, m in cells}, key=_algo_key)
+    return write_profiles({k: c.runs for k, c in cells.items()}, {t: demo_return(t)[0] for t in tasks}, tasks,
+                          methods, step, PAPER_TASKS, out / "profiles.png", dpi=dpi)
 
 
 DIAGNOSTICS = (("support/replay", "support estimate on replay states (Eq. 15)"),
@@ -934,9 +955,12 @@ DIAGNOSTICS = (("support/replay", "support estimate on replay states (Eq. 15)"),
 
 
 def train_stats_curves(out: Path) -> dict[tuple[str, str, str], tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
-    """{(task, method, stat): (steps, mean over seeds, std over seeds, seeds)} from <out>/<task>/train/*.csv, at
-    the steps every seed of the cell has; PlotError naming a file that does not parse."""
+    """{(task, method, stat): (steps, mean over seeds, sample std over seeds (ddof = 1; NaN for one seed), seeds)}
+    from <out>/<task>/train/*.csv: over the seeds that reach the cell's furthest step of the statistic (a seed still
+    behind is left out, not allowed to cut the curve short), at the steps each of them has; PlotError naming a
+    file that does not parse."""
     from dac_ros.plots import PlotError
+    from dac_ros.study_stats import sample_std
     from dac_ros.train_stats import read_train_stats
 
     per_seed: dict[tuple[str, str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
@@ -953,17 +977,23 @@ def train_stats_curves(out: Path) -> dict[tuple[str, str, str], tuple[np.ndarray
             per_seed.setdefault((task, m.group(1), stat), []).append((steps, means))
     curves = {}
     for key, runs in per_seed.items():
+        last = max((int(s.max()) for s, _ in runs if len(s)), default=None)
+        runs = [(s, v) for s, v in runs if len(s) and int(s.max()) == last]
+        if not runs:
+            continue
         common = sorted(set.intersection(*(set(s.tolist()) for s, _ in runs)))
         if not common:
             continue
         vals = np.array([[dict(zip(s.tolist(), v.tolist()))[t] for t in common] for s, v in runs])
-        curves[key] = (np.array(common), vals.mean(0), vals.std(0), len(runs))
+        curves[key] = (np.array(common), vals.mean(0), sample_std(vals, axis=0), len(runs))
     return curves
 
 
 def plot_diagnostics(out: Path, dpi: int = 100) -> Path | None:
-    """diagnostics.png: per task (columns) the learner statistics of DIAGNOSTICS (rows) over training, mean over
-    seeds with a band of one standard deviation, for every method that reports them; None without train/ data."""
+    """diagnostics.png: per task (columns) the learner statistics of DIAGNOSTICS (rows) over training, for every
+    method that reports them: the mean over the seeds that reach the furthest logged step (`train_stats_curves`)
+    with a band of one sample standard deviation (ddof = 1) among them; one legend per task under its column, with
+    each method's seeds; None without train/ data."""
     from dac_ros.plots import COLORS, LABELS, _algo_key, _task_key
 
     curves = train_stats_curves(out)
@@ -976,26 +1006,38 @@ def plot_diagnostics(out: Path, dpi: int = 100) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(stats), len(tasks), figsize=(4.2 * len(tasks), 2.6 * len(stats)), dpi=dpi,
+    fig, axes = plt.subplots(len(stats), len(tasks), figsize=(4.6 * len(tasks), 2.9 * len(stats) + 2.4), dpi=dpi,
                              squeeze=False, layout="constrained")
     for col, task in enumerate(tasks):
+        handles: dict[str, Any] = {}
+        seeds: dict[str, set[int]] = {}
         for row, (stat, label) in enumerate(stats):
             ax = axes[row][col]
             for method in sorted({k[1] for k in curves if k[0] == task and k[2] == stat}, key=_algo_key):
                 steps, mean, std, n = curves[(task, method, stat)]
                 color = COLORS.get(method, "0.3")
-                ax.plot(steps, mean, color=color, lw=1.4, label=f"{LABELS.get(method, method)} ({n})",
-                        marker="o" if len(steps) < 3 else None, ms=3)  # a lone window is visible too
-                ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+                (line,) = ax.plot(steps, mean, color=color, lw=1.5,
+                                  marker="o" if len(steps) < 3 else None, ms=3)  # a lone window is visible too
+                if n > 1:
+                    ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+                handles.setdefault(method, line)
+                seeds.setdefault(method, set()).add(n)
             if row == 0:
-                ax.set_title(task)
+                ax.set_title(task, fontsize=13)
             if col == 0:
-                ax.set_ylabel(label, fontsize=8)
+                ax.set_ylabel(label, fontsize=10)
+            ax.tick_params(labelsize=9)
             ax.grid(alpha=0.3)
             ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
-            if ax.lines:
-                ax.legend(fontsize=6, loc="best")
-    fig.suptitle("Learner statistics (mean, std over seeds)", fontsize=10)
+        axes[-1][col].set_xlabel("environment steps", fontsize=10)
+        if handles:
+            names = [f"{LABELS.get(m, m)} (n={'-'.join(str(k) for k in sorted({min(seeds[m]), max(seeds[m])}))})"
+                     for m in handles]
+            axes[-1][col].legend(list(handles.values()), names, fontsize=10, loc="upper center",
+                                 bbox_to_anchor=(0.5, -0.32), frameon=False)
+    fig.suptitle("Learner statistics over training (5k-step windows). Line: mean over the n seeds (legend) that "
+                 "reach the furthest logged step; band: ± 1 sample std (ddof = 1) over them (none for n = 1)",
+                 fontsize=13)
     path = out / "diagnostics.png"
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
@@ -1036,9 +1078,13 @@ def _k(step: int) -> str:
 
 
 def _fmt(vals: np.ndarray, digits: int = 0) -> str:
+    """'mean ± sample std (n)'; 'mean ± – (1)' for one value (the sample std needs two)."""
+    from dac_ros.study_stats import sample_std
+
     if not len(vals):
         return "–"
-    return f"{vals.mean():.{digits}f} ± {vals.std():.{digits}f} ({len(vals)})"
+    sd = sample_std(vals)
+    return f"{vals.mean():.{digits}f} ± " + (f"{sd:.{digits}f}" if np.isfinite(sd) else "–") + f" ({len(vals)})"
 
 
 def _auc(cell: Cell, budget: int, start: int, demo: float | None) -> np.ndarray:
@@ -1053,17 +1099,20 @@ def _auc(cell: Cell, budget: int, start: int, demo: float | None) -> np.ndarray:
 
 
 def summary_markdown(out: Path, budget: int = 200_000, at: tuple[int, ...] = SUMMARY_STEPS,
-                     commands: list[str] | None = None) -> str:
-    """The generated part of README.md: returns at `at`, normalised AUC, DAC's rank, seeds per cell."""
+                     commands: list[str] | None = None, reference: str = "dac_plus",
+                     reps: int | None = None) -> str:
+    """The generated part of README.md: returns at `at`, normalised AUC, IQM and mean with bootstrap CIs, the
+    probability of improvement of `reference` (dac where the data has none of it) over each method, DAC's rank,
+    seeds per cell. The same CSVs give the same text, byte for byte (no clock; the bootstrap is seeded)."""
     from dac_ros.plots import LABELS, _algo_key, _task_key
+    from dac_ros.study_stats import BOOTSTRAP_REPS, stats_markdown
 
     cells = study_cells(out)
     tasks = sorted({t for t, _ in cells}, key=_task_key)
     methods = sorted({m for _, m in cells}, key=_algo_key)
     label = {**LABELS}
-    lines = [f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} from the CSVs of this folder "
-             f"(budget {budget:,} steps).", ""]
-    lines += ["### Evaluation return, mean ± std over seeds (seeds)", "",
+    lines = [f"Generated by `dac-study summary` from the CSVs of this folder (budget {budget:,} steps).", ""]
+    lines += ["### Evaluation return, mean ± sample std (ddof = 1) over seeds (seeds)", "",
               "| task | method | " + " | ".join(_k(s) for s in at) + " | normalised AUC |",
               "|---|---|" + "---|" * (len(at) + 1)]
     eval_start = {}
@@ -1081,13 +1130,17 @@ def summary_markdown(out: Path, budget: int = 200_000, at: tuple[int, ...] = SUM
     lines += ["", f"Normalised AUC: per seed that reached {budget:,} steps, the area under its evaluation curve "
               f"(linear between evaluations) from the first evaluation (step {min(eval_start.values()):,}) to "
               f"{budget:,}, divided by that width (the mean return over training) and by the demonstrations' mean "
-              "return (the shipped bag's, else Table 1's; 1.0 = demonstrator level all along); mean ± std over "
-              "those seeds (seeds).", ""]
+              "return (the shipped bag's, else Table 1's; 1.0 = demonstrator level all along); mean ± sample std "
+              "(ddof = 1; – for one seed) over those seeds (seeds)."]
+    lines += stats_markdown({k: c.runs for k, c in cells.items()}, {t: demo_return(t)[0] for t in tasks}, tasks,
+                            methods, at, budget, label, PAPER_TASKS, reference=reference,
+                            reps=BOOTSTRAP_REPS if reps is None else reps)
+    lines += [""]
     lines += ["### DAC's rank", "", "| task | step | rank by mean return | best | rank by AUC |",
               "|---|---|---|---|---|"]
     notes = []
     for task in tasks:
-        main = [m for m in methods if m in FIG1_METHODS and (task, m) in cells]
+        main = [m for m in methods if m in (*FIG1_METHODS, *MODERN) and (task, m) in cells]
         if "dac" not in main or len(main) < 2:
             lines.append(f"| {task} | – | – (DAC and at least one baseline needed) | – | – |")
             continue
@@ -1175,10 +1228,13 @@ DEFAULT_COMMANDS = [
 
 
 def write_summary(out: Path, budget: int = 200_000, at: tuple[int, ...] = SUMMARY_STEPS,
-                  commands: list[str] | None = None) -> Path:
-    """Replace the part of <out>/README.md between the markers (created with them when absent)."""
+                  commands: list[str] | None = None, reference: str = "dac_plus", reps: int | None = None,
+                  dpi: int = 100) -> Path:
+    """Replace the part of <out>/README.md between the markers (created with them when absent); write
+    <out>/profiles.png (`plot_profiles`)."""
     readme = out / "README.md"
-    body = summary_markdown(out, budget, at, DEFAULT_COMMANDS if commands is None else commands)
+    body = summary_markdown(out, budget, at, DEFAULT_COMMANDS if commands is None else commands, reference, reps)
+    plot_profiles(out, budget, dpi)
     block = f"{BEGIN}\n{body}\n{END}"
     text = readme.read_text() if readme.exists() else "# The study of Fig. 1 and Fig. 2\n\n"
     if BEGIN in text and END in text:
@@ -1203,14 +1259,34 @@ def _demos_arg(items: list[str]) -> dict[str, str]:
     return out
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every option's default in its help (unless the help states it, or it is an empty list or a flag's False);
+    the description and epilog as written."""
+
+    def _get_help_string(self, action):
+        if "(default:" in (action.help or "") or action.default in ([], False):
+            return action.help
+        return super()._get_help_string(action)
+
+
+SUBCOMMANDS = {
+    "summary": "the tables of <out>/README.md (between its markers) from the CSVs, printed",
+    "plot": "fig1.png, fig2.png, variants.png and diagnostics.png in <out> from the CSVs",
+}
+"""dac-study's subcommands beside running the study (no subcommand)."""
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in ("plot", "summary"):
+    if argv and argv[0] in SUBCOMMANDS:
         cmd = argv.pop(0)
-        p = argparse.ArgumentParser(prog=f"dac-study {cmd}")
-        p.add_argument("--out", default=DEFAULT_OUT)
+        p = argparse.ArgumentParser(prog=f"dac-study {cmd}", description=SUBCOMMANDS[cmd],
+                                    formatter_class=_HelpFormatter)
+        p.add_argument("--out", default=DEFAULT_OUT, help="the study's results folder (<out>/<task>/*.csv)")
         p.add_argument("--steps", type=int, default=200_000, help="the budget (summary: complete seeds, AUC end)")
-        p.add_argument("--dpi", type=int, default=100)
+        p.add_argument("--dpi", type=int, default=100, help="plot: resolution of the saved figures")
+        p.add_argument("--reference", default="dac_plus", help="summary: the method of the probability-of-"
+                       "improvement table (dac where the data has none of it)")
         a = p.parse_args(argv)
         from dac_ros.plots import PlotError
 
@@ -1220,26 +1296,34 @@ def main(argv: list[str] | None = None) -> int:
                     print(path)
             else:
                 at = tuple(s for s in SUMMARY_STEPS if s <= a.steps) or (a.steps,)
-                print(write_summary(Path(a.out), a.steps, at))
+                print(write_summary(Path(a.out), a.steps, at, reference=a.reference, dpi=a.dpi))
         except PlotError as e:
             print(f"dac-study {cmd}: {e}", file=sys.stderr)
             return 2
         return 0
 
-    p = argparse.ArgumentParser(prog="dac-study", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="dac-study", usage="dac-study [summary | plot] [options]", description=__doc__.split("\n\n")[0],
+        formatter_class=_HelpFormatter,
+        epilog="subcommands (each with its own --help):\n" + "\n".join(
+            f"  dac-study {name:<8} {text}" for name, text in SUBCOMMANDS.items())
+        + "\nwithout a subcommand: run (or resume) the study of the options above.")
     p.add_argument("--tasks", default=",".join(PAPER_TASKS), help="comma-separated, or 'all' (the five)")
     p.add_argument("--methods", default="all", help=f"comma-separated of {', '.join(METHODS)}, or 'all' (all but "
-                   f"the variants: {', '.join(VARIANTS)})")
-    p.add_argument("--seeds", default="0-4")
-    p.add_argument("--steps", type=int, default=200_000)
+                   f"the variants: {', '.join(VARIANTS)}; and {', '.join(MODERN)})")
+    p.add_argument("--seeds", default="0-4", metavar="A-B|A,B,..", help="the seeds of every (task, method) cell")
+    p.add_argument("--steps", type=int, default=200_000, help="environment steps of each trial (Fig. 1: 200k)")
     p.add_argument("--out", default=DEFAULT_OUT, help="results: <out>/<task>/<method>_s<seed>.csv")
-    p.add_argument("--state", default=DEFAULT_STATE, help="checkpoints, done.json markers, Tune's files")
+    p.add_argument("--state", default=DEFAULT_STATE, help="checkpoints (<state>/<task>/<method>_s<seed>/ckpt/), "
+                   "done.json markers, Tune's files")
     p.add_argument("--address", default="", help="join this Ray cluster (default: an embedded local Ray)")
     p.add_argument("--cpus", type=int, default=0, help="CPUs of the embedded Ray (default: all)")
-    p.add_argument("--cpus-per-trial", type=float, default=1)
+    p.add_argument("--cpus-per-trial", type=float, default=1, help="CPUs each trial gets (and its torch threads)")
     p.add_argument("--gpus-per-trial", default="auto", help="a fraction, or auto (shared by the trials at once)")
     p.add_argument("--max-concurrent", type=int, default=0, help="trials at once (0: as many as fit)")
-    p.add_argument("--order", default="seed-major", choices=("seed-major", "cheap-first"))
+    p.add_argument("--order", default="seed-major", choices=("seed-major", "cheap-first"),
+                   help="seed-major: every cell's seed 0 first, then seed 1, ...; cheap-first: the cheapest "
+                        "methods first, three seeds a cell before any fourth")
     p.add_argument("--ensemble", type=int, default=1, metavar="N",
                    help="up to N seeds of a (task, method) per trial, trained as one model (sac, dac and the "
                         "ablations; other methods one seed a trial); 1: one seed a trial")
@@ -1248,10 +1332,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="algorithm config overrides, e.g. hidden=[32,32] dac:rnd_epochs=5")
     p.add_argument("--demos", nargs="*", action="extend", default=[], metavar="TASK=PATH",
                    help="demonstrations of a task (default: the shipped bags of the five tasks)")
-    p.add_argument("--reward-delay", type=int, default=10)
-    p.add_argument("--eval-interval", type=int, default=10_000)
-    p.add_argument("--eval-episodes", type=int, default=10)
-    p.add_argument("--checkpoint-interval", type=int, default=10_000)
+    p.add_argument("--reward-delay", type=int, default=10, help="N: the delayed reward window (Section 5.1)")
+    p.add_argument("--eval-interval", type=int, default=10_000, help="environment steps between evaluations")
+    p.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation (Section 5.1)")
+    p.add_argument("--checkpoint-interval", type=int, default=10_000, help="environment steps between checkpoints")
     p.add_argument("--train-stats-interval", type=int, default=5_000,
                    help="environment steps per window of the learner's statistics (<out>/<task>/train/)")
     p.add_argument("--retries", type=int, default=1, help="retries of a failed trial (from its checkpoint)")
@@ -1261,7 +1345,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     try:
         tasks = _names(a.tasks, PAPER_TASKS, "tasks")
-        methods = _names(a.methods, [m for m in METHODS if m not in VARIANTS], "methods")
+        methods = _names(a.methods, [m for m in METHODS if m not in VARIANTS and m not in MODERN], "methods")
         gpus = None if a.gpus_per_trial == "auto" else float(a.gpus_per_trial)
         trials = plan(tasks, methods, parse_seeds(a.seeds), a.steps, Path(a.out), Path(a.state),
                       ablation_tasks=_names(a.ablation_tasks, ["all"], "ablation-tasks"), order=a.order,
