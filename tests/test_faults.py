@@ -147,6 +147,30 @@ def test_learner_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
     assert len(set(rows(tmp_path / "results.csv"))) == 4
 
 
+def test_learner_killed_before_its_first_checkpoint_is_re_sent_everything_from_seq_0(nodes, probe, tmp_path):
+    """Issue 34: lockstep, the default checkpoint interval (none before the end), the learner SIGKILLed after an
+    evaluation and started again. It used to take the sim's next seq as a gap, train on what came after it
+    and exit 0, with the sim's re-sent evaluations written a second time. Now, with no checkpoint, it asks for
+    seq 0: the sim re-sends its whole log, every transition is trained on once, each row stands once (the
+    re-sent ones are identical and not written again), and every node exits 0."""
+    total, warmup = 900, 300
+    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 300, "eval_episodes": 1,
+              "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 10_000, "run_id": "nockpt",
+              "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0}
+    board = Board(probe)
+    restarted, actor, sim, killed_at = run_killing_one(nodes, probe, board, params, "learner", 650, "sim")
+    log = restarted.log()
+    assert "resumed from" not in log and killed_at >= 650
+    assert "seq(s) 0.." in log and "asking for them" in log, log[-3000:]  # the nack for seq 0
+    assert "already holds this evaluation at step 300" in log and "already holds this evaluation at step 600" in log
+    per_actor, past = consumed_per_actor(log)
+    assert per_actor == {"actor0": (total, 0, total - 1)} and past == 0, per_actor
+    s = board.status["learner"]
+    assert s.env_step == total and s.update_step == total - warmup + 1 and s.gaps == 0, board.describe()
+    assert "run incomplete" not in log
+    assert_rows_once(tmp_path / "results.csv", [300, 600, 900])
+
+
 def test_sim_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
     """Lockstep: SIGKILL of the sim mid-run, a new sim with the same parameters, learner and actor left running.
     The new sim resumes from its checkpoint behind the learner, re-sends its log (duplicates, re-acked) and

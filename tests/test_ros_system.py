@@ -335,7 +335,12 @@ def test_bad_input_is_rejected_counted_and_the_run_goes_on(nodes, probe, tmp_pat
         assert not r.successful and reason in r.reason, f"{node}.{name}={value}: {r.reason!r}"
     assert set_parameter(probe, "sim", "action_timeout", 2.0).successful  # a runtime setting
 
-    wait_for_exit(probe, board, [learner, actor, sim])
+    # the intruder's seq 2 never came: a run with a transition missing exits 1 and says so (the others exit 0)
+    probe.spin_until(lambda: not any(p.alive() for p in (learner, actor, sim)), RUN_TIMEOUT, "the run to finish",
+                     board.describe)
+    assert (learner.proc.returncode, actor.proc.returncode, sim.proc.returncode) == (1, 0, 0), learner.log()[-3000:]
+    assert ("run incomplete, exiting with code 1: 1 transition(s) never arrived (intruder seq 2..2)"
+            in learner.log()), learner.log()[-3000:]
     lr, ac, sm = board.status["learner"], board.status["actor"], board.status["sim"]
     # The intruder's three valid transitions were accepted and count against the learner's budget, so the
     # learner is done three transitions before the sim's last one (those are acked, not trained on).
@@ -382,6 +387,7 @@ def test_launcher_free_running_respects_the_replay_ratio_then_resumes(domain_id,
     assert "all nodes finished" in out and f"results: {run / 'results.csv'}" in out
     s = board.status["learner"]
     assert s.env_step + s.gaps == total and s.gaps == 0
+    assert s.duplicates == 0, board.describe()  # the sim re-sends nothing in flight at the learner's first position
     assert 0 < s.update_step <= cap * (s.env_step - warmup + 1)
     first_updates = s.update_step
     assert f"learner statistics: {run / 'train_stats.csv'}" in out
