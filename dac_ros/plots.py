@@ -1,6 +1,8 @@
 """Learning-curve PNGs from evaluation CSVs, like the paper's Fig. 1: per task one panel, per algorithm the
-mean over seeds of the evaluation return (solid) and +- one standard deviation among seeds (shaded),
-with an optional dashed line at the demonstrations' quality (Table 1, dac_ros.config TASKS).
+mean over seeds of the evaluation return (solid) and +- one sample standard deviation (ddof = 1) among seeds
+(shaded), with an optional dashed line at the demonstrations' quality (Table 1, dac_ros.config TASKS). A curve
+averages only the seeds that reach its last step, at the steps every one of them has (`aggregate`): a seed still
+behind is left out and counted in the legend, never averaged into part of the curve.
 
     python -m dac_ros.plots results/*.csv -o out.png [--no-demo-line] [--dpi 100] [--cols 3]
         [--label dacreg="DAC, policy_reg=1e-3"]     # rows of files matching 'dacreg' as their own curve
@@ -53,7 +55,9 @@ class Point:
 
 @dataclass
 class Curve:
-    """One algorithm on one task: per env_step the mean and std over the seeds that reached it."""
+    """One algorithm on one task: per env_step the mean and sample std (ddof = 1; NaN for one seed) over `seeds`,
+    the seeds that reach the furthest step, at the steps each of them has; `behind`: the seeds left out (their
+    last evaluation is before the furthest step)."""
 
     task: str
     algorithm: str
@@ -62,6 +66,7 @@ class Curve:
     std: np.ndarray
     n_seeds: np.ndarray
     seeds: tuple[int, ...]
+    behind: tuple[int, ...] = ()
 
 
 def read_points(path: str | os.PathLike) -> list[Point]:
@@ -91,20 +96,23 @@ def read_points(path: str | os.PathLike) -> list[Point]:
 
 
 def aggregate(points: Iterable[Point]) -> list[Curve]:
-    """Mean and standard deviation (numpy's, ddof=0) over seeds at every env_step, per (task, algorithm)."""
+    """Per (task, algorithm): the mean and the sample standard deviation (ddof = 1) over the seeds that reach the
+    furthest step any seed has (a finite return there), at the steps where every one of them has a finite return;
+    the other seeds are `behind` (so each point of a curve averages the same seeds)."""
     runs: dict[tuple[str, str], dict[int, dict[int, float]]] = {}
     for p in points:
         runs.setdefault((p.task, p.algorithm), {}).setdefault(p.seed, {})[p.env_step] = p.mean_return
     curves = []
     for (task, algo), by_seed in runs.items():
-        steps = np.array(sorted({s for curve in by_seed.values() for s in curve}), dtype=np.int64)
-        mean, std, n = [], [], []
-        for s in steps:
-            vals = np.array([c[s] for c in by_seed.values() if s in c and math.isfinite(c[s])])
-            mean.append(vals.mean() if len(vals) else np.nan)
-            std.append(vals.std() if len(vals) else np.nan)
-            n.append(len(vals))
-        curves.append(Curve(task, algo, steps, np.array(mean), np.array(std), np.array(n), tuple(sorted(by_seed))))
+        finite = {seed: {s: v for s, v in c.items() if math.isfinite(v)} for seed, c in by_seed.items()}
+        last = max((max(c) for c in finite.values() if c), default=None)
+        kept = sorted(seed for seed, c in finite.items() if c and max(c) == last)
+        behind = tuple(sorted(set(by_seed) - set(kept)))
+        steps = np.array(sorted(set.intersection(*(set(finite[k]) for k in kept))) if kept else [], dtype=np.int64)
+        vals = np.array([[finite[k][s] for s in steps] for k in kept], dtype=float).reshape(len(kept), len(steps))
+        mean = vals.mean(axis=0) if kept else np.full(len(steps), np.nan)
+        std = vals.std(axis=0, ddof=1) if len(kept) > 1 else np.full(len(steps), np.nan)
+        curves.append(Curve(task, algo, steps, mean, std, np.full(len(steps), len(kept)), tuple(kept), behind))
     return curves
 
 
@@ -126,9 +134,15 @@ def demo_quality(task: str) -> float | None:
 
 
 def seed_count(c: Curve) -> str:
-    """'3 seeds', or '1-3 seeds' where fewer seeds reached the later steps than the earlier ones."""
-    lo, hi = int(c.n_seeds.min()), int(c.n_seeds.max())
-    return f"{hi} seed{'s' if hi != 1 else ''}" if lo == hi else f"{lo}-{hi} seeds"
+    """'n=3 seeds', with '+1 behind, not drawn' where seeds stop before the curve's last step."""
+    n = len(c.seeds)
+    text = f"n={n} seed{'s' if n != 1 else ''}"
+    return text + (f", +{len(c.behind)} behind, not drawn" if c.behind else "")
+
+
+BAND_CAPTION = ("line: mean over the n seeds in the legend (those that reach the curve's last step); band: ± 1 "
+                "sample std (ddof = 1) over them (none for n = 1)")
+"""What a learning curve's line and band are, written on every figure of `plot_learning_curves`."""
 
 
 def relabel(points: list[Point], path: str | os.PathLike, labels: dict[str, str]) -> list[Point]:
@@ -153,8 +167,10 @@ def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathL
                          curves: list[Curve] | None = None,
                          demo_values: dict[str, tuple[float | None, str]] | None = None) -> Path:
     """Read the CSVs (or take `curves` already read), draw one panel per task and write a PNG of
-    (cols * panel_w * dpi) x (rows * panel_h * dpi) pixels to `out`. Returns the path. `demo_values`:
-    per task the dashed line's (return, legend label) in place of Table 1's (e.g. a bag's measured mean)."""
+    (cols * panel_w * dpi) x (rows * panel_h * dpi) pixels to `out` (a panel's size holds its legend, under the
+    axes, outside the data). Returns the path. `demo_values`: per task the dashed line's (return, legend label)
+    in place of Table 1's (e.g. a bag's measured mean). The figure's title says what line and band are
+    (BAND_CAPTION)."""
     curves = curves if curves is not None else load_curves(paths, labels)
     tasks = sorted({c.task for c in curves}, key=_task_key)
     ncols = cols or min(len(tasks), 3)
@@ -177,7 +193,8 @@ def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathL
             label = f"{LABELS.get(c.algorithm, c.algorithm)} ({seed_count(c)})"
             ax.plot(c.steps, c.mean, color=color, lw=1.6, label=label,
                     marker="o" if len(c.steps) < 3 else None, ms=4)  # a lone point is visible too
-            ax.fill_between(c.steps, c.mean - c.std, c.mean + c.std, color=color, alpha=0.2, lw=0)
+            if len(c.seeds) > 1:
+                ax.fill_between(c.steps, c.mean - c.std, c.mean + c.std, color=color, alpha=0.2, lw=0)
         quality, demo_label = (demo_values or {}).get(task) or (demo_quality(task), "demonstrations (Table 1)")
         if demo_line and quality is not None:
             ax.axhline(quality, color="0.35", ls="--", lw=1.0, label=demo_label)
@@ -186,9 +203,10 @@ def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathL
         ax.set_ylabel("evaluation return")
         ax.grid(alpha=0.3)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
-        ax.legend(fontsize=7, loc="best")
-    if title:
-        fig.suptitle(title)
+        labels_here = ax.get_legend_handles_labels()[1]
+        ncol = 1 if max((len(t) for t in labels_here), default=0) > 0.55 * 10 * panel_size[0] else 2
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=ncol, frameon=False)
+    fig.suptitle((f"{title}\n" if title else "") + BAND_CAPTION, fontsize=10 if title else 8)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=dpi)

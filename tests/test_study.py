@@ -125,7 +125,7 @@ def test_variants_run_only_when_named_with_their_override_and_are_not_ranked(tmp
     for method, base in (("dac", 10.0), ("sac", 20.0), ("dac_policy_reg", 30.0)):
         _write(out, "Hopper-v5", method, 0, {10_000: base, 20_000: base + 1}, algorithm=method[:3])
     text = summary_markdown(out, budget=20_000, at=(20_000,))
-    assert "| Hopper-v5 | DAC + policy_reg 1e-3 (variant) | 31 ± 0 (1) |" in text
+    assert "| Hopper-v5 | DAC + policy_reg 1e-3 (variant) | 31 ± – (1) |" in text  # one seed: no sample std
     rank = next(line for line in text.splitlines() if line.startswith("| Hopper-v5 | 20k |"))
     assert "2 of 2" in rank and "SAC" in rank  # DAC ranked against the Fig. 1 methods only, not the variant
 
@@ -228,14 +228,16 @@ def test_summary_returns_auc_rank_and_seed_counts(tmp_path):
     _write(out, "Hopper-v5", "sac", 1, {50_000: 0.0})  # a partial seed: counted at 50k, not in the AUC
     _write(out, "Hopper-v5", "dac_no_kl_policy", 0, {50_000: 7.0}, algorithm="dac")
     text = summary_markdown(out)
-    rows = {tuple(c.strip() for c in line.strip("|").split("|")[:2]): line for line in text.splitlines()
+    returns = text.split("### Normalised score")[0]
+    rows = {tuple(c.strip() for c in line.strip("|").split("|")[:2]): line for line in returns.splitlines()
             if line.startswith("| Hopper-v5 |")}
     dac = rows[("Hopper-v5", "DAC")]
-    # 50k: seeds 100 and 300 -> 200 +- 100; AUC of seed 0 over [50k, 200k] = 250, of seed 1 = 450
-    assert "200 ± 100 (2)" in dac and "500 ± 100 (2)" in dac
-    assert f"{350 / demo:.2f} ± {100 / demo:.2f} (2)" in dac
+    # 50k: seeds 100 and 300 -> 200 ± 141 (the sample std, ddof = 1: 100 * sqrt(2)); AUC of seed 0 over
+    # [50k, 200k] = 250, of seed 1 = 450
+    assert "200 ± 141 (2)" in dac and "500 ± 141 (2)" in dac
+    assert f"{350 / demo:.2f} ± {100 * 2 ** 0.5 / demo:.2f} (2)" in dac
     sac = rows[("Hopper-v5", "SAC")]
-    assert "500 ± 500 (2)" in sac and "1000 ± 0 (1)" in sac and f"{1000 / demo:.2f} ± 0.00 (1)" in sac
+    assert "500 ± 707 (2)" in sac and "1000 ± – (1)" in sac and f"{1000 / demo:.2f} ± – (1)" in sac
     assert "DAC w/o KL policy loss" in text  # the ablation's rows (algorithm dac) under its own name
     rank = next(line for line in text.splitlines() if line.startswith("| Hopper-v5 | 200k |"))
     assert "| 2 of 2 | SAC (1000) | 2 of 2 |" in rank
@@ -624,7 +626,7 @@ def test_plot_draws_fig1_without_the_ablations_and_variants_fig2_and_variants_pn
     assert all((out / name).stat().st_size > 10_000 for name in calls)
 
 
-def test_diagnostics_average_the_seeds_at_common_steps_and_a_bad_stats_file_is_named(tmp_path, capsys):
+def test_diagnostics_average_the_seeds_that_reach_the_last_step_and_a_bad_stats_file_is_named(tmp_path, capsys):
     from dac_ros.train_stats import TrainStats
 
     out = tmp_path / "study"
@@ -634,11 +636,18 @@ def test_diagnostics_average_the_seeds_at_common_steps_and_a_bad_stats_file_is_n
         for step in steps:
             ts.add({"support/replay": base + step / 1e6}, step, step)
     steps, mean, std, n = train_stats_curves(out)[("Hopper-v5", "dac", "support/replay")]
-    assert steps.tolist() == [10_000, 15_000] and n == 2  # 20k: only seed 1 has it
-    assert mean.tolist() == pytest.approx([0.61, 0.615]) and std.tolist() == pytest.approx([0.1, 0.1])
+    # only seed 1 reaches the last step (20k): seed 0, behind, is left out rather than cutting the curve at 15k
+    assert steps.tolist() == [10_000, 15_000, 20_000] and n == 1
+    assert mean.tolist() == pytest.approx([0.71, 0.715, 0.72]) and np.isnan(std).all()  # no sample std of one
+    ts = TrainStats(out / "Hopper-v5" / "train" / "dac_s0.csv", "Hopper-v5", "dac", 0, interval=5000)
+    ts.add({"support/replay": 0.5 + 20_000 / 1e6}, 20_000, 20_000)  # seed 0 catches up
+    steps, mean, std, n = train_stats_curves(out)[("Hopper-v5", "dac", "support/replay")]
+    assert steps.tolist() == [10_000, 15_000, 20_000] and n == 2
+    assert mean.tolist() == pytest.approx([0.61, 0.615, 0.62])
+    assert std.tolist() == pytest.approx([0.2 / 2 ** 0.5] * 3)  # sample std (ddof = 1) of 0.5x and 0.7x
     assert main(["plot", "--out", str(out)]) == 0 and (out / "diagnostics.png").stat().st_size > 10_000
     text = summary_markdown(out, budget=20_000, at=(10_000, 20_000))
-    assert "| Hopper-v5 | DAC | support on replay states | 0.61 (2) | – |" in text  # 20k: not every seed has it
+    assert "| Hopper-v5 | DAC | support on replay states | 0.61 (2) | 0.62 (2) |" in text
     (out / "Hopper-v5" / "train" / "dac_s1.csv").write_text("env_step,stat,mean\n5000,kl_reward,x\n")
     assert main(["plot", "--out", str(out)]) == 2
     assert "dac_s1.csv:2: bad row" in capsys.readouterr().err
