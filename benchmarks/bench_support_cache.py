@@ -30,9 +30,9 @@ from dac_ros.compiled import call  # noqa: E402
 class BatchSupportDAC(DAC):
     """The baseline: Eq. 15 of every sampled batch's states, in the compiled graph (compile=true) or eagerly."""
 
-    def batch_and_support(self, batch):
+    def batch_and_support(self, batch, nstep=None):
         data = batch if batch is not None else self.sample()
-        return data, (None if self.cfg.compile else self.support_indicator(data.obs))
+        return data, (None if self.cfg.compile else self.support_indicator(data.obs)), nstep
 
     def graph_step(self, nets, extra, opts, inputs):
         if inputs["ind"] is None:

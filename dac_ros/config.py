@@ -222,6 +222,13 @@ class DACConfig(AlgoConfig):
     n_step, its n-step returns), the rest from replay D; 0.5 is symmetric sampling. 0 is the paper: D alone."""
     critic_layer_norm: bool = False
     """LayerNorm (no affine) after every hidden layer of Q and V, before the ReLU. False is Section 5.1's plain MLP."""
+    disc_form: str = chosen("ratio", ("ratio", "log_pi_e"))
+    """'ratio' (Theorem 2 as written): the discriminator's output is the logit log D/(1-D) ~ log pi/pi_E.
+    'log_pi_e': the logit is log pi(a|s) - g_w(s, a), with log pi the policy's exact log-density (not trained
+    through D) and g_w the network, so at Theorem 2's optimum g_w = log pi_E: the discriminator estimates log pi_E
+    alone, and Eq. 9 and Eq. 13 use the exact log pi (its path and parameter gradients in Eq. 13) minus g_w (its
+    action gradient). No clip of the logit in Eq. 13 here (disc_logit_clip guards the raw logit only).
+    exact_log_pi is then implied and must stay false."""
     disc_grad_penalty: float = ranged(0.0, 0.0)
     """Weight of a zero-centred penalty E[||d/da log D/(1-D)(s, a_u)||^2] on the discriminator loss (Theorem 2),
     a_u = u a_pi + (1 - u) a_E with u ~ U(0, 1) per pair, against a discriminator that separates the agent from D_E
@@ -491,6 +498,51 @@ class DDPGfDConfig(AlgoConfig):
     """No random warm-up: updates start once the replay (demonstrations included) holds a batch."""
 
 
+@dataclass
+class RLPDConfig(SACConfig):
+    """RLPD (Ball et al. 2023, "Efficient Online Reinforcement Learning with Offline Data"): SAC with symmetric
+    sampling of D_E (with its recorded delayed rewards) and the online replay, a LayerNorm critic ensemble whose
+    target is the min over a random subset, and a high update-to-data ratio. Defaults: the published recipe, as
+    the authors' reference code sets it (configs/rlpd_config.py over sac_config.py and td_config.py,
+    train_finetuning.py and its README's locomotion command); docs/baselines.md, "RLPD"."""
+
+    updates_per_step: int = ranged(20, 0, 1000)
+    """K, critic updates per environment step: the update-to-data ratio, 20 (the reference README's
+    --utd_ratio=20); Section 5.1's K is 1. The study's rlpd_utd<k> methods run it lower."""
+    n_critics: int = ranged(10, 1, 1000)
+    """Q networks in the critic ensemble (the reference's num_qs = 10)."""
+    critic_subset: int = ranged(2, 1, 1000)
+    """Members of the target ensemble drawn at random (without replacement) for each critic update; the target is
+    their min (the reference's num_min_qs = 2, REDQ's M). Must not exceed n_critics."""
+    critic_layer_norm: bool = True
+    """LayerNorm after every hidden layer of each Q, before the ReLU (the reference's critic_layer_norm=True). This
+    project's LayerNorm has no affine scale and shift (networks.QEnsemble); flax's nn.LayerNorm of the reference
+    has them."""
+    offline_ratio: float = ranged(0.5, 0.0, 1.0)
+    """Share of each critic/actor batch drawn from D_E (its recorded, delayed rewards), the rest from the online
+    replay D: 0.5 is symmetric sampling (the reference's --offline_ratio 0.5: 128 + 128 of a 256 batch)."""
+    backup_entropy: bool = True
+    """Soft target: -gamma (1 - d) alpha log pi(a'|s') in the critic's target (the reference's backup_entropy=True,
+    its default and its locomotion setting; its AntMaze and Adroit commands turn it off)."""
+    target_entropy_scale: float = ranged(0.5, 0.0)
+    """The temperature is tuned towards target entropy -target_entropy_scale * |A|: 0.5, the reference's default
+    (-|A| / 2, sac_learner.py); SAC's -|A| is 1.0."""
+    autotune_entropy: bool = True
+    """Learn the temperature (the reference always does: loss alpha * (H - target), H the actor step's entropy)."""
+    actor_update_interval: int = ranged(0, 0)
+    """One actor and one temperature step per this many critic updates, on the batch of the last of them, through
+    the critic after it; 0 (the default) is updates_per_step: the reference takes one actor step per UTD cycle of
+    K critic steps (sac_learner.py, update)."""
+    warmup_steps: int = 5000
+    """Uniform random actions, no updates, for this many steps (the reference README's --start_training 5000)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.critic_subset > self.n_critics:
+            raise ValueError(f"RLPDConfig.critic_subset: {self.critic_subset} members drawn from an ensemble of "
+                             f"n_critics={self.n_critics}; at most n_critics")
+
+
 CONFIGS: dict[str, type[AlgoConfig]] = {"dac": DACConfig, "sac": SACConfig, "gail": GAILConfig, "pofd": POfDConfig,
-                                        "pofd_bc": POfDBCConfig, "ddpgfd": DDPGfDConfig}
+                                        "pofd_bc": POfDBCConfig, "ddpgfd": DDPGfDConfig, "rlpd": RLPDConfig}
 """Algorithm name -> its config class (dac_ros.algos.ALGORITHMS holds the algorithms of the same names)."""

@@ -189,7 +189,8 @@ def test_dac_replay_stores_each_states_eq15_indicator_and_the_update_reads_it():
     assert isinstance(replay, ScoredReplay) and replay.pending == list(range(40))
     assert bool(torch.isnan(replay.score[:40]).all())
     twin = copy.deepcopy(dac)
-    batch, ind = dac.sample_scored()
+    batch, ind, nstep = dac.sample_scored()
+    assert nstep is None  # n_step = 1: Eq. 10's 1-step target
     assert replay.pending == [] and not bool(torch.isnan(replay.score[:40]).any())
     assert torch.equal(replay.score[:40], row_indicator(dac, replay.obs[:40]))
     torch.testing.assert_close(ind, dac.support_indicator(batch.obs), rtol=0, atol=1e-5)

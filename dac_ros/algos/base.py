@@ -43,15 +43,19 @@ def make_adam(params, lr: float) -> torch.optim.Adam:
 
 def discriminator_step(discriminator: nn.Module, optimizer: torch.optim.Optimizer, policy_obs: torch.Tensor,
                        policy_actions: torch.Tensor, expert_obs: torch.Tensor, expert_actions: torch.Tensor,
-                       penalty: Callable[[], torch.Tensor] | None = None) -> Stats:
+                       penalty: Callable[[], torch.Tensor] | None = None,
+                       offsets: tuple[torch.Tensor, torch.Tensor] | None = None) -> Stats:
     """One Adam step on the discriminator BCE (Theorem 2): policy pairs label 1, expert pairs label 0.
     Shared by DAC (same states, different actions) and the occupancy discriminators of GAIL and POfD.
     `penalty`: a weighted regulariser (one per seed) added to the loss that is stepped (DAC's disc_grad_penalty);
-    the reported loss stays Theorem 2's."""
+    the reported loss stays Theorem 2's. `offsets` (policy's, expert's): the logits are offset - network output
+    (DAC's disc_form="log_pi_e", the offsets the policy's log pi of each pair's action)."""
     from dac_ros.networks import discriminator_loss
 
     logit_policy = discriminator(policy_obs, policy_actions)
     logit_expert = discriminator(expert_obs, expert_actions)
+    if offsets is not None:
+        logit_policy, logit_expert = offsets[0] - logit_policy, offsets[1] - logit_expert
     loss = discriminator_loss(logit_policy, logit_expert)  # one per seed for an ensemble: summed, never averaged
     optimizer.zero_grad(set_to_none=True)
     (loss if penalty is None else loss + penalty()).sum().backward()

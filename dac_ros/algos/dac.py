@@ -52,6 +52,9 @@ class DAC(Algorithm):
 
     def __init__(self, spec: EnvSpec, cfg: DACConfig, seed: int = 0, seeds=None):
         super().__init__(spec, cfg, seed, seeds)
+        if cfg.disc_form == "log_pi_e" and cfg.exact_log_pi:
+            raise ValueError("DACConfig: exact_log_pi=true with disc_form=log_pi_e: that form already uses the exact "
+                             "log pi in Eq. 9 and Eq. 13; set exact_log_pi=false")
         obs_dim, act_dim, action_low, action_high = spec.dims()
         h = tuple(cfg.hidden)
 
@@ -242,13 +245,26 @@ class DAC(Algorithm):
         the same demonstrated states."""
         d = demo_batch if demo_batch is not None else self.sample_demos()
         with torch.no_grad():
-            policy_actions, _ = self.policy(d.obs, generator=self.generator)
+            policy_actions, log_pi = self.policy(d.obs, generator=self.generator)
+            offsets = (log_pi, self.policy.log_prob(d.obs, d.actions)) if self.cfg.disc_form == "log_pi_e" else None
         u = self.penalty_draws(d.actions)
         penalty = None if u is None else (  # config.DACConfig.disc_grad_penalty
             lambda: self.cfg.disc_grad_penalty * self.grad_penalty(self.discriminator, d.obs, policy_actions,
                                                                   d.actions, u))
         return discriminator_step(self.discriminator, self.disc_optimizer, d.obs, policy_actions, d.obs, d.actions,
-                                  penalty)
+                                  penalty, offsets)
+
+    def log_ratio(self, out: torch.Tensor, log_pi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(logit log D/(1-D) for Eq. 9's reward, the log pi/pi_E that Eq. 13's KL term differentiates) from the
+        discriminator's output `out` at the policy's actions and their exact log pi (config.DACConfig.disc_form;
+        'ratio' with its clip and the exact_log_pi switch, 'log_pi_e': log pi - g_w, unclipped)."""
+        cfg = self.cfg
+        if cfg.disc_form == "log_pi_e":
+            return log_pi.detach() - out, log_pi - out
+        log_ratio = out.clamp(-cfg.disc_logit_clip, cfg.disc_logit_clip)
+        if cfg.exact_log_pi:  # same value; the exact path gradient of log pi added (config.DACConfig.exact_log_pi)
+            log_ratio = log_ratio + (log_pi - log_pi.detach())
+        return out, log_ratio
 
     def update(self, batch: Batch | None = None, demo_batch: Batch | None = None, nstep: NStep | None = None) -> Stats:
         cfg = self.cfg
@@ -262,13 +278,11 @@ class DAC(Algorithm):
         self.qf.requires_grad_(False)
         self.discriminator.requires_grad_(False)
         actions_pi, log_pi, mean_pi, log_std_pi = self.policy.sample(data.obs, generator=self.generator)
-        logit_pi = self.discriminator(data.obs, actions_pi)  # log D/(1-D) ~ log pi/pi_E (Theorem 2)
+        # log D/(1-D) ~ log pi/pi_E (Theorem 2)
+        logit_pi, log_ratio = self.log_ratio(self.discriminator(data.obs, actions_pi), log_pi)
         q_pi = self.qf(data.obs, actions_pi).min(-2).values
 
         # Eq. 13: J_pi = E[ind(s) * log D/(1-D) - Q(s, f_theta(eps; s))]
-        log_ratio = logit_pi.clamp(-cfg.disc_logit_clip, cfg.disc_logit_clip)
-        if cfg.exact_log_pi:  # same value; the exact path gradient of log pi added (config.DACConfig.exact_log_pi)
-            log_ratio = log_ratio + (log_pi - log_pi.detach())
         kl_term = ind * log_ratio
         policy_loss = -q_pi
         if cfg.use_kl_policy_loss:
@@ -342,14 +356,18 @@ class DAC(Algorithm):
         policy, qf, vf, vf_target, disc = (nets[k] for k in ("policy", "qf", "vf", "vf_target", "discriminator"))
         stats: Stats = {}
         for d, eps, u in inputs["demos"]:  # Algorithm 1 line 6: policy actions (label 1) against expert actions (0)
-            policy_actions, _ = call(self.policy, policy, d.obs, eps=eps)
+            policy_actions, log_pi_d = call(self.policy, policy, d.obs, eps=eps)
+            offset = (torch.cat([log_pi_d, call(self.policy, policy, d.obs, d.actions, method="log_prob")], -1)
+                      if cfg.disc_form == "log_pi_e" else None)  # config.DACConfig.disc_form
 
-            def disc_loss(w, d=d, policy_actions=policy_actions, u=u):
+            def disc_loss(w, d=d, policy_actions=policy_actions, u=u, offset=offset):
                 # one forward over both action sets (concatenated along the batch): half the matmuls, the
                 # same losses as update's two calls up to float rounding (deviation: batched, compile only)
                 n = d.obs.shape[-2]
                 logits = call(self.discriminator, w, torch.cat([d.obs, d.obs], -2),
                               torch.cat([policy_actions, d.actions], -2))
+                if offset is not None:
+                    logits = offset - logits
                 logit_policy, logit_expert = logits[..., :n], logits[..., n:]
                 loss = discriminator_loss(logit_policy, logit_expert)
                 total = loss
@@ -369,14 +387,12 @@ class DAC(Algorithm):
         def pi_loss(p):
             actions_pi, log_pi, mean_pi, log_std_pi = call(self.policy, p, data.obs, method="sample",
                                                            eps=inputs["eps"])  # Eq. 12
-            logit_pi = call(self.discriminator, disc, data.obs, actions_pi)  # log D/(1-D) ~ log pi/pi_E
+            # log D/(1-D) ~ log pi/pi_E
+            logit_pi, log_ratio = self.log_ratio(call(self.discriminator, disc, data.obs, actions_pi), log_pi)
             q_pi = call(self.qf, qf, data.obs, actions_pi).min(-2).values
             # Eq. 13: J_pi = E[ind(s) * log D/(1-D) - Q(s, f_theta(eps; s))]
             loss = -q_pi
             if cfg.use_kl_policy_loss:
-                log_ratio = logit_pi.clamp(-cfg.disc_logit_clip, cfg.disc_logit_clip)
-                if cfg.exact_log_pi:
-                    log_ratio = log_ratio + (log_pi - log_pi.detach())
                 loss = loss + ind * log_ratio
             if cfg.entropy_outside_support > 0:
                 loss = loss + cfg.entropy_outside_support * (1.0 - ind) * log_pi
