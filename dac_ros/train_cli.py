@@ -1,9 +1,14 @@
 """`dac-train`: train DAC or a baseline in-process (no DDS; dac_ros.trainer.InProcessTrainer).
 
 Usage:
-    dac-train --task Hopper-v5 --algorithm dac --demos bags/hopper --steps 100000 --seed 0 \
-        --results runs/hopper_dac.csv --checkpoint-dir runs/ckpt/hopper_dac_s0
-A run killed midway resumes from its checkpoint when started again with the same arguments.
+    dac-train --task Hopper-v5 --algorithm dac --demos bags/hopper --steps 100000 --seed 0
+    dac-train --task Hopper-v5 --demos bags/hopper --run-id hopper1     # runs/hopper1/, resumable by its id
+Like dac-launch, a run writes into runs/<run_id>/ (--output): results.csv, checkpoints/, train_stats.csv; the
+default run id is <task>_<algorithm>_s<seed>_<date>-<time> (-2, -3, ... added while that folder exists).
+--results, --checkpoint-dir and --train-stats put one file elsewhere ('' turns it off). A run killed midway
+resumes from its checkpoint when started again with the same --run-id (or --output or --checkpoint-dir).
+The demonstrations and the output folders are checked before anything is built (a bad bag, another task's
+bag, an unwritable folder or too little space for a checkpoint: one line, exit code 2).
 
 `--seeds 0-4` (or `0,2,5`) trains those seeds of the run as one vectorised model in this process (sac and
 dac; dac_ros/ensemble.py): each seed writes its own results CSV and checkpoint, in the single-seed formats, at
@@ -24,16 +29,21 @@ import argparse
 import dataclasses
 import json
 import sys
+import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
-from dac_ros.config import CONFIGS, RunConfig, parse_overrides
+from dac_ros.config import CONFIGS, RunConfig, config_for, parse_overrides
 from dac_ros.params import check_value, field_docs, field_types
+from dac_ros.ros.schema import RUN_SPECS, describe_spec, public_doc
 
 ALIASES: dict[str, list[str]] = {"total_steps": ["--steps"]}
 """RunConfig field -> flags it also answers to (listed first in --help)."""
 SKIPPED = {"algo"}
 """RunConfig fields without a flag of their own (`algo` comes from --set)."""
+OUTPUTS = {"results": "results.csv", "checkpoint_dir": "checkpoints", "train_stats": "train_stats.csv"}
+"""RunConfig fields that default to a file or folder in the run's output folder (as dac-launch's)."""
 
 
 def flags(name: str) -> list[str]:
@@ -61,13 +71,24 @@ def build_parser() -> argparse.ArgumentParser:
                                        f"{', '.join(f'{k}: {c.__name__}' for k, c in CONFIGS.items())} "
                                        f"(dac_ros/config.py).")
     docs, types_, base = field_docs(RunConfig), field_types(RunConfig), RunConfig()
+    p.add_argument("--run-id", default="", metavar="ID",
+                   help="the run's id (default: <task>_<algorithm>_s<seed>_<date>-<time>, -2, -3, ... added while its "
+                        "folder exists); the same id again resumes the run")
+    p.add_argument("--output", default="", metavar="DIR", help="the run's folder (default: runs/<run_id>)")
     for f in dataclasses.fields(RunConfig):
         if f.name in SKIPPED:
             continue
         default, metavar = getattr(base, f.name), "N" if types_[f.name] is int else f.name.upper()
+        described = describe_spec(RUN_SPECS[f.name], f.name).rsplit(", default ", 1)[0]
+        if f.name in OUTPUTS:
+            default_text = f"<output>/{OUTPUTS[f.name]}; '' for none"
+            default = None
+        else:
+            default_text = repr(default)
         p.add_argument(*flags(f.name), dest=f.name, type=_reader(f, types_[f.name]), default=default,
-                       metavar=metavar, help=f"{docs.get(f.name, '')} (default: {default!r})")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+                       metavar=metavar, help=f"{public_doc(f.name, docs.get(f.name, ''))} ({described}; "
+                                             f"default: {default_text})")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (default: 0, torch's default)")
     p.add_argument("--seeds", default="", metavar="A-B|A,B,..",
                    help="train these seeds as one vectorised model (sac, dac); per-seed results and checkpoints "
                         "at the paths with '{seed}' replaced (or '_s<seed>' added)")
@@ -75,8 +96,43 @@ def build_parser() -> argparse.ArgumentParser:
                    help="algorithm config overrides, e.g. warmup_steps=1000 use_kl_reward=false")
     p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
                    help="each off-policy update one compiled graph (--set compile=true), or eager (--no-compile); "
-                        "default: the config's (eager)")
+                        f"default: the algorithm config's, {compile_defaults()}")
     return p
+
+
+def compile_defaults() -> str:
+    """'compiled for dac, sac, ddpgfd; eager for gail, pofd, pofd_bc' from the configs' own defaults (which
+    DAC_COMPILE=0 turns to eager)."""
+    on = [a for a in CONFIGS if config_for(a, RunConfig.task).compile]
+    off = [a for a in CONFIGS if a not in on]
+    parts = [f"compiled for {', '.join(on)}"] if on else []
+    parts += [f"eager for {', '.join(off)}"] if off else []
+    return "; ".join(parts) + (" (eager for every algorithm here: DAC_COMPILE=0)" if not on else "")
+
+
+def timestamp() -> str:
+    return time.strftime("%Y%m%d-%H%M%S")
+
+
+def output_folder(args: argparse.Namespace) -> tuple[str, Path]:
+    """(run id, output folder) of the run; the default run id's folder is created exclusively (-2, -3, ... while
+    one exists, as dac-launch does), a given --run-id or --output is kept (a restart resumes there)."""
+    if args.run_id or args.output:
+        run_id = args.run_id or Path(args.output).name
+        return run_id, Path(args.output or Path("runs") / run_id)
+    seeds = f"s{args.seeds}" if args.seeds else f"s{args.seed}"
+    base = f"{args.task}_{args.algorithm}_{seeds}_{timestamp()}"
+    run_id, k = base, 1
+    while True:
+        folder = Path("runs") / run_id
+        try:
+            folder.mkdir(parents=True)
+            return run_id, folder
+        except FileExistsError:
+            k += 1
+            run_id = f"{base}-{k}"
+        except OSError:
+            return run_id, folder  # the output check says why, in one line
 
 
 def run_config(args: argparse.Namespace) -> RunConfig:
@@ -86,22 +142,37 @@ def run_config(args: argparse.Namespace) -> RunConfig:
         algo = parse_overrides(args.algorithm, args.task, items)
     except ValueError as e:
         raise ValueError(f"--set: {e}") from None
-    return RunConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(RunConfig)
-                        if f.name not in SKIPPED}, algo=algo)
+    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(RunConfig) if f.name not in SKIPPED}
+    values.update({name: values[name] or "" for name in OUTPUTS})  # unset (main fills them in): none
+    return RunConfig(**values, algo=algo)
 
 
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)  # a bad flag value: argparse's message and exit code 2
     try:
         from dac_ros.numerics import flush_denormals
+        from dac_ros.ros import preflight
 
         flush_denormals()  # before any tensor op, so torch's worker threads inherit the mode
-        run = run_config(a)
         seeds = None
         if a.seeds:
             from dac_ros.ensemble import parse_seeds
 
             seeds = parse_seeds(a.seeds)
+        run_config(a)  # every value checked before any folder is made
+        run_id, output = output_folder(a)
+        for name, default in OUTPUTS.items():
+            if getattr(a, name) is None:
+                setattr(a, name, str(output / default))
+        run = run_config(a)
+        count = 0
+        if run.demos:
+            summary, count = preflight.check_demos(run.demos, run.task, run.demo_trajectories, "--demos ")
+            print(f"dac-train: demonstrations {summary}", file=sys.stderr)
+        preflight.check_folder(output, "--output")
+        preflight.check_outputs(run, {name: getattr(run, name) for name in OUTPUTS}, count)
+        print(f"dac-train: run {run_id}: output {output} (results {run.results or 'none'}, checkpoints "
+              f"{run.checkpoint_dir or 'none'}, statistics {run.train_stats or 'none'})", file=sys.stderr)
     except ValueError as e:
         print(f"dac-train: {e}", file=sys.stderr)
         return 2

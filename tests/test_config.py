@@ -124,8 +124,8 @@ def test_cli_flags_and_defaults_are_runconfig_fields():
     parser = train_cli.build_parser()
     defaults, base, docs = parser.parse_args([]), RunConfig(), field_docs(RunConfig)
     names = [f.name for f in dataclasses.fields(RunConfig) if f.name != "algo"]
-    for name in names:
-        assert getattr(defaults, name) == getattr(base, name), name
+    for name in names:  # the output files default to the run's folder (filled in by main, as dac-launch does)
+        assert getattr(defaults, name) == (None if name in train_cli.OUTPUTS else getattr(base, name)), name
     assert defaults.checkpoint_interval == 10_000 and defaults.total_steps == base.total_steps
     text = parser.format_help()
     for name in names:
