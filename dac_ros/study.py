@@ -934,17 +934,24 @@ def plot_study(out: Path, dpi: int = 100) -> list[Path]:
     return written
 
 
-def plot_profiles(out: Path, step: int = 200_000, dpi: int = 100) -> Path | None:
-    """profiles.png: rliable's performance profiles of the normalised scores at `step`, over the five paper tasks
-    and per task, for the methods with seeds on all five (dac_ros.study_stats.write_profiles); None if none."""
+def plot_profiles(out: Path, step: int | None = None, dpi: int = 100) -> Path | None:
+    """profiles.png: rliable's performance profiles of the normalised scores at `step` (None: the furthest step up
+    to 200k at which a method has seeds on all five paper tasks), over the five tasks and per task, for the methods
+    with seeds on all five (dac_ros.study_stats.write_profiles); None if no method has."""
     from dac_ros.plots import _algo_key
-    from dac_ros.study_stats import write_profiles
+    from dac_ros.study_stats import aggregate_matrices, scores_at, write_profiles
 
     cells = study_cells(out)
     tasks = [t for t in PAPER_TASKS if any(k[0] == t for k in cells)]
     methods = sorted({m for _, m in cells}, key=_algo_key)
-    return write_profiles({k: c.runs for k, c in cells.items()}, {t: demo_return(t)[0] for t in tasks}, tasks,
-                          methods, step, PAPER_TASKS, out / "profiles.png", dpi=dpi)
+    runs = {k: c.runs for k, c in cells.items()}
+    demos = {t: demo_return(t)[0] for t in tasks}
+    if step is None:
+        steps = sorted({s for c in cells.values() for r in c.runs.values() for s in r if s <= 200_000}, reverse=True)
+        step = next((s for s in steps if aggregate_matrices(scores_at(runs, demos, s), PAPER_TASKS, methods)), None)
+        if step is None:
+            return None
+    return write_profiles(runs, demos, tasks, methods, step, PAPER_TASKS, out / "profiles.png", dpi=dpi)
 
 
 DIAGNOSTICS = (("support/replay", "support estimate on replay states (Eq. 15)"),
