@@ -7,9 +7,10 @@ from dac_ros.algos.dac import DAC
 from dac_ros.algos.ddpgfd import DDPGfD
 from dac_ros.algos.gail import GAIL
 from dac_ros.algos.pofd import POfD, POfDBC
+from dac_ros.algos.rlpd import RLPD
 from dac_ros.algos.sac import SAC
 
 ALGORITHMS: dict[str, type[Algorithm]] = {"dac": DAC, "sac": SAC}
-ALGORITHMS.update({"gail": GAIL, "pofd": POfD, "pofd_bc": POfDBC, "ddpgfd": DDPGfD})
+ALGORITHMS.update({"gail": GAIL, "pofd": POfD, "pofd_bc": POfDBC, "ddpgfd": DDPGfD, "rlpd": RLPD})
 
-__all__ = ["ALGORITHMS", "Algorithm", "DAC", "SAC", "GAIL", "POfD", "POfDBC", "DDPGfD"]
+__all__ = ["ALGORITHMS", "Algorithm", "DAC", "SAC", "GAIL", "POfD", "POfDBC", "DDPGfD", "RLPD"]
