@@ -180,10 +180,12 @@ def cmd_node(argv: list[str]) -> int:
     p = _Parser(prog="ros2 node")
     sub = p.add_subparsers(dest="verb", required=True)
     ls = sub.add_parser("list")
-    ls.add_argument("--wait", type=float, default=1.0, help="seconds of discovery before listing (default 1.0)")
+    ls.add_argument("--wait", type=float, default=3.0, help="seconds of discovery at most: until a node is seen, "
+                    "then 0.5 s more (default 3.0)")
     a = p.parse_args(argv)
     with _Graph("ros2_node") as g:
-        g.spin(a.wait)
+        g.spin(a.wait, lambda: len(g.node.get_node_names_and_namespaces()) > 1)
+        g.spin(0.5)
         for name, ns in sorted(g.node.get_node_names_and_namespaces()):
             if name != "ros2_node":
                 print(f"{ns.rstrip('/')}/{name}")

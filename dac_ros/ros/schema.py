@@ -10,6 +10,7 @@ numbers such as 1e-3 read as floats (rcl's own number parsing)."""
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import re
 import textwrap
 from dataclasses import dataclass, field
@@ -194,7 +195,7 @@ def check_parameters(values: dict[str, Any], where: str = "parameter") -> RunCon
     values = {n: v for n, v in values.items() if n not in ROS_BUILTIN and not n.startswith("qos_overrides.")}
     for name in values:
         if name not in known:
-            close = [k for k in sorted(known) if name.lower() in k or k in name.lower()][:5]
+            close = difflib.get_close_matches(name, known, n=3, cutoff=0.75)
             raise ParameterError(f"{where} {name}: unknown parameter"
                                  + (f" (did you mean {', '.join(close)}?)" if close else "")
                                  + f"; known: {', '.join(sorted(known))}")
@@ -359,6 +360,9 @@ def public_doc(name: str, doc: str) -> str:
     """A field's docstring line for help text: without the names of Python constants ('(one of TASKS or
     TEST_TASKS)', '(CONFIGS)'), whose values the help lists instead."""
     doc = _CONSTANTS.sub("", doc).strip()
+    for code, words in (("config_for takes it from TASKS", "taken from Table 1"), ("TEST_TASKS", "the test tasks"),
+                        ("TASKS", "Table 1"), ("CONFIGS", "the algorithm configs")):
+        doc = re.sub(rf"\b{code}\b", words, doc)
     if name == "task" and "Pendulum" not in doc:
         doc = doc.rstrip(".") + ": the paper's five tasks (Table 1), or a small test task."
     return doc
