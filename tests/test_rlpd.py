@@ -196,12 +196,12 @@ def test_actor_and_temperature_step_once_per_cycle_of_k_critic_updates():
     algo = filled(updates_per_step=4)
     for i in range(1, 9):
         policy = [p.detach().clone() for p in algo.policy.parameters()]
-        log_alpha = float(algo.log_alpha)
+        log_alpha = float(algo.log_alpha.detach())
         stats = algo.update()
         actor = i % 4 == 0
         assert ("loss/policy" in stats) == actor
         changed = any(not torch.equal(p, q) for p, q in zip(policy, algo.policy.parameters()))
-        assert changed == actor and (float(algo.log_alpha) != log_alpha) == actor
+        assert changed == actor and (float(algo.log_alpha.detach()) != log_alpha) == actor
     steps = lambda opt: {int(st["step"]) for st in opt.state.values()}  # noqa: E731
     assert steps(algo.q_optimizer) == {8} and steps(algo.policy_optimizer) == {2} and steps(algo.alpha_optimizer) == {2}
     assert filled(updates_per_step=4, actor_update_interval=2).actor_interval == 2
@@ -225,25 +225,38 @@ def test_update_to_data_ratio_k_updates_per_environment_step():
 
 # ---- persistence ----------------------------------------------------------------------------------------------
 
-def test_checkpoint_round_trip_resumes_bit_for_bit():
-    algo = filled(updates=6, updates_per_step=3)
-    tensors, meta = algo.state_dict()
-    meta = json.loads(json.dumps(meta))
+def test_checkpoint_round_trip_through_the_training_core_resumes_bit_for_bit(tmp_path):
+    from dac_ros.core import TrainingCore
+
     spec = env_spec(TASK)
-    other = ALGORITHMS["rlpd"](spec, algo.cfg, seed=11)
-    other.load_state_dict({k: v.clone() for k, v in tensors.items()}, meta)
-    other.updates = algo.updates  # a counter of the training core's (TrainingCore.state)
-    assert torch.equal(other.demos.rewards, algo.demos.rewards) and len(other.replay) == len(algo.replay)
-    for _ in range(4):
-        a, b = algo.update(), other.update()
-        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    for m, n in zip(algo.modules().values(), other.modules().values()):
+    od, ad, lo, hi = spec.dims()
+    cfg = config_for("rlpd", TASK, {**SMALL, "batch_size": 16, "updates_per_step": 3, "warmup_steps": 20})
+    rng = np.random.default_rng(0)
+    stream = [transition(i, rng, od, lo, hi) for i in range(40)]
+    core = TrainingCore(spec, "rlpd", seed=0, algo_config=cfg)
+    core.set_demonstrations(demonstrations(od, ad, lo, hi))
+    for t in stream[:25]:
+        core.add_transition(t)
+    core.algo.update()  # a free-running learner's extra update: the saved counter is mid-cycle (19 of K = 3)
+    core.save(tmp_path / "ckpt")
+    other = TrainingCore(spec, "rlpd", seed=5, algo_config=cfg)
+    other.load(tmp_path / "ckpt")
+    assert other.algo.updates == core.algo.updates == 19 and other.demo_size == N_DEMO
+    assert torch.equal(other.algo.demos.rewards, core.algo.demos.rewards) and len(other.algo.replay) == 25
+    for t in stream[25:]:
+        a, b = core.add_transition(t), other.add_transition(t)
+        assert a.updates == b.updates == 3 and a.stats.keys() == b.stats.keys()
+        assert all(torch.equal(a.stats[k], b.stats[k]) for k in a.stats)
+    for m, n in zip(core.algo.modules().values(), other.algo.modules().values()):
         assert all(torch.equal(p, q) for p, q in zip(m.state_dict().values(), n.state_dict().values()))
-    assert torch.equal(algo.log_alpha, other.log_alpha) and torch.equal(algo.generator.get_state(),
-                                                                        other.generator.get_state())
+    assert torch.equal(core.algo.log_alpha, other.algo.log_alpha)
+    assert torch.equal(core.algo.generator.get_state(), other.algo.generator.get_state())
+    for opt, other_opt in zip(core.algo.optimizers().values(), other.algo.optimizers().values()):
+        for st, ot in zip(opt.state.values(), other_opt.state.values()):
+            assert all(torch.equal(st[k], ot[k]) for k in st)
 
 
-def test_dac_train_runs_rlpd_from_a_bag_and_resumes(tmp_path, capsys):
+def test_dac_train_runs_rlpd_from_a_bag(tmp_path, capsys):
     from dac_ros import bags
     from dac_ros.envs import make_env
     from dac_ros.train_cli import main
@@ -263,10 +276,11 @@ def test_dac_train_runs_rlpd_from_a_bag_and_resumes(tmp_path, capsys):
     bag = bags.write_demonstration_bag(tmp_path / "bag", ts, {"recorder": "tests"})
     argv = ["--algorithm", "rlpd", "--task", TASK, "--demos", str(bag), "--steps", "300", "--eval-interval", "150",
             "--eval-episodes", "1", "--threads", "1", "--set", "hidden=[16,16]", "batch_size=32", "warmup_steps=100",
-            "updates_per_step=2", "--no-compile"]
+            "updates_per_step=2", "--no-compile", "--output", str(tmp_path / "run"), "--checkpoint-dir", ""]
     assert main(argv) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
-    assert [r["env_step"] for r in rows] == [150, 300]
+    assert [r["env_step"] for r in rows] == [150, 300]  # Pendulum-v1 is not MuJoCo: no checkpoints
+    assert (tmp_path / "run" / "results.csv").exists()
 
 
 # ---- the study ------------------------------------------------------------------------------------------------
