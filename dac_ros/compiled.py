@@ -117,7 +117,8 @@ def release_compile_workers() -> None:
 class UpdateRunner:
     """Algorithm.update as configured: applies the precision to the networks and compiles on the first call
     (so the subclass has built its networks), prints one line with the compile time, and falls back to eager,
-    announced in one line, where torch.compile is unavailable."""
+    announced in one line, where torch.compile is unavailable. An algorithm with `graph_step` has its losses
+    written once, there: eager mode runs the same GraphUpdate uncompiled (`GraphUpdate(algo, compile=False)`)."""
 
     def __init__(self, algo: Any, update: Callable[..., Any]):
         self.algo, self.eager = algo, update
@@ -133,13 +134,14 @@ class UpdateRunner:
 
             for module in algo.modules().values():
                 set_hidden_bf16(module)
+        graph = hasattr(algo, "graph_step")
         if not cfg.compile:
-            self.fn = self.eager
+            self.fn = GraphUpdate(algo, compile=False) if graph else self.eager
             return self.fn(*args, **kwargs)
         reason = compile_available()
         if reason:
             print(f"torch.compile unavailable ({reason}); {label} updates run eagerly", file=sys.stderr)
-            self.fn = self.eager
+            self.fn = GraphUpdate(algo, compile=False) if graph else self.eager
             return self.fn(*args, **kwargs)
         compiled = GraphUpdate(algo) if hasattr(algo, "graph_step") else torch.compile(self.eager, dynamic=False)
         t = time.perf_counter()
@@ -384,9 +386,11 @@ class GraphUpdate:
     opts, inputs)` (one gradient step on tensors only, compiled as one graph; `nets`: name -> FlatParams,
     `opts`: name -> the flat Adam state and its hyper-parameters). `graph_optimizers` maps each optimiser to
     the network (or free tensor) it steps; checked here against the optimisers' parameters. The graph's inputs
-    are the flat tensors of FlatBuffers (one per network, three per optimiser), not one per parameter."""
+    are the flat tensors of FlatBuffers (one per network, three per optimiser), not one per parameter.
+    `compile=False`: the same function run eagerly (compile=false's update: each loss is written once, in
+    graph_step, and eager and compiled differ only by inductor's float rounding)."""
 
-    def __init__(self, algo: Any):
+    def __init__(self, algo: Any, compile: bool = True):
         self.algo = algo
         label = type(algo).__name__
         modules, extra = algo.modules(), algo.extra_tensors()
@@ -401,7 +405,7 @@ class GraphUpdate:
         self.buffers = FlatBuffers(modules, extra, owners)
         cuda = any(t.is_cuda for t in self.buffers.flats.values())
         self.bias_in_graph = cuda if BIAS_IN_GRAPH is None else BIAS_IN_GRAPH
-        self.cudagraphs = cuda and bool(getattr(algo.cfg, "cuda_graphs", False))
+        self.cudagraphs = compile and cuda and bool(getattr(algo.cfg, "cuda_graphs", False))
         """compile=true on CUDA: replayed as CUDA graphs (mode "reduce-overhead"), on static flat buffers."""
         if self.cudagraphs:
             self.buffers.mark_static()
@@ -410,6 +414,9 @@ class GraphUpdate:
         # of graph_fn in the process (another algorithm, seed count or size: the same function name and line)
         # marked the flat buffers' sizes dynamic, and this graph came out symbolic-shaped: other kernels, other
         # float rounding, and a result that depended on what had run in the process before
+        if not compile:
+            self.step = self.graph
+            return
         self.step = torch.compile(self.graph, dynamic=False, mode="reduce-overhead" if self.cudagraphs else None)
 
     def graph_fn(self, nets: Tensors, extra: Tensors, opts: dict[str, Tensors], inputs: dict[str, Any]) -> Any:

@@ -245,7 +245,7 @@ def test_dac_discriminator_step_is_theorem2_bce():
     demo = hand_batch(4)
     before = copy.deepcopy(dac)
     (eps,) = next_normals(dac, 1)
-    stats = dac.update_discriminator(demo)
+    stats = dac.update(hand_batch(5), demo_batch=demo)  # Algorithm 1: the discriminator step comes first
     with torch.no_grad():
         a_pi, _ = tanh_gaussian_sample(before.policy, demo.obs, eps)
         d_pi = torch.sigmoid(before.discriminator(demo.obs, a_pi))

@@ -189,7 +189,7 @@ def test_disc_grad_penalty_steps_theorem2_plus_the_zero_centred_action_gradient_
     g.set_state(dac.generator.get_state())
     torch.randn(B, ACT, generator=g)  # the policy's eps, then u
     u = torch.rand(B, 1, generator=g)
-    stats = dac.update_discriminator(demo)
+    stats = dac.update(hand_batch(5), demo_batch=demo)  # the discriminator's step comes first; nothing else moves D
     # independently: the same loss with torch.autograd, and one Adam step of it on a copy
     ref = copy.deepcopy(before)
     with torch.no_grad():
@@ -206,7 +206,7 @@ def test_disc_grad_penalty_steps_theorem2_plus_the_zero_centred_action_gradient_
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
     plain = copy.deepcopy(before)
     plain.cfg = DACConfig(**{**plain.cfg.__dict__, "disc_grad_penalty": 0.0})
-    plain.update_discriminator(demo)
+    plain.update(hand_batch(5), demo_batch=demo)
     assert any(not torch.allclose(p, q, atol=1e-7)
                for p, q in zip(dac.discriminator.parameters(), plain.discriminator.parameters()))
 

@@ -42,23 +42,16 @@ def make_adam(params, lr: float) -> torch.optim.Adam:
 
 
 def discriminator_step(discriminator: nn.Module, optimizer: torch.optim.Optimizer, policy_obs: torch.Tensor,
-                       policy_actions: torch.Tensor, expert_obs: torch.Tensor, expert_actions: torch.Tensor,
-                       penalty: Callable[[], torch.Tensor] | None = None,
-                       offsets: tuple[torch.Tensor, torch.Tensor] | None = None) -> Stats:
+                       policy_actions: torch.Tensor, expert_obs: torch.Tensor, expert_actions: torch.Tensor) -> Stats:
     """One Adam step on the discriminator BCE (Theorem 2): policy pairs label 1, expert pairs label 0.
-    Shared by DAC (same states, different actions) and the occupancy discriminators of GAIL and POfD.
-    `penalty`: a weighted regulariser (one per seed) added to the loss that is stepped (DAC's disc_grad_penalty);
-    the reported loss stays Theorem 2's. `offsets` (policy's, expert's): the logits are offset - network output
-    (DAC's disc_form="log_pi_e", the offsets the policy's log pi of each pair's action)."""
+    The occupancy discriminators of GAIL and POfD (DAC's is a loss of its graph_step)."""
     from dac_ros.networks import discriminator_loss
 
     logit_policy = discriminator(policy_obs, policy_actions)
     logit_expert = discriminator(expert_obs, expert_actions)
-    if offsets is not None:
-        logit_policy, logit_expert = offsets[0] - logit_policy, offsets[1] - logit_expert
     loss = discriminator_loss(logit_policy, logit_expert)  # one per seed for an ensemble: summed, never averaged
     optimizer.zero_grad(set_to_none=True)
-    (loss if penalty is None else loss + penalty()).sum().backward()
+    loss.sum().backward()
     optimizer.step()
     accuracy = 0.5 * ((logit_policy > 0).float().mean(-1) + (logit_expert < 0).float().mean(-1))
     return {"loss/discriminator": loss.detach(), "discriminator/accuracy": accuracy.detach()}
@@ -91,8 +84,8 @@ class Algorithm:
         self.action_low, self.action_high = spec.action_low, spec.action_high
         self.device = resolve_device(cfg.device)
         check_precision(cfg.precision, self.device)
-        if cfg.compile or cfg.precision != "fp32":  # dac_ros/compiled.py: wraps the subclass's update()
-            self.update = UpdateRunner(self, self.update)
+        if cfg.compile or cfg.precision != "fp32" or hasattr(self, "graph_step"):  # dac_ros/compiled.py: wraps
+            self.update = UpdateRunner(self, self.update)  # the subclass's update (graph_step: eager runs it too)
         torch.manual_seed(seed)
         self.generators = [torch.Generator(device=self.device).manual_seed(s) for s in self.seeds]
         """One generator per seed: its replay sampling, demonstration sampling and policy noise."""

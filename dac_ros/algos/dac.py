@@ -21,7 +21,7 @@ import copy
 
 import torch
 
-from dac_ros.algos.base import Algorithm, Stats, discriminator_step, make_adam
+from dac_ros.algos.base import Algorithm, Stats, make_adam
 from dac_ros.compiled import adam_, call, grad_and_aux, polyak_
 from dac_ros.config import DACConfig
 from dac_ros.envs import EnvSpec
@@ -33,7 +33,6 @@ from dac_ros.networks import (
     VNetwork,
     discriminator_loss,
     normal_draws,
-    polyak_update,
 )
 from dac_ros.nstep import NStep, nstep_rows
 from dac_ros.replay import ScoredReplay, demo_tensors
@@ -240,20 +239,6 @@ class DAC(Algorithm):
         super().load_member_state_dict(e, tensors, meta)
         self._scorers = self._demo_rows = None
 
-    def update_discriminator(self, demo_batch: Batch | None = None) -> Stats:
-        """Algorithm 1 line 6 / Theorem 2: policy actions (label 1) against expert actions (label 0) at
-        the same demonstrated states."""
-        d = demo_batch if demo_batch is not None else self.sample_demos()
-        with torch.no_grad():
-            policy_actions, log_pi = self.policy(d.obs, generator=self.generator)
-            offsets = (log_pi, self.policy.log_prob(d.obs, d.actions)) if self.cfg.disc_form == "log_pi_e" else None
-        u = self.penalty_draws(d.actions)
-        penalty = None if u is None else (  # config.DACConfig.disc_grad_penalty
-            lambda: self.cfg.disc_grad_penalty * self.grad_penalty(self.discriminator, d.obs, policy_actions,
-                                                                  d.actions, u))
-        return discriminator_step(self.discriminator, self.disc_optimizer, d.obs, policy_actions, d.obs, d.actions,
-                                  penalty, offsets)
-
     def log_ratio(self, out: torch.Tensor, log_pi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(logit log D/(1-D) for Eq. 9's reward, the log pi/pi_E that Eq. 13's KL term differentiates) from the
         discriminator's output `out` at the policy's actions and their exact log pi (config.DACConfig.disc_form;
@@ -266,77 +251,14 @@ class DAC(Algorithm):
             log_ratio = log_ratio + (log_pi - log_pi.detach())
         return out, log_ratio
 
-    def update(self, batch: Batch | None = None, demo_batch: Batch | None = None, nstep: NStep | None = None) -> Stats:
-        cfg = self.cfg
-        stats: Stats = {}
-        for _ in range(cfg.disc_updates_per_step):
-            stats.update(self.update_discriminator(demo_batch))
-
-        data, ind, nstep = self.batch_and_support(batch, nstep)  # Eq. 15 of each state
-
-        # Policy sample a = f_theta(eps; s) (Eq. 12), shared by Eq. 13 and the V target of Eq. 9.
-        self.qf.requires_grad_(False)
-        self.discriminator.requires_grad_(False)
-        actions_pi, log_pi, mean_pi, log_std_pi = self.policy.sample(data.obs, generator=self.generator)
-        # log D/(1-D) ~ log pi/pi_E (Theorem 2)
-        logit_pi, log_ratio = self.log_ratio(self.discriminator(data.obs, actions_pi), log_pi)
-        q_pi = self.qf(data.obs, actions_pi).min(-2).values
-
-        # Eq. 13: J_pi = E[ind(s) * log D/(1-D) - Q(s, f_theta(eps; s))]
-        kl_term = ind * log_ratio
-        policy_loss = -q_pi
-        if cfg.use_kl_policy_loss:
-            policy_loss = policy_loss + kl_term
-        if cfg.entropy_outside_support > 0:
-            policy_loss = policy_loss + cfg.entropy_outside_support * (1.0 - ind) * log_pi
-        policy_loss = policy_loss.mean(-1)  # one per seed; summed for the step
-        if cfg.policy_reg > 0:  # the SAC code's Gaussian-parameter regulariser (config.DACConfig.policy_reg)
-            policy_loss = policy_loss + cfg.policy_reg * 0.5 * (log_std_pi.pow(2).mean((-2, -1))
-                                                                + mean_pi.pow(2).mean((-2, -1)))
-        self.policy_optimizer.zero_grad(set_to_none=True)
-        policy_loss.sum().backward()
-        self.policy_optimizer.step()
-        self.qf.requires_grad_(True)
-        self.discriminator.requires_grad_(True)
-
-        # Eq. 9: V target E_a~pi[Q(s, a) + ind(s) (M - log D/(1-D))], augmented reward clipped to (0, M).
-        with torch.no_grad():
-            kl_reward = self.kl_reward(ind, logit_pi.detach())
-            v_target = q_pi.detach()
-            if cfg.use_kl_reward:
-                v_target = v_target + kl_reward
-            if cfg.entropy_outside_support > 0:
-                v_target = v_target - cfg.entropy_outside_support * (1.0 - ind) * log_pi.detach()
-        v = self.vf(data.obs)
-        v_loss = 0.5 * (v - v_target).pow(2).mean(-1)
-        self.v_optimizer.zero_grad(set_to_none=True)
-        v_loss.sum().backward()
-        self.v_optimizer.step()
-
-        # Eq. 10: Q_hat = alpha * r + gamma * E[V_target(s')] (alpha: Table 1's extrinsic reward scale).
-        with torch.no_grad():
-            q_hat = self.q_target(data, nstep, self.vf_target)
-        q = self.qf(data.obs, data.actions)  # [(E,) 1 or 2, B]
-        q_loss = 0.5 * (q - q_hat.unsqueeze(-2)).pow(2).mean(-1).sum(-1)
-        self.q_optimizer.zero_grad(set_to_none=True)
-        q_loss.sum().backward()
-        self.q_optimizer.step()
-
-        polyak_update(self.vf_target, self.vf, cfg.tau)
-        self.updates += 1
-        stats.update({
-            "loss/policy": policy_loss.detach(), "loss/v": v_loss.detach(), "loss/q": q_loss.detach(),
-            "kl_reward": kl_reward.mean(-1), "support/replay": ind.mean(-1), "q_mean": q.detach().mean((-2, -1)),
-            "log_ratio": logit_pi.detach().mean(-1), "policy/log_std": log_std_pi.detach().mean((-2, -1)),
-        })
-        return stats
-
-    # ---- compile=true: the same update as one graph (dac_ros/compiled.py) ----------------------------------------
+    # ---- the update (dac_ros/compiled.py: one graph, compiled, or run eagerly with compile=false) ---------------
     def graph_update(self, run, batch: Batch | None = None, demo_batch: Batch | None = None,
                      nstep: NStep | None = None) -> Stats:
-        """`update` with the sampling and the policy noise drawn here, in its order (per discriminator step a
-        D_E batch, then the noise of its policy actions, then the gradient penalty's u; then the replay batch,
-        then the noise of Eq. 12), and the gradient step one compiled graph (`run`)."""
+        """One update (`update(batch=None, demo_batch=None, nstep=None)`; a given `batch` is scored by Eq. 15 here
+        and, without `nstep`, gets Eq. 10's 1-step target): the sampling and the noise drawn here, in this order
+        (per discriminator step a D_E batch, then the noise of its policy actions, then the gradient penalty's u;
+        then the replay batch, then the noise of Eq. 12), and the gradient step one graph (`run`: compiled, or
+        eager)."""
         demos = []
         for _ in range(self.cfg.disc_updates_per_step):
             d = demo_batch if demo_batch is not None else self.sample_demos()
@@ -349,9 +271,9 @@ class DAC(Algorithm):
         return stats
 
     def graph_step(self, nets, extra, opts, inputs) -> Stats:
-        """`update`'s losses and steps on tensors, in its order: discriminator (Theorem 2), policy (Eq. 13)
-        through the updated discriminator and Q (not differentiated: frozen), V (Eq. 9), Q (Eq. 10), Polyak of
-        V_target; every Adam step in place."""
+        """Algorithm 1's losses and steps on tensors, in this order: discriminator (Theorem 2, line 6), policy
+        (Eq. 13) through the updated discriminator and Q (not differentiated: frozen), V (Eq. 9), Q (Eq. 10), Polyak
+        of V_target; every Adam step in place."""
         cfg, data = self.cfg, inputs["data"]
         policy, qf, vf, vf_target, disc = (nets[k] for k in ("policy", "qf", "vf", "vf_target", "discriminator"))
         stats: Stats = {}
@@ -362,7 +284,7 @@ class DAC(Algorithm):
 
             def disc_loss(w, d=d, policy_actions=policy_actions, u=u, offset=offset):
                 # one forward over both action sets (concatenated along the batch): half the matmuls, the
-                # same losses as update's two calls up to float rounding (deviation: batched, compile only)
+                # same losses as two calls up to float rounding
                 n = d.obs.shape[-2]
                 logits = call(self.discriminator, w, torch.cat([d.obs, d.obs], -2),
                               torch.cat([policy_actions, d.actions], -2))

@@ -27,17 +27,12 @@ from dac_ros.algos.base import Algorithm, Stats, make_adam
 from dac_ros.compiled import adam_, call, grad_and_aux, polyak_
 from dac_ros.config import DDPGfDConfig
 from dac_ros.envs import EnvSpec
-from dac_ros.networks import DeterministicPolicy, QEnsemble, polyak_update
+from dac_ros.networks import DeterministicPolicy, QEnsemble
 from dac_ros.nstep import NStepBuilder, StepRecord, demonstration_records
 from dac_ros.prioritized import PrioritizedBatch, PrioritizedReplay
 from dac_ros.types import Batch, Demonstrations, Transition
 
 __all__ = ["DDPGfD", "NStepBuilder", "StepRecord", "demonstration_records"]
-
-
-def weight_matrices(module: nn.Module) -> list[nn.Parameter]:
-    """The weight matrices of `module` (biases excluded), the parameters the L2 terms act on."""
-    return [p for name, p in module.named_parameters() if name.endswith("weight")]
 
 
 def l2_weights(weights: list[nn.Parameter]) -> torch.Tensor:
@@ -66,7 +61,6 @@ class DDPGfD(Algorithm):
         self.qf_target.requires_grad_(False)
         self.policy_optimizer = make_adam(self.policy.parameters(), cfg.lr)
         self.q_optimizer = make_adam(self.qf.parameters(), cfg.lr)
-        self.qf_weights, self.policy_weights = weight_matrices(self.qf), weight_matrices(self.policy)
         self.nstep = NStepBuilder(cfg.n_step, cfg.gamma)
         self.pretrain_steps = 0
 
@@ -109,24 +103,6 @@ class DDPGfD(Algorithm):
         return self.cfg.per_beta0 + frac * (1.0 - self.cfg.per_beta0)
 
     # ---- learning -----------------------------------------------------------------------------------
-    def pretrain(self) -> Stats:
-        """Updates on D_E alone (prioritised within the demonstration region) before RL."""
-        stats: Stats = {}
-        while self.pretrain_steps < self.cfg.pretrain_updates:
-            data = self.replay.sample(self.cfg.batch_size, self.generator, self.beta(), demo_only=True)
-            stats = self.learn(data)
-            self.pretrain_steps += 1
-        return {f"pretrain/{k}": v for k, v in stats.items()}
-
-    def update(self, batch: Batch | PrioritizedBatch | None = None) -> Stats:
-        stats: Stats = {}
-        if self.pretrain_steps < self.cfg.pretrain_updates and self.replay.n_demo:
-            stats.update(self.pretrain())
-        data = batch if batch is not None else self.replay.sample(self.cfg.batch_size, self.generator, self.beta())
-        stats.update(self.learn(data))
-        self.updates += 1
-        return stats
-
     def prioritized(self, data: Batch | PrioritizedBatch) -> PrioritizedBatch:
         """A plain batch as a PrioritizedBatch: 1-step only, unit weights, no priorities."""
         if isinstance(data, PrioritizedBatch):
@@ -135,49 +111,11 @@ class DDPGfD(Algorithm):
         return PrioritizedBatch(*data, data.rewards, data.next_obs, data.dones, self.cfg.gamma * ones, ones,
                                 None, torch.zeros_like(data.rewards))
 
-    def learn(self, data: Batch | PrioritizedBatch) -> Stats:
-        cfg = self.cfg
-        data = self.prioritized(data)
-        w = data.weights
-
-        # ALGO LOGIC: 1-step and n-step targets from the target actor and critic.
-        with torch.no_grad():
-            next_q = self.qf_target(data.next_obs, self.policy_target(data.next_obs)[0])[0]
-            y_1 = data.rewards + (1.0 - data.dones) * cfg.gamma * next_q
-            n_next_q = self.qf_target(data.n_next_obs, self.policy_target(data.n_next_obs)[0])[0]
-            y_n = data.n_rewards + (1.0 - data.n_dones) * data.n_discounts * n_next_q
-        q = self.qf(data.obs, data.actions)[0]
-        td_1, td_n = y_1 - q, y_n - q
-        loss_1 = (w * td_1.pow(2)).mean()
-        loss_n = (w * td_n.pow(2)).mean()
-        critic_l2 = l2_weights(self.qf_weights)
-        q_loss = loss_1 + cfg.n_step_loss_weight * loss_n + cfg.critic_l2 * critic_l2
-        self.q_optimizer.zero_grad(set_to_none=True)
-        q_loss.backward()
-        self.q_optimizer.step()
-
-        # ALGO LOGIC: deterministic policy gradient through the (frozen) critic, plus L2.
-        self.qf.requires_grad_(False)
-        q_pi = self.qf(data.obs, self.policy(data.obs)[0])[0]
-        actor_l2 = l2_weights(self.policy_weights)
-        policy_loss = -q_pi.mean() + cfg.actor_l2 * actor_l2
-        self.policy_optimizer.zero_grad(set_to_none=True)
-        policy_loss.backward()
-        self.policy_optimizer.step()
-        self.qf.requires_grad_(True)
-
-        polyak_update(self.qf_target, self.qf, cfg.tau)
-        polyak_update(self.policy_target, self.policy, cfg.tau)
-        if data.indices is not None:  # p_i = |delta_1| + eps (+ eps_D)
-            self.replay.update_priorities(data.indices, td_1.detach().abs())
-        return {"loss/q": q_loss.detach(), "loss/q_1step": loss_1.detach(), "loss/q_nstep": loss_n.detach(),
-                "loss/policy": policy_loss.detach(), "q_mean": q.detach().mean(),
-                "replay/demo_fraction": data.is_demo.mean(), "per/weight_mean": w.mean()}
-
-    # ---- compile=true: the same update as one graph (dac_ros/compiled.py) ----------------------------------------
+    # ---- the update (dac_ros/compiled.py: one graph, compiled, or run eagerly with compile=false) ---------------
     def graph_update(self, run, batch: Batch | PrioritizedBatch | None = None) -> Stats:
-        """`update` with the prioritised sampling (its float totals and beta change every update) and the
-        priority update done here, and each gradient step (pre-training's too) one compiled graph (`run`)."""
+        """One update (`update(batch=None)`; pre-training on D_E alone first, at the first update, when
+        pretrain_updates > 0): the prioritised sampling (its float totals and beta change every update) and the
+        priority update done here, and each gradient step one graph (`run`: compiled, or eager)."""
         def learn(data: Batch | PrioritizedBatch) -> Stats:
             data = self.prioritized(data)
             stats = run({"data": data._replace(indices=None)})
@@ -199,7 +137,8 @@ class DDPGfD(Algorithm):
         return stats
 
     def graph_step(self, nets, extra, opts, inputs) -> Stats:
-        """`learn`'s losses and steps on tensors: the critic step, the actor step through the updated critic
+        """The losses and steps on tensors: the critic step (1-step and n-step targets from the target actor and
+        critic, importance-weighted, L2), the actor step (deterministic policy gradient) through the updated critic
         (not differentiated: frozen), the Polyak steps; every Adam step in place."""
         cfg, data = self.cfg, inputs["data"]
         policy, qf, policy_target, qf_target = (nets[k] for k in ("policy", "qf", "policy_target", "qf_target"))

@@ -16,7 +16,7 @@ from dac_ros.algos.base import Algorithm, Stats, make_adam
 from dac_ros.compiled import FlatParams, adam_, call, grad_and_aux, polyak_
 from dac_ros.config import SACConfig
 from dac_ros.envs import EnvSpec
-from dac_ros.networks import QEnsemble, TanhGaussianPolicy, normal_draws, polyak_update
+from dac_ros.networks import QEnsemble, TanhGaussianPolicy, normal_draws
 from dac_ros.types import Batch
 
 
@@ -52,50 +52,11 @@ class SAC(Algorithm):
     def extra_tensors(self) -> dict[str, torch.Tensor]:
         return {"log_alpha": self.log_alpha}
 
-    def update(self, batch: Batch | None = None) -> Stats:
-        cfg = self.cfg
-        data = batch if batch is not None else self.sample()
-        alpha = self.log_alpha.detach().exp()  # one per seed
-        alpha_b = alpha.unsqueeze(-1)  # against [(E,) B]
-
-        # ALGO LOGIC: soft Q target with the min of the twin target networks.
-        with torch.no_grad():
-            next_actions, next_log_pi = self.policy(data.next_obs, generator=self.generator)
-            min_qf_next_target = self.qf_target(data.next_obs, next_actions).min(-2).values
-            min_qf_next_target = min_qf_next_target - alpha_b * next_log_pi
-            next_q_value = data.rewards + (1.0 - data.dones) * cfg.gamma * min_qf_next_target
-        qf_values = self.qf(data.obs, data.actions)  # [(E,) 2, B]
-        qf_loss = 0.5 * (qf_values - next_q_value.unsqueeze(-2)).pow(2).mean(-1).sum(-1)
-        self.q_optimizer.zero_grad(set_to_none=True)
-        qf_loss.sum().backward()
-        self.q_optimizer.step()
-
-        # ALGO LOGIC: policy, reparameterised through the (frozen) Q networks.
-        self.qf.requires_grad_(False)
-        pi, log_pi = self.policy(data.obs, generator=self.generator)
-        min_qf_pi = self.qf(data.obs, pi).min(-2).values
-        policy_loss = (alpha_b * log_pi - min_qf_pi).mean(-1)
-        self.policy_optimizer.zero_grad(set_to_none=True)
-        policy_loss.sum().backward()
-        self.policy_optimizer.step()
-        self.qf.requires_grad_(True)
-
-        if cfg.autotune_entropy:
-            alpha_loss = -(self.log_alpha.unsqueeze(-1) * (log_pi.detach() + self.target_entropy)).mean(-1)
-            self.alpha_optimizer.zero_grad(set_to_none=True)
-            alpha_loss.sum().backward()
-            self.alpha_optimizer.step()
-
-        self.updates += 1
-        if self.updates % cfg.target_update_interval == 0:
-            polyak_update(self.qf_target, self.qf, cfg.tau)
-        return {"loss/q": qf_loss.detach(), "loss/policy": policy_loss.detach(), "alpha": alpha,
-                "q_mean": qf_values.detach().mean((-2, -1)), "entropy": -log_pi.detach().mean(-1)}
-
-    # ---- compile=true: the same update as one graph (dac_ros/compiled.py) ----------------------------------------
+    # ---- the update (dac_ros/compiled.py: one graph, compiled, or run eagerly with compile=false) ---------------
     def graph_update(self, run, batch: Batch | None = None) -> Stats:
-        """`update` with the sampling and the policy noise drawn here, in its order (replay, then the noise of
-        the next actions, then that of the policy loss), and the gradient step one compiled graph (`run`)."""
+        """One update (`update(batch=None)`): the sampling and the policy noise drawn here, in this order (replay,
+        then the noise of the next actions, then that of the policy loss), and the gradient step one graph
+        (`run`: compiled, or eager)."""
         data = batch if batch is not None else self.sample()
         inputs = {"data": data, "next_eps": normal_draws(data.actions, self.generator),
                   "eps": normal_draws(data.actions, self.generator),
@@ -105,8 +66,9 @@ class SAC(Algorithm):
         return stats
 
     def graph_step(self, nets, extra, opts, inputs) -> Stats:
-        """`update`'s losses and steps on tensors: the Q step, the policy step through the updated Q (not
-        differentiated: frozen), the temperature step, the Polyak step; every Adam step in place."""
+        """The losses and steps on tensors: the Q step (soft Q target with the min of the twin target networks), the
+        policy step through the updated Q (not differentiated: frozen), the temperature step, the Polyak step; every
+        Adam step in place."""
         cfg, data = self.cfg, inputs["data"]
         policy, qf, qf_target = nets["policy"], nets["qf"], nets["qf_target"]
         log_alpha = FlatParams.single("log_alpha", extra["log_alpha"])
