@@ -20,6 +20,8 @@ setup(
         "console_scripts": [
             "sim_node = sim_node.sim:main",
             "actor_node = sim_node.actor:main",
+            "robot_bridge = sim_node.robot_bridge:main",
+            "standin_robot = sim_node.standin_robot:main",
         ],
     },
 )

@@ -56,6 +56,8 @@ LAUNCH_ARG_DOCS: dict[str, tuple[str, str]] = {
     "actors": ("1", "sim/actor pairs feeding the one learner: actor, sim, then actor1, sim1, ... with -p pair:=i "
                     "(their own observation/action topics, actor id actor<i>, seed + i * 15485863); 1..64"),
     "progress": ("10", "seconds between progress lines drawn from /dac/status (0: none)"),
+    "robot": ("none", "a robot YAML (docs/robot.md): the robot bridge takes the sim's place, free-running at the "
+                      "YAML's rate_hz, task:= from the YAML; with standin: true the stand-in robot starts too"),
 }
 """The launcher's own arguments: name -> (default, what it does); `--show-args` and `--help` print this table."""
 LAUNCH_ARGS = set(LAUNCH_ARG_DOCS)
@@ -357,6 +359,7 @@ class Launcher:
         """Parses and checks the arguments; claims nothing (`claim()` takes the domain and the output folder)."""
         launch, params = parse_args(argv)
         self.launch, self.given = launch, params
+        self.robot = robot_config(launch, params) if launch.get("robot") else None
         task, algorithm, seed = params.get("task", "Hopper-v5"), params.get("algorithm", "dac"), params.get("seed", "0")
         self.default_run_id = not launch.get("run_id") and not launch.get("output")
         """Both run id and output folder default: claim() may add -2, -3, ... to the run id."""
@@ -412,6 +415,18 @@ class Launcher:
         self.params = params
         self.children = [Child(n, [executable(NODES[n]), *ros_args, "-r", f"__node:={n}"])
                          for n in NODES if n in self.wanted]
+        if self.robot is not None:  # the bridge in the sim's place (nodes:=...,sim selects it), the stand-in first
+            self.children = [c for c in self.children if c.name != "sim"]
+            if "sim" in self.wanted:
+                self.children.append(Child("bridge", [executable("robot_bridge"), *ros_args, "-p",
+                                                      f"robot:={self.launch['robot']}", "-r", "__node:=bridge"]))
+            if self.robot.standin is not None:
+                s = self.robot.standin
+                self.children.insert(0, Child("robot", [executable("standin_robot"), "--ros-args", "-p",
+                                                        f"task:={self.robot.task}", "-p", f"rate_hz:={s.rate_hz}", "-p",
+                                                        f"seed:={s.seed}", "-p",
+                                                        f"controller:={self.robot.action.controller}"],
+                                              essential=False))
         for i in range(1, self.actors):  # pairs 1..N-1 after pair 0 (actor before sim, as above)
             self.children += [Child(f"{n}{i}", [executable(NODES[n]), *ros_args, "-p", f"pair:={i}", "-r",
                                                 f"__node:={n}{i}"]) for n in ("actor", "sim") if n in self.wanted]
@@ -736,6 +751,21 @@ class Launcher:
         first = self.first_error()
         if first is not None:
             self.log(f"first error: {first[0]}: {first[1]}")
+
+
+def robot_config(launch: dict[str, str], params: dict[str, str]):
+    """robot:= (docs/robot.md): the checked YAML; the run's task from it and free-running mode (ValueError for a
+    task:= or mode:= that disagrees, or a fleet)."""
+    from dac_ros.robot import load_config
+
+    cfg = load_config(launch["robot"])
+    if params.setdefault("task", cfg.task) != cfg.task:
+        raise ValueError(f"task:={params['task']}: the robot config {launch['robot']} is for {cfg.task}")
+    if params.setdefault("mode", "free") != "free":
+        raise ValueError(f"mode:={params['mode']}: a robot runs free-running (mode:=free)")
+    if launch.get("actors", "1") != "1":
+        raise ValueError("actors:= with robot:=: one robot bridge per run")
+    return cfg
 
 
 def show_args() -> str:
