@@ -206,7 +206,10 @@ def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathL
         labels_here = ax.get_legend_handles_labels()[1]
         ncol = 1 if max((len(t) for t in labels_here), default=0) > 0.55 * 10 * panel_size[0] else 2
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=ncol, frameon=False)
-    fig.suptitle((f"{title}\n" if title else "") + BAND_CAPTION, fontsize=10 if title else 8)
+    import textwrap
+
+    caption = "\n".join(textwrap.wrap(BAND_CAPTION, width=max(40, int(13 * panel_size[0] * ncols))))
+    fig.suptitle((f"{title}\n" if title else "") + caption, fontsize=9)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=dpi)

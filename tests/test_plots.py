@@ -167,7 +167,9 @@ def test_legends_sit_outside_the_axes_and_the_figure_says_what_line_and_band_are
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
     plot_learning_curves(_write_results(tmp_path), tmp_path / "c.png", title="T")
     (title, boxes), = seen
-    assert title.startswith("T\n") and "mean over the n seeds" in title and "sample std (ddof = 1)" in title
+    assert title.startswith("T\n")
+    title = title.replace("\n", " ")  # the caption is wrapped to the figure's width
+    assert "mean over the n seeds" in title and "sample std (ddof = 1)" in title
     assert len(boxes) == 2
     for axes_box, legend_box in boxes:
         assert legend_box.y1 <= axes_box.y0  # wholly below the data area

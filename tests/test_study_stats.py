@@ -233,7 +233,7 @@ def test_figures_say_what_line_and_band_are(tmp_path, monkeypatch):
     real = matplotlib.figure.Figure.savefig
 
     def spy(self, path, *args, **kwargs):
-        titles[Path(path).name] = self._suptitle.get_text() if self._suptitle else ""
+        titles[Path(path).name] = self._suptitle.get_text().replace("\n", " ") if self._suptitle else ""
         return real(self, path, *args, **kwargs)
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
