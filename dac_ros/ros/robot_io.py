@@ -68,28 +68,31 @@ def command_type(cfg: ActionConfig):
     return Float64MultiArray if cfg.interface == "forward_command" else JointTrajectory
 
 
-def expected_types(cfg: RobotConfig) -> dict[str, tuple[str, str]]:
-    """topic -> (the type the YAML reads or writes there, the field that declares it)."""
+def expected_types(cfg: RobotConfig) -> dict[str, tuple[str, str, bool]]:
+    """topic -> (the type the YAML reads or writes there, the field that declares it, the bridge reads it)."""
     out = {}
     for i, s in enumerate(cfg.observation.sources):
-        out.setdefault(s.topic, (type_name(SOURCE_MSGS[s.type]), f"observation.sources[{i}]"))
+        out.setdefault(s.topic, (type_name(SOURCE_MSGS[s.type]), f"observation.sources[{i}]", True))
     if cfg.reward.topic:
-        out[cfg.reward.topic] = (type_name(Float64), "reward.topic")
+        out[cfg.reward.topic] = (type_name(Float64), "reward.topic", True)
     if cfg.episode.end_topic:
-        out[cfg.episode.end_topic] = (type_name(Bool), "episode.end_topic")
+        out[cfg.episode.end_topic] = (type_name(Bool), "episode.end_topic", True)
     if cfg.safety.estop_topic:
-        out[cfg.safety.estop_topic] = (type_name(Bool), "safety.estop_topic")
-    out[cfg.action.topic] = (type_name(command_type(cfg.action)), "action.controller")
+        out[cfg.safety.estop_topic] = (type_name(Bool), "safety.estop_topic", True)
+    out[cfg.action.topic] = (type_name(command_type(cfg.action)), "action.controller", False)
     return out
 
 
 def type_problem(node: Node, cfg: RobotConfig) -> str:
-    """'' or the first declared topic that the graph shows with another type: one line naming it."""
-    graph = dict(node.get_topic_names_and_types())
-    for topic, (wanted, where) in expected_types(cfg).items():
-        found = graph.get(topic)
-        if found and wanted not in found:
-            return (f"{where}: topic {topic} carries {', '.join(found)}; the robot config expects {wanted} there")
+    """'' or the first declared topic on which another node publishes (an input) or subscribes (the commands)
+    another message type: one line naming it."""
+    me = (node.get_name(), node.get_namespace())
+    for topic, (wanted, where, reads) in expected_types(cfg).items():
+        peers = node.get_publishers_info_by_topic(topic) if reads else node.get_subscriptions_info_by_topic(topic)
+        found = sorted({p.topic_type for p in peers if (p.node_name, p.node_namespace) != me} - {wanted})
+        if found:
+            role = "publishes" if reads else "reads"
+            return f"{where}: {topic}: a node {role} {found[0]} there; the robot config expects {wanted}"
     if cfg.episode.reset_service:
         services = dict(node.get_service_names_and_types())
         found = services.get(cfg.episode.reset_service)

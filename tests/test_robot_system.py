@@ -1,0 +1,199 @@
+"""The robot path over real DDS (docs/robot.md): the stand-in robot (standard messages only) -> the robot bridge ->
+the learner, the actor's answers -> the robot's controller. Transitions arrive with the task's shapes, rewards
+and episode ends; the e-stop and the hold on a late answer work end to end; bad input is one line and exit 2
+before anything moves; `dac-launch robot:=` runs the whole path to a clean end. Every wait is on an event."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from dac_msgs.msg import Status, Transition
+from std_msgs.msg import Bool, Float64MultiArray, String
+
+from dac_ros.ros import topics
+
+ROOT = Path(__file__).resolve().parent.parent
+STANDIN_IP = ROOT / "dac_ros" / "robot" / "configs" / "standin_inverted_pendulum.yaml"
+COMMANDS = "/effort_controller/commands"
+RUN = {"task": "InvertedPendulum-v5", "algorithm": "sac", "seed": 1, "hidden": [32, 32], "batch_size": 32,
+       "threads": 1, "status_period": 0.2, "rerun": "none", "mode": "free", "warmup_steps": 10_000,
+       "eval_episodes": 0}
+TIMEOUT = 120
+
+
+def robot_yaml(tmp_path: Path, **changes) -> Path:
+    data = yaml.safe_load(STANDIN_IP.read_text())
+    for section, values in changes.items():
+        if isinstance(values, dict):
+            data[section].update(values)
+        else:
+            data[section] = values
+    path = tmp_path / "robot.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+class Watch:
+    """What the probe sees: transitions by seq, the commands sent to the robot, every node's Status."""
+
+    def __init__(self, probe):
+        self.transitions: dict[int, Transition] = {}
+        self.commands: list[float] = []
+        self.status: dict[str, Status] = {}
+        n = probe.node
+        n.create_subscription(Transition, topics.TRANSITIONS, lambda m: self.transitions.__setitem__(m.seq, m),
+                              topics.TRANSITIONS_QOS)
+        n.create_subscription(Float64MultiArray, COMMANDS, lambda m: self.commands.append(float(m.data[0])), 10)
+        n.create_subscription(Status, topics.STATUS, lambda m: self.status.__setitem__(m.node, m),
+                              topics.STATUS_SUB_QOS)
+        self.estop = n.create_publisher(Bool, "/estop", 10)
+
+    def state(self, node: str) -> str:
+        return self.status[node].state if node in self.status else ""
+
+
+@pytest.mark.dds
+def test_standin_robot_through_the_bridge_estop_and_hold(nodes, probe, tmp_path):
+    cfg = robot_yaml(tmp_path)
+    robot = nodes("standin_robot", {"task": "InvertedPendulum-v5", "rate_hz": 50.0})
+    run = dict(RUN, total_steps=100_000, run_id="robot1", results=str(tmp_path / "results.csv"))
+    learner = nodes("learner_node", run, name="learner")
+    actor = nodes("actor_node", run, name="actor")
+    bridge = nodes("robot_bridge", dict(run, robot=str(cfg), transition_readers=2), name="bridge")
+    w = Watch(probe)
+    logs = lambda: "\n".join(f"--- {p.name}\n{p.log()[-2500:]}" for p in (bridge, actor, learner, robot))  # noqa: E731
+
+    probe.spin_until(lambda: len(w.transitions) >= 120, TIMEOUT, "120 transitions through the bridge", logs)
+    ts = [w.transitions[s] for s in sorted(w.transitions)]
+    assert [t.seq for t in ts] == list(range(len(ts)))  # every one from seq 0, in order
+    assert all(len(t.obs) == 4 and len(t.next_obs) == 4 and len(t.action) == 1 for t in ts)
+    assert all(t.task == "InvertedPendulum-v5" and t.actor_id == "actor0" for t in ts)
+    assert all(-3.0 <= t.action[0] <= 3.0 for t in ts)
+    ends = [t for t in ts if t.terminated]
+    assert ends, "random warm-up actions drop the pole: episodes end"
+    assert all(abs(t.next_obs[1]) > 0.2 for t in ends)  # the termination function's rule
+    assert all(abs(t.next_obs[1]) <= 0.2 for t in ts if not t.terminated)
+    assert {t.true_reward for t in ts} <= {0.0, 1.0}  # the stand-in's reward topic (InvertedPendulum: 1 while up)
+    for a, b in zip(ts, ts[1:], strict=False):  # episodes: steps count up from 0, a new one after each end
+        if a.terminated or a.truncated:
+            assert b.step == 0 and b.episode_id > a.episode_id
+        elif b.episode_id == a.episode_id:
+            assert b.step == a.step + 1 and np.allclose(b.obs, a.next_obs)
+    windows = [t.reward for t in ts if t.episode_id == ts[-1].episode_id - 1]
+    assert sum(windows) == pytest.approx(sum(t.true_reward for t in ts if t.episode_id == ts[-1].episode_id - 1))
+
+    # e-stop: the robot is held (zero command every tick), no transitions, until it is released
+    w.estop.publish(Bool(data=True))
+    probe.spin_until(lambda: w.state("bridge") == "paused", 20, "the bridge to pause on the e-stop", logs)
+    held_from = len(w.commands)
+    probe.spin_until(lambda: len(w.commands) >= held_from + 3, 20, "hold commands")
+    seen = max(w.transitions)
+    probe.spin_until(lambda: len(w.commands) >= held_from + 15, 20, "more hold commands")
+    assert max(w.transitions) == seen and w.commands[held_from:] == [0.0] * (len(w.commands) - held_from)
+    w.estop.publish(Bool(data=True))  # still engaged: nothing changes
+    w.estop.publish(Bool(data=False))
+    probe.spin_until(lambda: max(w.transitions) >= seen + 5, 30, "transitions after the release", logs)
+    first = w.transitions[seen + 1]
+    assert first.step == 0 and first.episode_id > w.transitions[seen].episode_id  # a new episode, after a reset
+
+    # the actor stops answering (SIGSTOP): every step gets the hold command (zero), recorded with policy version 0
+    os.kill(actor.pid, signal.SIGSTOP)
+    try:
+        start = max(w.transitions)
+        probe.spin_until(lambda: max(w.transitions) >= start + 20, 30, "transitions while the actor is stopped", logs)
+        late = [w.transitions[s] for s in range(start + 3, max(w.transitions) + 1)]
+        assert all(t.action[0] == 0.0 and t.policy_version == 0 for t in late)
+    finally:
+        os.kill(actor.pid, signal.SIGCONT)
+    resumed = max(w.transitions)
+    probe.spin_until(lambda: any(w.transitions[s].action[0] != 0.0 for s in range(resumed + 1, max(w.transitions) + 1)),
+                     30, "answers again after SIGCONT", logs)
+    probe.spin_until(lambda: "late" in bridge.log(), 10, "the bridge's late count in its log")
+    assert "no answer to request" in bridge.log()
+
+
+@pytest.mark.dds
+def test_unknown_joint_and_wrong_type_exit_2_before_anything_moves(nodes, probe, tmp_path):
+    run = dict(RUN, total_steps=100)
+    w = Watch(probe)
+    cfg = robot_yaml(tmp_path, observation={"sources": [
+        {"type": "joint_state", "topic": "/joint_states", "field": "position", "joints": ["slider", "pole"]},
+        {"type": "joint_state", "topic": "/joint_states", "field": "velocity", "joints": ["slider", "hinge"]}]})
+    nodes("standin_robot", {"task": "InvertedPendulum-v5", "rate_hz": 50.0})
+    bridge = nodes("robot_bridge", dict(run, robot=str(cfg)), name="bridge")
+    assert bridge.wait(60) == 2
+    fatal = [line for line in bridge.log().splitlines() if "[FATAL]" in line]
+    assert fatal == ["[FATAL] observation.sources[0] (joint_state /joint_states): joint 'pole' is not in the "
+                     "JointState (its joints: slider, hinge)"]
+    assert all(c == 0.0 for c in w.commands)  # at most the hold went out
+
+    other = probe.node.create_publisher(String, "/joint_states2", 10)
+    cfg2 = robot_yaml(tmp_path, observation={"sources": [
+        {"type": "joint_state", "topic": "/joint_states2", "field": "position", "joints": ["slider", "hinge"]},
+        {"type": "joint_state", "topic": "/joint_states2", "field": "velocity", "joints": ["slider", "hinge"]}]})
+    bridge2 = nodes("robot_bridge", dict(run, robot=str(cfg2)), name="bridge2")
+    probe.spin_until(lambda: bridge2.proc.poll() is not None, 60, "the bridge to refuse the String topic",
+                     lambda: bridge2.log()[-2000:])
+    assert other is not None and bridge2.proc.returncode == 2
+    fatal = [line for line in bridge2.log().splitlines() if "[FATAL]" in line]
+    assert fatal == ["[FATAL] observation.sources[0]: /joint_states2: a node publishes std_msgs/msg/String there; "
+                     "the robot config expects sensor_msgs/msg/JointState"]
+
+
+@pytest.mark.parametrize("change,line", [
+    ({"action": {"controller": None}}, "robot config {path}: action.controller: missing field"),
+    ({"episode": {"max_step": 5}}, "robot config {path}: episode.max_step: unknown field (known here: end_topic, "
+                                   "max_steps, reset_service, reset_timeout, termination)"),
+])
+def test_bad_yaml_is_one_line_exit_2(change, line, tmp_path):
+    data = yaml.safe_load(STANDIN_IP.read_text())
+    for section, values in change.items():
+        for k, v in values.items():
+            if v is None:
+                data[section].pop(k)
+            else:
+                data[section][k] = v
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(data))
+    bin_dir = Path(sys.executable).parent
+    node = subprocess.run([str(bin_dir / "robot_bridge"), "--ros-args", "-p", f"robot:={path}"], capture_output=True,
+                          text=True, timeout=60)
+    assert node.returncode == 2 and node.stderr.strip() == "[FATAL] " + line.format(path=path)
+    launch = subprocess.run([str(bin_dir / "dac-launch"), f"robot:={path}", f"output:={tmp_path / 'run'}"],
+                            capture_output=True, text=True, timeout=60)
+    assert launch.returncode == 2 and launch.stderr.strip() == "dac-launch: " + line.format(path=path)
+    assert not (tmp_path / "run").exists()  # nothing claimed, nothing started
+
+
+@pytest.mark.dds
+def test_launch_robot_runs_learner_actor_bridge_and_standin_to_the_end(domain_id, probe, tmp_path):
+    w = Watch(probe)
+    out = tmp_path / "run"
+    args = [f"robot:={STANDIN_IP}", "algorithm:=sac", "total_steps:=250", "warmup_steps:=100", "eval_episodes:=0",
+            "hidden:=[32,32]", "batch_size:=32", "compile:=false", "rerun:=none", "progress:=0", f"output:={out}",
+            "transition_readers:=2"]
+    log = tmp_path / "launch.log"
+    with open(log, "w") as f:
+        proc = subprocess.Popen([str(Path(sys.executable).parent / "dac-launch"), *args], stdout=f,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            probe.spin_until(lambda: proc.poll() is not None, 180, "the launch to finish",
+                             lambda: log.read_text()[-4000:])
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+    text = log.read_text()
+    assert proc.returncode == 0, text[-4000:]
+    assert "[launch] bridge: exit code 0 (finished); no FATAL/ERROR lines" in text
+    assert "[launch] robot: exit code 0 (clean shutdown)" in text
+    assert "consumed per actor: actor0 250 (seq 0..249)" in text
+    probe.spin_until(lambda: len(w.transitions) == 250, 10, "every transition seen by the probe")
+    assert sorted(w.transitions) == list(range(250))
+    assert "mode:=free" in " ".join(__import__("json").loads((out / "launch.json").read_text())["commands"]["learner"])
