@@ -14,7 +14,26 @@ from pathlib import Path
 import numpy as np
 
 CSV_FIELDS = ["task", "algorithm", "seed", "env_step", "policy_version", "mean_return", "std_return",
-              "returns", "commit"]
+              "returns", "commit", "machine", "precision"]
+"""`machine` (CPU model and vector/matrix extensions: a row's bits reproduce only on the same kind of CPU) and
+`precision` (the learner's fp32 or bf16) were added on 2026-12-24; rows written before are blank there."""
+
+
+def machine_label() -> str:
+    """The machine a result was computed on, for its row: 'CPU model | extensions | N cores' (compiled.machine_record),
+    with the CUDA device where one is used."""
+    from dac_ros.compiled import machine_record
+
+    m = machine_record()
+    label = f"{m['cpu']} | {' '.join(m['isa']) or 'no listed extensions'} | {m['cores']} cores"
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            label += f" | {torch.cuda.get_device_name(0)}"
+    except Exception:  # noqa: BLE001 - no CUDA runtime: the CPU label alone
+        pass
+    return label
 
 
 def current_commit() -> str:
@@ -51,6 +70,10 @@ class EvaluationRecord:
     policy_version: int
     returns: list[float] = field(default_factory=list)
     commit: str = ""
+    machine: str = ""
+    """machine_label() of the learner that wrote the row ('' in rows written before the column)."""
+    precision: str = ""
+    """The learner's AlgoConfig.precision (fp32 / bf16; '' in rows written before the column)."""
 
     @property
     def mean_return(self) -> float:
@@ -69,14 +92,27 @@ class EvaluationRecord:
     def from_row(cls, r: dict) -> EvaluationRecord:
         """The record of one `row()` (as read back from a checkpoint or the results CSV)."""
         return cls(r["task"], r["algorithm"], int(r["seed"]), int(r["env_step"]), int(r["policy_version"]),
-                   json.loads(r["returns"]), r.get("commit", ""))
+                   json.loads(r["returns"]), r.get("commit", ""), r.get("machine") or "", r.get("precision") or "")
 
 
 def append_csv(path: str | os.PathLike, record: EvaluationRecord) -> None:
-    """Append one evaluation row (header written when the file is new)."""
+    """Append one evaluation row (header written when the file is new; a file whose header lacks columns of
+    CSV_FIELDS, written before they existed, is first rewritten with them, its rows blank there)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     new = not path.exists() or path.stat().st_size == 0
+    if not new:
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            fields = reader.fieldnames or []
+            rows = list(reader) if set(CSV_FIELDS) - set(fields) else None
+        if rows is not None:
+            tmp = path.with_name(path.name + ".tmp")
+            with tmp.open("w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=[*CSV_FIELDS, *(c for c in fields if c not in CSV_FIELDS)])
+                w.writeheader()
+                w.writerows(rows)
+            os.replace(tmp, path)
     with path.open("a", newline="") as f:
         w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
         if new:
@@ -120,8 +156,7 @@ def read_csv(path: str | os.PathLike) -> list[EvaluationRecord]:
     out = []
     with open(path, newline="") as f:
         for r in csv.DictReader(f):
-            out.append(EvaluationRecord(r["task"], r["algorithm"], int(r["seed"]), int(r["env_step"]),
-                                        int(r["policy_version"]), json.loads(r["returns"]), r["commit"]))
+            out.append(EvaluationRecord.from_row(r))
     return out
 
 

@@ -30,6 +30,7 @@ from dac_ros.evaluation import (
     append_csv,
     current_commit,
     drop_rows_after,
+    machine_label,
     read_run_rows,
     restore_rows,
 )
@@ -59,6 +60,8 @@ class RunSession:
         self.hooks: list[RunHooks] = list(hooks)
         self.log = log or (lambda message: print(message, flush=True))
         self.commit = current_commit()
+        self.machine = machine_label()
+        self.precision = str(getattr(config_for(run.algorithm, run.task, run.algo), "precision", ""))
         self.evaluations: list[EvaluationRecord] = []
         self.evaluated_steps: set[int] = set()
         self._held: dict[int, EvaluationRecord] | None = None  # this run's rows in the results CSV, read lazily
@@ -224,6 +227,8 @@ class RunSession:
         if step in self.evaluated_steps:
             return False
         record.commit = record.commit or self.commit
+        record.machine = record.machine or self.machine
+        record.precision = record.precision or self.precision
         held = self.held_rows().get(step) if self.run.results else None
         if held is not None and not same_result(held, record):
             self.evaluated_steps.add(step)
