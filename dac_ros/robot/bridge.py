@@ -69,6 +69,10 @@ class RewardDelay:
         if self.wrapper is not None:
             self.wrapper.reset()
 
+    def unpaid(self) -> float:
+        """The reward of the window so far, not yet paid (an episode cut short: its importer pays it at the cut)."""
+        return float(self.wrapper._accumulated) if self.wrapper is not None else 0.0
+
     def step(self, reward: float, terminated: bool, truncated: bool) -> float:
         if self.wrapper is None:
             return reward

@@ -5,6 +5,7 @@ no PyPI wheels. The bag format is dac_ros.bags; docs/bags.md documents layout, c
     dac-bag play BAG --rate 0 --linger 60  publish (reliable + transient_local + keep_all), then the end
                                            marker dac_msgs/Status(node=bag_player, state=done) on /dac/status
     dac-bag record -o DIR /dac/transitions record live topics until Ctrl-C, --max-messages or --duration
+    dac-bag import BAG --robot R.yaml -o D a bag of a robot's standard topics -> demonstrations (docs/robot.md)
 
 Exit status: 0 ok, 1 a bad bag or a failed command (the message says which file and what), 2 usage.
 """
@@ -282,6 +283,35 @@ def cmd_record(a, prog: str) -> int:
     return 0
 
 
+# ---- import ----------------------------------------------------------------------------------------------
+
+def cmd_import(a, prog: str) -> int:
+    """A bag of the robot's own topics -> a demonstration bag (dac_ros.robot.importer); a bad robot YAML is a bad
+    argument (exit 2), a bag that cannot give demonstrations exit 1."""
+    from dac_ros.robot import load_config
+    from dac_ros.robot.importer import RobotBagError, import_robot_bag
+
+    try:
+        cfg = load_config(a.robot)
+    except ValueError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        transitions, report = import_robot_bag(a.bag, cfg, a.reward_delay)
+        for line in report.lines():
+            print(f"import: {line}", flush=True)
+        if not transitions:
+            return _err(prog, f"{a.bag}: no step could be aligned (see the dropped counts above)")
+        out = bags.write_demonstration_bag(a.output, transitions, {
+            "task": cfg.task, "recorder": "dac-bag import", "source_bag": str(a.bag), "robot_config": str(a.robot),
+            "rate_hz": cfg.rate_hz, "reward_delay": cfg.reward.delay or a.reward_delay,
+            "dropped": dict(report.dropped)}, step_period_ns=int(round(cfg.period * 1e9)))
+    except (bags.BagError, RobotBagError, FileExistsError) as e:
+        return _err(prog, str(e))
+    print(f"import: wrote {out} ({len(transitions)} transitions of {cfg.task})", flush=True)
+    return 0
+
+
 # ---- entry point -----------------------------------------------------------------------------------------
 
 def build_parser(prog: str = "dac-bag") -> argparse.ArgumentParser:
@@ -320,13 +350,20 @@ def build_parser(prog: str = "dac-bag") -> argparse.ArgumentParser:
     rec.add_argument("--custom-data", nargs="*", default=[], metavar="KEY=VALUE",
                      help="custom_data entries for metadata.yaml (e.g. task=Hopper-v5)")
     rec.add_argument("--node-name", default="bag_recorder")
+
+    imp = sub.add_parser("import", help="turn a bag of a robot's standard topics into demonstrations")
+    imp.add_argument("bag", help="bag of the robot's topics (ros2 bag record of JointState, commands, reward, ...)")
+    imp.add_argument("--robot", required=True, help="the robot YAML of the bridge (docs/robot.md)")
+    imp.add_argument("-o", "--output", required=True, help="demonstration bag directory to create")
+    imp.add_argument("--reward-delay", type=int, default=10, metavar="N",
+                     help="the delayed-reward window when the YAML's reward.delay is not set (the run's reward_delay)")
     return p
 
 
 def main(argv: list[str] | None = None, prog: str = "dac-bag") -> int:
     """Entry point of `dac-bag` and of `ros2 bag` (which passes the arguments after `bag`)."""
     a = build_parser(prog).parse_args(argv)
-    return {"info": cmd_info, "play": cmd_play, "record": cmd_record}[a.command](a, prog)
+    return {"info": cmd_info, "play": cmd_play, "record": cmd_record, "import": cmd_import}[a.command](a, prog)
 
 
 if __name__ == "__main__":
