@@ -23,7 +23,9 @@ from dac_ros.params import Range, check_field, checked, chosen, convert, field_t
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """One of the paper's five sparse tasks (Table 1, Section 5.1)."""
+    """Everything the project knows of one task, in one record: Table 1's row and Section 5.1's demonstrations,
+    the shipped bag, the expert that recorded it, Appendix D's on-policy rollout size. A new task is one entry of
+    TASKS (or TEST_TASKS) plus its bag; the plots order tasks as TASKS lists them."""
 
     env_id: str
     """Gymnasium id (today's -v5 stands in for the paper's -v1)."""
@@ -39,20 +41,33 @@ class TaskSpec:
     """Table 1: mean return of the demonstration trajectories."""
     demo_trajectories: int
     """Section 5.1: number of expert trajectories (240 for Humanoid, 25 otherwise)."""
+    bag: str = ""
+    """The shipped demonstration bag, relative to the repository root ('' where none is shipped)."""
+    expert_steps: int = 300_000
+    """Environment steps of the SAC expert that records the bag (dac_ros/experts.py)."""
+    expert_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layers of that expert."""
+    rollout_steps: int = 1000
+    """Appendix D: state-action pairs per on-policy iteration (GAIL's batch, reduced from 50000 after Jeon et
+    al. 2018); POfD and POfD+BC use the same."""
 
 
 TASKS: dict[str, TaskSpec] = {
-    "Hopper-v5": TaskSpec("Hopper-v5", 2.0, 100.0, 1.5, 256, 2648.0, 25),
-    "HalfCheetah-v5": TaskSpec("HalfCheetah-v5", 1.0, 10.0, 1.5, 256, 4478.0, 25),
-    "Walker2d-v5": TaskSpec("Walker2d-v5", 0.5, 10.0, 1.5, 256, 2431.0, 25),
-    "Ant-v5": TaskSpec("Ant-v5", 0.5, 100.0, 1.5, 256, 1923.0, 25),
-    "Humanoid-v5": TaskSpec("Humanoid-v5", 0.5, 1.0, 1.5, 256, 4647.0, 240),
+    "Hopper-v5": TaskSpec("Hopper-v5", 2.0, 100.0, 1.5, 256, 2648.0, 25, "bags/hopper", 400_000, (128, 128)),
+    "HalfCheetah-v5": TaskSpec("HalfCheetah-v5", 1.0, 10.0, 1.5, 256, 4478.0, 25, "bags/halfcheetah", 600_000,
+                               (128, 128)),
+    "Walker2d-v5": TaskSpec("Walker2d-v5", 0.5, 10.0, 1.5, 256, 2431.0, 25, "bags/walker2d", 600_000, (128, 128)),
+    "Ant-v5": TaskSpec("Ant-v5", 0.5, 100.0, 1.5, 256, 1923.0, 25, "bags/ant", 800_000, (128, 128), 5000),
+    "Humanoid-v5": TaskSpec("Humanoid-v5", 0.5, 1.0, 1.5, 256, 4647.0, 240, "bags/humanoid", 1_500_000, (256, 256),
+                            5000),
 }
+"""The paper's five delayed tasks, in the order of its figures (and of this project's tables and plots)."""
 
 # Small task for tests and smoke runs; not one of the paper's tasks (Table 1 values are Hopper's).
 TEST_TASKS: dict[str, TaskSpec] = {
     "Pendulum-v1": TaskSpec("Pendulum-v1", 1.0, 10.0, 1.5, 256, -150.0, 10),
-    "InvertedPendulum-v5": TaskSpec("InvertedPendulum-v5", 1.0, 10.0, 1.5, 256, 1000.0, 10),
+    "InvertedPendulum-v5": TaskSpec("InvertedPendulum-v5", 1.0, 10.0, 1.5, 256, 1000.0, 10,
+                                    expert_steps=20_000, expert_hidden=(64, 64)),
 }
 
 
@@ -373,13 +388,6 @@ def parse_overrides(algorithm: str, task: str, items: list[str] | Mapping[str, A
 
 # ---- baselines other than SAC (docs/baselines.md) ----------------------------------------------------
 
-ONPOLICY_ROLLOUT_STEPS: dict[str, int] = {
-    "Hopper-v5": 1000, "HalfCheetah-v5": 1000, "Walker2d-v5": 1000, "Ant-v5": 5000, "Humanoid-v5": 5000,
-}
-"""Appendix D: state-action pairs per on-policy iteration (GAIL's batch, reduced from 50000 after Jeon et
-al. 2018); POfD and POfD+BC use the same. Tasks not listed use 1000."""
-
-
 @dataclass
 class OnPolicyConfig(AlgoConfig):
     """Shared by GAIL, POfD and POfD+BC: rollouts of the current policy, GAE(lambda), TRPO or PPO."""
@@ -438,7 +446,7 @@ class OnPolicyConfig(AlgoConfig):
     @classmethod
     def task_defaults(cls, spec: TaskSpec) -> dict[str, Any]:
         """Appendix D's rollout size of the task (1000 when not listed); batch_size is a minibatch, not Table 1's."""
-        return {"rollout_steps": ONPOLICY_ROLLOUT_STEPS.get(spec.env_id, 1000)}
+        return {"rollout_steps": spec.rollout_steps}
 
 
 @dataclass

@@ -38,16 +38,6 @@ POLICY_PREFIX = "module.policy."
 
 # Budgets and network sizes per task (experts need not follow Section 5.1's architecture; smaller
 # networks train faster on this 2-core machine).
-EXPERT_SETTINGS = {
-    "Hopper-v5": dict(steps=400_000, hidden=(128, 128)),
-    "HalfCheetah-v5": dict(steps=600_000, hidden=(128, 128)),
-    "Walker2d-v5": dict(steps=600_000, hidden=(128, 128)),
-    "Ant-v5": dict(steps=800_000, hidden=(128, 128)),
-    "Humanoid-v5": dict(steps=1_500_000, hidden=(256, 256)),
-    "InvertedPendulum-v5": dict(steps=20_000, hidden=(64, 64)),
-}
-
-
 SELECT_SEED = 424_242
 """Environment and sampling seed of the `sampled` selection episodes: the same at every evaluation point
 (common random numbers across checkpoints), and apart from the rollout seeds of the shipped bags."""
@@ -84,9 +74,9 @@ def train_expert(task: str, out: Path, seed: int = 0, steps: int | None = None, 
     if select not in ("sampled", "deterministic"):
         raise ValueError(f"select must be 'sampled' or 'deterministic', not {select!r}")
     spec = task_spec(task)
-    settings = EXPERT_SETTINGS.get(task, dict(steps=300_000, hidden=(256, 256)))
-    steps = steps or settings["steps"]
-    hidden = tuple(hidden or settings["hidden"])
+    spec = task_spec(task)  # the expert's budget and size: config.TaskSpec
+    steps = steps or spec.expert_steps
+    hidden = tuple(hidden or spec.expert_hidden)
     if threads:
         torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)

@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dac_ros.config import TASKS
+
 REQUIRED = ("task", "algorithm", "seed", "env_step", "mean_return")
 # DAC blue as in the paper; the baselines in fixed colours so that figures are comparable
 COLORS = {"dac": "#1f77b4", "sac": "#ff7f0e", "gail": "#2ca02c", "pofd": "#d62728", "pofd_bc": "#9467bd",
@@ -37,7 +39,7 @@ LABELS = {"dac": "DAC", "sac": "SAC", "gail": "GAIL", "pofd": "POfD", "pofd_bc":
           "dac_exact_log_pi": "DAC + exact log pi gradient (variant)",
           "dac_exact_log_pi_mu_x10": "DAC + exact log pi gradient, 10x mu (variant)",
           "ddpgfd_n1": "DDPGfD, 1-step returns (variant)", "rlpd": "RLPD", "rlpd_utd5": "RLPD, UTD 5"}
-_TASK_ORDER = ("Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5")
+_TASK_ORDER = tuple(TASKS)  # the paper's order (config.TASKS)
 
 
 class PlotError(ValueError):

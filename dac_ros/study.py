@@ -53,6 +53,8 @@ from typing import Any
 
 import numpy as np
 
+from dac_ros.config import TASKS
+
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = "benchmarks/results/study"
 DEFAULT_STATE = "runs/study"
@@ -100,9 +102,8 @@ reward delay N = 10 (docs/baselines.md). Drawn in variants.png beside the method
 COST_TIER = {"gail": 0, "pofd": 0, "pofd_bc": 0, "sac": 1, "ddpgfd": 1, "dac": 2, "dac_no_kl_reward": 2,
              "dac_no_kl_policy": 2, "dac_policy_reg": 2, "dac_exact_log_pi": 2,
              "dac_exact_log_pi_mu_x10": 2, "ddpgfd_n1": 1, **dict.fromkeys(SCREENING, 2), **dict.fromkeys(MODERN, 3)}
-DEMO_BAGS = {"Hopper-v5": "bags/hopper", "HalfCheetah-v5": "bags/halfcheetah", "Walker2d-v5": "bags/walker2d",
-             "Ant-v5": "bags/ant", "Humanoid-v5": "bags/humanoid"}
-PAPER_TASKS = tuple(DEMO_BAGS)
+DEMO_BAGS = {name: spec.bag for name, spec in TASKS.items()}  # config.TaskSpec.bag
+PAPER_TASKS = tuple(TASKS)
 SUMMARY_STEPS = (50_000, 100_000, 200_000)
 # the first seeds every cell gets before any cell gets another one (issue: "3 seeds in every cell first")
 FIRST_ROUND_SEEDS = 3
