@@ -298,7 +298,7 @@ def test_budget_evaluation_round_on_the_robot_and_done():
         evaluation = evaluation or out.evaluation
         done = done or out.done
     assert len(rig.transitions) == 4 and done
-    assert evaluation.env_step == 4 and evaluation.returns == [5.0, 5.0]
+    assert evaluation.env_step == 4 and evaluation.returns == [5.0, 5.0] and evaluation.policy_version == 3
     assert rig.bridge.sender.eval_log[4] is evaluation
 
 

@@ -186,6 +186,8 @@ class Bridge:
         self.eval_label: int | None = None
         """The running round's label (None: training episodes)."""
         self.eval_returns: list[float] = []
+        self.eval_version = 0
+        """The newest policy version that acted in the running round (late steps act with the hold, version 0)."""
         self.waiting_for = ""
 
     # ---- inputs -------------------------------------------------------------------------------------------
@@ -417,11 +419,13 @@ class Bridge:
         if terminated or truncated:
             out.episode = EpisodeRecord(self.actor_id, self.episode_id, self.env_step, evaluation, cur.version,
                                         self.episode_return, self.episode_delayed, self.episode_step)
+        if evaluation:
+            self.eval_version = max(self.eval_version, cur.version)
         if evaluation and (terminated or truncated):
             self.eval_returns.append(self.episode_return)
             if len(self.eval_returns) >= self.eval_episodes:
                 out.evaluation = EvaluationRecord(self.cfg.task, self.algorithm, self.seed, self.eval_label,
-                                                  cur.version, list(self.eval_returns))
+                                                  self.eval_version, list(self.eval_returns))
                 self.sender.add_evaluation(self.eval_label, out.evaluation)
                 self.eval_label, self.eval_returns = None, []
         self.episode_id += 1
@@ -430,7 +434,7 @@ class Bridge:
             self.finish(out, f"{self.env_step} steps taken")
             return True
         if self.eval_label is None and self.eval_queue:
-            self.eval_label, self.eval_returns = self.eval_queue.pop(0), []
+            self.eval_label, self.eval_returns, self.eval_version = self.eval_queue.pop(0), [], 0
             out.note(f"evaluation round for step {self.eval_label}: {self.eval_episodes} episode(s) on the robot")
         return self.new_episode(out, next_obs, now)
 
