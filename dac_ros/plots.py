@@ -26,19 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from dac_ros.config import TASKS
+from dac_ros.methods import COLORS, LABELS  # one record per method: dac_ros/methods.py
 
 REQUIRED = ("task", "algorithm", "seed", "env_step", "mean_return")
-# DAC blue as in the paper; the baselines in fixed colours so that figures are comparable
-COLORS = {"dac": "#1f77b4", "sac": "#ff7f0e", "gail": "#2ca02c", "pofd": "#d62728", "pofd_bc": "#9467bd",
-          "ddpgfd": "#8c564b", "dac_no_kl_reward": "#17becf", "dac_no_kl_policy": "#e377c2",
-          "dac_policy_reg": "#7f7f7f", "dac_exact_log_pi": "#bcbd22", "dac_exact_log_pi_mu_x10": "#000000",
-          "ddpgfd_n1": "#c49c94", "rlpd": "#ff1493", "rlpd_utd5": "#ffa0d0"}
-LABELS = {"dac": "DAC", "sac": "SAC", "gail": "GAIL", "pofd": "POfD", "pofd_bc": "POfD+BC", "ddpgfd": "DDPGfD",
-          "dac_no_kl_reward": "DAC w/o KL reward", "dac_no_kl_policy": "DAC w/o KL policy loss",
-          "dac_policy_reg": "DAC + policy_reg 1e-3 (variant)",
-          "dac_exact_log_pi": "DAC + exact log pi gradient (variant)",
-          "dac_exact_log_pi_mu_x10": "DAC + exact log pi gradient, 10x mu (variant)",
-          "ddpgfd_n1": "DDPGfD, 1-step returns (variant)", "rlpd": "RLPD", "rlpd_utd5": "RLPD, UTD 5"}
+
 _TASK_ORDER = tuple(TASKS)  # the paper's order (config.TASKS)
 
 

@@ -54,54 +54,12 @@ from typing import Any
 import numpy as np
 
 from dac_ros.config import TASKS
+from dac_ros.methods import ABLATIONS, COST_TIER, FIG1_METHODS, METHODS, MODERN, VARIANTS  # one record per method
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = "benchmarks/results/study"
 DEFAULT_STATE = "runs/study"
 
-# method name -> (algorithm, algo overrides); the ablations are DAC with one KL term removed (Fig. 2)
-METHODS: dict[str, tuple[str, dict[str, Any]]] = {
-    "dac": ("dac", {}), "sac": ("sac", {}), "gail": ("gail", {}), "pofd": ("pofd", {}),
-    "pofd_bc": ("pofd_bc", {}), "ddpgfd": ("ddpgfd", {}),
-    "dac_no_kl_reward": ("dac", {"use_kl_reward": False}),
-    "dac_no_kl_policy": ("dac", {"use_kl_policy_loss": False}),
-    "dac_policy_reg": ("dac", {"policy_reg": 1e-3}),
-    "dac_exact_log_pi": ("dac", {"exact_log_pi": True}),
-    "dac_exact_log_pi_mu_x10": ("dac", {"exact_log_pi": True, "mu_factor": 10.0}),
-    "ddpgfd_n1": ("ddpgfd", {"n_step": 1}),
-    # the screening of DAC's switches (docs/algorithm.md, "DAC+: the switches"): one switch at a time on top of
-    # dac_exact_log_pi, the variant measured to hold the policy's std
-    "dac_elp_n10": ("dac", {"exact_log_pi": True, "n_step": 10}),
-    "dac_elp_demo50": ("dac", {"exact_log_pi": True, "demo_batch_fraction": 0.5}),
-    "dac_elp_ln": ("dac", {"exact_log_pi": True, "critic_layer_norm": True}),
-    "dac_elp_gp10": ("dac", {"exact_log_pi": True, "disc_grad_penalty": 10.0}),
-    "dac_elp_warm1k": ("dac", {"exact_log_pi": True, "warmup_steps": 1000}),
-    "rlpd": ("rlpd", {}), "rlpd_utd5": ("rlpd", {"updates_per_step": 5}),
-}
-SCREENING = ("dac_elp_n10", "dac_elp_demo50", "dac_elp_ln", "dac_elp_gp10", "dac_elp_warm1k")
-"""DAC's switches screened one at a time, each on top of dac_exact_log_pi (issue: Hopper-v5, Walker2d-v5 and
-Humanoid-v5 at 100k, 3 seeds): n_step=10 (Eq. 10 with a 10-step return across the N = 10 delay),
-demo_batch_fraction=0.5 (D_E with its delayed rewards in half of each critic batch), critic_layer_norm,
-disc_grad_penalty=10 and warmup_steps=1000. Labelled variants (VARIANTS)."""
-FIG1_METHODS = ("dac", "sac", "gail", "pofd", "pofd_bc", "ddpgfd")
-MODERN = ("rlpd", "rlpd_utd5")
-"""RLPD (docs/baselines.md "RLPD"), the modern anchor beside the paper's six: in fig1.png and ranked with them in the
-summary; run only when named (not in `--methods all`). rlpd_utd5 is RLPD at update-to-data ratio 5, labelled, for
-machines where the published ratio of 20 is beyond the study's compute."""
-ABLATIONS = ("dac_no_kl_reward", "dac_no_kl_policy")
-VARIANTS = ("dac_policy_reg", "dac_exact_log_pi", "dac_exact_log_pi_mu_x10", "ddpgfd_n1", *SCREENING)
-"""Labelled variants, never the default and not in `--methods all` (named to run). Of DAC, against the collapse
-of the policy's std that Eq. 13 alone lets happen (docs/algorithm.md "Policy std"): dac_policy_reg adds the SAC
-code's Gaussian-parameter regulariser (policy_reg=1e-3); dac_exact_log_pi differentiates the KL term's log pi
-part exactly (exact_log_pi=true); dac_exact_log_pi_mu_x10 adds, against the support estimate that scores nearly
-every state as demonstrated (docs/algorithm.md "Support estimator inputs"), 10x Table 1's mu in Eq. 15. Of
-DDPGfD, ddpgfd_n1 (n_step=1: both TD losses 1-step) tests whether its lead comes from a 10-step return that spans the
-reward delay N = 10 (docs/baselines.md). Drawn in variants.png beside the method each changes
-(not in fig1.png), listed in the tables, not ranked."""
-# cost per environment step, cheapest first: on-policy (one update per 1000 steps), then the off-policy ones
-COST_TIER = {"gail": 0, "pofd": 0, "pofd_bc": 0, "sac": 1, "ddpgfd": 1, "dac": 2, "dac_no_kl_reward": 2,
-             "dac_no_kl_policy": 2, "dac_policy_reg": 2, "dac_exact_log_pi": 2,
-             "dac_exact_log_pi_mu_x10": 2, "ddpgfd_n1": 1, **dict.fromkeys(SCREENING, 2), **dict.fromkeys(MODERN, 3)}
 DEMO_BAGS = {name: spec.bag for name, spec in TASKS.items()}  # config.TaskSpec.bag
 PAPER_TASKS = tuple(TASKS)
 SUMMARY_STEPS = (50_000, 100_000, 200_000)

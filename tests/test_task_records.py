@@ -38,3 +38,23 @@ def test_no_second_table_of_task_facts_is_left():
 
     assert not hasattr(experts, "EXPERT_SETTINGS")
     assert TEST_TASKS["InvertedPendulum-v5"].expert_hidden == (64, 64)
+
+
+def test_one_record_per_method_and_every_table_is_derived_from_it():
+    import pytest
+
+    from dac_ros import methods
+
+    names = [m.name for m in methods.CATALOGUE]
+    assert len(names) == len(set(names))
+    for table in (methods.METHODS, methods.COST_TIER, methods.COLORS, methods.LABELS):
+        assert list(table) == names  # nothing missing (a KeyError at plan time before), nothing extra
+    assert set(methods.FIG1_METHODS) == {"dac", "sac", "gail", "pofd", "pofd_bc", "ddpgfd"}
+    kinds = (methods.FIG1_METHODS, methods.ABLATIONS, methods.VARIANTS, methods.MODERN)
+    assert sorted(n for k in kinds for n in k) == sorted(names)  # each method in exactly one group
+    assert set(methods.SCREENING) <= set(methods.VARIANTS)
+    assert study.METHODS is methods.METHODS and plots.COLORS is methods.COLORS
+    for algorithm, overrides in methods.METHODS.values():
+        config_for(algorithm, "Hopper-v5", overrides)  # every override is a field of its algorithm's config
+    with pytest.raises(ValueError, match="kind"):
+        methods.Method("x", "dac", "figure-9", 2, "#000000", "X")
