@@ -285,7 +285,7 @@ def test_dac_train_runs_rlpd_from_a_bag(tmp_path, capsys):
 
 # ---- the study ------------------------------------------------------------------------------------------------
 
-def test_study_methods_and_labels():
+def test_study_methods_and_labels(capsys):
     from dac_ros.plots import COLORS, LABELS
     from dac_ros.study import COST_TIER, FIG1_METHODS, METHODS, MODERN, main
 
@@ -296,6 +296,12 @@ def test_study_methods_and_labels():
     assert LABELS["rlpd"] == "RLPD"
     assert main(["--tasks", "Hopper-v5", "--methods", "all", "--seeds", "0", "--dry-run", "--out", "/nonexistent/o",
                  "--state", "/nonexistent/s"]) == 0
+    listed = capsys.readouterr().out
+    assert "Hopper-v5/ddpgfd_s0" in listed and "rlpd" not in listed  # `--methods all` is the paper's methods
+    assert main(["--tasks", "Hopper-v5", "--methods", "rlpd,rlpd_utd5", "--seeds", "0", "--dry-run", "--out",
+                 "/nonexistent/o", "--state", "/nonexistent/s"]) == 0
+    listed = capsys.readouterr().out
+    assert "Hopper-v5/rlpd_s0" in listed and "Hopper-v5/rlpd_utd5_s0  {'updates_per_step': 5}" in listed
 
 
 # ---- compile=true ---------------------------------------------------------------------------------------------
