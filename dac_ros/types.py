@@ -32,6 +32,18 @@ class Transition:
     truncated: bool
 
 
+TRANSITION_WIRE: tuple[tuple[str, str], ...] = (
+    ("seq", "uint64"), ("actor_id", "string"), ("episode_id", "int64"), ("step", "uint32"),
+    ("policy_version", "uint64"), ("task", "string"), ("obs", "float32[]"), ("action", "float32[]"),
+    ("reward", "float32"), ("true_reward", "float32"), ("next_obs", "float32[]"), ("terminated", "bool"),
+    ("truncated", "bool"),
+)
+"""The one wire table of Transition: (field, ROS type) in msgs/msg/Transition.msg order. The ROS conversion
+(dac_ros.ros.convert), the CDR codec of the bags (dac_ros.bags.cdr, schema.TRANSITION_FIELDS) and the sim's JSON log
+(dac_ros.link.store) are derived from it; a new field is this table, the dataclass above, the .msg and the code
+that fills it (tests/test_wire.py checks the four agree)."""
+
+
 class Batch(NamedTuple):
     """A sampled batch of replay (or demonstration) transitions as tensors on the learner's device."""
 

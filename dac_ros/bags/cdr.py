@@ -1,5 +1,6 @@
-"""CDR (plain XCDR1, little endian) of ROS 2 messages: dac_msgs/Transition by a flat codec of its own (one
-call per demonstration step, several times faster than the generic one, byte for byte equal to mcap_ros2's),
+"""CDR (plain XCDR1, little endian) of ROS 2 messages: dac_msgs/Transition by a codec of its own derived from the
+wire table (types.TRANSITION_WIRE; one call per demonstration step, faster than the generic one, byte for byte equal
+to mcap_ros2's),
 every other type through mcap_ros2's public API (its DecoderFactory and its Writer)."""
 
 from __future__ import annotations
@@ -16,10 +17,10 @@ from mcap.writer import CompressionType
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer as Ros2Writer
 
-from dac_ros.types import Transition
+from dac_ros.types import TRANSITION_WIRE, Transition
 
 _U32, _U64, _I64 = struct.Struct("<I"), struct.Struct("<Q"), struct.Struct("<q")
-_F32X2 = struct.Struct("<ff")
+_F32 = struct.Struct("<f")
 _CDR_LE = b"\x00\x01\x00\x00"
 
 
@@ -55,21 +56,23 @@ class _CdrOut:
         self.buf += a.tobytes()
 
 
-def encode_transition(t: Transition) -> bytes:
-    """CDR bytes of dac_msgs/Transition `t` (byte for byte what mcap_ros2's encoder writes)."""
-    w = _CdrOut()
-    w.u64(t.seq)
-    w.string(t.actor_id)
-    w.i64(t.episode_id)
-    w.u32(t.step)
-    w.u64(t.policy_version)
-    w.string(t.task)
-    w.f32_array(t.obs)
-    w.f32_array(t.action)
+def _write_f32(w: _CdrOut, v: float) -> None:
     w._align(4)
-    w.buf += _F32X2.pack(t.reward, t.true_reward)
-    w.f32_array(t.next_obs)
-    w.buf += bytes((bool(t.terminated), bool(t.truncated)))
+    w.buf += _F32.pack(v)
+
+
+_WRITERS: dict[str, Callable[[_CdrOut, Any], None]] = {
+    "uint64": _CdrOut.u64, "int64": _CdrOut.i64, "uint32": _CdrOut.u32, "string": _CdrOut.string,
+    "float32[]": _CdrOut.f32_array, "float32": _write_f32, "bool": lambda w, v: w.buf.append(bool(v)),
+}
+
+
+def encode_transition(t: Transition) -> bytes:
+    """CDR bytes of dac_msgs/Transition `t` (byte for byte what mcap_ros2's encoder writes), field by field from the
+    wire table (types.TRANSITION_WIRE)."""
+    w = _CdrOut()
+    for name, kind in TRANSITION_WIRE:
+        _WRITERS[kind](w, getattr(t, name))
     return bytes(w.buf)
 
 
@@ -78,46 +81,59 @@ def transition_seq(data: bytes) -> int:
     return _U64.unpack_from(data, 4)[0]
 
 
+def _read_scalar(fmt: struct.Struct, align: int) -> Callable[[bytes, int], tuple[Any, int]]:
+    def read(data: bytes, o: int) -> tuple[Any, int]:
+        o += -(o - 4) % align
+        return fmt.unpack_from(data, o)[0], o + fmt.size
+    return read
+
+
+def _read_string(data: bytes, o: int) -> tuple[str, int]:
+    o += -(o - 4) % 4
+    (n,) = _U32.unpack_from(data, o)
+    if o + 4 + n > len(data):
+        raise IndexError("string runs past the end")
+    return (bytes(data[o + 4:o + 3 + n]).decode() if n else ""), o + 4 + n
+
+
+def _read_f32_array(data: bytes, o: int) -> tuple[np.ndarray, int]:
+    o += -(o - 4) % 4
+    (n,) = _U32.unpack_from(data, o)
+    if o + 4 + 4 * n > len(data):
+        raise IndexError(f"an array of {n} floats runs past the end")
+    return np.frombuffer(data, "<f4", n, o + 4).astype(np.float32), o + 4 + 4 * n
+
+
+def _read_bool(data: bytes, o: int) -> tuple[bool, int]:
+    b = data[o]
+    if b > 1:
+        raise ValueError(f"a bool field's byte is {b}, not 0 or 1 (not a boolean)")
+    return bool(b), o + 1
+
+
+_READERS: dict[str, Callable[[bytes, int], tuple[Any, int]]] = {
+    "uint64": _read_scalar(_U64, 8), "int64": _read_scalar(_I64, 8), "uint32": _read_scalar(_U32, 4),
+    "float32": _read_scalar(_F32, 4), "string": _read_string, "float32[]": _read_f32_array, "bool": _read_bool,
+}
+_TRANSITION_READERS = tuple((name, _READERS[kind]) for name, kind in TRANSITION_WIRE)
+
+
 def decode_transition(data: bytes) -> Transition:
     """A Transition from its CDR bytes (float arrays as float32, bit for bit); ValueError when malformed.
 
-    Plain CDR, little endian: alignment is relative to the byte after the 4-byte encapsulation header.
-    One flat function (not a field-driven reader): this runs once per demonstration step."""
+    Plain CDR, little endian: alignment is relative to the byte after the 4-byte encapsulation header. The fields
+    are read in the wire table's order (types.TRANSITION_WIRE), one reader per ROS type."""
     if data[:2] != b"\x00\x01":
         raise ValueError(f"not little-endian CDR (encapsulation {bytes(data[:4]).hex()})")
+    values, o = {}, 4
     try:
-        (seq,) = _U64.unpack_from(data, 4)
-        o = 12
-        (n,) = _U32.unpack_from(data, o)
-        actor_id = data[o + 4:o + 3 + n].decode() if n else ""
-        o += 4 + n
-        o += -(o - 4) % 8
-        (episode_id,) = _I64.unpack_from(data, o)
-        (step,) = _U32.unpack_from(data, o + 8)
-        o += 12
-        o += -(o - 4) % 8
-        (policy_version,) = _U64.unpack_from(data, o)
-        o += 8
-        (n,) = _U32.unpack_from(data, o)
-        task = data[o + 4:o + 3 + n].decode() if n else ""
-        o += 4 + n
-        arrays = []
-        for _ in range(2):  # obs, action
-            o += -(o - 4) % 4
-            (n,) = _U32.unpack_from(data, o)
-            arrays.append(np.frombuffer(data, "<f4", n, o + 4).astype(np.float32))
-            o += 4 + 4 * n
-        reward, true_reward = _F32X2.unpack_from(data, o)
-        (n,) = _U32.unpack_from(data, o + 8)
-        next_obs = np.frombuffer(data, "<f4", n, o + 12).astype(np.float32)
-        o += 12 + 4 * n
-        terminated, truncated = data[o], data[o + 1]
+        for name, read in _TRANSITION_READERS:
+            values[name], o = read(data, o)
     except (struct.error, IndexError) as e:
         raise ValueError(f"CDR data of {len(data)} bytes ends inside a field ({e})") from None
-    if terminated > 1 or truncated > 1:
-        raise ValueError(f"terminated/truncated bytes are {terminated}/{truncated}, not booleans")
-    return Transition(seq, actor_id, episode_id, step, policy_version, task, arrays[0], arrays[1], reward,
-                      true_reward, next_obs, bool(terminated), bool(truncated))
+    except ValueError as e:
+        raise ValueError(f"field {name}: {e}") from None
+    return Transition(**values)
 
 
 # ---- every other type: mcap_ros2 ---------------------------------------------------------------------

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from dac_ros.bags.errors import UnknownMessageTypeError
+from dac_ros.types import TRANSITION_WIRE
 
 # ---- message definitions (rosbag2's LocalMessageDefinitionSource) ----------------------------------------
 
@@ -116,12 +117,7 @@ def msg_fields(definition: str) -> list[tuple[str, str]]:
 
 # ---- the dac_msgs/Transition definitions the demonstration codec reads ------------------------------------
 
-TRANSITION_FIELDS = [
-    ("uint64", "seq"), ("string", "actor_id"), ("int64", "episode_id"), ("uint32", "step"),
-    ("uint64", "policy_version"), ("string", "task"), ("float32[]", "obs"), ("float32[]", "action"),
-    ("float32", "reward"), ("float32", "true_reward"), ("float32[]", "next_obs"), ("bool", "terminated"),
-    ("bool", "truncated"),
-]
+TRANSITION_FIELDS = [(kind, name) for name, kind in TRANSITION_WIRE]
 """The fields dac_ros.bags.cdr reads and writes, in msgs/msg/Transition.msg order (checked on every read)."""
 
 LEGACY_TRANSITION_DEFINITIONS = {

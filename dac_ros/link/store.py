@@ -4,18 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from dac_ros.types import Transition
+from dac_ros.types import TRANSITION_WIRE, Transition
+
+_TO_JSON = {"float32[]": lambda a: np.asarray(a, np.float32).tolist(), "uint64": int, "int64": int, "uint32": int,
+            "string": str, "float32": float, "bool": bool}
+_FROM_JSON = {**_TO_JSON, "float32[]": lambda a: np.asarray(a, np.float32)}
 
 
 def transition_to_json(t: Transition) -> dict:
-    return {"seq": t.seq, "actor_id": t.actor_id, "episode_id": t.episode_id, "step": t.step,
-            "policy_version": t.policy_version, "task": t.task, "obs": t.obs.tolist(), "action": t.action.tolist(),
-            "reward": t.reward, "true_reward": t.true_reward, "next_obs": t.next_obs.tolist(),
-            "terminated": t.terminated, "truncated": t.truncated}
+    """`t` as a JSON object, field by field from the wire table (types.TRANSITION_WIRE)."""
+    return {name: _TO_JSON[kind](getattr(t, name)) for name, kind in TRANSITION_WIRE}
 
 
 def transition_from_json(d: dict) -> Transition:
-    return Transition(int(d["seq"]), str(d["actor_id"]), int(d["episode_id"]), int(d["step"]),
-                      int(d["policy_version"]), str(d["task"]), np.asarray(d["obs"], np.float32),
-                      np.asarray(d["action"], np.float32), float(d["reward"]), float(d["true_reward"]),
-                      np.asarray(d["next_obs"], np.float32), bool(d["terminated"]), bool(d["truncated"]))
+    return Transition(**{name: _FROM_JSON[kind](d[name]) for name, kind in TRANSITION_WIRE})

@@ -4,6 +4,8 @@ element by element; conversion checks nothing (the nodes validate, see dac_ros.r
 from __future__ import annotations
 
 import array
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from dac_msgs import msg as dac_msgs
@@ -11,7 +13,7 @@ from dac_msgs import msg as dac_msgs
 from dac_ros.evaluation import EpisodeRecord, EvaluationRecord
 from dac_ros.ros.checks import Counters
 from dac_ros.simloop import ActRequest
-from dac_ros.types import Transition
+from dac_ros.types import TRANSITION_WIRE, Transition
 from dac_ros.weights import PolicyWeights
 
 
@@ -30,18 +32,19 @@ def np32(values) -> np.ndarray:
 
 
 # ---- Transition -------------------------------------------------------------------------------------
+_TO_MSG: dict[str, Callable[[Any], Any]] = {"float32[]": f32, "uint64": int, "int64": int, "uint32": int,
+                                            "string": str, "float32": float, "bool": bool}
+_FROM_MSG: dict[str, Callable[[Any], Any]] = {**_TO_MSG, "float32[]": np32}
+
+
 def transition_to_msg(t: Transition) -> dac_msgs.Transition:
-    return dac_msgs.Transition(
-        seq=int(t.seq), actor_id=t.actor_id, episode_id=int(t.episode_id), step=int(t.step),
-        policy_version=int(t.policy_version), task=t.task, obs=f32(t.obs), action=f32(t.action),
-        reward=float(t.reward), true_reward=float(t.true_reward), next_obs=f32(t.next_obs),
-        terminated=bool(t.terminated), truncated=bool(t.truncated))
+    """dac_msgs/Transition of `t`, field by field from the wire table (types.TRANSITION_WIRE)."""
+    return dac_msgs.Transition(**{name: _TO_MSG[kind](getattr(t, name)) for name, kind in TRANSITION_WIRE})
 
 
 def msg_to_transition(m: dac_msgs.Transition) -> Transition:
-    return Transition(m.seq, m.actor_id, m.episode_id, m.step, m.policy_version, m.task, np32(m.obs),
-                      np32(m.action), float(m.reward), float(m.true_reward), np32(m.next_obs), bool(m.terminated),
-                      bool(m.truncated))
+    """The Transition of `m` (float arrays as float32), field by field from the wire table."""
+    return Transition(**{name: _FROM_MSG[kind](getattr(m, name)) for name, kind in TRANSITION_WIRE})
 
 
 # ---- Observation / Action ---------------------------------------------------------------------------
