@@ -26,7 +26,7 @@ from dac_ros.algos.base import Algorithm, Stats, make_adam
 from dac_ros.compiled import FlatParams, adam_, call, grad_and_aux, polyak_
 from dac_ros.config import RLPDConfig
 from dac_ros.envs import EnvSpec
-from dac_ros.networks import QEnsemble, TanhGaussianPolicy, normal_draws, polyak_update
+from dac_ros.networks import QEnsemble, TanhGaussianPolicy, normal_draws
 from dac_ros.replay import demo_tensors
 from dac_ros.types import Batch, Demonstrations
 
@@ -108,52 +108,7 @@ class RLPD(Algorithm):
         """The members `subset` of an ensemble's parameters ([n, ...] each) as the parameters of a smaller one."""
         return {k: v.index_select(0, subset) for k, v in params.items()}
 
-    # ---- learning -------------------------------------------------------------------------------------------
-    def update(self, batch: Batch | None = None) -> Stats:
-        cfg = self.cfg
-        data = batch if batch is not None else self.sample()
-        subset = self.draw_subset()
-        alpha = self.log_alpha.detach().exp()
-
-        # ALGO LOGIC: the target from the min over a random subset of the target ensemble, soft if backup_entropy.
-        with torch.no_grad():
-            next_actions, next_log_pi = self.policy(data.next_obs, generator=self.generator)
-            target = self.subset_params(dict(self.qf_target.named_parameters()), subset)
-            next_q = call(self.qf_target, target, data.next_obs, next_actions).min(-2).values
-            if cfg.backup_entropy:
-                next_q = next_q - alpha * next_log_pi
-            next_q_value = data.rewards + (1.0 - data.dones) * cfg.gamma * next_q
-        qf_values = self.qf(data.obs, data.actions)  # [n, B]
-        qf_loss = (qf_values - next_q_value.unsqueeze(-2)).pow(2).mean()
-        self.q_optimizer.zero_grad(set_to_none=True)
-        qf_loss.backward()
-        self.q_optimizer.step()
-        stats: Stats = {"loss/q": qf_loss.detach(), "q_mean": qf_values.detach().mean(), "alpha": alpha}
-
-        if self.actor_due():
-            # ALGO LOGIC: policy through the mean of the (frozen, updated) ensemble, then the temperature.
-            self.qf.requires_grad_(False)
-            pi, log_pi = self.policy(data.obs, generator=self.generator)
-            q_pi = self.qf(data.obs, pi).mean(-2)
-            policy_loss = (alpha * log_pi - q_pi).mean()
-            self.policy_optimizer.zero_grad(set_to_none=True)
-            policy_loss.backward()
-            self.policy_optimizer.step()
-            self.qf.requires_grad_(True)
-            entropy = -log_pi.detach().mean()
-            if cfg.autotune_entropy:
-                alpha_loss = self.log_alpha.exp() * (entropy - self.target_entropy)
-                self.alpha_optimizer.zero_grad(set_to_none=True)
-                alpha_loss.backward()
-                self.alpha_optimizer.step()
-            stats.update({"loss/policy": policy_loss.detach(), "entropy": entropy})
-
-        self.updates += 1
-        if self.updates % cfg.target_update_interval == 0:
-            polyak_update(self.qf_target, self.qf, cfg.tau)
-        return stats
-
-    # ---- compile=true: the same update as a compiled graph (dac_ros/compiled.py) -----------------------------
+    # ---- the update (dac_ros/compiled.py: its graphs compiled, or run eagerly with compile=false) -----------
     def warm_up(self) -> float | None:
         """Algorithm.warm_up, compiling both graphs of the compiled path (a critic update alone, and one with the
         actor and temperature steps), so neither compiles during the run."""
@@ -164,9 +119,10 @@ class RLPD(Algorithm):
             self.warming_up = False
 
     def graph_update(self, run, batch: Batch | None = None) -> Stats:
-        """`update` with the sampling and every draw made here, in its order (replay and D_E rows, the subset, the
-        noise of a', on an actor update that of a), and the gradient steps one compiled graph (`run`): one graph
-        for a critic update alone, one for a critic update with the actor and temperature steps."""
+        """One update (`update(batch=None)`): the sampling and every draw made here, in this order (replay and D_E
+        rows, the subset, the noise of a', on an actor update that of a), and the gradient steps one graph (`run`:
+        compiled, or eager): one graph for a critic update alone, one for a critic update with the actor and
+        temperature steps."""
         def step(actor: bool) -> Stats:
             data = batch if batch is not None else self.sample()
             inputs = {"data": data, "subset": self.draw_subset(),
@@ -183,8 +139,9 @@ class RLPD(Algorithm):
         return step(self.actor_due())
 
     def graph_step(self, nets, extra, opts, inputs) -> Stats:
-        """`update`'s losses and steps on tensors: the critic step, on an actor update the policy step through the
-        updated critic (not differentiated: frozen) and the temperature step, the Polyak step; Adam in place."""
+        """The losses and steps on tensors: the critic step (the target the min over the drawn subset of the target
+        ensemble, soft if backup_entropy), on an actor update the policy step through the mean of the updated
+        ensemble (not differentiated: frozen) and the temperature step, the Polyak step; Adam in place."""
         cfg, data = self.cfg, inputs["data"]
         policy, qf, qf_target = nets["policy"], nets["qf"], nets["qf_target"]
         alpha = extra["log_alpha"].exp()
