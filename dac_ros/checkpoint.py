@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from safetensors.torch import load_file, save_file
@@ -20,7 +20,13 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be restored into this run (missing, truncated, another architecture)."""
 
 
-def optimizer_to_flat(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+class OptimizerState(Protocol):
+    """What optimizer_to_flat reads: an optimiser, or a stand-in with one seed's slice of its state."""
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+
+def optimizer_to_flat(prefix: str, opt: OptimizerState) -> tuple[dict[str, torch.Tensor], dict]:
     sd = opt.state_dict()
     tensors, scalars = {}, {}
     for idx, st in sd["state"].items():

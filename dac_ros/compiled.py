@@ -419,12 +419,13 @@ class GraphUpdate:
             return
         self.step = torch.compile(self.graph, dynamic=False, mode="reduce-overhead" if self.cudagraphs else None)
 
-    def graph_fn(self, nets: Tensors, extra: Tensors, opts: dict[str, Tensors], inputs: dict[str, Any]) -> Any:
+    def graph_fn(self, nets: Tensors, extra: Tensors, opts: dict[str, Any], inputs: dict[str, Any]) -> Any:
         """The compiled function: the flat tensors wrapped as FlatParams and the hyper-parameters added, then
         the algorithm's graph_step."""
         layouts = self.buffers.layouts
         nets_ = {k: FlatParams(v, layouts[k]) for k, v in nets.items()}
         names = [k for k in opts if k != "bias"]
+        bias: torch.Tensor | list[torch.Tensor]
         if "bias" in opts:
             bias = opts["bias"]
         else:  # bias_in_graph: from each optimiser's step vector, for the step about to be taken
@@ -433,7 +434,7 @@ class GraphUpdate:
         opts_ = {k: {**opts[k], "hyper": self.hyper[k], "bias": bias[i]} for i, k in enumerate(names)}
         return self.algo.graph_step(nets_, extra, opts_, inputs)
 
-    def inputs(self) -> tuple[Tensors, Tensors, dict[str, Tensors]]:
+    def inputs(self) -> tuple[Tensors, Tensors, dict[str, Any]]:
         """(nets, extra, opts) of the next step: the flat tensors (rebound first where a load replaced them),
         and opts["bias"]: each optimiser's bias corrections of its next step, one row per optimiser."""
         b = self.buffers

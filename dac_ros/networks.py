@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Callable
+from typing import cast
 
 import torch
 from torch import nn
@@ -128,6 +129,10 @@ class RunningObsNorm(nn.Module):
     uses the statistics cast to the input's dtype first, so a copy holding them as float32 (an actor's,
     unpacked from the weights) computes the same output bit for bit."""
 
+    count: torch.Tensor
+    mean: torch.Tensor
+    var: torch.Tensor
+
     def __init__(self, dim: int):
         super().__init__()
         self.dim = dim
@@ -177,6 +182,9 @@ class TanhGaussianPolicy(nn.Module):
 
     `obs_norm`: the states are standardised by a RunningObsNorm (buffers `obs_norm.*`, which travel with the
     weights) before the trunk; the on-policy baselines' `cfg.obs_norm`."""
+
+    action_scale: torch.Tensor
+    action_bias: torch.Tensor
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], action_low, action_high,
                  obs_norm: bool = False):
@@ -252,6 +260,9 @@ def normal_draws(like: torch.Tensor, generator: torch.Generator | list[torch.Gen
 class DeterministicPolicy(nn.Module):
     """mu(s) in the action bounds (DDPG-style actors)."""
 
+    action_scale: torch.Tensor
+    action_bias: torch.Tensor
+
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], action_low, action_high):
         super().__init__()
         self.net = mlp(obs_dim, hidden, act_dim)
@@ -297,6 +308,9 @@ class RNDSupport(nn.Module):
     the indicator is exp(-mu * ||f_hat(s) - f(s)||^2) (Eq. 15). States are standardised with the
     demonstration mean and std first (interpretation: the paper is silent on scaling)."""
 
+    obs_mean: torch.Tensor
+    obs_std: torch.Tensor
+
     def __init__(self, obs_dim: int, hidden: tuple[int, ...], out_dim: int = 1, normalize: bool = True):
         super().__init__()
         self.label = mlp(obs_dim, hidden, out_dim)
@@ -331,7 +345,7 @@ class RNDSupport(nn.Module):
         losses = []
         for _ in range(epochs):
             perm = torch.randperm(n, generator=generator, device=demo_obs.device)
-            total = 0.0
+            total: torch.Tensor | float = 0.0
             for start in range(0, n, batch_size):
                 idx = perm[start:start + batch_size]
                 loss = self.prediction_error(demo_obs[idx]).mean()
@@ -354,8 +368,8 @@ class RNDSupport(nn.Module):
 def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """target <- (1 - tau) target + tau source, in place, one fused call per parameter list."""
     with torch.no_grad():
-        t = list(target.parameters())
-        s = list(source.parameters())
+        t: list[torch.Tensor] = list(target.parameters())
+        s: list[torch.Tensor] = list(source.parameters())
         torch._foreach_lerp_(t, s, tau)
 
 
@@ -376,13 +390,15 @@ def stack_seeds(members: list[nn.Module]) -> nn.Module:
         if isinstance(m, (nn.Linear, EnsembleLinear)):
             if isinstance(m, nn.Linear):
                 new = EnsembleLinear(n, m.in_features, m.out_features, init=False)
-                w = torch.stack([p.weight.detach().t() for p in parts])
-                b = torch.stack([p.bias.detach().unsqueeze(0) for p in parts])
+                linears = cast(list[nn.Linear], parts)  # the members share m's structure
+                w = torch.stack([p.weight.detach().t() for p in linears])
+                b = torch.stack([p.bias.detach().unsqueeze(0) for p in linears])
             else:
                 q, a, o = m.weight.shape
                 new = EnsembleLinear(n * q, a, o, init=False)
-                w = torch.cat([p.weight.detach() for p in parts])
-                b = torch.cat([p.bias.detach() for p in parts])
+                ensembles = cast(list[EnsembleLinear], parts)
+                w = torch.cat([p.weight.detach() for p in ensembles])
+                b = torch.cat([p.bias.detach() for p in ensembles])
             with torch.no_grad():
                 new.weight.copy_(w)
                 new.bias.copy_(b)
@@ -391,6 +407,7 @@ def stack_seeds(members: list[nn.Module]) -> nn.Module:
             setattr(ens.get_submodule(parent) if parent else ens, child, new.to(m.weight.device))
         elif isinstance(m, QEnsemble):
             target = ens.get_submodule(name) if name else ens
+            assert isinstance(target, QEnsemble)
             target.n, target.seeds = m.n * n, n
         elif isinstance(m, RNDSupport):
             target = ens.get_submodule(name) if name else ens
@@ -411,10 +428,17 @@ def member_views(ens: nn.Module, skeleton: nn.Module) -> dict[str, Callable[[tor
         if isinstance(owner, EnsembleLinear) and isinstance(single, nn.Linear):
             views[key] = (lambda t, e: t[e].t()) if attr == "weight" else (lambda t, e: t[e, 0])
         elif isinstance(owner, EnsembleLinear):
-            q = single.weight.shape[0]
-            views[key] = lambda t, e, q=q: t[e * q:(e + 1) * q]
+            assert isinstance(single, EnsembleLinear)  # of a QEnsemble's q members
+
+            def rows(t, e, q=single.weight.shape[0]):
+                return t[e * q:(e + 1) * q]
+
+            views[key] = rows
         elif tuple(ens.state_dict()[key].shape) == tuple(s.shape):
             views[key] = lambda t, e: t  # shared (the action bounds)
         else:
-            views[key] = lambda t, e, shape=tuple(s.shape): t[e].view(shape)
+            def sliced(t, e, shape=tuple(s.shape)):
+                return t[e].view(shape)
+
+            views[key] = sliced
     return views

@@ -105,7 +105,8 @@ class PrioritizedBatch(NamedTuple):
     """gamma^{n'}."""
     weights: torch.Tensor
     """Importance weights (N P(i))^-beta / max_j (N P(j))^-beta."""
-    indices: torch.Tensor
+    indices: torch.Tensor | None
+    """Rows in the buffer (None: a plain batch, or the graph's input: no priorities to update)."""
     is_demo: torch.Tensor
 
 
@@ -205,9 +206,9 @@ class PrioritizedReplay:
         probs = self.tree.leaves[idx] / total
         weights = (n * probs) ** (-beta) / (n * p_min / total) ** (-beta)
         t = torch.as_tensor(idx, device=self.device)
-        return PrioritizedBatch(*(getattr(self, f)[t] for f in self.FIELDS),
-                                torch.as_tensor(weights, dtype=torch.float32, device=self.device), t,
-                                (t < self.n_demo).float())
+        return PrioritizedBatch(**{f: getattr(self, f)[t] for f in self.FIELDS},
+                                weights=torch.as_tensor(weights, dtype=torch.float32, device=self.device), indices=t,
+                                is_demo=(t < self.n_demo).float())
 
     # ---- persistence ---------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, torch.Tensor]:

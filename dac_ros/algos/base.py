@@ -85,7 +85,7 @@ class Algorithm:
         self.device = resolve_device(cfg.device)
         check_precision(cfg.precision, self.device)
         if cfg.compile or cfg.precision != "fp32" or hasattr(self, "graph_step"):  # dac_ros/compiled.py: wraps
-            self.update = UpdateRunner(self, self.update)  # the subclass's update (graph_step: eager runs it too)
+            self.update = UpdateRunner(self, self.update)  # type: ignore[method-assign]  # (graph_step: eager too)
         torch.manual_seed(seed)
         self.generators = [torch.Generator(device=self.device).manual_seed(s) for s in self.seeds]
         """One generator per seed: its replay sampling, demonstration sampling and policy noise."""
@@ -159,10 +159,12 @@ class Algorithm:
 
     def observe(self, transition: Transition) -> None:
         """Store one environment transition."""
+        assert self.replay is not None, "an ensemble stores per seed (replays)"
         self.replay.add_transition(transition)
 
     def updates_due(self, env_steps: int) -> int:
         """Updates to run after the `env_steps`-th transition (K per step after warm-up)."""
+        assert self.replay is not None, "an ensemble keeps one replay per seed (replays)"
         if env_steps < self.cfg.warmup_steps or len(self.replay) < self.cfg.batch_size:
             return 0
         return self.cfg.updates_per_step
@@ -248,8 +250,8 @@ class Algorithm:
                                 opt.state[p][k] = old if old is not None else type(v)(0)
             for n, v in self.extra_tensors().items():
                 v.copy_(saved["extra"][n])
-        for g, state in zip(self.generators, saved["generators"]):
-            g.set_state(state)
+        for gen, state in zip(self.generators, saved["generators"]):
+            gen.set_state(state)
         torch.set_rng_state(saved["torch"])
         for k, v in saved["plain"].items():
             setattr(self, k, v)
@@ -292,11 +294,12 @@ class Algorithm:
             for k, v in m.state_dict().items():
                 tensors[f"module.{name}.{k}"] = v.detach().cpu().contiguous()
         for name, opt in self.optimizers().items():
-            t, m = optimizer_to_flat(f"optim.{name}", opt)
+            t, om = optimizer_to_flat(f"optim.{name}", opt)
             tensors.update(t)
-            meta["optimizers"][name] = m
+            meta["optimizers"][name] = om
         for name, v in self.extra_tensors().items():
             tensors[f"extra.{name}"] = v.detach().cpu().reshape(-1).clone()
+        assert self.replay is not None  # E = 1
         tensors.update(self.replay.state_dict())
         if self.demos is not None:
             for f, v in self.demos._asdict().items():
@@ -318,6 +321,7 @@ class Algorithm:
                 continue  # state added after the checkpoint was written: keep its initial value
             with torch.no_grad():
                 v.copy_(tensors[f"extra.{name}"].reshape(v.shape))
+        assert self.replay is not None  # E = 1
         self.replay.load_state_dict(tensors)
         if "demos.obs" in tensors:
             self.demos = Batch(*(tensors[f"demos.{f}"].to(self.device) for f in Batch._fields))
@@ -397,8 +401,9 @@ class Algorithm:
         for name, v in self.extra_tensors().items():
             tensors[f"extra.{name}"] = v.detach()[e].cpu().reshape(-1).clone()
         tensors.update(self.replays[e].state_dict())
-        if self.demo_sets[e] is not None:
-            for f, v in self.demo_sets[e]._asdict().items():
+        demos = self.demo_sets[e]
+        if demos is not None:
+            for f, v in demos._asdict().items():
                 tensors[f"demos.{f}"] = v.cpu().contiguous()
         tensors["rng.algo"] = self.generators[e].get_state()
         return tensors, meta

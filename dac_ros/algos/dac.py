@@ -20,6 +20,7 @@ from __future__ import annotations
 import copy
 
 import torch
+from torch import nn
 
 from dac_ros.algos.base import Algorithm, Stats, make_adam
 from dac_ros.compiled import adam_, call, grad_and_aux, polyak_
@@ -43,6 +44,16 @@ class DAC(Algorithm):
     name = "dac"
     config_cls = DACConfig
     uses_demonstrations = True
+    cfg: DACConfig
+    replays: list[ScoredReplay]
+    policy: TanhGaussianPolicy
+    qf: QEnsemble
+    vf: VNetwork
+    vf_target: VNetwork
+    discriminator: Discriminator
+    support: RNDSupport
+    _scorers: list[nn.Module | None] | None
+    _demo_rows: list[tuple[Batch, NStep | None, torch.Tensor] | None] | None
 
     supports_ensemble = True
     graph_optimizers = {"policy_optimizer": "policy", "q_optimizer": "qf", "v_optimizer": "vf",
@@ -58,10 +69,11 @@ class DAC(Algorithm):
         h = tuple(cfg.hidden)
 
         def networks():
-            nets = {"policy": TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high)}  # in this order:
+            nets: dict[str, nn.Module] = {}  # in this order: each draws from torch's RNG
+            nets["policy"] = TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high)
             ln = cfg.critic_layer_norm  # config.DACConfig.critic_layer_norm
-            nets["qf"] = QEnsemble(obs_dim, act_dim, h, n=2 if cfg.twin_q else 1, layer_norm=ln)  # each draws from
-            nets["vf"] = VNetwork(obs_dim, h, layer_norm=ln)  # torch's RNG
+            nets["qf"] = QEnsemble(obs_dim, act_dim, h, n=2 if cfg.twin_q else 1, layer_norm=ln)
+            nets["vf"] = VNetwork(obs_dim, h, layer_norm=ln)
             vf_target = VNetwork(obs_dim, h, layer_norm=ln)
             vf_target.load_state_dict(nets["vf"].state_dict())
             vf_target.requires_grad_(False)
@@ -76,7 +88,7 @@ class DAC(Algorithm):
         self.v_optimizer = make_adam(self.vf.parameters(), cfg.lr)
         self.disc_optimizer = make_adam(self.discriminator.parameters(), cfg.lr)
 
-    def make_replay(self):
+    def make_replay(self) -> ScoredReplay:
         """Uniform replay D with each row's support indicator (Eq. 15) stored beside it (ScoredReplay), and its
         n-step return where n_step > 1."""
         return ScoredReplay(self.obs_dim, self.act_dim, self.cfg.replay_size, self.device, self.cfg.n_step,
@@ -88,6 +100,7 @@ class DAC(Algorithm):
         self.check_demonstrations(demos, "DAC")
         d = self.demo_sets[member] = demo_tensors(demos, self.device)
         support = self.member_module("support", member)
+        assert isinstance(support, RNDSupport)
         losses = support.fit(d.obs, self.cfg.rnd_epochs, self.cfg.lr, self.cfg.batch_size,
                              self.generators[member], window=self.cfg.rnd_fit_window)  # Eq. 14
         self.put_member_module("support", member, support)
@@ -106,6 +119,7 @@ class DAC(Algorithm):
 
         def draw(e: int) -> Batch:
             d = self.demo_sets[e]
+            assert d is not None
             idx = torch.randint(0, d.obs.shape[0], (self.cfg.batch_size,), generator=self.generators[e],
                                 device=self.device)
             return Batch(*(t[idx] for t in d))
@@ -132,11 +146,13 @@ class DAC(Algorithm):
         its slice, kept until the next fit or load)."""
         if self.n_seeds == 1:
             return self.support
-        if getattr(self, "_scorers", None) is None:
-            self._scorers = [None] * self.n_seeds
-        if self._scorers[e] is None:
-            self._scorers[e] = copy.deepcopy(self.member_module("support", e))
-        return self._scorers[e]
+        scorers = getattr(self, "_scorers", None)
+        if scorers is None:
+            scorers = self._scorers = [None] * self.n_seeds
+        scorer = scorers[e]
+        if scorer is None:
+            scorer = scorers[e] = copy.deepcopy(self.member_module("support", e))
+        return scorer
 
     def score_pending(self, e: int) -> None:
         """Eq. 15's indicator of every row of seed e's replay added since it was last scored, each row on its
@@ -160,16 +176,18 @@ class DAC(Algorithm):
         """Seed e's D_E as rows of the critic's batches: its transitions with their recorded (delayed) rewards,
         their n-step returns where n_step > 1 (nstep.nstep_rows), and the support indicator of their states
         (Eq. 15, fixed after Eq. 14's fit). Built once per fit or load, from D_E and the support estimate alone."""
-        if getattr(self, "_demo_rows", None) is None:
-            self._demo_rows = [None] * self.n_seeds
-        if self._demo_rows[e] is None:
+        demo_rows = getattr(self, "_demo_rows", None)
+        if demo_rows is None:
+            demo_rows = self._demo_rows = [None] * self.n_seeds
+        cached = demo_rows[e]
+        if cached is None:
             d = self.demo_sets[e]
             assert d is not None, "set_demonstrations() must run before training DAC"
             rows, nstep = nstep_rows(d, self.cfg.n_step, self.cfg.gamma) if self.cfg.n_step > 1 else (d, None)
             with torch.no_grad():
                 score = self._scorer(e)(rows.obs, self.support_mu)
-            self._demo_rows[e] = (rows, nstep, score)
-        return self._demo_rows[e]
+            cached = demo_rows[e] = (rows, nstep, score)
+        return cached
 
     def sample_scored(self) -> tuple[Batch, torch.Tensor, NStep | None]:
         """A replay batch per seed (as `sample`, the same draws), the support indicator of its states, read
@@ -192,8 +210,12 @@ class DAC(Algorithm):
             parts.append(part)
         if self.n_seeds == 1:
             return parts[0]
-        stack = lambda xs: type(xs[0])(*(torch.stack(f) for f in zip(*xs))) if xs[0] is not None else None  # noqa: E731
-        return stack([p[0] for p in parts]), torch.stack([p[1] for p in parts]), stack([p[2] for p in parts])
+        def stack(xs):  # the records' fields stacked on a new seed axis, the record's type kept
+            return type(xs[0])(*(torch.stack(f) for f in zip(*xs)))
+
+        nsteps = [p[2] for p in parts]
+        return (stack([p[0] for p in parts]), torch.stack([p[1] for p in parts]),
+                stack(nsteps) if nsteps[0] is not None else None)
 
     def batch_and_support(self, batch: Batch | None,
                           nstep: NStep | None = None) -> tuple[Batch, torch.Tensor, NStep | None]:

@@ -44,6 +44,8 @@ class DDPGfD(Algorithm):
     name = "ddpgfd"
     config_cls = DDPGfDConfig
     uses_demonstrations = True
+    cfg: DDPGfDConfig
+    replay: PrioritizedReplay
     graph_optimizers = {"policy_optimizer": "policy", "q_optimizer": "qf"}
     """compile=true: the network each optimiser steps (dac_ros/compiled.py, GraphUpdate)."""
 

@@ -90,6 +90,9 @@ class OnPolicyAlgorithm(Algorithm):
 
     config_cls = OnPolicyConfig
     optional_extra = frozenset({"value_stats", "trpo_rejected"})  # checkpoints written before these existed
+    cfg: OnPolicyConfig
+    replay: ReplayBuffer  # one seed per process: never None
+    policy: TanhGaussianPolicy
 
     def __init__(self, spec: EnvSpec, cfg: OnPolicyConfig, seed: int = 0):
         if cfg.policy_optimizer not in ("trpo", "ppo"):
@@ -213,7 +216,7 @@ class OnPolicyAlgorithm(Algorithm):
                                             m2 + m2_b + delta ** 2 * n * n_b / total]))
 
     # ---- one iteration ---------------------------------------------------------------------------------
-    def update(self, batch: Rollout | None = None) -> Stats:
+    def update(self, batch: Rollout | None = None) -> Stats:  # type: ignore[override]  # a rollout, not a Batch
         cfg = self.cfg
         data = batch if batch is not None else self.rollout()
         n = data.obs.shape[0]

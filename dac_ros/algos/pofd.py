@@ -30,6 +30,7 @@ def pofd_reward(env_rewards: torch.Tensor, logit: torch.Tensor, lambda1: float |
 class POfD(AdversarialOnPolicy):
     name = "pofd"
     config_cls = POfDConfig
+    cfg: POfDConfig
 
     def lambda1(self, iteration: int | None = None) -> float:
         """lambda1 of iteration `iteration` (default: the current one, self.updates)."""
@@ -42,7 +43,7 @@ class POfD(AdversarialOnPolicy):
             logit = self.discriminator(data.obs, data.actions)  # D_{w_{i+1}}: updated in pre_policy_step
         return pofd_reward(data.rewards, logit, self.lambda1())
 
-    def update(self, batch: Rollout | None = None) -> Stats:
+    def update(self, batch: Rollout | None = None) -> Stats:  # type: ignore[override]  # a rollout, not a Batch
         lambda1 = self.lambda1()
         stats = super().update(batch)
         stats["pofd/lambda1"] = torch.tensor(lambda1)

@@ -23,6 +23,10 @@ from dac_ros.types import Batch
 class SAC(Algorithm):
     name = "sac"
     config_cls = SACConfig
+    cfg: SACConfig
+    policy: TanhGaussianPolicy
+    qf: QEnsemble
+    qf_target: QEnsemble
 
     supports_ensemble = True
     graph_optimizers = {"policy_optimizer": "policy", "q_optimizer": "qf", "alpha_optimizer": "log_alpha"}
