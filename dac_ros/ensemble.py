@@ -82,7 +82,7 @@ class SeedView:
     def set_demonstrations(self, demos: Demonstrations) -> dict[str, float]:
         if not self.uses_demonstrations:
             return {}
-        return self.ensemble.set_demonstrations(demos, member=self.member)
+        return self.ensemble.set_demonstrations(demos, member=self.member)  # type: ignore[call-arg]  # (DAC's)
 
     def observe(self, transition: Transition) -> None:
         self.replay.add_transition(transition)
@@ -115,6 +115,7 @@ class EnsembleTrainer:
         self.run, self.seeds, self.progress = run, list(seeds), progress
         self.algo: Algorithm | None = None
         cfg = config_for(run.algorithm, run.task, run.algo)
+        assert cls is not None  # config_for raised for an unknown algorithm
 
         def view(e: int):
             def make(spec: EnvSpec) -> SeedView:
@@ -163,6 +164,7 @@ class EnsembleTrainer:
             n = first.core.algo.updates_due(first.core.env_steps)
             if any(m.core.algo.updates_due(m.core.env_steps) != n for m in self.members):
                 raise RuntimeError("the seeds of an ensemble are due different numbers of updates")
+            assert self.algo is not None  # built with the members' cores
             stats = [self.algo.update() for _ in range(n)]
             for e, m in enumerate(self.members):
                 m.learned(m.core.record_updates({k: v[e] for k, v in s.items()} for s in stats))

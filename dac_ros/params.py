@@ -162,9 +162,13 @@ def check_value(value: Any, annotation: Any, metadata: typing.Mapping[str, Any])
     return value
 
 
-@cache
 def field_types(cls: type) -> dict[str, Any]:
     """name -> resolved type annotation of every field of the dataclass `cls`."""
+    return _field_types(cls)
+
+
+@cache
+def _field_types(cls: type) -> dict[str, Any]:  # (as `type`: mypy takes a dataclass's type[...] for unhashable)
     return typing.get_type_hints(cls)
 
 
@@ -202,9 +206,12 @@ def field_docs(cls: type) -> dict[str, str]:
         if not dataclasses.is_dataclass(klass):
             continue
         try:
-            body = ast.parse(inspect.getsource(klass)).body[0].body
+            class_def = ast.parse(inspect.getsource(klass)).body[0]
         except (OSError, TypeError, IndexError):
             continue
+        if not isinstance(class_def, ast.ClassDef):
+            continue
+        body = class_def.body
         for prev, node in zip(body, body[1:]):
             if (isinstance(prev, ast.AnnAssign) and isinstance(prev.target, ast.Name) and isinstance(node, ast.Expr)
                     and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str)):

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from dac_ros.envs import EnvSpec, make_env
+from dac_ros.envs import DelayedReward, EnvSpec, make_env
 from dac_ros.evaluation import EpisodeRecord, EvaluationRecord
 from dac_ros.types import Transition
 
@@ -241,12 +242,12 @@ class SimLoop:
         (self.env_step, self.transition_seq, self.request_seq, self.episode_id, self.episode_step,
          self.eval_round) = s["counters"]
         self.episode_return, self.episode_delayed = s["returns"]
-        if hasattr(self.env, "_accumulated"):
+        if isinstance(self.env, DelayedReward):  # (the one env with `_accumulated`: make_env's outer wrapper)
             self.env._accumulated, self.env._steps = s["delay"]
         limit = _find_wrapper(self.env, gym.wrappers.TimeLimit)
         if limit is not None:
             limit._elapsed_steps = s["elapsed"]
-        base = self.env.unwrapped
+        base: Any = self.env.unwrapped  # a MuJoCo env (state_dict checks that it has data and set_state)
         base.np_random.bit_generator.state = json.loads(s["np_random"])
         base.set_state(np.asarray(s["qpos"]), np.asarray(s["qvel"]))
         base.data.time = s["time"]

@@ -182,7 +182,7 @@ def _overrides(method: str, task: str, common: dict[str, str], per_method: dict[
     try:
         from dac_ros.config import parse_overrides
     except ImportError:  # its home before the config refactor (the study may run from an older snapshot)
-        from dac_ros.params import parse_overrides
+        from dac_ros.params import parse_overrides  # type: ignore[attr-defined,no-redef]
 
     algorithm, fixed = METHODS[method]
     fields = {f.name for f in dataclasses.fields(config_for(algorithm, task))}
@@ -771,7 +771,8 @@ def run_study(groups: list[Group] | list[Trial], *, address: str = "", cpus: int
     env_vars = {"OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
     if os.environ.get("PYTHONPATH"):
         env_vars["PYTHONPATH"] = os.environ["PYTHONPATH"]  # e.g. a snapshot work tree, also on cluster workers
-    init = dict(include_dashboard=False, logging_level=logging.WARNING, runtime_env={"env_vars": env_vars})
+    init: dict[str, Any] = dict(include_dashboard=False, logging_level=logging.WARNING,
+                                runtime_env={"env_vars": env_vars})
     if address:
         ray.init(address=address, **init)
     else:  # "local": a Ray of its own, never one another study or `ray start` left on this machine
@@ -803,8 +804,9 @@ def run_study(groups: list[Group] | list[Trial], *, address: str = "", cpus: int
                 callbacks=[_progress_callback(len(groups), skipped)]))
         grid = tuner.fit()
         errors = {}
-        for result in grid:
+        for result in (grid[i] for i in range(len(grid))):  # (ResultGrid: indexable, not declared iterable)
             if result.error is not None:
+                assert result.config is not None  # a trial's result carries its config
                 items = result.config.get("group") or [result.config["trial"]]
                 for t in items:
                     errors[f"{t['task']}/{t['method']}_s{t['seed']}"] = result.error

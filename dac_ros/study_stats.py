@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 
@@ -36,6 +37,10 @@ REFERENCE = "dac_plus"
 FALLBACK_REFERENCE = "dac"
 
 
+@overload
+def sample_std(values: Sequence[float] | np.ndarray, axis: None = None) -> float: ...
+@overload
+def sample_std(values: Sequence[float] | np.ndarray, axis: int) -> np.ndarray: ...
 def sample_std(values: Sequence[float] | np.ndarray, axis: int | None = None) -> float | np.ndarray:
     """The sample standard deviation (ddof = 1); NaN with fewer than 2 values."""
     v = np.asarray(values, dtype=float)
@@ -148,6 +153,14 @@ def matrix(per_task: Sequence[Mapping[int, float]]) -> np.ndarray | None:
     if n == 0:
         return None
     return np.array([[t[s] for s in sorted(t)[:n]] for t in per_task]).T
+
+
+def cell_matrix(scores: Mapping[int, float]) -> np.ndarray:
+    """(seeds x 1) matrix of one (task, method) cell of `scores_at` (which keeps only cells with a seed)."""
+    mat = matrix([scores])
+    if mat is None:
+        raise ValueError("a (task, method) cell without seeds")
+    return mat
 
 
 def reference_method(methods: Sequence[str], reference: str = REFERENCE) -> str | None:
@@ -286,7 +299,7 @@ def stats_markdown(runs: Runs, demos: Mapping[str, float | None], tasks: Sequenc
         for m in methods:
             if not any((t, m) in per_step[s] for s in at):
                 continue
-            est = {s: iqm_and_mean(matrix([per_step[s][(t, m)]]), reps) if (t, m) in per_step[s] else (None, None)
+            est = {s: iqm_and_mean(cell_matrix(per_step[s][(t, m)]), reps) if (t, m) in per_step[s] else (None, None)
                    for s in at}
             lines.append(f"| {t} | {label[m]} | " + " | ".join(cell(est[s][0]) for s in at) + " | "
                          + " | ".join(cell(est[s][1]) for s in at) + " |")
@@ -315,10 +328,11 @@ def stats_markdown(runs: Runs, demos: Mapping[str, float | None], tasks: Sequenc
     for m in methods:
         if m == ref or not any((t, m) in scores for t in cols):
             continue
-        row = [cell(improvement(matrix([scores[(t, ref)]]), matrix([scores[(t, m)]]), reps))
+        row = [cell(improvement(cell_matrix(scores[(t, ref)]), cell_matrix(scores[(t, m)]), reps))
                if (t, m) in scores else "–" for t in cols]
         if agg_cols:
             other = aggregate_matrices(scores, agg_tasks, [m]).get(m)
+            assert ref_agg is not None  # every task of agg_tasks has a cell of ref
             row.append(cell(improvement(ref_agg, other, reps)) if other is not None else "–")
         lines.append(f"| {label[m]} | " + " | ".join(row) + " |")
     return lines
@@ -334,6 +348,6 @@ def write_profiles(runs: Runs, demos: Mapping[str, float | None], tasks: Sequenc
     if not agg:
         return None
     panels = [(f"over the {len(agg_tasks)} tasks, {_k(step)}", agg)]
-    panels += [(f"{t}, {_k(step)}", {m: matrix([scores[(t, m)]]) for m in agg}) for t in agg_tasks]
+    panels += [(f"{t}, {_k(step)}", {m: cell_matrix(scores[(t, m)]) for m in agg}) for t in agg_tasks]
     return plot_profiles(panels, out, dpi=dpi, reps=reps,
                          title=f"Performance profiles: normalised score at {_k(step)} (return / demonstrations' mean)")

@@ -10,6 +10,10 @@ resumes from its checkpoint when started again with the same --run-id (or --outp
 The demonstrations and the output folders are checked before anything is built (a bad bag, another task's
 bag, an unwritable folder or too little space for a checkpoint: one line, exit code 2).
 
+`--task package.module:make_env` trains a task of the user's own (any Gymnasium id works too), with the
+hyperparameters of `--task-config PATH.yaml` (default: <module>.yaml beside the module); the fields the YAML leaves
+out come from the nearest Table 1 row, stated in one line at start (docs/tasks.md).
+
 `--seeds 0-4` (or `0,2,5`) trains those seeds of the run as one vectorised model in this process (sac and
 dac; dac_ros/ensemble.py): each seed writes its own results CSV and checkpoint, in the single-seed formats, at
 the paths of --results and --checkpoint-dir with '{seed}' replaced by the seed (or, without '{seed}', '_s<seed>'
@@ -34,7 +38,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from dac_ros.config import CONFIGS, RunConfig, config_for, parse_overrides
+from dac_ros.config import (
+    CONFIGS,
+    TASKS,
+    TEST_TASKS,
+    RunConfig,
+    config_for,
+    is_user_task,
+    parse_overrides,
+    set_task_config,
+    user_task,
+)
 from dac_ros.params import check_value, field_docs, field_types
 from dac_ros.ros.schema import RUN_SPECS, describe_spec, public_doc
 
@@ -88,6 +102,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(*flags(f.name), dest=f.name, type=_reader(f, types_[f.name]), default=default,
                        metavar=metavar, help=f"{public_doc(f.name, docs.get(f.name, ''))} ({described}; "
                                              f"default: {default_text})")
+    p.add_argument("--task-config", default=None, metavar="YAML",
+                   help="hyperparameters of a user task (--task module:callable or a Gymnasium id): TaskSpec fields, "
+                        "the rest from the nearest Table 1 row (docs/tasks.md; default: <module>.yaml beside the "
+                        "module, where there is one)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (default: 0, torch's default)")
     p.add_argument("--seeds", default="", metavar="A-B|A,B,..",
                    help="train these seeds as one vectorised model (sac, dac); per-seed results and checkpoints "
@@ -121,7 +139,7 @@ def output_folder(args: argparse.Namespace) -> tuple[str, Path]:
         run_id = args.run_id or Path(args.output).name
         return run_id, Path(args.output or Path("runs") / run_id)
     seeds = f"s{args.seeds}" if args.seeds else f"s{args.seed}"
-    base = f"{args.task}_{args.algorithm}_{seeds}_{timestamp()}"
+    base = f"{args.task.replace(':', '.')}_{args.algorithm}_{seeds}_{timestamp()}"
     run_id, k = base, 1
     while True:
         folder = Path("runs") / run_id
@@ -147,7 +165,29 @@ def run_config(args: argparse.Namespace) -> RunConfig:
     return RunConfig(**values, algo=algo)
 
 
+def prepare_task(argv: list[str]) -> str:
+    """Before the flags are read: --task-config applied ($DAC_TASK_CONFIG, for this process and its children) and a
+    user task resolved (docs/tasks.md), so a bad entry point or YAML is one line. The line saying where the user
+    task's hyperparameters come from; '' for a registered task. ValueError with the one line otherwise."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--task", default=RunConfig.task)
+    pre.add_argument("--task-config", default=None)
+    known, _ = pre.parse_known_args(argv)
+    if known.task_config is not None:
+        set_task_config(known.task_config)
+    if known.task_config and (known.task in TASKS or known.task in TEST_TASKS):
+        raise ValueError(f"--task-config {known.task_config}: --task {known.task} is a registered task (config.py); "
+                         f"a task YAML is for a task of your own (module:callable or another Gymnasium id)")
+    return user_task(known.task).describe() if is_user_task(known.task) else ""
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        task_line = "" if {"-h", "--help"} & set(argv) else prepare_task(argv)
+    except ValueError as e:
+        print(f"dac-train: {e}", file=sys.stderr)
+        return 2
     a = build_parser().parse_args(argv)  # a bad flag value: argparse's message and exit code 2
     try:
         from dac_ros.numerics import flush_denormals
@@ -160,6 +200,15 @@ def main(argv: list[str] | None = None) -> int:
 
             seeds = parse_seeds(a.seeds)
         run_config(a)  # every value checked before any folder is made
+        if task_line:
+            from dac_ros.envs import checkpointable
+
+            if not checkpointable(a.task):  # (dac_ros.simloop saves a MuJoCo state only)
+                if a.checkpoint_dir:
+                    raise ValueError(f"--checkpoint-dir {a.checkpoint_dir}: task {a.task} is not a MuJoCo "
+                                     f"environment (no qpos/qvel state), so it cannot be checkpointed; leave it out")
+                a.checkpoint_dir = ""
+                task_line += "; not a MuJoCo environment, so no checkpoints"
         run_id, output = output_folder(a)
         for name, default in OUTPUTS.items():
             if getattr(a, name) is None:
@@ -171,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"dac-train: demonstrations {summary}", file=sys.stderr)
         preflight.check_folder(output, "--output")
         preflight.check_outputs(run, {name: getattr(run, name) for name in OUTPUTS}, count)
+        if task_line:
+            print(f"dac-train: {task_line}", file=sys.stderr)
         print(f"dac-train: run {run_id}: output {output} (results {run.results or 'none'}, checkpoints "
               f"{run.checkpoint_dir or 'none'}, statistics {run.train_stats or 'none'})", file=sys.stderr)
     except ValueError as e:
@@ -179,23 +230,26 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from dac_ros.checkpoint import CheckpointError
+    from dac_ros.evaluation import EvaluationRecord
     from dac_ros.trainer import InProcessTrainer
 
     if a.threads:
         torch.set_num_threads(a.threads)
+    per_seed: dict[int | None, list[EvaluationRecord]]
     try:
         if seeds is not None:
             from dac_ros.ensemble import EnsembleTrainer
 
-            per_seed = EnsembleTrainer(run, seeds, progress=True).train()
+            per_seed = {s: evs for s, evs in EnsembleTrainer(run, seeds, progress=True).train().items()}
         else:
             per_seed = {None: InProcessTrainer(run, progress=True).train()}
     except (ValueError, CheckpointError) as e:
         print(f"dac-train: {e}", file=sys.stderr)
         return 2
     for seed, evals in per_seed.items():
-        for e in evals:
-            row = {"env_step": e.env_step, "mean_return": round(e.mean_return, 2), "std_return": round(e.std_return, 2)}
+        for ev in evals:
+            row = {"env_step": ev.env_step, "mean_return": round(ev.mean_return, 2),
+                   "std_return": round(ev.std_return, 2)}
             print(json.dumps(row if seed is None else {"seed": seed, **row}))
     return 0
 

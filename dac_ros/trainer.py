@@ -149,7 +149,9 @@ class InProcessTrainer:
         self.session.checkpoint(extra_tensors, extra_state, path=path)
 
     def restore(self) -> None:
-        tensors, extra = self.session.resume()
+        resumed = self.session.resume()
+        assert resumed is not None, "restore() runs only where the session has a checkpoint"
+        tensors, extra = resumed
         try:
             self.loop.load_state_dict(extra["sim"])
             set_numpy_rng_state(self.actor.rng, extra["actor_rng"])

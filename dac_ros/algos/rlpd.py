@@ -27,7 +27,7 @@ from dac_ros.compiled import FlatParams, adam_, call, grad_and_aux, polyak_
 from dac_ros.config import RLPDConfig
 from dac_ros.envs import EnvSpec
 from dac_ros.networks import QEnsemble, TanhGaussianPolicy, normal_draws
-from dac_ros.replay import demo_tensors
+from dac_ros.replay import ReplayBuffer, demo_tensors
 from dac_ros.types import Batch, Demonstrations
 
 
@@ -35,6 +35,11 @@ class RLPD(Algorithm):
     name = "rlpd"
     config_cls = RLPDConfig
     uses_demonstrations = True
+    cfg: RLPDConfig
+    replay: ReplayBuffer  # one seed per process: never None
+    policy: TanhGaussianPolicy
+    qf: QEnsemble
+    qf_target: QEnsemble
     graph_optimizers = {"policy_optimizer": "policy", "q_optimizer": "qf", "alpha_optimizer": "log_alpha"}
     """compile=true: the network (or free tensor) each optimiser steps (dac_ros/compiled.py, GraphUpdate)."""
 

@@ -37,7 +37,7 @@ def _transition_topic(bag: _Bag) -> tuple[Channel, Schema]:
         ch = cands[0]
     schema = bag.schemas.get(ch.schema_id)
     type_name = schema.name if schema else "?"
-    if type_name != TRANSITION_TYPE or ch.message_encoding != "cdr":
+    if schema is None or type_name != TRANSITION_TYPE or ch.message_encoding != "cdr":
         raise UnknownMessageTypeError(f"{bag.mcap_path}: unknown message type {type_name!r} ({ch.message_encoding}) "
                                       f"on {ch.topic}; demonstrations must be {TRANSITION_TYPE} (cdr)")
     problem = transition_definition_problem(schema.data.decode(errors="replace"), schema.encoding,

@@ -174,7 +174,7 @@ class DemoCollector:
         if self.expected is not None:
             if n >= self.expected:
                 self.done_reason = f"end marker: {self.expected} sent, all received"
-            elif idle and now - self.marker_time >= self.idle_timeout and n > 0:
+            elif idle and self.marker_time is not None and now - self.marker_time >= self.idle_timeout and n > 0:
                 self.checker.counters.gaps += self.expected - n
                 self.done_reason = (f"end marker: {self.expected} sent, {self.expected - n} missing after "
                                     f"{self.idle_timeout} s")

@@ -158,7 +158,7 @@ class _NativeExitTimer:
         return True
 
     def cancel(self) -> None:
-        if self.timer_id is not None:
+        if self.timer_id is not None and self.libc is not None:  # (a timer only exists where libc is)
             self.libc.timer_delete(self.timer_id)
             self.timer_id = None
 

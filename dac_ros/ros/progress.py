@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Any
 
 from dac_ros.session import format_progress
 
@@ -26,8 +27,9 @@ class ProgressMonitor:
 
         self.total_steps, self.learner = total_steps, learner
         self._lock = threading.Lock()
-        self._status = None  # (time, env_step, update_step, state) of the learner's latest Status
-        self._mark = None  # the sample the rates are measured from
+        # (time, env_step, update_step, state) of the learner's latest Status
+        self._status: tuple[float, int, int, Any] | None = None
+        self._mark: tuple[float, int, int, Any] | None = None  # the sample the rates are measured from
         self._rates = (0.0, 0.0)
         self._eval: tuple[int, float] | None = None
         self.context = rclpy.Context()

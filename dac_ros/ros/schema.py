@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dac_ros.config import CONFIGS, RERUN_PARAMS, RerunConfig, RunConfig, config_for
+from dac_ros.config import CONFIGS, RERUN_PARAMS, AlgoConfig, RerunConfig, RunConfig, config_for
 from dac_ros.params import NONNEGATIVE, check_value, chosen, field_docs, field_types, ranged, validate
 
 __all__ = ["NodeSettings", "ParamSpec", "ParameterError", "RERUN", "RUNTIME", "NODE_SPECS", "RERUN_SPECS",
@@ -115,7 +115,8 @@ RUN_SPECS = _specs(RunConfig, RunConfig())
 
 def find_spec(name: str) -> ParamSpec | None:
     """The parameter `name` as a RunConfig, algorithm config, node or Rerun field (None if none has it)."""
-    for cls in (RunConfig, *CONFIGS.values()):
+    classes: list[type[RunConfig] | type[AlgoConfig]] = [RunConfig, *CONFIGS.values()]
+    for cls in classes:
         fields = {f.name: f for f in dataclasses.fields(cls)}
         if name in fields and name != "algo":
             f = fields[name]
@@ -376,8 +377,9 @@ def describe_spec(spec: ParamSpec, name: str = "") -> str:
         kind = "list of ints"
     allowed = ""
     meta = spec.metadata or {}
-    if value_choices(name):
-        allowed = f" one of {', '.join(value_choices(name))}"
+    choices = value_choices(name)
+    if choices:
+        allowed = f" one of {', '.join(choices)}"
     elif "choices" in meta:
         allowed = f" one of {', '.join(meta['choices'])}"
     elif "range" in meta:

@@ -102,6 +102,12 @@ class RunLogger(RunHooks):
             send_layout(self.rec, self.run_id)
         _LIVE.add(self)
 
+    @property
+    def _stream(self) -> Stream:
+        """The open stream (the logging methods run only when `enabled`: __init__ opened it then)."""
+        assert self.stream is not None
+        return self.stream
+
     def _say(self, msg: str) -> None:
         self.messages.append(msg)
         if not self.quiet:
@@ -117,8 +123,8 @@ class RunLogger(RunHooks):
 
     def _flush_buffers(self) -> None:
         self._last_flush = time.perf_counter()
-        self.stream.flush_scalars()
-        self.robots.flush(self.stream)
+        self._stream.flush_scalars()
+        self.robots.flush(self._stream)
 
     # ---- learner -------------------------------------------------------------------------------
     def log_learner(self, update_step: int, env_step: int, stats: Mapping[str, Any] | None, replay_size: int = 0,
@@ -129,7 +135,7 @@ class RunLogger(RunHooks):
             return
         with self._lock:
             if self.learner.add(update_step, env_step, stats, replay_size, policy_version, updates_per_s):
-                self.learner.flush(self.stream)
+                self.learner.flush(self._stream)
                 self._flush_if_due()
 
     def log_support(self, update_step: int, replay_support: float | None, demo_support: float | None = None,
@@ -139,7 +145,7 @@ class RunLogger(RunHooks):
         if not self.enabled:
             return
         with self._lock:
-            self.learner.support(self.stream, update_step, replay_support, demo_support, env_step)
+            self.learner.support(self._stream, update_step, replay_support, demo_support, env_step)
             self._flush_if_due()
 
     # ---- sim -----------------------------------------------------------------------------------
@@ -149,10 +155,10 @@ class RunLogger(RunHooks):
         if not self.enabled:
             return
         with self._lock:
-            self.stream.set_env_step_buffered(env_step)
-            self.stream.scalar("sim/reward/delayed", delayed_reward)
+            self._stream.set_env_step_buffered(env_step)
+            self._stream.scalar("sim/reward/delayed", delayed_reward)
             if true_reward is not None:
-                self.stream.scalar("sim/reward/true", true_reward)
+                self._stream.scalar("sim/reward/true", true_reward)
             self._flush_if_due()
 
     def log_episode(self, ep: EpisodeRecord) -> None:
@@ -162,10 +168,10 @@ class RunLogger(RunHooks):
             return
         with self._lock:
             root = "evaluation/episode" if ep.evaluation else "sim/episode"
-            self.stream.set_times(env_step=ep.env_step)
-            self.stream.scalar(f"{root}/true_return", ep.true_return)
-            self.stream.scalar(f"{root}/delayed_return", ep.delayed_return)
-            self.stream.scalar(f"{root}/length", ep.length)
+            self._stream.set_times(env_step=ep.env_step)
+            self._stream.scalar(f"{root}/true_return", ep.true_return)
+            self._stream.scalar(f"{root}/delayed_return", ep.delayed_return)
+            self._stream.scalar(f"{root}/length", ep.length)
             self._flush_if_due()
 
     def log_evaluation(self, ev: EvaluationRecord) -> None:
@@ -173,7 +179,7 @@ class RunLogger(RunHooks):
         if not self.enabled:
             return
         with self._lock:
-            s = self.stream
+            s = self._stream
             s.set_times(env_step=ev.env_step)
             if ev.returns:
                 s.log("evaluation/returns", rr.Scalars(np.asarray(ev.returns, dtype=np.float64)))
@@ -194,7 +200,7 @@ class RunLogger(RunHooks):
         if not self.enabled:
             return
         with self._lock:
-            self.robots.add_frame(self.stream, model, data, env_step, entity, frame)
+            self.robots.add_frame(self._stream, model, data, env_step, entity, frame)
             self._flush_if_due()
 
     def robot_due(self, request) -> bool:
@@ -229,10 +235,10 @@ class RunLogger(RunHooks):
         if not self.enabled:
             return
         with self._lock:
-            self.stream.set_times(env_step=env_step, update_step=update_step)
+            self._stream.set_times(env_step=env_step, update_step=update_step)
             keys = list(values)
             for k, v in zip(keys, to_floats([values[k] for k in keys])):
-                self.stream.scalar(f"{root.strip('/')}/{k}", v)
+                self._stream.scalar(f"{root.strip('/')}/{k}", v)
             self._flush_if_due()
 
     def log_text(self, text: str, level: str = "INFO", *, env_step: int | None = None) -> None:
@@ -240,16 +246,17 @@ class RunLogger(RunHooks):
         if not self.enabled:
             return
         with self._lock:
-            self.stream.set_times(env_step=env_step)
-            self.stream.log(f"{self.node}/log", rr.TextLog(str(text), level=level))
+            self._stream.set_times(env_step=env_step)
+            self._stream.log(f"{self.node}/log", rr.TextLog(str(text), level=level))
 
     def log_config(self, name: str, values: Mapping[str, Any]) -> None:
         """Run properties (task, algorithm, seed, hyperparameters) shown in the recording's properties."""
         if not self.enabled:
             return
         flat = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in values.items()}
+        assert self.rec is not None
         with self._lock:
-            self.rec.send_property(name, rr.AnyValues(**flat))
+            self.rec.send_property(name, rr.AnyValues(drop_untyped_nones=True, **flat))
 
     # ---- the run session's hooks (dac_ros.hooks.RunHooks) ---------------------------------------
     def on_start(self, run, algo_config, demo_stats: Mapping[str, float]) -> None:
@@ -289,7 +296,7 @@ class RunLogger(RunHooks):
         if not self.enabled or self.rec is None:
             return
         with self._lock:
-            self.learner.flush(self.stream)
+            self.learner.flush(self._stream)
             self._flush_buffers()
             self.rec.flush(timeout_sec=10.0)
 

@@ -99,9 +99,10 @@ def load_rrd(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> LoadedRe
     lists per entity; rows of all files are concatenated (what the viewer does for one recording id)."""
     from rerun.chunk import RrdReader
 
-    rec_ids, app_ids, entities, blueprints = set(), set(), {}, 0
+    rec_ids, app_ids, blueprints = set(), set(), 0
+    entities: dict[str, Rows] = {}
     for p in _paths(paths):
-        reader = RrdReader(p)
+        reader = RrdReader(os.fspath(p))
         recs = reader.recordings()
         blueprints += len(reader.blueprints())
         for r in recs:
@@ -130,7 +131,7 @@ def load_blueprint(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> di
 
     entities: dict[str, Rows] = {}
     for p in _paths(paths):
-        reader = RrdReader(p)
+        reader = RrdReader(os.fspath(p))
         for store in reader.blueprints():
             _read_store(reader, store, entities)
 
