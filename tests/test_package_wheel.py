@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-TEST_ONLY = {"pytest", "pytest-xdist", "ruff", "rosbags"}
+TEST_ONLY = {"pytest", "pytest-xdist", "ruff", "mypy", "rosbags"}
 """requirements.txt entries that only the tests need (pyproject.toml's `test` extra)."""
 
 
