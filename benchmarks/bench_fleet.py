@@ -14,8 +14,12 @@ after the last of K actor(s) joined`; the budget grows with the pairs, `--steps`
 node has one torch thread; no evaluation, no checkpoints, no Rerun. Besides steps/s each run reports the CPU
 seconds of all its processes per wall second (`cores`: how much of the machine the run used) and per 1000
 steps (where the time goes; also by role, the learner, the sims and the actors, read from /proc while
-the nodes run), and the per-actor split. Prints the CPU count and the load average before and
-after (other jobs on the machine share its cores). Last line: one JSON object.
+the nodes run), and the per-actor split. `learner_collect_ms_per_transition`: the learner's CPU while it collects
+(the window above, from its CPU readings, so its start-up and compile are left out) per transition consumed in
+it: what a received transition costs the learner (free-running sims send batches, docs/ros.md "Batched
+transport"). Run it with PYTHONPATH at another checkout (and its sim_node, learner_node) to measure that one's
+nodes. Prints the CPU count and the load average before and after (other jobs on the machine share its cores).
+Last line: one JSON object.
 
     .venv/bin/python benchmarks/bench_fleet.py [--task Hopper-v5] [--steps 4000] [--train-steps 2000]
         [--per-pair 2000] [--pairs 1,2,4,8] [--modes lockstep,free]
@@ -49,6 +53,8 @@ class RoleCPU(threading.Thread):
     def __init__(self, launcher_pid: int, period: float = 0.25):
         super().__init__(daemon=True)
         self.pid, self.period, self.last, self.done = launcher_pid, period, {}, threading.Event()
+        self.series: dict[str, list[tuple[float, float]]] = {}
+        """Per process: (wall clock time, CPU seconds) of each reading."""
 
     def run(self) -> None:
         while not self.done.is_set():
@@ -66,7 +72,24 @@ class RoleCPU(threading.Thread):
                 # a zombie (exited, not yet reaped) has no command line: it keeps the role read before
                 role = re.sub(r"\d+$", "", node) if node else self.last.get(c, ("other", 0.0))[0]
                 self.last[c] = (role, (int(stat[11]) + int(stat[12])) / TICK)
+                self.series.setdefault(c, []).append((time.time(), self.last[c][1]))
             self.done.wait(self.period)
+
+    def cpu_between(self, role: str, start: float, end: float) -> float:
+        """CPU seconds the processes of `role` spent from wall clock time `start` to `end` (readings
+        interpolated)."""
+
+        def at(series: list[tuple[float, float]], t: float) -> float:
+            before = [(w, c) for w, c in series if w <= t]
+            after = [(w, c) for w, c in series if w >= t]
+            if not before:
+                return 0.0
+            if not after:
+                return before[-1][1]
+            (w0, c0), (w1, c1) = before[-1], after[0]
+            return c0 if w1 == w0 else c0 + (c1 - c0) * (t - w0) / (w1 - w0)
+
+        return sum(at(s, end) - at(s, start) for pid, s in self.series.items() if self.last[pid][0] == role)
 
     def by_role(self) -> dict[str, float]:
         out: dict[str, float] = {}
@@ -106,6 +129,8 @@ def run_fleet(task: str, steps: int, pairs: int, mode: str, train: bool, warmup:
         raise RuntimeError(f"dac-launch {name} failed ({run.returncode}):\n{run.stdout[-3000:]}{run.stderr[-2000:]}")
     n, seconds = int(m.group(1)), float(m.group(2))
     after, window, joined = int(m.group(3)), float(m.group(4)), int(m.group(5))
+    stamp = re.search(r"\[learner\] \[INFO\] \[([\d.]+)\] \[learner\]: collected", run.stdout)
+    learner_window = roles.cpu_between("learner", float(stamp.group(1)) - window, float(stamp.group(1)))
     split = dict(re.findall(r"(actor\d+) (\d+) \(seq", run.stdout))
     updates = re.search(r"\[learner\]: done: \d+ transitions, (\d+) updates", run.stdout)
     cpu = (cpu1.ru_utime + cpu1.ru_stime) - (cpu0.ru_utime + cpu0.ru_stime)  # every node the launcher waited for
@@ -115,6 +140,7 @@ def run_fleet(task: str, steps: int, pairs: int, mode: str, train: bool, warmup:
             "wall_s": round(wall, 1), "cpu_s": round(cpu, 1),
             "cores": round(cpu / wall, 2), "cpu_ms_per_step": round(1000 * cpu / n, 2),
             "updates": int(updates.group(1)) if updates else -1,
+            "learner_collect_ms_per_transition": round(1000 * learner_window / max(after, 1), 3),
             "cpu_ms_per_step_by_role": {k: round(1000 * v / n, 2) for k, v in sorted(roles.by_role().items())},
             "per_actor": {k: int(v) for k, v in sorted(split.items())}}
 
@@ -152,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"{'train' if train else 'collect':7s} {mode:8s} {n} pair(s): {r['steps_per_s']:7.1f} "
                           f"steps/s ({r['window_steps']} in {r['window_s']:.1f} s with all {r['actors_joined']} "
                           f"joined, budget {steps}; run {r['wall_s']:.0f} s, {r['cores']:.2f} "
-                          f"cores, {r['cpu_ms_per_step']:.2f} CPU ms/step {r['cpu_ms_per_step_by_role']}, "
+                          f"cores, {r['cpu_ms_per_step']:.2f} CPU ms/step {r['cpu_ms_per_step_by_role']}, learner "
+                          f"{r['learner_collect_ms_per_transition']:.3f} CPU ms per transition while collecting, "
                           f"{r['updates']} updates; per actor "
                           f"{r['per_actor']}; load {r['load_average']:.2f})", flush=True)
     load_after = os.getloadavg()

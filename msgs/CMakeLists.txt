@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/EvaluationResult.msg"
   "msg/Status.msg"
   "msg/TrainerAck.msg"
+  "msg/TransitionBatch.msg"
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy  # noqa: F401  (fail loudly, not skip, when ROS is not importable)
-from dac_msgs.msg import PolicyWeights, Status, TrainerAck, Transition
+from dac_msgs.msg import PolicyWeights, Status, TrainerAck, Transition, TransitionBatch
 from test_ros_system import (
     BASE,
     DAC,
@@ -30,7 +30,7 @@ from test_ros_system import (
 
 from dac_ros.demos import save_npz
 from dac_ros.ros import topics
-from dac_ros.ros.convert import ack_msg, transition_to_msg, weights_to_msg
+from dac_ros.ros.convert import ack_msg, batch_to_transitions, transition_to_msg, weights_to_msg
 from dac_ros.types import Demonstrations
 from dac_ros.types import Transition as TransitionData
 from dac_ros.weights import PolicyWeights as PolicyWeightsData
@@ -298,9 +298,17 @@ def test_a_done_free_running_sim_re_sends_a_tail_the_learner_lacks(nodes, probe,
     board = Board(probe)
     acks = probe.node.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.ACK_QOS)
     status = probe.node.create_publisher(Status, topics.STATUS, topics.STATUS_QOS)
-    arrivals: list[int] = []
-    probe.node.create_subscription(Transition, topics.TRANSITIONS, lambda m: arrivals.append(m.seq),
-                                   topics.TRANSITIONS_QOS)
+    arrivals: list[int] = []  # free-running: the transitions of the sim's batches, in order
+    first_obs: dict[int, bytes] = {}
+    resent_differs: list[int] = []
+
+    def on_batch(m: TransitionBatch) -> None:
+        for t in batch_to_transitions(m):
+            if first_obs.setdefault(t.seq, t.obs.tobytes()) != t.obs.tobytes():
+                resent_differs.append(t.seq)
+            arrivals.append(t.seq)
+
+    probe.node.create_subscription(TransitionBatch, topics.TRANSITION_BATCHES, on_batch, topics.TRANSITION_BATCHES_QOS)
 
     def learner_status(state: str, steps: int) -> None:
         status.publish(Status(node="learner", run_id=run_id, incarnation=incarnation, state=state, env_step=steps))
@@ -321,7 +329,7 @@ def test_a_done_free_running_sim_re_sends_a_tail_the_learner_lacks(nodes, probe,
     probe.spin(1.0)
     tail = arrivals[sent:]
     assert tail[:total - have] == list(range(have, total)) and min(tail) >= have, tail  # nothing the learner has
-    assert board.resent_differs == []  # the same transitions, not new steps
+    assert resent_differs == []  # the same transitions, not new steps
     assert f"position stays at seq {have}" in sim.log(), sim.log()[-3000:]
     timer.cancel()
     learner_status("done", total)

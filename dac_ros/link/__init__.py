@@ -4,6 +4,8 @@ injected (`now: Callable[[], float]`), so every rule is tested without DDS (test
 - `Sender` (the sim's side): the log of published transitions and evaluations by seq, kept until the learner
   says it holds them durably; re-sends from a seq a learner asks for (go-back-N); the lockstep ack wait and its
   time-out; the rules for a sim that is done.
+- `Batcher` (free-running transport): the sim's transitions in batches of at most BATCH_SIZE, flushed at that
+  size, after BATCH_WINDOW s or at an episode's end; a batch is a carrier, each transition keeps its seq.
 - `Receiver` (the learner's side): each actor's expected seq, duplicates, gaps, nacks with their repeats, the
   learner's position for the sims, and the run-end rules (when the sims are done, how long to wait for what is
   missing, and what counts as complete).
@@ -13,6 +15,7 @@ objects and publish what the decisions (the dataclasses below) say. docs/ros.md,
 the protocol in prose.
 """
 
+from dac_ros.link.batcher import BATCH_SIZE, BATCH_WINDOW, Batcher, chunks
 from dac_ros.link.receiver import (
     AWAIT_TIMEOUT,
     DONE_GRACE,
@@ -36,6 +39,7 @@ from dac_ros.link.sender import (
     Sender,
 )
 
-__all__ = ["AWAIT_TIMEOUT", "DONE_GRACE", "FREE_DONE_GRACE", "LOCKSTEP_DONE_GRACE", "LOG_LIMIT", "NACK_PERIOD",
+__all__ = ["AWAIT_TIMEOUT", "BATCH_SIZE", "BATCH_WINDOW",
+           "DONE_GRACE", "FREE_DONE_GRACE", "LOCKSTEP_DONE_GRACE", "LOG_LIMIT", "NACK_PERIOD",
            "POSITION_EVERY", "REPLAY_BURST", "REPLAY_WINDOW", "SEQ_WINDOW", "TAIL_STALL", "Ack", "AckOutcome", "End",
-           "FleetStats", "Receipt", "Receiver", "Sender"]
+           "Batcher", "FleetStats", "Receipt", "Receiver", "Sender", "chunks"]

@@ -125,3 +125,78 @@ def status_msg(node: str, state: str, counters: Counters, env_step: int = 0, upd
         received=c.received, accepted=c.accepted, rejected=c.rejected, rejected_shape=c.rejected_shape,
         rejected_nonfinite=c.rejected_nonfinite, rejected_task=c.rejected_task, duplicates=c.duplicates,
         rejected_peer=c.rejected_peer, gaps=c.gaps, last_seq=c.last_seq, last_error=c.last_error[:1000])
+
+
+# ---- TransitionBatch (columnar) ---------------------------------------------------------------------
+_COLUMN_DTYPE: dict[str, Any] = {"uint64": np.uint64, "int64": np.int64, "uint32": np.uint32, "float32": np.float32,
+                                 "bool": np.bool_, "float32[]": np.float32}
+_COLUMN_CODE = {"uint64": "Q", "int64": "q", "uint32": "I", "float32": "f", "float32[]": "f"}
+_PY: dict[str, Callable[[Any], Any]] = {"uint64": int, "int64": int, "uint32": int, "float32": float, "bool": bool}
+
+
+def transitions_to_batch(ms: list[dac_msgs.Transition]) -> dac_msgs.TransitionBatch:
+    """One dac_msgs/TransitionBatch of Transition messages of one actor (in seq order), column by column from the
+    wire table: a string field once (the first message's), a float32[] field its rows one after another, any
+    other field one value per row."""
+    cols: dict[str, Any] = {}
+    for name, kind in TRANSITION_WIRE:
+        values = [getattr(m, name) for m in ms]
+        if kind == "string":
+            cols[name] = values[0] if values else ""
+        elif kind == "bool":
+            cols[name] = [bool(v) for v in values]
+        elif kind == "float32[]":
+            cols[name] = array.array("f", b"".join(v.tobytes() if isinstance(v, array.array) else f32(v).tobytes()
+                                                   for v in values))
+        else:
+            cols[name] = array.array(_COLUMN_CODE[kind], values)
+    return dac_msgs.TransitionBatch(**cols)
+
+
+class BatchColumns:
+    """The columns of a received TransitionBatch as numpy arrays (one buffer view each, no per-row Python):
+    `n` rows; `strings[name]`; `cols[name]` of shape (n,) or, for a float32[] field, (n, width), with `ragged` the
+    float32[] fields whose length is no multiple of n (their rows are unknown: every row is then invalid)."""
+
+    def __init__(self, m: dac_msgs.TransitionBatch):
+        self.n = n = len(m.seq)
+        self.strings: dict[str, str] = {}
+        self.cols: dict[str, np.ndarray] = {}
+        self.ragged: list[str] = []
+        for name, kind in TRANSITION_WIRE:
+            v = getattr(m, name)
+            if kind == "string":
+                self.strings[name] = v
+                continue
+            a = np.asarray(v, dtype=_COLUMN_DTYPE[kind])
+            if kind == "float32[]":
+                if n and len(a) % n == 0:
+                    a = a.reshape(n, len(a) // n)
+                else:
+                    self.ragged.append(name)
+                    a = np.zeros((n, 0), np.float32)
+            elif len(a) != n:
+                self.ragged.append(name)
+                a = np.resize(a, n) if len(a) else np.zeros(n, _COLUMN_DTYPE[kind])
+            self.cols[name] = a
+
+    def rows(self) -> list[Transition]:
+        """The Transitions, in order (float arrays are views of the batch's columns)."""
+        scalars = {name: self.cols[name].tolist() for name, kind in TRANSITION_WIRE if kind in _PY}
+        out = []
+        for i in range(self.n):
+            kw: dict[str, Any] = {}
+            for name, kind in TRANSITION_WIRE:
+                if kind == "string":
+                    kw[name] = self.strings[name]
+                elif kind == "float32[]":
+                    kw[name] = self.cols[name][i]
+                else:
+                    kw[name] = scalars[name][i]
+            out.append(Transition(**kw))
+        return out
+
+
+def batch_to_transitions(m: dac_msgs.TransitionBatch) -> list[Transition]:
+    """The Transitions of `m`, in order (float arrays as float32 views of one copy of each column)."""
+    return BatchColumns(m).rows()

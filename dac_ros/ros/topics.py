@@ -9,7 +9,12 @@ OBSERVATION = "/dac/observation"
 ACTION = "/dac/action"
 """actor -> sim: dac_msgs/Action, the answer to one Observation (same seq)."""
 TRANSITIONS = "/dac/transitions"
-"""sim -> learner: dac_msgs/Transition, one training environment step."""
+"""sim -> learner: dac_msgs/Transition, one training environment step (lockstep sims, the robot bridge; a
+free-running sim publishes here too, each transition once more, only while a reader of this topic is matched that
+does not read TRANSITION_BATCHES, e.g. `ros2 bag record /dac/transitions`: recordings stay as they were)."""
+TRANSITION_BATCHES = "/dac/transition_batches"
+"""free-running sim -> learner: dac_msgs/TransitionBatch, up to dac_ros.link.BATCH_SIZE transitions of one actor
+per message (docs/ros.md, "Batched transport")."""
 DEMONSTRATIONS = "/dac/demonstrations"
 """bag player (or any publisher) -> learner: dac_msgs/Transition, the demonstration set D_E."""
 POLICY = "/dac/policy"
@@ -75,6 +80,9 @@ overflows shows up as a seq gap, which the learner nacks)."""
 ACK_QOS = _qos(1000)
 """/dac/trainer_ack: every sim of a fleet reads every pair's acks; a deep history keeps a busy sim from
 losing its own ack behind the others' (it would re-send after ack_timeout and stall)."""
+TRANSITION_BATCHES_QOS = _qos(100)
+"""Transition batches: reliable, volatile, keep last 100 (up to 3200 transitions: more than the 1000 single ones
+TRANSITIONS_QOS keeps; an overflow shows up as a seq gap, which the learner nacks)."""
 DEMONSTRATIONS_QOS = _qos(0, DurabilityPolicy.TRANSIENT_LOCAL, HistoryPolicy.KEEP_ALL)
 """Demonstrations: reliable + transient_local (as `dac-bag play` offers them, keeping the whole bag), keep
 all: a learner that starts after the player still receives the whole set."""
@@ -92,6 +100,7 @@ STATUS_SUB_QOS = _qos(100, DurabilityPolicy.TRANSIENT_LOCAL)
 
 QOS: dict[str, QoSProfile] = {
     OBSERVATION: STEP_QOS, ACTION: STEP_QOS, TRAINER_ACK: ACK_QOS, TRANSITIONS: TRANSITIONS_QOS,
+    TRANSITION_BATCHES: TRANSITION_BATCHES_QOS,
     DEMONSTRATIONS: DEMONSTRATIONS_QOS, POLICY: POLICY_SUB_QOS, EPISODES: RESULTS_QOS, EVALUATIONS: RESULTS_QOS,
     STATUS: STATUS_SUB_QOS,
 }
@@ -99,6 +108,7 @@ QOS: dict[str, QoSProfile] = {
 
 TYPES: dict[str, str] = {
     OBSERVATION: "dac_msgs/msg/Observation", ACTION: "dac_msgs/msg/Action", TRANSITIONS: "dac_msgs/msg/Transition",
+    TRANSITION_BATCHES: "dac_msgs/msg/TransitionBatch",
     DEMONSTRATIONS: "dac_msgs/msg/Transition", POLICY: "dac_msgs/msg/PolicyWeights",
     TRAINER_ACK: "dac_msgs/msg/TrainerAck", EPISODES: "dac_msgs/msg/EpisodeResult",
     EVALUATIONS: "dac_msgs/msg/EvaluationResult", STATUS: "dac_msgs/msg/Status",

@@ -1,5 +1,6 @@
 """The learner node: owns the TrainingCore (DAC or a baseline), validates every transition from
-/dac/transitions, trains, and publishes versioned PolicyWeights on /dac/policy every W updates; in
+/dac/transitions (and, from free-running sims, each transition of the batches on /dac/transition_batches),
+trains, and publishes versioned PolicyWeights on /dac/policy every W updates; in
 lockstep mode a TrainerAck per transition once its K updates are done. Demonstrations come from a file
 (`demos:=bag-or.npz`) or the /dac/demonstrations stream (complete on the player's end marker, on
 `demo_count`, or after `demo_idle_timeout` s without a new one); DAC starts updating only once they are set.
@@ -24,8 +25,9 @@ import time
 from collections import deque
 from pathlib import Path
 
+import numpy as np
 import torch
-from dac_msgs.msg import EvaluationResult, PolicyWeights, Status, TrainerAck, Transition
+from dac_msgs.msg import EvaluationResult, PolicyWeights, Status, TrainerAck, Transition, TransitionBatch
 
 from dac_ros.core import CoreReport, TrainingCore
 from dac_ros.envs import env_spec
@@ -34,7 +36,14 @@ from dac_ros.link import Ack as AckData
 from dac_ros.link import End, Receiver
 from dac_ros.ros import topics
 from dac_ros.ros.checks import DemoCollector, TransitionChecker
-from dac_ros.ros.convert import ack_msg, msg_to_evaluation, msg_to_transition, status_msg, weights_to_msg
+from dac_ros.ros.convert import (
+    BatchColumns,
+    ack_msg,
+    msg_to_evaluation,
+    msg_to_transition,
+    status_msg,
+    weights_to_msg,
+)
 from dac_ros.ros.node_main import DacNode
 from dac_ros.ros.node_main import main as node_main
 from dac_ros.session import ResultsConflict, RunSession
@@ -106,10 +115,12 @@ class LearnerNode(DacNode):
             self.get_logger().info(f"waiting for demonstrations on {topics.DEMONSTRATIONS}")
 
         self.create_subscription(Transition, topics.TRANSITIONS, self.on_transition, topics.TRANSITIONS_QOS)
+        self.create_subscription(TransitionBatch, topics.TRANSITION_BATCHES, self.on_batch,
+                                 topics.TRANSITION_BATCHES_QOS)
+        self.batch_senders = (0, -1.0)  # (publishers of batches, when counted): free-running, see on_transition
         self.create_subscription(EvaluationResult, topics.EVALUATIONS, self.on_evaluation, topics.RESULTS_QOS)
         self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
-        if not self.lockstep:
-            self.create_timer(0.001, self.train_slice)
+        self.train_timer = self.create_timer(0.001, self.train_slice) if not self.lockstep else None
         self.create_timer(0.5, self.on_tick)
         if self.ready:
             self.session.start()
@@ -209,8 +220,51 @@ class LearnerNode(DacNode):
 
     # ---- transitions ----------------------------------------------------------------------------------
     def on_transition(self, msg: Transition) -> None:
+        if not self.lockstep and self.sims_batch():
+            return  # a free-running sim's copy for a recorder: its batches carry the same transitions
         t = msg_to_transition(msg)
-        receipt = self.receiver.receive(t.actor_id, t.seq, self.checker.validate(t))
+        self.take(t, self.checker.validate(t))
+
+    def sims_batch(self) -> bool:
+        """Free-running sims publish batches (counted at most every half second)."""
+        n, when = self.batch_senders
+        now = time.monotonic()
+        if now - when > 0.5:
+            n = self.count_publishers(topics.TRANSITION_BATCHES)
+            self.batch_senders = (n, now)
+        return n > 0
+
+    def on_batch(self, msg: TransitionBatch) -> None:
+        """The transitions of a batch, each as if it came alone (its seq judged by the receiver), converted and
+        validated column by column."""
+        b = BatchColumns(msg)
+        rows = b.rows()
+        if self.batch_valid(b):
+            for t in rows:
+                self.take(t, None)
+        else:  # which rows, and why, one by one
+            for t in rows:
+                self.take(t, self.checker.validate(t) or self.batch_problem(b))
+
+    def batch_valid(self, b: BatchColumns) -> bool:
+        """Every row of `b` passes the checker (task, dims, finite values), judged on whole columns."""
+        c, dims = self.checker, {"obs": self.checker.obs_dim, "action": self.checker.act_dim,
+                                 "next_obs": self.checker.obs_dim}
+        if b.ragged or b.strings.get("task") != c.task:
+            return False
+        if any(b.cols[name].shape[1] != dim for name, dim in dims.items()):
+            return False
+        return all(bool(np.isfinite(b.cols[name]).all()) for name in (*dims, "reward", "true_reward"))
+
+    @staticmethod
+    def batch_problem(b: BatchColumns) -> tuple[str, str] | None:
+        """A column whose length fits no row count (its rows are unknown)."""
+        scalar = [name for name in b.ragged if b.cols[name].ndim == 1]
+        return ("shape", f"batch column {scalar[0]} has no value per row ({b.n} rows)") if scalar else None
+
+    def take(self, t: TransitionData, problem: tuple[str, str] | None) -> None:
+        """One received transition: the receiver's verdict, then trained on, queued or rejected."""
+        receipt = self.receiver.receive(t.actor_id, t.seq, problem)
         for a in receipt.acks:
             self.ack_pub.publish(self.ack_msg(a))
         if receipt.note:
@@ -248,6 +302,8 @@ class LearnerNode(DacNode):
             self.ack_pub.publish(self.ack_msg(self.receiver.ack(t.actor_id, t.seq)))
         if self.lockstep:
             self.report(report)
+        elif self.train_timer.is_canceled() and self.session.update_budget(self.params["replay_ratio"]) > 0:
+            self.train_timer.reset()  # updates are due again
         self.check_done()
 
     def ack_msg(self, a: AckData) -> TrainerAck:
@@ -279,6 +335,8 @@ class LearnerNode(DacNode):
             self.report(self.session.update(1))
         if self.session.finished:
             self.check_done()
+        if self.state != "done" and self.session.update_budget(ratio) <= 0:
+            self.train_timer.cancel()  # nothing due until the next transition (consume() re-arms it): no idle calls
 
     def on_tick(self) -> None:
         """Report a wait for demonstrations; nacks again and (free-running) the position; the run-end rules."""

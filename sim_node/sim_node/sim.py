@@ -5,7 +5,10 @@ Transition (training steps), EpisodeResult, EvaluationResult; Status periodicall
 Usage (after `bash scripts/setup.sh && source scripts/env.sh`; with an actor and a learner running):
     ros2 run sim_node sim_node --ros-args -p task:=Hopper-v5 -p seed:=0 -p mode:=lockstep
 Lockstep (default): after each Transition the sim waits for the learner's TrainerAck before the next
-Observation, and asks the actor for the acked policy version. Free-running: no acks, own pace (rate_hz).
+Observation, and asks the actor for the acked policy version. Free-running: no acks, own pace (rate_hz), the
+transitions in batches (dac_msgs/TransitionBatch on /dac/transition_batches, `dac_ros.link.Batcher`: flushed at
+BATCH_SIZE, after BATCH_WINDOW s or at an episode's end; each transition keeps its seq; docs/ros.md, "Batched
+transport").
 The delivery protocol (the log kept until the learner holds it durably, re-sends, the ack wait) is
 `dac_ros.link.Sender`; this node moves its messages (docs/ros.md, "Faults and restarts").
 A fleet: `-p pair:=i` (i > 0) gives the pair its own topics, actor id and seed; only pair 0 evaluates, at the
@@ -22,10 +25,19 @@ import time
 from pathlib import Path
 
 import numpy as np
-from dac_msgs.msg import Action, EpisodeResult, EvaluationResult, Observation, Status, TrainerAck, Transition
+from dac_msgs.msg import (
+    Action,
+    EpisodeResult,
+    EvaluationResult,
+    Observation,
+    Status,
+    TrainerAck,
+    Transition,
+    TransitionBatch,
+)
 
 from dac_ros.evaluation import EvaluationRecord
-from dac_ros.link import Sender
+from dac_ros.link import Batcher, Sender, chunks
 from dac_ros.link.store import transition_from_json, transition_to_json
 from dac_ros.ros import topics
 from dac_ros.ros.checks import check_action
@@ -38,6 +50,7 @@ from dac_ros.ros.convert import (
     request_to_msg,
     status_msg,
     transition_to_msg,
+    transitions_to_batch,
 )
 from dac_ros.ros.node_main import DacNode
 from dac_ros.ros.node_main import main as node_main
@@ -74,6 +87,11 @@ class SimNode(DacNode):
                                                                                       topics.ACTION))
         self.obs_pub = self.create_publisher(Observation, self.obs_topic, topics.STEP_QOS)
         self.transition_pub = self.create_publisher(Transition, topics.TRANSITIONS, topics.TRANSITIONS_QOS)
+        # free-running: batches (lockstep: one Transition per message, each waiting for its ack)
+        self.batch_pub = self.create_publisher(TransitionBatch, topics.TRANSITION_BATCHES,
+                                               topics.TRANSITION_BATCHES_QOS)
+        self.batcher: Batcher[Transition] = Batcher(time.monotonic)
+        self.mirror = False  # free-running: a reader of single transitions only (a recorder) gets each one too
         self.episode_pub = self.create_publisher(EpisodeResult, topics.EPISODES, topics.RESULTS_QOS)
         self.evaluation_pub = self.create_publisher(EvaluationResult, topics.EVALUATIONS, topics.RESULTS_QOS)
         self.create_subscription(Action, self.action_topic, self.on_action, topics.STEP_QOS)
@@ -119,6 +137,8 @@ class SimNode(DacNode):
         """An actor and a learner are matched (free-running too: the first transitions must not go to nobody)."""
         actor = self.obs_pub.get_subscription_count() > 0 and self.count_publishers(self.action_topic) > 0
         readers = self.transition_pub.get_subscription_count() >= self.params["transition_readers"]
+        if not self.lockstep:  # the learner's reader of batches too (it reads both topics)
+            readers = readers and self.batch_pub.get_subscription_count() > 0
         learner = readers and self.count_publishers(topics.TRAINER_ACK) > 0
         return actor and learner
 
@@ -169,7 +189,7 @@ class SimNode(DacNode):
         if out.transition is not None:  # first: the learner's work is on the critical path
             msg = transition_to_msg(out.transition)
             if self.sender.add(msg.seq, msg):
-                self.transition_pub.publish(msg)
+                self.send(msg)
             if self.loop.evaluating:
                 self.snapshot_round()
         if out.episode is not None:
@@ -187,6 +207,26 @@ class SimNode(DacNode):
                 return  # lockstep: on_ack continues
             self.maybe_checkpoint()
         self.next_request()
+
+    def send(self, msg: Transition) -> None:
+        """Publish a new transition: lockstep alone, free-running into the current batch."""
+        if self.lockstep:
+            return self.transition_pub.publish(msg)
+        if self.mirror:
+            self.transition_pub.publish(msg)
+        self.publish_batch(self.batcher.add(msg, end=msg.terminated or msg.truncated))
+
+    def publish_batch(self, batch: list[Transition] | None) -> None:
+        if batch:
+            self.batch_pub.publish(transitions_to_batch(batch))
+
+    def resend_batches(self, msgs: list[Transition]) -> None:
+        """Free-running: logged transitions again (a re-send burst), in batches, in order."""
+        for batch in chunks(msgs):
+            self.publish_batch(batch)
+            if self.mirror:
+                for m in batch:
+                    self.transition_pub.publish(m)
 
     def on_ack(self, msg: TrainerAck) -> None:
         """An ack (lockstep), a free-running learner's position, or a nack: the sender decides what follows."""
@@ -212,6 +252,8 @@ class SimNode(DacNode):
         self.heard_learner(msg.env_step)  # before the next request: a round it makes due comes first
         if out.note:
             (self.get_logger().warning if out.warning else self.get_logger().info)(out.note)
+        if self.sender.replaying:
+            self.batcher.clear()  # the re-send from the log sends these again, in order
         if out.resend is not None:
             self.transition_pub.publish(out.resend)
         if done:
@@ -246,6 +288,7 @@ class SimNode(DacNode):
         if self.evaluator or self.sender.learner_done:
             return self.on_done()
         if self.state != topics.FINISHING_STATE:
+            self.publish_batch(self.batcher.flush())
             self.maybe_checkpoint(force=True)
             self.set_state(topics.FINISHING_STATE)
             self.get_logger().info(f"the learner's step budget is reached ({self.learner_steps} transitions); "
@@ -290,6 +333,8 @@ class SimNode(DacNode):
         """Start once the peers are matched; re-send what was not answered in time."""
         now = time.monotonic()
         p = self.params
+        if not self.lockstep:  # a reader of single transitions that reads no batches: a recorder, a probe
+            self.mirror = self.transition_pub.get_subscription_count() > self.batch_pub.get_subscription_count()
         if self.state == "waiting":
             if self.peers_ready():
                 self.started = now
@@ -304,9 +349,10 @@ class SimNode(DacNode):
                 else:
                     self.next_request()
             return
+        if not self.lockstep:
+            self.publish_batch(self.batcher.due())
         if not self.lockstep and self.sender.paused:
-            for m in self.sender.burst():
-                self.transition_pub.publish(m)
+            self.resend_batches(self.sender.burst())
             if self.request is None and self.stored_action is None and self.state != "done":
                 self.next_request()
         if self.request is not None and self.stored_action is None and now - self.obs_sent > p["action_timeout"]:
@@ -328,6 +374,7 @@ class SimNode(DacNode):
         if self.state == "done":
             return
         elapsed = time.monotonic() - self.started
+        self.publish_batch(self.batcher.flush())
         self.maybe_checkpoint(force=True)
         self.set_state("done")
         self.sender.finished()
@@ -346,7 +393,8 @@ class SimNode(DacNode):
                 self.get_logger().info(f"keeping {len(self.sender.log)} transition(s) and {len(self.sender.eval_log)} "
                                        f"evaluation(s) the learner has not checkpointed; exiting when it is done")
             return
-        self.wait_for_all_acked([self.transition_pub, self.evaluation_pub, self.episode_pub, self.status_pub], 5.0)
+        self.wait_for_all_acked([self.transition_pub, self.batch_pub, self.evaluation_pub, self.episode_pub,
+                                 self.status_pub], 5.0)
         self.finish(0)
 
     # ---- checkpoint / resume --------------------------------------------------------------------------
