@@ -13,12 +13,26 @@ their config classes; the algorithms (`dac_ros.algos`) refer to these classes, n
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
-from dac_ros.params import Range, check_field, checked, chosen, convert, field_types, ranged, split_assignment, validate
+from dac_ros.params import (
+    Range,
+    check_field,
+    check_value,
+    checked,
+    chosen,
+    convert,
+    field_types,
+    ranged,
+    split_assignment,
+    validate,
+)
 
 
 @dataclass(frozen=True)
@@ -72,17 +86,230 @@ TEST_TASKS: dict[str, TaskSpec] = {
 
 
 def task_spec(name: str) -> TaskSpec:
-    """The TaskSpec of `name`; a ValueError naming the known tasks otherwise."""
+    """The TaskSpec of `name`: a TASKS or TEST_TASKS entry, else a user task (`module:callable`, or another
+    registered Gymnasium id: `user_task`, docs/tasks.md); a ValueError naming the known tasks otherwise."""
     if name in TASKS:
         return TASKS[name]
     if name in TEST_TASKS:
         return TEST_TASKS[name]
+    if is_user_task(name):
+        return user_task(name).spec
     known = ", ".join([*TASKS, *TEST_TASKS])
-    raise ValueError(f"unknown task {name!r}; known tasks: {known}")
+    raise ValueError(f"unknown task {name!r}; known tasks: {known}; or another Gymnasium id, or an entry point "
+                     f"module:callable (docs/tasks.md)")
 
 
 def _known_task(name: str) -> None:
-    task_spec(name)  # ValueError naming the known tasks
+    task_spec(name)  # ValueError naming the known tasks (a user task: what is wrong with its entry point or YAML)
+
+
+# ---- tasks of the user's own (docs/tasks.md) ---------------------------------------------------------------
+
+TABLE1_SIZES: dict[str, tuple[int, int]] = {"Hopper-v5": (11, 3), "HalfCheetah-v5": (17, 6), "Walker2d-v5": (17, 6),
+                                            "Ant-v5": (105, 8), "Humanoid-v5": (348, 17)}
+"""(observation size, action size) of each TASKS row, for the nearest-row rule of user tasks (`nearest_row`;
+tests/test_user_tasks.py checks them against the environments)."""
+TASK_CONFIG_ENV = "DAC_TASK_CONFIG"
+"""Environment variable naming the hyperparameter YAML of user tasks. `dac-train --task-config` and `dac-launch
+task_config:=` set it (`set_task_config`), so the nodes a launcher starts read the same file. Unset: the
+<module>.yaml beside the entry point's module, where there is one."""
+TASK_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(TaskSpec) if f.name != "env_id")
+"""The TaskSpec fields a task YAML may set (env_id is the task itself)."""
+TASK_CONFIG_KEYS: dict[str, str] = {
+    "like": "the row (a TASKS or TEST_TASKS name) whose values fill the fields the YAML leaves out, instead of the "
+            "nearest Table 1 row",
+    "max_episode_steps": "episodes end (truncated) after this many steps; default: the environment's own time limit, "
+                         "else DEFAULT_EPISODE_STEPS",
+    "env_kwargs": "keyword arguments of the entry point (or of gymnasium.make)",
+}
+"""The keys of a task YAML beyond TASK_FIELDS."""
+DEFAULT_EPISODE_STEPS = 1000
+"""A user task's episode limit where neither its environment nor its YAML sets one (the MuJoCo tasks' 1000)."""
+_TASK_RANGES = {"alpha": Range(0.0), "mu": Range(0.0), "M": Range(0.0, low_open=True), "batch_size": Range(1),
+                "demo_quality": Range(-math.inf), "demo_trajectories": Range(0), "expert_steps": Range(1),
+                "rollout_steps": Range(1), "max_episode_steps": Range(1)}
+"""Allowed values of the number fields of a task YAML (the ranges of the DACConfig/AlgoConfig fields they feed)."""
+
+
+@dataclass(frozen=True)
+class UserTask:
+    """A task of the user's own (`module:callable` or another Gymnasium id), resolved: its TaskSpec, the row that
+    filled the fields its YAML leaves out, and why that row."""
+
+    spec: TaskSpec
+    row: str
+    """The TASKS (or TEST_TASKS) name whose values fill the fields the YAML leaves out."""
+    reason: str
+    """'named by like:' or 'the nearest Table 1 row by observation/action size (...)'."""
+    config: str
+    """The YAML ('' where none)."""
+    given: tuple[str, ...]
+    """The TaskSpec fields the YAML sets."""
+    obs_dim: int
+    act_dim: int
+
+    def describe(self) -> str:
+        """The one line a program prints at start: where each hyperparameter comes from."""
+        rest = [f for f in TASK_FIELDS if f not in self.given and f != "bag"]
+        values = ", ".join(f"{f}={getattr(self.spec, f)}" for f in rest)
+        source = (f"{', '.join(self.given)} from {self.config}; " if self.given else
+                  f"nothing from {self.config}; " if self.config else
+                  "no task YAML (--task-config, task_config:= or <module>.yaml beside the module); ")
+        tail = f"the rest from {self.row}, {self.reason}: {values}" if rest else "nothing from a Table 1 row"
+        return f"task {self.spec.env_id} (observation {self.obs_dim}, action {self.act_dim}): {source}{tail}"
+
+
+def is_entry_point(name: str) -> bool:
+    """True for 'package.module:callable' (dotted Python names on both sides of one ':')."""
+    module, sep, attr = name.partition(":")
+    return bool(sep) and all(part.isidentifier() for part in [*module.split("."), *attr.split(".")])
+
+
+def is_user_task(name: str) -> bool:
+    """A task of the user's own: not in TASKS or TEST_TASKS, and a `module:callable` (any name with a ':') or a
+    registered Gymnasium id."""
+    if name in TASKS or name in TEST_TASKS:
+        return False
+    if ":" in name:
+        return True
+    import gymnasium
+
+    return name in gymnasium.registry
+
+
+def set_task_config(path: str) -> None:
+    """Use the YAML at `path` for the user tasks of this process and of the processes it starts
+    ($DAC_TASK_CONFIG, made absolute); '' for the default (<module>.yaml beside the module)."""
+    if path:
+        os.environ[TASK_CONFIG_ENV] = str(Path(path).absolute())
+    else:
+        os.environ.pop(TASK_CONFIG_ENV, None)
+
+
+def add_cwd_to_path() -> None:
+    """Entry points are imported as Python imports (PYTHONPATH, installed packages), then from the current
+    directory: it is appended to sys.path (console scripts do not have it there)."""
+    cwd = os.getcwd()
+    if cwd not in sys.path and "" not in sys.path:
+        sys.path.append(cwd)
+
+
+def task_config_path(name: str) -> Path | None:
+    """The YAML of user task `name`: $DAC_TASK_CONFIG, else <module>.yaml beside an entry point's module (for a
+    package, <package>/<package>.yaml) where that file exists, else None."""
+    given = os.environ.get(TASK_CONFIG_ENV, "")
+    if given:
+        return Path(given)
+    if not is_entry_point(name):
+        return None
+    import importlib.util
+
+    module = name.partition(":")[0]
+    add_cwd_to_path()
+    try:
+        found = importlib.util.find_spec(module)
+    except Exception:  # not importable: the entry point's own check says why (dac_ros.envs.entry_point)
+        return None
+    if found is None or not found.origin or found.origin in ("built-in", "frozen"):
+        return None
+    sidecar = Path(found.origin).parent / f"{module.rsplit('.', 1)[-1]}.yaml"
+    return sidecar if sidecar.is_file() else None
+
+
+_TASK_CONFIGS: dict[tuple[str, int, int], dict[str, Any]] = {}
+
+
+def read_task_config(path: Path) -> dict[str, Any]:
+    """The checked values of a task YAML: TaskSpec fields (TASK_FIELDS) and TASK_CONFIG_KEYS. ValueError
+    'task config <path>: ...' naming the field for an unknown or malformed one, or saying why the file is unreadable."""
+    where = f"task config {path}"
+    try:
+        stat = path.stat()
+        key = (str(path.absolute()), stat.st_mtime_ns, stat.st_size)
+        if key in _TASK_CONFIGS:
+            return dict(_TASK_CONFIGS[key])
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ValueError(f"{where}: no such file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"{where}: cannot read it ({e})") from None
+    import yaml
+
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ValueError(f"{where}: not valid YAML ({' '.join(str(e).split())})") from None
+    data = {} if data is None else data
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected a mapping of field: value, got a {type(data).__name__}")
+    types_, values = field_types(TaskSpec), {}
+    for name, value in data.items():
+        try:
+            if name == "like":
+                if value not in TASKS and value not in TEST_TASKS:
+                    raise ValueError(f"{value!r} is not one of {', '.join([*TASKS, *TEST_TASKS])}")
+            elif name == "env_kwargs":
+                value = convert(value, dict)
+                if not all(isinstance(k, str) and k.isidentifier() for k in value):
+                    raise ValueError(f"{sorted(map(str, value))} are not all keyword names")
+            elif name in TASK_FIELDS or name == "max_episode_steps":
+                annotation = int if name == "max_episode_steps" else types_[name]
+                value = check_value(value, annotation, {"range": _TASK_RANGES[name]} if name in _TASK_RANGES else {})
+            else:
+                hint = " (the task itself: task:= or --task)" if name == "env_id" else ""
+                raise ValueError(f"unknown field{hint}; fields: {', '.join([*TASK_FIELDS, *TASK_CONFIG_KEYS])}")
+        except ValueError as e:
+            raise ValueError(f"{where}: field {name!r}: {e}") from None
+        values[name] = value
+    _TASK_CONFIGS[key] = values
+    return dict(values)
+
+
+def task_settings(name: str) -> dict[str, Any]:
+    """The checked YAML values of user task `name` ({} where it has no YAML)."""
+    path = task_config_path(name)
+    return read_task_config(path) if path is not None else {}
+
+
+def nearest_row(obs_dim: int, act_dim: int) -> str:
+    """The Table 1 row (TASKS) nearest to these sizes: the least |ln(obs_dim / obs_row)| + |ln(act_dim / act_row)|
+    over TABLE1_SIZES; a tie goes to the row listed first (Table 1's order)."""
+    o, a = max(obs_dim, 1), max(act_dim, 1)
+    return min(TABLE1_SIZES, key=lambda t: (abs(math.log(o / TABLE1_SIZES[t][0]))
+                                            + abs(math.log(a / TABLE1_SIZES[t][1]))))
+
+
+_USER_TASKS: dict[tuple[str, str, str], UserTask] = {}
+
+
+def user_task(name: str) -> UserTask:
+    """User task `name` resolved (docs/tasks.md): its environment built once and checked (dac_ros.envs: importable,
+    callable, a gymnasium.Env with Box spaces), its YAML read (`task_config_path`), and the fields the YAML leaves out
+    taken from its `like:` row or else the nearest Table 1 row (`nearest_row`; `bag` is never taken from a row).
+    ValueError with the one line that says what is wrong."""
+    if ":" in name and not is_entry_point(name):
+        raise ValueError(f"task {name!r}: expected an entry point package.module:callable (dotted Python names)")
+    path = task_config_path(name)
+    values = read_task_config(path) if path is not None else {}
+    key = (name, str(path or ""), repr(sorted(values.items())))
+    if key in _USER_TASKS:
+        return _USER_TASKS[key]
+    from dac_ros.envs import env_spec
+
+    env = env_spec(name)
+    if "like" in values:
+        row, reason = values["like"], "named by like:"
+    else:
+        row = nearest_row(env.obs_dim, env.act_dim)
+        reason = (f"the nearest Table 1 row by observation/action size ({TABLE1_SIZES[row][0]}, "
+                  f"{TABLE1_SIZES[row][1]}; the least |ln(obs/obs_row)| + |ln(act/act_row)|)")
+    base = task_spec(row)
+    fields = {f: getattr(base, f) for f in TASK_FIELDS} | {"bag": ""}
+    given = tuple(f for f in TASK_FIELDS if f in values)
+    spec = TaskSpec(env_id=name, **(fields | {f: values[f] for f in given}))
+    resolved = UserTask(spec, row, reason, str(path or ""), given, env.obs_dim, env.act_dim)
+    _USER_TASKS[key] = resolved
+    return resolved
 
 
 def _known_algorithm(name: str) -> None:
@@ -260,7 +487,7 @@ class RunConfig:
     """What a training run does around the algorithm: task, seed, evaluation, publishing."""
 
     task: str = checked("Hopper-v5", _known_task)
-    """Gymnasium task id (one of TASKS or TEST_TASKS)."""
+    """Gymnasium task id (one of TASKS or TEST_TASKS), another Gymnasium id or a module:callable (docs/tasks.md)."""
     algorithm: str = checked("dac", _known_algorithm)
     """dac, sac, gail, pofd, pofd_bc or ddpgfd (CONFIGS)."""
     seed: int = ranged(0, 0, 2**31 - 1)

@@ -7,12 +7,22 @@ end of each window; a partial window is paid on the episode's last step (termina
 from __future__ import annotations
 
 import functools
+import importlib
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from dac_ros.config import task_spec
+from dac_ros.config import (
+    DEFAULT_EPISODE_STEPS,
+    add_cwd_to_path,
+    is_entry_point,
+    is_user_task,
+    task_settings,
+    task_spec,
+)
 
 
 class DelayedReward(gym.Wrapper):
@@ -56,10 +66,82 @@ class TrueReward(gym.Wrapper):
 
 
 def make_env(task: str, reward_delay: int = 10, **kwargs) -> gym.Env:
-    """`task` with the delayed reward of window `reward_delay` (<= 1: dense). Unknown tasks: ValueError."""
-    task_spec(task)  # clear error for unknown task names
-    env = gym.make(task, **kwargs)
+    """`task` with the delayed reward of window `reward_delay` (<= 1: dense); a user task through `make_user_env`.
+    Unknown tasks: ValueError."""
+    if is_user_task(task):
+        env = make_user_env(task, **kwargs)
+    else:
+        task_spec(task)  # clear error for unknown task names
+        env = gym.make(task, **kwargs)
     return DelayedReward(env, reward_delay) if reward_delay > 1 else TrueReward(env)
+
+
+def entry_point(task: str) -> Callable[..., Any]:
+    """The callable of `package.module:callable` (imported as `config.add_cwd_to_path` says); ValueError naming
+    what is wrong: not an entry point, not importable, no such attribute, not callable."""
+    if not is_entry_point(task):
+        raise ValueError(f"task {task!r}: expected an entry point package.module:callable (dotted Python names)")
+    module_name, _, attr = task.partition(":")
+    add_cwd_to_path()
+    try:
+        obj: Any = importlib.import_module(module_name)
+    except Exception as e:  # the user's module: any error on import is its own
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise ValueError(f"task {task}: module {module_name} is not importable ({type(e).__name__}: {first}; "
+                         f"searched PYTHONPATH, the installed packages and the current directory)") from None
+    for i, part in enumerate(attr.split(".")):
+        if not hasattr(obj, part):
+            owner = ".".join([module_name, *attr.split(".")[:i]])
+            raise ValueError(f"task {task}: {owner} has no attribute {part!r}")
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise ValueError(f"task {task}: {module_name}.{attr} is a {type(obj).__name__}, not callable")
+    return obj
+
+
+def _has_time_limit(env: gym.Env) -> bool:
+    while True:
+        if isinstance(env, gym.wrappers.TimeLimit):
+            return True
+        if not isinstance(env, gym.Wrapper):
+            return False
+        env = env.env
+
+
+def make_user_env(task: str, **kwargs) -> gym.Env:
+    """A user task's environment (docs/tasks.md): its entry point called (or gymnasium.make for a Gymnasium id) with
+    the YAML's env_kwargs and `kwargs`, checked (a gymnasium.Env with Box observation and action spaces, finite action
+    bounds), observations flattened, and a time limit: the YAML's max_episode_steps, else the environment's own, else
+    config.DEFAULT_EPISODE_STEPS. ValueError with the one line that says what is wrong."""
+    settings = task_settings(task)
+    kwargs = {**settings.get("env_kwargs", {}), **kwargs}
+    limit = settings.get("max_episode_steps")
+    if is_entry_point(task):
+        make = entry_point(task)
+        try:
+            env = make(**kwargs)
+        except Exception as e:  # the user's code: whatever it raises is reported in one line
+            raise ValueError(f"task {task}: calling it raised {type(e).__name__}: {e}") from None
+        if not isinstance(env, gym.Env):
+            raise ValueError(f"task {task}: it returned a {type(env).__name__}, not a gymnasium.Env")
+    else:
+        try:
+            env = gym.make(task, **kwargs, **({"max_episode_steps": limit} if limit else {}))
+        except Exception as e:  # a registered id whose dependencies are missing, a bad keyword, ...
+            raise ValueError(f"task {task}: gymnasium.make raised {type(e).__name__}: {e}") from None
+    for what, space in (("observation", env.observation_space), ("action", env.action_space)):
+        if not isinstance(space, gym.spaces.Box):
+            env.close()
+            raise ValueError(f"task {task}: its {what} space is {space!r}, not a gymnasium.spaces.Box")
+    low, high = env.action_space.low, env.action_space.high
+    if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(low < high)):
+        env.close()
+        raise ValueError(f"task {task}: its action bounds must be finite with low < high (low {low}, high {high})")
+    if len(env.observation_space.shape) != 1:
+        env = gym.wrappers.FlattenObservation(env)
+    if is_entry_point(task) and (limit or not _has_time_limit(env)):
+        env = gym.wrappers.TimeLimit(env, limit or DEFAULT_EPISODE_STEPS)
+    return env
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,6 +180,17 @@ class EnvSpec:
     def dims(self) -> tuple[int, int, np.ndarray, np.ndarray]:
         """(obs_dim, act_dim, action_low, action_high)."""
         return self.obs_dim, self.act_dim, self.action_low, self.action_high
+
+
+@functools.cache
+def checkpointable(task: str) -> bool:
+    """Whether a run of `task` can be checkpointed: its environment is a MuJoCo one (dac_ros.simloop saves its
+    qpos/qvel state). A user task's may not be (docs/tasks.md)."""
+    env = make_env(task, 1)
+    try:
+        return hasattr(env.unwrapped, "data") and hasattr(env.unwrapped, "set_state")
+    finally:
+        env.close()
 
 
 @functools.cache

@@ -35,7 +35,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dac_ros.config import RerunConfig, rerun_param
+from dac_ros.config import TASKS, TEST_TASKS, RerunConfig, is_user_task, rerun_param, set_task_config, user_task
 
 NODES = {"learner": "learner_node", "actor": "actor_node", "sim": "sim_node"}
 """Node name -> console script, in start order (the learner first: it publishes the initial policy)."""
@@ -56,6 +56,9 @@ LAUNCH_ARG_DOCS: dict[str, tuple[str, str]] = {
     "actors": ("1", "sim/actor pairs feeding the one learner: actor, sim, then actor1, sim1, ... with -p pair:=i "
                     "(their own observation/action topics, actor id actor<i>, seed + i * 15485863); 1..64"),
     "progress": ("10", "seconds between progress lines drawn from /dac/status (0: none)"),
+    "task_config": ("<module>.yaml beside the module",
+                    "the hyperparameter YAML of a task of your own (task:=module:callable or another Gymnasium id; "
+                    "docs/tasks.md), for every node ($DAC_TASK_CONFIG)"),
     "robot": ("none", "a robot YAML (docs/robot.md): the robot bridge takes the sim's place, free-running at the "
                       "YAML's rate_hz, task:= from the YAML; with standin: true the stand-in robot starts too"),
 }
@@ -361,6 +364,13 @@ class Launcher:
         self.launch, self.given = launch, params
         self.robot = robot_config(launch, params) if launch.get("robot") else None
         task, algorithm, seed = params.get("task", "Hopper-v5"), params.get("algorithm", "dac"), params.get("seed", "0")
+        if "task_config" in launch:  # before any check reads the task: the nodes inherit it ($DAC_TASK_CONFIG)
+            if task in TASKS or task in TEST_TASKS:
+                raise ValueError(f"task_config:={launch['task_config']}: task:={task} is a registered task "
+                                 f"(config.py); a task YAML is for a task of your own (module:callable or another "
+                                 f"Gymnasium id)")
+            set_task_config(launch["task_config"])
+        task = task.replace(":", ".")  # (in the default run id)
         self.default_run_id = not launch.get("run_id") and not launch.get("output")
         """Both run id and output folder default: claim() may add -2, -3, ... to the run id."""
         if launch.get("bag") and params.get("demos"):
@@ -399,6 +409,11 @@ class Launcher:
         self.output = Path(self.launch.get("output") or Path("runs") / run_id)
         params = dict(self.given)
         params.setdefault("results", str(self.output / "results.csv"))
+        task = params.get("task", "Hopper-v5")
+        if (self.robot is None and "sim" in self.wanted and is_user_task(task) and user_task(task)
+                and not _checkpointable(task)):  # (user_task: its entry point and YAML checked first)
+            raise ValueError(f"task:={task} is not a MuJoCo environment (no model, qpos or qvel): the sim node "
+                             f"snapshots and draws MuJoCo states only; train it with dac-train (docs/tasks.md)")
         params.setdefault("checkpoint_dir", str(self.output / "checkpoints"))
         params.setdefault("train_stats", str(self.output / "train_stats.csv"))
         params["run_id"] = run_id
@@ -447,6 +462,8 @@ class Launcher:
                 values.update(schema.read_params_file(self.launch["params_file"], node))
         values.update({name: schema.ros_value(text) for name, text in self.params.items()})
         self.run = schema.check_parameters(values)
+        if is_user_task(self.run.task):
+            self.log(user_task(self.run.task).describe())
         self.demo_transitions = 0
         demos, source = (self.launch["bag"], "bag:=") if self.launch.get("bag") else (self.run.demos, "demos:=")
         if demos and "learner" in self.wanted:
@@ -766,6 +783,12 @@ def robot_config(launch: dict[str, str], params: dict[str, str]):
     if launch.get("actors", "1") != "1":
         raise ValueError("actors:= with robot:=: one robot bridge per run")
     return cfg
+
+
+def _checkpointable(task: str) -> bool:
+    from dac_ros.envs import checkpointable
+
+    return checkpointable(task)
 
 
 def show_args() -> str:
