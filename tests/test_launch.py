@@ -57,7 +57,7 @@ def test_launcher_passes_parameters_run_id_and_outputs(tmp_path):
 def test_ros2_shim_usage_errors(capsys, monkeypatch):
     monkeypatch.setenv(cli.FORCE_SHIM, "1")  # the shim's own commands, whatever this machine has installed
     assert cli.main(["run", "sim_node", "no_such_exe"]) == 2
-    assert "has: actor_node, sim_node" in capsys.readouterr().err
+    assert "has: actor_node, robot_bridge, sim_node, standin_robot" in capsys.readouterr().err
     assert cli.main(["launch", "dac_ros", "nope"]) == 2
     assert cli.main(["pkg", "executables", "learner_node"]) == 0
     assert "learner_node learner_node" in capsys.readouterr().out
@@ -127,7 +127,8 @@ def test_shim_runs_its_own_commands_without_a_real_ros2(tmp_path, monkeypatch, c
     monkeypatch.setattr(os, "execv", no_exec)
     assert cli.real_ros2() is None
     assert cli.main(["pkg", "executables", "sim_node"]) == 0
-    assert capsys.readouterr().out.splitlines() == ["sim_node actor_node", "sim_node sim_node"]
+    assert capsys.readouterr().out.splitlines() == ["sim_node actor_node", "sim_node robot_bridge", "sim_node sim_node",
+                                                     "sim_node standin_robot"]
 
 
 def test_shim_keeps_its_own_commands_when_asked_even_beside_a_real_ros2(tmp_path, monkeypatch, capsys):

@@ -71,7 +71,7 @@ def test_dac_train_runs_in_the_mode_and_short_runs_match_the_ieee_ones(tmp_path)
         out = tmp_path / f"ftz{flag}.csv"
         cmd = [sys.executable, "-m", "dac_ros.train_cli", "--task", "InvertedPendulum-v5", "--algorithm", "sac",
                "--steps", "600", "--eval-interval", "300", "--eval-episodes", "1", "--results", str(out),
-               "--set", "warmup_steps=200", "hidden=32", "--no-compile"]
+               "--output", str(tmp_path / f"run{flag}"), "--set", "warmup_steps=200", "hidden=32", "--no-compile"]
         env = {**os.environ, "DAC_FLUSH_DENORMAL": flag}
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
         assert r.returncode == 0, r.stderr[-2000:]

@@ -589,7 +589,8 @@ def test_ensemble_study_killed_midway_resumes_and_writes_what_dac_train_seeds_wr
 
     ref = tmp_path / "dac_train"
     assert train_main(["--task", task, "--algorithm", "sac", "--seeds", "0-1", "--steps", str(STEPS), *common,
-                       "--results", str(ref / "sac_s{seed}.csv"), "--threads", "1", "--set", *TINY_SETS]) == 0
+                       "--results", str(ref / "sac_s{seed}.csv"), "--output", str(ref / "run"), "--threads", "1",
+                       "--set", *TINY_SETS]) == 0
     for seed in (0, 1):
         assert _csv(out / task / f"sac_s{seed}.csv") == _csv(ref / f"sac_s{seed}.csv"), seed
 
