@@ -265,7 +265,12 @@ def test_a_done_sim_asked_to_resend_exits_when_the_learner_is_done(nodes, probe,
     total, run_id, incarnation = 200, "nackdone", 7
     params = {**BASE, **SAC, "mode": "free", "total_steps": total, "warmup_steps": total, "eval_interval": 0,
               "eval_episodes": 1, "run_id": run_id}
-    board = Board(probe)  # reads the transitions: the sim's reader
+    board = Board(probe)
+    # the sim's reader, as a learner reads a free-running sim: its batches, each transition to the board
+    probe.node.create_subscription(
+        TransitionBatch, topics.TRANSITION_BATCHES,
+        lambda m: [board.on_transition(transition_to_msg(t)) for t in batch_to_transitions(m)],
+        topics.TRANSITION_BATCHES_QOS)
     acks = probe.node.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.ACK_QOS)
     status = probe.node.create_publisher(Status, topics.STATUS, topics.STATUS_QOS)
 
