@@ -158,7 +158,9 @@ def test_learner_killed_before_its_first_checkpoint_is_re_sent_everything_from_s
               "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 10_000, "run_id": "nockpt",
               "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0}
     board = Board(probe)
-    restarted, actor, sim, killed_at = run_killing_one(nodes, probe, board, params, "learner", 650, "sim")
+    # killed once its own Status reports 650 consumed (past the evaluation at 600); the sim's Status, published on
+    # its own timer, may still say 648 then, so the learner's is the one read back
+    restarted, actor, sim, killed_at = run_killing_one(nodes, probe, board, params, "learner", 650, "learner")
     log = restarted.log()
     assert "resumed from" not in log and killed_at >= 650
     assert "seq(s) 0.." in log and "asking for them" in log, log[-3000:]  # the nack for seq 0
