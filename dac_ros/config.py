@@ -738,38 +738,37 @@ class RLPDConfig(SACConfig):
     """RLPD (Ball et al. 2023, "Efficient Online Reinforcement Learning with Offline Data"): SAC with symmetric
     sampling of D_E (with its recorded delayed rewards) and the online replay, a LayerNorm critic ensemble whose
     target is the min over a random subset, and a high update-to-data ratio. Defaults: the published recipe, as
-    the authors' reference code sets it (configs/rlpd_config.py over sac_config.py and td_config.py,
-    train_finetuning.py and its README's locomotion command); docs/baselines.md, "RLPD"."""
+    the paper's recipe for the locomotion tasks sets it; docs/baselines.md, "RLPD"."""
 
     updates_per_step: int = ranged(20, 0, 1000)
-    """K, critic updates per environment step: the update-to-data ratio, 20 (the reference README's
+    """K, critic updates per environment step: the update-to-data ratio, 20 (the recipe's
     --utd_ratio=20); Section 5.1's K is 1. The study's rlpd_utd<k> methods run it lower."""
     n_critics: int = ranged(10, 1, 1000)
-    """Q networks in the critic ensemble (the reference's num_qs = 10)."""
+    """Q networks in the critic ensemble (the recipe's 10)."""
     critic_subset: int = ranged(2, 1, 1000)
     """Members of the target ensemble drawn at random (without replacement) for each critic update; the target is
-    their min (the reference's num_min_qs = 2, REDQ's M). Must not exceed n_critics."""
+    their min (the recipe's 2). Must not exceed n_critics."""
     critic_layer_norm: bool = True
-    """LayerNorm after every hidden layer of each Q, before the ReLU (the reference's critic_layer_norm=True). This
-    project's LayerNorm has no affine scale and shift (networks.QEnsemble); flax's nn.LayerNorm of the reference
+    """LayerNorm after every hidden layer of each Q, before the ReLU (the recipe's). This
+    project's LayerNorm has no affine scale and shift (networks.QEnsemble); the recipe's LayerNorm
     has them."""
     offline_ratio: float = ranged(0.5, 0.0, 1.0)
     """Share of each critic/actor batch drawn from D_E (its recorded, delayed rewards), the rest from the online
-    replay D: 0.5 is symmetric sampling (the reference's --offline_ratio 0.5: 128 + 128 of a 256 batch)."""
+    replay D: 0.5 is symmetric sampling (the recipe's: 128 + 128 of a 256 batch)."""
     backup_entropy: bool = True
-    """Soft target: -gamma (1 - d) alpha log pi(a'|s') in the critic's target (the reference's backup_entropy=True,
+    """Soft target: -gamma (1 - d) alpha log pi(a'|s') in the critic's target (the recipe's, on for locomotion,
     its default and its locomotion setting; its AntMaze and Adroit commands turn it off)."""
     target_entropy_scale: float = ranged(0.5, 0.0)
-    """The temperature is tuned towards target entropy -target_entropy_scale * |A|: 0.5, the reference's default
-    (-|A| / 2, sac_learner.py); SAC's -|A| is 1.0."""
+    """The temperature is tuned towards target entropy -target_entropy_scale * |A|: 0.5, the recipe's
+    (-|A| / 2); SAC's -|A| is 1.0."""
     autotune_entropy: bool = True
-    """Learn the temperature (the reference always does: loss alpha * (H - target), H the actor step's entropy)."""
+    """Learn the temperature (the recipe always does: loss alpha * (H - target), H the actor step's entropy)."""
     actor_update_interval: int = ranged(0, 0)
     """One actor and one temperature step per this many critic updates, on the batch of the last of them, through
-    the critic after it; 0 (the default) is updates_per_step: the reference takes one actor step per UTD cycle of
-    K critic steps (sac_learner.py, update)."""
+    the critic after it; 0 (the default) is updates_per_step: the recipe takes one actor step per UTD cycle of
+    K critic steps."""
     warmup_steps: int = 5000
-    """Uniform random actions, no updates, for this many steps (the reference README's --start_training 5000)."""
+    """Uniform random actions, no updates, for this many steps (the recipe's 5000)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
