@@ -63,7 +63,7 @@ CATALOGUE: tuple[Method, ...] = (
     # the std switch disc_form=log_pi_e against ELP itself
     Method("dac_elp_n10", "dac", "screening", 2, "#08306b", "DAC+elp, 10-step Q target (screening)",
            {**ELP, "n_step": 10}),
-    Method("dac_elp_demo50", "dac", "screening", 2, "#2171b5", "DAC+elp, D_E in half the batch (screening)",
+    Method("dac_elp_demo50", "dac", "screening", 2, "#d95f02", "DAC+elp, D_E in half the batch (screening)",
            {**ELP, "demo_batch_fraction": 0.5}),
     Method("dac_elp_ln", "dac", "screening", 2, "#6baed6", "DAC+elp, LayerNorm critics (screening)",
            {**ELP, "critic_layer_norm": True}),
