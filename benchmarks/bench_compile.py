@@ -1,5 +1,5 @@
 """updates/s of SAC, DAC and DDPGfD with `compile=false` (eager) against `compile=true` (each update one
-compiled graph, dac_ros/compiled.py), side by side in one invocation: bench_throughput.py's measurement
+compiled graph, dac_ros/algos/common/compiled.py), side by side in one invocation: bench_throughput.py's measurement
 (Hopper-v5, batch 256, 2x256, filled replay, 10 updates of warm-up, the compile announced with its time)
 without the SB3/SBX baselines, interleaved over the repeats, the median printed with the load average.
 
@@ -29,13 +29,16 @@ def main() -> None:
     p.add_argument("--algos", default="sac,dac,ddpgfd")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
-    from dac_ros.compiled import compile_available
+    from dac_ros.algos.common.compiled import compile_available
 
     if compile_available():
         raise SystemExit(f"torch.compile unavailable ({compile_available()}): nothing to compare")
     info = machine()
-    print(f"machine: {info['cpu']}, {info['cores']} cores; torch {info['torch']}; {a.threads} thread(s); "
-          f"load average at start {info['loadavg']}", flush=True)
+    print(
+        f"machine: {info['cpu']}, {info['cores']} cores; torch {info['torch']}; {a.threads} thread(s); "
+        f"load average at start {info['loadavg']}",
+        flush=True,
+    )
     names = [n for n in a.algos.split(",") if n]
     runs: dict[str, list[float]] = {f"{n}/{m}": [] for n in names for m in ("eager", "compiled")}
     for _ in range(a.repeats):  # interleaved, so drifting load hits both modes alike

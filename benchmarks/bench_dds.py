@@ -36,10 +36,10 @@ BIN = Path(sys.executable).parent
 
 def in_process_steps_per_s(task: str, steps: int, seed: int) -> float:
     """SimLoop + PolicyActor with the initial policy of a TrainingCore: what the three nodes do, minus DDS."""
-    from dac_ros.actor import PolicyActor
     from dac_ros.config import config_for
-    from dac_ros.core import TrainingCore
-    from dac_ros.simloop import SimLoop
+    from dac_ros.run.actor import PolicyActor
+    from dac_ros.run.core import TrainingCore
+    from dac_ros.run.simloop import SimLoop
 
     loop = SimLoop(task, seed, 10, steps, warmup_steps=0, eval_interval=0, eval_episodes=0, algorithm="sac")
     core = TrainingCore(loop.spec, "sac", seed=seed, algo_config=config_for("sac", task, {"device": "cpu"}))
@@ -54,9 +54,21 @@ def in_process_steps_per_s(task: str, steps: int, seed: int) -> float:
 
 def dds_steps_per_s(task: str, steps: int, seed: int, mode: str, domain: int, out: Path) -> float:
     """Launch the three nodes; the sim's own figure (first Observation to last step) of the run."""
-    params = {"task": task, "algorithm": "sac", "seed": seed, "total_steps": steps, "warmup_steps": 0,
-              "updates_per_step": 0, "eval_episodes": 0, "mode": mode, "threads": 1, "device": "cpu",
-              "checkpoint_dir": "", "results": "", "rerun": "none"}
+    params = {
+        "task": task,
+        "algorithm": "sac",
+        "seed": seed,
+        "total_steps": steps,
+        "warmup_steps": 0,
+        "updates_per_step": 0,
+        "eval_episodes": 0,
+        "mode": mode,
+        "threads": 1,
+        "device": "cpu",
+        "checkpoint_dir": "",
+        "results": "",
+        "rerun": "none",
+    }
     args = [f"{k}:={v}" for k, v in params.items()] + [f"domain_id:={domain}", f"output:={out / mode}"]
     run = subprocess.run([str(BIN / "dac-launch"), *args], capture_output=True, text=True, timeout=600)
     m = re.search(r"\[sim\]: done: (\d+) steps in ([\d.]+) s", run.stdout)
@@ -70,7 +82,7 @@ import sys, time
 import rclpy
 from dac_msgs.msg import PolicyWeights as Msg
 from dac_ros.config import config_for
-from dac_ros.core import TrainingCore
+from dac_ros.run.core import TrainingCore
 from dac_ros.envs import env_spec
 from dac_ros.ros.convert import weights_to_msg
 from dac_ros.ros.topics import POLICY, POLICY_QOS
@@ -98,10 +110,10 @@ def broadcast_latency(task: str, n: int, domain: int) -> dict:
     import rclpy
     from dac_msgs.msg import PolicyWeights
 
-    from dac_ros.actor import PolicyActor
     from dac_ros.envs import env_spec
     from dac_ros.ros.convert import msg_to_weights
     from dac_ros.ros.topics import POLICY, POLICY_QOS
+    from dac_ros.run.actor import PolicyActor
 
     actor = PolicyActor(env_spec(task))
     receive_ms, load_ms, sizes = [], [], []
@@ -134,9 +146,14 @@ def broadcast_latency(task: str, n: int, domain: int) -> dict:
     if not receive_ms:
         raise RuntimeError("no PolicyWeights received")
     r, lw = np.array(receive_ms), np.array(load_ms)
-    return {"received": len(r), "floats": int(sizes[0]), "median_ms": float(np.median(r)),
-            "p99_ms": float(np.percentile(r, 99)), "with_load_median_ms": float(np.median(lw)),
-            "with_load_p99_ms": float(np.percentile(lw, 99))}
+    return {
+        "received": len(r),
+        "floats": int(sizes[0]),
+        "median_ms": float(np.median(r)),
+        "p99_ms": float(np.percentile(r, 99)),
+        "with_load_median_ms": float(np.median(lw)),
+        "with_load_p99_ms": float(np.percentile(lw, 99)),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -163,18 +180,33 @@ def main(argv: list[str] | None = None) -> int:
     print(f"DDS lockstep:                       {lockstep:8.0f} steps/s  ratio {lockstep / inproc:.2f}")
     print(f"DDS free-running:                   {free:8.0f} steps/s  ratio {free / inproc:.2f}", flush=True)
     lat = broadcast_latency(a.task, a.broadcasts, domain)
-    print(f"PolicyWeights broadcast ({lat['floats']} floats, {lat['received']}/{a.broadcasts} received): "
-          f"median {lat['median_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms; with load_weights median "
-          f"{lat['with_load_median_ms']:.2f} ms, p99 {lat['with_load_p99_ms']:.2f} ms", flush=True)
-    result = {"task": a.task, "steps": a.steps, "inprocess_steps_per_s": round(inproc, 1),
-              "load_average": round(os.getloadavg()[0], 2),
-              "dds_lockstep_steps_per_s": round(lockstep, 1), "lockstep_ratio": round(lockstep / inproc, 3),
-              "dds_free_steps_per_s": round(free, 1), "free_ratio": round(free / inproc, 3),
-              "weights_floats": lat["floats"], "broadcasts_received": lat["received"],
-              "broadcast_median_ms": round(lat["median_ms"], 3), "broadcast_p99_ms": round(lat["p99_ms"], 3),
-              "broadcast_with_load_p99_ms": round(lat["with_load_p99_ms"], 3),
-              "targets_met": {"lockstep_ratio>=0.5": lockstep / inproc >= 0.5, "free_ratio>=0.5": free / inproc >= 0.5,
-                              "p99<20ms": lat["p99_ms"] < 20}, "cpus": os.cpu_count()}
+    print(
+        f"PolicyWeights broadcast ({lat['floats']} floats, {lat['received']}/{a.broadcasts} received): "
+        f"median {lat['median_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms; with load_weights median "
+        f"{lat['with_load_median_ms']:.2f} ms, p99 {lat['with_load_p99_ms']:.2f} ms",
+        flush=True,
+    )
+    result = {
+        "task": a.task,
+        "steps": a.steps,
+        "inprocess_steps_per_s": round(inproc, 1),
+        "load_average": round(os.getloadavg()[0], 2),
+        "dds_lockstep_steps_per_s": round(lockstep, 1),
+        "lockstep_ratio": round(lockstep / inproc, 3),
+        "dds_free_steps_per_s": round(free, 1),
+        "free_ratio": round(free / inproc, 3),
+        "weights_floats": lat["floats"],
+        "broadcasts_received": lat["received"],
+        "broadcast_median_ms": round(lat["median_ms"], 3),
+        "broadcast_p99_ms": round(lat["p99_ms"], 3),
+        "broadcast_with_load_p99_ms": round(lat["with_load_p99_ms"], 3),
+        "targets_met": {
+            "lockstep_ratio>=0.5": lockstep / inproc >= 0.5,
+            "free_ratio>=0.5": free / inproc >= 0.5,
+            "p99<20ms": lat["p99_ms"] < 20,
+        },
+        "cpus": os.cpu_count(),
+    }
     print(json.dumps(result))
     return 0
 

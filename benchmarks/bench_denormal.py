@@ -51,14 +51,16 @@ def build(dirs: list[str], compile: bool):
     from bench_ensemble import filled_ensemble
     from bench_throughput import filled_algorithm
 
-    from dac_ros.checkpoint import load_checkpoint
+    from dac_ros.run.checkpoint import load_checkpoint
 
     loaded = [load_checkpoint(d) for d in dirs]
     metas = [m for _, m in loaded]
     algos, tasks = {m["algorithm"] for m in metas}, {m["task"] for m in metas}
     if len(algos) != 1 or len(tasks) != 1:
-        raise SystemExit(f"bench_denormal: the checkpoints are of {sorted(algos)} on {sorted(tasks)}: one "
-                         "algorithm and task expected")
+        raise SystemExit(
+            f"bench_denormal: the checkpoints are of {sorted(algos)} on {sorted(tasks)}: one "
+            "algorithm and task expected"
+        )
     name, task = algos.pop(), tasks.pop()
     if len(dirs) == 1:
         algo = filled_algorithm(name, task, compile=compile)
@@ -98,18 +100,18 @@ def main() -> None:
 
     torch.set_num_threads(a.threads)
     info = machine()
-    print(f"cpu: {info['cpu']} ({info['cores']} cores; {' '.join(info['extensions'])}); torch {info['torch']}; "
-          f"threads {a.threads}; load {info['loadavg']}")
+    print(
+        f"cpu: {info['cpu']} ({info['cores']} cores; {' '.join(info['extensions'])}); torch {info['torch']}; "
+        f"threads {a.threads}; load {info['loadavg']}"
+    )
     if not torch.set_flush_denormal(True):
         raise SystemExit("bench_denormal: this CPU has no flush-to-zero mode (torch.set_flush_denormal)")
     torch.set_flush_denormal(False)  # kept while the checkpoints are counted (DAZ would read them as zeros)
     algo, restore, name, task, counts = build(a.checkpoint, compile=not a.no_compile)
     for d, c in zip(a.checkpoint, counts):
-        print(f"{d}: {c['module']} denormal values in the networks, {c['optim']} in the optimisers, "
-              f"of {c['values']}")
+        print(f"{d}: {c['module']} denormal values in the networks, {c['optim']} in the optimisers, of {c['values']}")
     fresh, _, _, _, _ = build(a.checkpoint, compile=not a.no_compile)
-    times: dict[str, list[float]] = {"trained_kept": [], "trained_flushed": [], "fresh_kept": [],
-                                     "fresh_flushed": []}
+    times: dict[str, list[float]] = {"trained_kept": [], "trained_flushed": [], "fresh_kept": [], "fresh_flushed": []}
     for _ in range(a.repeats):  # interleaved, so drift in the machine's load hits both modes alike
         for flush in (False, True):
             restore()
@@ -120,10 +122,17 @@ def main() -> None:
     for state in ("trained", "fresh"):
         kept, flushed = med[f"{state}_kept"], med[f"{state}_flushed"]
         print(f"  {state:8s} kept {kept:8.2f}  flushed {flushed:8.2f}  kept/flushed {kept / flushed:5.2f}x")
-    out = {"machine": info, "algorithm": name, "task": task, "seeds": len(a.checkpoint),
-           "checkpoints": a.checkpoint, "denormals": counts, "ms_per_update": med,
-           "trained_speedup": round(med["trained_kept"] / med["trained_flushed"], 3),
-           "fresh_speedup": round(med["fresh_kept"] / med["fresh_flushed"], 3)}
+    out = {
+        "machine": info,
+        "algorithm": name,
+        "task": task,
+        "seeds": len(a.checkpoint),
+        "checkpoints": a.checkpoint,
+        "denormals": counts,
+        "ms_per_update": med,
+        "trained_speedup": round(med["trained_kept"] / med["trained_flushed"], 3),
+        "fresh_speedup": round(med["fresh_kept"] / med["fresh_flushed"], 3),
+    }
     print(json.dumps(out))
 
 

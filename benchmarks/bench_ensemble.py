@@ -1,4 +1,4 @@
-"""Many seeds in one process (dac_ros/ensemble.py, docs/algorithm.md "Many seeds in one process"): per-seed
+"""Many seeds in one process (dac_ros/run/ensemble.py, docs/algorithm.md "Many seeds in one process"): per-seed
 updates/s of SAC and DAC trained as one vectorised model of E seeds, against E = 1 (the single-seed update,
 the way one process per seed trains), side by side in one invocation, Hopper-v5, batch 256, 256x256, the
 same thread count. Per-seed updates/s = E x (ensemble updates/s): what E separate runs would each need to
@@ -33,8 +33,8 @@ def filled_ensemble(name: str, task: str, n_seeds: int, **overrides):
 
     from dac_ros.algos import ALGORITHMS
     from dac_ros.config import config_for
-    from dac_ros.ensemble import SeedView
     from dac_ros.envs import env_spec
+    from dac_ros.run.ensemble import SeedView
 
     cfg = config_for(name, task, {"warmup_steps": 0, "device": "cpu", **overrides})
     if hasattr(cfg, "rnd_epochs"):
@@ -56,8 +56,12 @@ def per_seed_rate(name: str, task: str, n_seeds: int, updates: int, **overrides)
     return n_seeds * updates / (time.perf_counter() - t)
 
 
-MODES = {"": {"compile": False}, "/compiled": {"compile": True}, "/bf16": {"precision": "bf16", "compile": False},
-         "/bf16+compiled": {"compile": True, "precision": "bf16"}}
+MODES = {
+    "": {"compile": False},
+    "/compiled": {"compile": True},
+    "/bf16": {"precision": "bf16", "compile": False},
+    "/bf16+compiled": {"compile": True, "precision": "bf16"},
+}
 """Label suffix -> config overrides of the modes measure() can time ("" is eager float32)."""
 
 
@@ -84,13 +88,17 @@ def main() -> None:
     from bench_throughput import machine
 
     info = machine()
-    print(f"machine: {info['cpu']}, {info['cores']} cores, extensions {' '.join(info['extensions'])}; "
-          f"torch {info['torch']}; load average at start {info['loadavg']}")
+    print(
+        f"machine: {info['cpu']}, {info['cores']} cores, extensions {' '.join(info['extensions'])}; "
+        f"torch {info['torch']}; load average at start {info['loadavg']}"
+    )
     sizes = sorted({1, *(int(x) for x in a.seeds.split(","))})
     res = measure(a.task, sizes, a.updates, a.repeats)
     info["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
-    print(f"per-seed updates/s, {a.task}, batch 256, 256x256, {a.threads} threads, median of {a.repeats}; "
-          f"load average at end {info['loadavg_end']}")
+    print(
+        f"per-seed updates/s, {a.task}, batch 256, 256x256, {a.threads} threads, median of {a.repeats}; "
+        f"load average at end {info['loadavg_end']}"
+    )
     print(f"{'':6s}" + "".join(f"{f'E={e}':>16s}" for e in sizes))
     for n, by in res.items():
         print(f"{n:6s}" + "".join(f"{by[e]:9.1f} ({by[e] / by[1]:4.2f}x)" for e in sizes))

@@ -68,7 +68,7 @@ class RoleCPU(threading.Thread):
                     args = Path(f"/proc/{c}/cmdline").read_bytes().split(b"\0")
                 except OSError:
                     continue
-                node = next((a.decode()[len("__node:="):] for a in args if a.startswith(b"__node:=")), None)
+                node = next((a.decode()[len("__node:=") :] for a in args if a.startswith(b"__node:=")), None)
                 # a zombie (exited, not yet reaped) has no command line: it keeps the role read before
                 role = re.sub(r"\d+$", "", node) if node else self.last.get(c, ("other", 0.0))[0]
                 self.last[c] = (role, (int(stat[11]) + int(stat[12])) / TICK)
@@ -98,23 +98,37 @@ class RoleCPU(threading.Thread):
         return out
 
 
-def run_fleet(task: str, steps: int, pairs: int, mode: str, train: bool, warmup: int, domain: int,
-              out: Path) -> dict:
+def run_fleet(task: str, steps: int, pairs: int, mode: str, train: bool, warmup: int, domain: int, out: Path) -> dict:
     """One `dac-launch actors:=pairs` run to the end; the learner's collection rate and the run's CPU use."""
-    params = {"task": task, "algorithm": "sac", "seed": 0, "total_steps": steps, "mode": mode, "threads": 1,
-              "device": "cpu", "eval_episodes": 0, "checkpoint_dir": "", "results": "", "rerun": "none",
-              "status_period": 1.0}
+    params = {
+        "task": task,
+        "algorithm": "sac",
+        "seed": 0,
+        "total_steps": steps,
+        "mode": mode,
+        "threads": 1,
+        "device": "cpu",
+        "eval_episodes": 0,
+        "checkpoint_dir": "",
+        "results": "",
+        "rerun": "none",
+        "status_period": 1.0,
+    }
     if train:
         params.update(warmup_steps=warmup, updates_per_step=1, hidden="[64,64]", batch_size=64)
     else:
         params.update(warmup_steps=0, updates_per_step=0)
     name = f"{mode}_{'train' if train else 'collect'}_{pairs}"
-    args = [f"{k}:={v}" for k, v in params.items()] + [f"domain_id:={domain}", f"output:={out / name}",
-                                                      f"run_id:={name}", f"actors:={pairs}", "progress:=0"]
+    args = [f"{k}:={v}" for k, v in params.items()] + [
+        f"domain_id:={domain}",
+        f"output:={out / name}",
+        f"run_id:={name}",
+        f"actors:={pairs}",
+        "progress:=0",
+    ]
     cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.monotonic()
-    proc = subprocess.Popen([str(BIN / "dac-launch"), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen([str(BIN / "dac-launch"), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     roles = RoleCPU(proc.pid)
     roles.start()
     stdout, stderr = proc.communicate(timeout=900)
@@ -123,8 +137,11 @@ def run_fleet(task: str, steps: int, pairs: int, mode: str, train: bool, warmup:
     run = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
     wall = time.monotonic() - t0
     cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    m = re.search(r"\[learner\]: collected (\d+) transitions in ([\d.]+) s .*; (\d+) in ([\d.]+) s after the last "
-                  r"of (\d+) actor", run.stdout)
+    m = re.search(
+        r"\[learner\]: collected (\d+) transitions in ([\d.]+) s .*; (\d+) in ([\d.]+) s after the last "
+        r"of (\d+) actor",
+        run.stdout,
+    )
     if run.returncode != 0 or m is None:
         raise RuntimeError(f"dac-launch {name} failed ({run.returncode}):\n{run.stdout[-3000:]}{run.stderr[-2000:]}")
     n, seconds = int(m.group(1)), float(m.group(2))
@@ -134,15 +151,25 @@ def run_fleet(task: str, steps: int, pairs: int, mode: str, train: bool, warmup:
     split = dict(re.findall(r"(actor\d+) (\d+) \(seq", run.stdout))
     updates = re.search(r"\[learner\]: done: \d+ transitions, (\d+) updates", run.stdout)
     cpu = (cpu1.ru_utime + cpu1.ru_stime) - (cpu0.ru_utime + cpu0.ru_stime)  # every node the launcher waited for
-    return {"pairs": pairs, "mode": mode, "train": train, "steps_per_s": round(after / max(window, 1e-9), 1),
-            "window_steps": after, "window_s": round(window, 2), "actors_joined": joined,
-            "first_to_last_steps_per_s": round((n - 1) / seconds, 1), "collect_s": round(seconds, 2),
-            "wall_s": round(wall, 1), "cpu_s": round(cpu, 1),
-            "cores": round(cpu / wall, 2), "cpu_ms_per_step": round(1000 * cpu / n, 2),
-            "updates": int(updates.group(1)) if updates else -1,
-            "learner_collect_ms_per_transition": round(1000 * learner_window / max(after, 1), 3),
-            "cpu_ms_per_step_by_role": {k: round(1000 * v / n, 2) for k, v in sorted(roles.by_role().items())},
-            "per_actor": {k: int(v) for k, v in sorted(split.items())}}
+    return {
+        "pairs": pairs,
+        "mode": mode,
+        "train": train,
+        "steps_per_s": round(after / max(window, 1e-9), 1),
+        "window_steps": after,
+        "window_s": round(window, 2),
+        "actors_joined": joined,
+        "first_to_last_steps_per_s": round((n - 1) / seconds, 1),
+        "collect_s": round(seconds, 2),
+        "wall_s": round(wall, 1),
+        "cpu_s": round(cpu, 1),
+        "cores": round(cpu / wall, 2),
+        "cpu_ms_per_step": round(1000 * cpu / n, 2),
+        "updates": int(updates.group(1)) if updates else -1,
+        "learner_collect_ms_per_transition": round(1000 * learner_window / max(after, 1), 3),
+        "cpu_ms_per_step_by_role": {k: round(1000 * v / n, 2) for k, v in sorted(roles.by_role().items())},
+        "per_actor": {k: int(v) for k, v in sorted(split.items())},
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -164,30 +191,37 @@ def main(argv: list[str] | None = None) -> int:
     pairs = [int(x) for x in a.pairs.split(",")]
     modes = a.modes.split(",")
     load_before = os.getloadavg()
-    print(f"{os.cpu_count()} CPUs, load average {load_before[0]:.2f} {load_before[1]:.2f} {load_before[2]:.2f}; "
-          f"{a.task}, 1 torch thread per node, ROS_DOMAIN_ID {domain}", flush=True)
+    print(
+        f"{os.cpu_count()} CPUs, load average {load_before[0]:.2f} {load_before[1]:.2f} {load_before[2]:.2f}; "
+        f"{a.task}, 1 torch thread per node, ROS_DOMAIN_ID {domain}",
+        flush=True,
+    )
     results = []
     with tempfile.TemporaryDirectory() as tmp:
-        for train in ([False] if a.no_train else [False, True]):
+        for train in [False] if a.no_train else [False, True]:
             for mode in modes:
                 for n in pairs:
                     steps = (a.train_steps if train else a.steps) + a.per_pair * n
                     r = run_fleet(a.task, steps, n, mode, train, a.warmup, domain, Path(tmp))
                     r["load_average"] = round(os.getloadavg()[0], 2)
                     results.append(r)
-                    print(f"{'train' if train else 'collect':7s} {mode:8s} {n} pair(s): {r['steps_per_s']:7.1f} "
-                          f"steps/s ({r['window_steps']} in {r['window_s']:.1f} s with all {r['actors_joined']} "
-                          f"joined, budget {steps}; run {r['wall_s']:.0f} s, {r['cores']:.2f} "
-                          f"cores, {r['cpu_ms_per_step']:.2f} CPU ms/step {r['cpu_ms_per_step_by_role']}, learner "
-                          f"{r['learner_collect_ms_per_transition']:.3f} CPU ms per transition while collecting, "
-                          f"{r['updates']} updates; per actor "
-                          f"{r['per_actor']}; load {r['load_average']:.2f})", flush=True)
+                    print(
+                        f"{'train' if train else 'collect':7s} {mode:8s} {n} pair(s): {r['steps_per_s']:7.1f} "
+                        f"steps/s ({r['window_steps']} in {r['window_s']:.1f} s with all {r['actors_joined']} "
+                        f"joined, budget {steps}; run {r['wall_s']:.0f} s, {r['cores']:.2f} "
+                        f"cores, {r['cpu_ms_per_step']:.2f} CPU ms/step {r['cpu_ms_per_step_by_role']}, learner "
+                        f"{r['learner_collect_ms_per_transition']:.3f} CPU ms per transition while collecting, "
+                        f"{r['updates']} updates; per actor "
+                        f"{r['per_actor']}; load {r['load_average']:.2f})",
+                        flush=True,
+                    )
     load_after = os.getloadavg()
     print(f"load average after: {load_after[0]:.2f} {load_after[1]:.2f} {load_after[2]:.2f}")
 
     def rate(mode: str, train: bool, n: int) -> float | None:
-        return next((r["steps_per_s"] for r in results if (r["mode"], r["train"], r["pairs"]) == (mode, train, n)),
-                    None)
+        return next(
+            (r["steps_per_s"] for r in results if (r["mode"], r["train"], r["pairs"]) == (mode, train, n)), None
+        )
 
     speedups = {}
     for train in (False, True):
@@ -199,11 +233,19 @@ def main(argv: list[str] | None = None) -> int:
     for k, v in speedups.items():
         print(f"speed-up {k}: {v:.2f}")
     target = speedups.get("collect_free_4x")
-    summary = {"task": a.task, "cpus": os.cpu_count(), "load_average_before": [round(x, 2) for x in load_before],
-               "load_average_after": [round(x, 2) for x in load_after], "steps": a.steps,
-               "train_steps": a.train_steps, "per_pair": a.per_pair,
-               "train_net": "64x64, batch 64, K=1", "runs": results,
-               "speedups": speedups, "targets_met": {"free_4_pairs>=2.5x": target is not None and target >= 2.5}}
+    summary = {
+        "task": a.task,
+        "cpus": os.cpu_count(),
+        "load_average_before": [round(x, 2) for x in load_before],
+        "load_average_after": [round(x, 2) for x in load_after],
+        "steps": a.steps,
+        "train_steps": a.train_steps,
+        "per_pair": a.per_pair,
+        "train_net": "64x64, batch 64, K=1",
+        "runs": results,
+        "speedups": speedups,
+        "targets_met": {"free_4_pairs>=2.5x": target is not None and target >= 2.5},
+    }
     print(json.dumps(summary))
     return 0
 

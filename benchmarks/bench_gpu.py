@@ -34,10 +34,12 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 OBS, ACT = 11, 3  # Hopper-v5
-MODES = {"cuda/cudagraphs": ("cuda", {"compile": True, "cuda_graphs": True}),
-         "cuda/compiled": ("cuda", {"compile": True, "cuda_graphs": False}),
-         "cuda/eager": ("cuda", {"compile": False}),
-         "cpu/compiled": ("cpu", {"compile": True})}
+MODES = {
+    "cuda/cudagraphs": ("cuda", {"compile": True, "cuda_graphs": True}),
+    "cuda/compiled": ("cuda", {"compile": True, "cuda_graphs": False}),
+    "cuda/eager": ("cuda", {"compile": False}),
+    "cpu/compiled": ("cpu", {"compile": True}),
+}
 
 
 def build(name: str, seeds: int, device: str, overrides: dict):
@@ -56,14 +58,24 @@ def build(name: str, seeds: int, device: str, overrides: dict):
         rng = np.random.default_rng(e)
         if algo.uses_demonstrations:
             n = 2000
-            demos = Demonstrations(rng.normal(size=(n, OBS)).astype(np.float32),
-                                   rng.uniform(-1, 1, (n, ACT)).astype(np.float32),
-                                   rng.normal(size=(n, OBS)).astype(np.float32), np.zeros(n, np.float32),
-                                   np.zeros(n, np.float32), np.repeat(np.arange(20), n // 20), {})
+            demos = Demonstrations(
+                rng.normal(size=(n, OBS)).astype(np.float32),
+                rng.uniform(-1, 1, (n, ACT)).astype(np.float32),
+                rng.normal(size=(n, OBS)).astype(np.float32),
+                np.zeros(n, np.float32),
+                np.zeros(n, np.float32),
+                np.repeat(np.arange(20), n // 20),
+                {},
+            )
             algo.set_demonstrations(demos, member=e) if seeds > 1 else algo.set_demonstrations(demos)
         for _ in range(5000):
-            algo.replays[e].add(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), float(rng.normal()),
-                                rng.normal(size=OBS), bool(rng.random() < 0.01))
+            algo.replays[e].add(
+                rng.normal(size=OBS),
+                rng.uniform(-1, 1, ACT),
+                float(rng.normal()),
+                rng.normal(size=OBS),
+                bool(rng.random() < 0.01),
+            )
     return algo
 
 
@@ -124,9 +136,14 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     torch.set_num_threads(a.cpu_threads or os.cpu_count() or 1)
     cuda = torch.cuda.is_available()
-    info = {"torch": torch.__version__, "python": platform.python_version(), "cpu_cores": os.cpu_count(),
-            "gpu": torch.cuda.get_device_name(0) if cuda else None,
-            "cuda": torch.version.cuda, "cpu_threads": torch.get_num_threads()}
+    info = {
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "cpu_cores": os.cpu_count(),
+        "gpu": torch.cuda.get_device_name(0) if cuda else None,
+        "cuda": torch.version.cuda,
+        "cpu_threads": torch.get_num_threads(),
+    }
     print(f"machine: {json.dumps(info)}", flush=True)
     rows: list[dict] = []
     result = {"machine": info, "rows": rows}
@@ -142,11 +159,16 @@ def main(argv: list[str] | None = None) -> int:
             for e in sizes:
                 try:
                     rel = agreement(name, e)
-                    rows.append({"algorithm": name, "seeds": e, "check": "cudagraphs vs compiled",
-                                 "max_rel_diff": rel})
+                    rows.append({"algorithm": name, "seeds": e, "check": "cudagraphs vs compiled", "max_rel_diff": rel})
                 except Exception as ex:  # noqa: BLE001 - reported, and the timings go on
-                    rows.append({"algorithm": name, "seeds": e, "check": "cudagraphs vs compiled",
-                                 "error": f"{type(ex).__name__}: {ex}"[:2000]})
+                    rows.append(
+                        {
+                            "algorithm": name,
+                            "seeds": e,
+                            "check": "cudagraphs vs compiled",
+                            "error": f"{type(ex).__name__}: {ex}"[:2000],
+                        }
+                    )
                     traceback.print_exc()
                 print(json.dumps(rows[-1]), flush=True)
                 save()
@@ -159,13 +181,15 @@ def main(argv: list[str] | None = None) -> int:
                 try:
                     rows.append(measure(name, e, mode, a.updates))
                 except Exception as ex:  # noqa: BLE001 - reported, and the other configurations go on
-                    rows.append({"algorithm": name, "seeds": e, "mode": mode,
-                                 "error": f"{type(ex).__name__}: {ex}"[:2000]})
+                    rows.append(
+                        {"algorithm": name, "seeds": e, "mode": mode, "error": f"{type(ex).__name__}: {ex}"[:2000]}
+                    )
                     traceback.print_exc()
                 print(json.dumps(rows[-1]), flush=True)
                 save()
-    base = {(r["algorithm"], r["seeds"]): r.get("per_seed_updates_per_s") for r in rows
-            if r.get("mode") == "cpu/compiled"}
+    base = {
+        (r["algorithm"], r["seeds"]): r.get("per_seed_updates_per_s") for r in rows if r.get("mode") == "cpu/compiled"
+    }
     for r in rows:
         b = base.get((r.get("algorithm"), r.get("seeds")))
         if b and r.get("per_seed_updates_per_s"):

@@ -46,7 +46,7 @@ def skeleton_unpack(module: torch.nn.Module, layout: str, data: np.ndarray) -> N
     for t in spec["tensors"]:
         shape = tuple(t["shape"])
         n = int(np.prod(shape)) if shape else 1
-        new_state[t["name"]] = flat[offset:offset + n].reshape(shape).to(own[t["name"]].dtype)
+        new_state[t["name"]] = flat[offset : offset + n].reshape(shape).to(own[t["name"]].dtype)
         offset += n
     module.load_state_dict(new_state)
 
@@ -74,12 +74,15 @@ def main(argv: list[str] | None = None) -> int:
     cfg = config_for(a.algorithm, "Hopper-v5", {"hidden": [a.hidden, a.hidden], "device": "cpu"})
     algo = ALGORITHMS[a.algorithm](spec, cfg, seeds=list(range(a.seeds)))
     arch = algo.policy_arch()
-    actor_a, actor_b = (algo.member_module("policy", 0).__class__(a.obs, a.act, (a.hidden, a.hidden), spec.action_low,
-                                                                    spec.action_high) for _ in range(2))
+    actor_a, actor_b = (
+        algo.member_module("policy", 0).__class__(a.obs, a.act, (a.hidden, a.hidden), spec.action_low, spec.action_high)
+        for _ in range(2)
+    )
 
     def skeleton() -> None:
-        layout, data = (pack_module(algo.member_module("policy", 0), arch) if a.seeds > 1
-                        else pack_module(algo.policy, arch))
+        layout, data = (
+            pack_module(algo.member_module("policy", 0), arch) if a.seeds > 1 else pack_module(algo.policy, arch)
+        )
         skeleton_unpack(actor_a, layout, data)
 
     def direct() -> None:
@@ -93,23 +96,37 @@ def main(argv: list[str] | None = None) -> int:
     assert all(torch.equal(x, y) for x, y in zip(actor_a.state_dict().values(), actor_b.state_dict().values()))
     times: dict[str, list[float]] = {k: [] for k in paths}
     for r in range(a.rounds):  # A-B then B-A: a change of load hits both alike
-        for name in (list(paths) if r % 2 == 0 else list(paths)[::-1]):
+        for name in list(paths) if r % 2 == 0 else list(paths)[::-1]:
             t = time.perf_counter()
             for _ in range(a.calls):
                 paths[name]()
             times[name].append((time.perf_counter() - t) / a.calls * 1e6)
     info = machine()
-    print(f"machine: {info['cpu']} ({info['cores']} cores; {', '.join(info['extensions'])}); load {info['loadavg']}; "
-          f"torch {info['torch']}, {a.threads} thread(s)")
-    print(f"{a.algorithm} policy, hidden {a.hidden}, obs {a.obs}, act {a.act}, ensemble E={a.seeds}: "
-          f"{a.rounds} rounds x {a.calls} hand-offs per path")
+    print(
+        f"machine: {info['cpu']} ({info['cores']} cores; {', '.join(info['extensions'])}); load {info['loadavg']}; "
+        f"torch {info['torch']}, {a.threads} thread(s)"
+    )
+    print(
+        f"{a.algorithm} policy, hidden {a.hidden}, obs {a.obs}, act {a.act}, ensemble E={a.seeds}: "
+        f"{a.rounds} rounds x {a.calls} hand-offs per path"
+    )
     med = {k: statistics.median(v) for k, v in times.items()}
     for k, v in times.items():
         print(f"  {k:9s} {med[k]:8.1f} us per hand-off (rounds {min(v):.1f}-{max(v):.1f})")
     ratio = med["skeleton"] / med["direct"]
     print(f"  direct is {ratio:.2f}x faster than skeleton")
-    print(json.dumps({"machine": info, "algorithm": a.algorithm, "seeds": a.seeds, "hidden": a.hidden,
-                      "us_per_handoff": {k: round(v, 1) for k, v in med.items()}, "speedup": round(ratio, 2)}))
+    print(
+        json.dumps(
+            {
+                "machine": info,
+                "algorithm": a.algorithm,
+                "seeds": a.seeds,
+                "hidden": a.hidden,
+                "us_per_handoff": {k: round(v, 1) for k, v in med.items()},
+                "speedup": round(ratio, 2),
+            }
+        )
+    )
     return 0
 
 

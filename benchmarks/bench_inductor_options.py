@@ -65,19 +65,31 @@ def main() -> int:
         worker(a.worker[0], a.worker[1], a.threads, a.updates)
         return 0
     sys.path.insert(0, str(ROOT))
-    from dac_ros.compiled import machine_record
+    from dac_ros.machine import machine_record
 
     m = machine_record()
-    print(f"CPU {m['cpu']} | {' '.join(m['isa'])} | {m['cores']} cores | torch {m['torch']} | threads {a.threads} | "
-          f"load {os.getloadavg()[0]:.2f}", flush=True)
+    print(
+        f"CPU {m['cpu']} | {' '.join(m['isa'])} | {m['cores']} cores | torch {m['torch']} | threads {a.threads} | "
+        f"load {os.getloadavg()[0]:.2f}",
+        flush=True,
+    )
     runs: dict[tuple[str, str], list[float]] = {}
     compiles: dict[tuple[str, str], list[float]] = {}
     for _ in range(a.repeats):
         for algo in a.algos.split(","):
             for opt in a.options.split(","):
                 env = {**os.environ, "OMP_NUM_THREADS": str(a.threads)}
-                cmd = [sys.executable, __file__, "--threads", str(a.threads), "--updates", str(a.updates),
-                       "--worker", algo, opt]
+                cmd = [
+                    sys.executable,
+                    __file__,
+                    "--threads",
+                    str(a.threads),
+                    "--updates",
+                    str(a.updates),
+                    "--worker",
+                    algo,
+                    opt,
+                ]
                 out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)
                 line = next((x for x in out.stdout.splitlines() if x.startswith("{")), None)
                 if out.returncode != 0 or line is None:
@@ -93,8 +105,9 @@ def main() -> int:
         ratio = med / statistics.median(base) if base else float("nan")
         each = " ".join(f"{x:.1f}" for x in v)
         first = max(compiles[(algo, opt)])
-        print(f"{algo:8s} {opt:12s} {med:8.1f} updates/s  x{ratio:.3f} baseline  runs {each}  "
-              f"(compile <= {first:.0f} s)")
+        print(
+            f"{algo:8s} {opt:12s} {med:8.1f} updates/s  x{ratio:.3f} baseline  runs {each}  (compile <= {first:.0f} s)"
+        )
         result[f"{algo}/{opt}"] = {"updates_per_s": round(med, 1), "x_baseline": round(ratio, 3), "compile_s": first}
     print(f"load at end {os.getloadavg()[0]:.2f}")
     print(json.dumps(result))

@@ -24,10 +24,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 import torch
 
+from dac_ros.algos.common.networks import polyak_update
 from dac_ros.algos.sac import SAC
 from dac_ros.config import SACConfig
 from dac_ros.envs import EnvSpec
-from dac_ros.networks import polyak_update
 from dac_ros.types import Batch
 
 OBS, ACT, B = 11, 3, 256
@@ -37,8 +37,15 @@ def batches(n: int, seed: int = 0) -> list[Batch]:
     g = torch.Generator().manual_seed(seed)
     out = []
     for _ in range(n):
-        out.append(Batch(torch.randn(B, OBS, generator=g), torch.rand(B, ACT, generator=g) * 2 - 1,
-                         torch.randn(B, generator=g), torch.randn(B, OBS, generator=g), torch.zeros(B)))
+        out.append(
+            Batch(
+                torch.randn(B, OBS, generator=g),
+                torch.rand(B, ACT, generator=g) * 2 - 1,
+                torch.randn(B, generator=g),
+                torch.randn(B, OBS, generator=g),
+                torch.zeros(B),
+            )
+        )
     return out
 
 
@@ -109,10 +116,16 @@ def main() -> None:
     print(f"{'mode':<12}{'updates/s':>11}{'x sequential':>14}")
     for m in modes:
         print(f"{m:<12}{med[m]:>11.1f}{med[m] / med['sequential']:>14.2f}")
-    print(json.dumps({"updates_per_s": {m: round(v, 2) for m, v in med.items()},
-                      "ratio_to_sequential": {m: round(med[m] / med["sequential"], 3) for m in modes},
-                      "runs": {m: [round(x, 2) for x in v] for m, v in runs.items()},
-                      "torch": torch.__version__}))
+    print(
+        json.dumps(
+            {
+                "updates_per_s": {m: round(v, 2) for m, v in med.items()},
+                "ratio_to_sequential": {m: round(med[m] / med["sequential"], 3) for m in modes},
+                "runs": {m: [round(x, 2) for x in v] for m, v in runs.items()},
+                "torch": torch.__version__,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Resident memory of the replay buffers (dac_ros/replay.py, dac_ros/prioritized.py), side by side in one
+"""Resident memory of the replay buffers (algos/common/replay.py, algos/common/prioritized.py), side by side in one
 invocation: storage left untouched until a row is written (torch.empty, the code's) against storage touched
 at construction (the baseline: torch.zeros, as before 2026-12-18, emulated by filling every field once).
 
@@ -32,7 +32,7 @@ KINDS = ("uniform", "scored", "prioritized")
 
 def rss_mib() -> float:
     with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
 def child(kind: str, touched: bool, capacity: int, rows: int, obs_dim: int, act_dim: int) -> dict:
@@ -40,8 +40,8 @@ def child(kind: str, touched: bool, capacity: int, rows: int, obs_dim: int, act_
     import numpy as np
     import torch
 
-    from dac_ros.prioritized import PrioritizedReplay
-    from dac_ros.replay import ReplayBuffer, ScoredReplay
+    from dac_ros.algos.common.prioritized import PrioritizedReplay
+    from dac_ros.algos.common.replay import ReplayBuffer, ScoredReplay
 
     torch.set_num_threads(1)
     base = rss_mib()
@@ -82,21 +82,38 @@ def main() -> None:
 
     info = machine()
     print(f"machine: {info['cpu']}, {info['cores']} cores; torch {info['torch']}; load average {info['loadavg']}")
-    print(f"replay capacity {a.capacity:,}, {a.rows:,} rows written, obs {a.obs_dim}, action {a.act_dim}; "
-          f"RSS growth in MiB (fresh process per case)")
+    print(
+        f"replay capacity {a.capacity:,}, {a.rows:,} rows written, obs {a.obs_dim}, action {a.act_dim}; "
+        f"RSS growth in MiB (fresh process per case)"
+    )
     print(f"{'':12s} {'touched: built':>15s} {'filled':>8s}   {'untouched: built':>17s} {'filled':>8s}   filled ratio")
     out: dict = {"machine": info, "capacity": a.capacity, "rows": a.rows, "obs_dim": a.obs_dim, "act_dim": a.act_dim}
     for kind in KINDS:
         res = {}
         for touched in (True, False):
-            cmd = [sys.executable, __file__, "--child", kind, "1" if touched else "0", "--capacity", str(a.capacity),
-                   "--rows", str(a.rows), "--obs-dim", str(a.obs_dim), "--act-dim", str(a.act_dim)]
+            cmd = [
+                sys.executable,
+                __file__,
+                "--child",
+                kind,
+                "1" if touched else "0",
+                "--capacity",
+                str(a.capacity),
+                "--rows",
+                str(a.rows),
+                "--obs-dim",
+                str(a.obs_dim),
+                "--act-dim",
+                str(a.act_dim),
+            ]
             done = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT)
             res["touched" if touched else "untouched"] = json.loads(done.stdout.strip().splitlines()[-1])
         t, u = res["touched"], res["untouched"]
         ratio = u["filled_mib"] / t["filled_mib"] if t["filled_mib"] > 0 else float("nan")
-        print(f"{kind:12s} {t['built_mib']:15.1f} {t['filled_mib']:8.1f}   {u['built_mib']:17.1f} "
-              f"{u['filled_mib']:8.1f}   {ratio:.3f}")
+        print(
+            f"{kind:12s} {t['built_mib']:15.1f} {t['filled_mib']:8.1f}   {u['built_mib']:17.1f} "
+            f"{u['filled_mib']:8.1f}   {ratio:.3f}"
+        )
         out[kind] = {**res, "filled_ratio": round(ratio, 3)}
     print(json.dumps(out))
 

@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from dac_ros.config import RunConfig
-    from dac_ros.trainer import InProcessTrainer
+    from dac_ros.run.trainer import InProcessTrainer
     from dac_ros.viz import RunLogger
 
     torch.set_num_threads(a.threads)
@@ -58,10 +58,17 @@ def main(argv: list[str] | None = None) -> int:
 
         demos = str(random_demos(a.task, out / "demos.npz"))
         algo.update(disc_hidden=(a.hidden, a.hidden), rnd_hidden=(a.hidden, a.hidden), rnd_epochs=20)
-    run = RunConfig(task=a.task, algorithm=a.algorithm, seed=0, total_steps=a.steps, eval_interval=a.eval_interval,
-                    eval_episodes=a.eval_episodes, demos=demos, algo=algo)
-    logger = RunLogger("bench-rerun", "trainer", sink=a.sink, out_dir=out, learner_every=a.learner_every,
-                       quiet=True)
+    run = RunConfig(
+        task=a.task,
+        algorithm=a.algorithm,
+        seed=0,
+        total_steps=a.steps,
+        eval_interval=a.eval_interval,
+        eval_episodes=a.eval_episodes,
+        demos=demos,
+        algo=algo,
+    )
+    logger = RunLogger("bench-rerun", "trainer", sink=a.sink, out_dir=out, learner_every=a.learner_every, quiet=True)
     plain = InProcessTrainer(run)
     logged = InProcessTrainer(run, hooks=[logger])
     inside = [0.0]  # seconds spent in the logger's entry points (the session's hook calls)
@@ -73,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
                 return fn(*args, **kwargs)
             finally:
                 inside[0] += time.perf_counter() - t
+
         return wrapper
 
     for name in ("on_learner", "on_episode", "on_evaluation", "on_sim_step", "on_close", "close"):
@@ -99,18 +107,36 @@ def main(argv: list[str] | None = None) -> int:
     ratio = ups["with"] / ups["without"]
     fraction = inside[0] / wall["with"]
     rrd = logger.rrd_path.stat().st_size if logger.rrd_path else 0
-    print(f"{a.algorithm} on {a.task}, {plain.core.update_steps - u0['without']} updates each, "
-          f"torch threads {a.threads}, sink {a.sink}")
+    print(
+        f"{a.algorithm} on {a.task}, {plain.core.update_steps - u0['without']} updates each, "
+        f"torch threads {a.threads}, sink {a.sink}"
+    )
     print(f"  without RunLogger: {ups['without']:8.1f} updates/s")
     print(f"  with RunLogger:    {ups['with']:8.1f} updates/s   (ratio {ratio:.3f}; .rrd {rrd / 1e6:.2f} MB)")
-    print(f"  time inside RunLogger: {inside[0]:.2f} s of {wall['with']:.1f} s ({100 * fraction:.2f} %, "
-          f"{1e3 * inside[0] / max(logged.core.update_steps - u0['with'], 1):.3f} ms per update)")
+    print(
+        f"  time inside RunLogger: {inside[0]:.2f} s of {wall['with']:.1f} s ({100 * fraction:.2f} %, "
+        f"{1e3 * inside[0] / max(logged.core.update_steps - u0['with'], 1):.3f} ms per update)"
+    )
     print(f"  same evaluation returns with and without logging: {same}")
-    print(json.dumps({"bench": "rerun_logging", "task": a.task, "algorithm": a.algorithm,
-                      "updates": plain.core.update_steps - u0["without"], "sink": a.sink, "threads": a.threads,
-                      "updates_per_s_without": round(ups["without"], 2), "updates_per_s_with": round(ups["with"], 2),
-                      "ratio": round(ratio, 4), "logger_s": round(inside[0], 3),
-                      "logger_fraction": round(fraction, 5), "rrd_bytes": rrd, "same_returns": same}))
+    print(
+        json.dumps(
+            {
+                "bench": "rerun_logging",
+                "task": a.task,
+                "algorithm": a.algorithm,
+                "updates": plain.core.update_steps - u0["without"],
+                "sink": a.sink,
+                "threads": a.threads,
+                "updates_per_s_without": round(ups["without"], 2),
+                "updates_per_s_with": round(ups["with"], 2),
+                "ratio": round(ratio, 4),
+                "logger_s": round(inside[0], 3),
+                "logger_fraction": round(fraction, 5),
+                "rrd_bytes": rrd,
+                "same_returns": same,
+            }
+        )
+    )
     return 0
 
 

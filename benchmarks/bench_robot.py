@@ -28,9 +28,19 @@ def main() -> int:
     p.add_argument("--eval-episodes", type=int, default=2)
     p.add_argument("--out", default=f"runs/bench_robot_{time.strftime('%Y%m%d-%H%M%S')}")
     a = p.parse_args()
-    args = [f"robot:={CONFIG}", "algorithm:=sac", f"total_steps:={a.steps}", f"warmup_steps:={a.warmup}",
-            f"eval_interval:={a.eval_interval}", f"eval_episodes:={a.eval_episodes}", "hidden:=[64,64]",
-            "compile:=false", "rerun:=none", "progress:=30", f"output:={a.out}"]
+    args = [
+        f"robot:={CONFIG}",
+        "algorithm:=sac",
+        f"total_steps:={a.steps}",
+        f"warmup_steps:={a.warmup}",
+        f"eval_interval:={a.eval_interval}",
+        f"eval_episodes:={a.eval_episodes}",
+        "hidden:=[64,64]",
+        "compile:=false",
+        "rerun:=none",
+        "progress:=30",
+        f"output:={a.out}",
+    ]
     t = time.monotonic()
     proc = subprocess.run([str(Path(sys.executable).parent / "dac-launch"), *args], capture_output=True, text=True)
     seconds = time.monotonic() - t
@@ -43,8 +53,10 @@ def main() -> int:
     results = Path(a.out) / "results.csv"
     if results.exists():
         for row in csv.DictReader(results.open()):
-            print(f"evaluation at step {row['env_step']}: return {float(row['mean_return']):.1f} "
-                  f"+- {float(row['std_return']):.1f}")
+            print(
+                f"evaluation at step {row['env_step']}: return {float(row['mean_return']):.1f} "
+                f"+- {float(row['std_return']):.1f}"
+            )
     return proc.returncode
 
 

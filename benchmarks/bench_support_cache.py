@@ -23,8 +23,8 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_throughput import fill, machine, print_paired, random_transition  # noqa: E402
 
+from dac_ros.algos.common.compiled import call  # noqa: E402
 from dac_ros.algos.dac import DAC  # noqa: E402
-from dac_ros.compiled import call  # noqa: E402
 
 
 class BatchSupportDAC(DAC):
@@ -74,8 +74,11 @@ def main() -> None:
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     info = machine()
-    print(f"machine: {info['cpu']}, {info['cores']} cores; torch {info['torch']}; {a.threads} thread(s); "
-          f"load average at start {info['loadavg']}", flush=True)
+    print(
+        f"machine: {info['cpu']}, {info['cores']} cores; torch {info['torch']}; {a.threads} thread(s); "
+        f"load average at start {info['loadavg']}",
+        flush=True,
+    )
     kinds = {"batch": BatchSupportDAC, "stored": DAC}
     runs: dict[str, list[float]] = {f"{m}/{k}": [] for m in ("eager", "compiled") for k in kinds}
     for _ in range(a.repeats):  # interleaved, so drifting load hits both alike

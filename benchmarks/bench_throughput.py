@@ -1,5 +1,5 @@
 """Learner throughput: updates/s of this project's SAC, DAC and DDPGfD, eager and compiled
-(`AlgoConfig.compile`, dac_ros/compiled.py), against Stable-Baselines3's SAC (PyTorch) and SBX's SAC
+(`AlgoConfig.compile`, dac_ros/algos/common/compiled.py), against Stable-Baselines3's SAC (PyTorch) and SBX's SAC
 (`sbx-rl`, Stable-Baselines3 in JAX, its update one jit-compiled XLA program) on the same task (batch
 256, 256x256 networks, same thread count), and env steps/s of the in-process trainer with one update per
 step, measured side by side in one invocation and printed as ratios. Each figure is also a fraction of
@@ -31,18 +31,33 @@ from torch.utils.flop_counter import FlopCounterMode
 
 SB3 = "stable-baselines3==2.9.2"
 SBX_PYTHON = "build/sbx-venv/bin/python"
-EXTENSIONS = ("sse4_2", "avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "avx512_fp16", "amx_tile",
-              "amx_bf16", "amx_int8")
+EXTENSIONS = (
+    "sse4_2",
+    "avx2",
+    "fma",
+    "avx512f",
+    "avx512_vnni",
+    "avx512_bf16",
+    "avx512_fp16",
+    "amx_tile",
+    "amx_bf16",
+    "amx_int8",
+)
 """CPU flags that decide matmul speed (printed with the figures)."""
 
 
 def machine() -> dict:
     """CPU model, its vector/matrix extensions and the load average."""
-    from dac_ros.compiled import cpu_flags, cpu_model
+    from dac_ros.machine import cpu_flags, cpu_model
 
     flags = cpu_flags()
-    return {"cpu": cpu_model(), "cores": os.cpu_count(), "extensions": [e for e in EXTENSIONS if e in flags],
-            "loadavg": [round(x, 2) for x in os.getloadavg()], "torch": torch.__version__}
+    return {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "extensions": [e for e in EXTENSIONS if e in flags],
+        "loadavg": [round(x, 2) for x in os.getloadavg()],
+        "torch": torch.__version__,
+    }
 
 
 def print_paired(runs: dict[str, list[float]], base_of, unit: str, ratio: str) -> dict:
@@ -57,8 +72,11 @@ def print_paired(runs: dict[str, list[float]], base_of, unit: str, ratio: str) -
     for key, v in runs.items():
         med, base = statistics.median(v), statistics.median(runs[base_of(key)])
         print(f"{key:{width}s} {med:10.1f} {med / base:8.3f}   {' '.join(f'{x:.1f}' for x in v)}")
-        out[key] = {unit.replace("/", "_per_"): round(med, 1), ratio: round(med / base, 3),
-                    "runs": [round(x, 1) for x in v]}
+        out[key] = {
+            unit.replace("/", "_per_"): round(med, 1),
+            ratio: round(med / base, 3),
+            "runs": [round(x, 1) for x in v],
+        }
     return out
 
 
@@ -105,7 +123,7 @@ def filled_algorithm(name: str, task: str, **overrides):
 
 def fill(algo, demonstrations: bool, task: str, rng: np.random.Generator) -> None:
     """Random demonstrations (if `demonstrations`) and 2000 random transitions into `algo` (an algorithm or
-    one seed of an ensemble, dac_ros.ensemble.SeedView)."""
+    one seed of an ensemble, dac_ros.run.ensemble.SeedView)."""
     from dac_ros.envs import env_spec
 
     obs_dim, act_dim, low, high = env_spec(task).dims()
@@ -121,9 +139,21 @@ def random_transition(i: int, task: str, rng: np.random.Generator):
     from dac_ros.types import Transition
 
     obs_dim, _, low, high = env_spec(task).dims()
-    return Transition(i, "bench", i // 100, i % 100, 1, task, rng.normal(size=obs_dim).astype(np.float32),
-                      rng.uniform(low, high).astype(np.float32), 1.0, 1.0,
-                      rng.normal(size=obs_dim).astype(np.float32), False, i % 100 == 99)
+    return Transition(
+        i,
+        "bench",
+        i // 100,
+        i % 100,
+        1,
+        task,
+        rng.normal(size=obs_dim).astype(np.float32),
+        rng.uniform(low, high).astype(np.float32),
+        1.0,
+        1.0,
+        rng.normal(size=obs_dim).astype(np.float32),
+        False,
+        i % 100 == 99,
+    )
 
 
 def update_rate(name: str, task: str, updates: int, compile: bool = False, precision: str = "fp32") -> dict:
@@ -148,10 +178,15 @@ def synthetic_demonstrations(obs_dim: int, act_dim: int, low, high, n: int = 250
     from dac_ros.types import Demonstrations
 
     rng = np.random.default_rng(0)
-    return Demonstrations(rng.normal(size=(n, obs_dim)).astype(np.float32),
-                          rng.uniform(low, high, (n, act_dim)).astype(np.float32),
-                          rng.normal(size=(n, obs_dim)).astype(np.float32), np.zeros(n, np.float32),
-                          np.zeros(n, np.float32), np.repeat(np.arange(25), n // 25), {})
+    return Demonstrations(
+        rng.normal(size=(n, obs_dim)).astype(np.float32),
+        rng.uniform(low, high, (n, act_dim)).astype(np.float32),
+        rng.normal(size=(n, obs_dim)).astype(np.float32),
+        np.zeros(n, np.float32),
+        np.zeros(n, np.float32),
+        np.repeat(np.arange(25), n // 25),
+        {},
+    )
 
 
 def trainer_steps(name: str, task: str, steps: int, rerun: bool = False, compile: bool = False) -> float:
@@ -160,9 +195,9 @@ def trainer_steps(name: str, task: str, steps: int, rerun: bool = False, compile
 
     from dac_ros.algos import ALGORITHMS
     from dac_ros.config import RunConfig
-    from dac_ros.demos import save_npz
     from dac_ros.envs import env_spec
-    from dac_ros.trainer import InProcessTrainer
+    from dac_ros.run.demos import save_npz
+    from dac_ros.run.trainer import InProcessTrainer
 
     demos = ""
     if ALGORITHMS[name].uses_demonstrations:
@@ -171,8 +206,15 @@ def trainer_steps(name: str, task: str, steps: int, rerun: bool = False, compile
     overrides = {"warmup_steps": 1000, "device": "cpu", **({"rnd_epochs": 1} if name == "dac" else {})}
     if name in OFF_POLICY:
         overrides["compile"] = compile
-    run = RunConfig(task=task, algorithm=name, total_steps=1100 + steps, eval_interval=0, eval_episodes=0,
-                    demos=demos, algo=overrides)
+    run = RunConfig(
+        task=task,
+        algorithm=name,
+        total_steps=1100 + steps,
+        eval_interval=0,
+        eval_episodes=0,
+        demos=demos,
+        algo=overrides,
+    )
     hooks = []
     if rerun:
         from dac_ros.viz import RunLogger
@@ -194,8 +236,18 @@ def sb3_sac(task: str, updates: int) -> dict:
     from stable_baselines3 import SAC
 
     env = gym.make(task)
-    model = SAC("MlpPolicy", env, batch_size=256, learning_starts=1000, train_freq=1, gradient_steps=1,
-                policy_kwargs={"net_arch": [256, 256]}, device="cpu", seed=0, verbose=0)
+    model = SAC(
+        "MlpPolicy",
+        env,
+        batch_size=256,
+        learning_starts=1000,
+        train_freq=1,
+        gradient_steps=1,
+        policy_kwargs={"net_arch": [256, 256]},
+        device="cpu",
+        seed=0,
+        verbose=0,
+    )
     model.learn(total_timesteps=1000)
     t = time.perf_counter()
     model.learn(total_timesteps=updates, reset_num_timesteps=False)
@@ -206,8 +258,11 @@ def sb3_sac(task: str, updates: int) -> dict:
     flops = fc.get_total_flops()
     t = time.perf_counter()
     model.train(gradient_steps=updates, batch_size=256)
-    return {"updates_per_s": updates / (time.perf_counter() - t), "flops_per_update": flops,
-            "env_steps_per_s": steps_per_s}
+    return {
+        "updates_per_s": updates / (time.perf_counter() - t),
+        "flops_per_update": flops,
+        "env_steps_per_s": steps_per_s,
+    }
 
 
 def sbx_sac(task: str, updates: int, threads: int) -> dict:
@@ -227,8 +282,17 @@ def sbx_worker(task: str, updates: int, threads: int) -> None:
     from sbx import SAC
 
     env = gym.make(task)
-    model = SAC("MlpPolicy", env, batch_size=256, learning_starts=1000, train_freq=1, gradient_steps=1,
-                policy_kwargs={"net_arch": [256, 256]}, seed=0, verbose=0)
+    model = SAC(
+        "MlpPolicy",
+        env,
+        batch_size=256,
+        learning_starts=1000,
+        train_freq=1,
+        gradient_steps=1,
+        policy_kwargs={"net_arch": [256, 256]},
+        seed=0,
+        verbose=0,
+    )
     model.learn(total_timesteps=1000)
     model.learn(total_timesteps=50, reset_num_timesteps=False)  # jit-compiles the update
     t = time.perf_counter()
@@ -241,8 +305,15 @@ def sbx_worker(task: str, updates: int, threads: int) -> None:
     for _ in range(updates):  # one update per call, as in training with gradient_steps=1
         model.train(gradient_steps=1, batch_size=256)
     jax.block_until_ready(model.policy.qf_state.params)
-    print(json.dumps({"updates_per_s": updates / (time.perf_counter() - t), "env_steps_per_s": steps_per_s,
-                      "jax": jax.__version__}))
+    print(
+        json.dumps(
+            {
+                "updates_per_s": updates / (time.perf_counter() - t),
+                "env_steps_per_s": steps_per_s,
+                "jax": jax.__version__,
+            }
+        )
+    )
 
 
 def main() -> None:
@@ -251,8 +322,11 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--updates", type=int, default=300)
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--baselines", default="ddpgfd,gail,pofd,pofd_bc",
-                   help="further algorithms to report beside DAC (comma-separated; empty for none)")
+    p.add_argument(
+        "--baselines",
+        default="ddpgfd,gail,pofd,pofd_bc",
+        help="further algorithms to report beside DAC (comma-separated; empty for none)",
+    )
     p.add_argument("--with-rerun", action="store_true", help="also time DAC's trainer with Rerun logging on")
     p.add_argument("--no-bf16", action="store_true", help="skip the precision=bf16 row of SAC")
     p.add_argument("--ensemble", default="1,4,5,8", help="ensemble sizes E of sac and dac ('' skips them)")
@@ -261,18 +335,25 @@ def main() -> None:
     if a.sbx_worker:
         return sbx_worker(a.task, a.updates, a.threads)
     torch.set_num_threads(a.threads)
-    from dac_ros.compiled import compile_available, native_bf16
+    from dac_ros.algos.common.compiled import compile_available
+    from dac_ros.machine import native_bf16
 
     info = machine()
-    print(f"machine: {info['cpu']}, {info['cores']} cores, extensions {' '.join(info['extensions'])}; "
-          f"torch {info['torch']}; load average at start {info['loadavg']}")
+    print(
+        f"machine: {info['cpu']}, {info['cores']} cores, extensions {' '.join(info['extensions'])}; "
+        f"torch {info['torch']}; load average at start {info['loadavg']}"
+    )
     names = ["sac", "dac", *(n for n in a.baselines.split(",") if n)]
     modes = {n: ["eager", "compiled"] if n in OFF_POLICY and not compile_available() else ["eager"] for n in names}
     if compile_available():
         print(f"torch.compile unavailable ({compile_available()}): eager only")
     bf16 = not a.no_bf16 and native_bf16(torch.device("cpu"))
-    keys = ["sb3_sac", "sbx_sac", *(f"{n}/{m}" for n in names for m in modes[n]),
-            *(["sac/bf16", "sac/bf16+compiled"] if bf16 else [])]
+    keys = [
+        "sb3_sac",
+        "sbx_sac",
+        *(f"{n}/{m}" for n in names for m in modes[n]),
+        *(["sac/bf16", "sac/bf16+compiled"] if bf16 else []),
+    ]
     runs: dict[str, list[dict]] = {k: [] for k in keys}
     for _ in range(a.repeats):  # interleaved, so drifting machine load hits every contender alike
         runs["sb3_sac"].append(sb3_sac(a.task, a.updates))
@@ -288,33 +369,54 @@ def main() -> None:
     med = {k: {f: statistics.median(r[f] for r in v) for f in v[0] if f != "jax"} for k, v in runs.items()}
     med["sbx_sac"]["flops_per_update"] = med["sb3_sac"]["flops_per_update"]  # same networks and losses
     info["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
-    out = {"task": a.task, "threads": a.threads, "batch": 256, "hidden": [256, 256], "machine": info,
-           "matmul_peak_gflops": round(peak / 1e9, 1), "repeats": a.repeats, "updates": a.updates}
+    out = {
+        "task": a.task,
+        "threads": a.threads,
+        "batch": 256,
+        "hidden": [256, 256],
+        "machine": info,
+        "matmul_peak_gflops": round(peak / 1e9, 1),
+        "repeats": a.repeats,
+        "updates": a.updates,
+    }
     base, sbx = med["sb3_sac"], med["sbx_sac"]
-    print(f"matmul peak {peak / 1e9:.1f} GFLOP/s (1024^2 float32, {a.threads} threads); "
-          f"load average at end {info['loadavg_end']}")
-    print(f"{'':18s} {'updates/s':>10s} {'x SB3':>7s} {'x SBX':>7s} {'env steps/s':>12s} {'x SB3':>7s} "
-          f"{'GFLOP/upd':>10s} {'roofline':>9s}")
+    print(
+        f"matmul peak {peak / 1e9:.1f} GFLOP/s (1024^2 float32, {a.threads} threads); "
+        f"load average at end {info['loadavg_end']}"
+    )
+    print(
+        f"{'':18s} {'updates/s':>10s} {'x SB3':>7s} {'x SBX':>7s} {'env steps/s':>12s} {'x SB3':>7s} "
+        f"{'GFLOP/upd':>10s} {'roofline':>9s}"
+    )
     rows = {}
     for k, m in med.items():
-        row = {"env_steps_per_s": round(m["env_steps_per_s"], 1),
-               "env_steps_ratio_vs_sb3": round(m["env_steps_per_s"] / base["env_steps_per_s"], 3)}
+        row = {
+            "env_steps_per_s": round(m["env_steps_per_s"], 1),
+            "env_steps_ratio_vs_sb3": round(m["env_steps_per_s"] / base["env_steps_per_s"], 3),
+        }
         if m["env_steps_per_s"] != m["env_steps_per_s"]:  # NaN: not measured (the bf16 rows)
             row = {"env_steps_per_s": None, "env_steps_ratio_vs_sb3": None}
         if "updates_per_s" in m:
             frac = m["flops_per_update"] * m["updates_per_s"] / peak
-            row.update(updates_per_s=round(m["updates_per_s"], 1),
-                       updates_ratio_vs_sb3=round(m["updates_per_s"] / base["updates_per_s"], 3),
-                       updates_ratio_vs_sbx=round(m["updates_per_s"] / sbx["updates_per_s"], 3),
-                       gflop_per_update=round(m["flops_per_update"] / 1e9, 4), roofline_fraction=round(frac, 4))
+            row.update(
+                updates_per_s=round(m["updates_per_s"], 1),
+                updates_ratio_vs_sb3=round(m["updates_per_s"] / base["updates_per_s"], 3),
+                updates_ratio_vs_sbx=round(m["updates_per_s"] / sbx["updates_per_s"], 3),
+                gflop_per_update=round(m["flops_per_update"] / 1e9, 4),
+                roofline_fraction=round(frac, 4),
+            )
             steps = "-" if row["env_steps_per_s"] is None else f"{row['env_steps_per_s']:.1f}"
             steps_ratio = "-" if row["env_steps_per_s"] is None else f"{row['env_steps_ratio_vs_sb3']:.2f}"
-            print(f"{k:18s} {m['updates_per_s']:10.1f} {row['updates_ratio_vs_sb3']:7.2f} "
-                  f"{row['updates_ratio_vs_sbx']:7.2f} {steps:>12s} {steps_ratio:>7s} "
-                  f"{m['flops_per_update'] / 1e9:10.3f} {frac:9.1%}")
+            print(
+                f"{k:18s} {m['updates_per_s']:10.1f} {row['updates_ratio_vs_sb3']:7.2f} "
+                f"{row['updates_ratio_vs_sbx']:7.2f} {steps:>12s} {steps_ratio:>7s} "
+                f"{m['flops_per_update'] / 1e9:10.3f} {frac:9.1%}"
+            )
         else:  # on-policy: one update per rollout, so only env steps/s compare
-            print(f"{k:18s} {'-':>10s} {'-':>7s} {'-':>7s} {m['env_steps_per_s']:12.1f} "
-                  f"{row['env_steps_ratio_vs_sb3']:7.2f} {'-':>10s} {'-':>9s}")
+            print(
+                f"{k:18s} {'-':>10s} {'-':>7s} {'-':>7s} {m['env_steps_per_s']:12.1f} "
+                f"{row['env_steps_ratio_vs_sb3']:7.2f} {'-':>10s} {'-':>9s}"
+            )
         rows[k] = row
     for k in ("sb3_sac", "sbx_sac"):
         out[k] = rows[k]
@@ -329,12 +431,19 @@ def main() -> None:
 
         sizes = sorted({1, *(int(x) for x in a.ensemble.split(","))})
         compiled = "compiled" in modes["sac"]  # eager, compiled, and bf16 (compiled where it can be)
-        ens_modes = ["", *(["/compiled"] if compiled else []),
-                     *([("/bf16+compiled" if compiled else "/bf16")] if bf16 else [])]
+        ens_modes = [
+            "",
+            *(["/compiled"] if compiled else []),
+            *([("/bf16+compiled" if compiled else "/bf16")] if bf16 else []),
+        ]
         out["ensemble"] = measure(a.task, sizes, a.updates, a.repeats, modes=ens_modes)
         for n, by in out["ensemble"].items():
-            print(f"ensemble {n}: per-seed updates/s " + ", ".join(
-                f"E={e} {r:.1f} ({r / by[1]:.2f}x E=1, {r / base['updates_per_s']:.2f}x SB3)" for e, r in by.items()))
+            print(
+                f"ensemble {n}: per-seed updates/s "
+                + ", ".join(
+                    f"E={e} {r:.1f} ({r / by[1]:.2f}x E=1, {r / base['updates_per_s']:.2f}x SB3)" for e, r in by.items()
+                )
+            )
     else:
         out["ensemble"] = None
     if a.with_rerun:

@@ -54,11 +54,19 @@ def main() -> None:
     runs = {}
     for label in ("cold", "warm"):
         t = time.perf_counter()
-        proc = subprocess.run([sys.executable, __file__, "--worker", "--threads", str(a.threads), "--algos", a.algos],
-                              env=env, capture_output=True, text=True, check=True)
+        proc = subprocess.run(
+            [sys.executable, __file__, "--worker", "--threads", str(a.threads), "--algos", a.algos],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         runs[label] = json.loads(proc.stdout.strip().splitlines()[-1])
-        print(f"{label}: process {time.perf_counter() - t:.1f} s; warm-up " +
-              ", ".join(f"{n} {s:.1f} s" for n, s in runs[label].items()), flush=True)
+        print(
+            f"{label}: process {time.perf_counter() - t:.1f} s; warm-up "
+            + ", ".join(f"{n} {s:.1f} s" for n, s in runs[label].items()),
+            flush=True,
+        )
     result = {n: {"cold_s": round(runs["cold"][n], 2), "warm_s": round(runs["warm"][n], 2)} for n in algos}
     for n, r in result.items():
         ratio = r["cold_s"] / r["warm_s"]

@@ -1,6 +1,6 @@
 #!/usr/bin/env python
 """Are two sets of learning curves the same curve within seed noise? Two groups of evaluation CSVs (one per
-seed, the dac_ros.evaluation format), for example DAC in float32 and in bf16 (issue 14, item 3):
+seed, the dac_ros.run.evaluation format), for example DAC in float32 and in bf16 (issue 14, item 3):
 
 - per evaluation step both groups reached: the mean over seeds, the standard deviation among seeds, the
   difference of the means and its standard error sqrt(s_a^2 / n_a + s_b^2 / n_b);
@@ -64,28 +64,54 @@ def main(argv: list[str] | None = None) -> int:
     rows, within_all = [], True
     for s in steps:
         (ma, sa), (mb, sb) = summary([c[s] for c in ca.values()]), summary([c[s] for c in cb.values()])
-        se = math.sqrt(sa ** 2 / len(ca) + sb ** 2 / len(cb))
+        se = math.sqrt(sa**2 / len(ca) + sb**2 / len(cb))
         ok = abs(mb - ma) <= 2 * se
         within_all &= ok
-        rows.append({"step": s, name_a: [round(ma, 1), round(sa, 1)], name_b: [round(mb, 1), round(sb, 1)],
-                     "difference": round(mb - ma, 1), "two_se": round(2 * se, 1), "within": ok})
-        print(f"| {s} | {ma:.0f} ± {sa:.0f} | {mb:.0f} ± {sb:.0f} | {mb - ma:+.0f} | {2 * se:.0f} | "
-              f"{'yes' if ok else 'no'} |")
+        rows.append(
+            {
+                "step": s,
+                name_a: [round(ma, 1), round(sa, 1)],
+                name_b: [round(mb, 1), round(sb, 1)],
+                "difference": round(mb - ma, 1),
+                "two_se": round(2 * se, 1),
+                "within": ok,
+            }
+        )
+        print(
+            f"| {s} | {ma:.0f} ± {sa:.0f} | {mb:.0f} ± {sb:.0f} | {mb - ma:+.0f} | {2 * se:.0f} | "
+            f"{'yes' if ok else 'no'} |"
+        )
     auc_a = [mean_over_training(c, steps) for c in ca.values()]
     auc_b = [mean_over_training(c, steps) for c in cb.values()]
     (ma, sa), (mb, sb) = summary(auc_a), summary(auc_b)
-    se = math.sqrt(sa ** 2 / len(ca) + sb ** 2 / len(cb))
+    se = math.sqrt(sa**2 / len(ca) + sb**2 / len(cb))
     auc_ok = abs(mb - ma) <= 2 * se
-    print(f"mean return over training ({steps[0]}-{steps[-1]}): {name_a} {ma:.0f} ± {sa:.0f}, {name_b} {mb:.0f} ± "
-          f"{sb:.0f}, difference {mb - ma:+.0f}, 2 SE {2 * se:.0f}: {'within' if auc_ok else 'outside'}")
+    print(
+        f"mean return over training ({steps[0]}-{steps[-1]}): {name_a} {ma:.0f} ± {sa:.0f}, {name_b} {mb:.0f} ± "
+        f"{sb:.0f}, difference {mb - ma:+.0f}, 2 SE {2 * se:.0f}: {'within' if auc_ok else 'outside'}"
+    )
     same = within_all and auc_ok
-    print(f"verdict: {'the same curve within seed noise' if same else 'different beyond seed noise'} "
-          f"(every step within 2 SE: {within_all}; mean over training within 2 SE: {auc_ok})")
-    print(json.dumps({"names": [name_a, name_b], "seeds": [len(ca), len(cb)], "steps": rows,
-                      "mean_over_training": {name_a: [round(x, 1) for x in auc_a], name_b: [round(x, 1) for x in auc_b],
-                                             "difference": round(mb - ma, 1), "two_se": round(2 * se, 1),
-                                             "within": auc_ok},
-                      "same_within_noise": same}))
+    print(
+        f"verdict: {'the same curve within seed noise' if same else 'different beyond seed noise'} "
+        f"(every step within 2 SE: {within_all}; mean over training within 2 SE: {auc_ok})"
+    )
+    print(
+        json.dumps(
+            {
+                "names": [name_a, name_b],
+                "seeds": [len(ca), len(cb)],
+                "steps": rows,
+                "mean_over_training": {
+                    name_a: [round(x, 1) for x in auc_a],
+                    name_b: [round(x, 1) for x in auc_b],
+                    "difference": round(mb - ma, 1),
+                    "two_se": round(2 * se, 1),
+                    "within": auc_ok,
+                },
+                "same_within_noise": same,
+            }
+        )
+    )
     return 0
 
 

@@ -47,8 +47,12 @@ def kl_rewards(algo, obs: torch.Tensor, samples: int, generator: torch.Generator
 
 
 def spread(r: torch.Tensor) -> dict:
-    return {"mean": round(float(r.mean()), 4), "q10_50_90": q(r),
-            "std_over_states": round(float(r.mean(1).std()), 4), "std_within_state": round(float(r.std(1).mean()), 4)}
+    return {
+        "mean": round(float(r.mean()), 4),
+        "q10_50_90": q(r),
+        "std_over_states": round(float(r.mean(1).std()), 4),
+        "std_within_state": round(float(r.std(1).mean()), 4),
+    }
 
 
 def main() -> None:
@@ -67,31 +71,49 @@ def main() -> None:
         g = torch.Generator().manual_seed(0)
         size = int(tensors["replay.meta"][1])
         latest = slice(max(0, size - a.states), size)
-        demo = tensors["demos.obs"][torch.randperm(tensors["demos.obs"].shape[0], generator=g)[:a.states]]
+        demo = tensors["demos.obs"][torch.randperm(tensors["demos.obs"].shape[0], generator=g)[: a.states]]
         task_reward = cfg.alpha * tensors["replay.rewards"][latest].double()
-        res = {"task": meta["task"], "seed": meta["seed"], "env_step": int(meta["counters"][0]),
-               "M": cfg.M, "alpha": cfg.alpha, "gamma": cfg.gamma,
-               "use_kl_reward": bool(meta.get("config", {}).get("use_kl_reward", cfg.use_kl_reward)),
-               "kl_reward_replay_latest": spread(kl_rewards(algo, tensors["replay.obs"][latest], a.samples, g)),
-               "kl_reward_demonstrations": spread(kl_rewards(algo, demo, a.samples, g)),
-               "task_reward_per_step": {"mean": round(float(task_reward.mean()), 4),
-                                        "std": round(float(task_reward.std()), 4),
-                                        "nonzero_fraction": round(float((task_reward != 0).double().mean()), 4)}}
+        res = {
+            "task": meta["task"],
+            "seed": meta["seed"],
+            "env_step": int(meta["counters"][0]),
+            "M": cfg.M,
+            "alpha": cfg.alpha,
+            "gamma": cfg.gamma,
+            "use_kl_reward": bool(meta.get("config", {}).get("use_kl_reward", cfg.use_kl_reward)),
+            "kl_reward_replay_latest": spread(kl_rewards(algo, tensors["replay.obs"][latest], a.samples, g)),
+            "kl_reward_demonstrations": spread(kl_rewards(algo, demo, a.samples, g)),
+            "task_reward_per_step": {
+                "mean": round(float(task_reward.mean()), 4),
+                "std": round(float(task_reward.std()), 4),
+                "nonzero_fraction": round(float((task_reward != 0).double().mean()), 4),
+            },
+        }
         horizon = 1.0 / (1.0 - cfg.gamma)
-        res["value_if_paid_forever"] = {"kl_reward": round(res["kl_reward_replay_latest"]["mean"] * horizon, 2),
-                                        "task_reward": round(res["task_reward_per_step"]["mean"] * horizon, 2)}
+        res["value_if_paid_forever"] = {
+            "kl_reward": round(res["kl_reward_replay_latest"]["mean"] * horizon, 2),
+            "task_reward": round(res["task_reward_per_step"]["mean"] * horizon, 2),
+        }
         out[path] = res
         kl, dm, tr = res["kl_reward_replay_latest"], res["kl_reward_demonstrations"], res["task_reward_per_step"]
-        print(f"{path} ({meta['task']} seed {meta['seed']}, step {res['env_step']}, use_kl_reward "
-              f"{res['use_kl_reward']}, M {cfg.M:g}, alpha {cfg.alpha:g}, gamma {cfg.gamma:g}):")
+        print(
+            f"{path} ({meta['task']} seed {meta['seed']}, step {res['env_step']}, use_kl_reward "
+            f"{res['use_kl_reward']}, M {cfg.M:g}, alpha {cfg.alpha:g}, gamma {cfg.gamma:g}):"
+        )
         for name, r in (("replay's latest states", kl), ("demonstrated states", dm)):
-            print(f"  KL reward at the {name:22s}: mean {r['mean']:.3f}, q10/50/90 {r['q10_50_90']}, std over "
-                  f"states {r['std_over_states']:.3f}, within a state {r['std_within_state']:.3f}")
-        print(f"  task reward alpha * r per step (delayed, as stored): mean {tr['mean']:.3f}, std {tr['std']:.3f}, "
-              f"nonzero in {tr['nonzero_fraction']:.3f} of steps")
+            print(
+                f"  KL reward at the {name:22s}: mean {r['mean']:.3f}, q10/50/90 {r['q10_50_90']}, std over "
+                f"states {r['std_over_states']:.3f}, within a state {r['std_within_state']:.3f}"
+            )
+        print(
+            f"  task reward alpha * r per step (delayed, as stored): mean {tr['mean']:.3f}, std {tr['std']:.3f}, "
+            f"nonzero in {tr['nonzero_fraction']:.3f} of steps"
+        )
         v = res["value_if_paid_forever"]
-        print(f"  value if paid forever (mean / (1 - gamma)): KL reward {v['kl_reward']:.1f}, task reward "
-              f"{v['task_reward']:.1f}")
+        print(
+            f"  value if paid forever (mean / (1 - gamma)): KL reward {v['kl_reward']:.1f}, task reward "
+            f"{v['task_reward']:.1f}"
+        )
     print(json.dumps(out))
 
 

@@ -36,7 +36,7 @@ def restore(path: str):
     """The DAC algorithm of a checkpoint (eager), its state restored."""
     from bench_throughput import filled_algorithm
 
-    from dac_ros.checkpoint import load_checkpoint
+    from dac_ros.run.checkpoint import load_checkpoint
 
     tensors, meta = load_checkpoint(path)
     if meta["algorithm"] != "dac":
@@ -61,7 +61,8 @@ def measure(algo, obs: torch.Tensor, samples: int, generator: torch.Generator) -
     cos = torch.nn.functional.cosine_similarity(g_logit, g_log_pi, dim=-1)
     q = lambda x: [round(float(v), 4) for v in torch.quantile(x.float(), torch.tensor([0.1, 0.5, 0.9]))]  # noqa: E731
     return {
-        "states": int(obs.shape[0] // samples), "samples": samples,
+        "states": int(obs.shape[0] // samples),
+        "samples": samples,
         "log_std_q10_50_90": q(log_std.flatten()),
         "log_pi_q10_50_90": q(log_pi.detach()),
         "logit_q10_50_90": q(logit.detach()),
@@ -84,23 +85,34 @@ def main() -> None:
         algo, tensors, meta = restore(path)
         step = int(meta["counters"][0])
         size = int(tensors["replay.meta"][1])
-        recent = tensors["replay.obs"][max(0, size - a.states):size]
-        demo = tensors["demos.obs"][torch.randperm(tensors["demos.obs"].shape[0],
-                                                   generator=torch.Generator().manual_seed(0))[:a.states]]
+        recent = tensors["replay.obs"][max(0, size - a.states) : size]
+        demo = tensors["demos.obs"][
+            torch.randperm(tensors["demos.obs"].shape[0], generator=torch.Generator().manual_seed(0))[: a.states]
+        ]
         g = torch.Generator().manual_seed(0)
-        res = {"task": meta["task"], "seed": meta["seed"], "env_step": step,
-               "replay": measure(algo, recent, a.samples, g), "demonstrations": measure(algo, demo, a.samples, g)}
+        res = {
+            "task": meta["task"],
+            "seed": meta["seed"],
+            "env_step": step,
+            "replay": measure(algo, recent, a.samples, g),
+            "demonstrations": measure(algo, demo, a.samples, g),
+        }
         with torch.no_grad():  # D on the expert's own actions at D_E's states, for scale
-            res["demonstrations"]["logit_expert_actions_median"] = round(float(
-                algo.discriminator(tensors["demos.obs"], tensors["demos.actions"]).median()), 4)
+            res["demonstrations"]["logit_expert_actions_median"] = round(
+                float(algo.discriminator(tensors["demos.obs"], tensors["demos.actions"]).median()), 4
+            )
         out[path] = res
         print(f"{path} ({meta['task']} seed {meta['seed']}, step {step}):")
         for kind in ("replay", "demonstrations"):
             r = res[kind]
-            print(f"  {kind:14s} log std {r['log_std_q10_50_90']}  log pi {r['log_pi_q10_50_90']}  "
-                  f"logit {r['logit_q10_50_90']}  support {r['support_mean']}")
-            print(f"  {'':14s} |grad_u log pi| {r['grad_log_pi_norm_median']:.4g}  |grad_u logit| "
-                  f"{r['grad_logit_norm_median']:.4g}  ratio {r['grad_ratio_median']:.3g}  cosine {r['cosine_median']}")
+            print(
+                f"  {kind:14s} log std {r['log_std_q10_50_90']}  log pi {r['log_pi_q10_50_90']}  "
+                f"logit {r['logit_q10_50_90']}  support {r['support_mean']}"
+            )
+            print(
+                f"  {'':14s} |grad_u log pi| {r['grad_log_pi_norm_median']:.4g}  |grad_u logit| "
+                f"{r['grad_logit_norm_median']:.4g}  ratio {r['grad_ratio_median']:.3g}  cosine {r['cosine_median']}"
+            )
     print(json.dumps(out))
 
 

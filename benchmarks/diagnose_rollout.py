@@ -33,16 +33,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 def restore(path: str):
     """The algorithm of a single-seed checkpoint (eager, on the CPU), its state restored."""
     from dac_ros.algos import ALGORITHMS
-    from dac_ros.checkpoint import load_checkpoint
     from dac_ros.config import config_for
     from dac_ros.envs import env_spec
+    from dac_ros.run.checkpoint import load_checkpoint
 
     tensors, meta = load_checkpoint(path)
     name, task = meta["algorithm"], meta["task"]
     if name not in ALGORITHMS:
         raise SystemExit(f"diagnose_rollout: {path}: unknown algorithm {name!r}")
-    algo = ALGORITHMS[name](env_spec(task), config_for(name, task, {"device": "cpu", "compile": False}),
-                            seed=int(meta.get("seed", 0)))
+    algo = ALGORITHMS[name](
+        env_spec(task), config_for(name, task, {"device": "cpu", "compile": False}), seed=int(meta.get("seed", 0))
+    )
     algo.load_state_dict(tensors, meta)
     return algo, meta
 
@@ -71,9 +72,16 @@ def rollout(algo, task: str, episodes: int, seed: int) -> list[dict]:
                     terms[key] = terms.get(key, 0.0) + float(v)
         # the reported terms should add up to the return (a check of what the rows below mean)
         terms["terms_minus_return"] = sum(terms.values()) - ret if terms else float("nan")
-        out.append({"length": length, "terminated": bool(terminated), "return": ret,
-                    "x_travelled": float(env.unwrapped.data.qpos[0]) - x0, "mean_sq_action": sq / max(length, 1),
-                    **terms})
+        out.append(
+            {
+                "length": length,
+                "terminated": bool(terminated),
+                "return": ret,
+                "x_travelled": float(env.unwrapped.data.qpos[0]) - x0,
+                "mean_sq_action": sq / max(length, 1),
+                **terms,
+            }
+        )
     env.close()
     return out
 
@@ -96,10 +104,18 @@ def main(argv: list[str] | None = None) -> int:
         mean = {k: float(np.mean([e[k] for e in eps])) for k in keys}
         mean["terminated"] = float(np.mean([e["terminated"] for e in eps]))
         counters = meta.get("counters") or [None]
-        result[label] = {"task": meta["task"], "algorithm": meta["algorithm"], "seed": meta.get("seed"),
-                         "env_step": counters[0], "mean": mean, "episodes": eps}
-        print(f"{label}: {meta['algorithm']} {meta['task']} seed {meta.get('seed')} after {counters[0]} transitions, "
-              f"{a.episodes} deterministic episodes")
+        result[label] = {
+            "task": meta["task"],
+            "algorithm": meta["algorithm"],
+            "seed": meta.get("seed"),
+            "env_step": counters[0],
+            "mean": mean,
+            "episodes": eps,
+        }
+        print(
+            f"{label}: {meta['algorithm']} {meta['task']} seed {meta.get('seed')} after {counters[0]} transitions, "
+            f"{a.episodes} deterministic episodes"
+        )
         for k in keys + ["terminated"]:
             print(f"  {k:>16} {mean[k]:10.3f}   per episode: " + " ".join(f"{e[k]:.4g}" for e in eps))
     print(json.dumps(result))

@@ -41,15 +41,16 @@ MU_FACTORS = (1, 10, 100)
 
 def nearest(x: torch.Tensor, ref: torch.Tensor, chunk: int = 512) -> torch.Tensor:
     """Euclidean distance from each row of x to its nearest row of ref."""
-    return torch.cat([torch.cdist(x[i:i + chunk], ref).min(1).values for i in range(0, x.shape[0], chunk)])
+    return torch.cat([torch.cdist(x[i : i + chunk], ref).min(1).values for i in range(0, x.shape[0], chunk)])
 
 
 def q(x: torch.Tensor, at=(0.1, 0.5, 0.9)) -> list[float]:
     return [float(f"{v:.4g}") for v in torch.quantile(x.double(), torch.tensor(at, dtype=torch.float64))]
 
 
-def measure(support, mu: float, obs: torch.Tensor,
-            demo_scaled: torch.Tensor) -> tuple[dict, torch.Tensor, torch.Tensor]:
+def measure(
+    support, mu: float, obs: torch.Tensor, demo_scaled: torch.Tensor
+) -> tuple[dict, torch.Tensor, torch.Tensor]:
     """The set's figures, and per state its distance to D_E and its indicator at the run's mu."""
     with torch.no_grad():
         err = support.prediction_error(obs)
@@ -77,35 +78,54 @@ def main() -> None:
         with torch.no_grad():
             demo_scaled = support._scaled(demo_all)
             label = support.label(demo_scaled).flatten()
-        demo = demo_all[torch.randperm(demo_all.shape[0], generator=g)[:a.states]]
+        demo = demo_all[torch.randperm(demo_all.shape[0], generator=g)[: a.states]]
         size = int(tensors["replay.meta"][1])
-        sets = {"demonstrations": demo, "replay_first": tensors["replay.obs"][:min(a.states, size)],
-                "replay_latest": tensors["replay.obs"][max(0, size - a.states):size]}
+        sets = {
+            "demonstrations": demo,
+            "replay_first": tensors["replay.obs"][: min(a.states, size)],
+            "replay_latest": tensors["replay.obs"][max(0, size - a.states) : size],
+        }
         std = support.obs_std if support.normalize else demo_all.std(0)
         for sigma in NOISE:
             sets[f"demonstrations_noise_{sigma:g}sd"] = demo + sigma * std * torch.randn(demo.shape, generator=g)
         measured = {k: measure(support, mu, v, demo_scaled) for k, v in sets.items()}
-        res = {"task": meta["task"], "seed": meta["seed"], "env_step": int(meta["counters"][0]), "mu": mu,
-               "label_output_std_on_demos": round(float(label.std()), 5),
-               "sets": {k: m[0] for k, m in measured.items()}}
+        res = {
+            "task": meta["task"],
+            "seed": meta["seed"],
+            "env_step": int(meta["counters"][0]),
+            "mu": mu,
+            "label_output_std_on_demos": round(float(label.std()), 5),
+            "sets": {k: m[0] for k, m in measured.items()},
+        }
         # the agent's latest states by their distance to D_E (quartiles), the indicator in each
         _, d, ind = measured["replay_latest"]
         edges = torch.quantile(d.double(), torch.tensor([0.0, 0.25, 0.5, 0.75, 1.0], dtype=torch.float64))
         res["replay_latest_by_distance"] = [
-            {"distance": [round(float(lo), 3), round(float(hi), 3)],
-             "support_mean": round(float(ind[(d >= lo) & (d <= hi)].mean()), 4)}
-            for lo, hi in zip(edges[:-1], edges[1:])]
+            {
+                "distance": [round(float(lo), 3), round(float(hi), 3)],
+                "support_mean": round(float(ind[(d >= lo) & (d <= hi)].mean()), 4),
+            }
+            for lo, hi in zip(edges[:-1], edges[1:])
+        ]
         out[path] = res
-        print(f"{path} ({meta['task']} seed {meta['seed']}, step {res['env_step']}, mu {mu:g}; label network "
-              f"output std on D_E {res['label_output_std_on_demos']:.4g}):")
-        print(f"  {'states':34s} {'error q10/50/90':>28s} {'support mu x1 / x10 / x100':>28s} "
-              f"{'nearest demo q10/50/90':>24s}")
+        print(
+            f"{path} ({meta['task']} seed {meta['seed']}, step {res['env_step']}, mu {mu:g}; label network "
+            f"output std on D_E {res['label_output_std_on_demos']:.4g}):"
+        )
+        print(
+            f"  {'states':34s} {'error q10/50/90':>28s} {'support mu x1 / x10 / x100':>28s} "
+            f"{'nearest demo q10/50/90':>24s}"
+        )
         for k, r in res["sets"].items():
             sup = " / ".join(f"{r[f'support_mean_mu_x{f}']:.3f}" for f in MU_FACTORS)
             print(f"  {k:34s} {str(r['error_q10_50_90']):>28s} {sup:>28s} {str(r['nearest_demo_q10_50_90']):>24s}")
-        print("  agent's latest states by distance to D_E (quartiles): " + "; ".join(
-            f"{b['distance'][0]:.2f}-{b['distance'][1]:.2f}: {b['support_mean']:.3f}"
-            for b in res["replay_latest_by_distance"]))
+        print(
+            "  agent's latest states by distance to D_E (quartiles): "
+            + "; ".join(
+                f"{b['distance'][0]:.2f}-{b['distance'][1]:.2f}: {b['support_mean']:.3f}"
+                for b in res["replay_latest_by_distance"]
+            )
+        )
     print(json.dumps(out))
 
 

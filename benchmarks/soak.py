@@ -49,17 +49,29 @@ DOMAIN_LOCKS = Path(tempfile.gettempdir()) / "dac_ros_domains"  # shared with te
 PHASES = ("dds", "inproc", "kill")
 KILLS = (("learner", 0.25), ("sim", 0.50), ("actor", 0.75))
 """Which node is SIGKILLed in the kill phase, at which fraction of the steps (the learner's consumed count)."""
-DONE_RE = re.compile(r"done: (\d+) transitions, (\d+) updates, policy v(\d+) in ([\d.]+) s; (\d+) rejected, (\d+) "
-                     r"missing; consumed per actor: (.*); (\d+) past the budget")
+DONE_RE = re.compile(
+    r"done: (\d+) transitions, (\d+) updates, policy v(\d+) in ([\d.]+) s; (\d+) rejected, (\d+) "
+    r"missing; consumed per actor: (.*); (\d+) past the budget"
+)
 
 
 def settings(a) -> dict:
     """The run's parameters (RunConfig + DACConfig fields), the same for every phase."""
     interval = a.eval_interval if a.steps >= 3 * a.eval_interval else max(1, a.steps // 3)
-    p = {"task": a.task, "algorithm": "dac", "seed": a.seed, "total_steps": a.steps, "eval_interval": interval,
-         "eval_episodes": a.eval_episodes, "demos": str(ROOT / a.demos), "hidden": a.hidden,
-         "disc_hidden": a.hidden, "rnd_hidden": a.hidden, "batch_size": a.batch_size,
-         "checkpoint_interval": min(10_000, max(100, a.steps // 10))}
+    p = {
+        "task": a.task,
+        "algorithm": "dac",
+        "seed": a.seed,
+        "total_steps": a.steps,
+        "eval_interval": interval,
+        "eval_episodes": a.eval_episodes,
+        "demos": str(ROOT / a.demos),
+        "hidden": a.hidden,
+        "disc_hidden": a.hidden,
+        "rnd_hidden": a.hidden,
+        "batch_size": a.batch_size,
+        "checkpoint_interval": min(10_000, max(100, a.steps // 10)),
+    }
     for kv in a.set:
         k, _, v = kv.partition("=")
         if not k or not v:
@@ -85,11 +97,21 @@ def done_line(log: str) -> dict | None:
     if not matches:
         return None
     m = matches[-1]
-    per_actor = {a: {"n": int(n), "first": int(lo), "last": int(hi)} for a, n, lo, hi in
-                 re.findall(r"(\S+) (\d+) \(seq (\d+)\.\.(\d+)\)", m.group(7))}
-    return {"line": m.group(0), "transitions": int(m.group(1)), "updates": int(m.group(2)),
-            "policy_version": int(m.group(3)), "seconds": float(m.group(4)), "rejected": int(m.group(5)),
-            "missing": int(m.group(6)), "per_actor": per_actor, "past_budget": int(m.group(8))}
+    per_actor = {
+        a: {"n": int(n), "first": int(lo), "last": int(hi)}
+        for a, n, lo, hi in re.findall(r"(\S+) (\d+) \(seq (\d+)\.\.(\d+)\)", m.group(7))
+    }
+    return {
+        "line": m.group(0),
+        "transitions": int(m.group(1)),
+        "updates": int(m.group(2)),
+        "policy_version": int(m.group(3)),
+        "seconds": float(m.group(4)),
+        "rejected": int(m.group(5)),
+        "missing": int(m.group(6)),
+        "per_actor": per_actor,
+        "past_budget": int(m.group(8)),
+    }
 
 
 def results_rows(path: Path) -> list[dict]:
@@ -101,9 +123,12 @@ def results_rows(path: Path) -> list[dict]:
 
 def check_rows(rows: list[dict], expected: list[int]) -> dict:
     steps = [int(r["env_step"]) for r in rows]
-    return {"steps": steps, "ok": sorted(steps) == expected and len(set(steps)) == len(steps),
-            "missing": sorted(set(expected) - set(steps)),
-            "duplicated": sorted({s for s in steps if steps.count(s) > 1})}
+    return {
+        "steps": steps,
+        "ok": sorted(steps) == expected and len(set(steps)) == len(steps),
+        "missing": sorted(set(expected) - set(steps)),
+        "duplicated": sorted({s for s in steps if steps.count(s) > 1}),
+    }
 
 
 def check_done(done: dict | None, total: int, first_seq: int = 0) -> dict:
@@ -111,9 +136,14 @@ def check_done(done: dict | None, total: int, first_seq: int = 0) -> dict:
     if done is None:
         return {"ok": False, "why": "no done line"}
     contiguous = all(v["n"] == v["last"] - v["first"] + 1 for v in done["per_actor"].values())
-    ok = (done["transitions"] == total and done["missing"] == 0 and contiguous and done["past_budget"] == 0
-          and done["per_actor"].get("actor0", {}).get("first") == first_seq
-          and done["per_actor"].get("actor0", {}).get("last") == total - 1)
+    ok = (
+        done["transitions"] == total
+        and done["missing"] == 0
+        and contiguous
+        and done["past_budget"] == 0
+        and done["per_actor"].get("actor0", {}).get("first") == first_seq
+        and done["per_actor"].get("actor0", {}).get("last") == total - 1
+    )
     return {"ok": ok, "contiguous": contiguous, "missing": done["missing"], "past_budget": done["past_budget"]}
 
 
@@ -125,10 +155,20 @@ def compare_rows(a: list[dict], b: list[dict]) -> dict:
         d = max((abs(x - y) for x, y in zip(ea, eb)), default=0.0)
         max_diff = max(max_diff, d)
         if (ra["env_step"], ra["policy_version"]) != (rb["env_step"], rb["policy_version"]) or ea != eb:
-            diffs.append({"env_step": ra["env_step"], "dds": [ra["policy_version"], ra["mean_return"]],
-                          "inproc": [rb["policy_version"], rb["mean_return"]], "max_return_diff": d})
-    return {"ok": len(a) == len(b) and not diffs and len(a) > 0, "rows": [len(a), len(b)],
-            "differing": diffs[:10], "max_return_diff": max_diff}
+            diffs.append(
+                {
+                    "env_step": ra["env_step"],
+                    "dds": [ra["policy_version"], ra["mean_return"]],
+                    "inproc": [rb["policy_version"], rb["mean_return"]],
+                    "max_return_diff": d,
+                }
+            )
+    return {
+        "ok": len(a) == len(b) and not diffs and len(a) > 0,
+        "rows": [len(a), len(b)],
+        "differing": diffs[:10],
+        "max_return_diff": max_diff,
+    }
 
 
 def tail(path: Path, n: int = 6) -> list[str]:
@@ -153,25 +193,41 @@ def claim_domain() -> tuple[int, object]:
 def phase_dds(a, p: dict, out: Path) -> dict:
     run = out / "run"
     args = [f"{k}:={ros(v)}" for k, v in p.items()] + [
-        "threads:=1", "rerun:=none", f"output:={run}", f"run_id:={a.run_id}_dds", "progress:=60"]
+        "threads:=1",
+        "rerun:=none",
+        f"output:={run}",
+        f"run_id:={a.run_id}_dds",
+        "progress:=60",
+    ]
     resumed = (run / "checkpoints").exists()
     t0 = time.monotonic()
     if a.collect:  # the launch ran to its end under a runner that did not see it end: read its files
         code, wall, resumed = launch_exit_code(out / "launch.log"), log_span(run / "logs" / "learner.log"), None
     else:
         with open(out / "launch.log", "a") as log:
-            code = subprocess.call([str(BIN / "ros2"), "launch", "dac_ros", "train", *args], stdout=log,
-                                   stderr=subprocess.STDOUT, env=dict(os.environ, DAC_ROS2_SHIM="1"))
+            code = subprocess.call(
+                [str(BIN / "ros2"), "launch", "dac_ros", "train", *args],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=dict(os.environ, DAC_ROS2_SHIM="1"),
+            )
         wall = time.monotonic() - t0
     learner_log = (run / "logs" / "learner.log").read_text(errors="replace") if (run / "logs").exists() else ""
     done = done_line(learner_log)
     rows = results_rows(run / "results.csv")
-    return {"exit_code": code, "wall_s": None if wall is None else round(wall, 1), "resumed": resumed,
-            "collected": a.collect, "command": ["ros2", "launch",
-            "dac_ros", "train", *args], "done": done, "done_check": check_done(done, a.steps),
-            "rows_check": check_rows(rows, schedule(p)), "results": str(run / "results.csv"),
-            "log_tails": {n: tail(run / "logs" / f"{n}.log") for n in ("learner", "sim", "actor")}
-            | {"launch": tail(out / "launch.log", 12)}}
+    return {
+        "exit_code": code,
+        "wall_s": None if wall is None else round(wall, 1),
+        "resumed": resumed,
+        "collected": a.collect,
+        "command": ["ros2", "launch", "dac_ros", "train", *args],
+        "done": done,
+        "done_check": check_done(done, a.steps),
+        "rows_check": check_rows(rows, schedule(p)),
+        "results": str(run / "results.csv"),
+        "log_tails": {n: tail(run / "logs" / f"{n}.log") for n in ("learner", "sim", "actor")}
+        | {"launch": tail(out / "launch.log", 12)},
+    }
 
 
 def launch_exit_code(log: Path) -> int | None:
@@ -187,20 +243,47 @@ def log_span(log: Path) -> float | None:
 
 
 def phase_inproc(a, p: dict, out: Path) -> dict:
-    cmd = [str(BIN / "dac-train"), "--task", p["task"], "--algorithm", "dac", "--seed", str(p["seed"]),
-           "--steps", str(p["total_steps"]), "--eval-interval", str(p["eval_interval"]), "--eval-episodes",
-           str(p["eval_episodes"]), "--demos", p["demos"], "--results", str(out / "results.csv"),
-           "--checkpoint-dir", str(out / "checkpoints"), "--checkpoint-interval", str(p["checkpoint_interval"]),
-           "--threads", "1", "--set"] + [f"{k}={ros(v)}" for k, v in p.items() if k in ALGO_FIELDS]
+    cmd = [
+        str(BIN / "dac-train"),
+        "--task",
+        p["task"],
+        "--algorithm",
+        "dac",
+        "--seed",
+        str(p["seed"]),
+        "--steps",
+        str(p["total_steps"]),
+        "--eval-interval",
+        str(p["eval_interval"]),
+        "--eval-episodes",
+        str(p["eval_episodes"]),
+        "--demos",
+        p["demos"],
+        "--results",
+        str(out / "results.csv"),
+        "--checkpoint-dir",
+        str(out / "checkpoints"),
+        "--checkpoint-interval",
+        str(p["checkpoint_interval"]),
+        "--threads",
+        "1",
+        "--set",
+    ] + [f"{k}={ros(v)}" for k, v in p.items() if k in ALGO_FIELDS]
     resumed = (out / "checkpoints").exists()
     t0 = time.monotonic()
     with open(out / "train.log", "a") as log:
         code = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT)
     wall = time.monotonic() - t0
     rows = results_rows(out / "results.csv")
-    return {"exit_code": code, "wall_s": round(wall, 1), "resumed": resumed, "command": ["dac-train", *cmd[1:]],
-            "rows_check": check_rows(rows, schedule(p)), "results": str(out / "results.csv"),
-            "log_tails": {"dac-train": tail(out / "train.log", 12)}}
+    return {
+        "exit_code": code,
+        "wall_s": round(wall, 1),
+        "resumed": resumed,
+        "command": ["dac-train", *cmd[1:]],
+        "rows_check": check_rows(rows, schedule(p)),
+        "results": str(out / "results.csv"),
+        "log_tails": {"dac-train": tail(out / "train.log", 12)},
+    }
 
 
 ALGO_FIELDS = ("hidden", "disc_hidden", "rnd_hidden", "batch_size", "warmup_steps", "rnd_epochs")
@@ -221,8 +304,9 @@ class Watch:
         rclpy.init(context=self.context, domain_id=domain)
         self.node = rclpy.create_node("soak_watch", context=self.context)
         self.status: dict = {}
-        self.node.create_subscription(Status, topics.STATUS, lambda m: self.status.__setitem__(m.node, m),
-                                      topics.STATUS_SUB_QOS)
+        self.node.create_subscription(
+            Status, topics.STATUS, lambda m: self.status.__setitem__(m.node, m), topics.STATUS_SUB_QOS
+        )
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
@@ -254,8 +338,9 @@ class Node:
 
     def start(self) -> Node:
         self._log = open(self.log_path, "a")
-        self.proc = subprocess.Popen(self.cmd, stdout=self._log, stderr=subprocess.STDOUT, env=self.env,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            self.cmd, stdout=self._log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True
+        )
         return self
 
     def alive(self) -> bool:
@@ -281,11 +366,24 @@ class Node:
 def phase_kill(a, p: dict, out: Path) -> dict:
     domain, lock = claim_domain()
     run_id = f"{a.run_id}_kill"
-    params = {**p, "threads": 1, "rerun": "none", "run_id": run_id, "checkpoint_dir": str(out / "checkpoints"),
-              "results": str(out / "results.csv"), "status_period": 1.0}
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0",
-               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", AMENT_PREFIX_PATH=os.environ.get("AMENT_PREFIX_PATH")
-               or sys.prefix, RMW_IMPLEMENTATION=os.environ.get("RMW_IMPLEMENTATION") or "rmw_fastrtps_cpp")
+    params = {
+        **p,
+        "threads": 1,
+        "rerun": "none",
+        "run_id": run_id,
+        "checkpoint_dir": str(out / "checkpoints"),
+        "results": str(out / "results.csv"),
+        "status_period": 1.0,
+    }
+    env = dict(
+        os.environ,
+        ROS_DOMAIN_ID=str(domain),
+        PYTHONUNBUFFERED="1",
+        RCUTILS_COLORIZED_OUTPUT="0",
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        AMENT_PREFIX_PATH=os.environ.get("AMENT_PREFIX_PATH") or sys.prefix,
+        RMW_IMPLEMENTATION=os.environ.get("RMW_IMPLEMENTATION") or "rmw_fastrtps_cpp",
+    )
     (out / "logs").mkdir(parents=True, exist_ok=True)
     executables = {"learner": "learner_node", "actor": "actor_node", "sim": "sim_node"}
     starts: dict[str, int] = {}
@@ -305,16 +403,26 @@ def phase_kill(a, p: dict, out: Path) -> dict:
                 watch.spin(0.5)
                 dead = [n for n, q in procs.items() if not q.alive()]
                 if dead or time.monotonic() > deadline:
-                    raise RuntimeError(f"before the {name} kill at step {at}: " + (f"{dead} exited" if dead else
-                                                                                   "timed out"))
-            before = {"learner_env_step": watch.get("learner", "env_step"),
-                      "learner_gaps": watch.get("learner", "gaps"), "sim_env_step": watch.get("sim", "env_step")}
+                    raise RuntimeError(
+                        f"before the {name} kill at step {at}: " + (f"{dead} exited" if dead else "timed out")
+                    )
+            before = {
+                "learner_env_step": watch.get("learner", "env_step"),
+                "learner_gaps": watch.get("learner", "gaps"),
+                "sim_env_step": watch.get("sim", "env_step"),
+            }
             procs[name].kill(signal.SIGKILL)
             procs[name].proc.wait(30)
-            events.append({"killed": name, "at_learner_step": before["learner_env_step"], **before,
-                           "exit_code": procs[name].proc.returncode, "t_s": round(time.monotonic() - t0, 1)})
-            print(f"[soak] kill: {name} SIGKILLed at learner step {before['learner_env_step']}; restarting",
-                  flush=True)
+            events.append(
+                {
+                    "killed": name,
+                    "at_learner_step": before["learner_env_step"],
+                    **before,
+                    "exit_code": procs[name].proc.returncode,
+                    "t_s": round(time.monotonic() - t0, 1),
+                }
+            )
+            print(f"[soak] kill: {name} SIGKILLed at learner step {before['learner_env_step']}; restarting", flush=True)
             time.sleep(1.0)
             procs[name] = start(name)
         while any(q.alive() for q in procs.values()):
@@ -327,8 +435,16 @@ def phase_kill(a, p: dict, out: Path) -> dict:
     finally:
         for q in procs.values():
             q.stop()
-        last_status = {n: {"state": s.state, "env_step": s.env_step, "gaps": s.gaps, "rejected": s.rejected,
-                           "duplicates": s.duplicates} for n, s in watch.status.items()}
+        last_status = {
+            n: {
+                "state": s.state,
+                "env_step": s.env_step,
+                "gaps": s.gaps,
+                "rejected": s.rejected,
+                "duplicates": s.duplicates,
+            }
+            for n, s in watch.status.items()
+        }
         watch.close()
         lock.close()
     wall = time.monotonic() - t0
@@ -340,24 +456,43 @@ def phase_kill(a, p: dict, out: Path) -> dict:
     check = check_done(done, a.steps, first_seq=resumed_at if resumed_at is not None else -1)
     gaps_before = [e["learner_gaps"] for e in events if e["killed"] == "learner"]
     check["ok"] = check["ok"] and gaps_before == [0] and error is None
-    return {"error": error, "wall_s": round(wall, 1), "domain": domain, "events": events,
-            "exit_codes": {n: q.proc.returncode for n, q in procs.items()},
-            "restarted_learner_resumed_at": resumed_at, "learner_gaps_before_its_kill": gaps_before,
-            "done": done, "done_check": check, "rows_check": check_rows(rows, schedule(p)),
-            "results": str(out / "results.csv"), "last_status": last_status,
-            "log_tails": {f.stem: tail(f) for f in sorted((out / "logs").glob("*.log"))}}
+    return {
+        "error": error,
+        "wall_s": round(wall, 1),
+        "domain": domain,
+        "events": events,
+        "exit_codes": {n: q.proc.returncode for n, q in procs.items()},
+        "restarted_learner_resumed_at": resumed_at,
+        "learner_gaps_before_its_kill": gaps_before,
+        "done": done,
+        "done_check": check,
+        "rows_check": check_rows(rows, schedule(p)),
+        "results": str(out / "results.csv"),
+        "last_status": last_status,
+        "log_tails": {f.stem: tail(f) for f in sorted((out / "logs").glob("*.log"))},
+    }
 
 
 # ---- main ------------------------------------------------------------------------------------------------
 def machine() -> dict:
-    from dac_ros.compiled import cpu_model
+    from dac_ros.machine import cpu_model
 
     model = cpu_model()
     sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "dac_ros", "sim_node",
-                            "learner_node", "msgs"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    return {"cpu": model, "cpus": os.cpu_count(), "load_average": os.getloadavg(), "commit": sha,
-            "code_dirty": bool(dirty), "python": platform.python_version()}
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no", "--", "dac_ros", "sim_node", "learner_node", "msgs"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    return {
+        "cpu": model,
+        "cpus": os.cpu_count(),
+        "load_average": os.getloadavg(),
+        "commit": sha,
+        "code_dirty": bool(dirty),
+        "python": platform.python_version(),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -368,8 +503,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--task", default="Hopper-v5")
     ap.add_argument("--demos", default="bags/hopper")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--hidden", type=lambda s: [int(x) for x in s.split(",")], default=[32, 32],
-                    help="policy, critic, discriminator and RND layers, e.g. 32,32")
+    ap.add_argument(
+        "--hidden",
+        type=lambda s: [int(x) for x in s.split(",")],
+        default=[32, 32],
+        help="policy, critic, discriminator and RND layers, e.g. 32,32",
+    )
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--eval-interval", type=int, default=10_000)
     ap.add_argument("--eval-episodes", type=int, default=5)
@@ -377,9 +516,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kill-timeout", type=float, default=4 * 3600.0, help="seconds the kill phase may take")
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="further parameters, all phases")
     ap.add_argument("--fresh", action="store_true", help="delete the phases' folders first")
-    ap.add_argument("--collect", action="store_true",
-                    help="dds: read the result of a launch that ran to its end from its files (launch.log, the "
-                         "node logs, results.csv) instead of launching; for a runner stopped while it ran")
+    ap.add_argument(
+        "--collect",
+        action="store_true",
+        help="dds: read the result of a launch that ran to its end from its files (launch.log, the "
+        "node logs, results.csv) instead of launching; for a runner stopped while it ran",
+    )
     a = ap.parse_args(argv)
     phases = [x for x in a.phases.split(",") if x]
     if bad := [x for x in phases if x not in PHASES]:
@@ -403,30 +545,41 @@ def main(argv: list[str] | None = None) -> int:
             continue
         out.mkdir(parents=True, exist_ok=True)
         print(f"[soak] {name}: {a.steps} steps, output {out}", flush=True)
-        result = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "steps": a.steps, **runners[name](a, p, out),
-                  "commit": machine()["commit"]}
+        result = {
+            "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+            "steps": a.steps,
+            **runners[name](a, p, out),
+            "commit": machine()["commit"],
+        }
         summary["phases"][name] = result
         summary_path.write_text(json.dumps(summary, indent=1))
         if result.get("exit_code", 0) == 0 and not result.get("error"):
             marker.write_text(json.dumps(result, indent=1))
-        print(f"[soak] {name}: {result['wall_s']} s, exit {result.get('exit_code', result.get('error'))}",
-              flush=True)
+        print(f"[soak] {name}: {result['wall_s']} s, exit {result.get('exit_code', result.get('error'))}", flush=True)
     ph = summary["phases"]
     if "dds" in ph and "inproc" in ph:
-        summary["dds_equals_inproc"] = compare_rows(results_rows(Path(ph["dds"]["results"])),
-                                                    results_rows(Path(ph["inproc"]["results"])))
+        summary["dds_equals_inproc"] = compare_rows(
+            results_rows(Path(ph["dds"]["results"])), results_rows(Path(ph["inproc"]["results"]))
+        )
     checks = {}
     for name, r in ph.items():
-        checks[name] = r["rows_check"]["ok"] and r.get("done_check", {"ok": True})["ok"] and \
-            r.get("exit_code", 0) == 0 and not r.get("error")
+        checks[name] = (
+            r["rows_check"]["ok"]
+            and r.get("done_check", {"ok": True})["ok"]
+            and r.get("exit_code", 0) == 0
+            and not r.get("error")
+        )
     if "dds_equals_inproc" in summary:
         checks["dds_equals_inproc"] = summary["dds_equals_inproc"]["ok"]
     summary["checks"] = checks
     summary_path.write_text(json.dumps(summary, indent=1))
     for name, r in ph.items():
         done = r.get("done") or {}
-        print(f"[soak] {name}: {r['wall_s']} s, rows {r['rows_check']['steps']}, "
-              + (f"done: {done.get('line', 'none')}" if "done" in r else ""), flush=True)
+        print(
+            f"[soak] {name}: {r['wall_s']} s, rows {r['rows_check']['steps']}, "
+            + (f"done: {done.get('line', 'none')}" if "done" in r else ""),
+            flush=True,
+        )
     print(json.dumps({"checks": checks, "summary": str(summary_path)}), flush=True)
     return 0 if checks and all(checks.values()) else 1
 

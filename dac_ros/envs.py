@@ -15,13 +15,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from dac_ros.config import (
+from dac_ros.tasks import (
     DEFAULT_EPISODE_STEPS,
+    TASKS,
+    TEST_TASKS,
     add_cwd_to_path,
     is_entry_point,
     is_user_task,
     task_settings,
-    task_spec,
+    unknown_task,
 )
 
 
@@ -71,13 +73,14 @@ def make_env(task: str, reward_delay: int = 10, **kwargs) -> gym.Env:
     if is_user_task(task):
         env = make_user_env(task, **kwargs)
     else:
-        task_spec(task)  # clear error for unknown task names
+        if task not in TASKS and task not in TEST_TASKS:
+            raise unknown_task(task)
         env = gym.make(task, **kwargs)
     return DelayedReward(env, reward_delay) if reward_delay > 1 else TrueReward(env)
 
 
 def entry_point(task: str) -> Callable[..., Any]:
-    """The callable of `package.module:callable` (imported as `config.add_cwd_to_path` says); ValueError naming
+    """The callable of `package.module:callable` (imported as `tasks.add_cwd_to_path` says); ValueError naming
     what is wrong: not an entry point, not importable, no such attribute, not callable."""
     if not is_entry_point(task):
         raise ValueError(f"task {task!r}: expected an entry point package.module:callable (dotted Python names)")
@@ -87,8 +90,10 @@ def entry_point(task: str) -> Callable[..., Any]:
         obj: Any = importlib.import_module(module_name)
     except Exception as e:  # the user's module: any error on import is its own
         first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        raise ValueError(f"task {task}: module {module_name} is not importable ({type(e).__name__}: {first}; "
-                         f"searched PYTHONPATH, the installed packages and the current directory)") from None
+        raise ValueError(
+            f"task {task}: module {module_name} is not importable ({type(e).__name__}: {first}; "
+            f"searched PYTHONPATH, the installed packages and the current directory)"
+        ) from None
     for i, part in enumerate(attr.split(".")):
         if not hasattr(obj, part):
             owner = ".".join([module_name, *attr.split(".")[:i]])
@@ -112,7 +117,7 @@ def make_user_env(task: str, **kwargs) -> gym.Env:
     """A user task's environment (docs/tasks.md): its entry point called (or gymnasium.make for a Gymnasium id) with
     the YAML's env_kwargs and `kwargs`, checked (a gymnasium.Env with Box observation and action spaces, finite action
     bounds), observations flattened, and a time limit: the YAML's max_episode_steps, else the environment's own, else
-    config.DEFAULT_EPISODE_STEPS. ValueError with the one line that says what is wrong."""
+    tasks.DEFAULT_EPISODE_STEPS. ValueError with the one line that says what is wrong."""
     settings = task_settings(task)
     kwargs = {**settings.get("env_kwargs", {}), **kwargs}
     limit = settings.get("max_episode_steps")
@@ -163,8 +168,9 @@ class EnvSpec:
         for name in ("action_low", "action_high"):
             bound = np.array(getattr(self, name), dtype=np.float32).reshape(-1)
             if bound.shape != (self.act_dim,):
-                raise ValueError(f"EnvSpec {self.task or '(synthetic)'}: {name} has {bound.size} values, "
-                                 f"act_dim is {self.act_dim}")
+                raise ValueError(
+                    f"EnvSpec {self.task or '(synthetic)'}: {name} has {bound.size} values, act_dim is {self.act_dim}"
+                )
             bound.flags.writeable = False
             object.__setattr__(self, name, bound)
 
@@ -174,8 +180,7 @@ class EnvSpec:
         obs_space, act_space = env.observation_space, env.action_space
         if not isinstance(act_space, gym.spaces.Box) or not isinstance(obs_space, gym.spaces.Box):
             raise ValueError(f"{task or 'environment'}: only Box observation and action spaces are supported")
-        return cls(int(np.prod(obs_space.shape)), int(np.prod(act_space.shape)), act_space.low, act_space.high,
-                   task)
+        return cls(int(np.prod(obs_space.shape)), int(np.prod(act_space.shape)), act_space.low, act_space.high, task)
 
     def dims(self) -> tuple[int, int, np.ndarray, np.ndarray]:
         """(obs_dim, act_dim, action_low, action_high)."""
@@ -184,7 +189,7 @@ class EnvSpec:
 
 @functools.cache
 def checkpointable(task: str) -> bool:
-    """Whether a run of `task` can be checkpointed: its environment is a MuJoCo one (dac_ros.simloop saves its
+    """Whether a run of `task` can be checkpointed: its environment is a MuJoCo one (dac_ros.run.simloop saves its
     qpos/qvel state). A user task's may not be (docs/tasks.md)."""
     env = make_env(task, 1)
     try:
@@ -201,4 +206,3 @@ def env_spec(task: str) -> EnvSpec:
         return EnvSpec.of_env(env, task)
     finally:
         env.close()
-

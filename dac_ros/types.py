@@ -33,9 +33,18 @@ class Transition:
 
 
 TRANSITION_WIRE: tuple[tuple[str, str], ...] = (
-    ("seq", "uint64"), ("actor_id", "string"), ("episode_id", "int64"), ("step", "uint32"),
-    ("policy_version", "uint64"), ("task", "string"), ("obs", "float32[]"), ("action", "float32[]"),
-    ("reward", "float32"), ("true_reward", "float32"), ("next_obs", "float32[]"), ("terminated", "bool"),
+    ("seq", "uint64"),
+    ("actor_id", "string"),
+    ("episode_id", "int64"),
+    ("step", "uint32"),
+    ("policy_version", "uint64"),
+    ("task", "string"),
+    ("obs", "float32[]"),
+    ("action", "float32[]"),
+    ("reward", "float32"),
+    ("true_reward", "float32"),
+    ("next_obs", "float32[]"),
+    ("terminated", "bool"),
     ("truncated", "bool"),
 )
 """The one wire table of Transition: (field, ROS type) in msgs/msg/Transition.msg order. The ROS conversion
@@ -88,9 +97,15 @@ class Demonstrations:
         if k <= 0 or k >= len(ids):
             return self
         keep = np.isin(self.episode_ids, ids[:k])
-        return Demonstrations(self.obs[keep], self.actions[keep], self.next_obs[keep], self.rewards[keep],
-                              self.dones[keep], self.episode_ids[keep],
-                              {i: r for i, r in self.returns.items() if i in set(ids[:k].tolist())})
+        return Demonstrations(
+            self.obs[keep],
+            self.actions[keep],
+            self.next_obs[keep],
+            self.rewards[keep],
+            self.dones[keep],
+            self.episode_ids[keep],
+            {i: r for i, r in self.returns.items() if i in set(ids[:k].tolist())},
+        )
 
     @staticmethod
     def from_transitions(transitions: list[Transition]) -> Demonstrations:

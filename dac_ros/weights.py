@@ -77,7 +77,7 @@ def unpack_into(module: nn.Module, arch: dict, layout: str, data: np.ndarray, wh
     with torch.no_grad():  # what load_state_dict does per tensor (copy_), once every check has passed
         for v in own.values():
             n = v.numel()
-            v.copy_(flat[offset:offset + n].view(v.shape))
+            v.copy_(flat[offset : offset + n].view(v.shape))
             offset += n
 
 

@@ -10,7 +10,7 @@ The last one turns a live recording (`dac-bag record /dac/transitions` of sim + 
 expert, bags/README.md) into a demonstration bag: its first N complete trajectories, on /dac/demonstrations.
 
 Needs first: an expert checkpoint, i.e. a TrainingCore checkpoint of a SAC expert
-(`python -m dac_ros.experts --task Hopper-v5` writes runs/experts/Hopper-v5/best). `--random` needs none
+(`python -m dac_ros.experiments.experts --task Hopper-v5` writes runs/experts/Hopper-v5/best). `--random` needs none
 (a uniform-random policy, for smoke tests). bags/README.md lists the command behind each shipped bag.
 
 The expert acts stochastically by default (actions sampled from its policy), as the paper's experts did:
@@ -26,7 +26,6 @@ import sys
 import time
 from pathlib import Path
 
-from dac_ros.actor import PolicyActor
 from dac_ros.bags import (
     BagError,
     bag_info,
@@ -36,12 +35,13 @@ from dac_ros.bags import (
     validate_transitions,
     write_demonstration_bag,
 )
-from dac_ros.checkpoint import STATE, TENSORS, CheckpointError
 from dac_ros.config import RunConfig, config_for, task_spec
 from dac_ros.envs import EnvSpec
-from dac_ros.evaluation import current_commit
-from dac_ros.experts import POLICY_PREFIX
-from dac_ros.simloop import SimLoop
+from dac_ros.experiments.experts import POLICY_PREFIX
+from dac_ros.run.actor import PolicyActor
+from dac_ros.run.checkpoint import STATE, TENSORS, CheckpointError
+from dac_ros.run.evaluation import current_commit
+from dac_ros.run.simloop import SimLoop
 from dac_ros.weights import PolicyWeights, WeightsError
 
 
@@ -72,7 +72,7 @@ def load_expert(task: str, checkpoint: str | Path, spec: EnvSpec, seed: int) -> 
     algo = ALGORITHMS[algorithm](spec, cfg, seed)
     try:
         with safe_open(str(path / TENSORS), framework="pt") as f:
-            policy_state = {k[len(POLICY_PREFIX):]: f.get_tensor(k) for k in f.keys() if k.startswith(POLICY_PREFIX)}
+            policy_state = {k[len(POLICY_PREFIX) :]: f.get_tensor(k) for k in f.keys() if k.startswith(POLICY_PREFIX)}
         algo.policy.load_state_dict(policy_state)
     except (RuntimeError, OSError, ValueError) as e:
         raise CheckpointError(f"{path}: policy tensors do not fit a {algorithm} policy {cfg.hidden} ({e})") from None
@@ -80,24 +80,44 @@ def load_expert(task: str, checkpoint: str | Path, spec: EnvSpec, seed: int) -> 
     layout, data = algo.policy_state()
     actor = PolicyActor(spec, seed=seed)
     actor.load_weights(PolicyWeights(1, algorithm, task, obs_dim, act_dim, layout, data, int(counters[1])))
-    best = path.parent / "best.json"  # written beside best/ by dac_ros.experts
+    best = path.parent / "best.json"  # written beside best/ by dac_ros.experiments.experts
     evaluated = json.loads(best.read_text()) if best.is_file() else {}
     provenance = {
-        "expert_checkpoint": str(path), "expert_algorithm": algorithm, "expert_seed": state.get("seed"),
-        "checkpoint_step": int(counters[0]), "checkpoint_update_step": int(counters[1]),
-        "expert_hidden": list(cfg.hidden), "expert_commit": state.get("extra", {}).get("commit")
-        or evaluated.get("commit", "unknown"),
+        "expert_checkpoint": str(path),
+        "expert_algorithm": algorithm,
+        "expert_seed": state.get("seed"),
+        "checkpoint_step": int(counters[0]),
+        "checkpoint_update_step": int(counters[1]),
+        "expert_hidden": list(cfg.hidden),
+        "expert_commit": state.get("extra", {}).get("commit") or evaluated.get("commit", "unknown"),
     }
     if evaluated:
         provenance["expert_evaluated_return"] = evaluated.get("mean_return")
     return actor, provenance
 
 
-def record(task: str, trajectories: int, seed: int = 0, reward_delay: int = 10, checkpoint: str | None = None,
-           deterministic: bool = False, actor_id: str = "expert", progress: bool = True):
+def record(
+    task: str,
+    trajectories: int,
+    seed: int = 0,
+    reward_delay: int = 10,
+    checkpoint: str | None = None,
+    deterministic: bool = False,
+    actor_id: str = "expert",
+    progress: bool = True,
+):
     """Roll out `trajectories` complete episodes; returns (transitions, metadata, step period in ns)."""
-    loop = SimLoop(task, seed=seed, reward_delay=reward_delay, total_steps=10**12, warmup_steps=0,
-                   eval_interval=0, eval_episodes=0, actor_id=actor_id, algorithm="expert")
+    loop = SimLoop(
+        task,
+        seed=seed,
+        reward_delay=reward_delay,
+        total_steps=10**12,
+        warmup_steps=0,
+        eval_interval=0,
+        eval_episodes=0,
+        actor_id=actor_id,
+        algorithm="expert",
+    )
     if checkpoint:
         actor, provenance = load_expert(task, checkpoint, loop.spec, seed=seed)
         policy = "deterministic (policy mean)" if deterministic else "stochastic (actions sampled from the policy)"
@@ -116,15 +136,27 @@ def record(task: str, trajectories: int, seed: int = 0, reward_delay: int = 10, 
             delayed.append(out.episode.delayed_return)
             lengths.append(out.episode.length)
             if progress:
-                print(f"trajectory {len(returns)}/{trajectories}: {lengths[-1]} steps, return {returns[-1]:.1f} "
-                      f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+                print(
+                    f"trajectory {len(returns)}/{trajectories}: {lengths[-1]} steps, return {returns[-1]:.1f} "
+                    f"({time.perf_counter() - t0:.0f} s)",
+                    file=sys.stderr,
+                    flush=True,
+                )
     spec = task_spec(task)
     metadata = {
-        "task": task, "recorder": "scripts/make_demo_bag.py", "commit": current_commit(),
-        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "rollout_seed": seed,
-        "reward_delay": reward_delay, "policy": policy, "actor_id": actor_id,
-        "expert_returns": [round(r, 6) for r in returns], "expert_delayed_returns": [round(r, 6) for r in delayed],
-        "trajectory_lengths": lengths, "table1_demo_quality": spec.demo_quality, **provenance,
+        "task": task,
+        "recorder": "scripts/make_demo_bag.py",
+        "commit": current_commit(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "rollout_seed": seed,
+        "reward_delay": reward_delay,
+        "policy": policy,
+        "actor_id": actor_id,
+        "expert_returns": [round(r, 6) for r in returns],
+        "expert_delayed_returns": [round(r, 6) for r in delayed],
+        "trajectory_lengths": lengths,
+        "table1_demo_quality": spec.demo_quality,
+        **provenance,
     }
     step_period_ns = int(round(loop.env.unwrapped.dt * 1e9))  # simulated time between steps
     return transitions, metadata, step_period_ns
@@ -143,12 +175,17 @@ def from_recording(task: str, bag: str | Path, trajectories: int):
     kept = complete[:trajectories]
     source = bag_info(bag)
     metadata = {
-        "task": task, "recorder": "scripts/make_demo_bag.py --from-recording", "commit": current_commit(),
-        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "source_bag": str(bag),
-        "source_custom_data": source["custom_data"], "source_commit": source["custom_data"].get("commit", "unknown"),
+        "task": task,
+        "recorder": "scripts/make_demo_bag.py --from-recording",
+        "commit": current_commit(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "source_bag": str(bag),
+        "source_custom_data": source["custom_data"],
+        "source_commit": source["custom_data"].get("commit", "unknown"),
         "expert_returns": [round(t.true_return, 6) for t in kept],
         "expert_delayed_returns": [round(t.delayed_return, 6) for t in kept],
-        "trajectory_lengths": [t.length for t in kept], "actor_ids": sorted({t.actor_id for t in kept}),
+        "trajectory_lengths": [t.length for t in kept],
+        "actor_ids": sorted({t.actor_id for t in kept}),
         "policy_versions": sorted({transitions[i].policy_version for t in kept for i in t.indices}),
         "table1_demo_quality": task_spec(task).demo_quality,
     }
@@ -180,8 +217,9 @@ def main(argv: list[str] | None = None) -> int:
         if a.from_recording:
             transitions, metadata, period = from_recording(a.task, a.from_recording, n)
         else:
-            transitions, metadata, period = record(a.task, n, a.seed, a.reward_delay, a.checkpoint, a.deterministic,
-                                                   progress=not a.quiet)
+            transitions, metadata, period = record(
+                a.task, n, a.seed, a.reward_delay, a.checkpoint, a.deterministic, progress=not a.quiet
+            )
         write_demonstration_bag(a.out, transitions, metadata, step_period_ns=period, overwrite=a.overwrite)
         print(format_info(bag_info(a.out)))
     except (ValueError, FileExistsError, CheckpointError, WeightsError, BagError) as e:

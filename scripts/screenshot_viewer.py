@@ -39,8 +39,8 @@ def random_demos(task: str, path: Path, episodes: int = 10, seed: int = 0) -> Pa
     """A placeholder demonstration set: `episodes` random-policy trajectories of `task`, as .npz."""
     import numpy as np
 
-    from dac_ros.demos import save_npz
     from dac_ros.envs import make_env
+    from dac_ros.run.demos import save_npz
     from dac_ros.types import Demonstrations
 
     env, rng = make_env(task, 1), np.random.default_rng(seed)
@@ -64,7 +64,7 @@ def live(args) -> tuple[str, object, dict]:
     import torch
 
     from dac_ros.config import RunConfig
-    from dac_ros.trainer import InProcessTrainer
+    from dac_ros.run.trainer import InProcessTrainer
     from dac_ros.viz import RunLogger, new_run_id
 
     torch.set_num_threads(args.threads)
@@ -74,19 +74,40 @@ def live(args) -> tuple[str, object, dict]:
     algo = {"warmup_steps": args.warmup, "hidden": (args.hidden, args.hidden), "batch_size": 64}
     if args.algorithm == "dac":
         algo.update(disc_hidden=(args.hidden, args.hidden), rnd_hidden=(args.hidden, args.hidden), rnd_epochs=20)
-    run = RunConfig(task=args.task, algorithm=args.algorithm, seed=args.seed, total_steps=args.steps,
-                    eval_interval=args.eval_interval, eval_episodes=args.eval_episodes, demos=demos or "", algo=algo)
+    run = RunConfig(
+        task=args.task,
+        algorithm=args.algorithm,
+        seed=args.seed,
+        total_steps=args.steps,
+        eval_interval=args.eval_interval,
+        eval_episodes=args.eval_episodes,
+        demos=demos or "",
+        algo=algo,
+    )
     run_id = new_run_id()
-    logger = RunLogger(run_id, "trainer", sink="serve+rrd", out_dir=args.out_dir, grpc_port=free_port(),
-                       web_port=free_port(), bind="127.0.0.1", learner_every=args.learner_every,
-                       robot_train_every=args.robot_train_every)
+    logger = RunLogger(
+        run_id,
+        "trainer",
+        sink="serve+rrd",
+        out_dir=args.out_dir,
+        grpc_port=free_port(),
+        web_port=free_port(),
+        bind="127.0.0.1",
+        learner_every=args.learner_every,
+        robot_train_every=args.robot_train_every,
+    )
     trainer = InProcessTrainer(run, hooks=[logger], progress=True)
     t0 = time.perf_counter()
     trainer.train()
     train_s = time.perf_counter() - t0
     trainer.close()  # the logger's on_close hook flushes it; the viewer keeps serving until logger.close()
-    info = {"run_id": run_id, "train_s": round(train_s, 1), "updates": trainer.core.update_steps,
-            "evaluations": [round(e.mean_return, 1) for e in trainer.evaluations], "rrd": str(logger.rrd_path)}
+    info = {
+        "run_id": run_id,
+        "train_s": round(train_s, 1),
+        "updates": trainer.core.update_steps,
+        "evaluations": [round(e.mean_return, 1) for e in trainer.evaluations],
+        "rrd": str(logger.rrd_path),
+    }
     return logger.web_url, logger, info
 
 
@@ -98,9 +119,21 @@ def from_rrd(args) -> tuple[str, object, dict]:
         raise SystemExit(f"{args.from_rrd}: no .rrd files")
     gp, wp = free_port(), free_port()
     rerun = Path(sys.executable).with_name("rerun")
-    proc = subprocess.Popen([str(rerun), "--serve-web", "--bind", "127.0.0.1", "--port", str(gp),
-                             "--web-viewer-port", str(wp), *map(str, parts)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            str(rerun),
+            "--serve-web",
+            "--bind",
+            "127.0.0.1",
+            "--port",
+            str(gp),
+            "--web-viewer-port",
+            str(wp),
+            *map(str, parts),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
         with socket.socket() as s:

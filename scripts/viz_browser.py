@@ -25,9 +25,18 @@ from pathlib import Path
 
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 CHROMIUM_FLAGS = (
-    "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-quic",
-    "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync",
-    "--disable-dev-shm-usage", "--hide-scrollbars", "--mute-audio",
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--enable-unsafe-swiftshader",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-dev-shm-usage",
+    "--hide-scrollbars",
+    "--mute-audio",
 )
 
 
@@ -53,8 +62,7 @@ class _Pipe:
         self.buf, self.next_id = b"", 0
         self.events: list[dict] = []
 
-    def call(self, method: str, params: dict | None = None, session: str | None = None,
-             timeout: float = 30.0) -> dict:
+    def call(self, method: str, params: dict | None = None, session: str | None = None, timeout: float = 30.0) -> dict:
         self.next_id += 1
         msg: dict = {"id": self.next_id, "method": method, "params": params or {}}
         if session:
@@ -82,10 +90,20 @@ class _Pipe:
                 self.buf += chunk
 
 
-def screenshot(url: str, out: str | os.PathLike, *, wait_s: float = 60.0, min_wait_s: float = 5.0,
-               interval_s: float = 2.0, min_colors: int = 1000, width: int = 1600, height: int = 900,
-               chromium: str | None = None, extra_flags: tuple[str, ...] = (),
-               log: str | os.PathLike | None = None) -> dict:
+def screenshot(
+    url: str,
+    out: str | os.PathLike,
+    *,
+    wait_s: float = 60.0,
+    min_wait_s: float = 5.0,
+    interval_s: float = 2.0,
+    min_colors: int = 1000,
+    width: int = 1600,
+    height: int = 900,
+    chromium: str | None = None,
+    extra_flags: tuple[str, ...] = (),
+    log: str | os.PathLike | None = None,
+) -> dict:
     """Open `url` in headless Chromium and save a `width` x `height` PNG of it to `out` once the page has
     settled: after `min_wait_s`, a capture every `interval_s` until two consecutive ones are the same and
     show at least `min_colors` distinct colours (the viewer's loading screen has a few hundred), at most
@@ -104,11 +122,19 @@ def screenshot(url: str, out: str | os.PathLike, *, wait_s: float = 60.0, min_wa
         os.dup2(a, 3)
         os.dup2(b, 4)
 
-    args = [exe, *CHROMIUM_FLAGS, *extra_flags, f"--user-data-dir={profile}", f"--window-size={width},{height}",
-            "--remote-debugging-pipe", "about:blank"]
+    args = [
+        exe,
+        *CHROMIUM_FLAGS,
+        *extra_flags,
+        f"--user-data-dir={profile}",
+        f"--window-size={width},{height}",
+        "--remote-debugging-pipe",
+        "about:blank",
+    ]
     err = open(log, "w") if log else subprocess.DEVNULL  # noqa: SIM115 - closed below
-    proc = subprocess.Popen(args, preexec_fn=child_fds, close_fds=False, stdin=subprocess.DEVNULL,
-                            stdout=err, stderr=err)
+    proc = subprocess.Popen(
+        args, preexec_fn=child_fds, close_fds=False, stdin=subprocess.DEVNULL, stdout=err, stderr=err
+    )
     os.close(to_child_r)
     os.close(from_child_w)
     pipe = _Pipe(proc, to_child_w, from_child_r)
@@ -116,20 +142,27 @@ def screenshot(url: str, out: str | os.PathLike, *, wait_s: float = 60.0, min_wa
         targets = pipe.call("Target.getTargets")["targetInfos"]
         page = next(t for t in targets if t["type"] == "page")
         session = pipe.call("Target.attachToTarget", {"targetId": page["targetId"], "flatten": True})["sessionId"]
-        pipe.call("Emulation.setDeviceMetricsOverride",
-                  {"width": width, "height": height, "deviceScaleFactor": 1, "mobile": False}, session)
+        pipe.call(
+            "Emulation.setDeviceMetricsOverride",
+            {"width": width, "height": height, "deviceScaleFactor": 1, "mobile": False},
+            session,
+        )
         pipe.call("Page.enable", session=session)
         t0 = time.monotonic()
         pipe.call("Page.navigate", {"url": url}, session)
         time.sleep(min_wait_s)
         previous, settled = None, False
         while True:
-            png = base64.b64decode(pipe.call("Page.captureScreenshot", {"format": "png"}, session,
-                                             timeout=60.0)["data"])
+            png = base64.b64decode(
+                pipe.call("Page.captureScreenshot", {"format": "png"}, session, timeout=60.0)["data"]
+            )
             out.write_bytes(png)
             if os.environ.get("DAC_BROWSER_DEBUG"):
-                print(f"  capture at {time.monotonic() - t0:.1f} s: {png_stats(out)}, same as previous: "
-                      f"{previous is not None and _same_image(previous, png)}", flush=True)
+                print(
+                    f"  capture at {time.monotonic() - t0:.1f} s: {png_stats(out)}, same as previous: "
+                    f"{previous is not None and _same_image(previous, png)}",
+                    flush=True,
+                )
             if previous is not None and _same_image(previous, png) and png_stats(out)["colors"] >= min_colors:
                 settled = True
                 break
@@ -179,5 +212,9 @@ def png_stats(path: str | os.PathLike) -> dict:
     flat = img.reshape(-1, 3)
     packed = (flat[:, 0].astype(np.uint32) << 16) | (flat[:, 1].astype(np.uint32) << 8) | flat[:, 2]
     _, counts = np.unique(packed, return_counts=True)
-    return {"width": int(img.shape[1]), "height": int(img.shape[0]), "colors": int(len(counts)),
-            "dominant_share": float(counts.max() / counts.sum())}
+    return {
+        "width": int(img.shape[1]),
+        "height": int(img.shape[0]),
+        "colors": int(len(counts)),
+        "dominant_share": float(counts.max() / counts.sum()),
+    }

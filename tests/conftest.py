@@ -66,8 +66,9 @@ def ros_value(value) -> str:
 class NodeProcess:
     """One node (a venv console script) in its own process group; output to a log file."""
 
-    def __init__(self, executable: str, params: dict, log: Path, name: str | None = None,
-                 extra: list[str] | None = None):
+    def __init__(
+        self, executable: str, params: dict, log: Path, name: str | None = None, extra: list[str] | None = None
+    ):
         self.executable, self.params, self.log_path, self.name = executable, params, log, name or executable
         self.cmd = [str(VENV_BIN / executable), *(extra or []), "--ros-args"]
         for k, v in params.items():
@@ -79,8 +80,9 @@ class NodeProcess:
     def start(self) -> NodeProcess:
         self._log = open(self.log_path, "a")
         env = dict(os.environ, PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0")
-        self.proc = subprocess.Popen(self.cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            self.cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env, start_new_session=True
+        )
         return self
 
     @property
@@ -155,8 +157,13 @@ class Probe:
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
 
-    def spin_until(self, predicate: Callable[[], bool], timeout: float, what: str = "condition",
-                   on_timeout: Callable[[], str] | None = None) -> None:
+    def spin_until(
+        self,
+        predicate: Callable[[], bool],
+        timeout: float,
+        what: str = "condition",
+        on_timeout: Callable[[], str] | None = None,
+    ) -> None:
         """Spin until `predicate()`; fail the test naming `what` after `timeout` s."""
         deadline = time.monotonic() + timeout
         while not predicate():

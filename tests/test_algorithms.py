@@ -12,10 +12,10 @@ import torch
 from torch.nn import functional as F
 
 from dac_ros.algos import DAC, SAC
+from dac_ros.algos.common.networks import Discriminator, RNDSupport, discriminator_loss
+from dac_ros.algos.common.replay import ScoredReplay
 from dac_ros.config import DACConfig, SACConfig
 from dac_ros.envs import EnvSpec
-from dac_ros.networks import Discriminator, RNDSupport, discriminator_loss
-from dac_ros.replay import ScoredReplay
 from dac_ros.types import Batch, Demonstrations, Transition
 
 OBS, ACT, B = 5, 2, 16
@@ -23,17 +23,25 @@ OBS, ACT, B = 5, 2, 16
 
 def hand_batch(seed: int, n: int = B) -> Batch:
     g = torch.Generator().manual_seed(seed)
-    return Batch(torch.randn(n, OBS, generator=g), torch.rand(n, ACT, generator=g) * 2 - 1,
-                 torch.randn(n, generator=g), torch.randn(n, OBS, generator=g),
-                 (torch.rand(n, generator=g) < 0.2).float())
+    return Batch(
+        torch.randn(n, OBS, generator=g),
+        torch.rand(n, ACT, generator=g) * 2 - 1,
+        torch.randn(n, generator=g),
+        torch.randn(n, OBS, generator=g),
+        (torch.rand(n, generator=g) < 0.2).float(),
+    )
 
 
 def small_demos(n: int = 64, seed: int = 0) -> Demonstrations:
     rng = np.random.default_rng(seed)
-    return Demonstrations(rng.normal(size=(n, OBS)).astype(np.float32),
-                          rng.uniform(-1, 1, (n, ACT)).astype(np.float32),
-                          rng.normal(size=(n, OBS)).astype(np.float32), np.zeros(n, np.float32),
-                          np.zeros(n, np.float32), np.repeat(np.arange(4), n // 4))
+    return Demonstrations(
+        rng.normal(size=(n, OBS)).astype(np.float32),
+        rng.uniform(-1, 1, (n, ACT)).astype(np.float32),
+        rng.normal(size=(n, OBS)).astype(np.float32),
+        np.zeros(n, np.float32),
+        np.zeros(n, np.float32),
+        np.repeat(np.arange(4), n // 4),
+    )
 
 
 def tanh_gaussian_sample(policy, obs, eps):
@@ -57,8 +65,16 @@ def next_normals(algo, count: int, rows: int = B) -> list[torch.Tensor]:
 
 def make_dac(**kw) -> DAC:
     table1 = {"alpha": 2.0, "mu": 100.0, "M": 1.5, **kw}  # Hopper's row of Table 1
-    cfg = DACConfig(hidden=(16, 16), disc_hidden=(16, 16), rnd_hidden=(16, 16), batch_size=B, warmup_steps=0,
-                    rnd_epochs=3, device="cpu", **table1)
+    cfg = DACConfig(
+        hidden=(16, 16),
+        disc_hidden=(16, 16),
+        rnd_hidden=(16, 16),
+        batch_size=B,
+        warmup_steps=0,
+        rnd_epochs=3,
+        device="cpu",
+        **table1,
+    )
     dac = DAC(EnvSpec(OBS, ACT, -np.ones(ACT), np.ones(ACT)), cfg, seed=3)
     dac.set_demonstrations(small_demos())
     return dac
@@ -93,8 +109,9 @@ def test_dac_value_q_policy_losses_equal_equations(twin):
     assert torch.allclose(stats["kl_reward"], kl_reward.mean(), atol=1e-6)
     # and the update moved every trained network
     for name in ("policy", "qf", "vf"):
-        moved = any(not torch.equal(p, q) for p, q in zip(getattr(dac, name).parameters(),
-                                                           getattr(before, name).parameters()))
+        moved = any(
+            not torch.equal(p, q) for p, q in zip(getattr(dac, name).parameters(), getattr(before, name).parameters())
+        )
         assert moved, name
 
 
@@ -166,18 +183,31 @@ def test_dac_mu_factor_multiplies_the_mu_of_eq15():
         make_dac(mu_factor=0.0)
 
 
-
 def observe_random(algo, n: int, seed: int = 0) -> None:
     rng = np.random.default_rng(seed)
     for i in range(n):
-        algo.observe(Transition(i, "test", 0, i, 1, "test", rng.normal(size=OBS).astype(np.float32),
-                                rng.uniform(-1, 1, ACT).astype(np.float32), 0.0, 0.0,
-                                rng.normal(size=OBS).astype(np.float32), False, False))
+        algo.observe(
+            Transition(
+                i,
+                "test",
+                0,
+                i,
+                1,
+                "test",
+                rng.normal(size=OBS).astype(np.float32),
+                rng.uniform(-1, 1, ACT).astype(np.float32),
+                0.0,
+                0.0,
+                rng.normal(size=OBS).astype(np.float32),
+                False,
+                False,
+            )
+        )
 
 
 def row_indicator(dac, obs: torch.Tensor) -> torch.Tensor:
     """Eq. 15 of each state on its own (a batch of one), as the replay stores it."""
-    return torch.stack([dac.support_indicator(obs[i:i + 1])[0] for i in range(obs.shape[0])])
+    return torch.stack([dac.support_indicator(obs[i : i + 1])[0] for i in range(obs.shape[0])])
 
 
 def test_dac_replay_stores_each_states_eq15_indicator_and_the_update_reads_it():
@@ -279,7 +309,8 @@ def test_sac_losses_equal_equations():
     with torch.no_grad():
         a2, logp2 = tanh_gaussian_sample(before.policy, batch.next_obs, eps_next)
         target = batch.rewards + cfg.gamma * (1 - batch.dones) * (
-            before.qf_target(batch.next_obs, a2).min(0).values - alpha * logp2)
+            before.qf_target(batch.next_obs, a2).min(0).values - alpha * logp2
+        )
         q = before.qf(batch.obs, batch.actions)
         expected_q = (0.5 * (q[0] - target) ** 2).mean() + (0.5 * (q[1] - target) ** 2).mean()
     assert torch.allclose(stats["loss/q"], expected_q, atol=1e-4)
@@ -375,8 +406,11 @@ def test_state_dict_round_trip_in_memory_gives_an_independent_equal_algorithm():
         for (k, x), y in zip(m.state_dict().items(), b.modules()[name].state_dict().values()):
             assert torch.equal(x, y), f"{name}.{k}"
     a.update(hand_batch(11))  # moves a only
-    moved = [not torch.equal(x, y) for name, m in a.modules().items()
-             for x, y in zip(m.state_dict().values(), b.modules()[name].state_dict().values())]
+    moved = [
+        not torch.equal(x, y)
+        for name, m in a.modules().items()
+        for x, y in zip(m.state_dict().values(), b.modules()[name].state_dict().values())
+    ]
     assert any(moved)
     b.update(hand_batch(11))
     for name, m in a.modules().items():
@@ -391,11 +425,12 @@ def test_rnd_fit_window_zero_the_default_runs_every_epoch_and_a_window_stops_onc
     for window in (0, 5):
         torch.manual_seed(0)  # the same initial networks
         rnd = RNDSupport(11, (32, 32), out_dim=1, normalize=True)
-        fitted[window] = rnd.fit(demo, epochs=120, lr=1e-3, batch_size=256,
-                                 generator=torch.Generator().manual_seed(1), window=window)
+        fitted[window] = rnd.fit(
+            demo, epochs=120, lr=1e-3, batch_size=256, generator=torch.Generator().manual_seed(1), window=window
+        )
     assert len(fitted[0]) == 120
     assert 10 <= len(fitted[5]) < 120  # converged and stopped early
-    assert fitted[0][:len(fitted[5])] == fitted[5]  # the same fit up to the stop
+    assert fitted[0][: len(fitted[5])] == fitted[5]  # the same fit up to the stop
     assert make_dac().cfg.rnd_fit_window == 0  # the default: the whole fit
     assert make_dac(rnd_fit_window=5).cfg.rnd_fit_window == 5
     with pytest.raises(ValueError, match="rnd_fit_window"):

@@ -18,8 +18,8 @@ import pytest
 import yaml
 
 from dac_ros import bags
-from dac_ros.demos import DemonstrationError, load_demonstrations
 from dac_ros.ros import bag_cli
+from dac_ros.run.demos import DemonstrationError, load_demonstrations
 from dac_ros.types import Transition
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -28,8 +28,9 @@ SHIPPED = sorted(p.parent for p in (ROOT / "bags").glob("*/metadata.yaml"))
 HUMANOID_TRAJECTORIES = 25  # not the paper's 240: ~1.06 MiB per 1000 steps, 240 would be ~250 MiB (bags/README.md)
 
 
-def synthetic_transitions(lengths=(5, 7, 4), task=TASK, obs_dim=4, act_dim=1, seed=0, actor_id="expert",
-                          last_terminated=(True, False, False)) -> list[Transition]:
+def synthetic_transitions(
+    lengths=(5, 7, 4), task=TASK, obs_dim=4, act_dim=1, seed=0, actor_id="expert", last_terminated=(True, False, False)
+) -> list[Transition]:
     """Episodes of random float32 data, with the float32 values a codec most easily gets wrong."""
     rng = np.random.default_rng(seed)
     special = np.array([-0.0, 1e-45, -1e-45, 3.4028235e38, -3.4028235e38, 1.17549435e-38, 0.1], np.float32)
@@ -40,9 +41,23 @@ def synthetic_transitions(lengths=(5, 7, 4), task=TASK, obs_dim=4, act_dim=1, se
             obs[: min(obs_dim, 2)] = special[rng.integers(0, len(special), min(obs_dim, 2))]
             last = step == length - 1
             terminated = last and last_terminated[ep % len(last_terminated)]
-            out.append(Transition(seq, actor_id, ep, step, 3, task, obs, rng.uniform(-3, 3, act_dim).astype(np.float32),
-                                  float(np.float32(rng.standard_normal())), float(np.float32(1.0 + step / 7)),
-                                  rng.standard_normal(obs_dim).astype(np.float32), terminated, last and not terminated))
+            out.append(
+                Transition(
+                    seq,
+                    actor_id,
+                    ep,
+                    step,
+                    3,
+                    task,
+                    obs,
+                    rng.uniform(-3, 3, act_dim).astype(np.float32),
+                    float(np.float32(rng.standard_normal())),
+                    float(np.float32(1.0 + step / 7)),
+                    rng.standard_normal(obs_dim).astype(np.float32),
+                    terminated,
+                    last and not terminated,
+                )
+            )
             seq += 1
     return out
 
@@ -68,8 +83,9 @@ def demo_bag(tmp_path) -> tuple[Path, list[Transition]]:
     return path, ts
 
 
-def raw_bag(path: Path, transitions_bytes: list[bytes], type_name=bags.TRANSITION_TYPE, definition=None,
-            topic=bags.DEMO_TOPIC) -> Path:
+def raw_bag(
+    path: Path, transitions_bytes: list[bytes], type_name=bags.TRANSITION_TYPE, definition=None, topic=bags.DEMO_TOPIC
+) -> Path:
     """A bag of arbitrary CDR payloads (what another party might hand us), bypassing all validation."""
     with bags.BagWriter(path) as w:
         w.add_topic(topic, type_name, [bags.demo_qos(1)], definition=definition)
@@ -79,6 +95,7 @@ def raw_bag(path: Path, transitions_bytes: list[bytes], type_name=bags.TRANSITIO
 
 
 # ---- round trips -----------------------------------------------------------------------------------------
+
 
 def test_write_read_identical_bit_for_bit(demo_bag):
     path, ts = demo_bag
@@ -123,13 +140,15 @@ def test_codec_is_byte_identical_to_mcap_ros2():
     text = (ROOT / "msgs" / "msg" / "Transition.msg").read_text()
     assert bags.msg_fields(text) == bags.TRANSITION_FIELDS
     encode, decode = mcap_ros2_codec(bags.TRANSITION_TYPE, text)
-    ts = synthetic_transitions(lengths=(4,), actor_id="", obs_dim=3, act_dim=2) + \
-        synthetic_transitions(lengths=(2,), actor_id="abcdefg", obs_dim=11, act_dim=3)
+    ts = synthetic_transitions(lengths=(4,), actor_id="", obs_dim=3, act_dim=2) + synthetic_transitions(
+        lengths=(2,), actor_id="abcdefg", obs_dim=11, act_dim=3
+    )
     ts[1].episode_id, ts[2].episode_id = -1, -(2**63)  # int64: an evaluation episode's -1, the extreme
     for t in ts:
         ours = bags.encode_transition(t)
-        theirs = encode({**t.__dict__, "obs": t.obs.tolist(), "action": t.action.tolist(),
-                         "next_obs": t.next_obs.tolist()})
+        theirs = encode(
+            {**t.__dict__, "obs": t.obs.tolist(), "action": t.action.tolist(), "next_obs": t.next_obs.tolist()}
+        )
         assert ours == theirs
         assert_same_transitions([bags.decode_transition(theirs)], [t])
         m = decode(ours)
@@ -150,8 +169,13 @@ def legacy_bag(path: Path, transitions_bytes: list[bytes], type_hash: str | None
     type hash (or `type_hash`) in the channel metadata and metadata.yaml."""
     ((legacy_hash, text),) = bags.LEGACY_TRANSITION_DEFINITIONS.items()
     with bags.BagWriter(path) as w:
-        w.add_topic(bags.DEMO_TOPIC, bags.TRANSITION_TYPE, [bags.demo_qos(1)], definition=text,
-                    type_hash=legacy_hash if type_hash is None else type_hash)
+        w.add_topic(
+            bags.DEMO_TOPIC,
+            bags.TRANSITION_TYPE,
+            [bags.demo_qos(1)],
+            definition=text,
+            type_hash=legacy_hash if type_hash is None else type_hash,
+        )
         for i, data in enumerate(transitions_bytes):
             w.write(bags.DEMO_TOPIC, data, 1_000_000_000 + i)
     return path
@@ -177,8 +201,15 @@ def test_legacy_transition_definition_reads_episode_id_as_int64(tmp_path):
     assert bags.read_transitions(legacy_bag(tmp_path / "nohash", [bags.encode_transition(ts[0])], type_hash=""))
     encode_u64, _ = mcap_ros2_codec(bags.TRANSITION_TYPE, text)
     t = ts[0]
-    data = encode_u64({**t.__dict__, "episode_id": 2**64 - 1, "obs": t.obs.tolist(), "action": t.action.tolist(),
-                       "next_obs": t.next_obs.tolist()})
+    data = encode_u64(
+        {
+            **t.__dict__,
+            "episode_id": 2**64 - 1,
+            "obs": t.obs.tolist(),
+            "action": t.action.tolist(),
+            "next_obs": t.next_obs.tolist(),
+        }
+    )
     (got,) = bags.read_transitions(legacy_bag(tmp_path / "minus1", [data]))
     assert got.episode_id == -1
 
@@ -187,8 +218,10 @@ def test_shipped_bags_carry_a_known_transition_definition():
     """Each of bags/*/ holds the current definition with its hash, or a legacy one with its hash, verbatim."""
     from mcap.reader import make_reader
 
-    known = {bags.type_description_hash(bags.TRANSITION_TYPE): (ROOT / "msgs" / "msg" / "Transition.msg").read_text(),
-             **bags.LEGACY_TRANSITION_DEFINITIONS}
+    known = {
+        bags.type_description_hash(bags.TRANSITION_TYPE): (ROOT / "msgs" / "msg" / "Transition.msg").read_text(),
+        **bags.LEGACY_TRANSITION_DEFINITIONS,
+    }
     for bag in SHIPPED:
         with open(next(bag.glob("*.mcap")), "rb") as f:
             summary = make_reader(f).get_summary()
@@ -205,7 +238,7 @@ def test_read_demonstrations_and_load_demonstrations(demo_bag):
     assert np.array_equal(d.actions, np.stack([t.action for t in ts]))
     assert d.dones.tolist() == [float(t.terminated) for t in ts]
     assert d.returns[1] == pytest.approx(sum(t.true_reward for t in ts if t.episode_id == 1))
-    two = load_demonstrations(path, obs_dim=4, act_dim=1, trajectories=2)  # dac_ros.demos dispatches here
+    two = load_demonstrations(path, obs_dim=4, act_dim=1, trajectories=2)  # dac_ros.run.demos dispatches here
     assert two.n_trajectories == 2 and len(two) == 12
 
 
@@ -271,8 +304,10 @@ def test_message_definition_concatenates_dependencies_as_rosbag2():
         stamp = bags.find_msg_file("builtin_interfaces/msg/Time").read_text()
     except bags.UnknownMessageTypeError:
         pytest.skip("std_msgs/builtin_interfaces .msg files not installed (run scripts/setup.sh)")
-    assert bags.message_definition("std_msgs/msg/Header") == \
-        header + "\n" + "=" * 80 + "\n" + "MSG: builtin_interfaces/Time\n" + stamp
+    assert (
+        bags.message_definition("std_msgs/msg/Header")
+        == header + "\n" + "=" * 80 + "\n" + "MSG: builtin_interfaces/Time\n" + stamp
+    )
 
 
 def test_bag_of_a_nested_type_round_trips_through_both_readers(tmp_path):
@@ -297,6 +332,7 @@ def test_bag_of_a_nested_type_round_trips_through_both_readers(tmp_path):
 
 # ---- the independent rosbags package ---------------------------------------------------------------------
 
+
 def rosbags_typestore(definitions: dict[str, str] | None = None):
     """rosbags' Jazzy types plus dac_msgs registered from the .msg text (nothing of dac_ros used); a dac_msgs
     type in `definitions` (type name: .msg text, e.g. what a bag carries) from that text instead."""
@@ -319,8 +355,9 @@ def test_type_hashes_are_the_ones_rosbags_computes():
         assert rosbags_typestore({bags.TRANSITION_TYPE: text}).hash_rihs01(bags.TRANSITION_TYPE) == legacy_hash
 
 
-@pytest.mark.parametrize("bag", ["freshly-written", *SHIPPED], ids=lambda b: str(b if isinstance(b, str) else
-                                                                                   b.relative_to(ROOT)))
+@pytest.mark.parametrize(
+    "bag", ["freshly-written", *SHIPPED], ids=lambda b: str(b if isinstance(b, str) else b.relative_to(ROOT))
+)
 def test_rosbags_reads_every_message(bag, tmp_path):
     """Always at least the freshly written bag, plus every shipped bags/*/ (none are skipped)."""
     from rosbags.rosbag2 import Reader
@@ -342,8 +379,15 @@ def test_rosbags_reads_every_message(bag, tmp_path):
                 decoded.append(msg)
     assert len(decoded) == len(ours)
     for m, t in zip(decoded, ours):
-        assert (m.seq, m.actor_id, m.episode_id, m.step, m.task, m.terminated, m.truncated) == \
-            (t.seq, t.actor_id, t.episode_id, t.step, t.task, t.terminated, t.truncated)
+        assert (m.seq, m.actor_id, m.episode_id, m.step, m.task, m.terminated, m.truncated) == (
+            t.seq,
+            t.actor_id,
+            t.episode_id,
+            t.step,
+            t.task,
+            t.terminated,
+            t.truncated,
+        )
         assert m.obs.tobytes() == t.obs.tobytes() and m.action.tobytes() == t.action.tobytes()
         assert m.next_obs.tobytes() == t.next_obs.tobytes()
         assert np.float32(m.reward) == np.float32(t.reward) and np.float32(m.true_reward) == np.float32(t.true_reward)
@@ -365,6 +409,7 @@ def test_reads_a_bag_written_by_rosbags(tmp_path):
 
 # ---- info --------------------------------------------------------------------------------------------------
 
+
 def test_bag_info_and_cli_info(demo_bag, capsys):
     path, ts = demo_bag
     info = bags.bag_info(path)
@@ -383,6 +428,7 @@ def test_bag_info_and_cli_info(demo_bag, capsys):
 
 # ---- bad bags: each raises its documented error; info and play exit 1 with the message ---------------------
 
+
 def _truncated(tmp_path, demo):
     f = demo / "demo_0.mcap"
     f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
@@ -392,7 +438,7 @@ def _truncated(tmp_path, demo):
 def _corrupted(tmp_path, demo):
     f = demo / "demo_0.mcap"
     data = bytearray(f.read_bytes())
-    data[len(data) // 3: len(data) // 3 + 8] = b"\xa5" * 8  # inside the zstd chunk
+    data[len(data) // 3 : len(data) // 3 + 8] = b"\xa5" * 8  # inside the zstd chunk
     f.write_bytes(bytes(data))
     return demo
 
@@ -431,19 +477,24 @@ def _unknown_type(tmp_path, demo):
 
 def _old_definition(tmp_path, demo):
     text = (ROOT / "msgs" / "msg" / "Transition.msg").read_text().replace("float32 true_reward", "# removed")
-    return raw_bag(tmp_path / "old", [bags.encode_transition(t) for t in demo_bag_transitions()],
-                   definition=text)
+    return raw_bag(tmp_path / "old", [bags.encode_transition(t) for t in demo_bag_transitions()], definition=text)
 
 
 def _legacy_other_hash(tmp_path, demo):
-    return legacy_bag(tmp_path / "legacyhash", [bags.encode_transition(t) for t in demo_bag_transitions()],
-                      type_hash="RIHS01_" + "0" * 64)
+    return legacy_bag(
+        tmp_path / "legacyhash",
+        [bags.encode_transition(t) for t in demo_bag_transitions()],
+        type_hash="RIHS01_" + "0" * 64,
+    )
 
 
 def _legacy_changed(tmp_path, demo):
     (text,) = bags.LEGACY_TRANSITION_DEFINITIONS.values()
-    return raw_bag(tmp_path / "legacychanged", [bags.encode_transition(t) for t in demo_bag_transitions()],
-                   definition=text.replace("uint32 step", "uint64 step"))
+    return raw_bag(
+        tmp_path / "legacychanged",
+        [bags.encode_transition(t) for t in demo_bag_transitions()],
+        definition=text.replace("uint32 step", "uint64 step"),
+    )
 
 
 def _nan(tmp_path, demo):
@@ -487,8 +538,11 @@ BAD_BAGS = {  # name: (make, error class, words the message must contain)
     "unknown message type": (_unknown_type, bags.UnknownMessageTypeError, "unknown message type 'my_msgs/msg/Other'"),
     "other Transition definition": (_old_definition, bags.UnknownMessageTypeError, "this dac_ros reads"),
     "legacy definition, other hash": (_legacy_other_hash, bags.UnknownMessageTypeError, "but its type hash is"),
-    "changed legacy definition": (_legacy_changed, bags.UnknownMessageTypeError,
-                                  "extra: uint64 episode_id, uint64 step"),
+    "changed legacy definition": (
+        _legacy_changed,
+        bags.UnknownMessageTypeError,
+        "extra: uint64 episode_id, uint64 step",
+    ),
     "NaN in a demo": (_nan, bags.NonFiniteDemoError, "next_obs[2] is nan"),
     "Inf in a demo": (_inf_reward, bags.NonFiniteDemoError, "reward is inf"),
     "duplicated seq": (_duplicate_seq, bags.MalformedDemoError, "duplicated sequence number 3"),
@@ -557,6 +611,7 @@ def test_console_script_info_exits_nonzero_on_a_bad_bag(demo_bag, tmp_path):
 
 # ---- play pacing without DDS -------------------------------------------------------------------------------
 
+
 class _FakePublisher:
     def __init__(self):
         self.sent = []
@@ -573,18 +628,31 @@ def test_play_pacing_rate_and_start_offset(tmp_path):
     for rate, offset, expect_n, min_s in ((0, 0.0, 10, 0.0), (2.0, 0.0, 10, 0.17), (1.0, 0.2, 5, 0.15)):
         pub = _FakePublisher()
         a = argparse.Namespace(bag=str(tmp_path / "p"), rate=rate)
-        published, n_demos, last = bag_cli._play_once(a, {bags.DEMO_TOPIC: bags.TRANSITION_TYPE},
-                                                      {bags.DEMO_TOPIC: pub}, info["start_ns"] + int(offset * 1e9),
-                                                      stop)
+        published, n_demos, last = bag_cli._play_once(
+            a,
+            {bags.DEMO_TOPIC: bags.TRANSITION_TYPE},
+            {bags.DEMO_TOPIC: pub},
+            info["start_ns"] + int(offset * 1e9),
+            stop,
+        )
         assert published == n_demos == len(pub.sent) == expect_n and last == 9
         assert [bags.decode_transition(d).seq for _, d in pub.sent] == list(range(10 - expect_n, 10))
         assert pub.sent[-1][0] - pub.sent[0][0] >= min_s
     stop.event.set()  # a stop request ends a pass at once
-    assert bag_cli._play_once(argparse.Namespace(bag=str(tmp_path / "p"), rate=0), {bags.DEMO_TOPIC: "x"},
-                              {bags.DEMO_TOPIC: _FakePublisher()}, 0, stop)[0] == 0
+    assert (
+        bag_cli._play_once(
+            argparse.Namespace(bag=str(tmp_path / "p"), rate=0),
+            {bags.DEMO_TOPIC: "x"},
+            {bags.DEMO_TOPIC: _FakePublisher()},
+            0,
+            stop,
+        )[0]
+        == 0
+    )
 
 
 # ---- scripts/make_demo_bag.py ------------------------------------------------------------------------------
+
 
 def _make_demo_bag_module():
     spec = importlib.util.spec_from_file_location("make_demo_bag", ROOT / "scripts" / "make_demo_bag.py")
@@ -595,10 +663,10 @@ def _make_demo_bag_module():
 
 @pytest.fixture(scope="module")
 def expert_checkpoint(tmp_path_factory):
-    """An (untrained) SAC TrainingCore checkpoint, as dac_ros.experts saves the chosen expert."""
+    """An (untrained) SAC TrainingCore checkpoint, as dac_ros.experiments.experts saves the chosen expert."""
     from dac_ros.config import config_for
-    from dac_ros.core import TrainingCore
     from dac_ros.envs import env_spec
+    from dac_ros.run.core import TrainingCore
 
     core = TrainingCore(env_spec(TASK), "sac", seed=11, algo_config=config_for("sac", TASK, {"hidden": (16, 16)}))
     path = tmp_path_factory.mktemp("expert") / "best"
@@ -607,13 +675,32 @@ def expert_checkpoint(tmp_path_factory):
 
 
 def test_make_demo_bag_from_an_expert_checkpoint(expert_checkpoint, tmp_path, capsys):
-    from dac_ros.actor import PolicyActor
+    from dac_ros.run.actor import PolicyActor
 
     ckpt, core = expert_checkpoint
     script = _make_demo_bag_module()
     out = tmp_path / "ip_expert"
-    assert script.main(["--task", TASK, "--checkpoint", str(ckpt), "--trajectories", "4", "--seed", "3",
-                        "--reward-delay", "3", "--deterministic", "--out", str(out), "--quiet"]) == 0
+    assert (
+        script.main(
+            [
+                "--task",
+                TASK,
+                "--checkpoint",
+                str(ckpt),
+                "--trajectories",
+                "4",
+                "--seed",
+                "3",
+                "--reward-delay",
+                "3",
+                "--deterministic",
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert "Demonstrations:" in capsys.readouterr().out
     ts = bags.read_transitions(out)
     info = bags.bag_info(out)
@@ -642,13 +729,29 @@ def test_make_demo_bag_stochastic_expert_is_reproducible(expert_checkpoint, tmp_
     script = _make_demo_bag_module()
     runs = []
     for name in ("a", "b"):
-        assert script.main(["--task", TASK, "--checkpoint", str(expert_checkpoint[0]), "--trajectories", "3",
-                            "--seed", "4", "--out", str(tmp_path / name), "--quiet"]) == 0
+        assert (
+            script.main(
+                [
+                    "--task",
+                    TASK,
+                    "--checkpoint",
+                    str(expert_checkpoint[0]),
+                    "--trajectories",
+                    "3",
+                    "--seed",
+                    "4",
+                    "--out",
+                    str(tmp_path / name),
+                    "--quiet",
+                ]
+            )
+            == 0
+        )
         runs.append(bags.read_transitions(tmp_path / name))
     assert_same_transitions(runs[1], runs[0])
     assert bags.bag_info(tmp_path / "a")["custom_data"]["policy"].startswith("stochastic")
     _, core = expert_checkpoint
-    from dac_ros.actor import PolicyActor
+    from dac_ros.run.actor import PolicyActor
 
     policy_mean = PolicyActor(core.spec)
     policy_mean.load_weights(core.weights())
@@ -657,8 +760,8 @@ def test_make_demo_bag_stochastic_expert_is_reproducible(expert_checkpoint, tmp_
 
 
 def test_exported_policy_only_expert_records_the_same_bag(expert_checkpoint, tmp_path):
-    from dac_ros.checkpoint import CheckpointError
-    from dac_ros.experts import export_policy
+    from dac_ros.experiments.experts import export_policy
+    from dac_ros.run.checkpoint import CheckpointError
 
     ckpt, _ = expert_checkpoint
     slim = tmp_path / "shipped" / "best"
@@ -668,8 +771,24 @@ def test_exported_policy_only_expert_records_the_same_bag(expert_checkpoint, tmp
     assert (slim / "tensors.safetensors").stat().st_size < (ckpt / "tensors.safetensors").stat().st_size / 5
     script = _make_demo_bag_module()
     for name, src in (("full", ckpt), ("slim", slim)):
-        assert script.main(["--task", TASK, "--checkpoint", str(src), "--trajectories", "2", "--seed", "5",
-                            "--out", str(tmp_path / name), "--quiet"]) == 0
+        assert (
+            script.main(
+                [
+                    "--task",
+                    TASK,
+                    "--checkpoint",
+                    str(src),
+                    "--trajectories",
+                    "2",
+                    "--seed",
+                    "5",
+                    "--out",
+                    str(tmp_path / name),
+                    "--quiet",
+                ]
+            )
+            == 0
+        )
     assert_same_transitions(bags.read_transitions(tmp_path / "slim"), bags.read_transitions(tmp_path / "full"))
     with pytest.raises(CheckpointError, match="not a TrainingCore checkpoint"):
         export_policy(tmp_path / "nothing", tmp_path / "out")
@@ -688,8 +807,20 @@ def test_make_demo_bag_random_policy_and_errors(tmp_path, capsys):
 
 def test_make_demo_bag_rejects_an_expert_of_another_task(expert_checkpoint, tmp_path, capsys):
     script = _make_demo_bag_module()
-    assert script.main(["--task", "Pendulum-v1", "--checkpoint", str(expert_checkpoint[0]),
-                        "--out", str(tmp_path / "p"), "--quiet"]) == 1
+    assert (
+        script.main(
+            [
+                "--task",
+                "Pendulum-v1",
+                "--checkpoint",
+                str(expert_checkpoint[0]),
+                "--out",
+                str(tmp_path / "p"),
+                "--quiet",
+            ]
+        )
+        == 1
+    )
     assert "an expert for 'InvertedPendulum-v5', not 'Pendulum-v1'" in capsys.readouterr().err
 
 
@@ -701,15 +832,31 @@ def test_make_demo_bag_from_a_live_recording(tmp_path):
     rec = raw_bag(tmp_path / "rec", [bags.encode_transition(t) for t in recorded], topic="/dac/transitions")
     script = _make_demo_bag_module()
     out = tmp_path / "demo"
-    assert script.main(["--task", TASK, "--from-recording", str(rec), "--trajectories", "2", "--out", str(out),
-                        "--quiet"]) == 0
+    assert (
+        script.main(["--task", TASK, "--from-recording", str(rec), "--trajectories", "2", "--out", str(out), "--quiet"])
+        == 0
+    )
     info = bags.bag_info(out)
     assert info["topics"][0]["name"] == bags.DEMO_TOPIC
     assert [tr["episode_id"] for tr in info["demonstrations"]["trajectories"]] == [1, 2]
     assert_same_transitions(bags.read_transitions(out), [t for t in ts if t.episode_id in (1, 2)])
     assert yaml.safe_load(info["custom_data"]["source_custom_data"]) == {}
-    assert script.main(["--task", TASK, "--from-recording", str(rec), "--trajectories", "3", "--out",
-                        str(tmp_path / "x"), "--quiet"]) == 1
+    assert (
+        script.main(
+            [
+                "--task",
+                TASK,
+                "--from-recording",
+                str(rec),
+                "--trajectories",
+                "3",
+                "--out",
+                str(tmp_path / "x"),
+                "--quiet",
+            ]
+        )
+        == 1
+    )
 
 
 def test_shipped_bags_fit_the_size_budget():

@@ -131,12 +131,25 @@ def test_play_to_early_and_late_subscribers_and_record(tmp_path, procs):
     early = start("early listener", sys.executable, str(script), str(tmp_path / "early.json"), str(n), "120")
     recorder = start("recorder", dac_bag, "record", "-o", str(tmp_path / "rec"), bags.DEMO_TOPIC, "/dac/status")
     early.wait_for("ready", 60)
-    player = start("player", dac_bag, "play", str(bag), "--rate", "0", "--wait-for-subscribers", "2",
-                   "--wait-timeout", "90", "--linger", "120")
+    player = start(
+        "player",
+        dac_bag,
+        "play",
+        str(bag),
+        "--rate",
+        "0",
+        "--wait-for-subscribers",
+        "2",
+        "--wait-timeout",
+        "90",
+        "--linger",
+        "120",
+    )
     player.wait_for(f"published {n} messages ({n} demonstration transitions)", 120)
     late = start("late listener", sys.executable, str(script), str(tmp_path / "late.json"), str(n), "90")
-    late_recorder = start("late recorder", dac_bag, "record", "-o", str(tmp_path / "rec_late"), bags.DEMO_TOPIC,
-                          "--max-messages", str(k))
+    late_recorder = start(
+        "late recorder", dac_bag, "record", "-o", str(tmp_path / "rec_late"), bags.DEMO_TOPIC, "--max-messages", str(k)
+    )
 
     for listener, file in ((early, "early.json"), (late, "late.json")):
         assert listener.wait(120) == 0, listener.output()
@@ -161,8 +174,9 @@ def test_play_to_early_and_late_subscribers_and_record(tmp_path, procs):
 
     store = rosbags_typestore()
     with Reader(tmp_path / "rec") as reader:  # the recording is a rosbag2 bag for an independent reader too
-        seqs = [store.deserialize_cdr(raw, c.msgtype).seq for c, _, raw in reader.messages()
-                if c.topic == bags.DEMO_TOPIC]
+        seqs = [
+            store.deserialize_cdr(raw, c.msgtype).seq for c, _, raw in reader.messages() if c.topic == bags.DEMO_TOPIC
+        ]
     assert seqs == list(range(n))
 
     player.p.send_signal(signal.SIGTERM)  # lingering: stops at once, cleanly
@@ -175,8 +189,13 @@ def test_cdr_codec_matches_rclpy_serialization():
 
     for t in synthetic_transitions(lengths=(3,), actor_id="actor-é", obs_dim=5, act_dim=2):
         msg = deserialize_message(bags.encode_transition(t), TransitionMsg)
-        assert (msg.seq, msg.actor_id, msg.step, msg.task, msg.truncated) == (t.seq, t.actor_id, t.step, t.task,
-                                                                                t.truncated)
+        assert (msg.seq, msg.actor_id, msg.step, msg.task, msg.truncated) == (
+            t.seq,
+            t.actor_id,
+            t.step,
+            t.task,
+            t.truncated,
+        )
         assert np.asarray(msg.next_obs, np.float32).tobytes() == t.next_obs.tobytes()
         assert np.float32(msg.reward) == np.float32(t.reward)
         back = bags.decode_transition(serialize_message(msg))  # rclpy's bytes (its padding is not zeroed)

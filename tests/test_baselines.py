@@ -15,6 +15,8 @@ import pytest
 import torch
 from torch.nn import functional as F
 
+from dac_ros.algos.common.networks import TanhGaussianPolicy
+from dac_ros.algos.common.prioritized import PrioritizedBatch, PrioritizedReplay, SumTree
 from dac_ros.algos.ddpgfd import DDPGfD, NStepBuilder, StepRecord, demonstration_records
 from dac_ros.algos.gail import GAIL
 from dac_ros.algos.onpolicy import Rollout, compute_gae, ppo_policy_loss
@@ -22,8 +24,6 @@ from dac_ros.algos.pofd import POfD, POfDBC, bc_loss, pofd_reward
 from dac_ros.algos.trpo import conjugate_gradient, flat_grad, gaussian_kl, surrogate_objective, trpo_step
 from dac_ros.config import DDPGfDConfig, GAILConfig, POfDBCConfig, POfDConfig, RunConfig, config_for
 from dac_ros.envs import EnvSpec
-from dac_ros.networks import TanhGaussianPolicy
-from dac_ros.prioritized import PrioritizedBatch, PrioritizedReplay, SumTree
 from dac_ros.types import Demonstrations, Transition
 
 TASK = "InvertedPendulum-v5"
@@ -34,9 +34,21 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def transition(seq, episode, step, obs, action, reward, next_obs, terminated=False, truncated=False, version=1):
-    return Transition(seq, "a0", episode, step, version, TASK, np.asarray(obs, dtype=np.float32),
-                      np.asarray(action, dtype=np.float32), float(reward), float(reward),
-                      np.asarray(next_obs, dtype=np.float32), terminated, truncated)
+    return Transition(
+        seq,
+        "a0",
+        episode,
+        step,
+        version,
+        TASK,
+        np.asarray(obs, dtype=np.float32),
+        np.asarray(action, dtype=np.float32),
+        float(reward),
+        float(reward),
+        np.asarray(next_obs, dtype=np.float32),
+        terminated,
+        truncated,
+    )
 
 
 def random_demos(obs_dim=2, act_dim=1, n_traj=3, length=20, seed=0) -> Demonstrations:
@@ -46,8 +58,18 @@ def random_demos(obs_dim=2, act_dim=1, n_traj=3, length=20, seed=0) -> Demonstra
         obs = rng.normal(size=obs_dim)
         for k in range(length):
             nxt = rng.normal(size=obs_dim)
-            ts.append(transition(seq, ep, k, obs, rng.uniform(-1.5, 1.5, act_dim), rng.normal(), nxt,
-                                 terminated=(k == length - 1 and ep == 0)))
+            ts.append(
+                transition(
+                    seq,
+                    ep,
+                    k,
+                    obs,
+                    rng.uniform(-1.5, 1.5, act_dim),
+                    rng.normal(),
+                    nxt,
+                    terminated=(k == length - 1 and ep == 0),
+                )
+            )
             obs, seq = nxt, seq + 1
     return Demonstrations.from_transitions(ts)
 
@@ -86,10 +108,15 @@ def test_rollout_chains_only_consecutive_steps_of_one_episode_and_drops_foreign_
     algo.set_demonstrations(random_demos())
     o = np.zeros(2)
     algo.observe(transition(0, 0, 0, o, [0.0], 1, o, version=0))  # warm-up: not from pi, dropped
-    script = [(0, 0, False, False), (0, 1, True, False),  # episode 0 terminates at its step 1
-              (1, 0, False, False), (1, 1, False, True),  # episode 1 is truncated at its step 1
-              (2, 0, False, False), (2, 2, False, False),  # a gap (step 1 lost)
-              (3, 0, False, False)]
+    script = [
+        (0, 0, False, False),
+        (0, 1, True, False),  # episode 0 terminates at its step 1
+        (1, 0, False, False),
+        (1, 1, False, True),  # episode 1 is truncated at its step 1
+        (2, 0, False, False),
+        (2, 2, False, False),  # a gap (step 1 lost)
+        (3, 0, False, False),
+    ]
     for k, (ep, st, term, trunc) in enumerate(script):
         algo.observe(transition(k, ep, st, o + k, [0.1], 1.0, o + k + 1, term, trunc))
     data = algo.rollout()
@@ -110,8 +137,9 @@ def test_ppo_clipped_surrogate_matches_numpy():
     expected = np.mean(np.maximum(-adv * ratio, -adv * np.clip(ratio, 0.8, 1.2)))
     loss, r = ppo_policy_loss(torch.tensor(logp), torch.tensor(logp_old), torch.tensor(adv), 0.2)
     assert loss.item() == pytest.approx(expected, rel=1e-12)
-    assert surrogate_objective(torch.tensor(logp), torch.tensor(logp_old), torch.tensor(adv)).item() == \
-        pytest.approx(np.mean(ratio * adv), rel=1e-12)
+    assert surrogate_objective(torch.tensor(logp), torch.tensor(logp_old), torch.tensor(adv)).item() == pytest.approx(
+        np.mean(ratio * adv), rel=1e-12
+    )
 
 
 def test_gaussian_kl_matches_closed_form_and_monte_carlo_of_the_squashed_policy():
@@ -119,8 +147,10 @@ def test_gaussian_kl_matches_closed_form_and_monte_carlo_of_the_squashed_policy(
     m0, m1 = torch.tensor([[0.3, -0.2]]), torch.tensor([[0.1, 0.4]])
     s0, s1 = torch.tensor([[0.5, 1.2]]), torch.tensor([[0.8, 0.9]])
     kl = gaussian_kl(m0, s0.log(), m1, s1.log()).item()
-    closed = sum(math.log(b / a) + (a * a + (x - y) ** 2) / (2 * b * b) - 0.5
-                 for a, b, x, y in zip(s0[0].tolist(), s1[0].tolist(), m0[0].tolist(), m1[0].tolist()))
+    closed = sum(
+        math.log(b / a) + (a * a + (x - y) ** 2) / (2 * b * b) - 0.5
+        for a, b, x, y in zip(s0[0].tolist(), s1[0].tolist(), m0[0].tolist(), m1[0].tolist())
+    )
     assert kl == pytest.approx(closed, rel=1e-6)
     # tanh is a bijection: the KL of the squashed distributions is the same (Monte Carlo in action space).
     u = m0 + s0 * torch.randn(200_000, 2)
@@ -160,7 +190,7 @@ def test_trpo_conjugate_gradient_solves_the_fisher_system_and_the_step_fits_the_
         chunks, off = [], 0
         for s in shapes:
             n = math.prod(s)
-            chunks.append(theta[off:off + n].reshape(s))
+            chunks.append(theta[off : off + n].reshape(s))
             off += n
         state = dict(zip([k for k, _ in policy.named_parameters()], chunks))
         mean, log_std = _dist_with(state, obs)
@@ -184,7 +214,7 @@ def test_trpo_conjugate_gradient_solves_the_fisher_system_and_the_step_fits_the_
     assert 0 < kl_after.item() <= 0.015 and after.item() > before.item()
     # 0.5 s' F s = delta for the full step s; the taken step is a fraction f of it.
     frac = stats["trpo/step_fraction"].item()
-    assert 0.5 * (step @ fisher @ step).item() == pytest.approx(0.01 * frac ** 2, rel=1e-3)
+    assert 0.5 * (step @ fisher @ step).item() == pytest.approx(0.01 * frac**2, rel=1e-3)
 
 
 def _dist_with(state: dict, obs: torch.Tensor):
@@ -280,8 +310,15 @@ def test_value_targets_are_standardised_by_running_stats_and_gae_uses_de_standar
         with torch.no_grad():
             values = probe.vf(rollout.obs) * std + mean
             next_values = probe.vf(rollout.next_obs) * std + mean
-            _, returns = compute_gae(rollout.rewards, values, next_values, rollout.dones, rollout.continues,
-                                     algo.cfg.gamma, algo.cfg.gae_lambda)
+            _, returns = compute_gae(
+                rollout.rewards,
+                values,
+                next_values,
+                rollout.dones,
+                rollout.continues,
+                algo.cfg.gamma,
+                algo.cfg.gae_lambda,
+            )
         seen.append(returns.double())
         algo.update(rollout)
         everything = torch.cat(seen)
@@ -290,8 +327,9 @@ def test_value_targets_are_standardised_by_running_stats_and_gae_uses_de_standar
         assert got_std == pytest.approx(everything.std(unbiased=False).item(), rel=1e-9)
     # V's output is in standardised units: values_of maps it back to returns.
     with torch.no_grad():
-        np.testing.assert_allclose(algo.values_of(data.obs).numpy(),
-                                   (algo.vf(data.obs) * got_std + got_mean).numpy(), rtol=1e-6)
+        np.testing.assert_allclose(
+            algo.values_of(data.obs).numpy(), (algo.vf(data.obs) * got_std + got_mean).numpy(), rtol=1e-6
+        )
     off = tiny_onpolicy(POfD, POfDConfig, lambda1=0.0, value_norm=False)
     off.set_demonstrations(random_demos())
     off.update(data._replace(rewards=data.rewards - 300.0))
@@ -324,8 +362,7 @@ def test_bc_term_is_the_tanh_gaussian_negative_log_likelihood():
 @pytest.mark.parametrize("optimizer", ["trpo", "ppo"])
 def test_pofd_bc_adds_the_weighted_bc_loss_and_cloning_moves_the_policy_to_the_demonstration(optimizer):
     demos = random_demos(n_traj=1, length=1)  # one expert pair: every BC sample is that pair
-    algo = tiny_onpolicy(POfDBC, POfDBCConfig, bc_weight=3.0, bc_batch_size=16, policy_optimizer=optimizer,
-                         max_kl=0.05)
+    algo = tiny_onpolicy(POfDBC, POfDBCConfig, bc_weight=3.0, bc_batch_size=16, policy_optimizer=optimizer, max_kl=0.05)
     algo.set_demonstrations(demos)
     s_e, a_e = torch.as_tensor(demos.obs), torch.as_tensor(demos.actions)
     data = hand_rollout()
@@ -345,8 +382,17 @@ def test_pofd_bc_adds_the_weighted_bc_loss_and_cloning_moves_the_policy_to_the_d
 
 # ---- DDPGfD -----------------------------------------------------------------------------------------------
 def tiny_ddpgfd(**overrides) -> DDPGfD:
-    base = dict(hidden=(8, 8), batch_size=4, replay_size=16, n_step=3, gamma=0.9, device="cpu",
-                critic_l2=0.01, actor_l2=0.02, n_step_loss_weight=0.7)
+    base = dict(
+        hidden=(8, 8),
+        batch_size=4,
+        replay_size=16,
+        n_step=3,
+        gamma=0.9,
+        device="cpu",
+        critic_l2=0.01,
+        actor_l2=0.02,
+        n_step_loss_weight=0.7,
+    )
     base.update(overrides)
     return DDPGfD(EnvSpec(2, 1, LOW, HIGH), DDPGfDConfig(**base), seed=0)
 
@@ -357,10 +403,19 @@ def test_ddpgfd_losses_are_weighted_1_step_and_n_step_td_plus_l2():
     g = torch.Generator().manual_seed(8)
     b = 4
     batch = PrioritizedBatch(
-        torch.randn(b, 2, generator=g), torch.rand(b, 1, generator=g) * 3 - 1.5, torch.randn(b, generator=g),
-        torch.randn(b, 2, generator=g), torch.tensor([0.0, 1.0, 0.0, 0.0]), torch.randn(b, generator=g),
-        torch.randn(b, 2, generator=g), torch.tensor([0.0, 1.0, 1.0, 0.0]), torch.tensor([0.729, 0.81, 0.9, 0.729]),
-        torch.tensor([1.0, 0.5, 0.25, 0.8]), torch.tensor([0, 1, 6, 7]), torch.tensor([1.0, 1.0, 0.0, 0.0]))
+        torch.randn(b, 2, generator=g),
+        torch.rand(b, 1, generator=g) * 3 - 1.5,
+        torch.randn(b, generator=g),
+        torch.randn(b, 2, generator=g),
+        torch.tensor([0.0, 1.0, 0.0, 0.0]),
+        torch.randn(b, generator=g),
+        torch.randn(b, 2, generator=g),
+        torch.tensor([0.0, 1.0, 1.0, 0.0]),
+        torch.tensor([0.729, 0.81, 0.9, 0.729]),
+        torch.tensor([1.0, 0.5, 0.25, 0.8]),
+        torch.tensor([0, 1, 6, 7]),
+        torch.tensor([1.0, 1.0, 0.0, 0.0]),
+    )
     before = copy.deepcopy(algo)
     stats = algo.update(batch)
     with torch.no_grad():
@@ -381,7 +436,7 @@ def test_ddpgfd_losses_are_weighted_1_step_and_n_step_td_plus_l2():
     # priorities from the 1-step TD errors, with the demonstration bonus on indices 0 and 1
     cfg = algo.cfg
     p = np.abs(y1 - q) + cfg.per_eps + cfg.per_eps_demo * np.array([1, 1, 0, 0])
-    np.testing.assert_allclose(algo.replay.tree.leaves[[0, 1, 6, 7]], p ** cfg.per_alpha, rtol=1e-5)
+    np.testing.assert_allclose(algo.replay.tree.leaves[[0, 1, 6, 7]], p**cfg.per_alpha, rtol=1e-5)
 
 
 def rec(ep, step, r, term=False, trunc=False, obs=None):
@@ -403,10 +458,9 @@ def test_n_step_returns_on_a_scripted_stream_with_termination_truncation_and_gap
     start = [(r[0][0]) for r in rows]
     assert start == [0, 1, 2, 3, 4, 10, 11, 20]
     n_ret = [r[5] for r in rows]
-    expected = [1 + g * 2 + g * g * 3, 2 + g * 3 + g * g * 4, 3 + g * 4 + g * g * 5, 4 + g * 5, 5,
-                10 + g * 20, 20, 7]
+    expected = [1 + g * 2 + g * g * 3, 2 + g * 3 + g * g * 4, 3 + g * 4 + g * g * 5, 4 + g * 5, 5, 10 + g * 20, 20, 7]
     np.testing.assert_allclose(n_ret, expected)
-    np.testing.assert_allclose([r[8] for r in rows], [g ** 3, g ** 3, g ** 3, g ** 2, g, g ** 2, g, g])
+    np.testing.assert_allclose([r[8] for r in rows], [g**3, g**3, g**3, g**2, g, g**2, g, g])
     assert [r[7] for r in rows] == [0, 0, 1, 1, 1, 0, 0, 0]  # terminal inside the window: no bootstrap
     np.testing.assert_allclose([r[6][0] for r in rows], [2.5, 3.5, 4.5, 4.5, 4.5, 11.5, 11.5, 20.5])
     assert [r[4] for r in rows] == [0, 0, 0, 0, 1, 0, 0, 0]  # 1-step done only for the terminal step
@@ -420,9 +474,11 @@ def test_ddpgfd_observe_builds_n_step_rows_and_demonstrations_are_segmented():
     algo.set_demonstrations(demos)
     assert algo.replay.n_demo == 6
     r = demos.rewards
-    np.testing.assert_allclose(algo.replay.n_rewards[:6].numpy(),
-                               [r[0] + .5 * r[1], r[1] + .5 * r[2], r[2], r[3] + .5 * r[4], r[4] + .5 * r[5], r[5]],
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        algo.replay.n_rewards[:6].numpy(),
+        [r[0] + 0.5 * r[1], r[1] + 0.5 * r[2], r[2], r[3] + 0.5 * r[4], r[4] + 0.5 * r[5], r[5]],
+        rtol=1e-6,
+    )
     np.testing.assert_array_equal(algo.replay.n_dones[:6].numpy(), [0, 1, 1, 0, 0, 0])
     for k in range(4):
         algo.observe(transition(k, 0, k, [k, 0], [0.0], 1.0, [k + 1, 0], terminated=(k == 3)))
@@ -480,21 +536,21 @@ def test_priorities_from_td_errors_set_sampling_frequencies_proportional_to_p_al
     td = np.array([0.0, 0.3, 1.0, 2.0, 0.1, 4.0, 0.0, 0.5, 1.5, 3.0])
     buf.update_priorities(torch.arange(10), torch.tensor(td))
     p = np.abs(td) + eps + eps_d * (np.arange(10) < 2)  # the demonstration bonus on rows 0, 1
-    np.testing.assert_allclose(buf.tree.leaves[:10], p ** alpha, rtol=1e-12)
-    assert buf.tree.total() == pytest.approx((p ** alpha).sum())
+    np.testing.assert_allclose(buf.tree.leaves[:10], p**alpha, rtol=1e-12)
+    assert buf.tree.total() == pytest.approx((p**alpha).sum())
     assert buf.max_priority == pytest.approx(max(1.0, p.max()))
     assert first.indices.shape == (10,)
     counts = np.zeros(10)
     for _ in range(400):
         counts += np.bincount(buf.sample_indices(250, g), minlength=10)
-    freq, target = counts / counts.sum(), p ** alpha / (p ** alpha).sum()
+    freq, target = counts / counts.sum(), p**alpha / (p**alpha).sum()
     np.testing.assert_allclose(freq, target, atol=0.004)
     chi2 = ((counts - target * counts.sum()) ** 2 / (target * counts.sum())).sum()
     assert chi2 < 27.9  # chi-square, 9 dof, p = 0.001
     batch = buf.sample(64, g, beta=0.5)
     idx = batch.indices.numpy()
-    prob = (p ** alpha / (p ** alpha).sum())[idx]
-    w = (10 * prob) ** -0.5 / (10 * (p ** alpha).min() / (p ** alpha).sum()) ** -0.5
+    prob = (p**alpha / (p**alpha).sum())[idx]
+    w = (10 * prob) ** -0.5 / (10 * (p**alpha).min() / (p**alpha).sum()) ** -0.5
     np.testing.assert_allclose(batch.weights.numpy(), w, rtol=1e-5)
     np.testing.assert_array_equal(batch.is_demo.numpy(), (idx < 2).astype(np.float32))
     demo_idx = buf.sample_indices(500, g, demo_only=True)
@@ -519,8 +575,8 @@ def test_prioritized_replay_state_round_trip():
 
 MEMORY_PROBE = """
 import os, sys, numpy as np, torch
-from dac_ros.prioritized import PrioritizedReplay
-from dac_ros.replay import ReplayBuffer, ScoredReplay
+from dac_ros.algos.common.prioritized import PrioritizedReplay
+from dac_ros.algos.common.replay import ReplayBuffer, ScoredReplay
 def rss():
     return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 kind, base = sys.argv[1], rss()
@@ -546,25 +602,33 @@ def test_a_replay_holds_memory_only_for_the_rows_written(kind):
     done = subprocess.run([sys.executable, "-c", MEMORY_PROBE, kind], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     built, filled = (int(x) for x in done.stdout.split())
-    assert built < 64 * 2 ** 20, f"{kind}: {built / 2 ** 20:.0f} MiB resident right after construction"
-    assert filled < 128 * 2 ** 20, f"{kind}: {filled / 2 ** 20:.0f} MiB resident after 2,000 rows"
+    assert built < 64 * 2**20, f"{kind}: {built / 2**20:.0f} MiB resident right after construction"
+    assert filled < 128 * 2**20, f"{kind}: {filled / 2**20:.0f} MiB resident after 2,000 rows"
 
 
 # ---- through the in-process trainer, with checkpoint round trips ----------------------------------------
 TINY = {
     "gail": dict(hidden=(16, 16), disc_hidden=(16, 16), rollout_steps=100, batch_size=50, disc_batch_size=50),
-    "pofd": dict(hidden=(16, 16), disc_hidden=(16, 16), rollout_steps=100, batch_size=50, disc_batch_size=50,
-                 policy_optimizer="ppo", ppo_epochs=2),
-    "pofd_bc": dict(hidden=(16, 16), disc_hidden=(16, 16), rollout_steps=100, batch_size=50, disc_batch_size=50,
-                    bc_batch_size=50),
+    "pofd": dict(
+        hidden=(16, 16),
+        disc_hidden=(16, 16),
+        rollout_steps=100,
+        batch_size=50,
+        disc_batch_size=50,
+        policy_optimizer="ppo",
+        ppo_epochs=2,
+    ),
+    "pofd_bc": dict(
+        hidden=(16, 16), disc_hidden=(16, 16), rollout_steps=100, batch_size=50, disc_batch_size=50, bc_batch_size=50
+    ),
     "ddpgfd": dict(hidden=(16, 16), batch_size=32, replay_size=200, n_step=3, pretrain_updates=20),
 }
 
 
 @pytest.fixture(scope="module")
 def demo_file(tmp_path_factory):
-    from dac_ros.demos import save_npz
     from dac_ros.envs import make_env
+    from dac_ros.run.demos import save_npz
 
     env = make_env(TASK, 1)
     rng = np.random.default_rng(11)
@@ -584,14 +648,24 @@ def demo_file(tmp_path_factory):
 
 @pytest.mark.parametrize("algorithm", sorted(TINY))
 def test_runs_through_the_trainer_and_checkpoints_round_trip(algorithm, demo_file, tmp_path):
-    from dac_ros.trainer import InProcessTrainer
+    from dac_ros.run.trainer import InProcessTrainer
 
     ckpt = str(tmp_path / "ckpt")
 
     def run(steps):
-        return RunConfig(task=TASK, algorithm=algorithm, seed=0, total_steps=steps, reward_delay=1,
-                         eval_interval=0, eval_episodes=1, demos=demo_file, checkpoint_dir=ckpt,
-                         checkpoint_interval=10_000, algo=dict(TINY[algorithm], device="cpu"))
+        return RunConfig(
+            task=TASK,
+            algorithm=algorithm,
+            seed=0,
+            total_steps=steps,
+            reward_delay=1,
+            eval_interval=0,
+            eval_episodes=1,
+            demos=demo_file,
+            checkpoint_dir=ckpt,
+            checkpoint_interval=10_000,
+            algo=dict(TINY[algorithm], device="cpu"),
+        )
 
     steps, more = (120, 200) if algorithm == "ddpgfd" else (250, 420)  # on-policy: 2.5 rollouts, then 4.2
     first = InProcessTrainer(run(steps))
@@ -609,7 +683,7 @@ def test_runs_through_the_trainer_and_checkpoints_round_trip(algorithm, demo_fil
         for (k, v), (k2, v2) in zip(module.state_dict().items(), b.modules()[name].state_dict().items()):
             assert k == k2 and torch.equal(v, v2), f"{name}.{k}"
     for f in a.replay.FIELDS:
-        assert torch.equal(getattr(a.replay, f)[:len(a.replay)], getattr(b.replay, f)[:len(b.replay)])
+        assert torch.equal(getattr(a.replay, f)[: len(a.replay)], getattr(b.replay, f)[: len(b.replay)])
     assert len(a.replay) == len(b.replay)
     if algorithm == "ddpgfd":
         np.testing.assert_array_equal(a.replay.tree.sums, b.replay.tree.sums)
@@ -625,12 +699,16 @@ def test_runs_through_the_trainer_and_checkpoints_round_trip(algorithm, demo_fil
 def test_checkpoint_from_before_value_norm_loads_and_a_missing_required_tensor_does_not(tmp_path):
     from safetensors.torch import load_file, save_file
 
-    from dac_ros.checkpoint import CheckpointError
-    from dac_ros.core import TrainingCore
+    from dac_ros.run.checkpoint import CheckpointError
+    from dac_ros.run.core import TrainingCore
 
     def core():
-        c = TrainingCore(EnvSpec(2, 1, LOW, HIGH, TASK), "pofd", seed=0, algo_config=config_for("pofd", TASK, dict(
-            TINY["pofd"], device="cpu")))
+        c = TrainingCore(
+            EnvSpec(2, 1, LOW, HIGH, TASK),
+            "pofd",
+            seed=0,
+            algo_config=config_for("pofd", TASK, dict(TINY["pofd"], device="cpu")),
+        )
         c.set_demonstrations(random_demos())
         return c
 

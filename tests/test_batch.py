@@ -25,7 +25,7 @@ class Clock:
 def test_a_batch_flushes_at_its_size_in_order():
     b: Batcher[int] = Batcher(Clock())
     out = [b.add(i) for i in range(BATCH_SIZE + 3)]
-    assert out[:BATCH_SIZE - 1] == [None] * (BATCH_SIZE - 1)
+    assert out[: BATCH_SIZE - 1] == [None] * (BATCH_SIZE - 1)
     assert out[BATCH_SIZE - 1] == list(range(BATCH_SIZE)) and out[BATCH_SIZE:] == [None] * 3
     assert len(b) == 3 and b.flush() == [BATCH_SIZE, BATCH_SIZE + 1, BATCH_SIZE + 2] and b.flush() is None
 
@@ -193,10 +193,24 @@ def _transitions(n: int, obs_dim: int = 11, act_dim: int = 3):
     from dac_ros.types import Transition
 
     rng = np.random.default_rng(0)
-    return [Transition(i, "actor2", i // 7, i % 7, 5 + i, "Hopper-v5", rng.standard_normal(obs_dim, np.float32),
-                       rng.standard_normal(act_dim, np.float32), float(np.float32(0.25 * i)), float(np.float32(-i)),
-                       rng.standard_normal(obs_dim, np.float32), i % 7 == 6 and i % 2 == 0, i % 7 == 6 and i % 2 == 1)
-            for i in range(n)]
+    return [
+        Transition(
+            i,
+            "actor2",
+            i // 7,
+            i % 7,
+            5 + i,
+            "Hopper-v5",
+            rng.standard_normal(obs_dim, np.float32),
+            rng.standard_normal(act_dim, np.float32),
+            float(np.float32(0.25 * i)),
+            float(np.float32(-i)),
+            rng.standard_normal(obs_dim, np.float32),
+            i % 7 == 6 and i % 2 == 0,
+            i % 7 == 6 and i % 2 == 1,
+        )
+        for i in range(n)
+    ]
 
 
 def test_a_batch_converts_to_the_same_transitions_as_one_message_each():

@@ -34,8 +34,9 @@ def one_line_error(proc: subprocess.CompletedProcess, prefix: str) -> str:
 def dac_launch(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, **{launch.DOMAIN_LOCKS_ENV: str(tmp_path / "locks")})
     env.pop("ROS_DOMAIN_ID", None)
-    return subprocess.run([str(VENV_BIN / "dac-launch"), *args], cwd=tmp_path, env=env, capture_output=True,
-                          text=True, timeout=120)
+    return subprocess.run(
+        [str(VENV_BIN / "dac-launch"), *args], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120
+    )
 
 
 @pytest.fixture
@@ -73,8 +74,10 @@ CASES = {
     "missing demos": (["demos:=no/such/bag"], "demos:=no/such/bag: no such demonstration file or bag"),
     "wrong-task bag": ([f"bag:={ROOT / 'bags/walker2d'}"], "demonstrations of 'Walker2d-v5', expected 'Hopper-v5'"),
     "forbidden output": (["output:=/proc/forbidden"], "output /proc/forbidden: cannot create the folder"),
-    "no space for a checkpoint": (["total_steps:=1000000000000", "replay_size:=1000000000000"],
-                                  "a checkpoint of this run needs about"),
+    "no space for a checkpoint": (
+        ["total_steps:=1000000000000", "replay_size:=1000000000000"],
+        "a checkpoint of this run needs about",
+    ),
 }
 
 
@@ -103,10 +106,13 @@ def test_read_only_output_folder_is_the_launchers_one_line(tmp_path):
 
 
 def test_show_args_lists_every_launch_argument(tmp_path):
-    for cmd in ([str(VENV_BIN / "dac-launch"), "--show-args"],
-                [str(VENV_BIN / "ros2"), "launch", "dac_ros", "train", "--show-args"]):
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=tmp_path,
-                              env=dict(os.environ, DAC_ROS2_SHIM="1"))
+    for cmd in (
+        [str(VENV_BIN / "dac-launch"), "--show-args"],
+        [str(VENV_BIN / "ros2"), "launch", "dac_ros", "train", "--show-args"],
+    ):
+        proc = subprocess.run(
+            cmd, capture_output=True, text=True, timeout=60, cwd=tmp_path, env=dict(os.environ, DAC_ROS2_SHIM="1")
+        )
         assert proc.returncode == 0, proc.stderr
         for name, (default, _) in launch.LAUNCH_ARG_DOCS.items():
             assert f"'{name}':" in proc.stdout and f"(default: '{default}')" in proc.stdout
@@ -141,8 +147,10 @@ FAKE = textwrap.dedent("""\
     print(f"[INFO] [{{node}}]: SIGINT: stopping", flush=True)
     sys.exit(0)
     """)
-LAUNCHER = ("import sys; from dac_ros.ros import launch; launch.executable = lambda name: {fake!r}; "
-            "launch.timestamp = lambda: '20250101-000000'; sys.exit(launch.main(sys.argv[1:]))")
+LAUNCHER = (
+    "import sys; from dac_ros.ros import launch; launch.executable = lambda name: {fake!r}; "
+    "launch.timestamp = lambda: '20250101-000000'; sys.exit(launch.main(sys.argv[1:]))"
+)
 
 
 def start_fake_launch(tmp_path: Path, **env: str) -> tuple[subprocess.Popen, Path]:
@@ -151,11 +159,23 @@ def start_fake_launch(tmp_path: Path, **env: str) -> tuple[subprocess.Popen, Pat
     fake.chmod(0o755)
     out = tmp_path / "run"
     environ = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
-    environ.update({launch.DOMAIN_LOCKS_ENV: str(tmp_path / "locks"), "FAKE_RELEASE": str(tmp_path / "release"),
-                    **env})
-    proc = subprocess.Popen([sys.executable, "-c", LAUNCHER.format(fake=str(fake)), "task:=InvertedPendulum-v5",
-                             "progress:=0", f"output:={out}", "nodes:=learner,actor"], cwd=tmp_path, env=environ,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    environ.update({launch.DOMAIN_LOCKS_ENV: str(tmp_path / "locks"), "FAKE_RELEASE": str(tmp_path / "release"), **env})
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            LAUNCHER.format(fake=str(fake)),
+            "task:=InvertedPendulum-v5",
+            "progress:=0",
+            f"output:={out}",
+            "nodes:=learner,actor",
+        ],
+        cwd=tmp_path,
+        env=environ,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     return proc, out
 
 

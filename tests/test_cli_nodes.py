@@ -22,8 +22,14 @@ VENV_BIN = Path(sys.executable).parent
 
 
 def run(cmd: list[str], cwd: Path, timeout: float = 120, **env: str) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout,
-                          env=dict(os.environ, DAC_ROS2_SHIM="1", DAC_RERUN="none", **env))
+    return subprocess.run(
+        cmd,
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=dict(os.environ, DAC_ROS2_SHIM="1", DAC_RERUN="none", **env),
+    )
 
 
 def one_line(proc: subprocess.CompletedProcess, prefix: str, code: int = 2) -> str:
@@ -48,8 +54,10 @@ def test_help_lists_every_parameter_with_range_and_default_and_starts_nothing(no
 
 
 def test_help_shows_the_defaults_of_the_given_algorithm_and_task(tmp_path):
-    proc = run([str(VENV_BIN / "learner_node"), "--ros-args", "-p", "algorithm:=gail", "-p", "task:=Ant-v5",
-                "--help"], tmp_path)
+    proc = run(
+        [str(VENV_BIN / "learner_node"), "--ros-args", "-p", "algorithm:=gail", "-p", "task:=Ant-v5", "--help"],
+        tmp_path,
+    )
     assert proc.returncode == 0
     assert "Algorithm gail on Ant-v5" in proc.stdout and "rollout_steps: int in [1, inf], default 5000" in proc.stdout
 
@@ -60,13 +68,16 @@ CASES = {
     "unknown -p name": (["--ros-args", "-p", "nosuch:=3"], "[FATAL] parameter nosuch: unknown parameter; known: M,"),
     "bad value": (["--ros-args", "-p", "eval_episodes:=-1"], "[FATAL] parameter eval_episodes: -1 is out of range"),
     "unknown task": (["--ros-args", "-p", "task:=Nope-v1"], "[FATAL] parameter task: unknown task 'Nope-v1'"),
-    "missing params file": (["--ros-args", "--params-file", "no_such.yaml"],
-                            "[FATAL] params file no_such.yaml: no such file"),
+    "missing params file": (
+        ["--ros-args", "--params-file", "no_such.yaml"],
+        "[FATAL] params file no_such.yaml: no such file",
+    ),
     "missing demos": (["--ros-args", "-p", "demos:=no/such"], "[FATAL] parameter demos: no/such: no such"),
-    "wrong-task demos": (["--ros-args", "-p", f"demos:={ROOT / 'bags/walker2d'}"],
-                         "[FATAL] parameter demos: "),
-    "forbidden output": (["--ros-args", "-p", "checkpoint_dir:=/proc/forbidden"],
-                         "[FATAL] checkpoint_dir /proc/forbidden: cannot create the folder"),
+    "wrong-task demos": (["--ros-args", "-p", f"demos:={ROOT / 'bags/walker2d'}"], "[FATAL] parameter demos: "),
+    "forbidden output": (
+        ["--ros-args", "-p", "checkpoint_dir:=/proc/forbidden"],
+        "[FATAL] checkpoint_dir /proc/forbidden: cannot create the folder",
+    ),
 }
 
 
@@ -81,8 +92,10 @@ def test_bad_command_lines_are_one_fatal_line_and_exit_2(case, tmp_path):
 def test_a_params_file_is_read_and_checked_like_the_command_line(tmp_path):
     good = tmp_path / "run.yaml"
     good.write_text("/**:\n  ros__parameters:\n    task: Hopper-v5\n    lr: 0.001\n    hidden: [64, 64]\n")
-    assert run([str(VENV_BIN / "learner_node"), "--ros-args", "--params-file", str(good), "--help"],
-               tmp_path).returncode == 0
+    assert (
+        run([str(VENV_BIN / "learner_node"), "--ros-args", "--params-file", str(good), "--help"], tmp_path).returncode
+        == 0
+    )
     bad = tmp_path / "bad.yaml"
     bad.write_text("/**:\n  ros__parameters:\n    total_stepz: 5\n")
     line = one_line(run([str(VENV_BIN / "sim_node"), "--ros-args", "--params-file", str(bad)], tmp_path), "[FATAL]")
@@ -91,10 +104,24 @@ def test_a_params_file_is_read_and_checked_like_the_command_line(tmp_path):
 
 def test_a_node_being_built_stops_at_sigint(domain_id, tmp_path):
     """SIGINT while the learner compiles its update (compile=true: tens of seconds) stops it at once, exit 0."""
-    cmd = [str(VENV_BIN / "learner_node"), "--ros-args", "-p", "task:=InvertedPendulum-v5", "-p", "compile:=true",
-           "-p", "rerun:=none"]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0"))
+    cmd = [
+        str(VENV_BIN / "learner_node"),
+        "--ros-args",
+        "-p",
+        "task:=InvertedPendulum-v5",
+        "-p",
+        "compile:=true",
+        "-p",
+        "rerun:=none",
+    ]
+    proc = subprocess.Popen(
+        cmd,
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=dict(os.environ, PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0"),
+    )
     try:
         for line in proc.stdout:  # the base node is up (its first INFO line); the learner's build follows
             if "dac on InvertedPendulum-v5" in line:
@@ -122,9 +149,22 @@ def test_shim_interface_show_and_commands_that_need_ros2cli(tmp_path):
 
 def test_shim_graph_commands_against_a_running_node(domain_id, tmp_path):
     shim = str(VENV_BIN / "ros2")
-    actor = subprocess.Popen([str(VENV_BIN / "actor_node"), "--ros-args", "-p", "task:=InvertedPendulum-v5",
-                              "-p", "status_period:=0.1", "-p", "rerun:=none"], cwd=tmp_path,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    actor = subprocess.Popen(
+        [
+            str(VENV_BIN / "actor_node"),
+            "--ros-args",
+            "-p",
+            "task:=InvertedPendulum-v5",
+            "-p",
+            "status_period:=0.1",
+            "-p",
+            "rerun:=none",
+        ],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         got = run([shim, "param", "get", "/actor", "task", "--timeout", "60"], tmp_path)  # waits for the node
         assert got.returncode == 0 and got.stdout.strip() == "task: 'InvertedPendulum-v5'", got.stderr

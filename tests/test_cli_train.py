@@ -17,14 +17,32 @@ VENV_BIN = Path(sys.executable).parent
 
 
 def run(cmd: list[str], cwd: Path, **env: str) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=300,
-                          env=dict(os.environ, DAC_RERUN="none", **env))
+    return subprocess.run(
+        cmd, cwd=cwd, capture_output=True, text=True, timeout=300, env=dict(os.environ, DAC_RERUN="none", **env)
+    )
 
 
 def test_dac_train_writes_into_runs_run_id_by_default(tmp_path):
-    proc = run([str(VENV_BIN / "dac-train"), "--task", "InvertedPendulum-v5", "--algorithm", "sac", "--steps", "300",
-                "--eval-interval", "0", "--eval-episodes", "1", "--set", "warmup_steps=100", "hidden=[16,16]",
-                "--no-compile"], tmp_path)
+    proc = run(
+        [
+            str(VENV_BIN / "dac-train"),
+            "--task",
+            "InvertedPendulum-v5",
+            "--algorithm",
+            "sac",
+            "--steps",
+            "300",
+            "--eval-interval",
+            "0",
+            "--eval-episodes",
+            "1",
+            "--set",
+            "warmup_steps=100",
+            "hidden=[16,16]",
+            "--no-compile",
+        ],
+        tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     (run_dir,) = (tmp_path / "runs").iterdir()
     assert run_dir.name.startswith("InvertedPendulum-v5_sac_s0_")
@@ -34,11 +52,15 @@ def test_dac_train_writes_into_runs_run_id_by_default(tmp_path):
 
 CASES = {
     "missing demos": (["--demos", "no/such"], "dac-train: --demos no/such: no such demonstration file or bag"),
-    "wrong-task demos": (["--demos", str(ROOT / "bags/walker2d")],
-                         "demonstrations of 'Walker2d-v5', expected 'Hopper-v5'"),
+    "wrong-task demos": (
+        ["--demos", str(ROOT / "bags/walker2d")],
+        "demonstrations of 'Walker2d-v5', expected 'Hopper-v5'",
+    ),
     "forbidden output": (["--output", "/proc/forbidden"], "dac-train: --output /proc/forbidden: cannot create"),
-    "no space for a checkpoint": (["--steps", "1000000000000", "--set", "replay_size=1000000000000"],
-                                  "a checkpoint of this run needs about"),
+    "no space for a checkpoint": (
+        ["--steps", "1000000000000", "--set", "replay_size=1000000000000"],
+        "a checkpoint of this run needs about",
+    ),
 }
 
 
@@ -70,10 +92,14 @@ def test_dac_study_help_lists_subcommands_and_defaults(tmp_path):
     text = " ".join(proc.stdout.split())
     assert "usage: dac-study [summary | plot] [options]" in text
     assert "dac-study summary the tables" in text and "dac-study plot fig1.png" in text
-    for option, default in (("--seeds", "0-4"), ("--steps", "200000"), ("--out", "benchmarks/results/study"),
-                            ("--state", "runs/study")):
+    for option, default in (
+        ("--seeds", "0-4"),
+        ("--steps", "200000"),
+        ("--out", "benchmarks/results/study"),
+        ("--state", "runs/study"),
+    ):
         start = text.index(f" {option} ")
-        assert f"(default: {default})" in text[start:start + 400], option
+        assert f"(default: {default})" in text[start : start + 400], option
     for sub in ("summary", "plot"):
         p = run([str(VENV_BIN / "dac-study"), sub, "--help"], tmp_path)
         assert p.returncode == 0 and "(default: benchmarks/results/study)" in " ".join(p.stdout.split())

@@ -1,4 +1,4 @@
-"""AlgoConfig.compile and AlgoConfig.precision (dac_ros/compiled.py): each off-policy update is one compiled
+"""AlgoConfig.compile and AlgoConfig.precision (algos/common/compiled.py): each off-policy update is one compiled
 graph; same seed, same result within a mode; close to eager; ensembles; checkpoints resume exactly; the
 announced eager fallback; bf16 refused without native support."""
 
@@ -14,10 +14,12 @@ import numpy as np
 import pytest
 import torch
 
-from dac_ros import compiled
+from dac_ros import machine
 from dac_ros.algos import ALGORITHMS
+from dac_ros.algos.common import compiled
 from dac_ros.config import config_for
 from dac_ros.envs import env_spec
+from dac_ros.machine import native_bf16
 from dac_ros.types import Demonstrations, Transition
 
 TASK = "Pendulum-v1"
@@ -37,14 +39,31 @@ def trained(name: str, updates: int = 4, seeds=None, **overrides) -> object:
         if algo.uses_demonstrations:
             n = 200
             demos = Demonstrations(
-                rng.normal(size=(n, od)).astype(np.float32), rng.uniform(lo, hi, (n, ad)).astype(np.float32),
-                rng.normal(size=(n, od)).astype(np.float32), np.zeros(n, np.float32), np.zeros(n, np.float32),
-                np.repeat(np.arange(4), n // 4), {})
+                rng.normal(size=(n, od)).astype(np.float32),
+                rng.uniform(lo, hi, (n, ad)).astype(np.float32),
+                rng.normal(size=(n, od)).astype(np.float32),
+                np.zeros(n, np.float32),
+                np.zeros(n, np.float32),
+                np.repeat(np.arange(4), n // 4),
+                {},
+            )
             algo.set_demonstrations(demos, member=e) if seeds else algo.set_demonstrations(demos)
         for i in range(300):
-            t = Transition(i, "test", i // 50, i % 50, 1, TASK, rng.normal(size=od).astype(np.float32),
-                           rng.uniform(lo, hi).astype(np.float32), 1.0, 1.0,
-                           rng.normal(size=od).astype(np.float32), False, i % 50 == 49)
+            t = Transition(
+                i,
+                "test",
+                i // 50,
+                i % 50,
+                1,
+                TASK,
+                rng.normal(size=od).astype(np.float32),
+                rng.uniform(lo, hi).astype(np.float32),
+                1.0,
+                1.0,
+                rng.normal(size=od).astype(np.float32),
+                False,
+                i % 50 == 49,
+            )
             algo.replays[e].add_transition(t) if seeds else algo.observe(t)
     for _ in range(updates):
         algo.update()
@@ -60,8 +79,12 @@ def generator_states(algo) -> list[torch.Tensor]:
 
 
 def optimizer_states(algo) -> list[torch.Tensor]:
-    return [v for opt in algo.optimizers().values() for st in opt.state_dict()["state"].values()
-            for _, v in sorted(st.items())]  # by key: a checkpoint read back from disk lists them sorted
+    return [
+        v
+        for opt in algo.optimizers().values()
+        for st in opt.state_dict()["state"].values()
+        for _, v in sorted(st.items())
+    ]  # by key: a checkpoint read back from disk lists them sorted
 
 
 def explained_step(algo):
@@ -138,7 +161,7 @@ def assert_flat(algo) -> None:
 
 @pytest.mark.parametrize("name", ["sac", "dac"])
 def test_parameters_stay_flat_views_through_checkpoint_resume_and_eager_adam_resumes(name, tmp_path):
-    from dac_ros.checkpoint import load_checkpoint, save_checkpoint
+    from dac_ros.run.checkpoint import load_checkpoint, save_checkpoint
 
     a = trained(name, 3, compile=True)
     assert_flat(a)
@@ -210,8 +233,10 @@ def test_dac_exact_log_pi_compiled_is_close_to_eager_and_moves_the_policy_elsewh
     plain = trained("dac", UPDATES, compile=False)
     for p, q in zip(a.policy.parameters(), eager.policy.parameters()):
         torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
-    assert any(not torch.allclose(p, q, rtol=RTOL, atol=ATOL)
-               for p, q in zip(eager.policy.parameters(), plain.policy.parameters()))
+    assert any(
+        not torch.allclose(p, q, rtol=RTOL, atol=ATOL)
+        for p, q in zip(eager.policy.parameters(), plain.policy.parameters())
+    )
 
 
 def test_dac_mu_factor_reaches_the_compiled_update():
@@ -244,8 +269,10 @@ def digest(algo) -> str:
     return h.hexdigest()
 
 
-FRESH_DAC = ("import sys, torch; sys.path.insert(0, 'tests'); torch.set_num_threads(1); "
-             "from test_compiled import trained, digest; print(digest(trained('dac', 10, compile=True)))")
+FRESH_DAC = (
+    "import sys, torch; sys.path.insert(0, 'tests'); torch.set_num_threads(1); "
+    "from test_compiled import trained, digest; print(digest(trained('dac', 10, compile=True)))"
+)
 
 
 def test_compiled_result_does_not_depend_on_what_compiled_before_in_the_process():
@@ -254,8 +281,9 @@ def test_compiled_result_does_not_depend_on_what_compiled_before_in_the_process(
     dynamic=False. Left to dynamo's automatic dynamic shapes, the earlier compiles of the same graph_fn marked
     the flat buffers' sizes dynamic and DAC's graph came out symbolic-shaped, with other float rounding (seen:
     the compiled lockstep-over-DDS test failing on a 1-ulp action in CI)."""
-    fresh = subprocess.run([sys.executable, "-c", FRESH_DAC], cwd=Path(__file__).parents[1], capture_output=True,
-                           text=True, timeout=600)
+    fresh = subprocess.run(
+        [sys.executable, "-c", FRESH_DAC], cwd=Path(__file__).parents[1], capture_output=True, text=True, timeout=600
+    )
     assert fresh.returncode == 0, fresh.stderr[-3000:]
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -270,21 +298,22 @@ def test_compiled_result_does_not_depend_on_what_compiled_before_in_the_process(
 def test_compile_falls_back_to_eager_announced(monkeypatch, capsys):
     monkeypatch.setattr(compiled, "compile_available", lambda: "RuntimeError: no C++ compiler")
     fallback = trained("sac", compile=True)
-    assert "torch.compile unavailable (RuntimeError: no C++ compiler); SAC updates run eagerly" in \
-        capsys.readouterr().err
+    assert (
+        "torch.compile unavailable (RuntimeError: no C++ compiler); SAC updates run eagerly" in capsys.readouterr().err
+    )
     for p, q in zip(parameters(fallback), parameters(trained("sac", compile=False))):
         assert torch.equal(p, q)
 
 
 def test_bf16_refused_without_native_support(monkeypatch):
-    monkeypatch.setattr(compiled, "cpu_flags", lambda: {"avx2", "fma"})
+    monkeypatch.setattr(machine, "cpu_flags", lambda: {"avx2", "fma"})
     with pytest.raises(ValueError, match="precision='bf16' needs native bfloat16"):
         trained("sac", updates=0, precision="bf16")
     with pytest.raises(ValueError, match="precision"):
         config_for("sac", TASK, {"precision": "fp16"})
 
 
-@pytest.mark.skipif(not compiled.native_bf16(torch.device("cpu")), reason="no native bf16 on this CPU")
+@pytest.mark.skipif(not native_bf16(torch.device("cpu")), reason="no native bf16 on this CPU")
 def test_bf16_hidden_layers_run_in_bfloat16_and_stay_near_fp32():
     bf16, fp32 = trained("sac", precision="bf16"), trained("sac")
     assert bf16.qf.bf16_hidden and bf16.policy.trunk.bf16_hidden and not fp32.qf.bf16_hidden
@@ -297,14 +326,19 @@ def test_bf16_hidden_layers_run_in_bfloat16_and_stay_near_fp32():
 
 def state_snapshot(algo) -> list[torch.Tensor]:
     """Every tensor an update may change, and torch's global RNG."""
-    return [*parameters(algo), *generator_states(algo), torch.get_rng_state(),
-            *(v.detach().clone() for v in algo.extra_tensors().values()),
-            *(b.clone() for m in algo.modules().values() for b in m.buffers())]
+    return [
+        *parameters(algo),
+        *generator_states(algo),
+        torch.get_rng_state(),
+        *(v.detach().clone() for v in algo.extra_tensors().values()),
+        *(b.clone() for m in algo.modules().values() for b in m.buffers()),
+    ]
 
 
-@pytest.mark.parametrize("name,seeds,demos_first", [("sac", None, True), ("dac", None, True),
-                                                    ("dac", None, False), ("ddpgfd", None, True),
-                                                    ("dac", [3, 5], True)])
+@pytest.mark.parametrize(
+    "name,seeds,demos_first",
+    [("sac", None, True), ("dac", None, True), ("dac", None, False), ("ddpgfd", None, True), ("dac", [3, 5], True)],
+)
 def test_warm_up_compiles_at_start_up_and_changes_nothing(name, seeds, demos_first, capsys):
     """Algorithm.warm_up (the learner node's, before it spins): the compile happens there, on synthetic data;
     every piece of state is as before; the updates after it run the graph compiled there (no recompile) and
@@ -351,5 +385,6 @@ def test_bias_corrections_inside_the_graph_agree_with_the_host_ones(name, monkey
     assert not inside.update.fn.cudagraphs  # CUDA graphs only on a CUDA device
     for p, q in zip(parameters(host), parameters(inside)):
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
-    assert [float(t) for t in optimizer_states(host) if t.dim() == 0] == \
-        [float(t) for t in optimizer_states(inside) if t.dim() == 0]
+    assert [float(t) for t in optimizer_states(host) if t.dim() == 0] == [
+        float(t) for t in optimizer_states(inside) if t.dim() == 0
+    ]

@@ -10,12 +10,9 @@ import sys
 
 import pytest
 
-from dac_ros import train_cli
 from dac_ros.config import (
     CONFIGS,
     RERUN_PARAMS,
-    TASKS,
-    TEST_TASKS,
     DACConfig,
     RerunConfig,
     RunConfig,
@@ -23,30 +20,38 @@ from dac_ros.config import (
     config_for,
     parse_overrides,
 )
-from dac_ros.params import Range, check_field, convert, field_docs
+from dac_ros.fields import Range, check_field, convert, field_docs
+from dac_ros.run import cli as train_cli
+from dac_ros.tasks import TASKS, TEST_TASKS
 
 TASK = "InvertedPendulum-v5"
 
 
 # ---- validation in the dataclasses ---------------------------------------------------------------------
-@pytest.mark.parametrize("build, words", [
-    (lambda: config_for("dac", "Hopper-v5", {"lr": 5}), "DACConfig.lr: 5.0 is out of range (0.0, 1.0]"),
-    (lambda: config_for("sac", TASK, {"gamma": math.nan}), "SACConfig.gamma: nan is out of range [0.0, 1.0]"),
-    (lambda: config_for("sac", TASK, {"batch_size": 0}), "SACConfig.batch_size: 0 is out of range [1, inf]"),
-    (lambda: config_for("sac", TASK, {"warmup_steps": -1}), "SACConfig.warmup_steps: -1 is out of range [0, inf]"),
-    (lambda: config_for("dac", TASK, {"M": 0.0}), "DACConfig.M: 0.0 is out of range (0.0, inf]"),
-    (lambda: config_for("gail", TASK, {"policy_optimizer": "sgd"}), "'sgd' is not one of trpo, ppo"),
-    (lambda: config_for("sac", TASK, {"device": "gpu"}), "SACConfig.device: 'gpu' is not auto, cpu, cuda or cuda:N"),
-    (lambda: config_for("sac", TASK, {"hidden": (64, 0)}), "[64, 0] is not a non-empty list of positive integers"),
-    (lambda: config_for("sac", TASK, {"autotune_entropy": 1}), "SACConfig.autotune_entropy: 1 is not a bool"),
-    (lambda: config_for("sac", TASK, {"no_such": 1}), "SACConfig has no field(s) ['no_such']"),
-    (lambda: RunConfig(seed=-1), "RunConfig.seed: -1 is out of range [0, 2147483647]"),
-    (lambda: RunConfig(total_steps=0), "RunConfig.total_steps: 0 is out of range [1, inf]"),
-    (lambda: RunConfig(task="Nope-v0"), "RunConfig.task: unknown task 'Nope-v0'; known tasks: Hopper-v5"),
-    (lambda: RunConfig(algorithm="ppo9"), "RunConfig.algorithm: unknown algorithm 'ppo9'; known: d"),
-    (lambda: RunConfig(algo={"lr": 5}), "DACConfig.lr: 5.0 is out of range"),
-    (lambda: RerunConfig(grpc_port=70000), "RerunConfig.grpc_port: 70000 is out of range [1, 65535]"),
-])
+@pytest.mark.parametrize(
+    "build, words",
+    [
+        (lambda: config_for("dac", "Hopper-v5", {"lr": 5}), "DACConfig.lr: 5.0 is out of range (0.0, 1.0]"),
+        (lambda: config_for("sac", TASK, {"gamma": math.nan}), "SACConfig.gamma: nan is out of range [0.0, 1.0]"),
+        (lambda: config_for("sac", TASK, {"batch_size": 0}), "SACConfig.batch_size: 0 is out of range [1, inf]"),
+        (lambda: config_for("sac", TASK, {"warmup_steps": -1}), "SACConfig.warmup_steps: -1 is out of range [0, inf]"),
+        (lambda: config_for("dac", TASK, {"M": 0.0}), "DACConfig.M: 0.0 is out of range (0.0, inf]"),
+        (lambda: config_for("gail", TASK, {"policy_optimizer": "sgd"}), "'sgd' is not one of trpo, ppo"),
+        (
+            lambda: config_for("sac", TASK, {"device": "gpu"}),
+            "SACConfig.device: 'gpu' is not auto, cpu, cuda or cuda:N",
+        ),
+        (lambda: config_for("sac", TASK, {"hidden": (64, 0)}), "[64, 0] is not a non-empty list of positive integers"),
+        (lambda: config_for("sac", TASK, {"autotune_entropy": 1}), "SACConfig.autotune_entropy: 1 is not a bool"),
+        (lambda: config_for("sac", TASK, {"no_such": 1}), "SACConfig has no field(s) ['no_such']"),
+        (lambda: RunConfig(seed=-1), "RunConfig.seed: -1 is out of range [0, 2147483647]"),
+        (lambda: RunConfig(total_steps=0), "RunConfig.total_steps: 0 is out of range [1, inf]"),
+        (lambda: RunConfig(task="Nope-v0"), "RunConfig.task: unknown task 'Nope-v0'; known tasks: Hopper-v5"),
+        (lambda: RunConfig(algorithm="ppo9"), "RunConfig.algorithm: unknown algorithm 'ppo9'; known: d"),
+        (lambda: RunConfig(algo={"lr": 5}), "DACConfig.lr: 5.0 is out of range"),
+        (lambda: RerunConfig(grpc_port=70000), "RerunConfig.grpc_port: 70000 is out of range [1, 65535]"),
+    ],
+)
 def test_out_of_range_values_are_refused_naming_field_value_and_range(build, words):
     with pytest.raises(ValueError) as e:
         build()
@@ -80,23 +85,46 @@ def test_registries_agree_and_config_does_not_import_the_algorithms():
 
 
 # ---- the converter -------------------------------------------------------------------------------------
-@pytest.mark.parametrize("value, annotation, expected", [
-    ("1e-3", float, 1e-3), (" 7 ", int, 7), ("100_000", int, 100_000), ("yes", bool, True), ("Off", bool, False),
-    ("64,64", tuple[int, ...], (64, 64)), ("[32, 16]", tuple[int, ...], (32, 16)), ("(8,)", tuple[int, ...], (8,)),
-    ("", float | None, None), ("none", float | None, None), ("2", float | None, 2.0), ("a=b", str, "a=b"),
-    (3, float, 3.0), (True, bool, True), ([4, 4], tuple[int, ...], (4, 4)), (None, float | None, None),
-])
+@pytest.mark.parametrize(
+    "value, annotation, expected",
+    [
+        ("1e-3", float, 1e-3),
+        (" 7 ", int, 7),
+        ("100_000", int, 100_000),
+        ("yes", bool, True),
+        ("Off", bool, False),
+        ("64,64", tuple[int, ...], (64, 64)),
+        ("[32, 16]", tuple[int, ...], (32, 16)),
+        ("(8,)", tuple[int, ...], (8,)),
+        ("", float | None, None),
+        ("none", float | None, None),
+        ("2", float | None, 2.0),
+        ("a=b", str, "a=b"),
+        (3, float, 3.0),
+        (True, bool, True),
+        ([4, 4], tuple[int, ...], (4, 4)),
+        (None, float | None, None),
+    ],
+)
 def test_convert_parses_strings_and_checks_typed_values(value, annotation, expected):
     out = convert(value, annotation)
     assert out == expected and type(out) is type(expected)
 
 
-@pytest.mark.parametrize("value, annotation, words", [
-    ("abc", float, "cannot read 'abc' as float"), ("1.5", int, "cannot read '1.5' as int"),
-    ("maybe", bool, "cannot read 'maybe' as bool"), ("64,x", tuple[int, ...], "cannot read '64,x' as tuple[int, ...]"),
-    ("", tuple[int, ...], "[] is not a non-empty list of positive integers"), (1, bool, "1 is not a bool"),
-    (True, int, "True is not an integer"), (2.0, int, "2.0 is not an integer"), (3, str, "3 is not a string"),
-])
+@pytest.mark.parametrize(
+    "value, annotation, words",
+    [
+        ("abc", float, "cannot read 'abc' as float"),
+        ("1.5", int, "cannot read '1.5' as int"),
+        ("maybe", bool, "cannot read 'maybe' as bool"),
+        ("64,x", tuple[int, ...], "cannot read '64,x' as tuple[int, ...]"),
+        ("", tuple[int, ...], "[] is not a non-empty list of positive integers"),
+        (1, bool, "1 is not a bool"),
+        (True, int, "True is not an integer"),
+        (2.0, int, "2.0 is not an integer"),
+        (3, str, "3 is not a string"),
+    ],
+)
 def test_convert_refuses_what_it_cannot_read(value, annotation, words):
     with pytest.raises(ValueError) as e:
         convert(value, annotation)
@@ -112,7 +140,10 @@ def test_range_membership_and_text():
 
 def test_parse_overrides_from_strings():
     assert parse_overrides("dac", TASK, ["hidden=64,64", "use_kl_reward=false", "lr=1"]) == {
-        "hidden": (64, 64), "use_kl_reward": False, "lr": 1.0}
+        "hidden": (64, 64),
+        "use_kl_reward": False,
+        "lr": 1.0,
+    }
     with pytest.raises(ValueError, match="DACConfig has no field 'nope'"):
         parse_overrides("dac", TASK, ["nope=1"])
     with pytest.raises(ValueError, match="expected FIELD=VALUE"):
@@ -133,16 +164,54 @@ def test_cli_flags_and_defaults_are_runconfig_fields():
 
 
 def test_cli_keeps_the_existing_flag_spellings():
-    argv = ["--task", TASK, "--algorithm", "sac", "--seed", "3", "--steps", "500", "--reward-delay", "1",
-            "--demos", "d.npz", "--demo-trajectories", "2", "--eval-interval", "100", "--eval-episodes", "1",
-            "--results", "r.csv", "--checkpoint-dir", "ck", "--checkpoint-interval", "50", "--threads", "1",
-            "--set", "warmup_steps=10", "hidden=16,16"]
+    argv = [
+        "--task",
+        TASK,
+        "--algorithm",
+        "sac",
+        "--seed",
+        "3",
+        "--steps",
+        "500",
+        "--reward-delay",
+        "1",
+        "--demos",
+        "d.npz",
+        "--demo-trajectories",
+        "2",
+        "--eval-interval",
+        "100",
+        "--eval-episodes",
+        "1",
+        "--results",
+        "r.csv",
+        "--checkpoint-dir",
+        "ck",
+        "--checkpoint-interval",
+        "50",
+        "--threads",
+        "1",
+        "--set",
+        "warmup_steps=10",
+        "hidden=16,16",
+    ]
     args = train_cli.build_parser().parse_args(argv)
     run = train_cli.run_config(args)
-    assert run == RunConfig(task=TASK, algorithm="sac", seed=3, total_steps=500, reward_delay=1, demos="d.npz",
-                            demo_trajectories=2, eval_interval=100, eval_episodes=1, results="r.csv",
-                            checkpoint_dir="ck", checkpoint_interval=50,
-                            algo={"warmup_steps": 10, "hidden": (16, 16)})
+    assert run == RunConfig(
+        task=TASK,
+        algorithm="sac",
+        seed=3,
+        total_steps=500,
+        reward_delay=1,
+        demos="d.npz",
+        demo_trajectories=2,
+        eval_interval=100,
+        eval_episodes=1,
+        results="r.csv",
+        checkpoint_dir="ck",
+        checkpoint_interval=50,
+        algo={"warmup_steps": 10, "hidden": (16, 16)},
+    )
     assert args.threads == 1
     assert train_cli.build_parser().parse_args(["--total-steps", "9"]).total_steps == 9
 
@@ -161,8 +230,14 @@ def test_cli_compile_switch_sets_the_algorithm_config():
 
 def test_compile_is_on_by_default_for_the_off_policy_updates_and_dac_compile_sets_the_default(monkeypatch):
     monkeypatch.delenv("DAC_COMPILE", raising=False)
-    assert [config_for(a, TASK).compile for a in ("dac", "sac", "ddpgfd", "gail", "pofd", "pofd_bc")] == \
-        [True, True, True, False, False, False]  # the on-policy updates have no one-graph form
+    assert [config_for(a, TASK).compile for a in ("dac", "sac", "ddpgfd", "gail", "pofd", "pofd_bc")] == [
+        True,
+        True,
+        True,
+        False,
+        False,
+        False,
+    ]  # the on-policy updates have no one-graph form
     monkeypatch.setenv("DAC_COMPILE", "0")
     assert config_for("dac", TASK).compile is False
     assert config_for("dac", TASK, {"compile": True}).compile is True  # an explicit setting wins
@@ -189,7 +264,7 @@ def test_dac_train_entry_point_is_the_cli():
     from pathlib import Path
 
     project = tomllib.loads((Path(__file__).resolve().parent.parent / "pyproject.toml").read_text())
-    assert project["project"]["scripts"]["dac-train"] == "dac_ros.train_cli:main"
+    assert project["project"]["scripts"]["dac-train"] == "dac_ros.run.cli:main"
 
 
 # ---- the ROS side reads the same fields ------------------------------------------------------------------
@@ -203,8 +278,7 @@ def test_ros_parameters_come_from_the_fields(domain_id):
 
     assert RERUN == list(RERUN_PARAMS) and RERUN[:2] == ["rerun", "rerun_dir"]
     assert "done_timeout" not in NODE_SPECS and "done_timeout" not in RUNTIME
-    assert RUNTIME == {"status_period", "action_timeout", "ack_timeout", "rate_hz", "replay_ratio",
-                       "demo_idle_timeout"}
+    assert RUNTIME == {"status_period", "action_timeout", "ack_timeout", "rate_hz", "replay_ratio", "demo_idle_timeout"}
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     try:
@@ -229,8 +303,9 @@ def test_ros_parameters_come_from_the_fields(domain_id):
 
 
 def test_rerun_config_from_parameters_and_environment():
-    cfg = RerunConfig.from_params({"rerun": "none", "rerun_dir": "", "rerun_flush_s": "2", "rerun_grpc_port": 9877,
-                                   "task": "ignored"})
+    cfg = RerunConfig.from_params(
+        {"rerun": "none", "rerun_dir": "", "rerun_flush_s": "2", "rerun_grpc_port": 9877, "task": "ignored"}
+    )
     assert cfg == RerunConfig(sink="none", flush_s=2.0, grpc_port=9877)
     with pytest.raises(ValueError, match="parameter rerun_web_port: cannot read 'x' as int"):
         RerunConfig.from_params({"rerun_web_port": "x"})

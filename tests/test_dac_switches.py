@@ -14,19 +14,24 @@ import pytest
 import torch
 from torch.nn import functional as F
 
+from dac_ros.algos.common.networks import QEnsemble, VNetwork, discriminator_loss
+from dac_ros.algos.common.nstep import NStep, NStepBuilder, nstep_rows, record_of
+from dac_ros.algos.common.replay import ScoredReplay
 from dac_ros.algos.ddpgfd import demonstration_records
 from dac_ros.config import DACConfig
-from dac_ros.networks import QEnsemble, VNetwork, discriminator_loss
-from dac_ros.nstep import NStep, NStepBuilder, nstep_rows, record_of
-from dac_ros.replay import ScoredReplay
 from dac_ros.types import Batch, Transition
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_algorithms import ACT, OBS, B, hand_batch, make_dac, next_normals, small_demos  # noqa: E402
 from test_compiled import ATOL, RTOL, parameters, trained  # noqa: E402
 
-ALL_ON = {"n_step": 3, "demo_batch_fraction": 0.5, "critic_layer_norm": True, "disc_grad_penalty": 1.0,
-          "exact_log_pi": True}
+ALL_ON = {
+    "n_step": 3,
+    "demo_batch_fraction": 0.5,
+    "critic_layer_norm": True,
+    "disc_grad_penalty": 1.0,
+    "exact_log_pi": True,
+}
 LOG_PI_E_ON = {**ALL_ON, "exact_log_pi": False, "disc_form": "log_pi_e"}
 
 
@@ -37,10 +42,23 @@ def stream(n: int, episode_len: int = 7, seed: int = 0) -> list[Transition]:
     for i in range(n):
         ep, step = divmod(i, episode_len)
         last = step == episode_len - 1
-        out.append(Transition(i, "t", ep, step, 1, "Pendulum-v1", rng.normal(size=OBS).astype(np.float32),
-                              rng.uniform(-1, 1, ACT).astype(np.float32), float(rng.normal()), 1.0,
-                              rng.normal(size=OBS).astype(np.float32), last and ep % 5 == 4,
-                              last and ep % 5 != 4))
+        out.append(
+            Transition(
+                i,
+                "t",
+                ep,
+                step,
+                1,
+                "Pendulum-v1",
+                rng.normal(size=OBS).astype(np.float32),
+                rng.uniform(-1, 1, ACT).astype(np.float32),
+                float(rng.normal()),
+                1.0,
+                rng.normal(size=OBS).astype(np.float32),
+                last and ep % 5 == 4,
+                last and ep % 5 != 4,
+            )
+        )
     return out
 
 
@@ -61,8 +79,12 @@ def test_n_step_target_is_eq10_with_the_n_step_return(twin):
     dac = make_dac(twin_q=twin, disc_updates_per_step=0, n_step=4, gamma=0.97)
     batch = hand_batch(1)
     g = torch.Generator().manual_seed(9)
-    nstep = NStep(torch.randn(B, generator=g), torch.randn(B, OBS, generator=g),
-                  (torch.rand(B, generator=g) < 0.3).float(), 0.97 ** torch.randint(1, 5, (B,), generator=g).float())
+    nstep = NStep(
+        torch.randn(B, generator=g),
+        torch.randn(B, OBS, generator=g),
+        (torch.rand(B, generator=g) < 0.3).float(),
+        0.97 ** torch.randint(1, 5, (B,), generator=g).float(),
+    )
     before = copy.deepcopy(dac)
     stats = dac.update(batch, nstep=nstep)
     cfg = dac.cfg
@@ -92,7 +114,7 @@ def test_n_step_replay_rows_are_the_builders_windows_and_one_step_columns_match(
         assert float(ns.rewards[i]) == pytest.approx(r[5]) and torch.equal(ns.next_obs[i], torch.as_tensor(r[6]))
         assert float(ns.dones[i]) == r[7] and float(ns.discounts[i]) == pytest.approx(r[8])
     # an episode's last rows have shorter windows: a terminal one does not bootstrap
-    assert {round(float(d), 6) for d in ns.discounts} == {round(gamma ** k, 6) for k in (1, 2, 3)}
+    assert {round(float(d), 6) for d in ns.discounts} == {round(gamma**k, 6) for k in (1, 2, 3)}
     assert float(ns.dones.max()) == 1.0
 
 
@@ -110,8 +132,10 @@ def test_n_step_replay_resumes_its_open_window_exactly():
         whole.add_transition(t)
         resumed.add_transition(t)
     assert len(whole) == len(resumed)
-    for a, b in zip((*whole.batch(torch.arange(len(whole))), *whole.nstep(torch.arange(len(whole)))),
-                    (*resumed.batch(torch.arange(len(whole))), *resumed.nstep(torch.arange(len(whole))))):
+    for a, b in zip(
+        (*whole.batch(torch.arange(len(whole))), *whole.nstep(torch.arange(len(whole)))),
+        (*resumed.batch(torch.arange(len(whole))), *resumed.nstep(torch.arange(len(whole)))),
+    ):
         assert torch.equal(a, b)
     one_step = ScoredReplay(OBS, ACT, 1000, "cpu")
     with pytest.raises(ValueError, match="n-step columns"):
@@ -124,8 +148,12 @@ def test_demo_rows_n_step_returns_are_ddpgfds_demonstration_windows():
     demos.rewards[:] = np.random.default_rng(2).normal(size=64).astype(np.float32)
     demos.next_obs[:-1] = demos.obs[1:]  # contiguous trajectories: windows span rows ...
     demos.next_obs[15::16] += 1.0  # ... but not from one trajectory (episode id) into the next
-    d = Batch(*(torch.as_tensor(x, dtype=torch.float32) for x in (demos.obs, demos.actions, demos.rewards,
-                                                                     demos.next_obs, demos.dones)))
+    d = Batch(
+        *(
+            torch.as_tensor(x, dtype=torch.float32)
+            for x in (demos.obs, demos.actions, demos.rewards, demos.next_obs, demos.dones)
+        )
+    )
     rows, ns = nstep_rows(d, 5, 0.9)
     builder, expected = NStepBuilder(5, 0.9), []
     for rec in demonstration_records(demos):
@@ -150,12 +178,12 @@ def test_demo_batch_fraction_puts_d_e_rows_with_their_scores_after_the_same_repl
     demo_idx = torch.randint(0, dac.demos.obs.shape[0], (k,), generator=g)
     batch, ind, nstep = dac.sample_scored()
     assert nstep is None
-    assert torch.equal(batch.obs[:B - k], dac.replay.obs[replay_idx])
-    assert torch.equal(batch.obs[B - k:], dac.demos.obs[demo_idx])
-    assert torch.equal(batch.rewards[B - k:], dac.demos.rewards[demo_idx])  # D_E's recorded (delayed) rewards
+    assert torch.equal(batch.obs[: B - k], dac.replay.obs[replay_idx])
+    assert torch.equal(batch.obs[B - k :], dac.demos.obs[demo_idx])
+    assert torch.equal(batch.rewards[B - k :], dac.demos.rewards[demo_idx])  # D_E's recorded (delayed) rewards
     with torch.no_grad():
-        assert torch.allclose(ind[B - k:], dac.support(dac.demos.obs[demo_idx], dac.support_mu))
-    assert torch.equal(ind[:B - k], dac.replay.score[replay_idx])
+        assert torch.allclose(ind[B - k :], dac.support(dac.demos.obs[demo_idx], dac.support_mu))
+    assert torch.equal(ind[: B - k], dac.replay.score[replay_idx])
     batch0, _, _ = plain.sample_scored()  # the paper's: B replay rows, no D_E row
     assert batch0.obs.shape[0] == B and not any(torch.equal(r, o) for r in batch0.obs for o in plain.demos.obs)
 
@@ -207,8 +235,10 @@ def test_disc_grad_penalty_steps_theorem2_plus_the_zero_centred_action_gradient_
     plain = copy.deepcopy(before)
     plain.cfg = DACConfig(**{**plain.cfg.__dict__, "disc_grad_penalty": 0.0})
     plain.update(hand_batch(5), demo_batch=demo)
-    assert any(not torch.allclose(p, q, atol=1e-7)
-               for p, q in zip(dac.discriminator.parameters(), plain.discriminator.parameters()))
+    assert any(
+        not torch.allclose(p, q, atol=1e-7)
+        for p, q in zip(dac.discriminator.parameters(), plain.discriminator.parameters())
+    )
 
 
 def test_every_switch_on_compiled_equals_eager_and_changes_the_update():
@@ -218,8 +248,11 @@ def test_every_switch_on_compiled_equals_eager_and_changes_the_update():
     assert a.generator.get_state().equal(eager.generator.get_state())
     for p, q in zip(parameters(a), parameters(eager)):
         torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
-    assert any(not torch.allclose(p, q, rtol=RTOL, atol=ATOL)
-               for p, q in zip(parameters(eager), parameters(plain)) if p.shape == q.shape)
+    assert any(
+        not torch.allclose(p, q, rtol=RTOL, atol=ATOL)
+        for p, q in zip(parameters(eager), parameters(plain))
+        if p.shape == q.shape
+    )
 
 
 def test_every_switch_on_with_disc_form_log_pi_e_in_an_ensemble_compiled_equals_eager():
@@ -228,8 +261,10 @@ def test_every_switch_on_with_disc_form_log_pi_e_in_an_ensemble_compiled_equals_
     eager = trained("dac", 20, seeds=seeds, compile=False, **LOG_PI_E_ON)
     for p, q in zip(parameters(a), parameters(eager)):
         torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
-    assert all(torch.equal(g, h) for g, h in zip((x.get_state() for x in a.generators),
-                                                 (x.get_state() for x in eager.generators)))
+    assert all(
+        torch.equal(g, h)
+        for g, h in zip((x.get_state() for x in a.generators), (x.get_state() for x in eager.generators))
+    )
 
 
 def test_disc_form_log_pi_e_trains_g_as_log_pi_e_and_eq13_uses_the_exact_log_pi():
@@ -265,4 +300,3 @@ def test_disc_form_log_pi_e_trains_g_as_log_pi_e_and_eq13_uses_the_exact_log_pi(
     assert torch.allclose(stats["kl_reward"], expected_kl.detach(), atol=1e-5)
     with pytest.raises(ValueError, match="exact_log_pi"):
         make_dac(disc_form="log_pi_e", exact_log_pi=True)
-

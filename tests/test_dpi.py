@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from dac_ros import dpi
-from dac_ros.dpi import (
+from dac_ros.theory import dpi
+from dac_ros.theory.dpi import (
     FiniteMDP,
     chain_mdp,
     demonstration_policy_iteration,
@@ -178,9 +178,7 @@ def test_eq8_closed_form_is_the_argmax(n_states, n_actions, seed, support_mode):
     np.testing.assert_allclose(f_best[support], np.log(np.sum(pi_E * np.exp(q), 1))[support], rtol=1e-12)
     np.testing.assert_allclose(f_best[~support], q.max(axis=1)[~support], rtol=1e-12)
     # no other policy does better: random stochastic candidates and every deterministic one
-    candidates = [
-        random_policy(n_states, n_actions, rng, c) for c in (0.05, 0.3, 1.0, 5.0) for _ in range(50)
-    ]
+    candidates = [random_policy(n_states, n_actions, rng, c) for c in (0.05, 0.3, 1.0, 5.0) for _ in range(50)]
     candidates += [one_hot_policy(np.full(n_states, a), n_actions) for a in range(n_actions)]
     candidates += [pi_E]
     for cand in candidates:
@@ -347,9 +345,7 @@ def test_appendix_b_counterexample_restricted_support():
         gaps[goal] = [row.eta_gap for row in rows]
         for row in rows:
             pi_E = soften_policy(optimal_policy_original(chain)[0], row.delta)
-            np.testing.assert_array_equal(
-                support_from_occupancy(chain, pi_E, p0=demo_p0), [False, True, False]
-            )
+            np.testing.assert_array_equal(support_from_occupancy(chain, pi_E, p0=demo_p0), [False, True, False])
             eta_star = 0.9 * goal / 0.1
             assert row.eta_star == pytest.approx(eta_star)
             expected_gap = eta_star if row.M > goal else 0.0

@@ -31,31 +31,49 @@ policy loss: 2.6e-4 at one update, 1.9e-8 apart) is held to 1e-6 absolute, not t
 def make(algorithm: str, **kw):
     if algorithm == "sac":
         return SAC(SPEC, SACConfig(hidden=(32, 32), batch_size=B, warmup_steps=0, device="cpu"), **kw)
-    cfg = DACConfig(hidden=(32, 32), disc_hidden=(16, 16), rnd_hidden=(16, 16), batch_size=B, warmup_steps=0,
-                    rnd_epochs=3, device="cpu", alpha=2.0, mu=10.0, M=1.5)
+    cfg = DACConfig(
+        hidden=(32, 32),
+        disc_hidden=(16, 16),
+        rnd_hidden=(16, 16),
+        batch_size=B,
+        warmup_steps=0,
+        rnd_epochs=3,
+        device="cpu",
+        alpha=2.0,
+        mu=10.0,
+        M=1.5,
+    )
     return DAC(SPEC, cfg, **kw)
 
 
 def demos(seed: int) -> Demonstrations:
     rng = np.random.default_rng(50 + seed)
     n = 64
-    return Demonstrations(rng.normal(size=(n, OBS)).astype(np.float32), rng.uniform(-1, 1, (n, ACT)).astype(np.float32),
-                          rng.normal(size=(n, OBS)).astype(np.float32), np.zeros(n, np.float32),
-                          np.zeros(n, np.float32), np.repeat(np.arange(4), n // 4))
+    return Demonstrations(
+        rng.normal(size=(n, OBS)).astype(np.float32),
+        rng.uniform(-1, 1, (n, ACT)).astype(np.float32),
+        rng.normal(size=(n, OBS)).astype(np.float32),
+        np.zeros(n, np.float32),
+        np.zeros(n, np.float32),
+        np.repeat(np.arange(4), n // 4),
+    )
 
 
 def prepare(algo, e: int, seed: int) -> None:
     """Seed `seed`'s own replay (200 hand-made transitions) and, for DAC, its own demonstration set."""
     rng = np.random.default_rng(100 + seed)
     for _ in range(200):
-        algo.replays[e].add(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), rng.normal(), rng.normal(size=OBS),
-                            rng.random() < 0.1)
+        algo.replays[e].add(
+            rng.normal(size=OBS), rng.uniform(-1, 1, ACT), rng.normal(), rng.normal(size=OBS), rng.random() < 0.1
+        )
     if isinstance(algo, DAC):
         algo.set_demonstrations(demos(seed), member=e) if algo.n_seeds > 1 else algo.set_demonstrations(demos(seed))
 
 
-LOSSES = {"sac": ("loss/q", "loss/policy", "alpha", "entropy"),
-          "dac": ("loss/q", "loss/policy", "loss/v", "loss/discriminator", "kl_reward", "support/replay")}
+LOSSES = {
+    "sac": ("loss/q", "loss/policy", "alpha", "entropy"),
+    "dac": ("loss/q", "loss/policy", "loss/v", "loss/discriminator", "kl_reward", "support/replay"),
+}
 
 
 @pytest.mark.parametrize("algorithm", ["sac", "dac"])
@@ -133,6 +151,7 @@ def test_ensemble_refusals_name_the_problem():
 
 # ---- the in-process trainer: dac-train --seeds -------------------------------------------------------------
 
+
 def ensemble_run(steps: int, tmp_path, algorithm: str = "sac", **kw):
     from dac_ros.config import RunConfig
 
@@ -142,8 +161,16 @@ def ensemble_run(steps: int, tmp_path, algorithm: str = "sac", **kw):
 
         kw["demos"] = make_demo_npz(tmp_path)
         algo["rnd_epochs"] = 2
-    return RunConfig(task="InvertedPendulum-v5", algorithm=algorithm, total_steps=steps, eval_interval=150,
-                     eval_episodes=2, reward_delay=10, algo=algo, **kw)
+    return RunConfig(
+        task="InvertedPendulum-v5",
+        algorithm=algorithm,
+        total_steps=steps,
+        eval_interval=150,
+        eval_episodes=2,
+        reward_delay=10,
+        algo=algo,
+        **kw,
+    )
 
 
 def csv_rows(path) -> list[dict]:
@@ -155,8 +182,8 @@ def csv_rows(path) -> list[dict]:
 
 @pytest.mark.parametrize("algorithm", ["sac", "dac"])
 def test_two_seed_ensemble_run_writes_each_seeds_csv_as_its_run_alone(algorithm, tmp_path):
-    from dac_ros.ensemble import EnsembleTrainer
-    from dac_ros.trainer import InProcessTrainer
+    from dac_ros.run.ensemble import EnsembleTrainer
+    from dac_ros.run.trainer import InProcessTrainer
 
     run = ensemble_run(320, tmp_path, algorithm, results=str(tmp_path / "ens_{seed}.csv"))
     ens = EnsembleTrainer(run, [0, 1])
@@ -187,12 +214,17 @@ def json_list(text: str) -> list[float]:
 
 
 def test_ensemble_run_stopped_and_resumed_continues_exactly(tmp_path):
-    from dac_ros.ensemble import EnsembleTrainer
+    from dac_ros.run.ensemble import EnsembleTrainer
 
     full = EnsembleTrainer(ensemble_run(400, tmp_path, results=str(tmp_path / "full.csv")), [2, 5])
     full.train()
-    run = ensemble_run(400, tmp_path, results=str(tmp_path / "part.csv"), checkpoint_dir=str(tmp_path / "ckpt"),
-                       checkpoint_interval=10**9)
+    run = ensemble_run(
+        400,
+        tmp_path,
+        results=str(tmp_path / "part.csv"),
+        checkpoint_dir=str(tmp_path / "ckpt"),
+        checkpoint_interval=10**9,
+    )
     first = EnsembleTrainer(run, [2, 5])
     first.train(steps=230)
     assert (tmp_path / "ckpt_s2" / "state.json").exists() and (tmp_path / "ckpt_s5" / "state.json").exists()
@@ -208,7 +240,7 @@ def test_ensemble_run_stopped_and_resumed_continues_exactly(tmp_path):
 
 
 def test_seeds_flag_parsing_and_refusals(tmp_path):
-    from dac_ros.ensemble import EnsembleTrainer, parse_seeds, seed_path
+    from dac_ros.run.ensemble import EnsembleTrainer, parse_seeds, seed_path
 
     assert parse_seeds("0-4") == [0, 1, 2, 3, 4] and parse_seeds("0,2,5") == [0, 2, 5]
     assert parse_seeds("0-1,7") == [0, 1, 7]

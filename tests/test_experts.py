@@ -1,4 +1,4 @@
-"""Expert selection (dac_ros.experts): each evaluation point is measured by the return of sampled-action
+"""Expert selection (dac_ros.experiments.experts): each evaluation point is measured by the return of sampled-action
 episodes, as the demonstration bags record them, and the checkpoint closest to Table 1 is kept."""
 
 from __future__ import annotations
@@ -8,17 +8,26 @@ import json
 import pytest
 
 from dac_ros.config import task_spec
-from dac_ros.evaluation import read_csv
-from dac_ros.experts import sampled_returns, train_expert
-from dac_ros.trainer import InProcessTrainer
+from dac_ros.experiments.experts import sampled_returns, train_expert
+from dac_ros.run.evaluation import read_csv
+from dac_ros.run.trainer import InProcessTrainer
 
 TASK = "InvertedPendulum-v5"
 
 
 def tiny_expert(tmp_path, steps=600, **kw):
     # all warm-up (no update yet): the selection logic runs on one evaluation point per 300 steps, in seconds
-    return train_expert(TASK, tmp_path, steps=steps, hidden=(16, 16), eval_episodes=2, progress=False,
-                        eval_interval=300, select_episodes=3, **kw)
+    return train_expert(
+        TASK,
+        tmp_path,
+        steps=steps,
+        hidden=(16, 16),
+        eval_episodes=2,
+        progress=False,
+        eval_interval=300,
+        select_episodes=3,
+        **kw,
+    )
 
 
 def test_sampled_selection_keeps_the_evaluation_point_closest_to_table1(tmp_path):
@@ -39,8 +48,9 @@ def test_sampled_selection_keeps_the_evaluation_point_closest_to_table1(tmp_path
 def test_sampled_returns_are_reproducible_and_sample_the_policy():
     from dac_ros.config import RunConfig
 
-    trainer = InProcessTrainer(RunConfig(task=TASK, algorithm="sac", total_steps=1, reward_delay=1,
-                                         algo={"hidden": (16, 16)}))
+    trainer = InProcessTrainer(
+        RunConfig(task=TASK, algorithm="sac", total_steps=1, reward_delay=1, algo={"hidden": (16, 16)})
+    )
     weights = trainer.core.weights()
     a, b = sampled_returns(TASK, weights, 4), sampled_returns(TASK, weights, 4)
     assert a == b and len(a) == 4

@@ -28,9 +28,9 @@ from test_ros_system import (
     wait_for_exit,
 )
 
-from dac_ros.demos import save_npz
 from dac_ros.ros import topics
 from dac_ros.ros.convert import ack_msg, batch_to_transitions, transition_to_msg, weights_to_msg
+from dac_ros.run.demos import save_npz
 from dac_ros.types import Demonstrations
 from dac_ros.types import Transition as TransitionData
 from dac_ros.weights import PolicyWeights as PolicyWeightsData
@@ -51,8 +51,9 @@ def consumed_per_actor(log: str) -> tuple[dict[str, tuple[int, int, int]], int]:
     the count past the budget."""
     m = re.search(r"consumed per actor: (.*); (\d+) past the budget", log)
     assert m is not None, log[-3000:]
-    per_actor = {a: (int(n), int(lo), int(hi)) for a, n, lo, hi in
-                 re.findall(r"(\S+) (\d+) \(seq (\d+)\.\.(\d+)\)", m.group(1))}
+    per_actor = {
+        a: (int(n), int(lo), int(hi)) for a, n, lo, hi in re.findall(r"(\S+) (\d+) \(seq (\d+)\.\.(\d+)\)", m.group(1))
+    }
     return per_actor, int(m.group(2))
 
 
@@ -92,10 +93,20 @@ def test_stop_writes_checkpoints_and_a_restart_continues_at_the_step(nodes, prob
     started again with the same parameters, the run continues where it stopped: every transition trained
     on exactly once (K=1 update each after warm-up) and every evaluation row written once."""
     total, warmup = 1500, 400
-    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 500, "eval_episodes": 1,
-              "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 10_000, "run_id": "stop",
-              "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0,
-              "transition_readers": 2}  # the learner and this test's probe: it must see every transition
+    params = {
+        **BASE,
+        **SAC,
+        "total_steps": total,
+        "warmup_steps": warmup,
+        "eval_interval": 500,
+        "eval_episodes": 1,
+        "checkpoint_dir": str(tmp_path / "ckpt"),
+        "checkpoint_interval": 10_000,
+        "run_id": "stop",
+        "results": str(tmp_path / "results.csv"),
+        "ack_timeout": 1.0,
+        "transition_readers": 2,
+    }  # the learner and this test's probe: it must see every transition
     board = Board(probe)
     first = start_system(nodes, params)
     probe.spin_until(lambda: board.get("learner", "env_step") >= 700, RUN_TIMEOUT, "700 steps", board.describe)
@@ -126,10 +137,20 @@ def test_learner_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
     running: the sim re-sends what the new learner lacks, which retrains it as the old one did, so every
     transition is trained on once, acted on with the expected policy version, and every row is written."""
     total, warmup = 2000, 400
-    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 500, "eval_episodes": 1,
-              "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 300, "run_id": "kill",
-              "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0,
-              "transition_readers": 2}  # the learner and this test's probe: it must see every transition
+    params = {
+        **BASE,
+        **SAC,
+        "total_steps": total,
+        "warmup_steps": warmup,
+        "eval_interval": 500,
+        "eval_episodes": 1,
+        "checkpoint_dir": str(tmp_path / "ckpt"),
+        "checkpoint_interval": 300,
+        "run_id": "kill",
+        "results": str(tmp_path / "results.csv"),
+        "ack_timeout": 1.0,
+        "transition_readers": 2,
+    }  # the learner and this test's probe: it must see every transition
     board = Board(probe)
     restarted, actor, sim, killed_at = run_killing_one(nodes, probe, board, params, "learner", 1150, "sim")
     log = restarted.log()
@@ -154,9 +175,19 @@ def test_learner_killed_before_its_first_checkpoint_is_re_sent_everything_from_s
     seq 0: the sim re-sends its whole log, every transition is trained on once, each row stands once (the
     re-sent ones are identical and not written again), and every node exits 0."""
     total, warmup = 900, 300
-    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 300, "eval_episodes": 1,
-              "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 10_000, "run_id": "nockpt",
-              "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0}
+    params = {
+        **BASE,
+        **SAC,
+        "total_steps": total,
+        "warmup_steps": warmup,
+        "eval_interval": 300,
+        "eval_episodes": 1,
+        "checkpoint_dir": str(tmp_path / "ckpt"),
+        "checkpoint_interval": 10_000,
+        "run_id": "nockpt",
+        "results": str(tmp_path / "results.csv"),
+        "ack_timeout": 1.0,
+    }
     board = Board(probe)
     # killed once its own Status reports 650 consumed (past the evaluation at 600); the sim's Status, published on
     # its own timer, may still say 648 then, so the learner's is the one read back
@@ -179,9 +210,19 @@ def test_sim_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
     steps on without publishing what the learner has: every transition trained on once, seqs contiguous, every
     evaluation row written once."""
     total, warmup = 2000, 400
-    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 500, "eval_episodes": 1,
-              "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 300, "run_id": "simkill",
-              "results": str(tmp_path / "results.csv"), "ack_timeout": 1.0}
+    params = {
+        **BASE,
+        **SAC,
+        "total_steps": total,
+        "warmup_steps": warmup,
+        "eval_interval": 500,
+        "eval_episodes": 1,
+        "checkpoint_dir": str(tmp_path / "ckpt"),
+        "checkpoint_interval": 300,
+        "run_id": "simkill",
+        "results": str(tmp_path / "results.csv"),
+        "ack_timeout": 1.0,
+    }
     board = Board(probe)
     learner, actor, restarted, killed_at = run_killing_one(nodes, probe, board, params, "sim", 1150, "learner")
     resumed_at = int(restarted.log().split("resumed from ")[1].split(" at step ")[1].split(" ")[0])
@@ -201,9 +242,20 @@ def test_free_running_learner_killed_and_restarted_loses_nothing(nodes, probe, t
     there, contiguous), no gap, every evaluation row written once (the sim re-publishes the ones the new
     learner's checkpoint lacks)."""
     total, warmup = 3000, 400
-    params = {**BASE, **SAC, "mode": "free", "total_steps": total, "warmup_steps": warmup, "eval_interval": 1000,
-              "eval_episodes": 1, "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 500,
-              "run_id": "freekill", "results": str(tmp_path / "results.csv"), "rate_hz": 150.0}
+    params = {
+        **BASE,
+        **SAC,
+        "mode": "free",
+        "total_steps": total,
+        "warmup_steps": warmup,
+        "eval_interval": 1000,
+        "eval_episodes": 1,
+        "checkpoint_dir": str(tmp_path / "ckpt"),
+        "checkpoint_interval": 500,
+        "run_id": "freekill",
+        "results": str(tmp_path / "results.csv"),
+        "rate_hz": 150.0,
+    }
     board = Board(probe)
     restarted, actor, sim, killed_at = run_killing_one(nodes, probe, board, params, "learner", 1200, "learner")
     log = restarted.log()
@@ -223,16 +275,25 @@ def test_a_pair_of_a_fleet_killed_and_restarted_loses_nothing(nodes, probe, tmp_
     fleet's budget is not spent before pair 1 is back. Each pair's seqs are consumed once, contiguous from 0,
     total_steps in all; every evaluation row once."""
     total, warmup = 3000, 500
-    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 1000, "eval_episodes": 1,
-              "checkpoint_dir": str(tmp_path / "ckpt"), "checkpoint_interval": 300, "run_id": "fleetkill",
-              "results": str(tmp_path / "results.csv"), "ack_timeout": 5.0}
+    params = {
+        **BASE,
+        **SAC,
+        "total_steps": total,
+        "warmup_steps": warmup,
+        "eval_interval": 1000,
+        "eval_episodes": 1,
+        "checkpoint_dir": str(tmp_path / "ckpt"),
+        "checkpoint_interval": 300,
+        "run_id": "fleetkill",
+        "results": str(tmp_path / "results.csv"),
+        "ack_timeout": 5.0,
+    }
     pair1 = {**params, "pair": 1}
     board = Board(probe)
     learner, actor, sim = start_system(nodes, params)
     actor1 = nodes("actor_node", pair1, name="actor1")
     sim1 = nodes("sim_node", pair1, name="sim1")
-    probe.spin_until(lambda: board.get("sim1", "env_step") >= 800, RUN_TIMEOUT, "800 steps of pair 1",
-                     board.describe)
+    probe.spin_until(lambda: board.get("sim1", "env_step") >= 800, RUN_TIMEOUT, "800 steps of pair 1", board.describe)
     os.kill(sim.pid, signal.SIGSTOP)
     try:
         for p in (sim1, actor1):
@@ -242,8 +303,12 @@ def test_a_pair_of_a_fleet_killed_and_restarted_loses_nothing(nodes, probe, tmp_
         actor1 = nodes("actor_node", pair1, name="actor1")
         sim1 = nodes("sim_node", pair1, name="sim1")
         # pair 1 is back once the learner consumes again (only pair 1 can feed it now)
-        probe.spin_until(lambda: board.get("learner", "env_step") >= held_at + 50, RUN_TIMEOUT,
-                         "the restarted pair's transitions", board.describe)
+        probe.spin_until(
+            lambda: board.get("learner", "env_step") >= held_at + 50,
+            RUN_TIMEOUT,
+            "the restarted pair's transitions",
+            board.describe,
+        )
     finally:
         os.kill(sim.pid, signal.SIGCONT)
     procs = [learner, actor, sim, actor1, sim1]
@@ -265,14 +330,24 @@ def test_a_done_sim_asked_to_resend_exits_when_the_learner_is_done(nodes, probe,
     done itself. The sim ends its re-send and exits 0 (it used to keep replaying for a learner that had left and
     never exit: a fleet whose learner ended hung on its sims)."""
     total, run_id, incarnation = 200, "nackdone", 7
-    params = {**BASE, **SAC, "mode": "free", "total_steps": total, "warmup_steps": total, "eval_interval": 0,
-              "eval_episodes": 1, "run_id": run_id}
+    params = {
+        **BASE,
+        **SAC,
+        "mode": "free",
+        "total_steps": total,
+        "warmup_steps": total,
+        "eval_interval": 0,
+        "eval_episodes": 1,
+        "run_id": run_id,
+    }
     board = Board(probe)
     # the sim's reader, as a learner reads a free-running sim: its batches, each transition to the board
     probe.node.create_subscription(
-        TransitionBatch, topics.TRANSITION_BATCHES,
+        TransitionBatch,
+        topics.TRANSITION_BATCHES,
         lambda m: [board.on_transition(transition_to_msg(t)) for t in batch_to_transitions(m)],
-        topics.TRANSITION_BATCHES_QOS)
+        topics.TRANSITION_BATCHES_QOS,
+    )
     acks = probe.node.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.ACK_QOS)
     status = probe.node.create_publisher(Status, topics.STATUS, topics.STATUS_QOS)
 
@@ -282,8 +357,12 @@ def test_a_done_sim_asked_to_resend_exits_when_the_learner_is_done(nodes, probe,
     learner_status("training", 0)
     actor, sim = nodes("actor_node", params), nodes("sim_node", params)
     # the sim's done Status and its last Transitions come on different topics, in no fixed order: wait for both
-    probe.spin_until(lambda: board.get("sim", "state") == "done" and len(board.transitions) >= total, RUN_TIMEOUT,
-                     "the sim's done and its transitions", board.describe)
+    probe.spin_until(
+        lambda: board.get("sim", "state") == "done" and len(board.transitions) >= total,
+        RUN_TIMEOUT,
+        "the sim's done and its transitions",
+        board.describe,
+    )
     assert sorted(board.transitions) == list(range(total))
     acks.publish(ack_msg("actor0", 0, 0, 0, 0, run_id, incarnation, next_seq=0, nack=True))
     probe.spin_until(lambda: "re-sending" in sim.log(), 60, "the sim's re-send", lambda: sim.log()[-3000:])
@@ -300,8 +379,17 @@ def test_a_done_free_running_sim_re_sends_a_tail_the_learner_lacks(nodes, probe,
     TAIL_STALL (2 s from the sim's done), the sim re-sends 197..199 (the same transitions) and nothing below.
     The learner's `done` then ends it (exit 0)."""
     total, run_id, incarnation, have = 200, "tail", 7, 197
-    params = {**BASE, **SAC, "mode": "free", "total_steps": total, "warmup_steps": total, "eval_interval": 0,
-              "eval_episodes": 1, "run_id": run_id, "rate_hz": 100.0}  # 2 s of steps: positions come meanwhile
+    params = {
+        **BASE,
+        **SAC,
+        "mode": "free",
+        "total_steps": total,
+        "warmup_steps": total,
+        "eval_interval": 0,
+        "eval_episodes": 1,
+        "run_id": run_id,
+        "rate_hz": 100.0,
+    }  # 2 s of steps: positions come meanwhile
     board = Board(probe)
     acks = probe.node.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.ACK_QOS)
     status = probe.node.create_publisher(Status, topics.STATUS, topics.STATUS_QOS)
@@ -327,15 +415,23 @@ def test_a_done_free_running_sim_re_sends_a_tail_the_learner_lacks(nodes, probe,
     learner_status("training", 0)
     timer = probe.node.create_timer(0.5, position)
     actor, sim = nodes("actor_node", params), nodes("sim_node", params)
-    probe.spin_until(lambda: board.get("sim", "state") == "done" and len(set(arrivals)) >= total, RUN_TIMEOUT,
-                     "the sim's done and its transitions", board.describe)
+    probe.spin_until(
+        lambda: board.get("sim", "state") == "done" and len(set(arrivals)) >= total,
+        RUN_TIMEOUT,
+        "the sim's done and its transitions",
+        board.describe,
+    )
     sent = len(arrivals)
     assert sorted(set(arrivals)) == list(range(total)), arrivals
-    probe.spin_until(lambda: len(arrivals) >= sent + total - have, 30, "the tail re-sent",
-                     lambda: f"{arrivals[sent:]}\n{sim.log()[-3000:]}")
+    probe.spin_until(
+        lambda: len(arrivals) >= sent + total - have,
+        30,
+        "the tail re-sent",
+        lambda: f"{arrivals[sent:]}\n{sim.log()[-3000:]}",
+    )
     probe.spin(1.0)
     tail = arrivals[sent:]
-    assert tail[:total - have] == list(range(have, total)) and min(tail) >= have, tail  # nothing the learner has
+    assert tail[: total - have] == list(range(have, total)) and min(tail) >= have, tail  # nothing the learner has
     assert resent_differs == []  # the same transitions, not new steps
     assert f"position stays at seq {have}" in sim.log(), sim.log()[-3000:]
     timer.cancel()
@@ -350,17 +446,30 @@ def test_a_free_running_learner_asks_a_new_sim_for_the_first_transitions_it_miss
     left a whole run 2 short). The learner (here fed by the probe in the sim's place) first hears actor0 at seq 2:
     it nacks for seq 0 and drops seqs 2..5 uncounted; the stream again from 0 is consumed once, no gap."""
     total, run_id = 40, "firstlost"
-    params = {**BASE, **SAC, "mode": "free", "total_steps": total, "warmup_steps": total, "eval_interval": 0,
-              "eval_episodes": 0, "run_id": run_id}  # no final evaluation: the budget ends the run
+    params = {
+        **BASE,
+        **SAC,
+        "mode": "free",
+        "total_steps": total,
+        "warmup_steps": total,
+        "eval_interval": 0,
+        "eval_episodes": 0,
+        "run_id": run_id,
+    }  # no final evaluation: the budget ends the run
     board = Board(probe)
     nacks: list[int] = []
-    probe.node.create_subscription(TrainerAck, topics.TRAINER_ACK,
-                                   lambda m: nacks.append(m.next_seq) if m.nack else None, topics.ACK_QOS)
+    probe.node.create_subscription(
+        TrainerAck, topics.TRAINER_ACK, lambda m: nacks.append(m.next_seq) if m.nack else None, topics.ACK_QOS
+    )
     pub = probe.node.create_publisher(Transition, topics.TRANSITIONS, topics.TRANSITIONS_QOS)
     stream = [dataclasses.replace(t, seq=i, actor_id="actor0") for i, t in enumerate(demo_transitions(10)[:total])]
     learner = nodes("learner_node", params, name="learner")
-    probe.spin_until(lambda: pub.get_subscription_count() >= 1 and board.get("learner", "state", "") == "warmup",
-                     RUN_TIMEOUT, "the learner's reader", board.describe)
+    probe.spin_until(
+        lambda: pub.get_subscription_count() >= 1 and board.get("learner", "state", "") == "warmup",
+        RUN_TIMEOUT,
+        "the learner's reader",
+        board.describe,
+    )
     probe.spin(1.0)  # the learner's reader matches the probe's writer too
     for t in stream[2:6]:
         pub.publish(transition_to_msg(t))
@@ -382,8 +491,15 @@ def test_a_done_lockstep_sim_re_sends_its_log_to_a_restarted_learner(nodes, prob
     done keeps its log. A restarted learner (a newer incarnation's Status) gets the oldest logged transition
     unasked and then, one per ack, the rest in order, the same transitions; its `done` ends the sim (exit 0)."""
     total, run_id = 120, "donere"
-    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": total, "eval_interval": 0, "eval_episodes": 1,
-              "run_id": run_id}
+    params = {
+        **BASE,
+        **SAC,
+        "total_steps": total,
+        "warmup_steps": total,
+        "eval_interval": 0,
+        "eval_episodes": 1,
+        "run_id": run_id,
+    }
     board = Board(probe)
     acks = probe.node.create_publisher(TrainerAck, topics.TRAINER_ACK, topics.ACK_QOS)
     status = probe.node.create_publisher(Status, topics.STATUS, topics.STATUS_QOS)
@@ -401,11 +517,13 @@ def test_a_done_lockstep_sim_re_sends_its_log_to_a_restarted_learner(nodes, prob
         status.publish(Status(node="learner", run_id=run_id, incarnation=learner["incarnation"], state=state))
 
     learner_status("training")
-    from dac_ros.networks import TanhGaussianPolicy
+    from dac_ros.algos.common.networks import TanhGaussianPolicy
 
     weights = probe.node.create_publisher(PolicyWeights, topics.POLICY, topics.POLICY_QOS)  # the initial policy
-    layout, data = pack_module(TanhGaussianPolicy(4, 1, (32, 32), -3 * np.ones(1), 3 * np.ones(1)),
-                               {"kind": "TanhGaussianPolicy", "obs_dim": 4, "act_dim": 1, "hidden": [32, 32]})
+    layout, data = pack_module(
+        TanhGaussianPolicy(4, 1, (32, 32), -3 * np.ones(1), 3 * np.ones(1)),
+        {"kind": "TanhGaussianPolicy", "obs_dim": 4, "act_dim": 1, "hidden": [32, 32]},
+    )
     weights.publish(weights_to_msg(PolicyWeightsData(1, "sac", TASK, 4, 1, layout, data, 0, run_id, 1)))
     actor, sim = nodes("actor_node", params), nodes("sim_node", params)
     probe.spin_until(lambda: board.get("sim", "state") == "done", RUN_TIMEOUT, "the sim's done", board.describe)
@@ -414,8 +532,12 @@ def test_a_done_lockstep_sim_re_sends_its_log_to_a_restarted_learner(nodes, prob
     assert sim.alive(), sim.log()[-3000:]  # it keeps the log the learner has not made durable
     learner["incarnation"] = 2
     learner_status("training")
-    probe.spin_until(lambda: [s for i, s in received if i == 2] == list(range(total)), 120,
-                     "the whole log re-sent to the new learner", lambda: f"{received[-20:]}\n{sim.log()[-3000:]}")
+    probe.spin_until(
+        lambda: [s for i, s in received if i == 2] == list(range(total)),
+        120,
+        "the whole log re-sent to the new learner",
+        lambda: f"{received[-20:]}\n{sim.log()[-3000:]}",
+    )
     learner_status("done")
     wait_for_exit(probe, board, [sim, actor])
     assert_clean(sim, actor)
@@ -428,13 +550,31 @@ def test_forged_transition_seq_far_ahead_is_rejected_and_poisons_nothing(nodes, 
     board = Board(probe)
     procs = start_system(nodes, params)
     pub = probe.node.create_publisher(Transition, topics.TRANSITIONS, topics.TRANSITIONS_QOS)
-    probe.spin_until(lambda: board.get("learner", "env_step") >= 100 and pub.get_subscription_count() >= 1,
-                     RUN_TIMEOUT, "100 steps", board.describe)
-    forged = TransitionData(10**9, "actor0", 0, 0, 0, TASK, np.zeros(4, np.float32), np.zeros(1, np.float32), 0.0,
-                            0.0, np.zeros(4, np.float32), False, False)
+    probe.spin_until(
+        lambda: board.get("learner", "env_step") >= 100 and pub.get_subscription_count() >= 1,
+        RUN_TIMEOUT,
+        "100 steps",
+        board.describe,
+    )
+    forged = TransitionData(
+        10**9,
+        "actor0",
+        0,
+        0,
+        0,
+        TASK,
+        np.zeros(4, np.float32),
+        np.zeros(1, np.float32),
+        0.0,
+        0.0,
+        np.zeros(4, np.float32),
+        False,
+        False,
+    )
     pub.publish(transition_to_msg(forged))
-    probe.spin_until(lambda: board.get("learner", "rejected_peer") >= 1, 60, "the forged seq's rejection",
-                     board.describe)
+    probe.spin_until(
+        lambda: board.get("learner", "rejected_peer") >= 1, 60, "the forged seq's rejection", board.describe
+    )
     wait_for_exit(probe, board, procs)
     s = board.status["learner"]
     assert s.env_step == total and s.update_step == total - warmup + 1 and s.duplicates == 0 and s.gaps == 0
@@ -446,14 +586,25 @@ def test_forged_policy_weights_are_rejected_and_poison_nothing(nodes, probe, tmp
     """A version far ahead from the run's own learner incarnation, and weights of another run: both refused;
     the actor keeps following the learner (every transition acted on with the expected version)."""
     total, warmup = 800, 300
-    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 0, "eval_episodes": 1,
-              "run_id": "forge"}
+    params = {
+        **BASE,
+        **SAC,
+        "total_steps": total,
+        "warmup_steps": warmup,
+        "eval_interval": 0,
+        "eval_episodes": 1,
+        "run_id": "forge",
+    }
     board = Board(probe)
     procs = start_system(nodes, params)
     pub = probe.node.create_publisher(PolicyWeights, topics.POLICY, topics.POLICY_QOS)
-    probe.spin_until(lambda: board.get("learner", "env_step") >= warmup + 50 and pub.get_subscription_count() >= 2,
-                     RUN_TIMEOUT, "training", board.describe)
-    from dac_ros.networks import TanhGaussianPolicy
+    probe.spin_until(
+        lambda: board.get("learner", "env_step") >= warmup + 50 and pub.get_subscription_count() >= 2,
+        RUN_TIMEOUT,
+        "training",
+        board.describe,
+    )
+    from dac_ros.algos.common.networks import TanhGaussianPolicy
 
     policy = TanhGaussianPolicy(4, 1, (32, 32), -3 * np.ones(1), 3 * np.ones(1))
     layout, data = pack_module(policy, {"kind": "TanhGaussianPolicy", "obs_dim": 4, "act_dim": 1, "hidden": [32, 32]})
@@ -461,8 +612,9 @@ def test_forged_policy_weights_are_rejected_and_poison_nothing(nodes, probe, tmp
     assert incarnation > 0
     for k, run_id in enumerate(("forge", "another-run"), 1):  # one at a time: the topic keeps the last only
         pub.publish(weights_to_msg(PolicyWeightsData(10**9, "sac", TASK, 4, 1, layout, data, 0, run_id, incarnation)))
-        probe.spin_until(lambda k=k: board.get("actor", "rejected_peer") >= k, 60, f"forged weights {k}'s rejection",
-                         board.describe)
+        probe.spin_until(
+            lambda k=k: board.get("actor", "rejected_peer") >= k, 60, f"forged weights {k}'s rejection", board.describe
+        )
     wait_for_exit(probe, board, procs)
     s, a = board.status["learner"], board.status["actor"]
     assert s.env_step == total and a.policy_version == s.policy_version
@@ -485,13 +637,29 @@ def test_wrong_task_demonstrations_are_refused_from_the_stream(nodes, probe, tmp
     marker_pub = probe.node.create_publisher(Status, topics.STATUS, topics.STATUS_QOS)
     rng = np.random.default_rng(0)
     for seq in range(20):  # Walker2d-v5 has HalfCheetah-v5's dims (17/6): only the name tells them apart
-        demo_pub.publish(transition_to_msg(TransitionData(
-            seq, "expert", 0, seq, 0, "Walker2d-v5", rng.standard_normal(17).astype(np.float32),
-            rng.uniform(-1, 1, 6).astype(np.float32), 1.0, 1.0, rng.standard_normal(17).astype(np.float32),
-            False, False)))
+        demo_pub.publish(
+            transition_to_msg(
+                TransitionData(
+                    seq,
+                    "expert",
+                    0,
+                    seq,
+                    0,
+                    "Walker2d-v5",
+                    rng.standard_normal(17).astype(np.float32),
+                    rng.uniform(-1, 1, 6).astype(np.float32),
+                    1.0,
+                    1.0,
+                    rng.standard_normal(17).astype(np.float32),
+                    False,
+                    False,
+                )
+            )
+        )
     marker_pub.publish(Status(node=topics.DEMOS_DONE_NODE, state=topics.DEMOS_DONE_STATE, demo_size=20))
-    probe.spin_until(lambda: not learner.alive(), 120, "the learner to refuse the stream",
-                     lambda: learner.log()[-3000:])
+    probe.spin_until(
+        lambda: not learner.alive(), 120, "the learner to refuse the stream", lambda: learner.log()[-3000:]
+    )
     assert learner.proc.returncode == 2, learner.log()[-3000:]
     log = learner.log()
     assert "[FATAL]" in log and "demonstrations of 'Walker2d-v5', expected 'HalfCheetah-v5'" in log
@@ -501,16 +669,45 @@ def test_status_flows_while_the_learner_fits_its_demonstrations(nodes, probe, tm
     """The RND fit (Eq. 14) runs off the executor thread: the learner's Status keeps coming meanwhile, and
     the sim (lockstep) neither re-sends nor sees its transition rejected."""
     base = demo_transitions(episodes=40)
-    demos = Demonstrations.from_transitions([TransitionData(
-        i, "expert", i // len(base), i % len(base), 0, TASK, t.obs, t.action, t.reward, t.true_reward, t.next_obs,
-        t.terminated, t.truncated) for i, t in enumerate(base * 20)])
+    demos = Demonstrations.from_transitions(
+        [
+            TransitionData(
+                i,
+                "expert",
+                i // len(base),
+                i % len(base),
+                0,
+                TASK,
+                t.obs,
+                t.action,
+                t.reward,
+                t.true_reward,
+                t.next_obs,
+                t.terminated,
+                t.truncated,
+            )
+            for i, t in enumerate(base * 20)
+        ]
+    )
     path = tmp_path / "demos.npz"
     save_npz(path, demos)
-    params = {**BASE, **DAC, "rnd_hidden": [256, 256], "rnd_epochs": 40, "total_steps": 300, "warmup_steps": 200,
-              "eval_interval": 0, "eval_episodes": 1, "demos": str(path), "ack_timeout": 0.5, "status_period": 0.1}
+    params = {
+        **BASE,
+        **DAC,
+        "rnd_hidden": [256, 256],
+        "rnd_epochs": 40,
+        "total_steps": 300,
+        "warmup_steps": 200,
+        "eval_interval": 0,
+        "eval_episodes": 1,
+        "demos": str(path),
+        "ack_timeout": 0.5,
+        "status_period": 0.1,
+    }
     seen: list[str] = []
-    probe.node.create_subscription(Status, topics.STATUS, lambda m: seen.append(m.state) if m.node == "learner"
-                                   else None, topics.STATUS_SUB_QOS)
+    probe.node.create_subscription(
+        Status, topics.STATUS, lambda m: seen.append(m.state) if m.node == "learner" else None, topics.STATUS_SUB_QOS
+    )
     board = Board(probe)
     procs = start_system(nodes, params)
     wait_for_exit(probe, board, procs)

@@ -14,7 +14,7 @@ import rclpy  # noqa: F401  (fail loudly, not skip, when ROS is not importable)
 from test_ros_system import BASE, SAC, TASK, Board, launch
 
 from dac_ros.ros import topics
-from dac_ros.simloop import SimLoop
+from dac_ros.run.simloop import SimLoop
 
 FLEET_TIMEOUT = 400
 
@@ -82,15 +82,27 @@ def test_two_pairs_feed_one_learner_through_the_launcher(mode, domain_id, probe,
     evaluation row per scheduled step (pair 0's seed only); the learner says done and every node exits 0."""
     total, warmup, interval = 3000, 500, 1000
     board = Board(probe)
-    params = {**BASE, **SAC, "mode": mode, "total_steps": total, "warmup_steps": warmup, "eval_interval": interval,
-              "eval_episodes": 1, "ack_timeout": 30.0}
+    params = {
+        **BASE,
+        **SAC,
+        "mode": mode,
+        "total_steps": total,
+        "warmup_steps": warmup,
+        "eval_interval": interval,
+        "eval_episodes": 1,
+        "ack_timeout": 30.0,
+    }
     if mode == "free":  # headroom for a busy learner: what overflows the transition reader's 1000 is a gap (seen
         # at 250 Hz per sim: one gap, on 2 cores with three training runs beside the suite)
         params["rate_hz"] = 100.0
     run = tmp_path / "fleet"
     args = [f"{k}:={v}".replace(" ", "") for k, v in params.items()]
-    out = launch(args + [f"domain_id:={domain_id}", f"output:={run}", "run_id:=fleet", "actors:=2"],
-                 tmp_path / "launch.log", FLEET_TIMEOUT, probe)
+    out = launch(
+        args + [f"domain_id:={domain_id}", f"output:={run}", "run_id:=fleet", "actors:=2"],
+        tmp_path / "launch.log",
+        FLEET_TIMEOUT,
+        probe,
+    )
     assert "all nodes finished" in out and "[launch] exit code 0" in out, out[-4000:]
     report = launcher_report(out)
     assert set(report) == {"learner", "actor", "sim", "actor1", "sim1"}, out[-4000:]
@@ -105,8 +117,10 @@ def test_two_pairs_feed_one_learner_through_the_launcher(mode, domain_id, probe,
     assert s.gaps == 0 and s.rejected == s.duplicates, board.describe()
     consumed = re.search(r"consumed per actor: (.*); (\d+) past the budget", out)
     assert consumed is not None, out[-4000:]
-    per_actor = {a: (int(n), int(lo), int(hi)) for a, n, lo, hi in
-                 re.findall(r"(actor\d+) (\d+) \(seq (\d+)\.\.(\d+)\)", consumed.group(1))}
+    per_actor = {
+        a: (int(n), int(lo), int(hi))
+        for a, n, lo, hi in re.findall(r"(actor\d+) (\d+) \(seq (\d+)\.\.(\d+)\)", consumed.group(1))
+    }
     assert set(per_actor) == {"actor0", "actor1"}, consumed.group(0)
     assert sum(n for n, _, _ in per_actor.values()) == total
     for a, (n, lo, hi) in per_actor.items():  # seqs 0..n-1 of each pair, each consumed once

@@ -31,7 +31,9 @@ COMMANDS = [
 
 def test_launcher_arguments():
     assert launch.parse_args(["task:=Ant-v5", "bag:=bags/ant", "hidden:=[64,64]"]) == (
-        {"bag": "bags/ant"}, {"task": "Ant-v5", "hidden": "[64,64]"})
+        {"bag": "bags/ant"},
+        {"task": "Ant-v5", "hidden": "[64,64]"},
+    )
     with pytest.raises(ValueError, match="expected name:=value"):
         launch.parse_args(["task=Ant-v5"])
     with pytest.raises(ValueError, match="not both"):
@@ -42,13 +44,19 @@ def test_launcher_arguments():
 
 
 def test_launcher_passes_parameters_run_id_and_outputs(tmp_path):
-    launcher = launch.Launcher(["task:=Walker2d-v5", "seed:=4", f"output:={tmp_path}", "run_id:=r1", "domain_id:=42",
-                                "bag:=bags/walker"])
+    launcher = launch.Launcher(
+        ["task:=Walker2d-v5", "seed:=4", f"output:={tmp_path}", "run_id:=r1", "domain_id:=42", "bag:=bags/walker"]
+    )
     names = [c.name for c in launcher.children]
     assert names == ["learner", "actor", "sim", "bag_player"] and launcher.domain == 42
     cmd = launcher.children[0].cmd
-    for p in ("task:=Walker2d-v5", "seed:=4", "run_id:=r1", f"results:={tmp_path / 'results.csv'}",
-              f"checkpoint_dir:={tmp_path / 'checkpoints'}"):
+    for p in (
+        "task:=Walker2d-v5",
+        "seed:=4",
+        "run_id:=r1",
+        f"results:={tmp_path / 'results.csv'}",
+        f"checkpoint_dir:={tmp_path / 'checkpoints'}",
+    ):
         assert p in cmd
     player = launcher.children[3].cmd
     assert Path(player[0]).name == "dac-bag" and player[1:3] == ["play", "bags/walker"]  # not ros2: see launch.py
@@ -102,11 +110,18 @@ def test_shim_sources_and_runs_an_unsourced_ros_install_jazzy_first(tmp_path):
     for distro in ("humble", "jazzy"):
         fake_ros2(root / distro / "bin", record)
         (root / distro / "setup.bash").write_text(f'export FAKE_SOURCED="{distro} with $# argument(s)"\n')
-    code = (f"import sys; from pathlib import Path; from dac_ros.ros import cli; cli.ROS_ROOT = Path({str(root)!r}); "
-            "sys.exit(cli.main(sys.argv[1:]))")
+    code = (
+        f"import sys; from pathlib import Path; from dac_ros.ros import cli; cli.ROS_ROOT = Path({str(root)!r}); "
+        "sys.exit(cli.main(sys.argv[1:]))"
+    )
     argv = ["topic", "list", "-t"]
-    p = subprocess.run([sys.executable, "-c", code, *argv], env=shim_env(os.pathsep.join(["/usr/bin", "/bin"])),
-                       capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-c", code, *argv],
+        env=shim_env(os.pathsep.join(["/usr/bin", "/bin"])),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 7, p.stderr
     assert recorded(record) == ("jazzy with 0 argument(s)", argv)
 
@@ -127,8 +142,12 @@ def test_shim_runs_its_own_commands_without_a_real_ros2(tmp_path, monkeypatch, c
     monkeypatch.setattr(os, "execv", no_exec)
     assert cli.real_ros2() is None
     assert cli.main(["pkg", "executables", "sim_node"]) == 0
-    assert capsys.readouterr().out.splitlines() == ["sim_node actor_node", "sim_node robot_bridge", "sim_node sim_node",
-                                                     "sim_node standin_robot"]
+    assert capsys.readouterr().out.splitlines() == [
+        "sim_node actor_node",
+        "sim_node robot_bridge",
+        "sim_node sim_node",
+        "sim_node standin_robot",
+    ]
 
 
 def test_shim_keeps_its_own_commands_when_asked_even_beside_a_real_ros2(tmp_path, monkeypatch, capsys):

@@ -52,9 +52,11 @@ FAKE_NODE = textwrap.dedent("""\
             print("Traceback (most recent call last):\\nKeyboardInterrupt", flush=True)
     sys.exit(0)
     """)
-LAUNCHER = ("import sys; from dac_ros.ros import launch; "
-            "launch.executable = lambda name: {fake!r}; launch.timestamp = lambda: {stamp!r}; "
-            "sys.exit(launch.main(sys.argv[1:]))")
+LAUNCHER = (
+    "import sys; from dac_ros.ros import launch; "
+    "launch.executable = lambda name: {fake!r}; launch.timestamp = lambda: {stamp!r}; "
+    "sys.exit(launch.main(sys.argv[1:]))"
+)
 
 
 @pytest.fixture
@@ -63,8 +65,11 @@ def host(tmp_path, monkeypatch):
     fake = tmp_path / "fake_node"
     fake.write_text(FAKE_NODE.format(python=sys.executable))
     fake.chmod(0o755)
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", "FAKE_MODE")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", "FAKE_MODE")
+    }
     env.update({launch.DOMAIN_LOCKS_ENV: str(tmp_path / "locks"), "FAKE_RELEASE": str(tmp_path / "release")})
     for name in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS"):
         monkeypatch.delenv(name, raising=False)
@@ -74,9 +79,14 @@ def host(tmp_path, monkeypatch):
 
 def start(host, *args: str, **env: str) -> subprocess.Popen:
     code = LAUNCHER.format(fake=str(host["fake"]), stamp=STAMP)
-    return subprocess.Popen([sys.executable, "-c", code, "task:=InvertedPendulum-v5", "progress:=0", "grace:=30",
-                             *args], cwd=host["dir"], env={**host["env"], **env}, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-c", code, "task:=InvertedPendulum-v5", "progress:=0", "grace:=30", *args],
+        cwd=host["dir"],
+        env={**host["env"], **env},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def run(host, *args: str, **env: str) -> tuple[int, str]:
@@ -117,12 +127,15 @@ def test_two_launches_at_once_get_their_own_domain_and_folder_and_clashes_are_re
 
         code, out = run(host, "nodes:=learner", "run_id:=other", f"domain_id:={info[0]['domain_id']}")
         assert code == 2
-        assert (f"domain_id {info[0]['domain_id']}: ROS domain in use on this host by run {base} (launcher pid "
-                f"{first.pid}") in out
+        assert (
+            f"domain_id {info[0]['domain_id']}: ROS domain in use on this host by run {base} (launcher pid {first.pid}"
+        ) in out
         assert not (runs / "other" / "launch.json").exists()  # refused before anything started
         code, out = run(host, "nodes:=learner", ROS_DOMAIN_ID=str(info[1]["domain_id"]))
-        assert code == 2 and f"$ROS_DOMAIN_ID {info[1]['domain_id']}: ROS domain in use on this host by run {base}-2" \
-            in out
+        assert (
+            code == 2
+            and f"$ROS_DOMAIN_ID {info[1]['domain_id']}: ROS domain in use on this host by run {base}-2" in out
+        )
         code, out = run(host, "nodes:=learner", f"run_id:={base}")  # a restart while it still runs
         assert code == 2
         assert f"output runs/{base}: in use by run {base} (launcher pid {first.pid}" in out
@@ -141,10 +154,17 @@ def test_a_given_run_id_resumes_in_its_folder_after_the_launcher_ended(host):
 
 
 def test_claim_domain_skips_held_domains_and_refuses_a_held_explicit_one(host):
-    holder_code = ("import sys; from dac_ros.ros import launch; d, fd = launch.claim_domain(int(sys.argv[1]), 0); "
-                   "print('held', flush=True); sys.stdin.read()")
-    holder = subprocess.Popen([sys.executable, "-c", holder_code, "7"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                              text=True, env=host["env"])
+    holder_code = (
+        "import sys; from dac_ros.ros import launch; d, fd = launch.claim_domain(int(sys.argv[1]), 0); "
+        "print('held', flush=True); sys.stdin.read()"
+    )
+    holder = subprocess.Popen(
+        [sys.executable, "-c", holder_code, "7"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        env=host["env"],
+    )
     try:
         assert holder.stdout.readline() == "held\n"
         domain, fd = launch.claim_domain(None, 7)
@@ -174,8 +194,10 @@ def test_a_domain_reserved_by_the_launchers_parent_is_its_own(host):
 def test_a_node_that_logged_fatal_and_exited_0_fails_the_launch(host):
     code, out = run(host, "run_id:=f", FAKE_MODE="fatal", FAKE_NODES="actor")
     assert code == 1, out
-    assert ("[launch] actor: exit code 0 (finished); logged 3 fatal/error line(s) (2 FATAL or traceback, 1 ERROR), "
-            "the first: [FATAL] [0.1] [actor]: Exception in 'subscriptions' callback") in out
+    assert (
+        "[launch] actor: exit code 0 (finished); logged 3 fatal/error line(s) (2 FATAL or traceback, 1 ERROR), "
+        "the first: [FATAL] [0.1] [actor]: Exception in 'subscriptions' callback"
+    ) in out
     assert "[launch] learner: exit code 0 (finished); no FATAL/ERROR lines" in out
     assert "exit code 1: actor logged FATAL or a traceback" in out
     assert out.rstrip().endswith("[launch] exit code 1")
@@ -197,18 +219,25 @@ def test_sigint_with_clean_stops_is_130_and_a_traceback_on_the_way_out_is_1(host
     assert "stopping learner, actor, sim: SIGINT received" in out
     assert "[launch] sim: exit code 0 (clean shutdown)" in out
     if expected == 1:
-        assert "exit code 1: learner, actor, sim logged FATAL or a traceback, or did not stop cleanly (after SIGINT " \
-               "received)" in out
+        assert (
+            "exit code 1: learner, actor, sim logged FATAL or a traceback, or did not stop cleanly (after SIGINT "
+            "received)" in out
+        )
 
 
 def test_discovery_range_and_static_peers_reach_the_nodes(host):
-    code, out = run(host, "nodes:=learner,sim", "run_id:=d1", "discovery:=subnet", "peers:=10.0.0.2,hostb;",
-                    ROS_LOCALHOST_ONLY="1")
+    code, out = run(
+        host, "nodes:=learner,sim", "run_id:=d1", "discovery:=subnet", "peers:=10.0.0.2,hostb;", ROS_LOCALHOST_ONLY="1"
+    )
     assert code == 0, out
     for node in ("learner", "sim"):
         env = json.loads((host["dir"] / "runs" / "d1" / f"fake_{node}.json").read_text())["env"]
-        assert env == {"ROS_DOMAIN_ID": env["ROS_DOMAIN_ID"], "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
-                       "ROS_STATIC_PEERS": "10.0.0.2;hostb", "ROS_LOCALHOST_ONLY": None}
+        assert env == {
+            "ROS_DOMAIN_ID": env["ROS_DOMAIN_ID"],
+            "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
+            "ROS_STATIC_PEERS": "10.0.0.2;hostb",
+            "ROS_LOCALHOST_ONLY": None,
+        }
     info = json.loads((host["dir"] / "runs" / "d1" / "launch.json").read_text())
     assert (info["discovery"], info["static_peers"]) == ("SUBNET", "10.0.0.2;hostb")
     assert "discovery SUBNET, static peers 10.0.0.2;hostb" in out
@@ -217,15 +246,19 @@ def test_discovery_range_and_static_peers_reach_the_nodes(host):
     env = json.loads((host["dir"] / "runs" / "d2" / "fake_learner.json").read_text())["env"]
     assert code == 0 and (env["ROS_AUTOMATIC_DISCOVERY_RANGE"], env["ROS_STATIC_PEERS"]) == ("LOCALHOST", None)
 
-    code, out = run(host, "nodes:=learner", "run_id:=d3", ROS_AUTOMATIC_DISCOVERY_RANGE="off",
-                    ROS_STATIC_PEERS="192.168.1.5")  # from the environment
+    code, out = run(
+        host, "nodes:=learner", "run_id:=d3", ROS_AUTOMATIC_DISCOVERY_RANGE="off", ROS_STATIC_PEERS="192.168.1.5"
+    )  # from the environment
     env = json.loads((host["dir"] / "runs" / "d3" / "fake_learner.json").read_text())["env"]
     assert code == 0 and (env["ROS_AUTOMATIC_DISCOVERY_RANGE"], env["ROS_STATIC_PEERS"]) == ("OFF", "192.168.1.5")
 
 
 def test_bad_discovery_peers_and_domain_arguments_are_refused(host, monkeypatch):
-    with pytest.raises(ValueError, match=r"discovery:= 'wide': expected one of localhost, subnet, off, "
-                                         "system_default"):
+    with pytest.raises(
+        ValueError,
+        match=r"discovery:= 'wide': expected one of localhost, subnet, off, "
+        "system_default",
+    ):
         launch.Launcher(["discovery:=wide"])
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LAN")
     with pytest.raises(ValueError, match=r"\$ROS_AUTOMATIC_DISCOVERY_RANGE 'LAN'"):

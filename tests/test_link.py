@@ -37,8 +37,15 @@ class Clock:
 class Learner:
     """A learner node's use of a Receiver: trains on what it accepts, checkpoints every `interval`, acks."""
 
-    def __init__(self, clock: Clock, lockstep: bool, resumed: dict[str, int] | None = None, incarnation: int = 1,
-                 interval: int = 10**9, total: int = 10**9):
+    def __init__(
+        self,
+        clock: Clock,
+        lockstep: bool,
+        resumed: dict[str, int] | None = None,
+        incarnation: int = 1,
+        interval: int = 10**9,
+        total: int = 10**9,
+    ):
         self.r = Receiver(lockstep, clock, checkpointing=True, resumed=resumed)
         self.incarnation, self.interval, self.total = incarnation, interval, total
         self.trained: list[tuple[str, int]] = []
@@ -85,8 +92,9 @@ class Sim:
     def ack(self, a: Ack, incarnation: int) -> None:
         if a.actor_id != self.actor:
             return
-        out = self.s.on_ack(incarnation, a.next_seq, a.durable_seq, -1, a.nack, self.done,
-                            stepping=not self.done and not self.s.paused)
+        out = self.s.on_ack(
+            incarnation, a.next_seq, a.durable_seq, -1, a.nack, self.done, stepping=not self.done and not self.s.paused
+        )
         if out.note:
             self.notes.append(out.note)
         if out.resend is not None:
@@ -96,8 +104,15 @@ class Sim:
         self.wire += self.s.burst()
 
 
-def pump(learner: Learner, sims: list[Sim], steps: int, drop=lambda actor, seq: False, rounds: int = 100_000,
-         clock: Clock | None = None, until: int | None = None) -> None:
+def pump(
+    learner: Learner,
+    sims: list[Sim],
+    steps: int,
+    drop=lambda actor, seq: False,
+    rounds: int = 100_000,
+    clock: Clock | None = None,
+    until: int | None = None,
+) -> None:
     """Lockstep or free-running to `steps` transitions trained: each round every sim steps once (up to seq
     `until`, default `steps`), the wire is delivered (except what `drop` loses), acks go back, the 10 ms tick
     runs (and the learner's every 50th)."""
@@ -330,7 +345,8 @@ def test_a_fleet_keeps_seqs_nacks_and_positions_per_actor(lockstep):
         assert seqs == list(range(len(seqs))) and len(seqs) >= 400, (i, seqs[:10])
     assert learner.r.losses() == "" and "duplicate" not in learner.rejected
     assert learner.r.stats.per_actor(learner.r.consumed) == ", ".join(
-        f"actor{i} {len(learner.seqs(f'actor{i}'))} (seq 0..{len(learner.seqs(f'actor{i}')) - 1})" for i in range(3))
+        f"actor{i} {len(learner.seqs(f'actor{i}'))} (seq 0..{len(learner.seqs(f'actor{i}')) - 1})" for i in range(3)
+    )
     assert all(a.actor_id in {"actor0", "actor1", "actor2"} for a in learner.r.tick())
 
 
@@ -456,7 +472,9 @@ def test_free_running_finish_waits_for_the_updates_still_allowed():
 def test_link_imports_neither_rclpy_nor_torch():
     import subprocess
 
-    code = ("import sys, dac_ros.link, dac_ros.link.store; "
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'torch')))")
+    code = (
+        "import sys, dac_ros.link, dac_ros.link.store; "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'torch')))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

@@ -8,15 +8,23 @@ import pytest
 
 from dac_ros.config import RunConfig
 from dac_ros.envs import env_spec
-from dac_ros.evaluation import EvaluationRecord, append_csv, read_csv
-from dac_ros.session import ResultsConflict, RunSession
+from dac_ros.run.evaluation import EvaluationRecord, append_csv, read_csv
+from dac_ros.run.session import ResultsConflict, RunSession
 
 TASK = "InvertedPendulum-v5"
 
 
 def session(results, seed: int = 7) -> RunSession:
-    run = RunConfig(task=TASK, algorithm="sac", seed=seed, total_steps=300, eval_interval=100, eval_episodes=2,
-                    results=str(results), algo={"hidden": (8, 8), "batch_size": 8, "warmup_steps": 10})
+    run = RunConfig(
+        task=TASK,
+        algorithm="sac",
+        seed=seed,
+        total_steps=300,
+        eval_interval=100,
+        eval_episodes=2,
+        results=str(results),
+        algo={"hidden": (8, 8), "batch_size": 8, "warmup_steps": 10},
+    )
     return RunSession(run, env_spec(TASK), log=lambda m: None)
 
 
@@ -45,8 +53,11 @@ def test_a_different_row_for_a_held_step_is_refused_and_reported(tmp_path):
     with pytest.raises(ResultsConflict, match="already holds a different row for step 100"):
         s.record_evaluation(row(100, returns=(99.0,)))
     assert s.record_evaluation(row(200))
-    assert [(r.seed, r.env_step, r.returns) for r in read_csv(results)] == [(7, 100, [10.0, 12.5]),
-                                                                           (8, 100, [1.0]), (7, 200, [10.0, 12.5])]
+    assert [(r.seed, r.env_step, r.returns) for r in read_csv(results)] == [
+        (7, 100, [10.0, 12.5]),
+        (8, 100, [1.0]),
+        (7, 200, [10.0, 12.5]),
+    ]
     assert s.conflicts == [100] and "1 evaluation(s) refused (step(s) 100)" in s.results_problems()
     assert 100 in s.evaluated_steps  # the file's row stands for it: the run can still finish
 

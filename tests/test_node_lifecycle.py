@@ -11,8 +11,9 @@ from dac_ros.ros.launch import Child, Launcher
 
 
 def run_python(code: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_armed_watchdog_ends_a_hung_shutdown_with_the_nodes_exit_code_and_its_stacks():

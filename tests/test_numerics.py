@@ -26,17 +26,22 @@ PROBE = textwrap.dedent("""
 
 SETUPS = {
     "algorithm": "from dac_ros.algos import ALGORITHMS\nfrom dac_ros.config import config_for\n"
-                 "from dac_ros.envs import env_spec\n"
-                 "ALGORITHMS['sac'](env_spec('InvertedPendulum-v5'), config_for('sac', 'InvertedPendulum-v5', "
-                 "{'hidden': (8,), 'compile': False}), seed=0)",
-    "actor": "from dac_ros.actor import PolicyActor\nfrom dac_ros.envs import env_spec\n"
-             "PolicyActor(env_spec('InvertedPendulum-v5'))",
+    "from dac_ros.envs import env_spec\n"
+    "ALGORITHMS['sac'](env_spec('InvertedPendulum-v5'), config_for('sac', 'InvertedPendulum-v5', "
+    "{'hidden': (8,), 'compile': False}), seed=0)",
+    "actor": "from dac_ros.run.actor import PolicyActor\nfrom dac_ros.envs import env_spec\n"
+    "PolicyActor(env_spec('InvertedPendulum-v5'))",
 }
 
 
 def probe(setup: str, **env: str) -> dict:
-    r = subprocess.run([sys.executable, "-c", PROBE.format(setup=setup)], capture_output=True, text=True,
-                       timeout=120, env={**os.environ, **env})
+    r = subprocess.run(
+        [sys.executable, "-c", PROBE.format(setup=setup)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, **env},
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     return json.loads(r.stdout.strip().splitlines()[-1])
 
@@ -69,9 +74,29 @@ def test_dac_train_runs_in_the_mode_and_short_runs_match_the_ieee_ones(tmp_path)
     rows = {}
     for flag in ("1", "0"):
         out = tmp_path / f"ftz{flag}.csv"
-        cmd = [sys.executable, "-m", "dac_ros.train_cli", "--task", "InvertedPendulum-v5", "--algorithm", "sac",
-               "--steps", "600", "--eval-interval", "300", "--eval-episodes", "1", "--results", str(out),
-               "--output", str(tmp_path / f"run{flag}"), "--set", "warmup_steps=200", "hidden=32", "--no-compile"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "dac_ros.run.cli",
+            "--task",
+            "InvertedPendulum-v5",
+            "--algorithm",
+            "sac",
+            "--steps",
+            "600",
+            "--eval-interval",
+            "300",
+            "--eval-episodes",
+            "1",
+            "--results",
+            str(out),
+            "--output",
+            str(tmp_path / f"run{flag}"),
+            "--set",
+            "warmup_steps=200",
+            "hidden=32",
+            "--no-compile",
+        ]
         env = {**os.environ, "DAC_FLUSH_DENORMAL": flag}
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
         assert r.returncode == 0, r.stderr[-2000:]

@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from dac_ros.actor import PolicyActor
+from dac_ros.algos.common.networks import OBS_NORM_CLIP, OBS_NORM_MIN_VAR, RunningObsNorm, TanhGaussianPolicy
 from dac_ros.algos.gail import GAIL
 from dac_ros.algos.onpolicy import Rollout
 from dac_ros.algos.pofd import POfDBC
 from dac_ros.algos.trpo import gaussian_kl, surrogate_objective, trpo_step
-from dac_ros.checkpoint import load_checkpoint, save_checkpoint
 from dac_ros.config import GAILConfig, POfDBCConfig
 from dac_ros.envs import EnvSpec
-from dac_ros.networks import OBS_NORM_CLIP, OBS_NORM_MIN_VAR, RunningObsNorm, TanhGaussianPolicy
+from dac_ros.run.actor import PolicyActor
+from dac_ros.run.checkpoint import load_checkpoint, save_checkpoint
 from dac_ros.weights import PolicyWeights, WeightsError
 
 D, A, N = 24, 4, 256
@@ -40,8 +40,7 @@ def humanoid_scale_rollout(seed: int, n: int = N) -> Rollout:
 
 
 def make(cls=GAIL, cfg_cls=GAILConfig, **overrides):
-    cfg = dict(hidden=(64, 64), disc_hidden=(16, 16), rollout_steps=N, batch_size=64, disc_batch_size=64,
-               device="cpu")
+    cfg = dict(hidden=(64, 64), disc_hidden=(16, 16), rollout_steps=N, batch_size=64, disc_batch_size=64, device="cpu")
     cfg.update(overrides)
     algo = cls(EnvSpec(D, A, LOW, HIGH, "Humanoid-like"), cfg_cls(**cfg), seed=0)
     expert = humanoid_scale_rollout(99)
@@ -115,8 +114,15 @@ def test_trpo_step_refuses_a_nan_gradient_and_keeps_the_parameters():
     adv[3] = float("nan")
     params = list(policy.parameters())
     before = flat_params(policy)
-    stats = trpo_step(params, lambda: surrogate_objective(policy.log_prob(obs, actions), logp_old, adv),
-                      lambda: gaussian_kl(mean_old, log_std_old, *policy._dist_params(obs)), 0.01, 10, 0.1, 10)
+    stats = trpo_step(
+        params,
+        lambda: surrogate_objective(policy.log_prob(obs, actions), logp_old, adv),
+        lambda: gaussian_kl(mean_old, log_std_old, *policy._dist_params(obs)),
+        0.01,
+        10,
+        0.1,
+        10,
+    )
     assert torch.equal(flat_params(policy), before)
     assert stats["trpo/nonfinite"].item() == 1.0 and stats["trpo/step_fraction"].item() == 0.0
 
@@ -158,8 +164,9 @@ def test_packed_policy_weights_act_in_a_policy_actor_exactly_as_the_learners_nor
     assert actor.policy.obs_norm is not None
     obs = (humanoid_scale_rollout(7, n=5).obs * 1.3).numpy()  # unnormalised, partly beyond the seen range
     with torch.no_grad():  # one state at a time, as the actor acts
-        learner = np.stack([algo.policy(torch.as_tensor(o).unsqueeze(0), deterministic=True)[0][0].numpy()
-                            for o in obs])
+        learner = np.stack(
+            [algo.policy(torch.as_tensor(o).unsqueeze(0), deterministic=True)[0][0].numpy() for o in obs]
+        )
         # The same network without its statistics acts differently: they are what the actor received.
         bare = TanhGaussianPolicy(D, A, (64, 64), LOW, HIGH)
         bare.load_state_dict({k: v for k, v in algo.policy.state_dict().items() if not k.startswith("obs_norm.")})

@@ -45,7 +45,8 @@ def test_pyproject_declares_the_runtime_requirements_with_their_pins():
     runtime = [r for r in requirements() if requirement_name(r) not in TEST_ONLY]
     assert project()["dependencies"] == runtime  # same pins, same order: one list to keep up to date
     assert sorted(project()["optional-dependencies"]["test"]) == sorted(
-        r for r in requirements() if requirement_name(r) in TEST_ONLY)
+        r for r in requirements() if requirement_name(r) in TEST_ONLY
+    )
     assert all("==" in r for r in project()["dependencies"])
 
 
@@ -56,21 +57,41 @@ def clean_venv_folder() -> Path:
 
 
 def pip(venv: Path, *args: str, timeout: float = 1500) -> subprocess.CompletedProcess:
-    proc = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", *args], capture_output=True, text=True,
-                          timeout=timeout, env={k: v for k, v in os.environ.items() if k != "PYTHONPATH"})
+    proc = subprocess.run(
+        [str(venv / "bin" / "python"), "-m", "pip", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={k: v for k, v in os.environ.items() if k != "PYTHONPATH"},
+    )
     assert proc.returncode == 0, f"pip {' '.join(args)}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     return proc
 
 
 @pytest.mark.slow
 def test_the_wheel_installs_in_a_clean_venv_and_imports_every_subpackage(tmp_path):
-    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-w",
-                            str(tmp_path / "dist"), str(ROOT)], capture_output=True, text=True, timeout=300)
+    built = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-w",
+            str(tmp_path / "dist"),
+            str(ROOT),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert built.returncode == 0, built.stderr[-3000:]
     (wheel,) = (tmp_path / "dist").glob("dac_ros-*.whl")
     with zipfile.ZipFile(wheel) as z:
-        packages = sorted(n[: -len("/__init__.py")].replace("/", ".") for n in z.namelist()
-                          if n.endswith("/__init__.py"))
+        packages = sorted(
+            n[: -len("/__init__.py")].replace("/", ".") for n in z.namelist() if n.endswith("/__init__.py")
+        )
         metadata = z.read(next(n for n in z.namelist() if n.endswith(".dist-info/METADATA"))).decode()
     assert {"dac_ros", "dac_ros.algos", "dac_ros.bags", "dac_ros.ros", "dac_ros.viz"} <= set(packages)
     declared = [line.split(":", 1)[1].strip() for line in metadata.splitlines() if line.startswith("Requires-Dist:")]
@@ -91,18 +112,28 @@ def test_the_wheel_installs_in_a_clean_venv_and_imports_every_subpackage(tmp_pat
 
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
-    code = ("import importlib, sys\n"
-            f"for name in {packages!r}:\n"
-            "    module = importlib.import_module(name)\n"
-            f"    assert module.__file__.startswith({str(venv)!r}), module.__file__\n"
-            "print('imported', len(sys.modules))\n")
-    imported = subprocess.run([str(venv / "bin" / "python"), "-c", code], cwd=tmp_path, env=env,
-                              capture_output=True, text=True, timeout=300)
+    code = (
+        "import importlib, sys\n"
+        f"for name in {packages!r}:\n"
+        "    module = importlib.import_module(name)\n"
+        f"    assert module.__file__.startswith({str(venv)!r}), module.__file__\n"
+        "print('imported', len(sys.modules))\n"
+    )
+    imported = subprocess.run(
+        [str(venv / "bin" / "python"), "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+    )
     assert imported.returncode == 0, imported.stderr[-3000:]
-    info = subprocess.run([str(venv / "bin" / "dac-bag"), "info", str(ROOT / "bags" / "hopper")], cwd=tmp_path,
-                          env=env, capture_output=True, text=True, timeout=300)
+    info = subprocess.run(
+        [str(venv / "bin" / "dac-bag"), "info", str(ROOT / "bags" / "hopper")],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert info.returncode == 0 and "Hopper-v5" in info.stdout, info.stderr[-3000:]
     for script, words in (("dac-train", "--run-id"), ("dac-launch", "'output':"), ("dac-study", "summary")):
-        helped = subprocess.run([str(venv / "bin" / script), "--help"], cwd=tmp_path, env=env, capture_output=True,
-                                text=True, timeout=300)
+        helped = subprocess.run(
+            [str(venv / "bin" / script), "--help"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+        )
         assert helped.returncode == 0 and words in helped.stdout, (script, helped.stderr[-2000:])

@@ -51,16 +51,20 @@ def test_package_xml_is_format_3_valid_and_declares_its_dependencies(name):
     pkg.validate()  # what colcon and ament check (a maintainer e-mail catkin_pkg rejects fails the build)
     assert (pkg.name, pkg.package_format, pkg.version) == (name, 3, "0.1.0")
     runs = {d.name for d in pkg.exec_depends}
-    expected = {"dac_msgs": ({"rosidl_default_runtime"}, "ament_cmake"),
-                "dac_ros": ({"rclpy", "rcl_interfaces", "dac_msgs"}, "ament_python"),
-                "learner_node": ({"dac_ros", "dac_msgs", "rclpy"}, "ament_python"),
-                "sim_node": ({"dac_ros", "dac_msgs", "rclpy"}, "ament_python")}[name]
+    expected = {
+        "dac_msgs": ({"rosidl_default_runtime"}, "ament_cmake"),
+        "dac_ros": ({"rclpy", "rcl_interfaces", "dac_msgs"}, "ament_python"),
+        "learner_node": ({"dac_ros", "dac_msgs", "rclpy"}, "ament_python"),
+        "sim_node": ({"dac_ros", "dac_msgs", "rclpy"}, "ament_python"),
+    }[name]
     assert expected[0] <= runs and pkg.get_build_type() == expected[1]
 
 
 def test_dependency_order_builds_messages_then_the_library_then_the_nodes():
-    deps = {name: {d.name for d in parse_package(ROOT / folder / "package.xml").exec_depends} & set(PACKAGES)
-            for name, folder in PACKAGES.items()}
+    deps = {
+        name: {d.name for d in parse_package(ROOT / folder / "package.xml").exec_depends} & set(PACKAGES)
+        for name, folder in PACKAGES.items()
+    }
     order, left = [], dict(deps)
     while left:  # topological order, as `colcon list -t` prints it
         ready = sorted(n for n, d in left.items() if d <= set(order))
@@ -77,8 +81,10 @@ def test_dac_ros_package_installs_the_library_the_launch_file_and_no_ros2(monkey
     assert (dist.get_name(), dist.get_version()) == ("dac_ros", "0.1.0")
     assert {"dac_ros", "dac_ros.ros", "dac_ros.algos"} <= set(dist.packages)
     installed = {dest: files for dest, files in dist.data_files}
-    assert installed == {"share/ament_index/resource_index/packages": ["resource/dac_ros"],
-                         "share/dac_ros": ["package.xml"]}
+    assert installed == {
+        "share/ament_index/resource_index/packages": ["resource/dac_ros"],
+        "share/dac_ros": ["package.xml"],
+    }
     assert not (ROOT / "dac_ros_pkg" / "launch").exists()  # no launch_ros file: none could run here
     for files in installed.values():
         assert all((ROOT / "dac_ros_pkg" / f).is_file() for f in files)
@@ -91,7 +97,9 @@ def test_dac_ros_package_installs_the_library_the_launch_file_and_no_ros2(monkey
 @pytest.mark.parametrize("folder", ["sim_node", "learner_node"])
 def test_node_packages_install_their_marker_and_package_xml(folder, monkeypatch):
     dist = run_setup(folder, monkeypatch)
-    assert dict(dist.data_files) == {"share/ament_index/resource_index/packages": [f"resource/{folder}"],
-                                     f"share/{folder}": ["package.xml"]}
+    assert dict(dist.data_files) == {
+        "share/ament_index/resource_index/packages": [f"resource/{folder}"],
+        f"share/{folder}": ["package.xml"],
+    }
     assert (ROOT / folder / "resource" / folder).is_file()
     assert "install_scripts=$base/lib/" + folder in (ROOT / folder / "setup.cfg").read_text()  # for `ros2 run`

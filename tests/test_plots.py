@@ -1,4 +1,4 @@
-"""Learning-curve PNGs (dac_ros.plots) from evaluation CSVs written by dac_ros.evaluation."""
+"""Learning-curve PNGs (dac_ros.experiments.plots) from evaluation CSVs written by dac_ros.run.evaluation."""
 
 from __future__ import annotations
 
@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from dac_ros.evaluation import EvaluationRecord, append_csv
-from dac_ros.plots import (
+from dac_ros.experiments.plots import (
     PlotError,
     aggregate,
     main,
@@ -21,6 +20,7 @@ from dac_ros.plots import (
     seed_count,
     summary_table,
 )
+from dac_ros.run.evaluation import EvaluationRecord, append_csv
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -62,8 +62,13 @@ def test_png_written_with_expected_size(tmp_path):
 def test_cli(tmp_path):
     paths = _write_results(tmp_path)
     out = tmp_path / "cli.png"
-    r = subprocess.run([sys.executable, "-m", "dac_ros.plots", *map(str, paths), "-o", str(out), "--dpi", "50"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "dac_ros.experiments.plots", *map(str, paths), "-o", str(out), "--dpi", "50"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert Image.open(out).size == (450, 175)  # default panels 4.5 x 3.5 in
 
@@ -159,14 +164,21 @@ def test_legends_sit_outside_the_axes_and_the_figure_says_what_line_and_band_are
 
     def spy(self, *args, **kwargs):
         self.canvas.draw()
-        seen.append((self._suptitle.get_text() if self._suptitle else "",
-                     [(ax.get_window_extent(), ax.get_legend().get_window_extent()) for ax in self.axes
-                      if ax.get_visible() and ax.get_legend() is not None]))
+        seen.append(
+            (
+                self._suptitle.get_text() if self._suptitle else "",
+                [
+                    (ax.get_window_extent(), ax.get_legend().get_window_extent())
+                    for ax in self.axes
+                    if ax.get_visible() and ax.get_legend() is not None
+                ],
+            )
+        )
         return real(self, *args, **kwargs)
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
     plot_learning_curves(_write_results(tmp_path), tmp_path / "c.png", title="T")
-    (title, boxes), = seen
+    ((title, boxes),) = seen
     assert title.startswith("T\n")
     title = title.replace("\n", " ")  # the caption is wrapped to the figure's width
     assert "mean over the n seeds" in title and "sample std (ddof = 1)" in title

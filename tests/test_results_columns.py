@@ -5,13 +5,22 @@ from __future__ import annotations
 
 import csv
 
-from dac_ros.compiled import cpu_flags, cpu_model
 from dac_ros.config import RunConfig
-from dac_ros.evaluation import CSV_FIELDS, EvaluationRecord, append_csv, machine_label, read_csv
-from dac_ros.trainer import InProcessTrainer
+from dac_ros.machine import cpu_flags, cpu_model
+from dac_ros.run.evaluation import CSV_FIELDS, EvaluationRecord, append_csv, machine_label, read_csv
+from dac_ros.run.trainer import InProcessTrainer
 
-OLD_FIELDS = ["task", "algorithm", "seed", "env_step", "policy_version", "mean_return", "std_return", "returns",
-              "commit"]
+OLD_FIELDS = [
+    "task",
+    "algorithm",
+    "seed",
+    "env_step",
+    "policy_version",
+    "mean_return",
+    "std_return",
+    "returns",
+    "commit",
+]
 
 
 def test_an_old_results_file_gains_the_new_columns_and_keeps_its_rows(tmp_path):
@@ -19,8 +28,19 @@ def test_an_old_results_file_gains_the_new_columns_and_keeps_its_rows(tmp_path):
     with path.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=OLD_FIELDS)
         w.writeheader()
-        w.writerow({"task": "Hopper-v5", "algorithm": "dac", "seed": 0, "env_step": 10000, "policy_version": 5002,
-                    "mean_return": 1.5, "std_return": 0.5, "returns": "[1.0, 2.0]", "commit": "abc"})
+        w.writerow(
+            {
+                "task": "Hopper-v5",
+                "algorithm": "dac",
+                "seed": 0,
+                "env_step": 10000,
+                "policy_version": 5002,
+                "mean_return": 1.5,
+                "std_return": 0.5,
+                "returns": "[1.0, 2.0]",
+                "commit": "abc",
+            }
+        )
     append_csv(path, EvaluationRecord("Hopper-v5", "dac", 0, 20000, 15002, [3.0], "def", "m1", "bf16"))
     with path.open(newline="") as f:
         reader = csv.DictReader(f)
@@ -34,9 +54,15 @@ def test_an_old_results_file_gains_the_new_columns_and_keeps_its_rows(tmp_path):
 
 def test_a_runs_rows_carry_its_machine_and_precision(tmp_path):
     results = tmp_path / "r.csv"
-    run = RunConfig(task="Pendulum-v1", algorithm="sac", total_steps=300, eval_interval=300, eval_episodes=1,
-                    results=str(results), algo={"hidden": (16, 16), "warmup_steps": 100, "batch_size": 32,
-                                                "device": "cpu", "compile": False})
+    run = RunConfig(
+        task="Pendulum-v1",
+        algorithm="sac",
+        total_steps=300,
+        eval_interval=300,
+        eval_episodes=1,
+        results=str(results),
+        algo={"hidden": (16, 16), "warmup_steps": 100, "batch_size": 32, "device": "cpu", "compile": False},
+    )
     InProcessTrainer(run).train()
     (row,) = read_csv(results)
     assert row.precision == "fp32"

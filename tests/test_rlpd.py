@@ -28,15 +28,33 @@ def demonstrations(od: int, ad: int, lo, hi, seed: int = 0) -> Demonstrations:
     n = N_DEMO
     dones = np.zeros(n, np.float32)
     dones[n // 4 - 1] = 1.0
-    return Demonstrations(rng.normal(size=(n, od)).astype(np.float32), rng.uniform(lo, hi, (n, ad)).astype(np.float32),
-                          rng.normal(size=(n, od)).astype(np.float32), 1000.0 + np.arange(n, dtype=np.float32), dones,
-                          np.repeat(np.arange(4), n // 4), {})
+    return Demonstrations(
+        rng.normal(size=(n, od)).astype(np.float32),
+        rng.uniform(lo, hi, (n, ad)).astype(np.float32),
+        rng.normal(size=(n, od)).astype(np.float32),
+        1000.0 + np.arange(n, dtype=np.float32),
+        dones,
+        np.repeat(np.arange(4), n // 4),
+        {},
+    )
 
 
 def transition(i: int, rng: np.random.Generator, od: int, lo, hi) -> Transition:
-    return Transition(i, "test", i // 50, i % 50, 1, TASK, rng.normal(size=od).astype(np.float32),
-                      rng.uniform(lo, hi).astype(np.float32), float(rng.uniform(-1, 1)), 1.0,
-                      rng.normal(size=od).astype(np.float32), i % 37 == 36, i % 50 == 49)
+    return Transition(
+        i,
+        "test",
+        i // 50,
+        i % 50,
+        1,
+        TASK,
+        rng.normal(size=od).astype(np.float32),
+        rng.uniform(lo, hi).astype(np.float32),
+        float(rng.uniform(-1, 1)),
+        1.0,
+        rng.normal(size=od).astype(np.float32),
+        i % 37 == 36,
+        i % 50 == 49,
+    )
 
 
 def filled(updates: int = 0, n_transitions: int = 300, **overrides):
@@ -64,8 +82,10 @@ def redraw(algo, gen: torch.Generator, actor: bool, rows_only: bool = False):
     replay, demos = algo.replay, algo.demos
     idx = torch.randint(0, len(replay), (b - k,), generator=gen)
     j = torch.randint(0, demos.obs.shape[0], (k,), generator=gen)
-    rows = {f: torch.cat([getattr(replay, f)[idx], getattr(demos, f)[j]])
-            for f in ("obs", "actions", "rewards", "next_obs", "dones")}
+    rows = {
+        f: torch.cat([getattr(replay, f)[idx], getattr(demos, f)[j]])
+        for f in ("obs", "actions", "rewards", "next_obs", "dones")
+    }
     if rows_only:
         return rows, None, None, None
     subset = torch.randperm(algo.cfg.n_critics, generator=gen)[: algo.cfg.critic_subset]
@@ -102,12 +122,19 @@ def tanh_gaussian(policy, obs, eps):
 
 # ---- defaults -------------------------------------------------------------------------------------------------
 
+
 def test_defaults_are_the_published_recipe():
     cfg = config_for("rlpd", "Hopper-v5")
     assert (cfg.updates_per_step, cfg.n_critics, cfg.critic_subset, cfg.critic_layer_norm) == (20, 10, 2, True)
     assert (cfg.offline_ratio, cfg.backup_entropy, cfg.target_entropy_scale, cfg.warmup_steps) == (0.5, True, 0.5, 5000)
     assert (cfg.batch_size, cfg.lr, cfg.tau, cfg.gamma, cfg.hidden, cfg.init_entropy_coef) == (
-        256, 3e-4, 0.005, 0.99, (256, 256), 1.0)
+        256,
+        3e-4,
+        0.005,
+        0.99,
+        (256, 256),
+        1.0,
+    )
     spec = env_spec("Hopper-v5")
     algo = ALGORITHMS["rlpd"](spec, config_for("rlpd", "Hopper-v5", {"hidden": (16, 16), "compile": False}))
     assert algo.qf.n == 10 and algo.qf.layer_norm and algo.qf_target.n == 10
@@ -120,6 +147,7 @@ def test_defaults_are_the_published_recipe():
 
 
 # ---- sampling -------------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("ratio", [0.5, 0.25])
 def test_sampling_is_replay_rows_then_demo_rows_from_one_generator(ratio):
@@ -136,6 +164,7 @@ def test_sampling_is_replay_rows_then_demo_rows_from_one_generator(ratio):
 
 
 # ---- the losses -----------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("backup_entropy", [True, False])
 def test_critic_loss_is_the_min_over_a_random_subset_of_the_target_ensemble(backup_entropy):
@@ -160,7 +189,8 @@ def test_critic_loss_is_the_min_over_a_random_subset_of_the_target_ensemble(back
     assert float(stats["q_mean"]) == pytest.approx(float(qs.mean()), rel=1e-5, abs=1e-6)
     every = torch.stack([member_q(qf_target, j, rows["next_obs"], next_a.float(), True) for j in range(10)])
     y_all = rows["rewards"].double() + cfg.gamma * (1 - rows["dones"].double()) * (
-        every.min(0).values - (alpha * next_log_pi if backup_entropy else 0.0))
+        every.min(0).values - (alpha * next_log_pi if backup_entropy else 0.0)
+    )
     assert abs(float(((qs - y_all) ** 2).mean()) - float(want)) > 1e-4  # the subset, not all ten, sets the target
 
 
@@ -208,7 +238,7 @@ def test_actor_and_temperature_step_once_per_cycle_of_k_critic_updates():
 
 
 def test_update_to_data_ratio_k_updates_per_environment_step():
-    from dac_ros.core import TrainingCore
+    from dac_ros.run.core import TrainingCore
 
     spec = env_spec(TASK)
     od, ad, lo, hi = spec.dims()
@@ -225,8 +255,9 @@ def test_update_to_data_ratio_k_updates_per_environment_step():
 
 # ---- persistence ----------------------------------------------------------------------------------------------
 
+
 def test_checkpoint_round_trip_through_the_training_core_resumes_bit_for_bit(tmp_path):
-    from dac_ros.core import TrainingCore
+    from dac_ros.run.core import TrainingCore
 
     spec = env_spec(TASK)
     od, ad, lo, hi = spec.dims()
@@ -259,7 +290,7 @@ def test_checkpoint_round_trip_through_the_training_core_resumes_bit_for_bit(tmp
 def test_dac_train_runs_rlpd_from_a_bag(tmp_path, capsys):
     from dac_ros import bags
     from dac_ros.envs import make_env
-    from dac_ros.train_cli import main
+    from dac_ros.run.cli import main
 
     env = make_env(TASK, 10)
     rng = np.random.default_rng(0)
@@ -269,14 +300,51 @@ def test_dac_train_runs_rlpd_from_a_bag(tmp_path, capsys):
         for step in range(40):
             action = rng.uniform(-2, 2, 1).astype(np.float32)
             nxt, r, term, trunc, info = env.step(action)
-            ts.append(Transition(seq, "expert", ep, step, 1, TASK, np.asarray(obs, np.float32), action, float(r),
-                                 float(info["true_reward"]), np.asarray(nxt, np.float32), bool(term),
-                                 bool(trunc) or step == 39))
+            ts.append(
+                Transition(
+                    seq,
+                    "expert",
+                    ep,
+                    step,
+                    1,
+                    TASK,
+                    np.asarray(obs, np.float32),
+                    action,
+                    float(r),
+                    float(info["true_reward"]),
+                    np.asarray(nxt, np.float32),
+                    bool(term),
+                    bool(trunc) or step == 39,
+                )
+            )
             seq, obs = seq + 1, nxt
     bag = bags.write_demonstration_bag(tmp_path / "bag", ts, {"recorder": "tests"})
-    argv = ["--algorithm", "rlpd", "--task", TASK, "--demos", str(bag), "--steps", "300", "--eval-interval", "150",
-            "--eval-episodes", "1", "--threads", "1", "--set", "hidden=[16,16]", "batch_size=32", "warmup_steps=100",
-            "updates_per_step=2", "--no-compile", "--output", str(tmp_path / "run"), "--checkpoint-dir", ""]
+    argv = [
+        "--algorithm",
+        "rlpd",
+        "--task",
+        TASK,
+        "--demos",
+        str(bag),
+        "--steps",
+        "300",
+        "--eval-interval",
+        "150",
+        "--eval-episodes",
+        "1",
+        "--threads",
+        "1",
+        "--set",
+        "hidden=[16,16]",
+        "batch_size=32",
+        "warmup_steps=100",
+        "updates_per_step=2",
+        "--no-compile",
+        "--output",
+        str(tmp_path / "run"),
+        "--checkpoint-dir",
+        "",
+    ]
     assert main(argv) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
     assert [r["env_step"] for r in rows] == [150, 300]  # Pendulum-v1 is not MuJoCo: no checkpoints
@@ -285,29 +353,63 @@ def test_dac_train_runs_rlpd_from_a_bag(tmp_path, capsys):
 
 # ---- the study ------------------------------------------------------------------------------------------------
 
+
 def test_study_methods_and_labels(capsys):
-    from dac_ros.plots import COLORS, LABELS
-    from dac_ros.study import COST_TIER, FIG1_METHODS, METHODS, MODERN, main
+    from dac_ros.experiments.plots import COLORS, LABELS
+    from dac_ros.experiments.study import COST_TIER, FIG1_METHODS, METHODS, MODERN, main
 
     assert METHODS["rlpd"] == ("rlpd", {}) and "rlpd" in MODERN and "rlpd" not in FIG1_METHODS
     utd = [m for m in METHODS if m.startswith("rlpd_utd")]
-    assert utd and all(METHODS[m] == ("rlpd", {"updates_per_step": int(m[len("rlpd_utd"):])}) for m in utd)
+    assert utd and all(METHODS[m] == ("rlpd", {"updates_per_step": int(m[len("rlpd_utd") :])}) for m in utd)
     assert all(m in COST_TIER and m in LABELS and m in COLORS for m in ("rlpd", *utd))
     assert LABELS["rlpd"] == "RLPD"
-    assert main(["--tasks", "Hopper-v5", "--methods", "all", "--seeds", "0", "--dry-run", "--out", "/nonexistent/o",
-                 "--state", "/nonexistent/s"]) == 0
+    assert (
+        main(
+            [
+                "--tasks",
+                "Hopper-v5",
+                "--methods",
+                "all",
+                "--seeds",
+                "0",
+                "--dry-run",
+                "--out",
+                "/nonexistent/o",
+                "--state",
+                "/nonexistent/s",
+            ]
+        )
+        == 0
+    )
     listed = capsys.readouterr().out
     assert "Hopper-v5/ddpgfd_s0" in listed and "rlpd" not in listed  # `--methods all` is the paper's methods
-    assert main(["--tasks", "Hopper-v5", "--methods", "rlpd,rlpd_utd5", "--seeds", "0", "--dry-run", "--out",
-                 "/nonexistent/o", "--state", "/nonexistent/s"]) == 0
+    assert (
+        main(
+            [
+                "--tasks",
+                "Hopper-v5",
+                "--methods",
+                "rlpd,rlpd_utd5",
+                "--seeds",
+                "0",
+                "--dry-run",
+                "--out",
+                "/nonexistent/o",
+                "--state",
+                "/nonexistent/s",
+            ]
+        )
+        == 0
+    )
     listed = capsys.readouterr().out
     assert "Hopper-v5/rlpd_s0" in listed and "Hopper-v5/rlpd_utd5_s0  {'updates_per_step': 5}" in listed
 
 
 # ---- compile=true ---------------------------------------------------------------------------------------------
 
+
 def test_compiled_matches_eager_and_warm_up_compiles_both_graphs_leaving_state_alone():
-    from dac_ros import compiled
+    from dac_ros.algos.common import compiled
 
     if compiled.compile_available():
         pytest.skip(f"torch.compile unavailable: {compiled.compile_available()}")

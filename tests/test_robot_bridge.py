@@ -16,11 +16,21 @@ from dac_ros.robot.bridge import Bridge
 BASE = {
     "task": "InvertedPendulum-v5",
     "rate_hz": 50,
-    "observation": {"max_age": 0.05, "sources": [
-        {"type": "joint_state", "topic": "/joint_states", "field": "position", "joints": ["slider", "hinge"]},
-        {"type": "joint_state", "topic": "/joint_states", "field": "velocity", "joints": ["slider", "hinge"]}]},
-    "action": {"controller": "effort_controller", "joints": ["slider"], "lower": [-3.0], "upper": [3.0],
-               "max_rate": [50.0], "hold": "zero"},
+    "observation": {
+        "max_age": 0.05,
+        "sources": [
+            {"type": "joint_state", "topic": "/joint_states", "field": "position", "joints": ["slider", "hinge"]},
+            {"type": "joint_state", "topic": "/joint_states", "field": "velocity", "joints": ["slider", "hinge"]},
+        ],
+    },
+    "action": {
+        "controller": "effort_controller",
+        "joints": ["slider"],
+        "lower": [-3.0],
+        "upper": [3.0],
+        "max_rate": [50.0],
+        "hold": "zero",
+    },
     "reward": {"topic": "/reward"},
     "episode": {"max_steps": 5, "termination": "dac_ros.robot.tasks:inverted_pendulum_terminated"},
     "safety": {"estop_topic": "/estop", "learner_timeout": 1.0},
@@ -69,8 +79,9 @@ class Rig:
 
     def sense(self, stamp=None):
         s = self.state
-        self.bridge.on_joint_state("/joint_states", ["hinge", "slider"], [s[1], s[0]], [s[3], s[2]], [],
-                                   self.t if stamp is None else stamp)
+        self.bridge.on_joint_state(
+            "/joint_states", ["hinge", "slider"], [s[1], s[0]], [s[3], s[2]], [], self.t if stamp is None else stamp
+        )
         self.bridge.on_reward(1.0)
 
     def tick(self, answer=0.5, sense=True):
@@ -89,26 +100,52 @@ class Rig:
 
 
 # ---- the YAML ------------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("data,line", [
-    (config(action={"controller": None}), "action.controller: missing field"),
-    (config(episode={"max_stepz": 3}), "episode.max_stepz: unknown field (known here: end_topic, max_steps, "
-                                       "reset_service, reset_timeout, termination)"),
-    (config(rate_hz="fast"), "rate_hz: expected a finite number > 0, got 'fast'"),
-    (config(action={"lower": [-3.0, 1.0]}), "action.lower: expected a list of 1 finite numbers (one per joint), "
-                                            "got [-3.0, 1.0]"),
-    (config(action={"hold": "brake"}), "action.hold: expected one of zero, last, got 'brake'"),
-    (config(reward={"function": "dac_ros.robot.tasks:inverted_pendulum_reward"}),
-     "reward: expected exactly one of topic (std_msgs/Float64) and function (module:function)"),
-    (config(episode={"termination": "dac_ros.robot.tasks:nope"}),
-     "episode.termination: module 'dac_ros.robot.tasks' has no 'nope'"),
-    (config(observation={"sources": [{"type": "joint_state", "topic": "/joint_states", "field": "position",
-                                      "joints": ["slider", "hinge"]}]}),
-     "observation.sources: give 2 values (2 (joint_state /joint_states position)); InvertedPendulum-v5 "
-     "observations have 4"),
-    (config(observation={"sources": [{"type": "lidar", "topic": "/scan"}]}),
-     "observation.sources[0].type: expected one of joint_state, float64_array, pose, twist, imu, got 'lidar'"),
-    (config(task="Nope-v1"), "task: unknown task 'Nope-v1'"),
-])
+@pytest.mark.parametrize(
+    "data,line",
+    [
+        (config(action={"controller": None}), "action.controller: missing field"),
+        (
+            config(episode={"max_stepz": 3}),
+            "episode.max_stepz: unknown field (known here: end_topic, max_steps, "
+            "reset_service, reset_timeout, termination)",
+        ),
+        (config(rate_hz="fast"), "rate_hz: expected a finite number > 0, got 'fast'"),
+        (
+            config(action={"lower": [-3.0, 1.0]}),
+            "action.lower: expected a list of 1 finite numbers (one per joint), got [-3.0, 1.0]",
+        ),
+        (config(action={"hold": "brake"}), "action.hold: expected one of zero, last, got 'brake'"),
+        (
+            config(reward={"function": "dac_ros.robot.tasks:inverted_pendulum_reward"}),
+            "reward: expected exactly one of topic (std_msgs/Float64) and function (module:function)",
+        ),
+        (
+            config(episode={"termination": "dac_ros.robot.tasks:nope"}),
+            "episode.termination: module 'dac_ros.robot.tasks' has no 'nope'",
+        ),
+        (
+            config(
+                observation={
+                    "sources": [
+                        {
+                            "type": "joint_state",
+                            "topic": "/joint_states",
+                            "field": "position",
+                            "joints": ["slider", "hinge"],
+                        }
+                    ]
+                }
+            ),
+            "observation.sources: give 2 values (2 (joint_state /joint_states position)); InvertedPendulum-v5 "
+            "observations have 4",
+        ),
+        (
+            config(observation={"sources": [{"type": "lidar", "topic": "/scan"}]}),
+            "observation.sources[0].type: expected one of joint_state, float64_array, pose, twist, imu, got 'lidar'",
+        ),
+        (config(task="Nope-v1"), "task: unknown task 'Nope-v1'"),
+    ],
+)
 def test_config_errors_name_the_field_in_one_line(data, line):
     with pytest.raises(RobotConfigError) as e:
         parse_config(data, "robot.yaml")
@@ -152,8 +189,10 @@ def test_unknown_joint_name_is_a_clear_error():
     rig = Rig()
     with pytest.raises(BridgeInputError) as e:
         rig.bridge.on_joint_state("/joint_states", ["slider", "pole"], [0, 0], [0, 0], [], 1.0)
-    assert str(e.value) == ("observation.sources[0] (joint_state /joint_states): joint 'hinge' is not in the "
-                            "JointState (its joints: slider, pole)")
+    assert str(e.value) == (
+        "observation.sources[0] (joint_state /joint_states): joint 'hinge' is not in the "
+        "JointState (its joints: slider, pole)"
+    )
     with pytest.raises(BridgeInputError, match="the JointState has 2 names and 0 velocity values"):
         rig.bridge.on_joint_state("/joint_states", ["slider", "hinge"], [0, 0], [], [], 1.0)
 
@@ -256,8 +295,10 @@ def test_episode_ends_by_termination_and_time_limit():
 
 
 def test_end_topic_reset_service_and_delayed_reward():
-    data = config(episode={"termination": None, "end_topic": "/done", "reset_service": "/reset", "max_steps": 100},
-                  reward={"delay": 3})
+    data = config(
+        episode={"termination": None, "end_topic": "/done", "reset_service": "/reset", "max_steps": 100},
+        reward={"delay": 3},
+    )
     rig = Rig(data)
     rig.bridge.on_learner()
     rig.sense()

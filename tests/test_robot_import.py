@@ -64,9 +64,17 @@ def record_standin_bag(path: Path) -> dict:
             states[i] = (qpos, qvel)
             ns = int(round(t * 1e9))
             if not 60 <= i < 70:
-                w.write_message("/joint_states", {"header": {"stamp": stamp(t), "frame_id": ""},
-                                                  "name": ["slider", "hinge"], "position": qpos.tolist(),
-                                                  "velocity": qvel.tolist(), "effort": [0.0, 0.0]}, ns)
+                w.write_message(
+                    "/joint_states",
+                    {
+                        "header": {"stamp": stamp(t), "frame_id": ""},
+                        "name": ["slider", "hinge"],
+                        "position": qpos.tolist(),
+                        "velocity": qvel.tolist(),
+                        "effort": [0.0, 0.0],
+                    },
+                    ns,
+                )
             w.write_message("/standin/reward", {"data": float(reward)}, ns)
             w.write_message("/standin/terminated", {"data": bool(terminated)}, ns)
             if i in (160, 166):
@@ -75,8 +83,11 @@ def record_standin_bag(path: Path) -> dict:
                 fallen_at = i
             command = 3.0 if 100 <= i and fallen_at is None else expert(qpos, qvel)
             commands[i] = command
-            w.write_message("/effort_controller/commands", {"layout": {"dim": [], "data_offset": 0},
-                                                            "data": [command]}, ns + 4_000_000)
+            w.write_message(
+                "/effort_controller/commands",
+                {"layout": {"dim": [], "data_offset": 0}, "data": [command]},
+                ns + 4_000_000,
+            )
     return {"states": states, "commands": commands}
 
 
@@ -124,8 +135,12 @@ def test_dac_bag_import_cli(recorded, tmp_path):
     path, _ = recorded
     dac_bag = str(Path(sys.executable).parent / "dac-bag")
     out = tmp_path / "demos"
-    run = subprocess.run([dac_bag, "import", str(path), "--robot", str(CONFIG), "-o", str(out)], capture_output=True,
-                         text=True, timeout=120)
+    run = subprocess.run(
+        [dac_bag, "import", str(path), "--robot", str(CONFIG), "-o", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 0, run.stderr
     lines = run.stdout.splitlines()
     assert lines[0].startswith("import: 200 ticks at the bridge's rate -> ") and "in 4 trajectories" in lines[0]
@@ -139,19 +154,29 @@ def test_dac_bag_import_cli(recorded, tmp_path):
     data = yaml.safe_load(CONFIG.read_text())
     data["episode"]["max_step"] = 5
     bad.write_text(yaml.safe_dump(data))
-    run = subprocess.run([dac_bag, "import", str(path), "--robot", str(bad), "-o", str(tmp_path / "x")],
-                         capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [dac_bag, "import", str(path), "--robot", str(bad), "-o", str(tmp_path / "x")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 2 and run.stderr.strip().splitlines() == [
         f"dac-bag: error: robot config {bad}: episode.max_step: unknown field (known here: end_topic, max_steps, "
-        "reset_service, reset_timeout, termination)"]
+        "reset_service, reset_timeout, termination)"
+    ]
 
     data = yaml.safe_load(CONFIG.read_text())
     data["reward"]["topic"] = "/robot/reward"
     other = tmp_path / "other.yaml"
     other.write_text(yaml.safe_dump(data))
-    run = subprocess.run([dac_bag, "import", str(path), "--robot", str(other), "-o", str(tmp_path / "y")],
-                         capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [dac_bag, "import", str(path), "--robot", str(other), "-o", str(tmp_path / "y")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 1 and run.stderr.strip().splitlines() == [
         f"dac-bag: error: {path}: no topic /robot/reward (the robot config reads std_msgs/msg/Float64 there; the bag "
-        "has /effort_controller/commands, /estop, /joint_states, /standin/reward, /standin/terminated)"]
+        "has /effort_controller/commands, /estop, /joint_states, /standin/reward, /standin/terminated)"
+    ]
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()

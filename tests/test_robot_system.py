@@ -22,9 +22,19 @@ from dac_ros.ros import topics
 ROOT = Path(__file__).resolve().parent.parent
 STANDIN_IP = ROOT / "dac_ros" / "robot" / "configs" / "standin_inverted_pendulum.yaml"
 COMMANDS = "/effort_controller/commands"
-RUN = {"task": "InvertedPendulum-v5", "algorithm": "sac", "seed": 1, "hidden": [32, 32], "batch_size": 32,
-       "threads": 1, "status_period": 0.2, "rerun": "none", "mode": "free", "warmup_steps": 10_000,
-       "eval_episodes": 0}
+RUN = {
+    "task": "InvertedPendulum-v5",
+    "algorithm": "sac",
+    "seed": 1,
+    "hidden": [32, 32],
+    "batch_size": 32,
+    "threads": 1,
+    "status_period": 0.2,
+    "rerun": "none",
+    "mode": "free",
+    "warmup_steps": 10_000,
+    "eval_episodes": 0,
+}
 TIMEOUT = 120
 
 
@@ -48,11 +58,13 @@ class Watch:
         self.commands: list[float] = []
         self.status: dict[str, Status] = {}
         n = probe.node
-        n.create_subscription(Transition, topics.TRANSITIONS, lambda m: self.transitions.__setitem__(m.seq, m),
-                              topics.TRANSITIONS_QOS)
+        n.create_subscription(
+            Transition, topics.TRANSITIONS, lambda m: self.transitions.__setitem__(m.seq, m), topics.TRANSITIONS_QOS
+        )
         n.create_subscription(Float64MultiArray, COMMANDS, lambda m: self.commands.append(float(m.data[0])), 10)
-        n.create_subscription(Status, topics.STATUS, lambda m: self.status.__setitem__(m.node, m),
-                              topics.STATUS_SUB_QOS)
+        n.create_subscription(
+            Status, topics.STATUS, lambda m: self.status.__setitem__(m.node, m), topics.STATUS_SUB_QOS
+        )
         self.estop = n.create_publisher(Bool, "/estop", 10)
 
     def state(self, node: str) -> str:
@@ -113,8 +125,12 @@ def test_standin_robot_through_the_bridge_estop_and_hold(nodes, probe, tmp_path)
     finally:
         os.kill(actor.pid, signal.SIGCONT)
     resumed = max(w.transitions)
-    probe.spin_until(lambda: any(w.transitions[s].action[0] != 0.0 for s in range(resumed + 1, max(w.transitions) + 1)),
-                     30, "answers again after SIGCONT", logs)
+    probe.spin_until(
+        lambda: any(w.transitions[s].action[0] != 0.0 for s in range(resumed + 1, max(w.transitions) + 1)),
+        30,
+        "answers again after SIGCONT",
+        logs,
+    )
     probe.spin_until(lambda: "late" in bridge.log(), 10, "the bridge's late count in its log")
     assert "no answer to request" in bridge.log()
 
@@ -123,35 +139,61 @@ def test_standin_robot_through_the_bridge_estop_and_hold(nodes, probe, tmp_path)
 def test_unknown_joint_and_wrong_type_exit_2_before_anything_moves(nodes, probe, tmp_path):
     run = dict(RUN, total_steps=100)
     w = Watch(probe)
-    cfg = robot_yaml(tmp_path, observation={"sources": [
-        {"type": "joint_state", "topic": "/joint_states", "field": "position", "joints": ["slider", "pole"]},
-        {"type": "joint_state", "topic": "/joint_states", "field": "velocity", "joints": ["slider", "hinge"]}]})
+    cfg = robot_yaml(
+        tmp_path,
+        observation={
+            "sources": [
+                {"type": "joint_state", "topic": "/joint_states", "field": "position", "joints": ["slider", "pole"]},
+                {"type": "joint_state", "topic": "/joint_states", "field": "velocity", "joints": ["slider", "hinge"]},
+            ]
+        },
+    )
     nodes("standin_robot", {"task": "InvertedPendulum-v5", "rate_hz": 50.0})
     bridge = nodes("robot_bridge", dict(run, robot=str(cfg)), name="bridge")
     assert bridge.wait(60) == 2
     fatal = [line for line in bridge.log().splitlines() if "[FATAL]" in line]
-    assert fatal == ["[FATAL] observation.sources[0] (joint_state /joint_states): joint 'pole' is not in the "
-                     "JointState (its joints: slider, hinge)"]
+    assert fatal == [
+        "[FATAL] observation.sources[0] (joint_state /joint_states): joint 'pole' is not in the "
+        "JointState (its joints: slider, hinge)"
+    ]
     assert all(c == 0.0 for c in w.commands)  # at most the hold went out
 
     other = probe.node.create_publisher(String, "/joint_states2", 10)
-    cfg2 = robot_yaml(tmp_path, observation={"sources": [
-        {"type": "joint_state", "topic": "/joint_states2", "field": "position", "joints": ["slider", "hinge"]},
-        {"type": "joint_state", "topic": "/joint_states2", "field": "velocity", "joints": ["slider", "hinge"]}]})
+    cfg2 = robot_yaml(
+        tmp_path,
+        observation={
+            "sources": [
+                {"type": "joint_state", "topic": "/joint_states2", "field": "position", "joints": ["slider", "hinge"]},
+                {"type": "joint_state", "topic": "/joint_states2", "field": "velocity", "joints": ["slider", "hinge"]},
+            ]
+        },
+    )
     bridge2 = nodes("robot_bridge", dict(run, robot=str(cfg2)), name="bridge2")
-    probe.spin_until(lambda: bridge2.proc.poll() is not None, 60, "the bridge to refuse the String topic",
-                     lambda: bridge2.log()[-2000:])
+    probe.spin_until(
+        lambda: bridge2.proc.poll() is not None,
+        60,
+        "the bridge to refuse the String topic",
+        lambda: bridge2.log()[-2000:],
+    )
     assert other is not None and bridge2.proc.returncode == 2
     fatal = [line for line in bridge2.log().splitlines() if "[FATAL]" in line]
-    assert fatal == ["[FATAL] observation.sources[0]: /joint_states2: a node publishes std_msgs/msg/String there; "
-                     "the robot config expects sensor_msgs/msg/JointState"]
+    assert fatal == [
+        "[FATAL] observation.sources[0]: /joint_states2: a node publishes std_msgs/msg/String there; "
+        "the robot config expects sensor_msgs/msg/JointState"
+    ]
 
 
-@pytest.mark.parametrize("change,line", [
-    ({"action": {"controller": None}}, "robot config {path}: action.controller: missing field"),
-    ({"episode": {"max_step": 5}}, "robot config {path}: episode.max_step: unknown field (known here: end_topic, "
-                                   "max_steps, reset_service, reset_timeout, termination)"),
-])
+@pytest.mark.parametrize(
+    "change,line",
+    [
+        ({"action": {"controller": None}}, "robot config {path}: action.controller: missing field"),
+        (
+            {"episode": {"max_step": 5}},
+            "robot config {path}: episode.max_step: unknown field (known here: end_topic, "
+            "max_steps, reset_service, reset_timeout, termination)",
+        ),
+    ],
+)
 def test_bad_yaml_is_one_line_exit_2(change, line, tmp_path):
     data = yaml.safe_load(STANDIN_IP.read_text())
     for section, values in change.items():
@@ -163,11 +205,19 @@ def test_bad_yaml_is_one_line_exit_2(change, line, tmp_path):
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump(data))
     bin_dir = Path(sys.executable).parent
-    node = subprocess.run([str(bin_dir / "robot_bridge"), "--ros-args", "-p", f"robot:={path}"], capture_output=True,
-                          text=True, timeout=60)
+    node = subprocess.run(
+        [str(bin_dir / "robot_bridge"), "--ros-args", "-p", f"robot:={path}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert node.returncode == 2 and node.stderr.strip() == "[FATAL] " + line.format(path=path)
-    launch = subprocess.run([str(bin_dir / "dac-launch"), f"robot:={path}", f"output:={tmp_path / 'run'}"],
-                            capture_output=True, text=True, timeout=60)
+    launch = subprocess.run(
+        [str(bin_dir / "dac-launch"), f"robot:={path}", f"output:={tmp_path / 'run'}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert launch.returncode == 2 and launch.stderr.strip() == "dac-launch: " + line.format(path=path)
     assert not (tmp_path / "run").exists()  # nothing claimed, nothing started
 
@@ -176,16 +226,32 @@ def test_bad_yaml_is_one_line_exit_2(change, line, tmp_path):
 def test_launch_robot_runs_learner_actor_bridge_and_standin_to_the_end(domain_id, probe, tmp_path):
     w = Watch(probe)
     out = tmp_path / "run"
-    args = [f"robot:={STANDIN_IP}", "algorithm:=sac", "total_steps:=250", "warmup_steps:=100", "eval_episodes:=0",
-            "hidden:=[32,32]", "batch_size:=32", "compile:=false", "rerun:=none", "progress:=0", f"output:={out}",
-            "transition_readers:=2"]
+    args = [
+        f"robot:={STANDIN_IP}",
+        "algorithm:=sac",
+        "total_steps:=250",
+        "warmup_steps:=100",
+        "eval_episodes:=0",
+        "hidden:=[32,32]",
+        "batch_size:=32",
+        "compile:=false",
+        "rerun:=none",
+        "progress:=0",
+        f"output:={out}",
+        "transition_readers:=2",
+    ]
     log = tmp_path / "launch.log"
     with open(log, "w") as f:
-        proc = subprocess.Popen([str(Path(sys.executable).parent / "dac-launch"), *args], stdout=f,
-                                stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            [str(Path(sys.executable).parent / "dac-launch"), *args],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         try:
-            probe.spin_until(lambda: proc.poll() is not None, 180, "the launch to finish",
-                             lambda: log.read_text()[-4000:])
+            probe.spin_until(
+                lambda: proc.poll() is not None, 180, "the launch to finish", lambda: log.read_text()[-4000:]
+            )
         finally:
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGKILL)

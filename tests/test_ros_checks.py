@@ -14,11 +14,19 @@ from dac_ros.types import Transition
 TASK = "InvertedPendulum-v5"
 
 
-def transition(seq: int, actor: str = "actor0", obs_dim: int = 4, action=(0.1,), task: str = TASK, episode: int = 0,
-               reward: float = 0.0) -> Transition:
+def transition(
+    seq: int,
+    actor: str = "actor0",
+    obs_dim: int = 4,
+    action=(0.1,),
+    task: str = TASK,
+    episode: int = 0,
+    reward: float = 0.0,
+) -> Transition:
     obs = np.zeros(obs_dim, np.float32)
-    return Transition(seq, actor, episode, seq, 0, task, obs, np.array(action, np.float32), reward, 0.0, obs,
-                      False, False)
+    return Transition(
+        seq, actor, episode, seq, 0, task, obs, np.array(action, np.float32), reward, 0.0, obs, False, False
+    )
 
 
 def test_checker_accepts_in_order_counts_gaps_and_rejects_duplicates():
@@ -35,13 +43,16 @@ def test_checker_accepts_in_order_counts_gaps_and_rejects_duplicates():
     assert Counters().reject("shape", "x") == "x"  # the reason comes back, for the log line
 
 
-@pytest.mark.parametrize("bad, kind, words", [
-    (dict(obs_dim=3), "shape", "obs has 3 values, expected 4"),
-    (dict(action=(0.1, 0.2)), "shape", "action has 2 values, expected 1"),
-    (dict(action=(float("nan"),)), "nonfinite", "non-finite action[0]=nan"),
-    (dict(reward=float("inf")), "nonfinite", "non-finite reward inf"),
-    (dict(task="Hopper-v5"), "task", "task 'Hopper-v5', this learner trains"),
-])
+@pytest.mark.parametrize(
+    "bad, kind, words",
+    [
+        (dict(obs_dim=3), "shape", "obs has 3 values, expected 4"),
+        (dict(action=(0.1, 0.2)), "shape", "action has 2 values, expected 1"),
+        (dict(action=(float("nan"),)), "nonfinite", "non-finite action[0]=nan"),
+        (dict(reward=float("inf")), "nonfinite", "non-finite reward inf"),
+        (dict(task="Hopper-v5"), "task", "task 'Hopper-v5', this learner trains"),
+    ],
+)
 def test_checker_rejects_bad_content_naming_what_and_where(bad, kind, words):
     c = TransitionChecker(TASK, 4, 1)
     v = c.check(transition(7, actor="a9", **bad))
@@ -84,18 +95,21 @@ def test_policy_arch_check():
     assert "no policy architecture" in check_policy_arch("not json", (32, 32))
 
 
-@pytest.mark.parametrize("name, value, default, words", [
-    ("task", "Nope-v0", "Hopper-v5", "unknown task 'Nope-v0'"),
-    ("algorithm", "ppo9", "dac", "unknown algorithm 'ppo9'"),
-    ("total_steps", 0, 100, "out of range [1, inf]"),
-    ("eval_episodes", -1, 10, "out of range [0, 10000]"),
-    ("seed", 1.5, 0, "not an integer"),
-    ("lr", 0.0, 3e-4, "out of range (0.0, 1.0]"),
-    ("gamma", float("nan"), 0.99, "out of range"),
-    ("hidden", [32, 0], (256, 256), "non-empty list of positive integers"),
-    ("mode", "turbo", "lockstep", "not one of lockstep, free"),
-    ("use_kl_reward", 1, True, "not a bool"),
-])
+@pytest.mark.parametrize(
+    "name, value, default, words",
+    [
+        ("task", "Nope-v0", "Hopper-v5", "unknown task 'Nope-v0'"),
+        ("algorithm", "ppo9", "dac", "unknown algorithm 'ppo9'"),
+        ("total_steps", 0, 100, "out of range [1, inf]"),
+        ("eval_episodes", -1, 10, "out of range [0, 10000]"),
+        ("seed", 1.5, 0, "not an integer"),
+        ("lr", 0.0, 3e-4, "out of range (0.0, 1.0]"),
+        ("gamma", float("nan"), 0.99, "out of range"),
+        ("hidden", [32, 0], (256, 256), "non-empty list of positive integers"),
+        ("mode", "turbo", "lockstep", "not one of lockstep, free"),
+        ("use_kl_reward", 1, True, "not a bool"),
+    ],
+)
 def test_parameter_values_are_checked(name, value, default, words):
     with pytest.raises(ValueError) as e:
         coerce(name, value, default)

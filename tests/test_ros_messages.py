@@ -17,10 +17,10 @@ from dac_msgs import msg as dac_msgs
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 
-from dac_ros.evaluation import EpisodeRecord, EvaluationRecord
 from dac_ros.ros import convert
 from dac_ros.ros.checks import Counters
-from dac_ros.simloop import ActRequest
+from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord
+from dac_ros.run.simloop import ActRequest
 from dac_ros.types import Transition
 from dac_ros.weights import PolicyWeights
 
@@ -35,17 +35,36 @@ def floats(rng: np.random.Generator, n: int) -> np.ndarray:
 def sample_records(seed: int = 7) -> dict[str, object]:
     """One library record per message type, with awkward values (NaN, -0, huge ints, unicode)."""
     rng = np.random.default_rng(seed)
-    transition = Transition(2**63 + 5, "actör-0", -1, 2**32 - 1, 2**64 - 1, "Hopper-v5", floats(rng, 11),
-                            floats(rng, 3), float(np.float32(-0.125)), float(np.float32(1e-7)), floats(rng, 11),
-                            True, False)
+    transition = Transition(
+        2**63 + 5,
+        "actör-0",
+        -1,
+        2**32 - 1,
+        2**64 - 1,
+        "Hopper-v5",
+        floats(rng, 11),
+        floats(rng, 3),
+        float(np.float32(-0.125)),
+        float(np.float32(1e-7)),
+        floats(rng, 11),
+        True,
+        False,
+    )
     request = ActRequest(12, 3, 7, 99, True, False, floats(rng, 17))
-    weights = PolicyWeights(9, "dac", "Ant-v5", 105, 8, '{"arch": {"kind": "TanhGaussianPolicy"}}',
-                            floats(rng, 70_000), 123456)
+    weights = PolicyWeights(
+        9, "dac", "Ant-v5", 105, 8, '{"arch": {"kind": "TanhGaussianPolicy"}}', floats(rng, 70_000), 123456
+    )
     episode = EpisodeRecord("actor0", -1, 10_000, True, 42, 3123.456789012345, -0.0, 1000)
     evaluation = EvaluationRecord("Walker2d-v5", "sac", 2**40, 20_000, 77, [1.0, float("nan"), -1e300, 5e-324], "")
     counters = Counters(1, 2, 3, 4, 5, 6, 7, 8, 2**64 - 1, "seq 5 from 'actor0': non-finite obs[3]=nan")
-    return {"transition": transition, "request": request, "weights": weights, "episode": episode,
-            "evaluation": evaluation, "counters": counters}
+    return {
+        "transition": transition,
+        "request": request,
+        "weights": weights,
+        "episode": episode,
+        "evaluation": evaluation,
+        "counters": counters,
+    }
 
 
 def sample_messages(seed: int = 7) -> dict[str, object]:
@@ -104,8 +123,13 @@ def test_convert_round_trip_in_process():
     t = convert.msg_to_transition(convert.transition_to_msg(r["transition"]))
     for f in ("obs", "action", "next_obs"):
         assert getattr(t, f).tobytes() == getattr(r["transition"], f).tobytes()
-    assert (t.seq, t.actor_id, t.episode_id, t.step, t.policy_version) == (2**63 + 5, "actör-0", -1, 2**32 - 1,
-                                                                             2**64 - 1)
+    assert (t.seq, t.actor_id, t.episode_id, t.step, t.policy_version) == (
+        2**63 + 5,
+        "actör-0",
+        -1,
+        2**32 - 1,
+        2**64 - 1,
+    )
     assert np.float32(t.reward) == np.float32(-0.125) and t.terminated and not t.truncated
     w = convert.msg_to_weights(convert.weights_to_msg(r["weights"]))
     assert w.data.dtype == np.float32 and w.data.tobytes() == r["weights"].data.tobytes()
@@ -131,16 +155,24 @@ def test_every_message_type_round_trips_bit_for_bit(domain_id, probe, tmp_path):
     expected = sample_messages()
     received: dict[str, object] = {}
     for name, message in expected.items():
-        probe.node.create_subscription(type(message), f"/roundtrip/{name}",
-                                       lambda m, name=name: received.setdefault(name, m), QOS)
-    code = ("import sys; sys.path.insert(0, sys.argv[1]); import test_ros_messages as t; "
-            "t.publish_main(sys.argv[2])")
+        probe.node.create_subscription(
+            type(message), f"/roundtrip/{name}", lambda m, name=name: received.setdefault(name, m), QOS
+        )
+    code = "import sys; sys.path.insert(0, sys.argv[1]); import test_ros_messages as t; t.publish_main(sys.argv[2])"
     log = open(tmp_path / "publisher.log", "w")
-    proc = subprocess.Popen([sys.executable, "-c", code, str(Path(__file__).parent), str(tmp_path)],
-                            stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, str(Path(__file__).parent), str(tmp_path)],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        env=dict(os.environ),
+    )
     try:
-        probe.spin_until(lambda: len(received) == len(expected), 60, "every message type",
-                         lambda: f"got {sorted(received)}; publisher log:\n{(tmp_path / 'publisher.log').read_text()}")
+        probe.spin_until(
+            lambda: len(received) == len(expected),
+            60,
+            "every message type",
+            lambda: f"got {sorted(received)}; publisher log:\n{(tmp_path / 'publisher.log').read_text()}",
+        )
     finally:
         (tmp_path / "stop").write_text("1")
         proc.wait(20)

@@ -19,13 +19,13 @@ from dac_msgs.msg import Action, Observation, PolicyWeights, Status, Transition
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 
+from dac_ros.algos.common.networks import TanhGaussianPolicy
 from dac_ros.config import RunConfig
-from dac_ros.demos import save_npz
 from dac_ros.envs import make_env
-from dac_ros.networks import TanhGaussianPolicy
 from dac_ros.ros import topics
 from dac_ros.ros.convert import msg_to_transition, transition_to_msg, weights_to_msg
-from dac_ros.trainer import InProcessTrainer
+from dac_ros.run.demos import save_npz
+from dac_ros.run.trainer import InProcessTrainer
 from dac_ros.types import Demonstrations
 from dac_ros.types import Transition as TransitionData
 from dac_ros.weights import PolicyWeights as PolicyWeightsData
@@ -34,8 +34,15 @@ from dac_ros.weights import pack_module
 pytestmark = pytest.mark.dds
 
 TASK = "InvertedPendulum-v5"
-BASE = {"task": TASK, "seed": 3, "hidden": [32, 32], "batch_size": 32, "threads": 1, "status_period": 0.2,
-        "rerun": "none"}
+BASE = {
+    "task": TASK,
+    "seed": 3,
+    "hidden": [32, 32],
+    "batch_size": 32,
+    "threads": 1,
+    "status_period": 0.2,
+    "rerun": "none",
+}
 DAC = {"algorithm": "dac", "disc_hidden": [32, 32], "rnd_hidden": [32, 32], "rnd_epochs": 5}
 SAC = {"algorithm": "sac"}
 RUN_TIMEOUT = 150
@@ -57,8 +64,23 @@ def demo_transitions(episodes: int = 4, seed: int = 11) -> list[TransitionData]:
         for step in range(1000):
             action = rng.uniform(-3, 3, size=1).astype(np.float32)
             next_obs, reward, term, trunc, info = env.step(action)
-            out.append(TransitionData(len(out), "expert", ep, step, 0, TASK, np.float32(obs), action, float(reward),
-                                      float(info["true_reward"]), np.float32(next_obs), bool(term), bool(trunc)))
+            out.append(
+                TransitionData(
+                    len(out),
+                    "expert",
+                    ep,
+                    step,
+                    0,
+                    TASK,
+                    np.float32(obs),
+                    action,
+                    float(reward),
+                    float(info["true_reward"]),
+                    np.float32(next_obs),
+                    bool(term),
+                    bool(trunc),
+                )
+            )
             obs = next_obs
             if term or trunc:
                 break
@@ -80,8 +102,9 @@ class Board:
         self.resent_differs: list[int] = []
         self.weights: PolicyWeights | None = None
         n = probe.node
-        n.create_subscription(Status, topics.STATUS, lambda m: self.status.__setitem__(m.node, m),
-                              topics.STATUS_SUB_QOS)
+        n.create_subscription(
+            Status, topics.STATUS, lambda m: self.status.__setitem__(m.node, m), topics.STATUS_SUB_QOS
+        )
         n.create_subscription(Transition, topics.TRANSITIONS, self.on_transition, topics.TRANSITIONS_QOS)
         n.create_subscription(PolicyWeights, topics.POLICY, self.on_weights, topics.POLICY_QOS)
 
@@ -104,13 +127,16 @@ class Board:
         return getattr(s, field) if s is not None else default
 
     def describe(self) -> str:
-        return "\n".join(f"{k}: state={s.state} env_step={s.env_step} updates={s.update_step} v{s.policy_version} "
-                         f"rejected={s.rejected} gaps={s.gaps} dup={s.duplicates} last_error={s.last_error!r}"
-                         for k, s in sorted(self.status.items()))
+        return "\n".join(
+            f"{k}: state={s.state} env_step={s.env_step} updates={s.update_step} v{s.policy_version} "
+            f"rejected={s.rejected} gaps={s.gaps} dup={s.duplicates} last_error={s.last_error!r}"
+            for k, s in sorted(self.status.items())
+        )
 
 
 def wait_for_exit(probe, board, procs, timeout=RUN_TIMEOUT) -> None:
     """Spin the probe until every process in `procs` exited; fail with their logs otherwise."""
+
     def logs() -> str:
         return board.describe() + "\n" + "\n".join(f"--- {p.name}\n{p.log()[-2500:]}" for p in procs)
 
@@ -145,8 +171,16 @@ def set_parameter(probe, node: str, name: str, value):
 def test_lockstep_run_delivers_every_transition_once_in_order(nodes, probe, tmp_path):
     """DAC in lockstep, demonstrations streamed on /dac/demonstrations with the player's end marker."""
     total, warmup = 2000, 1900
-    params = {**BASE, **DAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 1000,
-              "eval_episodes": 1, "results": str(tmp_path / "results.csv"), "transition_readers": 2}
+    params = {
+        **BASE,
+        **DAC,
+        "total_steps": total,
+        "warmup_steps": warmup,
+        "eval_interval": 1000,
+        "eval_episodes": 1,
+        "results": str(tmp_path / "results.csv"),
+        "transition_readers": 2,
+    }
     board = Board(probe)
     demos = demo_transitions()
     demo_pub = probe.node.create_publisher(Transition, topics.DEMONSTRATIONS, topics.DEMONSTRATIONS_QOS)
@@ -180,12 +214,24 @@ def test_sim_holds_its_ack_timeout_while_the_learner_waits_for_late_demonstratio
     process slower than the 1 s default to answer on a loaded machine: seen once in CI beside a study, a
     re-sent observation counted as the sim's one gap), hence an action timeout of 60 s here."""
     total = 300
-    params = {**BASE, **DAC, "total_steps": total, "warmup_steps": 200, "eval_interval": 1000, "ack_timeout": 0.5,
-              "action_timeout": 60.0, "transition_readers": 2}  # readers: the learner and this test's probe
+    params = {
+        **BASE,
+        **DAC,
+        "total_steps": total,
+        "warmup_steps": 200,
+        "eval_interval": 1000,
+        "ack_timeout": 0.5,
+        "action_timeout": 60.0,
+        "transition_readers": 2,
+    }  # readers: the learner and this test's probe
     board = Board(probe)
     procs = start_system(nodes, params)
-    probe.spin_until(lambda: 0 in board.transitions and board.get("learner", "state", "") == "demonstrations",
-                     60, "the first transition and a learner collecting demonstrations", board.describe)
+    probe.spin_until(
+        lambda: 0 in board.transitions and board.get("learner", "state", "") == "demonstrations",
+        60,
+        "the first transition and a learner collecting demonstrations",
+        board.describe,
+    )
     probe.spin(3.0)  # at least six ack timeouts of holding (a slower machine only holds longer)
     assert board.get("sim", "env_step", -1) <= 1, board.describe()  # the sim is still waiting for its ack
     assert board.get("sim", "gaps") == 0 and "re-sending" not in procs[2].log(), board.describe()
@@ -210,17 +256,37 @@ def test_lockstep_over_dds_equals_in_process_trainer(compile_update, nodes, prob
     eagerly and with the update compiled (compile:=true: the learner node compiles before it spins)."""
     total, warmup = 600, 450
     demos = demo_file(tmp_path / "demos.npz")
-    params = {**BASE, **DAC, "compile": compile_update, "total_steps": total, "warmup_steps": warmup,
-              "eval_interval": 300, "eval_episodes": 2, "demos": str(demos), "results": str(tmp_path / "dds.csv"),
-              "transition_readers": 2}  # the learner and this test's probe: it must see every transition
+    params = {
+        **BASE,
+        **DAC,
+        "compile": compile_update,
+        "total_steps": total,
+        "warmup_steps": warmup,
+        "eval_interval": 300,
+        "eval_episodes": 2,
+        "demos": str(demos),
+        "results": str(tmp_path / "dds.csv"),
+        "transition_readers": 2,
+    }  # the learner and this test's probe: it must see every transition
     board = Board(probe)
     procs = start_system(nodes, params)
     wait_for_exit(probe, board, procs, RUN_TIMEOUT + (300 if compile_update else 0))  # a cold compile: 30-70 s
 
-    algo = {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()
-            if k in ("hidden", "batch_size", "warmup_steps", "disc_hidden", "rnd_hidden", "rnd_epochs", "compile")}
-    run = RunConfig(task=TASK, algorithm="dac", seed=3, total_steps=total, eval_interval=300, eval_episodes=2,
-                    demos=str(demos), algo=algo)
+    algo = {
+        k: tuple(v) if isinstance(v, list) else v
+        for k, v in params.items()
+        if k in ("hidden", "batch_size", "warmup_steps", "disc_hidden", "rnd_hidden", "rnd_epochs", "compile")
+    }
+    run = RunConfig(
+        task=TASK,
+        algorithm="dac",
+        seed=3,
+        total_steps=total,
+        eval_interval=300,
+        eval_episodes=2,
+        demos=str(demos),
+        algo=algo,
+    )
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -235,8 +301,13 @@ def test_lockstep_over_dds_equals_in_process_trainer(compile_update, nodes, prob
     assert len(seen) == total and sorted(board.transitions) == list(range(total))
     for t in seen:
         d = msg_to_transition(board.transitions[t.seq])
-        assert (d.episode_id, d.step, d.policy_version, d.terminated, d.truncated) == \
-               (t.episode_id, t.step, t.policy_version, t.terminated, t.truncated), f"transition {t.seq}"
+        assert (d.episode_id, d.step, d.policy_version, d.terminated, d.truncated) == (
+            t.episode_id,
+            t.step,
+            t.policy_version,
+            t.terminated,
+            t.truncated,
+        ), f"transition {t.seq}"
         for f in ("obs", "action", "next_obs"):
             assert getattr(d, f).tobytes() == getattr(t, f).tobytes(), f"transition {t.seq}: {f} differs"
         assert np.float32(d.reward) == np.float32(t.reward)
@@ -254,8 +325,15 @@ def test_lockstep_over_dds_equals_in_process_trainer(compile_update, nodes, prob
 
 def test_restarted_actor_gets_latest_weights_and_run_continues(nodes, probe, tmp_path):
     total, warmup = 800, 500
-    params = {**BASE, **SAC, "total_steps": total, "warmup_steps": warmup, "eval_interval": 0, "eval_episodes": 1,
-              "action_timeout": 0.3}
+    params = {
+        **BASE,
+        **SAC,
+        "total_steps": total,
+        "warmup_steps": warmup,
+        "eval_interval": 0,
+        "eval_episodes": 1,
+        "action_timeout": 0.3,
+    }
     board = Board(probe)
     learner, actor, sim = start_system(nodes, params)
     probe.spin_until(lambda: board.get("learner", "env_step") >= warmup + 50, RUN_TIMEOUT, "training", board.describe)
@@ -295,14 +373,35 @@ def test_bad_input_is_rejected_counted_and_the_run_goes_on(nodes, probe, tmp_pat
     policy = n.create_publisher(PolicyWeights, topics.POLICY, topics.POLICY_QOS)
     actions = n.create_publisher(Action, topics.ACTION, topics.STEP_QOS)
     observations = n.create_publisher(Observation, topics.OBSERVATION, topics.STEP_QOS)
-    probe.spin_until(lambda: transitions.get_subscription_count() >= 2 and policy.get_subscription_count() >= 2
-                     and actions.get_subscription_count() >= 1 and observations.get_subscription_count() >= 1,
-                     20, "the nodes to match the injectors")
+    probe.spin_until(
+        lambda: (
+            transitions.get_subscription_count() >= 2
+            and policy.get_subscription_count() >= 2
+            and actions.get_subscription_count() >= 1
+            and observations.get_subscription_count() >= 1
+        ),
+        20,
+        "the nodes to match the injectors",
+    )
 
     def transition(actor_id, seq, obs_dim=4, act=(0.5,), task=TASK):
-        return transition_to_msg(TransitionData(seq, actor_id, 0, seq, 0, task, np.zeros(obs_dim, np.float32),
-                                                np.array(act, np.float32), 0.0, 0.0, np.zeros(obs_dim, np.float32),
-                                                False, False))
+        return transition_to_msg(
+            TransitionData(
+                seq,
+                actor_id,
+                0,
+                seq,
+                0,
+                task,
+                np.zeros(obs_dim, np.float32),
+                np.array(act, np.float32),
+                0.0,
+                0.0,
+                np.zeros(obs_dim, np.float32),
+                False,
+                False,
+            )
+        )
 
     transitions.publish(transition("intruder-shape", 0, obs_dim=3))
     transitions.publish(transition("intruder-nan", 0, act=(float("nan"),)))
@@ -313,8 +412,9 @@ def test_bad_input_is_rejected_counted_and_the_run_goes_on(nodes, probe, tmp_pat
     layout, data = pack_module(hopper, {"kind": "TanhGaussianPolicy", "obs_dim": 11, "act_dim": 3, "hidden": [8, 8]})
     policy.publish(weights_to_msg(PolicyWeightsData(10**9, "sac", "Hopper-v5", 11, 3, layout, data)))
     # the actor has it (keep last 1: the next weights would replace it in the publisher's history)
-    probe.spin_until(lambda: board.get("actor", "rejected_task") >= 1, 60, "the actor to refuse Hopper's weights",
-                     board.describe)
+    probe.spin_until(
+        lambda: board.get("actor", "rejected_task") >= 1, 60, "the actor to refuse Hopper's weights", board.describe
+    )
     small = TanhGaussianPolicy(4, 1, (8, 8), -3 * np.ones(1), 3 * np.ones(1))
     layout, data = pack_module(small, {"kind": "TanhGaussianPolicy", "obs_dim": 4, "act_dim": 1, "hidden": [8, 8]})
     policy.publish(weights_to_msg(PolicyWeightsData(10**9 + 1, "sac", TASK, 4, 1, layout, data)))
@@ -336,11 +436,13 @@ def test_bad_input_is_rejected_counted_and_the_run_goes_on(nodes, probe, tmp_pat
     assert set_parameter(probe, "sim", "action_timeout", 2.0).successful  # a runtime setting
 
     # the intruder's seq 2 never came: a run with a transition missing exits 1 and says so (the others exit 0)
-    probe.spin_until(lambda: not any(p.alive() for p in (learner, actor, sim)), RUN_TIMEOUT, "the run to finish",
-                     board.describe)
+    probe.spin_until(
+        lambda: not any(p.alive() for p in (learner, actor, sim)), RUN_TIMEOUT, "the run to finish", board.describe
+    )
     assert (learner.proc.returncode, actor.proc.returncode, sim.proc.returncode) == (1, 0, 0), learner.log()[-3000:]
-    assert ("run incomplete, exiting with code 1: 1 transition(s) never arrived (intruder seq 2..2)"
-            in learner.log()), learner.log()[-3000:]
+    assert "run incomplete, exiting with code 1: 1 transition(s) never arrived (intruder seq 2..2)" in learner.log(), (
+        learner.log()[-3000:]
+    )
     lr, ac, sm = board.status["learner"], board.status["actor"], board.status["sim"]
     # The intruder's three valid transitions were accepted and count against the learner's budget, so the
     # learner is done three transitions before the sim's last one (those are acked, not trained on).
@@ -360,11 +462,16 @@ def test_bad_input_is_rejected_counted_and_the_run_goes_on(nodes, probe, tmp_pat
 def launch(args: list[str], log: Path, timeout: float, probe) -> str:
     """Run `ros2 launch dac_ros train ARGS` to the end while the probe spins; its output."""
     with open(log, "w") as f:
-        proc = subprocess.Popen([str(Path(sys.executable).parent / "ros2"), "launch", "dac_ros", "train", *args],
-                                stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            [str(Path(sys.executable).parent / "ros2"), "launch", "dac_ros", "train", *args],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         try:
-            probe.spin_until(lambda: proc.poll() is not None, timeout, "the launch to finish",
-                             lambda: log.read_text()[-4000:])
+            probe.spin_until(
+                lambda: proc.poll() is not None, timeout, "the launch to finish", lambda: log.read_text()[-4000:]
+            )
         finally:
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGKILL)
@@ -378,12 +485,22 @@ def test_launcher_free_running_respects_the_replay_ratio_then_resumes(domain_id,
     the same output again with more steps (lockstep): learner and sim resume from their checkpoints."""
     total, warmup, cap, more = 1500, 1200, 0.5, 200
     board = Board(probe)
-    params = {**BASE, **SAC, "mode": "free", "total_steps": total, "warmup_steps": warmup, "eval_interval": 0,
-              "eval_episodes": 1, "replay_ratio": cap, "rerun": "rrd"}
+    params = {
+        **BASE,
+        **SAC,
+        "mode": "free",
+        "total_steps": total,
+        "warmup_steps": warmup,
+        "eval_interval": 0,
+        "eval_episodes": 1,
+        "replay_ratio": cap,
+        "rerun": "rrd",
+    }
     run = tmp_path / "resumable"  # = <rerun_dir>/<run_id>: the Rerun part files go to run/rerun
     common = [f"domain_id:={domain_id}", f"output:={run}", "run_id:=resumable"]
-    out = launch([f"{k}:={v}".replace(" ", "") for k, v in params.items()] + common, tmp_path / "launch1.log",
-                 RUN_TIMEOUT, probe)
+    out = launch(
+        [f"{k}:={v}".replace(" ", "") for k, v in params.items()] + common, tmp_path / "launch1.log", RUN_TIMEOUT, probe
+    )
     assert "all nodes finished" in out and f"results: {run / 'results.csv'}" in out
     s = board.status["learner"]
     assert s.env_step + s.gaps == total and s.gaps == 0
@@ -391,20 +508,21 @@ def test_launcher_free_running_respects_the_replay_ratio_then_resumes(domain_id,
     assert 0 < s.update_step <= cap * (s.env_step - warmup + 1)
     first_updates = s.update_step
     assert f"learner statistics: {run / 'train_stats.csv'}" in out
-    from dac_ros.train_stats import read_train_stats
+    from dac_ros.run.train_stats import read_train_stats
 
     steps, _ = read_train_stats(run / "train_stats.csv")["loss/q"]
     assert 0 < steps[-1] <= total  # the one window (default 5000 steps) written at the stop, at its last report
     ckpt = run / "checkpoints"
     assert (ckpt / "learner" / "state.json").exists() and (ckpt / "sim_actor0.json").exists()
 
-    from dac_ros.evaluation import EvaluationRecord, append_csv
+    from dac_ros.run.evaluation import EvaluationRecord, append_csv
 
     # a row as a predecessor killed after its last checkpoint would have left: the resumed learner drops it
     append_csv(run / "results.csv", EvaluationRecord(TASK, "sac", BASE["seed"], total + 100, 1, [0.0], "lost"))
     params.update(mode="lockstep", total_steps=total + more)
-    out = launch([f"{k}:={v}".replace(" ", "") for k, v in params.items()] + common, tmp_path / "launch2.log",
-                 RUN_TIMEOUT, probe)
+    out = launch(
+        [f"{k}:={v}".replace(" ", "") for k, v in params.items()] + common, tmp_path / "launch2.log", RUN_TIMEOUT, probe
+    )
     assert f"resumed from {run / 'checkpoints' / 'learner'}: {total} transitions" in out
     assert f"resumed from {run / 'checkpoints' / 'sim_actor0.json'} at step {total}" in out
     assert f"dropped 1 row(s) past step {total}" in out
@@ -415,19 +533,30 @@ def test_launcher_free_running_respects_the_replay_ratio_then_resumes(domain_id,
     steps, _ = read_train_stats(run / "train_stats.csv")["loss/q"]
     assert steps[-1] == total + more and (steps[:-1] <= total).all()  # the resumed launch's window appended
     # the resumed launch wrote second parts beside the first launch's, which it left as they were
-    assert {p.name for p in (run / "rerun").glob("*.rrd")} == {f"{n}{k}.rrd" for n in ("learner", "sim", "actor")
-                                                               for k in ("", ".1")}
+    assert {p.name for p in (run / "rerun").glob("*.rrd")} == {
+        f"{n}{k}.rrd" for n in ("learner", "sim", "actor") for k in ("", ".1")
+    }
     assert f"rerun: {run / 'rerun'}" in out
 
 
 def test_launcher_stops_everything_when_a_node_dies(domain_id, probe, tmp_path):
     board = Board(probe)
-    args = [f"{k}:={v}".replace(" ", "") for k, v in {**BASE, **SAC, "total_steps": 10**6, "warmup_steps": 10**6,
-                                                      "eval_episodes": 0}.items()]
+    args = [
+        f"{k}:={v}".replace(" ", "")
+        for k, v in {**BASE, **SAC, "total_steps": 10**6, "warmup_steps": 10**6, "eval_episodes": 0}.items()
+    ]
     log = open(tmp_path / "launch.log", "w")
-    proc = subprocess.Popen([str(Path(sys.executable).parent / "dac-launch"), *args, f"domain_id:={domain_id}",
-                             f"output:={tmp_path / 'run'}"], stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        [
+            str(Path(sys.executable).parent / "dac-launch"),
+            *args,
+            f"domain_id:={domain_id}",
+            f"output:={tmp_path / 'run'}",
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     try:
         probe.spin_until(lambda: board.get("learner", "env_step") >= 50, RUN_TIMEOUT, "50 steps", board.describe)
         actor_pid = int(re.search(r"started actor \(pid (\d+)\)", (tmp_path / "launch.log").read_text()).group(1))
@@ -446,22 +575,36 @@ def test_launcher_stops_everything_when_a_node_dies(domain_id, probe, tmp_path):
     assert "learner stopped with exit code 0" in out and "sim stopped with exit code 0" in out
 
 
-@pytest.mark.parametrize("algorithm,steps,updates", [("gail", 2200, 2), ("pofd", 2200, 2), ("pofd_bc", 2200, 2),
-                                                     ("ddpgfd", 400, 400 - 100 + 1)])
-def test_every_baseline_runs_through_the_launcher_with_one_parameter(algorithm, steps, updates, domain_id, probe,
-                                                                     tmp_path):
+@pytest.mark.parametrize(
+    "algorithm,steps,updates",
+    [("gail", 2200, 2), ("pofd", 2200, 2), ("pofd_bc", 2200, 2), ("ddpgfd", 400, 400 - 100 + 1)],
+)
+def test_every_baseline_runs_through_the_launcher_with_one_parameter(
+    algorithm, steps, updates, domain_id, probe, tmp_path
+):
     """`algorithm:=NAME` is the only change: the same nodes, protocol and result files serve each baseline."""
     board = Board(probe)
-    params = {**BASE, "algorithm": algorithm, "total_steps": steps, "eval_interval": steps, "eval_episodes": 1,
-              "demos": str(demo_file(tmp_path / "demos.npz")), "rerun": "none"}
+    params = {
+        **BASE,
+        "algorithm": algorithm,
+        "total_steps": steps,
+        "eval_interval": steps,
+        "eval_episodes": 1,
+        "demos": str(demo_file(tmp_path / "demos.npz")),
+        "rerun": "none",
+    }
     if algorithm == "ddpgfd":
         params.update(warmup_steps=100, pretrain_updates=0)
     else:
         params.update(rollout_steps=1000)
     run = tmp_path / algorithm
-    out = launch([f"{k}:={v}".replace(" ", "") for k, v in params.items()]
-                 + [f"domain_id:={domain_id}", f"output:={run}", f"run_id:={algorithm}"], tmp_path / "launch.log",
-                 RUN_TIMEOUT, probe)
+    out = launch(
+        [f"{k}:={v}".replace(" ", "") for k, v in params.items()]
+        + [f"domain_id:={domain_id}", f"output:={run}", f"run_id:={algorithm}"],
+        tmp_path / "launch.log",
+        RUN_TIMEOUT,
+        probe,
+    )
     assert "all nodes finished" in out
     assert "deprecated" not in out, [line for line in out.splitlines() if "deprecated" in line]  # rcl's remap warning
     s = board.status["learner"]

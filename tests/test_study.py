@@ -1,4 +1,4 @@
-"""dac-study (dac_ros.study): the plan and its order, the groups of seeds of --ensemble, the summary's numbers
+"""dac-study (experiments/study.py): the plan and its order, the groups of seeds of --ensemble, the summary's numbers
 on hand-written CSVs, a group with a seed done and seeds at different checkpoint steps trained without Ray,
 and tiny studies under an embedded local Ray that are killed midway and started again (one seed a trial,
 and two seeds in one ensemble trial, whose rows are those of `dac-train --seeds`)."""
@@ -17,8 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dac_ros.evaluation import EvaluationRecord, append_csv
-from dac_ros.study import (
+from dac_ros.experiments.study import (
     BEGIN,
     END,
     FIRST_ROUND_SEEDS,
@@ -33,10 +32,11 @@ from dac_ros.study import (
     train_stats_curves,
     write_summary,
 )
-from dac_ros.study import (
+from dac_ros.experiments.study import (
     METHODS as STUDY_METHODS,
 )
-from dac_ros.train_stats import read_train_stats
+from dac_ros.run.evaluation import EvaluationRecord, append_csv
+from dac_ros.run.train_stats import read_train_stats
 
 ROOT = Path(__file__).resolve().parent.parent
 TASKS = ("InvertedPendulum-v5", "Hopper-v5")  # MuJoCo tasks: a checkpoint holds the simulator state
@@ -45,6 +45,7 @@ STEPS = 1500
 
 
 # ---- the plan --------------------------------------------------------------------------------------------
+
 
 def test_seeds_parse_ranges_and_lists_and_reject_garbage():
     assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
@@ -55,12 +56,20 @@ def test_seeds_parse_ranges_and_lists_and_reject_garbage():
 
 
 def _plan(tmp_path, order, methods=("dac", "sac", "gail", "dac_no_kl_reward"), seeds=range(5), **kw):
-    return plan(["Hopper-v5", "HalfCheetah-v5"], list(methods), list(seeds), 200_000, tmp_path / "out",
-                tmp_path / "state", order=order, **kw)
+    return plan(
+        ["Hopper-v5", "HalfCheetah-v5"],
+        list(methods),
+        list(seeds),
+        200_000,
+        tmp_path / "out",
+        tmp_path / "state",
+        order=order,
+        **kw,
+    )
 
 
 def test_a_trial_another_process_trains_is_refused_naming_its_lock(tmp_path):
-    from dac_ros.study import lock_trial, train_group
+    from dac_ros.experiments.study import lock_trial, train_group
 
     trial = next(t for t in _plan(tmp_path, "seed-major", methods=["sac"], seeds=[0]) if t.task == "Hopper-v5")
     trial.trial_dir.mkdir(parents=True)
@@ -110,10 +119,26 @@ def test_cheap_first_gives_every_cell_three_seeds_before_a_fourth_and_on_policy_
 
 
 def test_variants_run_only_when_named_with_their_override_and_are_not_ranked(tmp_path, capsys):
-    from dac_ros.study import VARIANTS
+    from dac_ros.experiments.study import VARIANTS
 
-    assert main(["--tasks", "Hopper-v5", "--methods", "all", "--seeds", "0", "--dry-run", "--out",
-                 str(tmp_path / "o"), "--state", str(tmp_path / "s")]) == 0
+    assert (
+        main(
+            [
+                "--tasks",
+                "Hopper-v5",
+                "--methods",
+                "all",
+                "--seeds",
+                "0",
+                "--dry-run",
+                "--out",
+                str(tmp_path / "o"),
+                "--state",
+                str(tmp_path / "s"),
+            ]
+        )
+        == 0
+    )
     listed = capsys.readouterr().out
     assert "Hopper-v5/dac_s0" in listed and not any(v in listed for v in VARIANTS)
     trials = _plan(tmp_path, "seed-major", methods=["dac", "dac_policy_reg"], seeds=[0])
@@ -131,13 +156,11 @@ def test_variants_run_only_when_named_with_their_override_and_are_not_ranked(tmp
 
 
 def test_overrides_go_to_the_methods_that_have_the_field_and_bad_ones_are_named(tmp_path):
-    trials = _plan(tmp_path, "seed-major", seeds=[0],
-                   sets=["hidden=[32,32]", "rnd_epochs=5", "sac:batch_size=64"])
+    trials = _plan(tmp_path, "seed-major", seeds=[0], sets=["hidden=[32,32]", "rnd_epochs=5", "sac:batch_size=64"])
     by = {(t.task, t.method): t.algo for t in trials}
     assert by[("Hopper-v5", "dac")] == {"hidden": (32, 32), "rnd_epochs": 5}
     assert by[("Hopper-v5", "sac")] == {"hidden": (32, 32), "batch_size": 64}
-    assert by[("HalfCheetah-v5", "dac_no_kl_reward")] == {"hidden": (32, 32), "rnd_epochs": 5,
-                                                          "use_kl_reward": False}
+    assert by[("HalfCheetah-v5", "dac_no_kl_reward")] == {"hidden": (32, 32), "rnd_epochs": 5, "use_kl_reward": False}
     with pytest.raises(StudyError, match="no method of the study has such a field"):
         _plan(tmp_path, "seed-major", seeds=[0], sets=["no_such_field=1"])
     with pytest.raises(StudyError, match="ddpgfd"):
@@ -177,25 +200,37 @@ def test_groups_of_the_ensemble_methods_only_each_seed_once(tmp_path):
             assert seeds == [[0, 1], [2, 3], [4]], (task, method)
     assert [g.seeds[0] for g in groups] == sorted(g.seeds[0] for g in groups)  # seed-major by first seed
     names = {g.name for g in groups}
-    assert {"Hopper-v5/dac_s0-1", "HalfCheetah-v5/dac_no_kl_reward_s2-3", "Hopper-v5/sac_s4",
-            "Hopper-v5/gail_s3"} <= names
+    assert {
+        "Hopper-v5/dac_s0-1",
+        "HalfCheetah-v5/dac_no_kl_reward_s2-3",
+        "Hopper-v5/sac_s4",
+        "Hopper-v5/gail_s3",
+    } <= names
     for g in groups:  # one cell a group, every field but the seed's own shared
-        assert {(t.task, t.method, t.algorithm, t.steps, t.demos, tuple(sorted(t.algo.items()))) for t in g.trials} \
-            == {(g.task, g.method, g.trials[0].algorithm, 200_000, g.trials[0].demos,
-                 tuple(sorted(g.trials[0].algo.items())))}
+        assert {(t.task, t.method, t.algorithm, t.steps, t.demos, tuple(sorted(t.algo.items()))) for t in g.trials} == {
+            (
+                g.task,
+                g.method,
+                g.trials[0].algorithm,
+                200_000,
+                g.trials[0].demos,
+                tuple(sorted(g.trials[0].algo.items())),
+            )
+        }
     with pytest.raises(StudyError, match="--ensemble 0"):
         group_trials(trials, 0)
     assert main(["--tasks", "Hopper-v5", "--methods", "sac", "--ensemble", "0", "--dry-run"]) == 2
 
 
-@pytest.mark.parametrize("ensemble, expected", [(2, [[0, 1], [2], [3, 4]]), (3, [[0, 1, 2], [3, 4]]),
-                                                (5, [[0, 1, 2], [3, 4]])])
+@pytest.mark.parametrize(
+    "ensemble, expected", [(2, [[0, 1], [2], [3, 4]]), (3, [[0, 1, 2], [3, 4]]), (5, [[0, 1, 2], [3, 4]])]
+)
 def test_cheap_first_groups_keep_three_seeds_in_every_cell_before_a_fourth(tmp_path, ensemble, expected):
     trials = _plan(tmp_path, "cheap-first")
     groups = group_trials(trials, ensemble, "cheap-first")
     assert {k: v for k, v in _cells_seeds(groups).items() if k[1] != "gail"} == {
-        (task, m): expected for task in ("Hopper-v5", "HalfCheetah-v5") for m in ("dac", "sac")} | {
-        ("HalfCheetah-v5", "dac_no_kl_reward"): expected}
+        (task, m): expected for task in ("Hopper-v5", "HalfCheetah-v5") for m in ("dac", "sac")
+    } | {("HalfCheetah-v5", "dac_no_kl_reward"): expected}
     # before the first group holding a fourth seed, every cell holds its first three
     first_late = next(i for i, g in enumerate(groups) if max(g.seeds) >= FIRST_ROUND_SEEDS)
     early = _cells_seeds(groups[:first_late])
@@ -212,10 +247,13 @@ def test_seed_label():
 
 # ---- the summary on hand-written CSVs ---------------------------------------------------------------------
 
+
 def _write(out: Path, task: str, method: str, seed: int, curve: dict[int, float], algorithm: str | None = None):
     for step, value in curve.items():
-        append_csv(out / task / f"{method}_s{seed}.csv",
-                   EvaluationRecord(task, algorithm or method, seed, step, step, [value, value], "abc"))
+        append_csv(
+            out / task / f"{method}_s{seed}.csv",
+            EvaluationRecord(task, algorithm or method, seed, step, step, [value, value], "abc"),
+        )
 
 
 def test_summary_returns_auc_rank_and_seed_counts(tmp_path):
@@ -229,13 +267,16 @@ def test_summary_returns_auc_rank_and_seed_counts(tmp_path):
     _write(out, "Hopper-v5", "dac_no_kl_policy", 0, {50_000: 7.0}, algorithm="dac")
     text = summary_markdown(out)
     returns = text.split("### Normalised score")[0]
-    rows = {tuple(c.strip() for c in line.strip("|").split("|")[:2]): line for line in returns.splitlines()
-            if line.startswith("| Hopper-v5 |")}
+    rows = {
+        tuple(c.strip() for c in line.strip("|").split("|")[:2]): line
+        for line in returns.splitlines()
+        if line.startswith("| Hopper-v5 |")
+    }
     dac = rows[("Hopper-v5", "DAC")]
     # 50k: seeds 100 and 300 -> 200 ± 141 (the sample std, ddof = 1: 100 * sqrt(2)); AUC of seed 0 over
     # [50k, 200k] = 250, of seed 1 = 450
     assert "200 ± 141 (2)" in dac and "500 ± 141 (2)" in dac
-    assert f"{350 / demo:.2f} ± {100 * 2 ** 0.5 / demo:.2f} (2)" in dac
+    assert f"{350 / demo:.2f} ± {100 * 2**0.5 / demo:.2f} (2)" in dac
     sac = rows[("Hopper-v5", "SAC")]
     assert "500 ± 707 (2)" in sac and "1000 ± – (1)" in sac and f"{1000 / demo:.2f} ± – (1)" in sac
     assert "DAC w/o KL policy loss" in text  # the ablation's rows (algorithm dac) under its own name
@@ -258,7 +299,7 @@ def test_a_row_in_the_wrong_file_is_named(tmp_path):
     out = tmp_path / "study"
     _write(out, "Hopper-v5", "dac", 0, {10_000: 1.0})
     _write(out, "Hopper-v5", "sac", 1, {10_000: 1.0}, algorithm="dac")
-    from dac_ros.plots import PlotError
+    from dac_ros.experiments.plots import PlotError
 
     with pytest.raises(PlotError, match="sac_s1.csv"):
         summary_markdown(out)
@@ -268,10 +309,9 @@ def test_a_trial_whose_csv_holds_its_whole_curve_is_done_without_its_marker_and_
     """A fresh clone has the committed CSVs but no <state>: a trial whose CSV has every evaluation to its
     steps counts as done (the trainer's rows are not deleted, nothing trains); a gap or a missing last row
     does not, and rows of another seed or method in the file do not count."""
-    from dac_ros import study
+    from dac_ros.experiments import study
 
-    trial, other = plan(["Hopper-v5"], ["sac"], [0, 1], 1500, tmp_path / "out", tmp_path / "state",
-                        eval_interval=500)
+    trial, other = plan(["Hopper-v5"], ["sac"], [0, 1], 1500, tmp_path / "out", tmp_path / "state", eval_interval=500)
     path = Path(trial.results)
     for step in (500, 1000):
         append_csv(path, EvaluationRecord("Hopper-v5", "sac", 0, step, step, [1.0], "c0ffee"))
@@ -284,22 +324,42 @@ def test_a_trial_whose_csv_holds_its_whole_curve_is_done_without_its_marker_and_
     assert not trial.marker.exists()
     before = path.read_bytes()
     assert study.train_group([trial]) == [] and path.read_bytes() == before  # nothing trained or deleted
-    assert main(["--tasks", "Hopper-v5", "--methods", "sac", "--seeds", "0-1", "--steps", "1500",
-                 "--eval-interval", "500", "--out", str(tmp_path / "out"), "--state", str(tmp_path / "state"),
-                 "--dry-run"]) == 0
+    assert (
+        main(
+            [
+                "--tasks",
+                "Hopper-v5",
+                "--methods",
+                "sac",
+                "--seeds",
+                "0-1",
+                "--steps",
+                "1500",
+                "--eval-interval",
+                "500",
+                "--out",
+                str(tmp_path / "out"),
+                "--state",
+                str(tmp_path / "state"),
+                "--dry-run",
+            ]
+        )
+        == 0
+    )
     assert capsys.readouterr().out.splitlines()[:2] == ["Hopper-v5/sac_s0  (done)  ", "Hopper-v5/sac_s1  "]
     # a longer study wants more of the curve
-    longer, = plan(["Hopper-v5"], ["sac"], [0], 2000, tmp_path / "out", tmp_path / "state", eval_interval=500)
+    (longer,) = plan(["Hopper-v5"], ["sac"], [0], 2000, tmp_path / "out", tmp_path / "state", eval_interval=500)
     assert study.read_marker(longer) is None
 
 
 # ---- a tiny study under local Ray, killed and resumed --------------------------------------------------
 
+
 def _demos(tmp_path: Path, task: str) -> str:
     """Random-action demonstrations of `task` (their quality does not matter here)."""
     import gymnasium as gym
 
-    from dac_ros.demos import save_npz
+    from dac_ros.run.demos import save_npz
     from dac_ros.types import Demonstrations
 
     env = gym.make(task)
@@ -325,12 +385,44 @@ def _demos(tmp_path: Path, task: str) -> str:
 
 
 def _study_cmd(tmp_path: Path, demos: list[str]) -> list[str]:
-    return [sys.executable, "-m", "dac_ros.study", "--tasks", ",".join(TASKS), "--methods", ",".join(METHODS),
-            "--seeds", "0", "--steps", str(STEPS), "--out", str(tmp_path / "out"), "--state", str(tmp_path / "state"),
-            "--cpus", "1", "--max-concurrent", "1", "--eval-interval", "500", "--eval-episodes", "1",
-            "--checkpoint-interval", "500", "--train-stats-interval", "250", "--demos", *demos,
-            "--set", "hidden=[32,32]", "batch_size=64", "warmup_steps=300", "dac:rnd_epochs=5",
-            "dac:disc_hidden=[32,32]", "dac:rnd_hidden=[32,32]"]
+    return [
+        sys.executable,
+        "-m",
+        "dac_ros.experiments.study",
+        "--tasks",
+        ",".join(TASKS),
+        "--methods",
+        ",".join(METHODS),
+        "--seeds",
+        "0",
+        "--steps",
+        str(STEPS),
+        "--out",
+        str(tmp_path / "out"),
+        "--state",
+        str(tmp_path / "state"),
+        "--cpus",
+        "1",
+        "--max-concurrent",
+        "1",
+        "--eval-interval",
+        "500",
+        "--eval-episodes",
+        "1",
+        "--checkpoint-interval",
+        "500",
+        "--train-stats-interval",
+        "250",
+        "--demos",
+        *demos,
+        "--set",
+        "hidden=[32,32]",
+        "batch_size=64",
+        "warmup_steps=300",
+        "dac:rnd_epochs=5",
+        "dac:disc_hidden=[32,32]",
+        "dac:rnd_hidden=[32,32]",
+    ]
 
 
 def _rows(path: Path) -> list[int]:
@@ -387,8 +479,12 @@ def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
         proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     try:
         # the first trial (seed-major order) finished, the second one checkpointed midway: kill everything
-        _wait_for(lambda: (first / "done.json").exists() and second_ckpt.exists(), proc, log,
-                  "the first trial's done.json and the second's checkpoint")
+        _wait_for(
+            lambda: (first / "done.json").exists() and second_ckpt.exists(),
+            proc,
+            log,
+            "the first trial's done.json and the second's checkpoint",
+        )
     finally:
         _kill_session(proc)
     marker = json.loads((first / "done.json").read_text())
@@ -447,17 +543,26 @@ def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
 TINY_SETS = ["hidden=[32,32]", "batch_size=64", "warmup_steps=300"]
 
 
-def test_a_group_skips_its_done_seed_and_brings_the_others_to_one_step_first(tmp_path, monkeypatch,
-                                                                            one_torch_thread):
+def test_a_group_skips_its_done_seed_and_brings_the_others_to_one_step_first(tmp_path, monkeypatch, one_torch_thread):
     """Seed 0 done, seed 1 checkpointed at step 600, seed 2 not started: seed 2 alone to 600, then 1 and 2 as
     one ensemble to the end; seed 0's files are not touched. Without Ray (`train_group` is the trial's body)."""
-    import dac_ros.ensemble
-    from dac_ros import study
-    from dac_ros.trainer import InProcessTrainer
+    import dac_ros.run.ensemble
+    from dac_ros.experiments import study
+    from dac_ros.run.trainer import InProcessTrainer
 
     steps = 1000
-    trials = plan(["InvertedPendulum-v5"], ["sac"], [0, 1, 2], steps, tmp_path / "out", tmp_path / "state",
-                  sets=TINY_SETS, eval_interval=500, eval_episodes=1, checkpoint_interval=500)
+    trials = plan(
+        ["InvertedPendulum-v5"],
+        ["sac"],
+        [0, 1, 2],
+        steps,
+        tmp_path / "out",
+        tmp_path / "state",
+        sets=TINY_SETS,
+        eval_interval=500,
+        eval_episodes=1,
+        checkpoint_interval=500,
+    )
     t0, t1, t2 = trials
     t0.trial_dir.mkdir(parents=True)
     t0.marker.write_text(json.dumps({"steps": steps, "by": "hand"}))
@@ -469,12 +574,12 @@ def test_a_group_skips_its_done_seed_and_brings_the_others_to_one_step_first(tmp
 
     ensembles = []
 
-    class Spy(dac_ros.ensemble.EnsembleTrainer):
+    class Spy(dac_ros.run.ensemble.EnsembleTrainer):
         def __init__(self, run, seeds, **kw):
             ensembles.append(list(seeds))
             super().__init__(run, seeds, **kw)
 
-    monkeypatch.setattr(dac_ros.ensemble, "EnsembleTrainer", Spy)
+    monkeypatch.setattr(dac_ros.run.ensemble, "EnsembleTrainer", Spy)
     reports = []
     assert [t.seed for t in study.train_group(trials, reports.append)] == [1, 2]
     assert ensembles == [[1, 2]]  # seed 2 caught up alone (the single-seed trainer), then one ensemble
@@ -492,18 +597,27 @@ def test_a_group_skips_its_done_seed_and_brings_the_others_to_one_step_first(tmp
     assert study.train_group(trials, reports.append) == [] and len(reports) == 2  # all done: nothing runs
 
 
-def test_a_seed_trained_again_from_step_0_keeps_its_old_rows_until_the_new_run_passes_them(tmp_path,
-                                                                                        one_torch_thread):
+def test_a_seed_trained_again_from_step_0_keeps_its_old_rows_until_the_new_run_passes_them(tmp_path, one_torch_thread):
     """A seed with rows in <out> to step 1000 (from a machine whose <state> is lost) and no checkpoint trains
     from step 0: its old evaluation and learner-statistics rows stay in <out> while the new run is behind them,
     the new rows replace them once they reach step 1000, and rows a start killed before its first checkpoint
     left staged are not carried over. Without Ray (`train_group` is the trial's body)."""
-    from dac_ros import study
-    from dac_ros.train_stats import STATS_FIELDS
+    from dac_ros.experiments import study
+    from dac_ros.run.train_stats import STATS_FIELDS
 
-    trial, = plan(["InvertedPendulum-v5"], ["sac"], [0], 1500, tmp_path / "out", tmp_path / "state",
-                  sets=TINY_SETS, eval_interval=500, eval_episodes=1, checkpoint_interval=500,
-                  train_stats_interval=250)
+    (trial,) = plan(
+        ["InvertedPendulum-v5"],
+        ["sac"],
+        [0],
+        1500,
+        tmp_path / "out",
+        tmp_path / "state",
+        sets=TINY_SETS,
+        eval_interval=500,
+        eval_episodes=1,
+        checkpoint_interval=500,
+        train_stats_interval=250,
+    )
     results, stats = Path(trial.results), Path(trial.train_stats)
     for step in (500, 1000):
         append_csv(results, EvaluationRecord("InvertedPendulum-v5", "sac", 0, step, step, [-7.0], "01d"))
@@ -511,17 +625,30 @@ def test_a_seed_trained_again_from_step_0_keeps_its_old_rows_until_the_new_run_p
     with stats.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=STATS_FIELDS)
         w.writeheader()
-        w.writerows({"task": "InvertedPendulum-v5", "algorithm": "sac", "seed": 0, "env_step": step,
-                     "update_step": step, "updates": 250, "stat": "loss/q", "mean": "1", "commit": "01d"}
-                    for step in (500, 750, 1000))
+        w.writerows(
+            {
+                "task": "InvertedPendulum-v5",
+                "algorithm": "sac",
+                "seed": 0,
+                "env_step": step,
+                "update_step": step,
+                "updates": 250,
+                "stat": "loss/q",
+                "mean": "1",
+                "commit": "01d",
+            }
+            for step in (500, 750, 1000)
+        )
     staged_results, staged_stats = trial.staged
     staged_results.parent.mkdir(parents=True)
     append_csv(staged_results, EvaluationRecord("InvertedPendulum-v5", "sac", 0, 9000, 9000, [5.0], "dead"))
     seen = {}
 
     def report(metrics):  # after each evaluation step, once its rows are published (or not)
-        seen[metrics["env_step"]] = ([(r["env_step"], r["commit"]) for r in _csv(results)],
-                                     {r["commit"] for r in _csv(stats)})
+        seen[metrics["env_step"]] = (
+            [(r["env_step"], r["commit"]) for r in _csv(results)],
+            {r["commit"] for r in _csv(stats)},
+        )
 
     assert [t.seed for t in study.train_group([trial], report)] == [0]
     assert sorted(seen) == [500, 1000, 1500]
@@ -548,13 +675,34 @@ def test_ensemble_study_killed_midway_resumes_and_writes_what_dac_train_seeds_wr
     """--ensemble 2: SAC seeds 0 and 1 of one task as one trial, killed once both seeds have checkpointed,
     started again; then each seed's CSV is the one `dac-train --seeds 0-1` writes (the same rows, commit
     included)."""
-    from dac_ros.train_cli import main as train_main
+    from dac_ros.run.cli import main as train_main
 
     task, out, state = "InvertedPendulum-v5", tmp_path / "out", tmp_path / "state"
     common = ["--eval-interval", "500", "--eval-episodes", "1", "--checkpoint-interval", "500"]
-    cmd = [sys.executable, "-m", "dac_ros.study", "--tasks", task, "--methods", "sac", "--seeds", "0-1",
-           "--steps", str(STEPS), "--out", str(out), "--state", str(state), "--cpus", "1", "--ensemble", "2",
-           *common, "--set", *TINY_SETS]
+    cmd = [
+        sys.executable,
+        "-m",
+        "dac_ros.experiments.study",
+        "--tasks",
+        task,
+        "--methods",
+        "sac",
+        "--seeds",
+        "0-1",
+        "--steps",
+        str(STEPS),
+        "--out",
+        str(out),
+        "--state",
+        str(state),
+        "--cpus",
+        "1",
+        "--ensemble",
+        "2",
+        *common,
+        "--set",
+        *TINY_SETS,
+    ]
     env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
     dirs = [state / task / f"sac_s{s}" for s in (0, 1)]
 
@@ -588,38 +736,74 @@ def test_ensemble_study_killed_midway_resumes_and_writes_what_dac_train_seeds_wr
     assert third.returncode == 0 and "1 already done, 0 to run" in third.stdout
 
     ref = tmp_path / "dac_train"
-    assert train_main(["--task", task, "--algorithm", "sac", "--seeds", "0-1", "--steps", str(STEPS), *common,
-                       "--results", str(ref / "sac_s{seed}.csv"), "--output", str(ref / "run"), "--threads", "1",
-                       "--set", *TINY_SETS]) == 0
+    assert (
+        train_main(
+            [
+                "--task",
+                task,
+                "--algorithm",
+                "sac",
+                "--seeds",
+                "0-1",
+                "--steps",
+                str(STEPS),
+                *common,
+                "--results",
+                str(ref / "sac_s{seed}.csv"),
+                "--output",
+                str(ref / "run"),
+                "--threads",
+                "1",
+                "--set",
+                *TINY_SETS,
+            ]
+        )
+        == 0
+    )
     for seed in (0, 1):
         assert _csv(out / task / f"sac_s{seed}.csv") == _csv(ref / f"sac_s{seed}.csv"), seed
 
 
 def test_plot_draws_fig1_without_the_ablations_and_variants_fig2_and_variants_png_with_them(tmp_path, monkeypatch):
-    import dac_ros.plots
-    from dac_ros.study import plot_study
+    import dac_ros.experiments.plots
+    from dac_ros.experiments.study import plot_study
 
     out = tmp_path / "study"
-    for task, method in (("Hopper-v5", "dac"), ("Hopper-v5", "gail"), ("HalfCheetah-v5", "dac"),
-                         ("HalfCheetah-v5", "dac_no_kl_reward"), ("HalfCheetah-v5", "dac_no_kl_policy"),
-                         ("Hopper-v5", "dac_exact_log_pi"), ("HalfCheetah-v5", "ddpgfd"),
-                         ("HalfCheetah-v5", "ddpgfd_n1")):
+    for task, method in (
+        ("Hopper-v5", "dac"),
+        ("Hopper-v5", "gail"),
+        ("HalfCheetah-v5", "dac"),
+        ("HalfCheetah-v5", "dac_no_kl_reward"),
+        ("HalfCheetah-v5", "dac_no_kl_policy"),
+        ("Hopper-v5", "dac_exact_log_pi"),
+        ("HalfCheetah-v5", "ddpgfd"),
+        ("HalfCheetah-v5", "ddpgfd_n1"),
+    ):
         for seed in (0, 1):
-            _write(out, task, method, seed, {10_000: 10.0 + seed, 20_000: 20.0 + seed},
-                   algorithm=STUDY_METHODS[method][0])
+            _write(
+                out, task, method, seed, {10_000: 10.0 + seed, 20_000: 20.0 + seed}, algorithm=STUDY_METHODS[method][0]
+            )
     calls = {}
-    real = dac_ros.plots.plot_learning_curves
+    real = dac_ros.experiments.plots.plot_learning_curves
 
     def spy(paths, path, **kw):
         calls[Path(path).name] = ({(c.task, c.algorithm) for c in kw["curves"]}, kw["demo_values"])
         return real(paths, path, **kw)
 
-    monkeypatch.setattr(dac_ros.plots, "plot_learning_curves", spy)
+    monkeypatch.setattr(dac_ros.experiments.plots, "plot_learning_curves", spy)
     assert [p.name for p in plot_study(out)] == ["fig1.png", "fig2.png", "variants.png"]
-    assert calls["fig1.png"][0] == {("Hopper-v5", "dac"), ("Hopper-v5", "gail"), ("HalfCheetah-v5", "dac"),
-                                    ("HalfCheetah-v5", "ddpgfd")}
-    assert calls["variants.png"][0] == {("Hopper-v5", "dac"), ("Hopper-v5", "dac_exact_log_pi"),
-                                        ("HalfCheetah-v5", "ddpgfd"), ("HalfCheetah-v5", "ddpgfd_n1")}
+    assert calls["fig1.png"][0] == {
+        ("Hopper-v5", "dac"),
+        ("Hopper-v5", "gail"),
+        ("HalfCheetah-v5", "dac"),
+        ("HalfCheetah-v5", "ddpgfd"),
+    }
+    assert calls["variants.png"][0] == {
+        ("Hopper-v5", "dac"),
+        ("Hopper-v5", "dac_exact_log_pi"),
+        ("HalfCheetah-v5", "ddpgfd"),
+        ("HalfCheetah-v5", "ddpgfd_n1"),
+    }
     assert calls["fig2.png"][0] == {("HalfCheetah-v5", m) for m in ("dac", "dac_no_kl_reward", "dac_no_kl_policy")}
     demo = calls["fig1.png"][1]
     assert demo["Hopper-v5"][0] == pytest.approx(2837.7575107982793)  # bags/hopper's recorded mean
@@ -628,7 +812,7 @@ def test_plot_draws_fig1_without_the_ablations_and_variants_fig2_and_variants_pn
 
 
 def test_diagnostics_average_the_seeds_that_reach_the_last_step_and_a_bad_stats_file_is_named(tmp_path, capsys):
-    from dac_ros.train_stats import TrainStats
+    from dac_ros.run.train_stats import TrainStats
 
     out = tmp_path / "study"
     _write(out, "Hopper-v5", "dac", 0, {10_000: 10.0}, algorithm="dac")
@@ -645,7 +829,7 @@ def test_diagnostics_average_the_seeds_that_reach_the_last_step_and_a_bad_stats_
     steps, mean, std, n = train_stats_curves(out)[("Hopper-v5", "dac", "support/replay")]
     assert steps.tolist() == [10_000, 15_000, 20_000] and n == 2
     assert mean.tolist() == pytest.approx([0.61, 0.615, 0.62])
-    assert std.tolist() == pytest.approx([0.2 / 2 ** 0.5] * 3)  # sample std (ddof = 1) of 0.5x and 0.7x
+    assert std.tolist() == pytest.approx([0.2 / 2**0.5] * 3)  # sample std (ddof = 1) of 0.5x and 0.7x
     assert main(["plot", "--out", str(out)]) == 0 and (out / "diagnostics.png").stat().st_size > 10_000
     text = summary_markdown(out, budget=20_000, at=(10_000, 20_000))
     assert "| Hopper-v5 | DAC | support on replay states | 0.61 (2) | 0.62 (2) |" in text

@@ -1,4 +1,4 @@
-"""The study's statistics (dac_ros.study_stats, `dac-study summary`) against rliable and against independent
+"""The study's statistics (dac_ros.experiments.stats, `dac-study summary`) against rliable and against independent
 numpy/scipy computations on fixed small tables: the IQM, the mean, their stratified-bootstrap CI bounds, the
 probability of improvement, performance profiles; the sample std (ddof = 1) of every ±; the seeded bootstrap
 (the summary byte for byte); the reference method's fallback; the curves' seed rule."""
@@ -13,8 +13,8 @@ import scipy.stats
 from rliable import library as rly
 from rliable import metrics
 
-from dac_ros import study_stats as st
-from dac_ros.evaluation import EvaluationRecord, append_csv
+from dac_ros.experiments import stats as st
+from dac_ros.run.evaluation import EvaluationRecord, append_csv
 
 # 5 seeds x 2 tasks, and 3 seeds x 2 tasks with ties against the first (1.0 and 0.3)
 X = np.array([[0.9, 0.2], [1.1, 0.4], [0.7, 0.3], [1.3, 0.1], [1.0, 0.35]])
@@ -79,7 +79,8 @@ def test_probability_of_improvement_ci_is_rliables_independent_bootstrap():
     assert got.n == 3 and got.low <= got.value <= got.high
     one_task = st.improvement(X[:, :1], Y[:, :1], reps=reps)
     assert one_task.value == pytest.approx(
-        scipy.stats.mannwhitneyu(X[:, 0], Y[:, 0], alternative="greater").statistic / 15)
+        scipy.stats.mannwhitneyu(X[:, 0], Y[:, 0], alternative="greater").statistic / 15
+    )
 
 
 def test_bootstrap_is_seeded_and_leaves_the_callers_generator_alone():
@@ -111,8 +112,10 @@ def test_matrix_takes_the_first_n_seeds_of_every_task():
     m = st.matrix(per_task)
     assert m.shape == (2, 2) and m[:, 0].tolist() == [1.0, 2.0] and m[:, 1].tolist() == [6.0, 5.0]
     assert st.matrix([{0: 1.0}, {}]) is None
-    assert st.task_scores({0: {10: 50.0, 20: 100.0}, 1: {10: float("nan")}, 2: {20: 25.0}}, 20, 50.0) == \
-        {0: 2.0, 2: 0.5}
+    assert st.task_scores({0: {10: 50.0, 20: 100.0}, 1: {10: float("nan")}, 2: {20: 25.0}}, 20, 50.0) == {
+        0: 2.0,
+        2: 0.5,
+    }
 
 
 def test_reference_method_defaults_to_dac_plus_and_falls_back_to_dac():
@@ -136,14 +139,17 @@ def test_profile_is_rliables_score_distribution():
 
 # ---- the summary on a hand-written study -----------------------------------------------------------------
 
+
 def _write(out: Path, task: str, method: str, seed: int, curve: dict[int, float]):
     for step, value in curve.items():
-        append_csv(out / task / f"{method}_s{seed}.csv",
-                   EvaluationRecord(task, method, seed, step, step, [value, value], "abc"))
+        append_csv(
+            out / task / f"{method}_s{seed}.csv",
+            EvaluationRecord(task, method, seed, step, step, [value, value], "abc"),
+        )
 
 
 def _study(out: Path, with_plus: bool = False):
-    from dac_ros.study import PAPER_TASKS, demo_return
+    from dac_ros.experiments.study import PAPER_TASKS, demo_return
 
     for i, task in enumerate(PAPER_TASKS):
         demo = demo_return(task)[0]
@@ -156,7 +162,7 @@ def _study(out: Path, with_plus: bool = False):
 
 
 def test_summary_tables_normalise_by_the_bag_mean_and_name_the_reference(tmp_path):
-    from dac_ros.study import summary_markdown
+    from dac_ros.experiments.study import summary_markdown
 
     out = tmp_path / "study"
     _study(out)
@@ -173,15 +179,17 @@ def test_summary_tables_normalise_by_the_bag_mean_and_name_the_reference(tmp_pat
     hopper = next(line for line in per_task.splitlines() if line.startswith("| Hopper-v5 | DAC | ")).split(" | ")
     # 10k: seeds 0-2 at 0.1 and seed 3 at 0.9: the IQM of 4 drops one at each end (0.1), the mean is 0.3
     assert hopper[2].startswith("0.10 [") and hopper[4].startswith("0.30 [") and hopper[2].endswith("(n=4)")
-    assert "### Probability of improvement of DAC over each method at 20k (reference `dac`: the requested " \
-           "reference `dac_plus` has no cells yet)" in text
+    assert (
+        "### Probability of improvement of DAC over each method at 20k (reference `dac`: the requested "
+        "reference `dac_plus` has no cells yet)" in text
+    )
     poi = next(line for line in text.split("### Probability")[1].splitlines() if line.startswith("| SAC | "))
     # Hopper-v5: DAC 0.5, 0.6, 1.5 against SAC 0.4, 0.65, 0.8 -> pairs won 1 + 1 + 3 of 9
     assert poi.split(" | ")[1].startswith(f"{5 / 9:.2f} [")
 
     plus = tmp_path / "plus"
     _study(plus, with_plus=True)
-    from dac_ros.plots import LABELS
+    from dac_ros.experiments.plots import LABELS
 
     name = LABELS.get("dac_plus", "dac_plus")
     text = summary_markdown(plus, budget=20_000, at=(20_000,), reps=500)
@@ -197,7 +205,7 @@ def test_summary_tables_normalise_by_the_bag_mean_and_name_the_reference(tmp_pat
 
 
 def test_summary_and_profiles_are_the_same_byte_for_byte(tmp_path):
-    from dac_ros.study import write_summary
+    from dac_ros.experiments.study import write_summary
 
     out = tmp_path / "study"
     _study(out)
@@ -210,15 +218,15 @@ def test_summary_and_profiles_are_the_same_byte_for_byte(tmp_path):
 
 
 def test_study_curves_average_only_seeds_that_reach_the_last_step(tmp_path):
-    from dac_ros.plots import aggregate, seed_count
-    from dac_ros.study import study_points
+    from dac_ros.experiments.plots import aggregate, seed_count
+    from dac_ros.experiments.study import study_points
 
     out = tmp_path / "study"
     _study(out)
     curves = {(c.task, c.algorithm): c for c in aggregate(study_points(out))}
     dac = curves[("Hopper-v5", "dac")]  # seed 3 stops at 10k, seeds 0-2 reach 20k
     assert dac.seeds == (0, 1, 2) and dac.behind == (3,) and dac.n_seeds.tolist() == [3, 3]
-    from dac_ros.study import demo_return
+    from dac_ros.experiments.study import demo_return
 
     assert dac.mean[0] == pytest.approx(0.1 * demo_return("Hopper-v5")[0])  # not pulled up by seed 3's 0.9
     assert seed_count(dac) == "n=3 seeds, +1 behind, not drawn"
@@ -227,7 +235,7 @@ def test_study_curves_average_only_seeds_that_reach_the_last_step(tmp_path):
 def test_figures_say_what_line_and_band_are(tmp_path, monkeypatch):
     import matplotlib.figure
 
-    from dac_ros.study import plot_study
+    from dac_ros.experiments.study import plot_study
 
     titles = {}
     real = matplotlib.figure.Figure.savefig

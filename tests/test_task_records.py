@@ -1,4 +1,4 @@
-"""One record per task (config.TaskSpec): the study's bags, the plots' order, the on-policy rollout size and the
+"""One record per task (tasks.TaskSpec): the study's bags, the plots' order, the on-policy rollout size and the
 expert's budget are all read from it, so a new task is one TASKS entry plus its data."""
 
 from __future__ import annotations
@@ -6,8 +6,10 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from dac_ros import config, plots, study
-from dac_ros.config import TASKS, TEST_TASKS, TaskSpec, config_for
+from dac_ros import config
+from dac_ros.config import config_for
+from dac_ros.experiments import plots, study
+from dac_ros.tasks import TASKS, TEST_TASKS, TaskSpec
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -34,7 +36,7 @@ def test_no_second_table_of_task_facts_is_left():
     assert {"bag", "expert_steps", "expert_hidden", "rollout_steps"} <= fields
     for module in (config, study, plots):
         assert not hasattr(module, "ONPOLICY_ROLLOUT_STEPS")
-    import dac_ros.experts as experts
+    import dac_ros.experiments.experts as experts
 
     assert not hasattr(experts, "EXPERT_SETTINGS")
     assert TEST_TASKS["InvertedPendulum-v5"].expert_hidden == (64, 64)
@@ -43,7 +45,7 @@ def test_no_second_table_of_task_facts_is_left():
 def test_one_record_per_method_and_every_table_is_derived_from_it():
     import pytest
 
-    from dac_ros import methods
+    from dac_ros.experiments import methods
 
     names = [m.name for m in methods.CATALOGUE]
     assert len(names) == len(set(names))

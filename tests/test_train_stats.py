@@ -1,4 +1,4 @@
-"""The learner's statistics CSV (RunConfig.train_stats, dac_ros/train_stats.py): window means of what the updates
+"""The learner's statistics CSV (RunConfig.train_stats, dac_ros/run/train_stats.py): window means of what the updates
 report, each window once through a kill and a resume, per seed in an ensemble, read back for the plots."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import pytest
 import torch
 from test_training import make_demo_npz, tiny_run
 
-from dac_ros.train_stats import STATS_FIELDS, TrainStats, read_train_stats
-from dac_ros.trainer import InProcessTrainer
+from dac_ros.run.train_stats import STATS_FIELDS, TrainStats, read_train_stats
+from dac_ros.run.trainer import InProcessTrainer
 
 
 def rows(path) -> list[dict]:
@@ -27,7 +27,11 @@ def test_window_means_of_tensor_and_float_stats(tmp_path):
     got = rows(path)
     assert list(got[0]) == STATS_FIELDS
     assert [(r["env_step"], r["stat"], r["updates"]) for r in got] == [
-        ("10", "alpha", "6"), ("10", "loss/q", "6"), ("20", "alpha", "10"), ("20", "loss/q", "10")]
+        ("10", "alpha", "6"),
+        ("10", "loss/q", "6"),
+        ("20", "alpha", "10"),
+        ("20", "loss/q", "10"),
+    ]
     assert float(got[1]["mean"]) == pytest.approx(sum(range(5, 11)) / 6)  # steps 5..10
     assert float(got[3]["mean"]) == pytest.approx(sum(range(11, 21)) / 10)
     assert {r["commit"] for r in got} == {"abc"} and {r["seed"] for r in got} == {"3"}
@@ -51,12 +55,20 @@ def test_bad_train_stats_file_is_named(tmp_path):
 def test_a_run_writes_its_algorithms_statistics_every_window(algorithm, tmp_path):
     demos = make_demo_npz(tmp_path) if algorithm == "dac" else ""
     path = tmp_path / "train.csv"
-    run = tiny_run(400, algorithm=algorithm, demos=demos, train_stats=str(path), train_stats_interval=100,
-                   algo={"rnd_epochs": 2} if algorithm == "dac" else {})
+    run = tiny_run(
+        400,
+        algorithm=algorithm,
+        demos=demos,
+        train_stats=str(path),
+        train_stats_interval=100,
+        algo={"rnd_epochs": 2} if algorithm == "dac" else {},
+    )
     InProcessTrainer(run).train()
     stats = read_train_stats(path)
-    want = {"sac": {"loss/q", "loss/policy", "alpha", "entropy"},
-            "dac": {"loss/q", "loss/policy", "loss/v", "support/replay", "kl_reward", "policy/log_std"}}[algorithm]
+    want = {
+        "sac": {"loss/q", "loss/policy", "alpha", "entropy"},
+        "dac": {"loss/q", "loss/policy", "loss/v", "support/replay", "kl_reward", "policy/log_std"},
+    }[algorithm]
     assert want <= set(stats)
     for k in want:  # warm-up is 100 steps: the updates start at step 100, the first window ends at 100
         assert stats[k][0].tolist() == [100, 200, 300, 400]
@@ -70,8 +82,9 @@ def test_killed_and_resumed_run_has_each_window_once_as_the_uninterrupted_run(tm
     full_path = tmp_path / "full.csv"
     InProcessTrainer(tiny_run(450, train_stats=str(full_path), train_stats_interval=50)).train()
     path, ckpt, kept = tmp_path / "part.csv", tmp_path / "ckpt", tmp_path / "kept"
-    run = tiny_run(450, train_stats=str(path), train_stats_interval=50, checkpoint_dir=str(ckpt),
-                   checkpoint_interval=10**9)
+    run = tiny_run(
+        450, train_stats=str(path), train_stats_interval=50, checkpoint_dir=str(ckpt), checkpoint_interval=10**9
+    )
     first = InProcessTrainer(run)
     first.train(steps=200)  # checkpointed at 200
     shutil.copytree(ckpt, kept)
@@ -86,7 +99,7 @@ def test_killed_and_resumed_run_has_each_window_once_as_the_uninterrupted_run(tm
 
 
 def test_each_seed_of_an_ensemble_writes_its_own_statistics(tmp_path):
-    from dac_ros.ensemble import EnsembleTrainer
+    from dac_ros.run.ensemble import EnsembleTrainer
 
     run = tiny_run(300, train_stats=str(tmp_path / "train_{seed}.csv"), train_stats_interval=100)
     EnsembleTrainer(run, [2, 5]).train()

@@ -9,21 +9,29 @@ import numpy as np
 import pytest
 import torch
 
+from dac_ros.algos.common.networks import RNDSupport
 from dac_ros.config import RunConfig
-from dac_ros.core import TrainingCore
 from dac_ros.envs import EnvSpec, make_env
-from dac_ros.hooks import RunHooks
-from dac_ros.networks import RNDSupport
-from dac_ros.trainer import InProcessTrainer
+from dac_ros.run.core import TrainingCore
+from dac_ros.run.hooks import RunHooks
+from dac_ros.run.trainer import InProcessTrainer
 from dac_ros.weights import WeightsError
 
 
 def tiny_run(steps: int, **kw) -> RunConfig:
     algo = {"warmup_steps": 100, "hidden": (32, 32), "batch_size": 32, "replay_size": 10_000}
     algo.update(kw.pop("algo", {}))
-    return RunConfig(task="InvertedPendulum-v5", algorithm=kw.pop("algorithm", "sac"), seed=kw.pop("seed", 7),
-                     total_steps=steps, eval_interval=kw.pop("eval_interval", 150), eval_episodes=2,
-                     reward_delay=10, algo=algo, **kw)
+    return RunConfig(
+        task="InvertedPendulum-v5",
+        algorithm=kw.pop("algorithm", "sac"),
+        seed=kw.pop("seed", 7),
+        total_steps=steps,
+        eval_interval=kw.pop("eval_interval", 150),
+        eval_episodes=2,
+        reward_delay=10,
+        algo=algo,
+        **kw,
+    )
 
 
 def params(trainer: InProcessTrainer) -> list[torch.Tensor]:
@@ -51,15 +59,20 @@ def test_weights_interval_w():
 @pytest.mark.parametrize("algorithm", ["sac", "dac"])
 def test_same_seed_same_result_bit_for_bit(algorithm, tmp_path):
     demos = make_demo_npz(tmp_path) if algorithm == "dac" else ""
-    runs = [InProcessTrainer(tiny_run(320, algorithm=algorithm, demos=demos,
-                                      algo={"rnd_epochs": 2} if algorithm == "dac" else {})) for _ in range(2)]
+    runs = [
+        InProcessTrainer(
+            tiny_run(320, algorithm=algorithm, demos=demos, algo={"rnd_epochs": 2} if algorithm == "dac" else {})
+        )
+        for _ in range(2)
+    ]
     for r in runs:
         r.train()
     a, b = (params(r) for r in runs)
     assert all(torch.equal(x, y) for x, y in zip(a, b))
     assert [e.returns for e in runs[0].evaluations] == [e.returns for e in runs[1].evaluations]
-    other = InProcessTrainer(tiny_run(320, algorithm=algorithm, demos=demos, seed=8,
-                                      algo={"rnd_epochs": 2} if algorithm == "dac" else {}))
+    other = InProcessTrainer(
+        tiny_run(320, algorithm=algorithm, demos=demos, seed=8, algo={"rnd_epochs": 2} if algorithm == "dac" else {})
+    )
     other.train()
     assert not all(torch.equal(x, y) for x, y in zip(a, params(other)))
 
@@ -71,15 +84,17 @@ def test_checkpoint_resume_continue_equals_uninterrupted(algorithm, tmp_path, mo
     full = InProcessTrainer(tiny_run(400, algorithm=algorithm, demos=demos, algo=extra))
     full.train()
     ckpt = tmp_path / "ckpt"
-    first = InProcessTrainer(tiny_run(400, algorithm=algorithm, demos=demos, algo=extra,
-                                      checkpoint_dir=str(ckpt), checkpoint_interval=10**9))
+    first = InProcessTrainer(
+        tiny_run(400, algorithm=algorithm, demos=demos, algo=extra, checkpoint_dir=str(ckpt), checkpoint_interval=10**9)
+    )
     first.train(steps=230)  # stops mid-episode, between evaluations
     assert first.loop.env_step == 230 and (ckpt / "state.json").exists()
     del first
     fits = []
     monkeypatch.setattr(RNDSupport, "fit", lambda *a, **k: fits.append(1) or [])
-    resumed = InProcessTrainer(tiny_run(400, algorithm=algorithm, demos=demos, algo=extra,
-                                        checkpoint_dir=str(ckpt), checkpoint_interval=10**9))
+    resumed = InProcessTrainer(
+        tiny_run(400, algorithm=algorithm, demos=demos, algo=extra, checkpoint_dir=str(ckpt), checkpoint_interval=10**9)
+    )
     assert fits == []  # the support estimate comes from the checkpoint, not from a second fit
     assert resumed.loop.env_step == 230
     resumed.train()
@@ -89,7 +104,7 @@ def test_checkpoint_resume_continue_equals_uninterrupted(algorithm, tmp_path, mo
 
 
 def test_resumed_run_rewrites_the_rows_its_killed_predecessor_wrote_after_the_checkpoint(tmp_path):
-    from dac_ros.evaluation import EvaluationRecord, append_csv, read_csv
+    from dac_ros.run.evaluation import EvaluationRecord, append_csv, read_csv
 
     full = InProcessTrainer(tiny_run(450))
     full.train()
@@ -114,7 +129,7 @@ def test_resumed_run_rewrites_the_rows_its_killed_predecessor_wrote_after_the_ch
 
 
 def test_resumed_run_writes_back_the_rows_a_lost_results_file_held(tmp_path):
-    from dac_ros.evaluation import read_csv
+    from dac_ros.run.evaluation import read_csv
 
     full = InProcessTrainer(tiny_run(450))
     full.train()
@@ -156,19 +171,21 @@ def test_request_stop_ends_only_the_running_train_call_and_the_run_continues_unc
 def test_checkpoint_for_another_algorithm_is_refused(tmp_path):
     t = InProcessTrainer(tiny_run(150, checkpoint_dir=str(tmp_path / "c")))
     t.train()
-    from dac_ros.checkpoint import CheckpointError
+    from dac_ros.run.checkpoint import CheckpointError
 
     with pytest.raises(CheckpointError, match="sac/InvertedPendulum-v5"):
-        InProcessTrainer(tiny_run(150, algorithm="dac", demos=make_demo_npz(tmp_path),
-                                  checkpoint_dir=str(tmp_path / "c")))
+        InProcessTrainer(
+            tiny_run(150, algorithm="dac", demos=make_demo_npz(tmp_path), checkpoint_dir=str(tmp_path / "c"))
+        )
 
 
 def test_actor_refuses_weights_of_another_architecture_and_keeps_its_policy():
     t = InProcessTrainer(tiny_run(10))
     w = t.core.weights()
     w.version = 99
-    other = TrainingCore(EnvSpec(4, 1, [-3.0], [3.0], "InvertedPendulum-v5"), "sac", algo_config=t.algo_cfg.__class__(
-        hidden=(16, 16)))
+    other = TrainingCore(
+        EnvSpec(4, 1, [-3.0], [3.0], "InvertedPendulum-v5"), "sac", algo_config=t.algo_cfg.__class__(hidden=(16, 16))
+    )
     bad = other.weights()
     bad.version = 100
     before = [p.clone() for p in t.actor.policy.parameters()]
@@ -190,7 +207,7 @@ def test_actor_refuses_weights_of_another_architecture_and_keeps_its_policy():
 
 def make_demo_npz(tmp_path) -> str:
     """A small demonstration set for InvertedPendulum-v5 from a scripted stabilising controller."""
-    from dac_ros.demos import save_npz
+    from dac_ros.run.demos import save_npz
     from dac_ros.types import Demonstrations
 
     path = tmp_path / "demos.npz"
@@ -212,14 +229,23 @@ def make_demo_npz(tmp_path) -> str:
             if term or trunc:
                 break
         returns[ep] = total
-    save_npz(path, Demonstrations(np.array(obs_l, np.float32), np.array(act_l, np.float32),
-                                  np.array(nxt_l, np.float32), np.array(rew_l, np.float32),
-                                  np.array(done_l, np.float32), np.array(ep_l), returns))
+    save_npz(
+        path,
+        Demonstrations(
+            np.array(obs_l, np.float32),
+            np.array(act_l, np.float32),
+            np.array(nxt_l, np.float32),
+            np.array(rew_l, np.float32),
+            np.array(done_l, np.float32),
+            np.array(ep_l),
+            returns,
+        ),
+    )
     return str(path)
 
 
 def test_a_save_killed_between_its_renames_leaves_the_previous_checkpoint_in_use(tmp_path):
-    from dac_ros.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoint
+    from dac_ros.run.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoint
 
     path = tmp_path / "ckpt"
     save_checkpoint(path, {"x": torch.ones(2)}, {"step": 1})
@@ -232,7 +258,7 @@ def test_a_save_killed_between_its_renames_leaves_the_previous_checkpoint_in_use
 
 
 def test_a_non_mujoco_sim_refuses_a_checkpoint_by_name():
-    from dac_ros.simloop import SimLoop
+    from dac_ros.run.simloop import SimLoop
 
     loop = SimLoop("Pendulum-v1", total_steps=10, warmup_steps=10, eval_episodes=0)
     with pytest.raises(ValueError, match="Pendulum-v1: only MuJoCo environments can be checkpointed"):
@@ -244,7 +270,7 @@ def test_unpack_checks_a_new_layout_again_and_every_blob_after_a_checked_one():
     blob through: a different layout is checked again, and size and finiteness are checked on every blob."""
     import json
 
-    from dac_ros.networks import TanhGaussianPolicy
+    from dac_ros.algos.common.networks import TanhGaussianPolicy
     from dac_ros.weights import pack_module, unpack_into
 
     arch = {"kind": "TanhGaussianPolicy", "obs_dim": 4, "act_dim": 1, "hidden": [8, 8]}

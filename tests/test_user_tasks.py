@@ -12,19 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from dac_ros import train_cli
-from dac_ros.config import (
-    TABLE1_SIZES,
-    TASK_CONFIG_ENV,
-    TASK_FIELDS,
-    TASKS,
-    RunConfig,
-    config_for,
-    nearest_row,
-    task_spec,
-    user_task,
-)
+from dac_ros.config import RunConfig, config_for, task_spec, user_task
 from dac_ros.envs import env_spec, make_env
+from dac_ros.run import cli as train_cli
+from dac_ros.tasks import TABLE1_SIZES, TASK_CONFIG_ENV, TASK_FIELDS, TASKS, nearest_row
 
 HERE = Path(__file__).parent
 
@@ -50,11 +41,19 @@ def test_table1_sizes_are_the_environments():
         assert env_spec(task).dims()[:2] == (obs, act), task
 
 
-@pytest.mark.parametrize("sizes, row", [
-    ((3, 1), "Hopper-v5"), ((11, 3), "Hopper-v5"), ((8, 2), "Hopper-v5"),
-    ((17, 6), "HalfCheetah-v5"),  # a tie with Walker2d-v5 goes to the row listed first
-    ((27, 8), "HalfCheetah-v5"), ((105, 8), "Ant-v5"), ((376, 17), "Humanoid-v5"), ((0, 0), "Hopper-v5"),
-])
+@pytest.mark.parametrize(
+    "sizes, row",
+    [
+        ((3, 1), "Hopper-v5"),
+        ((11, 3), "Hopper-v5"),
+        ((8, 2), "Hopper-v5"),
+        ((17, 6), "HalfCheetah-v5"),  # a tie with Walker2d-v5 goes to the row listed first
+        ((27, 8), "HalfCheetah-v5"),
+        ((105, 8), "Ant-v5"),
+        ((376, 17), "Humanoid-v5"),
+        ((0, 0), "Hopper-v5"),
+    ],
+)
 def test_nearest_row_by_observation_and_action_size(sizes, row):
     assert nearest_row(*sizes) == row
 
@@ -67,7 +66,11 @@ def test_yaml_fields_override_and_the_rest_come_from_the_nearest_row(tmp_path, m
     hopper = TASKS["Hopper-v5"]
     assert (u.row, u.obs_dim, u.act_dim, u.given) == ("Hopper-v5", 3, 1, ("alpha", "batch_size", "expert_hidden"))
     assert (u.spec.env_id, u.spec.alpha, u.spec.batch_size, u.spec.expert_hidden) == (
-        "user_envs:point_mass", 0.25, 64, (32, 32))
+        "user_envs:point_mass",
+        0.25,
+        64,
+        (32, 32),
+    )
     for f in TASK_FIELDS:
         if f not in u.given:
             assert getattr(u.spec, f) == ("" if f == "bag" else getattr(hopper, f)), f  # a row's bag: never
@@ -90,8 +93,9 @@ def test_like_names_the_row(tmp_path, monkeypatch):
 
 
 def test_yaml_beside_the_module_is_the_default(tmp_path, monkeypatch):
-    (tmp_path / "my_task_mod.py").write_text("from user_envs import PointMass\n\n\ndef make_env():\n"
-                                             "    return PointMass()\n")
+    (tmp_path / "my_task_mod.py").write_text(
+        "from user_envs import PointMass\n\n\ndef make_env():\n    return PointMass()\n"
+    )
     yaml_file(tmp_path, "alpha: 3.0\nmax_episode_steps: 7\n", "my_task_mod.yaml")
     monkeypatch.syspath_prepend(str(tmp_path))
     u = user_task("my_task_mod:make_env")
@@ -119,20 +123,41 @@ def test_observations_are_flattened_and_a_limit_is_added():
     limit = env
     while not hasattr(limit, "_max_episode_steps"):
         limit = limit.env
-    assert limit._max_episode_steps == 1000  # config.DEFAULT_EPISODE_STEPS, where neither env nor YAML has one
+    assert limit._max_episode_steps == 1000  # tasks.DEFAULT_EPISODE_STEPS, where neither env nor YAML has one
 
 
 # ---- dac-train ----------------------------------------------------------------------------------------
 def test_dac_train_trains_a_user_task_and_writes_its_results(tmp_path, capsys):
     path = yaml_file(tmp_path, "alpha: 1.0\nmax_episode_steps: 50\n")
     out = tmp_path / "run"
-    code = train_cli.main(["--task", "user_envs:point_mass", "--task-config", str(path), "--algorithm", "sac",
-                           "--steps", "300", "--eval-interval", "150", "--eval-episodes", "2", "--no-compile",
-                           "--set", "hidden=[16,16]", "warmup_steps=100", "--output", str(out)])
+    code = train_cli.main(
+        [
+            "--task",
+            "user_envs:point_mass",
+            "--task-config",
+            str(path),
+            "--algorithm",
+            "sac",
+            "--steps",
+            "300",
+            "--eval-interval",
+            "150",
+            "--eval-episodes",
+            "2",
+            "--no-compile",
+            "--set",
+            "hidden=[16,16]",
+            "warmup_steps=100",
+            "--output",
+            str(out),
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 0, err
-    assert (f"dac-train: task user_envs:point_mass (observation 3, action 1): alpha from {path}; the rest from "
-            f"Hopper-v5, the nearest Table 1 row") in err
+    assert (
+        f"dac-train: task user_envs:point_mass (observation 3, action 1): alpha from {path}; the rest from "
+        f"Hopper-v5, the nearest Table 1 row"
+    ) in err
     assert "not a MuJoCo environment, so no checkpoints" in err and not (out / "checkpoints").exists()
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert [int(r["env_step"]) for r in rows] == [150, 300]
@@ -193,11 +218,14 @@ def test_a_bad_entry_point_is_one_line_saying_what_is_wrong(case, tmp_path, caps
     assert words in err, err
 
 
-@pytest.mark.parametrize("argv, words", [
-    (["--task", "user_envs:point_mass", "--task-config", "no/such.yaml"], "no/such.yaml: no such file"),
-    (["--task", "Hopper-v5", "--task-config", "x.yaml"], "--task Hopper-v5 is a registered task"),
-    (["--task", "user_envs:point_mass", "--checkpoint-dir", "ckpt"], "cannot be checkpointed; leave it out"),
-])
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["--task", "user_envs:point_mass", "--task-config", "no/such.yaml"], "no/such.yaml: no such file"),
+        (["--task", "Hopper-v5", "--task-config", "x.yaml"], "--task Hopper-v5 is a registered task"),
+        (["--task", "user_envs:point_mass", "--checkpoint-dir", "ckpt"], "cannot be checkpointed; leave it out"),
+    ],
+)
 def test_other_bad_inputs_are_one_line(argv, words, tmp_path, capsys):
     assert words in one_line_exit_2(argv, capsys, tmp_path / "run")
 
@@ -216,11 +244,18 @@ def test_the_console_script_imports_from_the_current_directory(tmp_path):
     yaml_file(tmp_path, "mu: fast\n", "cwd_task_mod.yaml")
     script = Path(sys.executable).with_name("dac-train")
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", TASK_CONFIG_ENV)}
-    p = subprocess.run([str(script), "--task", "cwd_task_mod:point_mass"], cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [str(script), "--task", "cwd_task_mod:point_mass"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
-    assert p.stderr.strip() == (f"dac-train: task config {tmp_path / 'cwd_task_mod.yaml'}: field 'mu': cannot read "
-                                f"'fast' as float")
+    assert p.stderr.strip() == (
+        f"dac-train: task config {tmp_path / 'cwd_task_mod.yaml'}: field 'mu': cannot read 'fast' as float"
+    )
 
 
 # ---- dac-launch and the nodes ---------------------------------------------------------------------------
@@ -229,8 +264,9 @@ def test_launcher_passes_the_yaml_to_the_nodes_and_states_the_row(tmp_path, caps
 
     path = yaml_file(tmp_path, "mu: 5.0\n")
     task = "user_envs:inverted_pendulum"  # a MuJoCo environment: the sim node snapshots its state
-    launcher = launch.Launcher([f"task:={task}", f"task_config:={path}", "algorithm:=dac",
-                                f"output:={tmp_path / 'run'}"])
+    launcher = launch.Launcher(
+        [f"task:={task}", f"task_config:={path}", "algorithm:=dac", f"output:={tmp_path / 'run'}"]
+    )
     launcher.preflight()
     out = capsys.readouterr().out
     assert f"[launch] task {task} (observation 4, action 1): mu from {path}; the rest from Hopper-v5" in out

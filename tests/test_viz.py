@@ -16,7 +16,7 @@ import rerun as rr
 import torch
 
 from dac_ros.config import RunConfig
-from dac_ros.evaluation import EpisodeRecord, EvaluationRecord
+from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord
 from dac_ros.viz import (
     APPLICATION_ID,
     RunLogger,
@@ -28,8 +28,14 @@ from dac_ros.viz import (
 )
 
 ROOT = Path(__file__).resolve().parent.parent
-SAC_RUN = dict(task="InvertedPendulum-v5", algorithm="sac", total_steps=600, eval_interval=300, eval_episodes=2,
-               algo={"warmup_steps": 200, "hidden": (32, 32), "batch_size": 64})
+SAC_RUN = dict(
+    task="InvertedPendulum-v5",
+    algorithm="sac",
+    total_steps=600,
+    eval_interval=300,
+    eval_episodes=2,
+    algo={"warmup_steps": 200, "hidden": (32, 32), "batch_size": 64},
+)
 LEARNER_EVERY = 50
 ROBOT_TRAIN_EVERY = 5
 
@@ -43,10 +49,17 @@ def one_thread():
 
 
 def _train(run: RunConfig, out: Path, run_id: str):
-    from dac_ros.trainer import InProcessTrainer  # here: the unit tests below need no trainer
+    from dac_ros.run.trainer import InProcessTrainer  # here: the unit tests below need no trainer
 
-    logger = RunLogger(run_id, "trainer", sink="rrd", out_dir=out, learner_every=LEARNER_EVERY,
-                       robot_train_every=ROBOT_TRAIN_EVERY, quiet=True)
+    logger = RunLogger(
+        run_id,
+        "trainer",
+        sink="rrd",
+        out_dir=out,
+        learner_every=LEARNER_EVERY,
+        robot_train_every=ROBOT_TRAIN_EVERY,
+        quiet=True,
+    )
     trainer = InProcessTrainer(run, hooks=[logger])
     trainer.train()
     trainer.close()
@@ -62,8 +75,8 @@ def sac_run(tmp_path_factory, one_thread):
 @pytest.fixture(scope="module")
 def dac_run(tmp_path_factory, one_thread):
     """DAC on a few random-policy 'demonstrations' (enough to exercise discriminator and support logging)."""
-    from dac_ros.demos import save_npz
     from dac_ros.envs import make_env
+    from dac_ros.run.demos import save_npz
     from dac_ros.types import Demonstrations
 
     out = tmp_path_factory.mktemp("viz_dac")
@@ -82,10 +95,22 @@ def dac_run(tmp_path_factory, one_thread):
         returns[ep] = total
     demos = Demonstrations(**{k: np.asarray(v) for k, v in rows.items()}, returns=returns)
     save_npz(out / "demos.npz", demos)
-    run = RunConfig(task="InvertedPendulum-v5", algorithm="dac", total_steps=400, eval_interval=400, eval_episodes=1,
-                    demos=str(out / "demos.npz"),
-                    algo={"warmup_steps": 200, "hidden": (32, 32), "disc_hidden": (32, 32), "rnd_hidden": (32, 32),
-                          "rnd_epochs": 5, "batch_size": 64})
+    run = RunConfig(
+        task="InvertedPendulum-v5",
+        algorithm="dac",
+        total_steps=400,
+        eval_interval=400,
+        eval_episodes=1,
+        demos=str(out / "demos.npz"),
+        algo={
+            "warmup_steps": 200,
+            "hidden": (32, 32),
+            "disc_hidden": (32, 32),
+            "rnd_hidden": (32, 32),
+            "rnd_epochs": 5,
+            "batch_size": 64,
+        },
+    )
     return _train(run, out, "test-dac-run")
 
 
@@ -103,13 +128,31 @@ def test_recording_identity(sac_run):
 def test_entity_paths(sac_run):
     _, _, rec = sac_run
     expected = {
-        "/learner/loss/q", "/learner/loss/policy", "/learner/policy/entropy_coef", "/learner/value/q_mean",
-        "/learner/throughput/updates_per_s", "/learner/replay/size", "/learner/policy/version",
-        "/sim/reward/delayed", "/sim/reward/true", "/sim/episode/true_return", "/sim/episode/delayed_return",
-        "/sim/episode/length", "/evaluation/returns", "/evaluation/return/mean", "/evaluation/return/upper",
-        "/evaluation/return/lower", "/evaluation/episode/true_return", "/evaluation/log",
-        "/evaluation/robot/rail", "/evaluation/robot/cart", "/evaluation/robot/cpole", "/evaluation/robot/root",
-        "/sim/robot/rail", "/sim/robot/cart", "/sim/robot/cpole",
+        "/learner/loss/q",
+        "/learner/loss/policy",
+        "/learner/policy/entropy_coef",
+        "/learner/value/q_mean",
+        "/learner/throughput/updates_per_s",
+        "/learner/replay/size",
+        "/learner/policy/version",
+        "/sim/reward/delayed",
+        "/sim/reward/true",
+        "/sim/episode/true_return",
+        "/sim/episode/delayed_return",
+        "/sim/episode/length",
+        "/evaluation/returns",
+        "/evaluation/return/mean",
+        "/evaluation/return/upper",
+        "/evaluation/return/lower",
+        "/evaluation/episode/true_return",
+        "/evaluation/log",
+        "/evaluation/robot/rail",
+        "/evaluation/robot/cart",
+        "/evaluation/robot/cpole",
+        "/evaluation/robot/root",
+        "/sim/robot/rail",
+        "/sim/robot/cart",
+        "/sim/robot/cpole",
     }
     missing = expected - set(rec.entities)
     assert not missing, f"missing entities {sorted(missing)}; have {sorted(rec.entities)}"
@@ -193,8 +236,7 @@ def test_robot_geoms_logged(sac_run):
     assert len(frames) == sum(e.length for e in first_of_round) + 1  # + the geometry row
     train_eps = [e for e in trainer.episodes if not e.evaluation]
     drawn = [e for e in train_eps if e.episode_id % ROBOT_TRAIN_EVERY == 0]
-    train_frames = [t for t in rec.entities["/sim/robot/cart"].components["Transform3D:translation"]
-                    if t is not None]
+    train_frames = [t for t in rec.entities["/sim/robot/cart"].components["Transform3D:translation"] if t is not None]
     unfinished = trainer.loop.episode_step if trainer.loop.episode_id % ROBOT_TRAIN_EVERY == 0 else 0
     assert len(train_frames) == sum(e.length - 1 for e in drawn) + unfinished  # last step: env already reset
     # the cart slides along the rail (x), at y = z = 0
@@ -205,9 +247,16 @@ def test_robot_geoms_logged(sac_run):
 # ---- the DAC run: discriminator, support, augmented reward -----------------------------------------
 def test_dac_learner_entities(dac_run):
     trainer, _, rec = dac_run
-    for entity in ("learner/loss/discriminator", "learner/loss/v", "learner/loss/q", "learner/loss/policy",
-                   "learner/reward/augmented", "learner/support/replay", "learner/discriminator/accuracy",
-                   "learner/discriminator/log_ratio"):
+    for entity in (
+        "learner/loss/discriminator",
+        "learner/loss/v",
+        "learner/loss/q",
+        "learner/loss/policy",
+        "learner/reward/augmented",
+        "learner/support/replay",
+        "learner/discriminator/accuracy",
+        "learner/discriminator/log_ratio",
+    ):
         series = rec.scalars(entity, "update_step")
         assert series and all(math.isfinite(v) for _, v in series), entity
     for entity in ("learner/support/replay", "learner/support/demo", "learner/discriminator/accuracy"):
@@ -225,8 +274,11 @@ def test_layout_shows_logged_entities(dac_run):
     assert set(views) == set(LAYOUT)
     logged = set(rec.entities)
     for view in views.values():
-        named = [view.origin, *(q[2:] for q in view.contents if q.startswith("+ ")),
-                 *([view.tracking] if view.tracking else [])]
+        named = [
+            view.origin,
+            *(q[2:] for q in view.contents if q.startswith("+ ")),
+            *([view.tracking] if view.tracking else []),
+        ]
         for path in named:
             prefix = path.removesuffix("/**").rstrip("/") or "/"
             assert any(e == prefix or e.startswith(prefix.rstrip("/") + "/") for e in logged), (view.name, path)
@@ -259,8 +311,11 @@ def test_make_logger_params(tmp_path, monkeypatch):
     monkeypatch.setenv("DAC_RERUN", "none")
     assert make_logger({}, node="sim").run_id == "from-env"
     assert make_logger({}, node="sim").mode == "none"
-    lg = make_logger({"rerun": "rrd", "run_id": "p1", "rerun_dir": str(tmp_path), "rerun_learner_every": "7"},
-                     node="learner", quiet=True)
+    lg = make_logger(
+        {"rerun": "rrd", "run_id": "p1", "rerun_dir": str(tmp_path), "rerun_learner_every": "7"},
+        node="learner",
+        quiet=True,
+    )
     assert (lg.run_id, lg.mode, lg.learner_every) == ("p1", "rrd", 7)
     assert lg.rrd_path == tmp_path / "p1" / "rerun" / "learner.rrd"
     lg.close()
@@ -298,8 +353,7 @@ def test_geom_primitives():
       <geom type="mesh" mesh="tet"/></worldbody></mujoco>"""
     model = mujoco.MjModel.from_xml_string(xml)
     kinds = [type(geom_primitive(model, i)) for i in range(model.ngeom)]
-    assert kinds == [rr.Boxes3D, rr.Ellipsoids3D, rr.Capsules3D, rr.Ellipsoids3D, rr.Cylinders3D, rr.Boxes3D,
-                     rr.Mesh3D]
+    assert kinds == [rr.Boxes3D, rr.Ellipsoids3D, rr.Capsules3D, rr.Ellipsoids3D, rr.Cylinders3D, rr.Boxes3D, rr.Mesh3D]
 
 
 LAYOUT = {  # view name -> (kind, origin) of the layout the trainer/learner sends
@@ -325,11 +379,12 @@ def test_blueprint_read_back(tmp_path):
     views = load_blueprint(owner.rrd_path)
     assert {name: (v.kind, v.origin) for name, v in views.items()} == LAYOUT
     assert views["Critic losses (Q, V)"].contents == ["+ /learner/loss/q", "+ /learner/loss/v"]
-    assert views["Evaluation return (true, undelayed)"].contents == ["+ /evaluation/return/**",
-                                                                     "+ /evaluation/returns"]
+    assert views["Evaluation return (true, undelayed)"].contents == ["+ /evaluation/return/**", "+ /evaluation/returns"]
     assert views["Replay size"].contents == ["$origin/**"]
     assert (views["Robot (training)"].tracking, views["Robot (evaluation)"].tracking) == (
-        "/sim/robot/root", "/evaluation/robot/root")
+        "/sim/robot/root",
+        "/evaluation/robot/root",
+    )
     # other nodes send none, unless asked to
     sim = RunLogger("bp", "sim", sink="rrd", out_dir=tmp_path, quiet=True)
     sim.close()
@@ -378,8 +433,9 @@ _PART = textwrap.dedent("""
 
 
 def test_two_processes_one_recording(tmp_path):
-    procs = [subprocess.Popen([sys.executable, "-c", _PART, node, str(tmp_path)], cwd=ROOT)
-             for node in ("learner", "sim")]
+    procs = [
+        subprocess.Popen([sys.executable, "-c", _PART, node, str(tmp_path)], cwd=ROOT) for node in ("learner", "sim")
+    ]
     assert [p.wait(timeout=60) for p in procs] == [0, 0]
     parts = sorted((tmp_path / "shared-run" / "rerun").glob("*.rrd"))
     assert [p.name for p in parts] == ["learner.rrd", "sim.rrd"]
@@ -393,8 +449,13 @@ def test_two_processes_one_recording(tmp_path):
     rerun = Path(sys.executable).with_name("rerun")
     if rerun.exists():
         merged = tmp_path / "merged.rrd"
-        subprocess.run([str(rerun), "rrd", "merge", *map(str, parts), "-o", str(merged)], check=True,
-                       capture_output=True, timeout=60, env={"CI": "1", "PATH": "/usr/bin:/bin"})
+        subprocess.run(
+            [str(rerun), "rrd", "merge", *map(str, parts), "-o", str(merged)],
+            check=True,
+            capture_output=True,
+            timeout=60,
+            env={"CI": "1", "PATH": "/usr/bin:/bin"},
+        )
         from rerun.chunk import RrdReader
 
         assert [r.recording_id for r in RrdReader(merged).recordings()] == ["shared-run"]

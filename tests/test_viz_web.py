@@ -18,7 +18,7 @@ import pytest
 import torch
 
 from dac_ros.config import RunConfig
-from dac_ros.trainer import InProcessTrainer
+from dac_ros.run.trainer import InProcessTrainer
 from dac_ros.viz import RunLogger
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
@@ -39,8 +39,10 @@ def chromium():
     if exe is None:
         if os.environ.get("DAC_SKIP_BROWSER") == "1":
             pytest.skip("DAC_SKIP_BROWSER=1: chromium not installed, web viewer test skipped on request")
-        pytest.fail("chromium not found: install it (apt-get install -y chromium) or set DAC_SKIP_BROWSER=1 to skip "
-                    "the web viewer test explicitly")
+        pytest.fail(
+            "chromium not found: install it (apt-get install -y chromium) or set DAC_SKIP_BROWSER=1 to skip "
+            "the web viewer test explicitly"
+        )
     return exe
 
 
@@ -54,18 +56,34 @@ def test_served_run_in_headless_chromium(chromium, tmp_path):
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     grpc_port, web_port = _free_port(), _free_port()
-    logger = RunLogger("web-test", "trainer", sink="serve", grpc_port=grpc_port, web_port=web_port,
-                       bind="127.0.0.1", learner_every=20, robot_train_every=2, quiet=True)
+    logger = RunLogger(
+        "web-test",
+        "trainer",
+        sink="serve",
+        grpc_port=grpc_port,
+        web_port=web_port,
+        bind="127.0.0.1",
+        learner_every=20,
+        robot_train_every=2,
+        quiet=True,
+    )
     joined = None
     try:
-        assert logger.web_url == (f"http://localhost:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A"
-                                  f"{grpc_port}%2Fproxy")
+        assert logger.web_url == (
+            f"http://localhost:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+        )
         assert f"rerun --connect rerun+http://{socket.gethostname()}:{grpc_port}/proxy" in logger.messages[0]
         html = urllib.request.urlopen(logger.web_url, timeout=10).read().decode()
         assert "rerun" in html.lower()
 
-        run = RunConfig(task="InvertedPendulum-v5", algorithm="sac", total_steps=400, eval_interval=400,
-                        eval_episodes=2, algo={"warmup_steps": 200, "hidden": (32, 32), "batch_size": 64})
+        run = RunConfig(
+            task="InvertedPendulum-v5",
+            algorithm="sac",
+            total_steps=400,
+            eval_interval=400,
+            eval_episodes=2,
+            algo={"warmup_steps": 200, "hidden": (32, 32), "batch_size": 64},
+        )
         trainer = InProcessTrainer(run, hooks=[logger])
         trainer.train()
         trainer.close()
@@ -93,6 +111,10 @@ def test_served_run_in_headless_chromium(chromium, tmp_path):
     assert stats["colors"] > 1500 and stats["dominant_share"] < 0.95, stats
     img = np.asarray(Image.open(png).convert("RGB"))
     assert _pixels_near(img, (255, 127, 14)) > 200, "no delayed-reward series (orange) drawn"
-    cart = (img[..., 0] > 100) & (img[..., 1] > 100) & (img[..., 2] < 60) & (np.abs(
-        img[..., 0].astype(int) - img[..., 1]) < 30)
+    cart = (
+        (img[..., 0] > 100)
+        & (img[..., 1] > 100)
+        & (img[..., 2] < 60)
+        & (np.abs(img[..., 0].astype(int) - img[..., 1]) < 30)
+    )
     assert cart[:, 1000:].sum() > 100, "no robot (yellow cart) in the 3D view"

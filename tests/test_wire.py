@@ -19,14 +19,28 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def sample() -> Transition:
     rng = np.random.default_rng(3)
-    return Transition(2**40 + 7, "pair3", -5, 999, 2**33, "Hopper-v5", rng.normal(size=11).astype(np.float32),
-                      rng.uniform(-1, 1, 3).astype(np.float32), 1.25, -0.5, rng.normal(size=11).astype(np.float32),
-                      True, False)
+    return Transition(
+        2**40 + 7,
+        "pair3",
+        -5,
+        999,
+        2**33,
+        "Hopper-v5",
+        rng.normal(size=11).astype(np.float32),
+        rng.uniform(-1, 1, 3).astype(np.float32),
+        1.25,
+        -0.5,
+        rng.normal(size=11).astype(np.float32),
+        True,
+        False,
+    )
 
 
 def same(a: Transition, b: Transition) -> bool:
-    return all(np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y
-               for x, y in zip(dataclasses.astuple(a), dataclasses.astuple(b)))
+    return all(
+        np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y
+        for x, y in zip(dataclasses.astuple(a), dataclasses.astuple(b))
+    )
 
 
 def test_the_dataclass_the_msg_and_the_bag_schema_are_the_wire_table():
@@ -59,5 +73,6 @@ def test_ros_conversion_round_trip_and_cdr_equals_the_ros_serialisation():
     assert same(msg_to_transition(m), t)
     # what rclpy serialises decodes to t (its alignment padding is not zeroed, so the bytes are compared as fields)
     assert same(decode_transition(rclpy_serialization.serialize_message(m)), t)
-    assert same(msg_to_transition(rclpy_serialization.deserialize_message(encode_transition(t), dac_msgs.Transition)),
-                t)
+    assert same(
+        msg_to_transition(rclpy_serialization.deserialize_message(encode_transition(t), dac_msgs.Transition)), t
+    )

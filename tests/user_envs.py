@@ -32,7 +32,7 @@ class PointMass(gym.Env):
         self.v += a * self.dt
         self.x += self.v * self.dt
         self.t += 1
-        return self._obs(), -self.x ** 2 - 0.1 * a ** 2, abs(self.x) > 5, False, {}
+        return self._obs(), -(self.x**2) - 0.1 * a**2, abs(self.x) > 5, False, {}
 
 
 def point_mass(length: int = 1000) -> gym.Env:

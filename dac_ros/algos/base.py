@@ -13,12 +13,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from dac_ros.checkpoint import optimizer_from_flat, optimizer_to_flat
-from dac_ros.compiled import UpdateRunner, check_precision, release_compile_workers
+from dac_ros.algos.common.compiled import UpdateRunner, release_compile_workers
+from dac_ros.algos.common.replay import ReplayBuffer
 from dac_ros.config import AlgoConfig
 from dac_ros.envs import EnvSpec
+from dac_ros.machine import check_precision
 from dac_ros.numerics import flush_denormals
-from dac_ros.replay import ReplayBuffer
+from dac_ros.run.checkpoint import optimizer_from_flat, optimizer_to_flat
 from dac_ros.types import Batch, Demonstrations, Transition
 from dac_ros.weights import pack_module
 
@@ -41,11 +42,17 @@ def make_adam(params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr)
 
 
-def discriminator_step(discriminator: nn.Module, optimizer: torch.optim.Optimizer, policy_obs: torch.Tensor,
-                       policy_actions: torch.Tensor, expert_obs: torch.Tensor, expert_actions: torch.Tensor) -> Stats:
+def discriminator_step(
+    discriminator: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    policy_obs: torch.Tensor,
+    policy_actions: torch.Tensor,
+    expert_obs: torch.Tensor,
+    expert_actions: torch.Tensor,
+) -> Stats:
     """One Adam step on the discriminator BCE (Theorem 2): policy pairs label 1, expert pairs label 0.
     The occupancy discriminators of GAIL and POfD (DAC's is a loss of its graph_step)."""
-    from dac_ros.networks import discriminator_loss
+    from dac_ros.algos.common.networks import discriminator_loss
 
     logit_policy = discriminator(policy_obs, policy_actions)
     logit_expert = discriminator(expert_obs, expert_actions)
@@ -76,15 +83,19 @@ class Algorithm:
             raise ValueError(f"{type(self).__name__}: seeds must be distinct and at least one, got {self.seeds}")
         self.n_seeds = len(self.seeds)
         if self.n_seeds > 1 and not self.supports_ensemble:
-            raise ValueError(f"{self.name} trains one seed per process; several seeds in one model "
-                             f"(seeds={self.seeds}) need sac or dac")
+            raise ValueError(
+                f"{self.name} trains one seed per process; several seeds in one model "
+                f"(seeds={self.seeds}) need sac or dac"
+            )
         seed = self.seeds[0]
         self.spec, self.cfg, self.seed = spec, cfg, seed
         self.obs_dim, self.act_dim = spec.obs_dim, spec.act_dim
         self.action_low, self.action_high = spec.action_low, spec.action_high
         self.device = resolve_device(cfg.device)
         check_precision(cfg.precision, self.device)
-        if cfg.compile or cfg.precision != "fp32" or hasattr(self, "graph_step"):  # dac_ros/compiled.py: wraps
+        if (
+            cfg.compile or cfg.precision != "fp32" or hasattr(self, "graph_step")
+        ):  # dac_ros/algos/common/compiled.py: wraps
             self.update = UpdateRunner(self, self.update)  # type: ignore[method-assign]  # (graph_step: eager too)
         torch.manual_seed(seed)
         self.generators = [torch.Generator(device=self.device).manual_seed(s) for s in self.seeds]
@@ -118,7 +129,7 @@ class Algorithm:
         """Set the networks `build()` makes as attributes. E = 1: built once, under torch's global RNG seeded
         with the seed (as always). E > 1: built once per seed e with the global RNG seeded with seed e, so each
         seed's networks start exactly as that seed's alone would, then stacked (`networks.stack_seeds`)."""
-        from dac_ros.networks import stack_seeds
+        from dac_ros.algos.common.networks import stack_seeds
 
         if self.n_seeds == 1:
             built = build()
@@ -194,14 +205,18 @@ class Algorithm:
         b = self.cfg.batch_size
         low, high = (torch.tensor(np.asarray(x, dtype=np.float32)) for x in (self.action_low, self.action_high))
         obs = torch.randn(b + 1, self.obs_dim, generator=gen)
-        synthetic = Batch(obs[:-1], low + (high - low) * torch.rand(b, self.act_dim, generator=gen), torch.zeros(b),
-                          obs[1:], torch.zeros(b))
+        synthetic = Batch(
+            obs[:-1],
+            low + (high - low) * torch.rand(b, self.act_dim, generator=gen),
+            torch.zeros(b),
+            obs[1:],
+            torch.zeros(b),
+        )
         replays, replay, demo_sets = self.replays, self.replay, self.demo_sets
         try:
             self.replays = [self.warm_up_replay(synthetic) for _ in self.seeds]
             self.replay = self.replays[0] if self.n_seeds == 1 else None
-            self.demo_sets = [d if d is not None else Batch(*(t.to(self.device) for t in synthetic))
-                              for d in demo_sets]
+            self.demo_sets = [d if d is not None else Batch(*(t.to(self.device) for t in synthetic)) for d in demo_sets]
             t = time.perf_counter()
             runner()
             return time.perf_counter() - t
@@ -219,15 +234,26 @@ class Algorithm:
 
     def _volatile_state(self) -> dict[str, Any]:
         """Copies of everything an update changes (warm_up)."""
-        opt_state = {name: {id(p): {k: v.clone() if torch.is_tensor(v) else v for k, v in opt.state[p].items()}
-                            for g in opt.param_groups for p in g["params"] if opt.state.get(p)}
-                     for name, opt in self.optimizers().items()}
-        return {"modules": {n: {k: v.detach().clone() for k, v in m.state_dict(keep_vars=True).items()}
-                            for n, m in self.modules().items()},
-                "optimizers": opt_state,
-                "extra": {n: v.detach().clone() for n, v in self.extra_tensors().items()},
-                "generators": [g.get_state() for g in self.generators], "torch": torch.get_rng_state(),
-                "plain": {k: v for k, v in vars(self).items() if isinstance(v, (bool, int, float))}}
+        opt_state = {
+            name: {
+                id(p): {k: v.clone() if torch.is_tensor(v) else v for k, v in opt.state[p].items()}
+                for g in opt.param_groups
+                for p in g["params"]
+                if opt.state.get(p)
+            }
+            for name, opt in self.optimizers().items()
+        }
+        return {
+            "modules": {
+                n: {k: v.detach().clone() for k, v in m.state_dict(keep_vars=True).items()}
+                for n, m in self.modules().items()
+            },
+            "optimizers": opt_state,
+            "extra": {n: v.detach().clone() for n, v in self.extra_tensors().items()},
+            "generators": [g.get_state() for g in self.generators],
+            "torch": torch.get_rng_state(),
+            "plain": {k: v for k, v in vars(self).items() if isinstance(v, (bool, int, float))},
+        }
 
     def _restore_volatile_state(self, saved: dict[str, Any]) -> None:
         """Put back what _volatile_state copied, in place (the tensors keep their identity). Optimiser state
@@ -259,8 +285,12 @@ class Algorithm:
     # ---- acting -------------------------------------------------------------------------------
     def policy_arch(self) -> dict[str, Any]:
         """What an actor needs to rebuild the policy network (checked when weights arrive)."""
-        return {"kind": type(self.policy).__name__, "obs_dim": self.obs_dim, "act_dim": self.act_dim,
-                "hidden": list(self.cfg.hidden)}
+        return {
+            "kind": type(self.policy).__name__,
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "hidden": list(self.cfg.hidden),
+        }
 
     def policy_state(self) -> tuple[str, np.ndarray]:
         """(layout JSON, float32 data) of the policy network only."""
@@ -313,7 +343,7 @@ class Algorithm:
             raise RuntimeError(f"an ensemble of seeds {self.seeds} is restored per seed: load_member_state_dict")
         for name, m in self.modules().items():
             head = f"module.{name}."
-            m.load_state_dict({k[len(head):]: v for k, v in tensors.items() if k.startswith(head)})
+            m.load_state_dict({k[len(head) :]: v for k, v in tensors.items() if k.startswith(head)})
         for name, opt in self.optimizers().items():
             optimizer_from_flat(f"optim.{name}", opt, tensors, meta["optimizers"][name])
         for name, v in self.extra_tensors().items():
@@ -331,7 +361,7 @@ class Algorithm:
     def _member_maps(self) -> tuple[dict[str, dict[str, Callable]], dict[str, list[Callable]]]:
         """Slice views of every module key and of every optimiser parameter (member_views)."""
         if getattr(self, "_maps", None) is None:
-            from dac_ros.networks import member_views
+            from dac_ros.algos.common.networks import member_views
 
             views = {name: member_views(m, self.skeletons[name]) for name, m in self.modules().items()}
             by_param: dict[int, Callable] = {}
@@ -340,8 +370,10 @@ class Algorithm:
                     by_param[id(p)] = views[name][k]
             for v in self.extra_tensors().values():
                 by_param[id(v)] = lambda t, e: t[e]
-            opt_views = {name: [by_param[id(p)] for g in opt.param_groups for p in g["params"]]
-                         for name, opt in self.optimizers().items()}
+            opt_views = {
+                name: [by_param[id(p)] for g in opt.param_groups for p in g["params"]]
+                for name, opt in self.optimizers().items()
+            }
             self._maps = (views, opt_views)
         return self._maps
 
@@ -371,8 +403,10 @@ class Algorithm:
             return self.policy_state()
         views, _ = self._member_maps()
         if getattr(self, "_policy_layout", None) is None:  # the skeleton's layout and tensor order, once
-            self._policy_layout = (pack_module(self.skeletons["policy"], self.policy_arch())[0],
-                                   list(self.skeletons["policy"].state_dict()))
+            self._policy_layout = (
+                pack_module(self.skeletons["policy"], self.policy_arch())[0],
+                list(self.skeletons["policy"].state_dict()),
+            )
         layout, names = self._policy_layout
         own = self.policy.state_dict()  # seed e's slices straight into the blob, no copy through the skeleton
         data = torch.cat([views["policy"][k](own[k], e).detach().to("cpu", torch.float32).reshape(-1) for k in names])
@@ -391,10 +425,16 @@ class Algorithm:
                 tensors[f"module.{name}.{k}"] = views[name][k](v, e).detach().cpu().clone().contiguous()
         for name, opt in self.optimizers().items():
             sd = opt.state_dict()
-            state = {idx: {k: (v if k == "step" or not torch.is_tensor(v) else opt_views[name][idx](v, e))
-                           for k, v in st.items()} for idx, st in sd["state"].items()}
-            shim = types.SimpleNamespace(state_dict=lambda sd=sd, state=state: {"state": state,
-                                                                                "param_groups": sd["param_groups"]})
+            state = {
+                idx: {
+                    k: (v if k == "step" or not torch.is_tensor(v) else opt_views[name][idx](v, e))
+                    for k, v in st.items()
+                }
+                for idx, st in sd["state"].items()
+            }
+            shim = types.SimpleNamespace(
+                state_dict=lambda sd=sd, state=state: {"state": state, "param_groups": sd["param_groups"]}
+            )
             t, om = optimizer_to_flat(f"optim.{name}", shim)
             tensors.update({k: v.clone() for k, v in t.items()})
             meta["optimizers"][name] = om
@@ -430,7 +470,7 @@ class Algorithm:
                 for key, v in tensors.items():
                     if not key.startswith(head):
                         continue
-                    idx, k = key[len(head):].split(".", 1)
+                    idx, k = key[len(head) :].split(".", 1)
                     p = params[int(idx)]
                     st = opt.state[p]
                     if k == "step":
@@ -453,5 +493,7 @@ class Algorithm:
         if len(demos) == 0:
             raise ValueError(f"{label} needs at least one demonstration {unit}")
         if demos.obs.shape[1] != self.obs_dim or demos.actions.shape[1] != self.act_dim:
-            raise ValueError(f"demonstrations have obs/action dims {demos.obs.shape[1]}/{demos.actions.shape[1]}, "
-                             f"the task has {self.obs_dim}/{self.act_dim}")
+            raise ValueError(
+                f"demonstrations have obs/action dims {demos.obs.shape[1]}/{demos.actions.shape[1]}, "
+                f"the task has {self.obs_dim}/{self.act_dim}"
+            )

@@ -23,10 +23,8 @@ import torch
 from torch import nn
 
 from dac_ros.algos.base import Algorithm, Stats, make_adam
-from dac_ros.compiled import adam_, call, grad_and_aux, polyak_
-from dac_ros.config import DACConfig
-from dac_ros.envs import EnvSpec
-from dac_ros.networks import (
+from dac_ros.algos.common.compiled import adam_, call, grad_and_aux, polyak_
+from dac_ros.algos.common.networks import (
     Discriminator,
     QEnsemble,
     RNDSupport,
@@ -35,8 +33,10 @@ from dac_ros.networks import (
     discriminator_loss,
     normal_draws,
 )
-from dac_ros.nstep import NStep, nstep_rows
-from dac_ros.replay import ScoredReplay, demo_tensors
+from dac_ros.algos.common.nstep import NStep, nstep_rows
+from dac_ros.algos.common.replay import ScoredReplay, demo_tensors
+from dac_ros.config import DACConfig
+from dac_ros.envs import EnvSpec
 from dac_ros.types import Batch, Demonstrations
 
 
@@ -56,15 +56,21 @@ class DAC(Algorithm):
     _demo_rows: list[tuple[Batch, NStep | None, torch.Tensor] | None] | None
 
     supports_ensemble = True
-    graph_optimizers = {"policy_optimizer": "policy", "q_optimizer": "qf", "v_optimizer": "vf",
-                        "disc_optimizer": "discriminator"}
-    """compile=true: the network each optimiser steps (dac_ros/compiled.py, GraphUpdate)."""
+    graph_optimizers = {
+        "policy_optimizer": "policy",
+        "q_optimizer": "qf",
+        "v_optimizer": "vf",
+        "disc_optimizer": "discriminator",
+    }
+    """compile=true: the network each optimiser steps (dac_ros/algos/common/compiled.py, GraphUpdate)."""
 
     def __init__(self, spec: EnvSpec, cfg: DACConfig, seed: int = 0, seeds=None):
         super().__init__(spec, cfg, seed, seeds)
         if cfg.disc_form == "log_pi_e" and cfg.exact_log_pi:
-            raise ValueError("DACConfig: exact_log_pi=true with disc_form=log_pi_e: that form already uses the exact "
-                             "log pi in Eq. 9 and Eq. 13; set exact_log_pi=false")
+            raise ValueError(
+                "DACConfig: exact_log_pi=true with disc_form=log_pi_e: that form already uses the exact "
+                "log pi in Eq. 9 and Eq. 13; set exact_log_pi=false"
+            )
         obs_dim, act_dim, action_low, action_high = spec.dims()
         h = tuple(cfg.hidden)
 
@@ -91,8 +97,9 @@ class DAC(Algorithm):
     def make_replay(self) -> ScoredReplay:
         """Uniform replay D with each row's support indicator (Eq. 15) stored beside it (ScoredReplay), and its
         n-step return where n_step > 1."""
-        return ScoredReplay(self.obs_dim, self.act_dim, self.cfg.replay_size, self.device, self.cfg.n_step,
-                            self.cfg.gamma)
+        return ScoredReplay(
+            self.obs_dim, self.act_dim, self.cfg.replay_size, self.device, self.cfg.n_step, self.cfg.gamma
+        )
 
     # ---- Algorithm 1, line 2: the support estimate from D_E --------------------------------------
     def set_demonstrations(self, demos: Demonstrations, member: int = 0) -> dict[str, float]:
@@ -101,8 +108,14 @@ class DAC(Algorithm):
         d = self.demo_sets[member] = demo_tensors(demos, self.device)
         support = self.member_module("support", member)
         assert isinstance(support, RNDSupport)
-        losses = support.fit(d.obs, self.cfg.rnd_epochs, self.cfg.lr, self.cfg.batch_size,
-                             self.generators[member], window=self.cfg.rnd_fit_window)  # Eq. 14
+        losses = support.fit(
+            d.obs,
+            self.cfg.rnd_epochs,
+            self.cfg.lr,
+            self.cfg.batch_size,
+            self.generators[member],
+            window=self.cfg.rnd_fit_window,
+        )  # Eq. 14
         self.put_member_module("support", member, support)
         self._scorers = self._demo_rows = None
         replay = self.replays[member]
@@ -110,8 +123,7 @@ class DAC(Algorithm):
             replay.unscore_all()  # scored by the previous fit
         with torch.no_grad():
             ind = support(d.obs, self.support_mu)
-        return {"rnd/final_loss": losses[-1] if losses else float("nan"),
-                "rnd/support_on_demos": float(ind.mean())}
+        return {"rnd/final_loss": losses[-1] if losses else float("nan"), "rnd/support_on_demos": float(ind.mean())}
 
     def sample_demos(self) -> Batch:
         """A batch of D_E per seed, drawn with the seed's generator ([B, .], or [E, B, .])."""
@@ -120,8 +132,9 @@ class DAC(Algorithm):
         def draw(e: int) -> Batch:
             d = self.demo_sets[e]
             assert d is not None
-            idx = torch.randint(0, d.obs.shape[0], (self.cfg.batch_size,), generator=self.generators[e],
-                                device=self.device)
+            idx = torch.randint(
+                0, d.obs.shape[0], (self.cfg.batch_size,), generator=self.generators[e], device=self.device
+            )
             return Batch(*(t[idx] for t in d))
 
         return self.per_seed(draw)
@@ -164,7 +177,7 @@ class DAC(Algorithm):
         support, mu = self._scorer(e), self.support_mu
         with torch.no_grad():
             for i in replay.pending:
-                replay.score[i] = support(replay.obs[i:i + 1], mu)[0]
+                replay.score[i] = support(replay.obs[i : i + 1], mu)[0]
         replay.pending = []
 
     @property
@@ -205,20 +218,28 @@ class DAC(Algorithm):
                 rows, nstep, score = self.demo_rows(e)
                 j = torch.randint(0, rows.obs.shape[0], (k,), generator=gen, device=self.device)
                 cat = lambda a, b, j=j: type(a)(*(torch.cat([x, y[j]]) for x, y in zip(a, b)))  # noqa: E731
-                part = (cat(part[0], rows), torch.cat([part[1], score[j]]),
-                        cat(part[2], nstep) if nstep is not None else None)
+                part = (
+                    cat(part[0], rows),
+                    torch.cat([part[1], score[j]]),
+                    cat(part[2], nstep) if nstep is not None else None,
+                )
             parts.append(part)
         if self.n_seeds == 1:
             return parts[0]
+
         def stack(xs):  # the records' fields stacked on a new seed axis, the record's type kept
             return type(xs[0])(*(torch.stack(f) for f in zip(*xs)))
 
         nsteps = [p[2] for p in parts]
-        return (stack([p[0] for p in parts]), torch.stack([p[1] for p in parts]),
-                stack(nsteps) if nsteps[0] is not None else None)
+        return (
+            stack([p[0] for p in parts]),
+            torch.stack([p[1] for p in parts]),
+            stack(nsteps) if nsteps[0] is not None else None,
+        )
 
-    def batch_and_support(self, batch: Batch | None,
-                          nstep: NStep | None = None) -> tuple[Batch, torch.Tensor, NStep | None]:
+    def batch_and_support(
+        self, batch: Batch | None, nstep: NStep | None = None
+    ) -> tuple[Batch, torch.Tensor, NStep | None]:
         """(batch, its support indicator, its n-step part): sampled with stored scores, or `batch` given (with its
         `nstep`, or None: Eq. 10's 1-step target) and scored now."""
         if batch is None:
@@ -245,8 +266,9 @@ class DAC(Algorithm):
             return draw(self.generator)
         return torch.stack([draw(g) for g in self.generators])
 
-    def grad_penalty(self, logit_fn, obs: torch.Tensor, policy_actions: torch.Tensor, expert_actions: torch.Tensor,
-                     u: torch.Tensor) -> torch.Tensor:
+    def grad_penalty(
+        self, logit_fn, obs: torch.Tensor, policy_actions: torch.Tensor, expert_actions: torch.Tensor, u: torch.Tensor
+    ) -> torch.Tensor:
         """config.DACConfig.disc_grad_penalty's term, one per seed: E[||d/da logit(s, a_u)||^2], a_u = u a_pi +
         (1 - u) a_E, differentiable in the discriminator's parameters (`logit_fn`: (s, a) -> log D/(1-D))."""
         a_u = u * policy_actions + (1.0 - u) * expert_actions
@@ -273,9 +295,10 @@ class DAC(Algorithm):
             log_ratio = log_ratio + (log_pi - log_pi.detach())
         return out, log_ratio
 
-    # ---- the update (dac_ros/compiled.py: one graph, compiled, or run eagerly with compile=false) ---------------
-    def graph_update(self, run, batch: Batch | None = None, demo_batch: Batch | None = None,
-                     nstep: NStep | None = None) -> Stats:
+    # ---- the update (algos/common/compiled.py: one graph, compiled, or run eagerly with compile=false) ----
+    def graph_update(
+        self, run, batch: Batch | None = None, demo_batch: Batch | None = None, nstep: NStep | None = None
+    ) -> Stats:
         """One update (`update(batch=None, demo_batch=None, nstep=None)`; a given `batch` is scored by Eq. 15 here
         and, without `nstep`, gets Eq. 10's 1-step target): the sampling and the noise drawn here, in this order
         (per discriminator step a D_E batch, then the noise of its policy actions, then the gradient penalty's u;
@@ -287,8 +310,15 @@ class DAC(Algorithm):
             eps = normal_draws(d.actions, self.generator)
             demos.append((d, eps, self.penalty_draws(d.actions)))
         data, ind, nstep = self.batch_and_support(batch, nstep)
-        stats = run({"demos": demos, "data": data, "ind": ind, "nstep": nstep,
-                     "eps": normal_draws(data.actions, self.generator)})
+        stats = run(
+            {
+                "demos": demos,
+                "data": data,
+                "ind": ind,
+                "nstep": nstep,
+                "eps": normal_draws(data.actions, self.generator),
+            }
+        )
         self.updates += 1
         return stats
 
@@ -301,23 +331,28 @@ class DAC(Algorithm):
         stats: Stats = {}
         for d, eps, u in inputs["demos"]:  # Algorithm 1 line 6: policy actions (label 1) against expert actions (0)
             policy_actions, log_pi_d = call(self.policy, policy, d.obs, eps=eps)
-            offset = (torch.cat([log_pi_d, call(self.policy, policy, d.obs, d.actions, method="log_prob")], -1)
-                      if cfg.disc_form == "log_pi_e" else None)  # config.DACConfig.disc_form
+            offset = (
+                torch.cat([log_pi_d, call(self.policy, policy, d.obs, d.actions, method="log_prob")], -1)
+                if cfg.disc_form == "log_pi_e"
+                else None
+            )  # config.DACConfig.disc_form
 
             def disc_loss(w, d=d, policy_actions=policy_actions, u=u, offset=offset):
                 # one forward over both action sets (concatenated along the batch): half the matmuls, the
                 # same losses as two calls up to float rounding
                 n = d.obs.shape[-2]
-                logits = call(self.discriminator, w, torch.cat([d.obs, d.obs], -2),
-                              torch.cat([policy_actions, d.actions], -2))
+                logits = call(
+                    self.discriminator, w, torch.cat([d.obs, d.obs], -2), torch.cat([policy_actions, d.actions], -2)
+                )
                 if offset is not None:
                     logits = offset - logits
                 logit_policy, logit_expert = logits[..., :n], logits[..., n:]
                 loss = discriminator_loss(logit_policy, logit_expert)
                 total = loss
                 if u is not None:  # config.DACConfig.disc_grad_penalty
-                    penalty = self.grad_penalty(lambda s, a: call(self.discriminator, w, s, a), d.obs,
-                                                policy_actions, d.actions, u)
+                    penalty = self.grad_penalty(
+                        lambda s, a: call(self.discriminator, w, s, a), d.obs, policy_actions, d.actions, u
+                    )
                     total = loss + cfg.disc_grad_penalty * penalty
                 return total.sum(), (loss, logit_policy, logit_expert)
 
@@ -329,8 +364,9 @@ class DAC(Algorithm):
         ind = inputs["ind"]  # Eq. 15 of each state, stored in the replay (sample_scored)
 
         def pi_loss(p):
-            actions_pi, log_pi, mean_pi, log_std_pi = call(self.policy, p, data.obs, method="sample",
-                                                           eps=inputs["eps"])  # Eq. 12
+            actions_pi, log_pi, mean_pi, log_std_pi = call(
+                self.policy, p, data.obs, method="sample", eps=inputs["eps"]
+            )  # Eq. 12
             # log D/(1-D) ~ log pi/pi_E
             logit_pi, log_ratio = self.log_ratio(call(self.discriminator, disc, data.obs, actions_pi), log_pi)
             q_pi = call(self.qf, qf, data.obs, actions_pi).min(-2).values
@@ -375,9 +411,16 @@ class DAC(Algorithm):
         adam_(qf, grads, opts["q_optimizer"])
 
         polyak_(vf_target, vf, cfg.tau)
-        stats.update({
-            "loss/policy": policy_loss, "loss/v": v_loss, "loss/q": q_loss, "kl_reward": kl_reward.mean(-1),
-            "support/replay": ind.mean(-1), "q_mean": q.mean((-2, -1)), "log_ratio": logit_pi.mean(-1),
-            "policy/log_std": log_std_pi.mean((-2, -1)),
-        })
+        stats.update(
+            {
+                "loss/policy": policy_loss,
+                "loss/v": v_loss,
+                "loss/q": q_loss,
+                "kl_reward": kl_reward.mean(-1),
+                "support/replay": ind.mean(-1),
+                "q_mean": q.mean((-2, -1)),
+                "log_ratio": logit_pi.mean(-1),
+                "policy/log_std": log_std_pi.mean((-2, -1)),
+            }
+        )
         return stats

@@ -1,7 +1,7 @@
 """Deep Deterministic Policy Gradient from Demonstrations (Vecerik et al. 2017), a Section 5.1 baseline.
 
 DDPG (Lillicrap et al. 2015: deterministic actor mu_theta, critic Q_phi, Polyak targets mu', Q') with
-  - D_E kept permanently in a prioritised replay beside the agent's transitions (dac_ros/prioritized.py),
+  - D_E kept permanently in a prioritised replay beside the agent's transitions (dac_ros/algos/common/prioritized.py),
     P(i) ~ p_i^alpha, p_i = |delta_i| + eps (+ eps_D for demonstrations), importance weights w_i;
   - 1-step and n-step TD losses on the same sample,
         y_1 = r_t + gamma (1 - d_t) Q'(s_{t+1}, mu'(s_{t+1}))
@@ -24,12 +24,12 @@ import torch
 from torch import nn
 
 from dac_ros.algos.base import Algorithm, Stats, make_adam
-from dac_ros.compiled import adam_, call, grad_and_aux, polyak_
+from dac_ros.algos.common.compiled import adam_, call, grad_and_aux, polyak_
+from dac_ros.algos.common.networks import DeterministicPolicy, QEnsemble
+from dac_ros.algos.common.nstep import NStepBuilder, StepRecord, demonstration_records
+from dac_ros.algos.common.prioritized import PrioritizedBatch, PrioritizedReplay
 from dac_ros.config import DDPGfDConfig
 from dac_ros.envs import EnvSpec
-from dac_ros.networks import DeterministicPolicy, QEnsemble
-from dac_ros.nstep import NStepBuilder, StepRecord, demonstration_records
-from dac_ros.prioritized import PrioritizedBatch, PrioritizedReplay
 from dac_ros.types import Batch, Demonstrations, Transition
 
 __all__ = ["DDPGfD", "NStepBuilder", "StepRecord", "demonstration_records"]
@@ -47,7 +47,7 @@ class DDPGfD(Algorithm):
     cfg: DDPGfDConfig
     replay: PrioritizedReplay
     graph_optimizers = {"policy_optimizer": "policy", "q_optimizer": "qf"}
-    """compile=true: the network each optimiser steps (dac_ros/compiled.py, GraphUpdate)."""
+    """compile=true: the network each optimiser steps (dac_ros/algos/common/compiled.py, GraphUpdate)."""
 
     def __init__(self, spec: EnvSpec, cfg: DDPGfDConfig, seed: int = 0):
         super().__init__(spec, cfg, seed)
@@ -69,8 +69,9 @@ class DDPGfD(Algorithm):
     def make_replay(self) -> PrioritizedReplay:
         """D_E and the agent's transitions in one prioritised buffer (Vecerik et al.)."""
         cfg = self.cfg
-        return PrioritizedReplay(self.obs_dim, self.act_dim, cfg.replay_size, self.device, cfg.per_alpha,
-                                 cfg.per_eps, cfg.per_eps_demo)
+        return PrioritizedReplay(
+            self.obs_dim, self.act_dim, cfg.replay_size, self.device, cfg.per_alpha, cfg.per_eps, cfg.per_eps_demo
+        )
 
     def warm_up_replay(self, data: Batch) -> PrioritizedReplay:
         """Algorithm.warm_up: the transitions of `data` as 1-step rows of the prioritised buffer."""
@@ -93,9 +94,16 @@ class DDPGfD(Algorithm):
 
     def observe(self, transition: Transition) -> None:
         t = transition
-        rec = StepRecord(np.asarray(t.obs, dtype=np.float32), np.asarray(t.action, dtype=np.float32),
-                         float(t.reward), np.asarray(t.next_obs, dtype=np.float32), bool(t.terminated),
-                         bool(t.truncated), int(t.episode_id), int(t.step))
+        rec = StepRecord(
+            np.asarray(t.obs, dtype=np.float32),
+            np.asarray(t.action, dtype=np.float32),
+            float(t.reward),
+            np.asarray(t.next_obs, dtype=np.float32),
+            bool(t.terminated),
+            bool(t.truncated),
+            int(t.episode_id),
+            int(t.step),
+        )
         for row in self.nstep.push(rec):
             self.replay.add(*row)
 
@@ -110,14 +118,23 @@ class DDPGfD(Algorithm):
         if isinstance(data, PrioritizedBatch):
             return data
         ones = torch.ones_like(data.rewards)
-        return PrioritizedBatch(*data, data.rewards, data.next_obs, data.dones, self.cfg.gamma * ones, ones,
-                                None, torch.zeros_like(data.rewards))
+        return PrioritizedBatch(
+            *data,
+            data.rewards,
+            data.next_obs,
+            data.dones,
+            self.cfg.gamma * ones,
+            ones,
+            None,
+            torch.zeros_like(data.rewards),
+        )
 
-    # ---- the update (dac_ros/compiled.py: one graph, compiled, or run eagerly with compile=false) ---------------
+    # ---- the update (algos/common/compiled.py: one graph, compiled, or run eagerly with compile=false) ----
     def graph_update(self, run, batch: Batch | PrioritizedBatch | None = None) -> Stats:
         """One update (`update(batch=None)`; pre-training on D_E alone first, at the first update, when
         pretrain_updates > 0): the prioritised sampling (its float totals and beta change every update) and the
         priority update done here, and each gradient step one graph (`run`: compiled, or eager)."""
+
         def learn(data: Batch | PrioritizedBatch) -> Stats:
             data = self.prioritized(data)
             stats = run({"data": data._replace(indices=None)})
@@ -174,15 +191,24 @@ class DDPGfD(Algorithm):
 
         polyak_(qf_target, qf, cfg.tau)
         polyak_(policy_target, policy, cfg.tau)
-        return {"loss/q": q_loss, "loss/q_1step": loss_1, "loss/q_nstep": loss_n, "loss/policy": policy_loss,
-                "q_mean": q.mean(), "replay/demo_fraction": data.is_demo.mean(), "per/weight_mean": w.mean(),
-                "td_abs": td_1.abs()}
+        return {
+            "loss/q": q_loss,
+            "loss/q_1step": loss_1,
+            "loss/q_nstep": loss_n,
+            "loss/policy": policy_loss,
+            "q_mean": q.mean(),
+            "replay/demo_fraction": data.is_demo.mean(),
+            "per/weight_mean": w.mean(),
+            "td_abs": td_1.abs(),
+        }
 
     # ---- persistence --------------------------------------------------------------------------------
     def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
         tensors, meta = super().state_dict()
-        meta["algo_state"] = {"nstep_pending": [r.to_json() for r in self.nstep.pending],
-                              "pretrain_steps": self.pretrain_steps}
+        meta["algo_state"] = {
+            "nstep_pending": [r.to_json() for r in self.nstep.pending],
+            "pretrain_steps": self.pretrain_steps,
+        }
         return tensors, meta
 
     def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:

@@ -29,11 +29,11 @@ from torch import nn
 from torch.nn import functional as F
 
 from dac_ros.algos.base import Algorithm, Stats, discriminator_step, make_adam
+from dac_ros.algos.common.networks import Discriminator, TanhGaussianPolicy, VNetwork
+from dac_ros.algos.common.replay import ReplayBuffer, demo_tensors
 from dac_ros.algos.trpo import gaussian_kl, surrogate_objective, trpo_step
 from dac_ros.config import OnPolicyConfig
 from dac_ros.envs import EnvSpec
-from dac_ros.networks import Discriminator, TanhGaussianPolicy, VNetwork
-from dac_ros.replay import ReplayBuffer, demo_tensors
 from dac_ros.types import Demonstrations, Transition
 
 
@@ -52,8 +52,15 @@ class Rollout(NamedTuple):
 
 
 # ---- GAE ---------------------------------------------------------------------------------------------
-def compute_gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor, dones: torch.Tensor,
-                continues: torch.Tensor, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+def compute_gae(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    next_values: torch.Tensor,
+    dones: torch.Tensor,
+    continues: torch.Tensor,
+    gamma: float,
+    lam: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """GAE(lambda): delta_t = r_t + gamma (1 - d_t) V(s'_t) - V(s_t), A_t = delta_t + gamma lambda c_t A_{t+1}.
 
     V(s'_t) is bootstrapped at truncations and at the end of the rollout; c_t = 0 cuts the chain at episode
@@ -68,8 +75,9 @@ def compute_gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.
 
 
 # ---- policy objectives -------------------------------------------------------------------------------
-def ppo_policy_loss(logp: torch.Tensor, logp_old: torch.Tensor, advantages: torch.Tensor,
-                    clip_coef: float) -> tuple[torch.Tensor, torch.Tensor]:
+def ppo_policy_loss(
+    logp: torch.Tensor, logp_old: torch.Tensor, advantages: torch.Tensor, clip_coef: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """PPO's clipped surrogate (Schulman et al. 2017, Eq. 7) as a loss: E[max(-A r, -A clip(r, 1-e, 1+e))]."""
     ratio = (logp - logp_old).exp()
     pg_loss1 = -advantages * ratio
@@ -80,7 +88,6 @@ def ppo_policy_loss(logp: torch.Tensor, logp_old: torch.Tensor, advantages: torc
 def gaussian_entropy(log_std: torch.Tensor) -> torch.Tensor:
     """Mean entropy of the pre-tanh Gaussian, sum_i (log sigma_i + 0.5 log(2 pi e))."""
     return (log_std + 0.5 * (1.0 + math.log(2 * math.pi))).sum(-1).mean()
-
 
 
 # ---- the on-policy algorithm -------------------------------------------------------------------------
@@ -102,8 +109,9 @@ class OnPolicyAlgorithm(Algorithm):
         super().__init__(spec, cfg, seed)
         obs_dim, act_dim, action_low, action_high = spec.dims()
         h = tuple(cfg.hidden)
-        self.policy = TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high,
-                                         obs_norm=cfg.obs_norm).to(self.device)
+        self.policy = TanhGaussianPolicy(obs_dim, act_dim, h, action_low, action_high, obs_norm=cfg.obs_norm).to(
+            self.device
+        )
         self.vf = VNetwork(obs_dim, h, obs_norm=cfg.obs_norm).to(self.device)
         self.v_optimizer = make_adam(self.vf.parameters(), cfg.lr)
         if cfg.policy_optimizer == "ppo":
@@ -139,8 +147,9 @@ class OnPolicyAlgorithm(Algorithm):
             self.clear_rollout()
         self.rollout_version = version
         i = self.replay.add_transition(transition)
-        self.rollout_info[i] = torch.tensor([transition.episode_id, transition.step, int(transition.truncated),
-                                             version], dtype=torch.int64)
+        self.rollout_info[i] = torch.tensor(
+            [transition.episode_id, transition.step, int(transition.truncated), version], dtype=torch.int64
+        )
 
     def updates_due(self, env_steps: int) -> int:
         """One iteration when the rollout holds `rollout_steps` transitions of the current policy."""
@@ -172,8 +181,14 @@ class OnPolicyAlgorithm(Algorithm):
         ended = (dones[:-1] > 0) | (info[:-1, 2] > 0)
         continues = torch.zeros(n, device=self.device)
         continues[:-1] = (same_episode & ~ended).float()
-        return Rollout(self.replay.obs[:n], self.replay.actions[:n], self.replay.rewards[:n],
-                       self.replay.next_obs[:n], dones, continues)
+        return Rollout(
+            self.replay.obs[:n],
+            self.replay.actions[:n],
+            self.replay.rewards[:n],
+            self.replay.next_obs[:n],
+            dones,
+            continues,
+        )
 
     # ---- hooks ----------------------------------------------------------------------------------------
     def pre_policy_step(self, data: Rollout) -> Stats:
@@ -212,8 +227,7 @@ class OnPolicyAlgorithm(Algorithm):
         n, mean, m2 = self.value_stats[0], self.value_stats[1], self.value_stats[2]
         total = n + n_b
         delta = mean_b - mean
-        self.value_stats.copy_(torch.stack([total, mean + delta * n_b / total,
-                                            m2 + m2_b + delta ** 2 * n * n_b / total]))
+        self.value_stats.copy_(torch.stack([total, mean + delta * n_b / total, m2 + m2_b + delta**2 * n * n_b / total]))
 
     # ---- one iteration ---------------------------------------------------------------------------------
     def update(self, batch: Rollout | None = None) -> Stats:  # type: ignore[override]  # a rollout, not a Batch
@@ -232,8 +246,9 @@ class OnPolicyAlgorithm(Algorithm):
         with torch.no_grad():
             stats_before = self.value_mean_std()
             values, next_values = self.values_of(data.obs, stats_before), self.values_of(data.next_obs, stats_before)
-            advantages, returns = compute_gae(rewards, values, next_values, data.dones, data.continues,
-                                              cfg.gamma, cfg.gae_lambda)
+            advantages, returns = compute_gae(
+                rewards, values, next_values, data.dones, data.continues, cfg.gamma, cfg.gae_lambda
+            )
             if cfg.value_norm:
                 self.track_value_targets(returns)
             v_mean, v_std = self.value_mean_std()
@@ -256,7 +271,7 @@ class OnPolicyAlgorithm(Algorithm):
         for _ in range(cfg.value_epochs):
             perm = torch.randperm(n, generator=self.generator, device=self.device)
             for start in range(0, n, cfg.batch_size):
-                idx = perm[start:start + cfg.batch_size]
+                idx = perm[start : start + cfg.batch_size]
                 v_loss = 0.5 * (self.vf(data.obs[idx]) - targets[idx]).pow(2).mean()
                 self.v_optimizer.zero_grad(set_to_none=True)
                 v_loss.backward()
@@ -271,17 +286,29 @@ class OnPolicyAlgorithm(Algorithm):
         if batch is None:
             self.clear_rollout()
         self.updates += 1
-        stats.update({
-            "loss/value": torch.stack(v_losses).mean() if v_losses else torch.zeros(()),
-            "reward/learner_mean": rewards.mean(), "reward/env_mean": data.rewards.mean(),
-            "advantage_mean": advantages.mean(), "value_mean": values.mean(), "kl": kl_after,
-            "value_target_std": torch.tensor(v_std),
-            "entropy": gaussian_entropy(log_std_new), "rollout/dropped": torch.tensor(float(self.dropped)),
-        })
+        stats.update(
+            {
+                "loss/value": torch.stack(v_losses).mean() if v_losses else torch.zeros(()),
+                "reward/learner_mean": rewards.mean(),
+                "reward/env_mean": data.rewards.mean(),
+                "advantage_mean": advantages.mean(),
+                "value_mean": values.mean(),
+                "kl": kl_after,
+                "value_target_std": torch.tensor(v_std),
+                "entropy": gaussian_entropy(log_std_new),
+                "rollout/dropped": torch.tensor(float(self.dropped)),
+            }
+        )
         return stats
 
-    def trpo_policy_step(self, data: Rollout, adv: torch.Tensor, logp_old: torch.Tensor, mean_old: torch.Tensor,
-                         log_std_old: torch.Tensor) -> Stats:
+    def trpo_policy_step(
+        self,
+        data: Rollout,
+        adv: torch.Tensor,
+        logp_old: torch.Tensor,
+        mean_old: torch.Tensor,
+        log_std_old: torch.Tensor,
+    ) -> Stats:
         cfg = self.cfg
         aux = self.aux_batch(None)  # one sample for the gradient and every line-search evaluation
 
@@ -299,8 +326,15 @@ class OnPolicyAlgorithm(Algorithm):
 
         with torch.no_grad():
             surrogate_before = objective()
-        stats = trpo_step(list(self.policy.parameters()), objective, kl, cfg.max_kl, cfg.cg_iters,
-                          cfg.cg_damping, cfg.line_search_steps)
+        stats = trpo_step(
+            list(self.policy.parameters()),
+            objective,
+            kl,
+            cfg.max_kl,
+            cfg.cg_iters,
+            cfg.cg_damping,
+            cfg.line_search_steps,
+        )
         self.trpo_rejected += stats["trpo/nonfinite"]
         stats["trpo/nonfinite_total"] = self.trpo_rejected.clone()
         stats["loss/policy"] = -surrogate_before
@@ -316,7 +350,7 @@ class OnPolicyAlgorithm(Algorithm):
         for _ in range(cfg.ppo_epochs):
             perm = torch.randperm(n, generator=self.generator, device=self.device)
             for start in range(0, n, cfg.batch_size):
-                idx = perm[start:start + cfg.batch_size]
+                idx = perm[start : start + cfg.batch_size]
                 logp = self.policy.log_prob(data.obs[idx], data.actions[idx])
                 pg_loss, ratio = ppo_policy_loss(logp, logp_old[idx], adv[idx], cfg.clip_coef)
                 loss = pg_loss
@@ -340,8 +374,7 @@ class OnPolicyAlgorithm(Algorithm):
 
     # ---- persistence ------------------------------------------------------------------------------------
     def extra_tensors(self) -> dict[str, torch.Tensor]:
-        return {"rollout_info": self.rollout_info, "value_stats": self.value_stats,
-                "trpo_rejected": self.trpo_rejected}
+        return {"rollout_info": self.rollout_info, "value_stats": self.value_stats, "trpo_rejected": self.trpo_rejected}
 
     def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
         tensors, meta = super().state_dict()
@@ -352,8 +385,10 @@ class OnPolicyAlgorithm(Algorithm):
         has_norm = "module.policy.obs_norm.mean" in tensors
         if has_norm != self.cfg.obs_norm:
             written, this = ("true", "false") if has_norm else ("false", "true")
-            raise ValueError(f"the checkpoint was written with obs_norm={written}, this run has obs_norm={this}: "
-                             f"resume it with obs_norm={written} (dac-train --set obs_norm={written})")
+            raise ValueError(
+                f"the checkpoint was written with obs_norm={written}, this run has obs_norm={this}: "
+                f"resume it with obs_norm={written} (dac-train --set obs_norm={written})"
+            )
         super().load_state_dict(tensors, meta)
         state = meta["algo_state"]
         self.rollout_version = int(state["rollout_version"])
@@ -373,8 +408,9 @@ class AdversarialOnPolicy(OnPolicyAlgorithm):
     def __init__(self, spec: EnvSpec, cfg: OnPolicyConfig, seed: int = 0):
         super().__init__(spec, cfg, seed)
         obs_dim, act_dim, action_low, action_high = spec.dims()
-        self.discriminator = Discriminator(obs_dim, act_dim, tuple(cfg.disc_hidden),
-                                           obs_norm=cfg.obs_norm).to(self.device)
+        self.discriminator = Discriminator(obs_dim, act_dim, tuple(cfg.disc_hidden), obs_norm=cfg.obs_norm).to(
+            self.device
+        )
         self.disc_optimizer = make_adam(self.discriminator.parameters(), cfg.lr)
 
     def set_demonstrations(self, demos: Demonstrations) -> dict[str, float]:
@@ -387,15 +423,21 @@ class AdversarialOnPolicy(OnPolicyAlgorithm):
         idx = torch.randint(0, self.demos.obs.shape[0], (size,), generator=self.generator, device=self.device)
         return self.demos.obs[idx], self.demos.actions[idx]
 
-    def discriminator_step(self, policy_obs: torch.Tensor, policy_actions: torch.Tensor, expert_obs: torch.Tensor,
-                           expert_actions: torch.Tensor) -> Stats:
+    def discriminator_step(
+        self,
+        policy_obs: torch.Tensor,
+        policy_actions: torch.Tensor,
+        expert_obs: torch.Tensor,
+        expert_actions: torch.Tensor,
+    ) -> Stats:
         """One Adam step on the BCE: policy pairs label 1, expert pairs label 0. With cfg.obs_norm, D's own
         running observation statistics first take in both batches' states (as the GAIL reference code's
         discriminator does with generator and expert states)."""
         if self.discriminator.obs_norm is not None:
             self.discriminator.obs_norm.update(torch.cat([policy_obs, expert_obs]))
-        return discriminator_step(self.discriminator, self.disc_optimizer, policy_obs, policy_actions, expert_obs,
-                                  expert_actions)
+        return discriminator_step(
+            self.discriminator, self.disc_optimizer, policy_obs, policy_actions, expert_obs, expert_actions
+        )
 
     def pre_policy_step(self, data: Rollout) -> Stats:
         """w_i -> w_{i+1}: `disc_epochs` passes over the rollout, each minibatch against as many expert pairs."""
@@ -405,15 +447,17 @@ class AdversarialOnPolicy(OnPolicyAlgorithm):
         for _ in range(cfg.disc_epochs):
             perm = torch.randperm(n, generator=self.generator, device=self.device)
             for start in range(0, n, cfg.disc_batch_size):
-                idx = perm[start:start + cfg.disc_batch_size]
+                idx = perm[start : start + cfg.disc_batch_size]
                 expert_obs, expert_actions = self.sample_expert(len(idx))
                 s = self.discriminator_step(data.obs[idx], data.actions[idx], expert_obs, expert_actions)
                 losses.append(s["loss/discriminator"])
                 accuracies.append(s["discriminator/accuracy"])
         if not losses:
             return {}
-        return {"loss/discriminator": torch.stack(losses).mean(),
-                "discriminator/accuracy": torch.stack(accuracies).mean()}
+        return {
+            "loss/discriminator": torch.stack(losses).mean(),
+            "discriminator/accuracy": torch.stack(accuracies).mean(),
+        }
 
     @torch.no_grad()
     def discriminator_reward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

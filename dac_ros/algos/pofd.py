@@ -36,7 +36,7 @@ class POfD(AdversarialOnPolicy):
         """lambda1 of iteration `iteration` (default: the current one, self.updates)."""
         cfg = self.cfg
         i = self.updates if iteration is None else iteration
-        return max(cfg.lambda1 * cfg.lambda1_decay ** i, cfg.lambda1_min)
+        return max(cfg.lambda1 * cfg.lambda1_decay**i, cfg.lambda1_min)
 
     def learner_rewards(self, data: Rollout) -> torch.Tensor:
         with torch.no_grad():

@@ -23,11 +23,11 @@ import numpy as np
 import torch
 
 from dac_ros.algos.base import Algorithm, Stats, make_adam
-from dac_ros.compiled import FlatParams, adam_, call, grad_and_aux, polyak_
+from dac_ros.algos.common.compiled import FlatParams, adam_, call, grad_and_aux, polyak_
+from dac_ros.algos.common.networks import QEnsemble, TanhGaussianPolicy, normal_draws
+from dac_ros.algos.common.replay import ReplayBuffer, demo_tensors
 from dac_ros.config import RLPDConfig
 from dac_ros.envs import EnvSpec
-from dac_ros.networks import QEnsemble, TanhGaussianPolicy, normal_draws
-from dac_ros.replay import ReplayBuffer, demo_tensors
 from dac_ros.types import Batch, Demonstrations
 
 
@@ -41,7 +41,7 @@ class RLPD(Algorithm):
     qf: QEnsemble
     qf_target: QEnsemble
     graph_optimizers = {"policy_optimizer": "policy", "q_optimizer": "qf", "alpha_optimizer": "log_alpha"}
-    """compile=true: the network (or free tensor) each optimiser steps (dac_ros/compiled.py, GraphUpdate)."""
+    """compile=true: the network (or free tensor) each optimiser steps (algos/common/compiled.py, GraphUpdate)."""
 
     def __init__(self, spec: EnvSpec, cfg: RLPDConfig, seed: int = 0, seeds=None):
         super().__init__(spec, cfg, seed, seeds)
@@ -57,8 +57,9 @@ class RLPD(Algorithm):
             return {"policy": policy, "qf": qf, "qf_target": qf_target}
 
         self.add_networks(networks)
-        self.log_alpha = torch.full(self.seed_shape, float(np.log(cfg.init_entropy_coef)), device=self.device,
-                                    requires_grad=True)
+        self.log_alpha = torch.full(
+            self.seed_shape, float(np.log(cfg.init_entropy_coef)), device=self.device, requires_grad=True
+        )
         self.target_entropy = -float(cfg.target_entropy_scale) * act_dim
         self.policy_optimizer = make_adam(self.policy.parameters(), cfg.lr)
         self.q_optimizer = make_adam(self.qf.parameters(), cfg.lr)
@@ -113,7 +114,7 @@ class RLPD(Algorithm):
         """The members `subset` of an ensemble's parameters ([n, ...] each) as the parameters of a smaller one."""
         return {k: v.index_select(0, subset) for k, v in params.items()}
 
-    # ---- the update (dac_ros/compiled.py: its graphs compiled, or run eagerly with compile=false) -----------
+    # ---- the update (algos/common/compiled.py: its graphs compiled, or run eagerly with compile=false) ----
     def warm_up(self) -> float | None:
         """Algorithm.warm_up, compiling both graphs of the compiled path (a critic update alone, and one with the
         actor and temperature steps), so neither compiles during the run."""
@@ -128,10 +129,14 @@ class RLPD(Algorithm):
         rows, the subset, the noise of a', on an actor update that of a), and the gradient steps one graph (`run`:
         compiled, or eager): one graph for a critic update alone, one for a critic update with the actor and
         temperature steps."""
+
         def step(actor: bool) -> Stats:
             data = batch if batch is not None else self.sample()
-            inputs = {"data": data, "subset": self.draw_subset(),
-                      "next_eps": normal_draws(data.actions, self.generator)}
+            inputs = {
+                "data": data,
+                "subset": self.draw_subset(),
+                "next_eps": normal_draws(data.actions, self.generator),
+            }
             if actor:
                 inputs["eps"] = normal_draws(data.actions, self.generator)
             inputs["polyak"] = (self.updates + 1) % self.cfg.target_update_interval == 0
@@ -168,6 +173,7 @@ class RLPD(Algorithm):
         stats = {"loss/q": qf_loss, "q_mean": qf_values.mean(), "alpha": alpha}
 
         if "eps" in inputs:
+
             def pi_loss(p):  # through the updated ensemble's mean, which is not differentiated
                 pi, log_pi = call(self.policy, p, data.obs, eps=inputs["eps"])
                 q_pi = call(self.qf, qf, data.obs, pi).mean(-2)

@@ -13,10 +13,10 @@ import numpy as np
 import torch
 
 from dac_ros.algos.base import Algorithm, Stats, make_adam
-from dac_ros.compiled import FlatParams, adam_, call, grad_and_aux, polyak_
+from dac_ros.algos.common.compiled import FlatParams, adam_, call, grad_and_aux, polyak_
+from dac_ros.algos.common.networks import QEnsemble, TanhGaussianPolicy, normal_draws
 from dac_ros.config import SACConfig
 from dac_ros.envs import EnvSpec
-from dac_ros.networks import QEnsemble, TanhGaussianPolicy, normal_draws
 from dac_ros.types import Batch
 
 
@@ -30,7 +30,7 @@ class SAC(Algorithm):
 
     supports_ensemble = True
     graph_optimizers = {"policy_optimizer": "policy", "q_optimizer": "qf", "alpha_optimizer": "log_alpha"}
-    """compile=true: the network (or free tensor) each optimiser steps (dac_ros/compiled.py, GraphUpdate)."""
+    """compile=true: the network (or free tensor) each optimiser steps (algos/common/compiled.py, GraphUpdate)."""
 
     def __init__(self, spec: EnvSpec, cfg: SACConfig, seed: int = 0, seeds=None):
         super().__init__(spec, cfg, seed, seeds)
@@ -46,8 +46,9 @@ class SAC(Algorithm):
             return {"policy": policy, "qf": qf, "qf_target": qf_target}
 
         self.add_networks(networks)
-        self.log_alpha = torch.full(self.seed_shape, float(np.log(cfg.init_entropy_coef)), device=self.device,
-                                    requires_grad=True)
+        self.log_alpha = torch.full(
+            self.seed_shape, float(np.log(cfg.init_entropy_coef)), device=self.device, requires_grad=True
+        )
         self.target_entropy = -float(act_dim)
         self.policy_optimizer = make_adam(self.policy.parameters(), cfg.lr)
         self.q_optimizer = make_adam(self.qf.parameters(), cfg.lr)
@@ -56,15 +57,18 @@ class SAC(Algorithm):
     def extra_tensors(self) -> dict[str, torch.Tensor]:
         return {"log_alpha": self.log_alpha}
 
-    # ---- the update (dac_ros/compiled.py: one graph, compiled, or run eagerly with compile=false) ---------------
+    # ---- the update (algos/common/compiled.py: one graph, compiled, or run eagerly with compile=false) ----
     def graph_update(self, run, batch: Batch | None = None) -> Stats:
         """One update (`update(batch=None)`): the sampling and the policy noise drawn here, in this order (replay,
         then the noise of the next actions, then that of the policy loss), and the gradient step one graph
         (`run`: compiled, or eager)."""
         data = batch if batch is not None else self.sample()
-        inputs = {"data": data, "next_eps": normal_draws(data.actions, self.generator),
-                  "eps": normal_draws(data.actions, self.generator),
-                  "polyak": (self.updates + 1) % self.cfg.target_update_interval == 0}
+        inputs = {
+            "data": data,
+            "next_eps": normal_draws(data.actions, self.generator),
+            "eps": normal_draws(data.actions, self.generator),
+            "polyak": (self.updates + 1) % self.cfg.target_update_interval == 0,
+        }
         stats = run(inputs)
         self.updates += 1
         return stats
@@ -103,6 +107,7 @@ class SAC(Algorithm):
         adam_(policy, grads, opts["policy_optimizer"])
 
         if cfg.autotune_entropy:
+
             def alpha_loss(a):
                 loss = -(a["log_alpha"].unsqueeze(-1) * (log_pi + self.target_entropy)).mean(-1)
                 return loss.sum(), loss
@@ -112,5 +117,10 @@ class SAC(Algorithm):
 
         if inputs["polyak"]:
             polyak_(qf_target, qf, cfg.tau)
-        return {"loss/q": qf_loss, "loss/policy": policy_loss, "alpha": alpha,
-                "q_mean": qf_values.mean((-2, -1)), "entropy": -log_pi.mean(-1)}
+        return {
+            "loss/q": qf_loss,
+            "loss/policy": policy_loss,
+            "alpha": alpha,
+            "q_mean": qf_values.mean((-2, -1)),
+            "entropy": -log_pi.mean(-1),
+        }

@@ -16,8 +16,9 @@ def surrogate_objective(logp: torch.Tensor, logp_old: torch.Tensor, advantages: 
     return ((logp - logp_old).exp() * advantages).mean()
 
 
-def gaussian_kl(mean_old: torch.Tensor, log_std_old: torch.Tensor, mean: torch.Tensor,
-                log_std: torch.Tensor) -> torch.Tensor:
+def gaussian_kl(
+    mean_old: torch.Tensor, log_std_old: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor
+) -> torch.Tensor:
     """Mean over states of KL(N_old || N) of diagonal Gaussians. tanh and the affine action map are
     bijections, so this is also the KL of the squashed TanhGaussianPolicy distributions."""
     var_old, var = (2 * log_std_old).exp(), (2 * log_std).exp()
@@ -48,8 +49,9 @@ def conjugate_gradient(fvp, b: torch.Tensor, iters: int) -> torch.Tensor:
     return x
 
 
-def trpo_step(params: list[nn.Parameter], objective, kl, max_kl: float, cg_iters: int, damping: float,
-              line_search_steps: int) -> Stats:
+def trpo_step(
+    params: list[nn.Parameter], objective, kl, max_kl: float, cg_iters: int, damping: float, line_search_steps: int
+) -> Stats:
     """One TRPO update of `params` (Schulman et al. 2015, Appendix C): maximise objective() subject to
     kl() <= max_kl, both closures evaluated at the current parameters.
 
@@ -90,7 +92,11 @@ def trpo_step(params: list[nn.Parameter], objective, kl, max_kl: float, cg_iters
         taken = accept.any() & finite & torch.isfinite(theta_new).all()
         vector_to_parameters(torch.where(taken, theta_new, theta_old), params)
         frac = torch.where(taken, fracs[first], torch.zeros_like(fracs[0]))
-    return {"trpo/step_fraction": frac, "trpo/kl": torch.where(taken, kl_values[first], torch.zeros_like(frac)),
-            "trpo/improve": torch.where(taken, improve[first], torch.zeros_like(frac)),
-            "trpo/expected_improve": expected_improve, "trpo/accepted": taken.float(),
-            "trpo/nonfinite": (~finite).float()}
+    return {
+        "trpo/step_fraction": frac,
+        "trpo/kl": torch.where(taken, kl_values[first], torch.zeros_like(frac)),
+        "trpo/improve": torch.where(taken, improve[first], torch.zeros_like(frac)),
+        "trpo/expected_improve": expected_improve,
+        "trpo/accepted": taken.float(),
+        "trpo/nonfinite": (~finite).float(),
+    }

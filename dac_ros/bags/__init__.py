@@ -19,7 +19,7 @@ whose message names the file and what is wrong.
 One module per concern, every public name re-exported here: `errors`, `layout` (topic, type and rosbag2
 constants), `schema` (message definitions, type hashes, the Transition definitions read), `qos`, `cdr`
 (the Transition codec; mcap_ros2 for other types), `validate`, `writer`, `reader` (MCAP structure and
-streaming), `transitions` (the demonstration topic, D_E), `info`. Nothing here imports dac_ros.demos.
+streaming), `transitions` (the demonstration topic, D_E), `info`. Nothing here imports dac_ros.run.demos.
 """
 
 from __future__ import annotations
@@ -55,12 +55,48 @@ from dac_ros.bags.validate import DemoSummary, Trajectory, validate_transitions
 from dac_ros.bags.writer import BagWriter, write_demonstration_bag
 
 __all__ = [
-    "BagError", "BagMessage", "BagMetadataError", "BagNotFoundError", "BagWriter", "CorruptBagError", "DEMO_TOPIC",
-    "DemoSummary", "DemonstrationError", "EmptyBagError", "INFINITE_DURATION", "LEGACY_TRANSITION_DEFINITIONS",
-    "MCAP_MAGIC", "METADATA_VERSION", "MalformedDemoError", "NonFiniteDemoError", "ROS_DISTRO", "TRANSITION_FIELDS",
-    "TRANSITION_TYPE", "TopicInfo", "Trajectory", "UnknownMessageTypeError", "WrongTaskError", "bag_info",
-    "decode_transition", "demo_qos", "dump_qos_profiles", "encode_message", "encode_transition", "find_msg_file",
-    "format_info", "message_definition", "msg_fields", "parse_qos_profiles", "qos_profile", "read_demonstrations",
-    "read_messages", "read_transitions", "table1_reference", "transition_definition_problem", "transition_seq",
-    "type_description_hash", "validate_transitions", "write_demonstration_bag",
+    "BagError",
+    "BagMessage",
+    "BagMetadataError",
+    "BagNotFoundError",
+    "BagWriter",
+    "CorruptBagError",
+    "DEMO_TOPIC",
+    "DemoSummary",
+    "DemonstrationError",
+    "EmptyBagError",
+    "INFINITE_DURATION",
+    "LEGACY_TRANSITION_DEFINITIONS",
+    "MCAP_MAGIC",
+    "METADATA_VERSION",
+    "MalformedDemoError",
+    "NonFiniteDemoError",
+    "ROS_DISTRO",
+    "TRANSITION_FIELDS",
+    "TRANSITION_TYPE",
+    "TopicInfo",
+    "Trajectory",
+    "UnknownMessageTypeError",
+    "WrongTaskError",
+    "bag_info",
+    "decode_transition",
+    "demo_qos",
+    "dump_qos_profiles",
+    "encode_message",
+    "encode_transition",
+    "find_msg_file",
+    "format_info",
+    "message_definition",
+    "msg_fields",
+    "parse_qos_profiles",
+    "qos_profile",
+    "read_demonstrations",
+    "read_messages",
+    "read_transitions",
+    "table1_reference",
+    "transition_definition_problem",
+    "transition_seq",
+    "type_description_hash",
+    "validate_transitions",
+    "write_demonstration_bag",
 ]

@@ -62,8 +62,13 @@ def _write_f32(w: _CdrOut, v: float) -> None:
 
 
 _WRITERS: dict[str, Callable[[_CdrOut, Any], None]] = {
-    "uint64": _CdrOut.u64, "int64": _CdrOut.i64, "uint32": _CdrOut.u32, "string": _CdrOut.string,
-    "float32[]": _CdrOut.f32_array, "float32": _write_f32, "bool": lambda w, v: w.buf.append(bool(v)),
+    "uint64": _CdrOut.u64,
+    "int64": _CdrOut.i64,
+    "uint32": _CdrOut.u32,
+    "string": _CdrOut.string,
+    "float32[]": _CdrOut.f32_array,
+    "float32": _write_f32,
+    "bool": lambda w, v: w.buf.append(bool(v)),
 }
 
 
@@ -85,6 +90,7 @@ def _read_scalar(fmt: struct.Struct, align: int) -> Callable[[bytes, int], tuple
     def read(data: bytes, o: int) -> tuple[Any, int]:
         o += -(o - 4) % align
         return fmt.unpack_from(data, o)[0], o + fmt.size
+
     return read
 
 
@@ -93,7 +99,7 @@ def _read_string(data: bytes, o: int) -> tuple[str, int]:
     (n,) = _U32.unpack_from(data, o)
     if o + 4 + n > len(data):
         raise IndexError("string runs past the end")
-    return (bytes(data[o + 4:o + 3 + n]).decode() if n else ""), o + 4 + n
+    return (bytes(data[o + 4 : o + 3 + n]).decode() if n else ""), o + 4 + n
 
 
 def _read_f32_array(data: bytes, o: int) -> tuple[np.ndarray, int]:
@@ -112,8 +118,13 @@ def _read_bool(data: bytes, o: int) -> tuple[bool, int]:
 
 
 _READERS: dict[str, Callable[[bytes, int], tuple[Any, int]]] = {
-    "uint64": _read_scalar(_U64, 8), "int64": _read_scalar(_I64, 8), "uint32": _read_scalar(_U32, 4),
-    "float32": _read_scalar(_F32, 4), "string": _read_string, "float32[]": _read_f32_array, "bool": _read_bool,
+    "uint64": _read_scalar(_U64, 8),
+    "int64": _read_scalar(_I64, 8),
+    "uint32": _read_scalar(_U32, 4),
+    "float32": _read_scalar(_F32, 4),
+    "string": _read_string,
+    "float32[]": _read_f32_array,
+    "bool": _read_bool,
 }
 _TRANSITION_READERS = tuple((name, _READERS[kind]) for name, kind in TRANSITION_WIRE)
 
@@ -137,6 +148,7 @@ def decode_transition(data: bytes) -> Transition:
 
 
 # ---- every other type: mcap_ros2 ---------------------------------------------------------------------
+
 
 def ros2_decoders() -> Callable[[str, Schema | None], Callable[[bytes], Any] | None]:
     """A `decoder_for(message_encoding, schema)` of mcap_ros2 (one DecoderFactory, which keeps a decoder per

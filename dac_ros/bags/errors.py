@@ -2,7 +2,7 @@
 message names the file and what is wrong.
 
 `DemonstrationError` is the base of every demonstration file that cannot be used, bag or .npz; it lives here,
-below dac_ros.demos (which re-exports it), so that the bag package imports nothing above it."""
+below dac_ros.run.demos (which re-exports it), so that the bag package imports nothing above it."""
 
 from __future__ import annotations
 

@@ -38,13 +38,21 @@ def bag_info(path: str | os.PathLike) -> dict:
     start = st.message_start_time if st else int(meta.get("starting_time", {}).get("nanoseconds_since_epoch", 0))
     end = st.message_end_time if st else start + int(meta.get("duration", {}).get("nanoseconds", 0))
     info: dict[str, Any] = {
-        "path": str(bag.path), "mcap": str(bag.mcap_path), "size_bytes": bag.mcap_path.stat().st_size,
-        "has_metadata_yaml": bag.has_metadata_yaml, "metadata_version": meta.get("version"),
-        "storage_identifier": meta.get("storage_identifier", "mcap"), "ros_distro": meta.get("ros_distro", ""),
-        "library": bag.library, "chunk_compression": bag.chunk_compression,
-        "start_ns": start, "end_ns": end, "duration_ns": end - start,
+        "path": str(bag.path),
+        "mcap": str(bag.mcap_path),
+        "size_bytes": bag.mcap_path.stat().st_size,
+        "has_metadata_yaml": bag.has_metadata_yaml,
+        "metadata_version": meta.get("version"),
+        "storage_identifier": meta.get("storage_identifier", "mcap"),
+        "ros_distro": meta.get("ros_distro", ""),
+        "library": bag.library,
+        "chunk_compression": bag.chunk_compression,
+        "start_ns": start,
+        "end_ns": end,
+        "duration_ns": end - start,
         "message_count": st.message_count if st else int(meta.get("message_count", 0)),
-        "topics": [t.__dict__ for t in topics], "custom_data": dict(meta.get("custom_data") or {}),
+        "topics": [t.__dict__ for t in topics],
+        "custom_data": dict(meta.get("custom_data") or {}),
     }
     has_demos = any(t.type == TRANSITION_TYPE or t.name == DEMO_TOPIC for t in topics)
     if has_demos:
@@ -54,10 +62,14 @@ def bag_info(path: str | os.PathLike) -> dict:
         ref = table1_reference(s.task)
         mean = s.mean_return
         info["demonstrations"] = {
-            "topic": ch.topic, "task": s.task, "obs_dim": s.obs_dim, "act_dim": s.act_dim,
-            "transitions": len(transitions), "trajectories": [
-                {k: v for k, v in tr.__dict__.items() if k != "indices"} for tr in s.trajectories],
-            "complete_trajectories": len(s.complete), "mean_return": mean,
+            "topic": ch.topic,
+            "task": s.task,
+            "obs_dim": s.obs_dim,
+            "act_dim": s.act_dim,
+            "transitions": len(transitions),
+            "trajectories": [{k: v for k, v in tr.__dict__.items() if k != "indices"} for tr in s.trajectories],
+            "complete_trajectories": len(s.complete),
+            "mean_return": mean,
             "std_return": float(np.std(s.returns)) if s.returns else float("nan"),
             "table1_reference": ref,
             "difference_pct": (100.0 * (mean - ref) / abs(ref)) if ref and s.returns else None,
@@ -74,6 +86,7 @@ def bag_info(path: str | os.PathLike) -> dict:
 
 def format_info(info: dict) -> str:
     """`info` as the text `dac-bag info` prints (ros2 bag info's layout, plus the demonstrations)."""
+
     def ts(ns: int) -> str:
         clock = time.strftime("%b %d %Y %H:%M:%S", time.gmtime(ns / 1e9))
         return f"{clock}.{ns % 10**9:09d} UTC ({ns // 10**9}.{ns % 10**9:09d})"
@@ -91,23 +104,31 @@ def format_info(info: dict) -> str:
         f"Messages:          {info['message_count']}",
     ]
     for i, t in enumerate(info["topics"]):
-        lines.append(f"{'Topic information: ' if i == 0 else ' ' * 19}Topic: {t['name']} | Type: {t['type']} | "
-                     f"Count: {t['count']} | Serialization Format: {t['serialization_format']}")
+        lines.append(
+            f"{'Topic information: ' if i == 0 else ' ' * 19}Topic: {t['name']} | Type: {t['type']} | "
+            f"Count: {t['count']} | Serialization Format: {t['serialization_format']}"
+        )
     if info["custom_data"]:
         lines.append("Custom data:")
         lines += [f"  {k}: {v}" for k, v in info["custom_data"].items()]
     d = info.get("demonstrations")
     if d:
-        lines.append(f"Demonstrations:    {d['topic']}: {d['task']}, obs {d['obs_dim']} / action {d['act_dim']}, "
-                     f"{d['transitions']} transitions, {d['complete_trajectories']} complete trajectories")
+        lines.append(
+            f"Demonstrations:    {d['topic']}: {d['task']}, obs {d['obs_dim']} / action {d['act_dim']}, "
+            f"{d['transitions']} transitions, {d['complete_trajectories']} complete trajectories"
+        )
         lines.append(f"  {'#':>3} {'actor':<10} {'episode':>7} {'steps':>6} {'return':>11} {'delayed':>11}  end")
         for k, tr in enumerate(d["trajectories"]):
-            lines.append(f"  {k:>3} {tr['actor_id'][:10]:<10} {tr['episode_id']:>7} {tr['length']:>6} "
-                         f"{tr['true_return']:>11.2f} {tr['delayed_return']:>11.2f}  {tr['end']}")
+            lines.append(
+                f"  {k:>3} {tr['actor_id'][:10]:<10} {tr['episode_id']:>7} {tr['length']:>6} "
+                f"{tr['true_return']:>11.2f} {tr['delayed_return']:>11.2f}  {tr['end']}"
+            )
         ref = d["table1_reference"]
         diff = d["difference_pct"]
-        lines.append(f"  mean return {d['mean_return']:.2f} (std {d['std_return']:.2f}) over "
-                     f"{d['complete_trajectories']} complete trajectories; Table 1 reference "
-                     f"{'-' if ref is None else f'{ref:.1f}'}"
-                     f"{'' if diff is None else f' ({diff:+.1f}%)'}")
+        lines.append(
+            f"  mean return {d['mean_return']:.2f} (std {d['std_return']:.2f}) over "
+            f"{d['complete_trajectories']} complete trajectories; Table 1 reference "
+            f"{'-' if ref is None else f'{ref:.1f}'}"
+            f"{'' if diff is None else f' ({diff:+.1f}%)'}"
+        )
     return "\n".join(lines)

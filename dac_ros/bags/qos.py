@@ -15,17 +15,29 @@ _QOS_NAMES = {  # rosbag2 < 9 wrote the rmw enum values; version 9 writes these 
     "history": ["system_default", "keep_last", "keep_all", "unknown"],
     "reliability": ["system_default", "reliable", "best_effort", "unknown", "best_available"],
     "durability": ["system_default", "transient_local", "volatile", "unknown", "best_available"],
-    "liveliness": ["system_default", "automatic", "manual_by_node", "manual_by_topic", "unknown",
-                   "best_available"],
+    "liveliness": ["system_default", "automatic", "manual_by_node", "manual_by_topic", "unknown", "best_available"],
 }
 
 
-def qos_profile(history: str = "keep_last", depth: int = 10, reliability: str = "reliable",
-                durability: str = "volatile", liveliness: str = "automatic") -> dict:
+def qos_profile(
+    history: str = "keep_last",
+    depth: int = 10,
+    reliability: str = "reliable",
+    durability: str = "volatile",
+    liveliness: str = "automatic",
+) -> dict:
     """One offered QoS profile as rosbag2 v9 serialises it (infinite deadline, lifespan and lease)."""
-    return {"history": history, "depth": int(depth), "reliability": reliability, "durability": durability,
-            "deadline": dict(INFINITE_DURATION), "lifespan": dict(INFINITE_DURATION), "liveliness": liveliness,
-            "liveliness_lease_duration": dict(INFINITE_DURATION), "avoid_ros_namespace_conventions": False}
+    return {
+        "history": history,
+        "depth": int(depth),
+        "reliability": reliability,
+        "durability": durability,
+        "deadline": dict(INFINITE_DURATION),
+        "lifespan": dict(INFINITE_DURATION),
+        "liveliness": liveliness,
+        "liveliness_lease_duration": dict(INFINITE_DURATION),
+        "avoid_ros_namespace_conventions": False,
+    }
 
 
 def demo_qos(depth: int) -> dict:

@@ -33,6 +33,7 @@ from dac_ros.bags.qos import parse_qos_profiles
 
 _U64 = struct.Struct("<Q")
 
+
 class BagMessage(NamedTuple):
     topic: str
     type: str
@@ -70,10 +71,17 @@ class _Bag:
     def topic(self, channel: Channel) -> TopicInfo:
         schema = self.schemas.get(channel.schema_id)
         stats = self.statistics.channel_message_counts.get(channel.id, 0) if self.statistics else 0
-        return TopicInfo(channel.topic, schema.name if schema else "", stats, channel.message_encoding,
-                         parse_qos_profiles(channel.metadata.get("offered_qos_profiles", ""),
-                                            f"{self.mcap_path}: {channel.topic}: offered_qos_profiles"),
-                         channel.metadata.get("topic_type_hash", ""))
+        return TopicInfo(
+            channel.topic,
+            schema.name if schema else "",
+            stats,
+            channel.message_encoding,
+            parse_qos_profiles(
+                channel.metadata.get("offered_qos_profiles", ""),
+                f"{self.mcap_path}: {channel.topic}: offered_qos_profiles",
+            ),
+            channel.metadata.get("topic_type_hash", ""),
+        )
 
 
 def _load_yaml(f: Path) -> dict:
@@ -114,8 +122,10 @@ def _open(path: str | os.PathLike) -> _Bag:
         if storage != "mcap":
             raise BagMetadataError(f"{where}: storage_identifier {storage!r}; only mcap bags are supported")
         if meta_yaml.get("compression_mode") not in (None, "", "none", "NONE"):
-            raise BagMetadataError(f"{where}: compression_mode {meta_yaml.get('compression_mode')!r}; file/message "
-                                   "compression is not supported (MCAP chunk compression is)")
+            raise BagMetadataError(
+                f"{where}: compression_mode {meta_yaml.get('compression_mode')!r}; file/message "
+                "compression is not supported (MCAP chunk compression is)"
+            )
         files = _meta_get(meta_yaml, where, "relative_file_paths")
         if not isinstance(files, list) or len(files) != 1:
             raise BagMetadataError(f"{where}: relative_file_paths {files!r}: expected exactly one .mcap file")
@@ -145,8 +155,10 @@ def _read_summary(path: Path, mcap_path: Path) -> _Bag:
         if head != MCAP_MAGIC:
             raise CorruptBagError(f"{mcap_path}: not an MCAP file (starts with {head[:8]!r})")
         if size < 16 or tail != MCAP_MAGIC:
-            raise CorruptBagError(f"{mcap_path}: truncated ({size} bytes, no MCAP end magic: the recording was "
-                                  "not finalised or the file was cut)")
+            raise CorruptBagError(
+                f"{mcap_path}: truncated ({size} bytes, no MCAP end magic: the recording was "
+                "not finalised or the file was cut)"
+            )
         try:
             f.seek(0)
             reader = make_reader(f)
@@ -194,16 +206,33 @@ def _scan_structure(mcap_path: Path):
 def _built_metadata(bag: _Bag) -> dict:
     """Metadata for a bare .mcap without a rosbag2 record, from its summary."""
     st = bag.statistics
-    topics = [{"topic_metadata": {"name": t.name, "type": t.type, "serialization_format": t.serialization_format,
-                                  "offered_qos_profiles": t.offered_qos_profiles,
-                                  "type_description_hash": t.type_description_hash},
-               "message_count": t.count} for t in (bag.topic(c) for c in bag.channels.values())]
+    topics = [
+        {
+            "topic_metadata": {
+                "name": t.name,
+                "type": t.type,
+                "serialization_format": t.serialization_format,
+                "offered_qos_profiles": t.offered_qos_profiles,
+                "type_description_hash": t.type_description_hash,
+            },
+            "message_count": t.count,
+        }
+        for t in (bag.topic(c) for c in bag.channels.values())
+    ]
     start = st.message_start_time if st else 0
-    return {"version": METADATA_VERSION, "storage_identifier": "mcap",
-            "duration": {"nanoseconds": (st.message_end_time - start) if st else 0},
-            "starting_time": {"nanoseconds_since_epoch": start}, "message_count": st.message_count if st else 0,
-            "topics_with_message_count": topics, "compression_format": "", "compression_mode": "",
-            "relative_file_paths": [bag.mcap_path.name], "custom_data": None, "ros_distro": ""}
+    return {
+        "version": METADATA_VERSION,
+        "storage_identifier": "mcap",
+        "duration": {"nanoseconds": (st.message_end_time - start) if st else 0},
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": st.message_count if st else 0,
+        "topics_with_message_count": topics,
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": [bag.mcap_path.name],
+        "custom_data": None,
+        "ros_distro": "",
+    }
 
 
 def _check_consistent(bag: _Bag, meta: dict, meta_file: Path) -> None:
@@ -216,27 +245,38 @@ def _check_consistent(bag: _Bag, meta: dict, meta_file: Path) -> None:
     declared: dict[str, tuple[str, int]] = {}
     for i, t in enumerate(topics):
         name = _meta_get(t, f"{where}: topic {i}", "topic_metadata", "name")
-        declared[name] = (_meta_get(t, f"{where}: topic {name}", "topic_metadata", "type"),
-                          _meta_get(t, f"{where}: topic {name}", "message_count"))
+        declared[name] = (
+            _meta_get(t, f"{where}: topic {name}", "topic_metadata", "type"),
+            _meta_get(t, f"{where}: topic {name}", "message_count"),
+        )
         parse_qos_profiles(t["topic_metadata"].get("offered_qos_profiles"), f"{where}: {name}: offered_qos_profiles")
     actual = {bag.topic(c).name: bag.topic(c) for c in bag.channels.values()}
     for name, info in actual.items():
         if name not in declared:
-            raise BagMetadataError(f"{where}: inconsistent with {bag.mcap_path.name}: topic {name} is in the MCAP "
-                                   "file but not in metadata.yaml")
+            raise BagMetadataError(
+                f"{where}: inconsistent with {bag.mcap_path.name}: topic {name} is in the MCAP "
+                "file but not in metadata.yaml"
+            )
         if declared[name][0] != info.type:
-            raise BagMetadataError(f"{where}: inconsistent with {bag.mcap_path.name}: {name} has type "
-                                   f"{declared[name][0]} in metadata.yaml, {info.type} in the MCAP file")
+            raise BagMetadataError(
+                f"{where}: inconsistent with {bag.mcap_path.name}: {name} has type "
+                f"{declared[name][0]} in metadata.yaml, {info.type} in the MCAP file"
+            )
         if bag.statistics is not None and declared[name][1] != info.count:
-            raise BagMetadataError(f"{where}: inconsistent with {bag.mcap_path.name}: {name} has "
-                                   f"{declared[name][1]} messages in metadata.yaml, {info.count} in the MCAP file")
+            raise BagMetadataError(
+                f"{where}: inconsistent with {bag.mcap_path.name}: {name} has "
+                f"{declared[name][1]} messages in metadata.yaml, {info.count} in the MCAP file"
+            )
     missing = sorted(set(declared) - set(actual))
     if missing:
-        raise BagMetadataError(f"{where}: inconsistent with {bag.mcap_path.name}: topics {missing} are not in the "
-                               "MCAP file")
+        raise BagMetadataError(
+            f"{where}: inconsistent with {bag.mcap_path.name}: topics {missing} are not in the MCAP file"
+        )
     if bag.statistics is not None and count != bag.statistics.message_count:
-        raise BagMetadataError(f"{where}: inconsistent with {bag.mcap_path.name}: message_count {count}, the MCAP "
-                               f"file holds {bag.statistics.message_count}")
+        raise BagMetadataError(
+            f"{where}: inconsistent with {bag.mcap_path.name}: message_count {count}, the MCAP "
+            f"file holds {bag.statistics.message_count}"
+        )
 
 
 _MESSAGE_HEADER = struct.Struct("<HIQQ")  # MCAP Message record: channel id, sequence, log time, publish time
@@ -298,7 +338,7 @@ def _iter_raw(bag: _Bag, topics: set[str] | None) -> Iterator[tuple[Channel, Sch
                             raise ValueError(f"record of {length} bytes runs past the end of its chunk")
                         if opcode == Opcode.MESSAGE:
                             channel_id, _, log_time, _ = _MESSAGE_HEADER.unpack_from(data, body)
-                            if (out := message(channel_id, log_time, data[body + 22:o])) is not None:
+                            if (out := message(channel_id, log_time, data[body + 22 : o])) is not None:
                                 yield out
                         elif opcode == Opcode.CHANNEL:
                             ch = Channel.read(ReadDataStream(io.BytesIO(data[body:o])))
@@ -313,10 +353,10 @@ def _iter_raw(bag: _Bag, topics: set[str] | None) -> Iterator[tuple[Channel, Sch
     except Exception as e:  # mcap, struct, zlib, zstandard and lz4 all raise their own types on bad bytes
         raise CorruptBagError(f"{bag.mcap_path}: corrupted after {n} messages ({type(e).__name__}: {e})") from None
     st = bag.statistics
-    if st is not None and (n != st.message_count or any(counts.get(c, 0) != k
-                                                        for c, k in st.channel_message_counts.items())):
-        raise CorruptBagError(f"{bag.mcap_path}: corrupted: {n} messages read, the summary counts "
-                              f"{st.message_count}")
+    if st is not None and (
+        n != st.message_count or any(counts.get(c, 0) != k for c, k in st.channel_message_counts.items())
+    ):
+        raise CorruptBagError(f"{bag.mcap_path}: corrupted: {n} messages read, the summary counts {st.message_count}")
 
 
 def _require_messages(bag: _Bag) -> None:
@@ -331,16 +371,19 @@ def _decoder(decoder_for, schema: Schema | None, channel: Channel, where: Path):
         raise UnknownMessageTypeError(
             f"{where}: unknown message type {type_name!r} on {channel.topic} (message encoding "
             f"{channel.message_encoding!r}, schema encoding {schema.encoding if schema else None!r}); only "
-            "ros2msg/cdr messages can be decoded")
+            "ros2msg/cdr messages can be decoded"
+        )
     try:
         return decoder_for(channel.message_encoding, schema)
     except Exception as e:  # the ros2msg parser raises several types on a bad definition
-        raise UnknownMessageTypeError(f"{where}: unknown message type {type_name!r} on {channel.topic}: its "
-                                      f"definition does not parse ({e})") from None
+        raise UnknownMessageTypeError(
+            f"{where}: unknown message type {type_name!r} on {channel.topic}: its definition does not parse ({e})"
+        ) from None
 
 
-def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None,
-                  raw: bool = False) -> Iterator[BagMessage]:
+def read_messages(
+    path: str | os.PathLike, topics: Iterable[str] | None = None, raw: bool = False
+) -> Iterator[BagMessage]:
     """Yield (topic, type, log_time_ns, message) for every message of the bag in file order, decoded with
     mcap_ros2 (or the CDR bytes when `raw`). The bag is checked first (structure, metadata, not empty);
     corruption found while streaming raises CorruptBagError at that point."""
@@ -362,6 +405,8 @@ def _decoded(bag: _Bag, wanted: set[str] | None, raw: bool = False) -> Iterator[
         try:
             msg = decoders[ch.id](data)
         except Exception as e:  # mcap_ros2 raises struct.error/IndexError/UnicodeError on bad CDR
-            raise CorruptBagError(f"{bag.mcap_path}: a {type_name} message on {ch.topic} at {log_time} ns does not "
-                                  f"decode ({type(e).__name__}: {e})") from None
+            raise CorruptBagError(
+                f"{bag.mcap_path}: a {type_name} message on {ch.topic} at {log_time} ns does not "
+                f"decode ({type(e).__name__}: {e})"
+            ) from None
         yield BagMessage(ch.topic, type_name, log_time, msg)

@@ -15,8 +15,23 @@ from dac_ros.types import TRANSITION_WIRE
 # ---- message definitions (rosbag2's LocalMessageDefinitionSource) ----------------------------------------
 
 _REPO_MSGS = Path(__file__).resolve().parents[2] / "msgs" / "msg"
-_PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
-               "uint32", "int64", "uint64", "string", "wstring"}
+_PRIMITIVES = {
+    "bool",
+    "byte",
+    "char",
+    "float32",
+    "float64",
+    "int8",
+    "uint8",
+    "int16",
+    "uint16",
+    "int32",
+    "uint32",
+    "int64",
+    "uint64",
+    "string",
+    "wstring",
+}
 # rosbag2: MSG_FIELD_TYPE_REGEX, field types at the start of a line ("foo_msgs/Bar" in "foo_msgs/Bar[] bar")
 _MSG_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
 _SEPARATOR = "=" * 80 + "\n"
@@ -48,8 +63,10 @@ def find_msg_file(type_name: str) -> Path:
             return f
     if pkg == "dac_msgs" and (_REPO_MSGS / f"{name}.msg").is_file():
         return _REPO_MSGS / f"{name}.msg"
-    raise UnknownMessageTypeError(f"no .msg definition of {type_name} under share/{pkg}/{ns}/ of "
-                                  f"{[str(s) for s in _share_dirs()]} (is AMENT_PREFIX_PATH set?)")
+    raise UnknownMessageTypeError(
+        f"no .msg definition of {type_name} under share/{pkg}/{ns}/ of "
+        f"{[str(s) for s in _share_dirs()]} (is AMENT_PREFIX_PATH set?)"
+    )
 
 
 def _msg_dependencies(text: str, package: str) -> list[str]:
@@ -154,9 +171,10 @@ def transition_definition_problem(definition: str, encoding: str, type_hash: str
         if fields == msg_fields(text):
             if type_hash in ("", legacy_hash):
                 return None
-            return (f"its fields are those of the legacy definition {legacy_hash}, but its type hash is "
-                    f"{type_hash}")
+            return f"its fields are those of the legacy definition {legacy_hash}, but its type hash is {type_hash}"
     missing = [f"{t} {n}" for t, n in TRANSITION_FIELDS if (t, n) not in fields]
     extra = [f"{t} {n}" for t, n in fields if (t, n) not in TRANSITION_FIELDS]
-    return (f"missing: {', '.join(missing) or '-'}; extra: {', '.join(extra) or '-'}"
-            f"{'' if missing or extra else '; fields in another order'}")
+    return (
+        f"missing: {', '.join(missing) or '-'}; extra: {', '.join(extra) or '-'}"
+        f"{'' if missing or extra else '; fields in another order'}"
+    )

@@ -32,19 +32,26 @@ def _transition_topic(bag: _Bag) -> tuple[Channel, Schema]:
         cands = [c for c in bag.channels.values() if (s := bag.schemas.get(c.schema_id)) and s.name == TRANSITION_TYPE]
         if len(cands) != 1:
             listing = ", ".join(f"{t.name} ({t.type})" for t in (bag.topic(c) for c in bag.channels.values()))
-            raise UnknownMessageTypeError(f"{bag.mcap_path}: no {DEMO_TOPIC} topic and {len(cands)} topics of type "
-                                          f"{TRANSITION_TYPE} (topics: {listing or 'none'})")
+            raise UnknownMessageTypeError(
+                f"{bag.mcap_path}: no {DEMO_TOPIC} topic and {len(cands)} topics of type "
+                f"{TRANSITION_TYPE} (topics: {listing or 'none'})"
+            )
         ch = cands[0]
     schema = bag.schemas.get(ch.schema_id)
     type_name = schema.name if schema else "?"
     if schema is None or type_name != TRANSITION_TYPE or ch.message_encoding != "cdr":
-        raise UnknownMessageTypeError(f"{bag.mcap_path}: unknown message type {type_name!r} ({ch.message_encoding}) "
-                                      f"on {ch.topic}; demonstrations must be {TRANSITION_TYPE} (cdr)")
-    problem = transition_definition_problem(schema.data.decode(errors="replace"), schema.encoding,
-                                            ch.metadata.get("topic_type_hash", ""))
+        raise UnknownMessageTypeError(
+            f"{bag.mcap_path}: unknown message type {type_name!r} ({ch.message_encoding}) "
+            f"on {ch.topic}; demonstrations must be {TRANSITION_TYPE} (cdr)"
+        )
+    problem = transition_definition_problem(
+        schema.data.decode(errors="replace"), schema.encoding, ch.metadata.get("topic_type_hash", "")
+    )
     if problem:
-        raise UnknownMessageTypeError(f"{bag.mcap_path}: the bag's {TRANSITION_TYPE} definition ({schema.encoding}) "
-                                      f"is not the one this dac_ros reads ({problem})")
+        raise UnknownMessageTypeError(
+            f"{bag.mcap_path}: the bag's {TRANSITION_TYPE} definition ({schema.encoding}) "
+            f"is not the one this dac_ros reads ({problem})"
+        )
     return ch, schema
 
 
@@ -62,8 +69,9 @@ def _transitions(bag: _Bag, validate: bool) -> list[Transition]:
         try:
             out.append(decode_transition(data))
         except (ValueError, struct.error, UnicodeDecodeError) as e:
-            raise CorruptBagError(f"{bag.mcap_path}: Transition {len(out)} on {ch.topic} (log time {log_time}) "
-                                  f"does not decode: {e}") from None
+            raise CorruptBagError(
+                f"{bag.mcap_path}: Transition {len(out)} on {ch.topic} (log time {log_time}) does not decode: {e}"
+            ) from None
     if not out:
         raise EmptyBagError(f"{bag.mcap_path}: empty bag: no messages on {ch.topic}")
     if validate:
@@ -94,8 +102,9 @@ def read_demonstrations(path: str | os.PathLike, task: str | None = None) -> Dem
             raise WrongTaskError(f"{bag.path}: demonstrations of {summary.task!r}, expected {task!r}")
         obs_dim, act_dim = _task_dims(task)
         if (summary.obs_dim, summary.act_dim) != (obs_dim, act_dim):
-            raise WrongTaskError(f"{bag.path}: obs/action dims {summary.obs_dim}/{summary.act_dim}, {task} has "
-                                 f"{obs_dim}/{act_dim}")
+            raise WrongTaskError(
+                f"{bag.path}: obs/action dims {summary.obs_dim}/{summary.act_dim}, {task} has {obs_dim}/{act_dim}"
+            )
     complete = summary.complete
     if not complete:
         reasons = "; ".join(f"actor {t.actor_id!r} episode {t.episode_id}: {t.end}" for t in summary.trajectories[:5])

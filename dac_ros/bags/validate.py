@@ -67,8 +67,10 @@ def validate_transitions(transitions: list[Transition], where: str) -> DemoSumma
         if t.task != first.task:
             raise MalformedDemoError(f"{at(i)}: task {t.task!r}, the first transition's is {first.task!r}")
         if np.size(t.obs) != obs_dim or np.size(t.next_obs) != obs_dim or np.size(t.action) != act_dim:
-            raise MalformedDemoError(f"{at(i)}: obs/action/next_obs sizes {np.size(t.obs)}/{np.size(t.action)}/"
-                                     f"{np.size(t.next_obs)}, expected {obs_dim}/{act_dim}/{obs_dim}")
+            raise MalformedDemoError(
+                f"{at(i)}: obs/action/next_obs sizes {np.size(t.obs)}/{np.size(t.action)}/"
+                f"{np.size(t.next_obs)}, expected {obs_dim}/{act_dim}/{obs_dim}"
+            )
     for name in ("obs", "action", "next_obs", "reward", "true_reward"):  # vectorised: one pass per field
         if name in ("reward", "true_reward"):
             values = np.fromiter((getattr(t, name) for t in transitions), np.float64, len(transitions))[:, None]
@@ -89,7 +91,8 @@ def validate_transitions(transitions: list[Transition], where: str) -> DemoSumma
         tr = trajs.get((t.actor_id, t.episode_id))
         if tr is None:
             tr = trajs[(t.actor_id, t.episode_id)] = Trajectory(
-                t.actor_id, t.episode_id, 0, 0.0, 0.0, "open" if t.step == 0 else f"starts at step {t.step}")
+                t.actor_id, t.episode_id, 0, 0.0, 0.0, "open" if t.step == 0 else f"starts at step {t.step}"
+            )
         elif tr.complete:
             tr.end = f"continues after its last step {tr.length - 1}"
         elif tr.end == "open" and t.step != tr.length:

@@ -51,8 +51,14 @@ class BagWriter:
     (or `write_message` a dict/object, encoded by mcap_ros2), `close`. Used by `write_demonstration_bag`
     and the recorder; `close` finalises the MCAP (summary, indexes) and writes metadata.yaml."""
 
-    def __init__(self, path: str | os.PathLike, overwrite: bool = False, compression: str = "zstd",
-                 chunk_size: int = 4 * 1024 * 1024, name: str | None = None):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        overwrite: bool = False,
+        compression: str = "zstd",
+        chunk_size: int = 4 * 1024 * 1024,
+        name: str | None = None,
+    ):
         self.path = Path(path)
         if self.path.exists():
             if not overwrite and (not self.path.is_dir() or any(self.path.iterdir())):
@@ -62,8 +68,9 @@ class BagWriter:
         self.file_name = f"{name or self.path.name}_0.mcap"
         self._stream = open(self.path / self.file_name, "wb")
         kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-        self._mcap = McapWriter(self._stream, chunk_size=chunk_size, compression=kind[compression],
-                                enable_crcs=True, enable_data_crcs=True)
+        self._mcap = McapWriter(
+            self._stream, chunk_size=chunk_size, compression=kind[compression], enable_crcs=True, enable_data_crcs=True
+        )
         self._mcap.start(profile="ros2", library=_library())
         self._schemas: dict[str, tuple[int, str]] = {}
         self.topics: dict[str, _TopicState] = {}
@@ -72,8 +79,14 @@ class BagWriter:
         self.end_ns: int | None = None
         self.closed = False
 
-    def add_topic(self, topic: str, type_name: str, offered_qos: list[dict] | None = None,
-                  definition: str | None = None, type_hash: str | None = None) -> None:
+    def add_topic(
+        self,
+        topic: str,
+        type_name: str,
+        offered_qos: list[dict] | None = None,
+        definition: str | None = None,
+        type_hash: str | None = None,
+    ) -> None:
         """Register `topic` of `type_name` (definition and RIHS01 type hash looked up when not given); a no-op
         when known."""
         if topic in self.topics:
@@ -86,17 +99,21 @@ class BagWriter:
         type_hash = type_description_hash(type_name) if type_hash is None else type_hash
         offered = list(offered_qos or [])
         schema_id, text = self._schemas[type_name]
-        channel = self._mcap.register_channel(topic, "cdr", schema_id,
-                                              {"offered_qos_profiles": dump_qos_profiles(offered),
-                                               "topic_type_hash": type_hash})
+        channel = self._mcap.register_channel(
+            topic, "cdr", schema_id, {"offered_qos_profiles": dump_qos_profiles(offered), "topic_type_hash": type_hash}
+        )
         self.topics[topic] = _TopicState(topic, type_name, channel, offered, type_hash, text)
 
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Append one serialized (CDR) message received or stamped at `log_time_ns`."""
         st = self.topics[topic]
-        self._mcap.add_message(st.channel_id, log_time=log_time_ns, data=data,
-                               publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
-                               sequence=st.count)
+        self._mcap.add_message(
+            st.channel_id,
+            log_time=log_time_ns,
+            data=data,
+            publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
+            sequence=st.count,
+        )
         st.count += 1
         self.start_ns = log_time_ns if self.start_ns is None else min(self.start_ns, log_time_ns)
         self.end_ns = log_time_ns if self.end_ns is None else max(self.end_ns, log_time_ns)
@@ -123,15 +140,29 @@ class BagWriter:
             "starting_time": {"nanoseconds_since_epoch": start},
             "message_count": count,
             "topics_with_message_count": [
-                {"topic_metadata": {"name": t.name, "type": t.type, "serialization_format": "cdr",
-                                    "offered_qos_profiles": t.offered_qos, "type_description_hash": t.type_hash},
-                 "message_count": t.count}
-                for t in self.topics.values()],
+                {
+                    "topic_metadata": {
+                        "name": t.name,
+                        "type": t.type,
+                        "serialization_format": "cdr",
+                        "offered_qos_profiles": t.offered_qos,
+                        "type_description_hash": t.type_hash,
+                    },
+                    "message_count": t.count,
+                }
+                for t in self.topics.values()
+            ],
             "compression_format": "",
             "compression_mode": "",
             "relative_file_paths": [self.file_name],
-            "files": [{"path": self.file_name, "starting_time": {"nanoseconds_since_epoch": start},
-                       "duration": {"nanoseconds": duration}, "message_count": count}],
+            "files": [
+                {
+                    "path": self.file_name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                    "duration": {"nanoseconds": duration},
+                    "message_count": count,
+                }
+            ],
             "custom_data": dict(self.custom_data) or None,
             "ros_distro": ROS_DISTRO,
         }
@@ -157,9 +188,15 @@ class BagWriter:
         self.close()
 
 
-def write_demonstration_bag(path: str | os.PathLike, transitions: list[Transition], metadata: dict | None = None,
-                            *, start_time_ns: int | None = None, step_period_ns: int = 1_000_000,
-                            overwrite: bool = False) -> Path:
+def write_demonstration_bag(
+    path: str | os.PathLike,
+    transitions: list[Transition],
+    metadata: dict | None = None,
+    *,
+    start_time_ns: int | None = None,
+    step_period_ns: int = 1_000_000,
+    overwrite: bool = False,
+) -> Path:
     """Write `transitions` as dac_msgs/Transition on /dac/demonstrations into a new bag at `path`.
 
     The transitions are validated first (one task, consistent dims, finite values, unique seqs). Message
@@ -174,9 +211,13 @@ def write_demonstration_bag(path: str | os.PathLike, transitions: list[Transitio
     summary = validate_transitions(transitions, str(path))
     custom = {k: _custom_str(v) for k, v in (metadata or {}).items()}
     custom.setdefault("task", summary.task)
-    custom.update(trajectories=str(len(summary.complete)), transitions=str(len(transitions)),
-                  obs_dim=str(summary.obs_dim), act_dim=str(summary.act_dim),
-                  mean_return=repr(summary.mean_return))
+    custom.update(
+        trajectories=str(len(summary.complete)),
+        transitions=str(len(transitions)),
+        obs_dim=str(summary.obs_dim),
+        act_dim=str(summary.act_dim),
+        mean_return=repr(summary.mean_return),
+    )
     if custom["task"] != summary.task:
         raise WrongTaskError(f"{path}: metadata task {custom['task']!r} but the transitions are {summary.task!r}")
     if path.exists() and not overwrite:

@@ -39,7 +39,27 @@ from dac_ros.link.sender import (
     Sender,
 )
 
-__all__ = ["AWAIT_TIMEOUT", "BATCH_SIZE", "BATCH_WINDOW",
-           "DONE_GRACE", "FREE_DONE_GRACE", "LOCKSTEP_DONE_GRACE", "LOG_LIMIT", "NACK_PERIOD",
-           "POSITION_EVERY", "REPLAY_BURST", "REPLAY_WINDOW", "SEQ_WINDOW", "TAIL_STALL", "Ack", "AckOutcome", "End",
-           "Batcher", "FleetStats", "Receipt", "Receiver", "Sender", "chunks"]
+__all__ = [
+    "AWAIT_TIMEOUT",
+    "BATCH_SIZE",
+    "BATCH_WINDOW",
+    "DONE_GRACE",
+    "FREE_DONE_GRACE",
+    "LOCKSTEP_DONE_GRACE",
+    "LOG_LIMIT",
+    "NACK_PERIOD",
+    "POSITION_EVERY",
+    "REPLAY_BURST",
+    "REPLAY_WINDOW",
+    "SEQ_WINDOW",
+    "TAIL_STALL",
+    "Ack",
+    "AckOutcome",
+    "End",
+    "Batcher",
+    "FleetStats",
+    "Receipt",
+    "Receiver",
+    "Sender",
+    "chunks",
+]

@@ -60,4 +60,4 @@ class Batcher(Generic[P]):
 
 def chunks(payloads: list[P], size: int = BATCH_SIZE) -> list[list[P]]:
     """`payloads` (a re-send burst) in batches of at most `size`, in order."""
-    return [payloads[i:i + size] for i in range(0, len(payloads), size)]
+    return [payloads[i : i + size] for i in range(0, len(payloads), size)]

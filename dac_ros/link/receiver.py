@@ -120,9 +120,11 @@ class FleetStats:
         n, seconds = sum(self.count.values()), self.collecting[1] - self.collecting[0]
         joined, before, actor = self.last_join
         after, window = env_steps - before - 1, self.collecting[1] - joined
-        return (f"collected {n} transitions in {seconds:.2f} s from the first to the last "
-                f"({(n - 1) / max(seconds, 1e-9):.1f} steps/s); {after} in {window:.2f} s after "
-                f"the last of {len(self.count)} actor(s) joined ({actor}, after {before})")
+        return (
+            f"collected {n} transitions in {seconds:.2f} s from the first to the last "
+            f"({(n - 1) / max(seconds, 1e-9):.1f} steps/s); {after} in {window:.2f} s after "
+            f"the last of {len(self.count)} actor(s) joined ({actor}, after {before})"
+        )
 
 
 class Receiver:
@@ -133,8 +135,13 @@ class Receiver:
     from after a restart). `resumed`: the last consumed seq per actor of the checkpoint resumed from (None: no
     checkpoint, every actor starts at seq 0)."""
 
-    def __init__(self, lockstep: bool, now: Callable[[], float], checkpointing: bool = True,
-                 resumed: dict[str, int] | None = None):
+    def __init__(
+        self,
+        lockstep: bool,
+        now: Callable[[], float],
+        checkpointing: bool = True,
+        resumed: dict[str, int] | None = None,
+    ):
         self.lockstep, self.now, self.checkpointing = lockstep, now, checkpointing
         known = {str(a): int(s) for a, s in (resumed or {}).items()}
         self.last_seq: dict[str, int] = dict(known)
@@ -165,23 +172,36 @@ class Receiver:
                 return Receipt(DROP)
             del self.awaiting[a]
             if seq > wait.seq:
-                note = (f"{a!r} did not re-send seq {wait.seq} within {AWAIT_TIMEOUT:g} s (a sim without a log of its "
-                        f"transitions?); accepting seq {seq}")
+                note = (
+                    f"{a!r} did not re-send seq {wait.seq} within {AWAIT_TIMEOUT:g} s (a sim without a log of its "
+                    f"transitions?); accepting seq {seq}"
+                )
         else:
             last = self.last_seq.get(a)
             if last is None and 0 < seq <= SEQ_WINDOW:
                 # no position for this actor (no checkpoint, or one from before it joined): seq 0 comes first
-                return self.ask(a, 0, f"{a!r} sends seq {seq} first, seq(s) 0..{seq - 1} did not arrive (this learner "
-                                      f"has no checkpoint of them, or its reader matched late); asking for them")
-            if (last is not None and not self.lockstep and a in self.contacted
-                    and last + 1 < seq <= last + SEQ_WINDOW):
+                return self.ask(
+                    a,
+                    0,
+                    f"{a!r} sends seq {seq} first, seq(s) 0..{seq - 1} did not arrive (this learner "
+                    f"has no checkpoint of them, or its reader matched late); asking for them",
+                )
+            if last is not None and not self.lockstep and a in self.contacted and last + 1 < seq <= last + SEQ_WINDOW:
                 # free-running, live: the reader's queue overflowed (it keeps 1000); the sim re-sends from its log
-                return self.ask(a, last + 1, f"{a!r} sends seq {seq}, seq(s) {last + 1}..{seq - 1} did not arrive "
-                                             f"(the transition reader overflowed?); asking for them again")
-            if (last is not None and a not in self.contacted and seq != last + 1
-                    and abs(seq - last) <= SEQ_WINDOW):
-                return self.ask(a, last + 1, f"{a!r} sends seq {seq}, this learner needs seq {last + 1} next (it "
-                                             f"resumed from its checkpoint); asking for it", warning=False)
+                return self.ask(
+                    a,
+                    last + 1,
+                    f"{a!r} sends seq {seq}, seq(s) {last + 1}..{seq - 1} did not arrive "
+                    f"(the transition reader overflowed?); asking for them again",
+                )
+            if last is not None and a not in self.contacted and seq != last + 1 and abs(seq - last) <= SEQ_WINDOW:
+                return self.ask(
+                    a,
+                    last + 1,
+                    f"{a!r} sends seq {seq}, this learner needs seq {last + 1} next (it "
+                    f"resumed from its checkpoint); asking for it",
+                    warning=False,
+                )
         return self.judge(a, seq, problem, note)
 
     def judge(self, a: str, seq: int, problem: tuple[str, str] | None, note: str) -> Receipt:
@@ -190,13 +210,19 @@ class Receiver:
             return Receipt(REJECT, problem[0], problem[1], note=note, warning=True)
         if last is not None and seq <= last:
             acks = (self.ack(a, seq),) if self.lockstep and seq <= self.consumed.get(a, -1) else ()
-            return Receipt(REJECT, "duplicate", f"seq already seen (last accepted {last})", acks=acks, note=note,
-                           warning=True)
+            return Receipt(
+                REJECT, "duplicate", f"seq already seen (last accepted {last})", acks=acks, note=note, warning=True
+            )
         first = last + 1 if last is not None else 0
         if seq - first >= SEQ_WINDOW:
             what = f"the last accepted {last}" if last is not None else "seq 0, the first expected"
-            return Receipt(REJECT, "peer", f"seq {seq - (last if last is not None else 0)} ahead of {what} (at most "
-                                           f"{SEQ_WINDOW})", note=note, warning=True)
+            return Receipt(
+                REJECT,
+                "peer",
+                f"seq {seq - (last if last is not None else 0)} ahead of {what} (at most {SEQ_WINDOW})",
+                note=note,
+                warning=True,
+            )
         gap = seq - first
         reason = ""
         if gap > 0:
@@ -276,8 +302,12 @@ class Receiver:
             return End(True)
         grace = LOCKSTEP_DONE_GRACE if self.lockstep else FREE_DONE_GRACE
         waiting = any(now - w.since <= AWAIT_TIMEOUT for w in self.awaiting.values())
-        if (tick and self.sims_done_at is not None and not waiting
-                and now - max(self.sims_done_at, self.last_consumed_at) > grace):
+        if (
+            tick
+            and self.sims_done_at is not None
+            and not waiting
+            and now - max(self.sims_done_at, self.last_consumed_at) > grace
+        ):
             return End(False, f"the sim is done but nothing more came for {grace:g} s")
         return None
 

@@ -103,8 +103,16 @@ class Sender(Generic[P, E]):
         return self.pending is not None
 
     # ---- the learner's acks ---------------------------------------------------------------------------
-    def on_ack(self, incarnation: int, next_seq: int, durable_seq: int, durable_eval_step: int, nack: bool,
-               done: bool, stepping: bool) -> AckOutcome[P, E]:
+    def on_ack(
+        self,
+        incarnation: int,
+        next_seq: int,
+        durable_seq: int,
+        durable_eval_step: int,
+        nack: bool,
+        done: bool,
+        stepping: bool,
+    ) -> AckOutcome[P, E]:
         """An ack (lockstep), a free-running learner's position, or a nack (re-send from `next_seq`). `done`: this
         sim took its last step; `stepping`: it will publish new transitions (not done, finishing or paused), whose
         seqs show a restarted learner what it lacks, so such a sim re-sends only when asked."""
@@ -128,19 +136,32 @@ class Sender(Generic[P, E]):
         self.trim(durable_seq, durable_eval_step)
         learner_next = self.learner_next
         behind = learner_next < self.head
-        stalled = (not self.lockstep and done and not nack and not new and not self.replaying
-                   and now - max(self.learner_next_since, self.done_at) > TAIL_STALL)
+        stalled = (
+            not self.lockstep
+            and done
+            and not nack
+            and not new
+            and not self.replaying
+            and now - max(self.learner_next_since, self.done_at) > TAIL_STALL
+        )
         # a nack; free-running also a new learner's first position when this sim sends nothing it could nack
-        if behind and not self.learner_done and (nack or (new and not self.lockstep and not self.replaying
-                                                          and not stepping)):
-            out.note = (f"the learner asks for seq {learner_next} on; re-sending {self.head - learner_next} "
-                        f"transition(s) from the log")
+        if (
+            behind
+            and not self.learner_done
+            and (nack or (new and not self.lockstep and not self.replaying and not stepping))
+        ):
+            out.note = (
+                f"the learner asks for seq {learner_next} on; re-sending {self.head - learner_next} "
+                f"transition(s) from the log"
+            )
             self.replay_from(learner_next)
         elif behind and not self.learner_done and stalled:
             # this sim is done and the learner's position has stayed below its last seq: the tail was lost
-            out.note = (f"the learner's position stays at seq {learner_next} {TAIL_STALL:g} s after this sim's done, "
-                        f"which sent up to seq {self.head - 1}; re-sending {self.head - learner_next} "
-                        f"transition(s) from the log")
+            out.note = (
+                f"the learner's position stays at seq {learner_next} {TAIL_STALL:g} s after this sim's done, "
+                f"which sent up to seq {self.head - 1}; re-sending {self.head - learner_next} "
+                f"transition(s) from the log"
+            )
             out.warning = True
             self.replay_from(learner_next)
             self.learner_next_since = now  # the next try only after another stall
@@ -179,8 +200,14 @@ class Sender(Generic[P, E]):
             self.replaying = False
             self.replay.clear()
             return None
-        if (self.lockstep and done and self.incarnation and incarnation > self.incarnation and self.log
-                and self.pending is None):
+        if (
+            self.lockstep
+            and done
+            and self.incarnation
+            and incarnation > self.incarnation
+            and self.log
+            and self.pending is None
+        ):
             return self.resend(next(iter(self.log)))
         return None
 

@@ -10,8 +10,14 @@ import numpy as np
 from dac_ros.types import TRANSITION_WIRE, Transition
 
 _TO_JSON: dict[str, Callable[[Any], Any]] = {
-    "float32[]": lambda a: np.asarray(a, np.float32).tolist(), "uint64": int, "int64": int, "uint32": int,
-    "string": str, "float32": float, "bool": bool}
+    "float32[]": lambda a: np.asarray(a, np.float32).tolist(),
+    "uint64": int,
+    "int64": int,
+    "uint32": int,
+    "string": str,
+    "float32": float,
+    "bool": bool,
+}
 _FROM_JSON: dict[str, Callable[[Any], Any]] = {**_TO_JSON, "float32[]": lambda a: np.asarray(a, np.float32)}
 
 

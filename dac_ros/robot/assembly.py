@@ -64,21 +64,28 @@ class Assembler:
     def stamp_of(stamp: float, received: float) -> float:
         return stamp if stamp > 0 else received
 
-    def joint_state(self, topic: str, names: list[str], position, velocity, effort, stamp: float,
-                    received: float) -> None:
+    def joint_state(
+        self, topic: str, names: list[str], position, velocity, effort, stamp: float, received: float
+    ) -> None:
         """A sensor_msgs/JointState on `topic`; BridgeInputError when a declared joint or field is not in it."""
         index = {n: k for k, n in enumerate(names)}
-        arrays = {"position": np.asarray(position, np.float64), "velocity": np.asarray(velocity, np.float64),
-                  "effort": np.asarray(effort, np.float64)}
+        arrays = {
+            "position": np.asarray(position, np.float64),
+            "velocity": np.asarray(velocity, np.float64),
+            "effort": np.asarray(effort, np.float64),
+        }
         for i, s in self.by_topic.get(topic, []):
             unknown = [j for j in s.joints if j not in index]
             if unknown:
-                raise BridgeInputError(f"{_where(i, s)}: joint {unknown[0]!r} is not in the JointState (its joints: "
-                                       f"{', '.join(names) or 'none'})")
+                raise BridgeInputError(
+                    f"{_where(i, s)}: joint {unknown[0]!r} is not in the JointState (its joints: "
+                    f"{', '.join(names) or 'none'})"
+                )
             arr = arrays[s.field]
             if len(arr) != len(names):
-                raise BridgeInputError(f"{_where(i, s)}: the JointState has {len(names)} names and {len(arr)} "
-                                       f"{s.field} values")
+                raise BridgeInputError(
+                    f"{_where(i, s)}: the JointState has {len(names)} names and {len(arr)} {s.field} values"
+                )
         self.joint_states[topic] = _JointState(index, arrays, self.stamp_of(stamp, received))
 
     def source(self, topic: str, values, stamp: float, received: float) -> None:

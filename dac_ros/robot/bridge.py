@@ -30,12 +30,12 @@ import gymnasium as gym
 import numpy as np
 
 from dac_ros.envs import DelayedReward
-from dac_ros.evaluation import EpisodeRecord, EvaluationRecord
 from dac_ros.link import LOG_LIMIT, Sender
 from dac_ros.robot.assembly import Assembler, BridgeInputError
 from dac_ros.robot.config import RobotConfig
 from dac_ros.robot.safety import CommandLimiter
-from dac_ros.simloop import ActRequest, evaluation_due
+from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord, evaluation_due
+from dac_ros.run.simloop import ActRequest
 from dac_ros.types import Transition
 
 LATENCIES_KEPT = 10_000
@@ -138,24 +138,38 @@ class BridgeStats:
         if not self.latencies:
             return "no answers"
         ms = np.asarray(self.latencies) * 1e3
-        return (f"answer latency {np.mean(ms):.1f} ms mean, {np.percentile(ms, 50):.1f} median, "
-                f"{np.percentile(ms, 99):.1f} p99, {np.max(ms):.1f} max over {len(ms)} answers")
+        return (
+            f"answer latency {np.mean(ms):.1f} ms mean, {np.percentile(ms, 50):.1f} median, "
+            f"{np.percentile(ms, 99):.1f} p99, {np.max(ms):.1f} max over {len(ms)} answers"
+        )
 
     def line(self) -> str:
-        return (f"{self.transitions} transitions in {self.ticks} ticks; {self.stale} stale skipped, {self.late} "
-                f"late (held), {self.late_answers} late answers dropped, {self.dropped} steps dropped, {self.held} "
-                f"ticks held, "
-                f"{self.estops} e-stops, {self.resets} resets ({self.reset_failures} failed), {self.clipped} commands "
-                f"clipped; {self.latency_line()}")
+        return (
+            f"{self.transitions} transitions in {self.ticks} ticks; {self.stale} stale skipped, {self.late} "
+            f"late (held), {self.late_answers} late answers dropped, {self.dropped} steps dropped, {self.held} "
+            f"ticks held, "
+            f"{self.estops} e-stops, {self.resets} resets ({self.reset_failures} failed), {self.clipped} commands "
+            f"clipped; {self.latency_line()}"
+        )
 
 
 class Bridge:
     """One robot's bridge. `now`: the clock of the stamps (seconds); the node calls `tick` at rate_hz and `poll`
     a few times per period, and hands every message to the `on_*` methods."""
 
-    def __init__(self, cfg: RobotConfig, total_steps: int, warmup_steps: int = 0, reward_delay: int = 1,
-                 eval_interval: int = 0, eval_episodes: int = 0, actor_id: str = "robot0", algorithm: str = "",
-                 seed: int = 0, now: Callable[[], float] | None = None):
+    def __init__(
+        self,
+        cfg: RobotConfig,
+        total_steps: int,
+        warmup_steps: int = 0,
+        reward_delay: int = 1,
+        eval_interval: int = 0,
+        eval_episodes: int = 0,
+        actor_id: str = "robot0",
+        algorithm: str = "",
+        seed: int = 0,
+        now: Callable[[], float] | None = None,
+    ):
         import time
 
         self.cfg, self.total_steps, self.warmup_steps = cfg, total_steps, warmup_steps
@@ -269,13 +283,22 @@ class Bridge:
             cur.command, cur.version = self.limiter.hold(), 0
             out.command = cur.command
             if self.stats.late <= 10 or self.stats.late % 100 == 0:
-                out.note(f"no answer to request {cur.request.seq} within {self.cfg.action.deadline * 1e3:.0f} ms; "
-                         f"holding ({self.stats.late} late)", warning=True)
-        if (self.phase == "resetting" and self.reset_sent is not None
-                and now - self.reset_sent > self.cfg.episode.reset_timeout):
+                out.note(
+                    f"no answer to request {cur.request.seq} within {self.cfg.action.deadline * 1e3:.0f} ms; "
+                    f"holding ({self.stats.late} late)",
+                    warning=True,
+                )
+        if (
+            self.phase == "resetting"
+            and self.reset_sent is not None
+            and now - self.reset_sent > self.cfg.episode.reset_timeout
+        ):
             self.stats.reset_failures += 1
-            out.note(f"reset service {self.cfg.episode.reset_service}: no answer within "
-                     f"{self.cfg.episode.reset_timeout:g} s; asking again", warning=True)
+            out.note(
+                f"reset service {self.cfg.episode.reset_service}: no answer within "
+                f"{self.cfg.episode.reset_timeout:g} s; asking again",
+                warning=True,
+            )
             out.reset = self.ask_reset()
         return out
 
@@ -326,8 +349,12 @@ class Bridge:
             self.new_episode(out)
         if self.phase == "resetting":
             a = self.assembler.assemble()
-            fresh = (self.reset_done_at is not None and a.obs is not None and a.stamp > self.reset_done_at
-                     and a.age(now) <= self.cfg.observation.max_age)
+            fresh = (
+                self.reset_done_at is not None
+                and a.obs is not None
+                and a.stamp > self.reset_done_at
+                and a.age(now) <= self.cfg.observation.max_age
+            )
             if not fresh:
                 out.command = self.limiter.hold()
                 return out
@@ -342,8 +369,11 @@ class Bridge:
         if a.age(now) > self.cfg.observation.max_age:
             self.stats.stale += 1
             if self.stats.stale <= 10 or self.stats.stale % 100 == 0:
-                out.note(f"observation {a.age(now) * 1e3:.0f} ms old (max_age {self.cfg.observation.max_age * 1e3:.0f} "
-                         f"ms): step skipped ({self.stats.stale} stale)", warning=True)
+                out.note(
+                    f"observation {a.age(now) * 1e3:.0f} ms old (max_age {self.cfg.observation.max_age * 1e3:.0f} "
+                    f"ms): step skipped ({self.stats.stale} stale)",
+                    warning=True,
+                )
             self.drop("stale")
             out.command = self.limiter.hold()
             return out
@@ -363,8 +393,15 @@ class Bridge:
 
     def begin_step(self, obs: np.ndarray, now: float, out: Step) -> None:
         evaluation = self.eval_label is not None
-        req = ActRequest(self.request_seq, self.episode_id, self.episode_step, self.env_step, evaluation,
-                         not evaluation and self.env_step < self.warmup_steps, obs)
+        req = ActRequest(
+            self.request_seq,
+            self.episode_id,
+            self.episode_step,
+            self.env_step,
+            evaluation,
+            not evaluation and self.env_step < self.warmup_steps,
+            obs,
+        )
         self.request_seq += 1
         self.current = _Pending(req, now, now + self.cfg.action.deadline)
         out.request = req
@@ -384,10 +421,12 @@ class Bridge:
             try:
                 return bool(e.termination(next_obs))
             except Exception as ex:
-                raise BridgeInputError(f"episode.termination {e.termination_name}: raised {type(ex).__name__}: "
-                                       f"{ex}") from None
-        return bool(e.end_topic) and self.end_latest is not None and self.end_latest[0] and \
-            self.end_latest[1] >= started
+                raise BridgeInputError(
+                    f"episode.termination {e.termination_name}: raised {type(ex).__name__}: {ex}"
+                ) from None
+        return (
+            bool(e.end_topic) and self.end_latest is not None and self.end_latest[0] and self.end_latest[1] >= started
+        )
 
     def complete(self, cur: _Pending, next_obs: np.ndarray, now: float, out: Step) -> bool:
         """The step under way ends with `next_obs`. True: no next step now (a reset, the end)."""
@@ -402,30 +441,59 @@ class Bridge:
         self.episode_return += r
         self.episode_delayed += paid
         if not evaluation:
-            t = Transition(self.transition_seq, self.actor_id, self.episode_id, self.episode_step - 1, cur.version,
-                           self.cfg.task, obs, action, paid, r, next_obs, terminated, truncated)
+            t = Transition(
+                self.transition_seq,
+                self.actor_id,
+                self.episode_id,
+                self.episode_step - 1,
+                cur.version,
+                self.cfg.task,
+                obs,
+                action,
+                paid,
+                r,
+                next_obs,
+                terminated,
+                truncated,
+            )
             self.transition_seq += 1
             self.env_step += 1
             self.stats.transitions += 1
             if self.sender.add(t.seq, t):
                 out.publish.append(t)
-            if evaluation_due(self.env_step, self.total_steps, self.eval_interval, self.eval_episodes) and \
-                    self.env_step > self.scheduled:
+            if (
+                evaluation_due(self.env_step, self.total_steps, self.eval_interval, self.eval_episodes)
+                and self.env_step > self.scheduled
+            ):
                 self.scheduled = self.env_step
                 self.eval_queue.append(self.env_step)
         budget = not evaluation and self.env_step >= self.total_steps
         if not (terminated or truncated or budget):
             return False
         if terminated or truncated:
-            out.episode = EpisodeRecord(self.actor_id, self.episode_id, self.env_step, evaluation, cur.version,
-                                        self.episode_return, self.episode_delayed, self.episode_step)
+            out.episode = EpisodeRecord(
+                self.actor_id,
+                self.episode_id,
+                self.env_step,
+                evaluation,
+                cur.version,
+                self.episode_return,
+                self.episode_delayed,
+                self.episode_step,
+            )
         if evaluation:
             self.eval_version = max(self.eval_version, cur.version)
         if evaluation and (terminated or truncated):
             self.eval_returns.append(self.episode_return)
             if len(self.eval_returns) >= self.eval_episodes:
-                out.evaluation = EvaluationRecord(self.cfg.task, self.algorithm, self.seed, self.eval_label,
-                                                  self.eval_version, list(self.eval_returns))
+                out.evaluation = EvaluationRecord(
+                    self.cfg.task,
+                    self.algorithm,
+                    self.seed,
+                    self.eval_label,
+                    self.eval_version,
+                    list(self.eval_returns),
+                )
                 self.sender.add_evaluation(self.eval_label, out.evaluation)
                 self.eval_label, self.eval_returns = None, []
         self.episode_id += 1

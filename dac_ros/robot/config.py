@@ -208,10 +208,15 @@ def parse_config(data: Any, path: str = "<yaml>", check_task: bool = True) -> Ro
 
     def number(lo: float = 0.0, strict: bool = True) -> Callable[[str, Any], float]:
         def check(name: str, v: Any) -> float:
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or (
-                    v <= lo if strict else v < lo):
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int | float)
+                or not math.isfinite(v)
+                or (v <= lo if strict else v < lo)
+            ):
                 fail(name, f"expected a finite number {'>' if strict else '>='} {lo:g}, got {_show(v)}")
             return float(v)
+
         return check
 
     def integer(lo: int) -> Callable[[str, Any], int]:
@@ -219,6 +224,7 @@ def parse_config(data: Any, path: str = "<yaml>", check_task: bool = True) -> Ro
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 fail(name, f"expected an integer >= {lo}, got {_show(v)}")
             return int(v)
+
         return check
 
     def text(name: str, v: Any) -> str:
@@ -241,12 +247,16 @@ def parse_config(data: Any, path: str = "<yaml>", check_task: bool = True) -> Ro
 
     def numbers(n: int, lo: float | None = None) -> Callable[[str, Any], tuple[float, ...]]:
         def check(name: str, v: Any) -> tuple[float, ...]:
-            if not isinstance(v, list) or len(v) != n or not all(
-                    isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v):
+            if (
+                not isinstance(v, list)
+                or len(v) != n
+                or not all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+            ):
                 fail(name, f"expected a list of {n} finite numbers (one per joint), got {_show(v)}")
             if lo is not None and any(x <= lo for x in v):
                 fail(name, f"expected every value > {lo:g}, got {_show(v)}")
             return tuple(float(x) for x in v)
+
         return check
 
     def choice(options: tuple[str, ...]) -> Callable[[str, Any], str]:
@@ -254,6 +264,7 @@ def parse_config(data: Any, path: str = "<yaml>", check_task: bool = True) -> Ro
             if v not in options:
                 fail(name, f"expected one of {', '.join(options)}, got {_show(v)}")
             return v
+
         return check
 
     def function(name: str, v: Any) -> tuple[str, Callable]:
@@ -293,8 +304,9 @@ def parse_config(data: Any, path: str = "<yaml>", check_task: bool = True) -> Ro
         if clip is not None and clip[0] >= clip[1]:
             fail(f"observation.sources[{i}].clip", f"expected [low, high] with low < high, got {list(clip)}")
         if kind == "joint_state":
-            src = Source(kind, name, s.get("field", check=choice(JOINT_FIELDS)), s.get("joints", check=names),
-                         clip=clip)
+            src = Source(
+                kind, name, s.get("field", check=choice(JOINT_FIELDS)), s.get("joints", check=names), clip=clip
+            )
         elif kind == "float64_array":
             src = Source(kind, name, size=s.get("size", check=integer(1)), clip=clip)
         else:
@@ -375,9 +387,12 @@ def check_task_sizes(cfg: RobotConfig, fail: Callable[[str, str], None]) -> None
     except ValueError as e:
         fail("task", str(e).splitlines()[0])
     if cfg.observation.size != spec.obs_dim:
-        parts = " + ".join(f"{s.width} ({s.type} {s.topic}{' ' + s.field if s.field else ''})"
-                           for s in cfg.observation.sources)
-        fail("observation.sources", f"give {cfg.observation.size} values ({parts}); {cfg.task} observations have "
-                                    f"{spec.obs_dim}")
+        parts = " + ".join(
+            f"{s.width} ({s.type} {s.topic}{' ' + s.field if s.field else ''})" for s in cfg.observation.sources
+        )
+        fail(
+            "observation.sources",
+            f"give {cfg.observation.size} values ({parts}); {cfg.task} observations have {spec.obs_dim}",
+        )
     if len(cfg.action.joints) != spec.act_dim:
         fail("action.joints", f"{len(cfg.action.joints)} joints; {cfg.task} actions have {spec.act_dim} values")

@@ -28,9 +28,13 @@ from dac_ros.robot.config import RobotConfig
 from dac_ros.types import Transition
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
-SOURCE_TYPES = {"joint_state": JOINT_STATE, "float64_array": "std_msgs/msg/Float64MultiArray",
-                "pose": "geometry_msgs/msg/PoseStamped", "twist": "geometry_msgs/msg/TwistStamped",
-                "imu": "sensor_msgs/msg/Imu"}
+SOURCE_TYPES = {
+    "joint_state": JOINT_STATE,
+    "float64_array": "std_msgs/msg/Float64MultiArray",
+    "pose": "geometry_msgs/msg/PoseStamped",
+    "twist": "geometry_msgs/msg/TwistStamped",
+    "imu": "sensor_msgs/msg/Imu",
+}
 DEMO_ACTOR = "robot_demo"
 
 
@@ -51,11 +55,19 @@ class ImportReport:
     returns: list[float] = field(default_factory=list)
 
     def lines(self) -> list[str]:
-        out = [f"{self.ticks} ticks at the bridge's rate -> {self.transitions} transitions in {self.episodes} "
-               f"trajectories" + (f" (true return {np.mean(self.returns):.1f} mean, {min(self.returns):.1f} .. "
-                                  f"{max(self.returns):.1f})" if self.returns else "")]
-        out.append(f"commands: {self.transitions - self.held} logged within their step, {self.held} held from before; "
-                   f"{self.cut} trajectories cut short by a dropped step (their last step truncated)")
+        out = [
+            f"{self.ticks} ticks at the bridge's rate -> {self.transitions} transitions in {self.episodes} "
+            f"trajectories"
+            + (
+                f" (true return {np.mean(self.returns):.1f} mean, {min(self.returns):.1f} .. {max(self.returns):.1f})"
+                if self.returns
+                else ""
+            )
+        ]
+        out.append(
+            f"commands: {self.transitions - self.held} logged within their step, {self.held} held from before; "
+            f"{self.cut} trajectories cut short by a dropped step (their last step truncated)"
+        )
         if self.dropped:
             out.append("dropped: " + ", ".join(f"{n} {why}" for why, n in self.dropped.most_common()))
         else:
@@ -85,16 +97,19 @@ def _values(kind: str, msg) -> list[float]:
     return [q.x, q.y, q.z, q.w, w.x, w.y, w.z, a.x, a.y, a.z]
 
 
-def import_robot_bag(bag: str | os.PathLike, cfg: RobotConfig, reward_delay: int = 10
-                     ) -> tuple[list[Transition], ImportReport]:
+def import_robot_bag(
+    bag: str | os.PathLike, cfg: RobotConfig, reward_delay: int = 10
+) -> tuple[list[Transition], ImportReport]:
     """The demonstration transitions of `bag` under `cfg`, and what was kept and dropped. BagError for an
     unreadable bag; RobotBagError for a declared topic the bag lacks or has with another type."""
     from dac_ros.bags import bag_info, read_messages
     from dac_ros.robot.assembly import BridgeInputError
 
     if cfg.action.interface != "forward_command":
-        raise RobotBagError(f"action.interface {cfg.action.interface}: the import reads forward commands "
-                           "(std_msgs/Float64MultiArray) only")
+        raise RobotBagError(
+            f"action.interface {cfg.action.interface}: the import reads forward commands "
+            "(std_msgs/Float64MultiArray) only"
+        )
     wanted = {s.topic: SOURCE_TYPES[s.type] for s in cfg.observation.sources}
     wanted[cfg.action.topic] = "std_msgs/msg/Float64MultiArray"
     if cfg.reward.topic:
@@ -109,8 +124,10 @@ def import_robot_bag(bag: str | os.PathLike, cfg: RobotConfig, reward_delay: int
         if topic not in have:
             if topic in optional:
                 continue
-            raise RobotBagError(f"{bag}: no topic {topic} (the robot config reads {type_name} there; the bag has "
-                               f"{', '.join(sorted(have)) or 'none'})")
+            raise RobotBagError(
+                f"{bag}: no topic {topic} (the robot config reads {type_name} there; the bag has "
+                f"{', '.join(sorted(have)) or 'none'})"
+            )
         if have[topic] != type_name:
             raise RobotBagError(f"{bag}: topic {topic} is {have[topic]}; the robot config reads {type_name} there")
     kinds = cfg.observation.topics
@@ -240,8 +257,23 @@ def import_robot_bag(bag: str | os.PathLike, cfg: RobotConfig, reward_delay: int
             r = 0.0 if r is None else float(r)
         truncated = not terminated and step + 1 >= cfg.episode.max_steps
         paid = delay.step(r, terminated, truncated)
-        transitions.append(Transition(len(transitions), DEMO_ACTOR, episode, step, 0, cfg.task, obs, action, paid, r,
-                                      next_obs, terminated, truncated))
+        transitions.append(
+            Transition(
+                len(transitions),
+                DEMO_ACTOR,
+                episode,
+                step,
+                0,
+                cfg.task,
+                obs,
+                action,
+                paid,
+                r,
+                next_obs,
+                terminated,
+                truncated,
+            )
+        )
         report.held += int(held)
         step += 1
         ret += r

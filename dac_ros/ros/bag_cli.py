@@ -62,6 +62,7 @@ def _err(prog: str, msg: str) -> int:
 
 # ---- info ------------------------------------------------------------------------------------------------
 
+
 def _check(bag: str, task: str | None) -> dict:
     """bag_info (every bad bag raises), and with `task` the demonstrations' task and dims checked."""
     info = bags.bag_info(bag)
@@ -83,6 +84,7 @@ def cmd_info(a, prog: str) -> int:
 
 
 # ---- play ------------------------------------------------------------------------------------------------
+
 
 def _parse_remaps(remaps: list[str]) -> dict[str, str]:
     out = {}
@@ -133,15 +135,19 @@ def cmd_play(a, prog: str) -> int:
                 return _err(prog, f"{a.bag}: {topic}: {e}")
             publishers[topic] = node.create_publisher(cls, remaps.get(topic, topic), player_qos(counts[topic]))
         status_pub = node.create_publisher(Status, dac_topics.STATUS, dac_topics.STATUS_QOS)
-        log.info(f"playing {info['message_count']} messages from {a.bag} on "
-                 f"{sorted(remaps.get(t, t) for t in publishers)} (domain {node.context.get_domain_id()})")
+        log.info(
+            f"playing {info['message_count']} messages from {a.bag} on "
+            f"{sorted(remaps.get(t, t) for t in publishers)} (domain {node.context.get_domain_id()})"
+        )
         if a.wait_for_subscribers > 0:
             log.info(f"waiting for {a.wait_for_subscribers} subscriber(s) on {sorted(publishers)}")
             deadline = time.monotonic() + a.wait_timeout if a.wait_timeout > 0 else float("inf")
             while not stop and min(p.get_subscription_count() for p in publishers.values()) < a.wait_for_subscribers:
                 if time.monotonic() > deadline:
-                    return _err(prog, f"no {a.wait_for_subscribers} subscriber(s) on {sorted(publishers)} within "
-                                      f"{a.wait_timeout} s")
+                    return _err(
+                        prog,
+                        f"no {a.wait_for_subscribers} subscriber(s) on {sorted(publishers)} within {a.wait_timeout} s",
+                    )
                 rclpy.spin_once(node, timeout_sec=0.05)
         passes = 0
         while not stop:
@@ -150,11 +156,21 @@ def cmd_play(a, prog: str) -> int:
                 break
             for p in publishers.values():  # reliable: wait until the matched subscribers have everything
                 p.wait_for_all_acked(Duration(seconds=a.ack_timeout))
-            status_pub.publish(Status(node=a.node_name, state=dac_topics.DEMOS_DONE_STATE, received=published,
-                                      accepted=demos, demo_size=demos, last_seq=last_seq))
+            status_pub.publish(
+                Status(
+                    node=a.node_name,
+                    state=dac_topics.DEMOS_DONE_STATE,
+                    received=published,
+                    accepted=demos,
+                    demo_size=demos,
+                    last_seq=last_seq,
+                )
+            )
             passes += 1
-            log.info(f"published {published} messages ({demos} demonstration transitions) from {a.bag}; "
-                     f"end marker on {dac_topics.STATUS}")
+            log.info(
+                f"published {published} messages ({demos} demonstration transitions) from {a.bag}; "
+                f"end marker on {dac_topics.STATUS}"
+            )
             if not a.loop:
                 break
         status_pub.wait_for_all_acked(Duration(seconds=a.ack_timeout))
@@ -195,6 +211,7 @@ def _play_once(a, topics: dict[str, str], publishers: dict, start_ns: int, stop:
 
 # ---- record ----------------------------------------------------------------------------------------------
 
+
 def cmd_record(a, prog: str) -> int:
     if not a.topics and not a.all:
         return _err(prog, "name the topics to record, or --all")
@@ -233,6 +250,7 @@ def cmd_record(a, prog: str) -> int:
             state["n"] += 1
             if limit is not None and state["n"] >= limit:
                 stop.event.set()
+
         return on_message
 
     def discover() -> None:
@@ -242,8 +260,11 @@ def cmd_record(a, prog: str) -> int:
                 continue
             if a.all and topic in ("/rosout", "/parameter_events"):
                 continue
-            pubs = [p for p in node.get_publishers_info_by_topic(topic)
-                    if f"{p.node_namespace.rstrip('/')}/{p.node_name}" not in own]
+            pubs = [
+                p
+                for p in node.get_publishers_info_by_topic(topic)
+                if f"{p.node_namespace.rstrip('/')}/{p.node_name}" not in own
+            ]
             if not pubs:
                 continue
             type_name = types[0]
@@ -256,8 +277,7 @@ def cmd_record(a, prog: str) -> int:
                 continue
             qos = recorder_qos([p.qos_profile for p in pubs])
             subscriptions[topic] = node.create_subscription(cls, topic, callback_for(topic), qos, raw=True)
-            log.info(f"recording {topic} ({type_name}, {qos.reliability.name.lower()}, "
-                     f"{qos.durability.name.lower()})")
+            log.info(f"recording {topic} ({type_name}, {qos.reliability.name.lower()}, {qos.durability.name.lower()})")
 
     t_start = time.monotonic()
     next_discovery = 0.0
@@ -278,12 +298,16 @@ def cmd_record(a, prog: str) -> int:
         rclpy.try_shutdown()
     missing = sorted(set(a.topics) - set(subscriptions))
     why = f" (stopped by {stop.signal})" if stop.signal else ""
-    print(f"{prog}: recorded {writer.message_count} messages on {len(subscriptions)} topic(s) to {out}{why}"
-          + (f"; never saw a publisher on {missing}" if missing else ""), file=sys.stderr)
+    print(
+        f"{prog}: recorded {writer.message_count} messages on {len(subscriptions)} topic(s) to {out}{why}"
+        + (f"; never saw a publisher on {missing}" if missing else ""),
+        file=sys.stderr,
+    )
     return 0
 
 
 # ---- import ----------------------------------------------------------------------------------------------
+
 
 def cmd_import(a, prog: str) -> int:
     """A bag of the robot's own topics -> a demonstration bag (dac_ros.robot.importer); a bad robot YAML is a bad
@@ -302,10 +326,20 @@ def cmd_import(a, prog: str) -> int:
             print(f"import: {line}", flush=True)
         if not transitions:
             return _err(prog, f"{a.bag}: no step could be aligned (see the dropped counts above)")
-        out = bags.write_demonstration_bag(a.output, transitions, {
-            "task": cfg.task, "recorder": "dac-bag import", "source_bag": str(a.bag), "robot_config": str(a.robot),
-            "rate_hz": cfg.rate_hz, "reward_delay": cfg.reward.delay or a.reward_delay,
-            "dropped": dict(report.dropped)}, step_period_ns=int(round(cfg.period * 1e9)))
+        out = bags.write_demonstration_bag(
+            a.output,
+            transitions,
+            {
+                "task": cfg.task,
+                "recorder": "dac-bag import",
+                "source_bag": str(a.bag),
+                "robot_config": str(a.robot),
+                "rate_hz": cfg.rate_hz,
+                "reward_delay": cfg.reward.delay or a.reward_delay,
+                "dropped": dict(report.dropped),
+            },
+            step_period_ns=int(round(cfg.period * 1e9)),
+        )
     except (bags.BagError, RobotBagError, FileExistsError) as e:
         return _err(prog, str(e))
     print(f"import: wrote {out} ({len(transitions)} transitions of {cfg.task})", flush=True)
@@ -313,6 +347,7 @@ def cmd_import(a, prog: str) -> int:
 
 
 # ---- entry point -----------------------------------------------------------------------------------------
+
 
 def build_parser(prog: str = "dac-bag") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -331,14 +366,34 @@ def build_parser(prog: str = "dac-bag") -> argparse.ArgumentParser:
     play.add_argument("--start-offset", type=float, default=0.0, metavar="S", help="skip the first S seconds")
     play.add_argument("--topics", nargs="+", default=[], help="play only these topics")
     play.add_argument("--task", help="refuse to play unless the demonstrations are for this task (name and dims)")
-    play.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
-                      help="before publishing, wait until every played topic has N subscribers")
-    play.add_argument("--wait-timeout", type=float, default=0.0, metavar="S",
-                      help="give up waiting for subscribers after S seconds (0: wait forever)")
-    play.add_argument("--linger", type=float, default=0.0, metavar="S",
-                      help="stay alive S seconds after the end marker so late transient_local subscribers get all")
-    play.add_argument("--ack-timeout", type=float, default=10.0, metavar="S",
-                      help="wait up to S seconds for matched reliable subscribers to acknowledge each pass")
+    play.add_argument(
+        "--wait-for-subscribers",
+        type=int,
+        default=0,
+        metavar="N",
+        help="before publishing, wait until every played topic has N subscribers",
+    )
+    play.add_argument(
+        "--wait-timeout",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="give up waiting for subscribers after S seconds (0: wait forever)",
+    )
+    play.add_argument(
+        "--linger",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="stay alive S seconds after the end marker so late transient_local subscribers get all",
+    )
+    play.add_argument(
+        "--ack-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="wait up to S seconds for matched reliable subscribers to acknowledge each pass",
+    )
     play.add_argument("--node-name", default=PLAYER_NODE)
 
     rec = sub.add_parser("record", help="record live topics into a new bag")
@@ -347,16 +402,26 @@ def build_parser(prog: str = "dac-bag") -> argparse.ArgumentParser:
     rec.add_argument("-o", "--output", default="", help="bag directory to create (default rosbag2_<date>-<time>)")
     rec.add_argument("--max-messages", type=int, default=0, metavar="N", help="stop after N messages (0: no limit)")
     rec.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0: no limit)")
-    rec.add_argument("--custom-data", nargs="*", default=[], metavar="KEY=VALUE",
-                     help="custom_data entries for metadata.yaml (e.g. task=Hopper-v5)")
+    rec.add_argument(
+        "--custom-data",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="custom_data entries for metadata.yaml (e.g. task=Hopper-v5)",
+    )
     rec.add_argument("--node-name", default="bag_recorder")
 
     imp = sub.add_parser("import", help="turn a bag of a robot's standard topics into demonstrations")
     imp.add_argument("bag", help="bag of the robot's topics (ros2 bag record of JointState, commands, reward, ...)")
     imp.add_argument("--robot", required=True, help="the robot YAML of the bridge (docs/robot.md)")
     imp.add_argument("-o", "--output", required=True, help="demonstration bag directory to create")
-    imp.add_argument("--reward-delay", type=int, default=10, metavar="N",
-                     help="the delayed-reward window when the YAML's reward.delay is not set (the run's reward_delay)")
+    imp.add_argument(
+        "--reward-delay",
+        type=int,
+        default=10,
+        metavar="N",
+        help="the delayed-reward window when the YAML's reward.delay is not set (the run's reward_delay)",
+    )
     return p
 
 

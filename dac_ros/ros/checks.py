@@ -38,8 +38,13 @@ class Counters:
         if kind not in KINDS:
             raise ValueError(f"unknown rejection kind {kind!r}")
         self.rejected += 1
-        attr = {"shape": "rejected_shape", "nonfinite": "rejected_nonfinite", "task": "rejected_task",
-                "duplicate": "duplicates", "peer": "rejected_peer"}.get(kind)
+        attr = {
+            "shape": "rejected_shape",
+            "nonfinite": "rejected_nonfinite",
+            "task": "rejected_task",
+            "duplicate": "duplicates",
+            "peer": "rejected_peer",
+        }.get(kind)
         if attr:
             setattr(self, attr, getattr(self, attr) + 1)
         self.last_error = reason
@@ -74,15 +79,14 @@ def check_vector(name: str, values: np.ndarray, dim: int) -> tuple[str, str] | N
     return ("nonfinite", f"non-finite {bad}") if bad else None
 
 
-
-
 class TransitionChecker:
     """Validates transitions (task, dims, finite values) and tracks each actor's sequence numbers:
     a seq at or below the last accepted one is a duplicate (rejected), a jump is a gap (counted, accepted),
     a jump beyond SEQ_WINDOW is refused (a forged or broken peer)."""
 
-    def __init__(self, task: str, obs_dim: int, act_dim: int, what: str = "transition",
-                 counters: Counters | None = None):
+    def __init__(
+        self, task: str, obs_dim: int, act_dim: int, what: str = "transition", counters: Counters | None = None
+    ):
         self.task, self.obs_dim, self.act_dim, self.what = task, obs_dim, act_dim, what
         self.counters = counters if counters is not None else Counters()
         self.last_seq: dict[str, int] = {}
@@ -97,8 +101,11 @@ class TransitionChecker:
         if t.task != self.task:
             problem = "task", f"task {t.task!r}, this learner trains {self.task!r}"
         else:
-            for name, values, dim in (("obs", t.obs, self.obs_dim), ("action", t.action, self.act_dim),
-                                      ("next_obs", t.next_obs, self.obs_dim)):
+            for name, values, dim in (
+                ("obs", t.obs, self.obs_dim),
+                ("action", t.action, self.act_dim),
+                ("next_obs", t.next_obs, self.obs_dim),
+            ):
                 problem = check_vector(name, values, dim)
                 if problem:
                     break
@@ -176,8 +183,9 @@ class DemoCollector:
                 self.done_reason = f"end marker: {self.expected} sent, all received"
             elif idle and self.marker_time is not None and now - self.marker_time >= self.idle_timeout and n > 0:
                 self.checker.counters.gaps += self.expected - n
-                self.done_reason = (f"end marker: {self.expected} sent, {self.expected - n} missing after "
-                                    f"{self.idle_timeout} s")
+                self.done_reason = (
+                    f"end marker: {self.expected} sent, {self.expected - n} missing after {self.idle_timeout} s"
+                )
         elif idle and n > 0:
             self.done_reason = f"nothing new for {self.idle_timeout} s"
         return bool(self.done_reason)

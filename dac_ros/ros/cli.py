@@ -90,14 +90,17 @@ def cmd_run(argv: list[str]) -> int:
     package, name, rest = argv[0], argv[1], argv[2:]
     scripts = _console_scripts(package)
     if name not in scripts:
-        print(f"ros2 run: no executable '{name}' in package '{package}' (has: {', '.join(sorted(scripts))})",
-              file=sys.stderr)
+        print(
+            f"ros2 run: no executable '{name}' in package '{package}' (has: {', '.join(sorted(scripts))})",
+            file=sys.stderr,
+        )
         return 2
     sys.argv = [name, *rest]
 
     def starting(signum, frame) -> None:  # Ctrl-C during the imports: no KeyboardInterrupt inside `import torch`
-        print(f"ros2 run: {signal.Signals(signum).name} while {name} was starting; stopped", file=sys.stderr,
-              flush=True)
+        print(
+            f"ros2 run: {signal.Signals(signum).name} while {name} was starting; stopped", file=sys.stderr, flush=True
+        )
         sys.stdout.flush()
         os._exit(0)
 
@@ -132,10 +135,11 @@ def cmd_pkg(argv: list[str]) -> int:
     return 0
 
 
-FULL_ROS2 = ("needs a full ROS 2 install (ros2cli: apt install ros-jazzy-ros2cli, then source "
-             "/opt/ros/jazzy/setup.bash); this venv's ros2 shim has: " + ", ".join(["run", "launch", "bag", "topic",
-                                                                                     "node", "param", "interface",
-                                                                                     "pkg"]))
+FULL_ROS2 = (
+    "needs a full ROS 2 install (ros2cli: apt install ros-jazzy-ros2cli, then source "
+    "/opt/ros/jazzy/setup.bash); this venv's ros2 shim has: "
+    + ", ".join(["run", "launch", "bag", "topic", "node", "param", "interface", "pkg"])
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -180,8 +184,12 @@ def cmd_node(argv: list[str]) -> int:
     p = _Parser(prog="ros2 node")
     sub = p.add_subparsers(dest="verb", required=True)
     ls = sub.add_parser("list")
-    ls.add_argument("--wait", type=float, default=3.0, help="seconds of discovery at most: until a node is seen, "
-                    "then 0.5 s more (default 3.0)")
+    ls.add_argument(
+        "--wait",
+        type=float,
+        default=3.0,
+        help="seconds of discovery at most: until a node is seen, then 0.5 s more (default 3.0)",
+    )
     a = p.parse_args(argv)
     with _Graph("ros2_node") as g:
         g.spin(a.wait, lambda: len(g.node.get_node_names_and_namespaces()) > 1)
@@ -212,8 +220,11 @@ def cmd_param(argv: list[str]) -> int:
         client = g.node.create_client(srv_type, f"{node}/{srv}")
         g.spin(a.timeout, client.service_is_ready)
         if not client.service_is_ready():
-            print(f"ros2 param {a.verb}: node {node} not found (no {node}/{srv} service within {a.timeout:g} s; "
-                  "is ROS_DOMAIN_ID the node's?)", file=sys.stderr)
+            print(
+                f"ros2 param {a.verb}: node {node} not found (no {node}/{srv} service within {a.timeout:g} s; "
+                "is ROS_DOMAIN_ID the node's?)",
+                file=sys.stderr,
+            )
             return 1
         request = srv_type.Request()
         if a.verb == "get":
@@ -259,12 +270,14 @@ def cmd_topic(argv: list[str]) -> int:
     info = sub.add_parser("info")
     info.add_argument("topic")
     info.add_argument("-v", "--verbose", action="store_true", help="each endpoint's node and QoS")
-    info.add_argument("--wait", type=float, default=3.0, help="seconds of discovery at most, until an endpoint is "
-                      "seen (default 3.0)")
+    info.add_argument(
+        "--wait", type=float, default=3.0, help="seconds of discovery at most, until an endpoint is seen (default 3.0)"
+    )
     hz = sub.add_parser("hz")
     hz.add_argument("topic")
-    hz.add_argument("--window", "-w", type=int, default=10000, help="messages the rate is averaged over "
-                    "(default 10000)")
+    hz.add_argument(
+        "--window", "-w", type=int, default=10000, help="messages the rate is averaged over (default 10000)"
+    )
     hz.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (default 0: at Ctrl-C)")
     ls = sub.add_parser("list")
     ls.add_argument("-t", "--show-types", action="store_true")
@@ -348,8 +361,10 @@ def topic_info(a) -> int:
             if a.verbose:
                 for e in endpoints:
                     q = e.qos_profile
-                    print(f"  node {e.node_namespace.rstrip('/')}/{e.node_name}: {q.reliability.name}, "
-                          f"{q.durability.name}")  # discovery carries no history or depth
+                    print(
+                        f"  node {e.node_namespace.rstrip('/')}/{e.node_name}: {q.reliability.name}, "
+                        f"{q.durability.name}"
+                    )  # discovery carries no history or depth
     return 0
 
 
@@ -367,8 +382,9 @@ def topic_hz(a) -> int:
         pkg, ns, cls = type_name.split("/")
         msg_cls = getattr(_importlib.import_module(f"{pkg}.{ns}"), cls)
         times: deque[float] = deque(maxlen=max(2, a.window))
-        g.node.create_subscription(msg_cls, a.topic, lambda m: times.append(time.monotonic()),
-                                   topics.QOS.get(a.topic, topics.STEP_QOS))
+        g.node.create_subscription(
+            msg_cls, a.topic, lambda m: times.append(time.monotonic()), topics.QOS.get(a.topic, topics.STEP_QOS)
+        )
         start = shown = time.monotonic()
         while a.duration <= 0 or time.monotonic() - start < a.duration:
             g.spin(0.1)
@@ -377,8 +393,11 @@ def topic_hz(a) -> int:
                 if len(times) >= 2:
                     gaps = [t1 - t0 for t0, t1 in zip(times, list(times)[1:])]
                     mean = sum(gaps) / len(gaps)
-                    print(f"average rate: {1.0 / mean:.3f}\n\tmin: {min(gaps):.3f}s max: {max(gaps):.3f}s "
-                          f"window: {len(times)}", flush=True)
+                    print(
+                        f"average rate: {1.0 / mean:.3f}\n\tmin: {min(gaps):.3f}s max: {max(gaps):.3f}s "
+                        f"window: {len(times)}",
+                        flush=True,
+                    )
                 else:
                     print("no new messages", flush=True)
     return 0
@@ -410,8 +429,16 @@ def _exit_code(result) -> int:
     return result if isinstance(result, int) else 0
 
 
-COMMANDS = {"run": cmd_run, "launch": cmd_launch, "bag": cmd_bag, "topic": cmd_topic, "node": cmd_node,
-            "param": cmd_param, "interface": cmd_interface, "pkg": cmd_pkg}
+COMMANDS = {
+    "run": cmd_run,
+    "launch": cmd_launch,
+    "bag": cmd_bag,
+    "topic": cmd_topic,
+    "node": cmd_node,
+    "param": cmd_param,
+    "interface": cmd_interface,
+    "pkg": cmd_pkg,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

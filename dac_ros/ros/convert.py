@@ -10,9 +10,9 @@ from typing import Any
 import numpy as np
 from dac_msgs import msg as dac_msgs
 
-from dac_ros.evaluation import EpisodeRecord, EvaluationRecord
 from dac_ros.ros.checks import Counters
-from dac_ros.simloop import ActRequest
+from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord
+from dac_ros.run.simloop import ActRequest
 from dac_ros.types import TRANSITION_WIRE, Transition
 from dac_ros.weights import PolicyWeights
 
@@ -32,8 +32,15 @@ def np32(values) -> np.ndarray:
 
 
 # ---- Transition -------------------------------------------------------------------------------------
-_TO_MSG: dict[str, Callable[[Any], Any]] = {"float32[]": f32, "uint64": int, "int64": int, "uint32": int,
-                                            "string": str, "float32": float, "bool": bool}
+_TO_MSG: dict[str, Callable[[Any], Any]] = {
+    "float32[]": f32,
+    "uint64": int,
+    "int64": int,
+    "uint32": int,
+    "string": str,
+    "float32": float,
+    "bool": bool,
+}
 _FROM_MSG: dict[str, Callable[[Any], Any]] = {**_TO_MSG, "float32[]": np32}
 
 
@@ -50,9 +57,16 @@ def msg_to_transition(m: dac_msgs.Transition) -> Transition:
 # ---- Observation / Action ---------------------------------------------------------------------------
 def request_to_msg(req: ActRequest, actor_id: str, min_policy_version: int = 0) -> dac_msgs.Observation:
     return dac_msgs.Observation(
-        seq=int(req.seq), actor_id=actor_id, episode_id=int(req.episode_id), step=int(req.step),
-        env_step=int(req.env_step), min_policy_version=int(min_policy_version), evaluation=bool(req.evaluation),
-        warmup=bool(req.warmup), obs=f32(req.obs))
+        seq=int(req.seq),
+        actor_id=actor_id,
+        episode_id=int(req.episode_id),
+        step=int(req.step),
+        env_step=int(req.env_step),
+        min_policy_version=int(min_policy_version),
+        evaluation=bool(req.evaluation),
+        warmup=bool(req.warmup),
+        obs=f32(req.obs),
+    )
 
 
 def msg_to_request(m: dac_msgs.Observation) -> ActRequest:
@@ -61,75 +75,175 @@ def msg_to_request(m: dac_msgs.Observation) -> ActRequest:
 
 def action_msg(obs: dac_msgs.Observation, actor_id: str, action: np.ndarray, policy_version: int) -> dac_msgs.Action:
     """The Action answering `obs`."""
-    return dac_msgs.Action(seq=obs.seq, actor_id=actor_id, episode_id=obs.episode_id,
-                           policy_version=int(policy_version), deterministic=bool(obs.evaluation),
-                           action=f32(action))
+    return dac_msgs.Action(
+        seq=obs.seq,
+        actor_id=actor_id,
+        episode_id=obs.episode_id,
+        policy_version=int(policy_version),
+        deterministic=bool(obs.evaluation),
+        action=f32(action),
+    )
 
 
 # ---- PolicyWeights ----------------------------------------------------------------------------------
 def weights_to_msg(w: PolicyWeights) -> dac_msgs.PolicyWeights:
-    return dac_msgs.PolicyWeights(version=int(w.version), algorithm=w.algorithm, task=w.task,
-                                  obs_dim=int(w.obs_dim), act_dim=int(w.act_dim), layout=w.layout, data=f32(w.data),
-                                  update_step=int(w.update_step), run_id=w.run_id, incarnation=int(w.incarnation))
+    return dac_msgs.PolicyWeights(
+        version=int(w.version),
+        algorithm=w.algorithm,
+        task=w.task,
+        obs_dim=int(w.obs_dim),
+        act_dim=int(w.act_dim),
+        layout=w.layout,
+        data=f32(w.data),
+        update_step=int(w.update_step),
+        run_id=w.run_id,
+        incarnation=int(w.incarnation),
+    )
 
 
 def msg_to_weights(m: dac_msgs.PolicyWeights) -> PolicyWeights:
-    return PolicyWeights(m.version, m.algorithm, m.task, m.obs_dim, m.act_dim, m.layout, np32(m.data), m.update_step,
-                         m.run_id, m.incarnation)
+    return PolicyWeights(
+        m.version,
+        m.algorithm,
+        m.task,
+        m.obs_dim,
+        m.act_dim,
+        m.layout,
+        np32(m.data),
+        m.update_step,
+        m.run_id,
+        m.incarnation,
+    )
 
 
 # ---- results ----------------------------------------------------------------------------------------
 def episode_to_msg(e: EpisodeRecord) -> dac_msgs.EpisodeResult:
     return dac_msgs.EpisodeResult(
-        actor_id=e.actor_id, episode_id=int(e.episode_id), env_step=int(e.env_step), evaluation=bool(e.evaluation),
-        policy_version=int(e.policy_version), true_return=float(e.true_return),
-        delayed_return=float(e.delayed_return), length=int(e.length))
+        actor_id=e.actor_id,
+        episode_id=int(e.episode_id),
+        env_step=int(e.env_step),
+        evaluation=bool(e.evaluation),
+        policy_version=int(e.policy_version),
+        true_return=float(e.true_return),
+        delayed_return=float(e.delayed_return),
+        length=int(e.length),
+    )
 
 
 def msg_to_episode(m: dac_msgs.EpisodeResult) -> EpisodeRecord:
-    return EpisodeRecord(m.actor_id, m.episode_id, m.env_step, bool(m.evaluation), m.policy_version,
-                         m.true_return, m.delayed_return, m.length)
+    return EpisodeRecord(
+        m.actor_id,
+        m.episode_id,
+        m.env_step,
+        bool(m.evaluation),
+        m.policy_version,
+        m.true_return,
+        m.delayed_return,
+        m.length,
+    )
 
 
 def evaluation_to_msg(e: EvaluationRecord) -> dac_msgs.EvaluationResult:
-    return dac_msgs.EvaluationResult(task=e.task, algorithm=e.algorithm, seed=int(e.seed), env_step=int(e.env_step),
-                                     policy_version=int(e.policy_version), returns=f64(e.returns),
-                                     mean_return=e.mean_return, std_return=e.std_return)
+    return dac_msgs.EvaluationResult(
+        task=e.task,
+        algorithm=e.algorithm,
+        seed=int(e.seed),
+        env_step=int(e.env_step),
+        policy_version=int(e.policy_version),
+        returns=f64(e.returns),
+        mean_return=e.mean_return,
+        std_return=e.std_return,
+    )
 
 
 def msg_to_evaluation(m: dac_msgs.EvaluationResult, commit: str = "") -> EvaluationRecord:
-    return EvaluationRecord(m.task, m.algorithm, m.seed, m.env_step, m.policy_version,
-                            np.array(m.returns, dtype=np.float64).tolist(), commit)
+    return EvaluationRecord(
+        m.task,
+        m.algorithm,
+        m.seed,
+        m.env_step,
+        m.policy_version,
+        np.array(m.returns, dtype=np.float64).tolist(),
+        commit,
+    )
 
 
 # ---- acks and status --------------------------------------------------------------------------------
-def ack_msg(actor_id: str, seq: int, env_step: int, update_step: int, policy_version: int, run_id: str = "",
-            incarnation: int = 0, next_seq: int | None = None, durable_seq: int = -1, durable_eval_step: int = -1,
-            nack: bool = False) -> dac_msgs.TrainerAck:
+def ack_msg(
+    actor_id: str,
+    seq: int,
+    env_step: int,
+    update_step: int,
+    policy_version: int,
+    run_id: str = "",
+    incarnation: int = 0,
+    next_seq: int | None = None,
+    durable_seq: int = -1,
+    durable_eval_step: int = -1,
+    nack: bool = False,
+) -> dac_msgs.TrainerAck:
     """The learner's ack of transition `seq` (next_seq: seq + 1 unless given), or with `nack` its position."""
-    return dac_msgs.TrainerAck(run_id=run_id, incarnation=int(incarnation), actor_id=actor_id, seq=int(max(seq, 0)),
-                               nack=bool(nack), next_seq=int(min(seq + 1, 2**63 - 1) if next_seq is None else next_seq),
-                               durable_seq=int(durable_seq), durable_eval_step=int(durable_eval_step),
-                               env_step=int(env_step), update_step=int(update_step),
-                               policy_version=int(policy_version))
+    return dac_msgs.TrainerAck(
+        run_id=run_id,
+        incarnation=int(incarnation),
+        actor_id=actor_id,
+        seq=int(max(seq, 0)),
+        nack=bool(nack),
+        next_seq=int(min(seq + 1, 2**63 - 1) if next_seq is None else next_seq),
+        durable_seq=int(durable_seq),
+        durable_eval_step=int(durable_eval_step),
+        env_step=int(env_step),
+        update_step=int(update_step),
+        policy_version=int(policy_version),
+    )
 
 
-def status_msg(node: str, state: str, counters: Counters, env_step: int = 0, update_step: int = 0,
-               policy_version: int = 0, replay_size: int = 0, demo_size: int = 0, run_id: str = "",
-               incarnation: int = 0) -> dac_msgs.Status:
+def status_msg(
+    node: str,
+    state: str,
+    counters: Counters,
+    env_step: int = 0,
+    update_step: int = 0,
+    policy_version: int = 0,
+    replay_size: int = 0,
+    demo_size: int = 0,
+    run_id: str = "",
+    incarnation: int = 0,
+) -> dac_msgs.Status:
     c = counters
     return dac_msgs.Status(
-        node=node, run_id=run_id, incarnation=int(incarnation), state=state, env_step=int(env_step),
+        node=node,
+        run_id=run_id,
+        incarnation=int(incarnation),
+        state=state,
+        env_step=int(env_step),
         update_step=int(update_step),
-        policy_version=int(policy_version), replay_size=int(replay_size), demo_size=int(demo_size),
-        received=c.received, accepted=c.accepted, rejected=c.rejected, rejected_shape=c.rejected_shape,
-        rejected_nonfinite=c.rejected_nonfinite, rejected_task=c.rejected_task, duplicates=c.duplicates,
-        rejected_peer=c.rejected_peer, gaps=c.gaps, last_seq=c.last_seq, last_error=c.last_error[:1000])
+        policy_version=int(policy_version),
+        replay_size=int(replay_size),
+        demo_size=int(demo_size),
+        received=c.received,
+        accepted=c.accepted,
+        rejected=c.rejected,
+        rejected_shape=c.rejected_shape,
+        rejected_nonfinite=c.rejected_nonfinite,
+        rejected_task=c.rejected_task,
+        duplicates=c.duplicates,
+        rejected_peer=c.rejected_peer,
+        gaps=c.gaps,
+        last_seq=c.last_seq,
+        last_error=c.last_error[:1000],
+    )
 
 
 # ---- TransitionBatch (columnar) ---------------------------------------------------------------------
-_COLUMN_DTYPE: dict[str, Any] = {"uint64": np.uint64, "int64": np.int64, "uint32": np.uint32, "float32": np.float32,
-                                 "bool": np.bool_, "float32[]": np.float32}
+_COLUMN_DTYPE: dict[str, Any] = {
+    "uint64": np.uint64,
+    "int64": np.int64,
+    "uint32": np.uint32,
+    "float32": np.float32,
+    "bool": np.bool_,
+    "float32[]": np.float32,
+}
 _COLUMN_CODE = {"uint64": "Q", "int64": "q", "uint32": "I", "float32": "f", "float32[]": "f"}
 _PY: dict[str, Callable[[Any], Any]] = {"uint64": int, "int64": int, "uint32": int, "float32": float, "bool": bool}
 
@@ -146,8 +260,9 @@ def transitions_to_batch(ms: list[dac_msgs.Transition]) -> dac_msgs.TransitionBa
         elif kind == "bool":
             cols[name] = [bool(v) for v in values]
         elif kind == "float32[]":
-            cols[name] = array.array("f", b"".join(v.tobytes() if isinstance(v, array.array) else f32(v).tobytes()
-                                                   for v in values))
+            cols[name] = array.array(
+                "f", b"".join(v.tobytes() if isinstance(v, array.array) else f32(v).tobytes() for v in values)
+            )
         else:
             cols[name] = array.array(_COLUMN_CODE[kind], values)
     return dac_msgs.TransitionBatch(**cols)

@@ -35,32 +35,51 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dac_ros.config import TASKS, TEST_TASKS, RerunConfig, is_user_task, rerun_param, set_task_config, user_task
+from dac_ros.config import RerunConfig, rerun_param, user_task
+from dac_ros.tasks import TASKS, TEST_TASKS, is_user_task, set_task_config
 
 NODES = {"learner": "learner_node", "actor": "actor_node", "sim": "sim_node"}
 """Node name -> console script, in start order (the learner first: it publishes the initial policy)."""
 LAUNCH_ARG_DOCS: dict[str, tuple[str, str]] = {
-    "run_id": ("<task>_<algorithm>_s<seed>_<date>-<time>",
-               "id of the run; the default gets -2, -3, ... while that folder exists"),
-    "output": ("runs/<run_id>", "results.csv, checkpoints/, logs/<node>.log, launch.json (one launcher at a time: "
-                                "a second one for the same folder is refused)"),
-    "domain_id": ("$ROS_DOMAIN_ID, else a free one", "ROS_DOMAIN_ID of the run, first trying the one derived from "
-                                                     "run_id; refused when another run on this host holds it"),
-    "discovery": ("$ROS_AUTOMATIC_DISCOVERY_RANGE, else localhost",
-                  "ROS_AUTOMATIC_DISCOVERY_RANGE: localhost, subnet, off or system_default"),
+    "run_id": (
+        "<task>_<algorithm>_s<seed>_<date>-<time>",
+        "id of the run; the default gets -2, -3, ... while that folder exists",
+    ),
+    "output": (
+        "runs/<run_id>",
+        "results.csv, checkpoints/, logs/<node>.log, launch.json (one launcher at a time: "
+        "a second one for the same folder is refused)",
+    ),
+    "domain_id": (
+        "$ROS_DOMAIN_ID, else a free one",
+        "ROS_DOMAIN_ID of the run, first trying the one derived from "
+        "run_id; refused when another run on this host holds it",
+    ),
+    "discovery": (
+        "$ROS_AUTOMATIC_DISCOVERY_RANGE, else localhost",
+        "ROS_AUTOMATIC_DISCOVERY_RANGE: localhost, subnet, off or system_default",
+    ),
     "peers": ("$ROS_STATIC_PEERS", "ROS_STATIC_PEERS, hosts or addresses (';' or ',' between them)"),
     "bag": ("none", "stream this demonstration bag to the learner (dac-bag play PATH) instead of demos:="),
     "params_file": ("none", "a ROS 2 parameters YAML for every node"),
     "grace": ("60", "seconds the others get once one node finished"),
     "nodes": ("learner,actor,sim", "the nodes to start"),
-    "actors": ("1", "sim/actor pairs feeding the one learner: actor, sim, then actor1, sim1, ... with -p pair:=i "
-                    "(their own observation/action topics, actor id actor<i>, seed + i * 15485863); 1..64"),
+    "actors": (
+        "1",
+        "sim/actor pairs feeding the one learner: actor, sim, then actor1, sim1, ... with -p pair:=i "
+        "(their own observation/action topics, actor id actor<i>, seed + i * 15485863); 1..64",
+    ),
     "progress": ("10", "seconds between progress lines drawn from /dac/status (0: none)"),
-    "task_config": ("<module>.yaml beside the module",
-                    "the hyperparameter YAML of a task of your own (task:=module:callable or another Gymnasium id; "
-                    "docs/tasks.md), for every node ($DAC_TASK_CONFIG)"),
-    "robot": ("none", "a robot YAML (docs/robot.md): the robot bridge takes the sim's place, free-running at the "
-                      "YAML's rate_hz, task:= from the YAML; with standin: true the stand-in robot starts too"),
+    "task_config": (
+        "<module>.yaml beside the module",
+        "the hyperparameter YAML of a task of your own (task:=module:callable or another Gymnasium id; "
+        "docs/tasks.md), for every node ($DAC_TASK_CONFIG)",
+    ),
+    "robot": (
+        "none",
+        "a robot YAML (docs/robot.md): the robot bridge takes the sim's place, free-running at the "
+        "YAML's rate_hz, task:= from the YAML; with standin: true the stand-in robot starts too",
+    ),
 }
 """The launcher's own arguments: name -> (default, what it does); `--show-args` and `--help` print this table."""
 LAUNCH_ARGS = set(LAUNCH_ARG_DOCS)
@@ -248,17 +267,21 @@ def claim_domain(explicit: int | None, preferred: int, source: str = "domain_id"
         holder = lock_holder(path)
         if holder is not None and holder in ancestors():
             return explicit, os.open(path, os.O_RDONLY)  # reserved for us by whoever started us
-        raise ValueError(f"{source} {explicit}: ROS domain in use on this host by {describe_holder(path, holder)} "
-                         f"(lock {path}); two runs in one domain disturb each other: choose another domain_id:=, "
-                         "or leave it out to get a free one")
+        raise ValueError(
+            f"{source} {explicit}: ROS domain in use on this host by {describe_holder(path, holder)} "
+            f"(lock {path}); two runs in one domain disturb each other: choose another domain_id:=, "
+            "or leave it out to get a free one"
+        )
     start = DOMAINS.index(preferred) if preferred in DOMAINS else 0
     for k in range(len(DOMAINS)):
         domain = DOMAINS[(start + k) % len(DOMAINS)]
         fd = try_lock(folder / f"{domain}.lock")
         if fd is not None:
             return domain, fd
-    raise ValueError(f"no free ROS domain in {DOMAINS.start}..{DOMAINS.stop - 1} on this host (every one is "
-                     f"claimed under {folder}); give domain_id:= explicitly")
+    raise ValueError(
+        f"no free ROS domain in {DOMAINS.start}..{DOMAINS.stop - 1} on this host (every one is "
+        f"claimed under {folder}); give domain_id:= explicitly"
+    )
 
 
 def discovery_range(launch: dict[str, str]) -> tuple[str, str]:
@@ -366,9 +389,11 @@ class Launcher:
         task, algorithm, seed = params.get("task", "Hopper-v5"), params.get("algorithm", "dac"), params.get("seed", "0")
         if "task_config" in launch:  # before any check reads the task: the nodes inherit it ($DAC_TASK_CONFIG)
             if task in TASKS or task in TEST_TASKS:
-                raise ValueError(f"task_config:={launch['task_config']}: task:={task} is a registered task "
-                                 f"(config.py); a task YAML is for a task of your own (module:callable or another "
-                                 f"Gymnasium id)")
+                raise ValueError(
+                    f"task_config:={launch['task_config']}: task:={task} is a registered task "
+                    f"(config.py); a task YAML is for a task of your own (module:callable or another "
+                    f"Gymnasium id)"
+                )
             set_task_config(launch["task_config"])
         task = task.replace(":", ".")  # (in the default run id)
         self.default_run_id = not launch.get("run_id") and not launch.get("output")
@@ -410,10 +435,17 @@ class Launcher:
         params = dict(self.given)
         params.setdefault("results", str(self.output / "results.csv"))
         task = params.get("task", "Hopper-v5")
-        if (self.robot is None and "sim" in self.wanted and is_user_task(task) and user_task(task)
-                and not _checkpointable(task)):  # (user_task: its entry point and YAML checked first)
-            raise ValueError(f"task:={task} is not a MuJoCo environment (no model, qpos or qvel): the sim node "
-                             f"snapshots and draws MuJoCo states only; train it with dac-train (docs/tasks.md)")
+        if (
+            self.robot is None
+            and "sim" in self.wanted
+            and is_user_task(task)
+            and user_task(task)
+            and not _checkpointable(task)
+        ):  # (user_task: its entry point and YAML checked first)
+            raise ValueError(
+                f"task:={task} is not a MuJoCo environment (no model, qpos or qvel): the sim node "
+                f"snapshots and draws MuJoCo states only; train it with dac-train (docs/tasks.md)"
+            )
         params.setdefault("checkpoint_dir", str(self.output / "checkpoints"))
         params.setdefault("train_stats", str(self.output / "train_stats.csv"))
         params["run_id"] = run_id
@@ -428,27 +460,72 @@ class Launcher:
         for name, value in params.items():
             ros_args += ["-p", f"{name}:={value if value else repr('')}"]  # rcl cannot parse an empty value
         self.params = params
-        self.children = [Child(n, [executable(NODES[n]), *ros_args, "-r", f"__node:={n}"])
-                         for n in NODES if n in self.wanted]
+        self.children = [
+            Child(n, [executable(NODES[n]), *ros_args, "-r", f"__node:={n}"]) for n in NODES if n in self.wanted
+        ]
         if self.robot is not None:  # the bridge in the sim's place (nodes:=...,sim selects it), the stand-in first
             self.children = [c for c in self.children if c.name != "sim"]
             if "sim" in self.wanted:
-                self.children.append(Child("bridge", [executable("robot_bridge"), *ros_args, "-p",
-                                                      f"robot:={self.launch['robot']}", "-r", "__node:=bridge"]))
+                self.children.append(
+                    Child(
+                        "bridge",
+                        [
+                            executable("robot_bridge"),
+                            *ros_args,
+                            "-p",
+                            f"robot:={self.launch['robot']}",
+                            "-r",
+                            "__node:=bridge",
+                        ],
+                    )
+                )
             if self.robot.standin is not None:
                 s = self.robot.standin
-                self.children.insert(0, Child("robot", [executable("standin_robot"), "--ros-args", "-p",
-                                                        f"task:={self.robot.task}", "-p", f"rate_hz:={s.rate_hz}", "-p",
-                                                        f"seed:={s.seed}", "-p",
-                                                        f"controller:={self.robot.action.controller}"],
-                                              essential=False))
+                self.children.insert(
+                    0,
+                    Child(
+                        "robot",
+                        [
+                            executable("standin_robot"),
+                            "--ros-args",
+                            "-p",
+                            f"task:={self.robot.task}",
+                            "-p",
+                            f"rate_hz:={s.rate_hz}",
+                            "-p",
+                            f"seed:={s.seed}",
+                            "-p",
+                            f"controller:={self.robot.action.controller}",
+                        ],
+                        essential=False,
+                    ),
+                )
         for i in range(1, self.actors):  # pairs 1..N-1 after pair 0 (actor before sim, as above)
-            self.children += [Child(f"{n}{i}", [executable(NODES[n]), *ros_args, "-p", f"pair:={i}", "-r",
-                                                f"__node:={n}{i}"]) for n in ("actor", "sim") if n in self.wanted]
+            self.children += [
+                Child(f"{n}{i}", [executable(NODES[n]), *ros_args, "-p", f"pair:={i}", "-r", f"__node:={n}{i}"])
+                for n in ("actor", "sim")
+                if n in self.wanted
+            ]
         if self.launch.get("bag"):
-            self.children.append(Child("bag_player", [executable("dac-bag"), "play", self.launch["bag"], "--rate",
-                                                      "0", "--topics", "/dac/demonstrations", "--wait-for-subscribers",
-                                                      "1", "--linger", "5"], essential=False))
+            self.children.append(
+                Child(
+                    "bag_player",
+                    [
+                        executable("dac-bag"),
+                        "play",
+                        self.launch["bag"],
+                        "--rate",
+                        "0",
+                        "--topics",
+                        "/dac/demonstrations",
+                        "--wait-for-subscribers",
+                        "1",
+                        "--linger",
+                        "5",
+                    ],
+                    essential=False,
+                )
+            )
 
     def preflight(self) -> None:
         """The cheap checks, before any lock, folder or node (dac_ros.ros.preflight): every parameter as the nodes
@@ -468,8 +545,9 @@ class Launcher:
         demos, source = (self.launch["bag"], "bag:=") if self.launch.get("bag") else (self.run.demos, "demos:=")
         if demos and "learner" in self.wanted:
             t = time.monotonic()
-            summary, self.demo_transitions = preflight.check_demos(demos, self.run.task, self.run.demo_trajectories,
-                                                                   source)
+            summary, self.demo_transitions = preflight.check_demos(
+                demos, self.run.task, self.run.demo_trajectories, source
+            )
             self.log(f"demonstrations {summary} (checked in {time.monotonic() - t:.1f} s)")
 
     def check_outputs(self) -> None:
@@ -506,15 +584,18 @@ class Launcher:
         except OSError as e:
             raise ValueError(f"output {self.output}: cannot create its lock file {lock} ({e.strerror or e})") from None
         if fd is None:
-            raise ValueError(f"output {self.output}: in use by {describe_holder(lock, lock_holder(lock))} "
-                             f"(lock {lock}); one launcher writes into a run's folder at a time: wait for it to "
-                             "end, or give another run_id:= or output:=")
+            raise ValueError(
+                f"output {self.output}: in use by {describe_holder(lock, lock_holder(lock))} "
+                f"(lock {lock}); one launcher writes into a run's folder at a time: wait for it to "
+                "end, or give another run_id:= or output:="
+            )
         self.locks.append(fd)
         explicit, source = self.explicit_domain or (None, "domain_id")
         self.domain, fd = claim_domain(explicit, self.domain, source)
         self.locks.append(fd)
-        info = json.dumps({"run_id": self.run_id, "pid": os.getpid(), "output": str(self.output),
-                           "domain_id": self.domain})
+        info = json.dumps(
+            {"run_id": self.run_id, "pid": os.getpid(), "output": str(self.output), "domain_id": self.domain}
+        )
         try:  # describe_holder's source (advisory: it names a pid that holds the lock); start() writes launch.json
             (domain_lock_dir() / f"{self.domain}.json").write_text(info)
         except OSError:
@@ -543,19 +624,39 @@ class Launcher:
     def start(self) -> None:
         logs = self.output / "logs"
         logs.mkdir(parents=True, exist_ok=True)
-        (self.output / "launch.json").write_text(json.dumps(
-            {"run_id": self.run_id, "pid": os.getpid(), "output": str(self.output), "domain_id": self.domain,
-             "discovery": self.discovery,
-             "static_peers": env_peers if (env_peers := self.env().get("ROS_STATIC_PEERS")) else "",
-             "params": self.params, "commands": {c.name: c.cmd for c in self.children}}, indent=1))
+        (self.output / "launch.json").write_text(
+            json.dumps(
+                {
+                    "run_id": self.run_id,
+                    "pid": os.getpid(),
+                    "output": str(self.output),
+                    "domain_id": self.domain,
+                    "discovery": self.discovery,
+                    "static_peers": env_peers if (env_peers := self.env().get("ROS_STATIC_PEERS")) else "",
+                    "params": self.params,
+                    "commands": {c.name: c.cmd for c in self.children},
+                },
+                indent=1,
+            )
+        )
         peers = self.env().get("ROS_STATIC_PEERS")
-        self.log(f"run {self.run_id}: ROS_DOMAIN_ID={self.domain}, output {self.output}, discovery "
-                 f"{self.discovery}" + (f", static peers {peers}" if peers else ""))
+        self.log(
+            f"run {self.run_id}: ROS_DOMAIN_ID={self.domain}, output {self.output}, discovery "
+            f"{self.discovery}" + (f", static peers {peers}" if peers else "")
+        )
         env = self.env()
         for child in self.children:
-            child.proc = subprocess.Popen(child.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-                                          start_new_session=True, text=True, bufsize=1, errors="replace",
-                                          preexec_fn=start_child)
+            child.proc = subprocess.Popen(
+                child.cmd,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                env=env,
+                start_new_session=True,
+                text=True,
+                bufsize=1,
+                errors="replace",
+                preexec_fn=start_child,
+            )
             child.reader = threading.Thread(target=self.relay, args=(child, logs / f"{child.name}.log"), daemon=True)
             child.reader.start()
             self.log(f"started {child.name} (pid {child.proc.pid})")
@@ -619,8 +720,10 @@ class Launcher:
             return code
         bad = [c.name for c in self.children if c.essential and (c.fatal or (c.code not in (0, None)))]
         if bad:
-            self.log(f"exit code 1: {', '.join(bad)} logged FATAL or a traceback, or did not stop cleanly"
-                     + (f" (after {self.stop_reason})" if interrupted else ""))
+            self.log(
+                f"exit code 1: {', '.join(bad)} logged FATAL or a traceback, or did not stop cleanly"
+                + (f" (after {self.stop_reason})" if interrupted else "")
+            )
             return 1
         return code
 
@@ -638,8 +741,9 @@ class Launcher:
                 self.log(f"{child.name} exited with {describe_exit(child.code)}")
                 if child.code != 0:
                     if not child.essential and child.name == "bag_player":
-                        reason = (f"{child.name} failed ({describe_exit(child.code)}): the learner gets no "
-                                  "demonstrations")
+                        reason = (
+                            f"{child.name} failed ({describe_exit(child.code)}): the learner gets no demonstrations"
+                        )
                     else:
                         reason = f"{child.name} died with {describe_exit(child.code)}"
                     self.show_tail(child)
@@ -682,8 +786,11 @@ class Launcher:
         for c in alive:
             if c.stop_asked_at is None:
                 c.stop_asked_at = now
-        for sig, timeout in ((signal.SIGINT, STOP_TIMEOUTS[0]), (signal.SIGTERM, STOP_TIMEOUTS[1]),
-                             (signal.SIGKILL, 5.0)):
+        for sig, timeout in (
+            (signal.SIGINT, STOP_TIMEOUTS[0]),
+            (signal.SIGTERM, STOP_TIMEOUTS[1]),
+            (signal.SIGKILL, 5.0),
+        ):
             for c in alive:
                 if c.proc.poll() is None:
                     if sig == signal.SIGINT:
@@ -702,8 +809,10 @@ class Launcher:
                 time.sleep(0.05)
             if all(c.proc.poll() is not None for c in alive):
                 break
-            self.log(f"{', '.join(c.name for c in alive if c.proc.poll() is None)} still running after "
-                     f"{sig.name}; escalating")
+            self.log(
+                f"{', '.join(c.name for c in alive if c.proc.poll() is None)} still running after "
+                f"{sig.name}; escalating"
+            )
         for c in alive:
             c.code, c.stopped = c.proc.returncode, True
             if c.reader is not None:
@@ -739,14 +848,21 @@ class Launcher:
 
     def report(self) -> None:
         for c in self.children:
-            state = ("not started" if c.proc is None else "still running" if c.code is None
-                     else describe_exit(c.code, c.stopped))
+            state = (
+                "not started"
+                if c.proc is None
+                else "still running"
+                if c.code is None
+                else describe_exit(c.code, c.stopped)
+            )
             problems = "no FATAL/ERROR lines"
             if c.fatal or c.errors:
-                problems = (f"logged {c.fatal + c.errors} fatal/error line(s) ({c.fatal} FATAL or traceback, "
-                            f"{c.errors} ERROR), the first"
-                            + (" (after it was asked to stop)" if c.first_problem_after_stop else "")
-                            + f": {c.first_problem}")
+                problems = (
+                    f"logged {c.fatal + c.errors} fatal/error line(s) ({c.fatal} FATAL or traceback, "
+                    f"{c.errors} ERROR), the first"
+                    + (" (after it was asked to stop)" if c.first_problem_after_stop else "")
+                    + f": {c.first_problem}"
+                )
             elif c.error_line():
                 problems = f"no FATAL/ERROR lines; its last line: {c.error_line()}"
             self.log(f"{c.name}: {state}; {problems}")
@@ -800,9 +916,11 @@ def show_args() -> str:
         lines.append(f"    '{name}':")
         lines += textwrap.wrap(text, 100, initial_indent="        ", subsequent_indent="        ")
         lines += [f"        (default: '{default}')", ""]
-    lines += ["    Any other '<name>:=<value>' is a node parameter, given to every node as -p <name>:=<value>",
-              "    (learner_node --help, sim_node --help and actor_node --help list them, with ranges and defaults).",
-              ""]
+    lines += [
+        "    Any other '<name>:=<value>' is a node parameter, given to every node as -p <name>:=<value>",
+        "    (learner_node --help, sim_node --help and actor_node --help list them, with ranges and defaults).",
+        "",
+    ]
     return "\n".join(lines)
 
 

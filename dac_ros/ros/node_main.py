@@ -122,13 +122,23 @@ class _NativeExitTimer:
     CLOCK_MONOTONIC, SIGEV_THREAD = 1, 2
 
     class _SigEvent(ctypes.Structure):  # struct sigevent (64 bytes): sigval, signo, notify, then the union
-        _fields_ = [("sival_int", ctypes.c_int), ("_sival_pad", ctypes.c_int), ("signo", ctypes.c_int),
-                    ("notify", ctypes.c_int), ("function", ctypes.c_void_p), ("attribute", ctypes.c_void_p),
-                    ("_pad", ctypes.c_int * 8)]
+        _fields_ = [
+            ("sival_int", ctypes.c_int),
+            ("_sival_pad", ctypes.c_int),
+            ("signo", ctypes.c_int),
+            ("notify", ctypes.c_int),
+            ("function", ctypes.c_void_p),
+            ("attribute", ctypes.c_void_p),
+            ("_pad", ctypes.c_int * 8),
+        ]
 
     class _ITimerSpec(ctypes.Structure):
-        _fields_ = [("interval_sec", ctypes.c_long), ("interval_nsec", ctypes.c_long),
-                    ("value_sec", ctypes.c_long), ("value_nsec", ctypes.c_long)]
+        _fields_ = [
+            ("interval_sec", ctypes.c_long),
+            ("interval_nsec", ctypes.c_long),
+            ("value_sec", ctypes.c_long),
+            ("value_nsec", ctypes.c_long),
+        ]
 
     def __init__(self):
         self.timer_id: ctypes.c_void_p | None = None
@@ -145,8 +155,9 @@ class _NativeExitTimer:
         self.cancel()
         if self.libc is None:
             return False
-        event = self._SigEvent(sival_int=code, notify=self.SIGEV_THREAD,
-                               function=ctypes.cast(self.libc._exit, ctypes.c_void_p).value)
+        event = self._SigEvent(
+            sival_int=code, notify=self.SIGEV_THREAD, function=ctypes.cast(self.libc._exit, ctypes.c_void_p).value
+        )
         timer_id = ctypes.c_void_p()
         if self.libc.timer_create(self.CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer_id)) != 0:
             return False
@@ -179,8 +190,11 @@ class ExitWatchdog:
         self.disarm()
 
         def fire() -> None:
-            print(f"[WARN] {what} did not end within {seconds:g} s; exiting with code {code}; stacks:",
-                  file=sys.stderr, flush=True)
+            print(
+                f"[WARN] {what} did not end within {seconds:g} s; exiting with code {code}; stacks:",
+                file=sys.stderr,
+                flush=True,
+            )
             faulthandler.dump_traceback(all_threads=True)
             sys.stdout.flush()
             os._exit(code)
@@ -212,12 +226,14 @@ class DacNode(Node):
         self.linger = 1.0
         """Seconds to keep spinning once finished, so reliable messages reach their readers."""
         self._logged: Counter[str] = Counter()
-        self.params = NodeParameters(self, [*settings, *RERUN], on_rejected=self.parameter_rejected,
-                                     on_change=self.parameter_changed)
+        self.params = NodeParameters(
+            self, [*settings, *RERUN], on_rejected=self.parameter_rejected, on_change=self.parameter_changed
+        )
         from dac_ros.viz import make_logger
 
-        self.viz = make_logger({k: self.params[k] for k in ("run_id", *RERUN) if k in self.params.values},
-                               node=self.get_name())  # as renamed: sim1 of a fleet writes sim1.rrd
+        self.viz = make_logger(
+            {k: self.params[k] for k in ("run_id", *RERUN) if k in self.params.values}, node=self.get_name()
+        )  # as renamed: sim1 of a fleet writes sim1.rrd
         """This node's part of the run's Rerun recording (dac_ros.viz.RunLogger; sink 'none': no-ops)."""
         self.run_id = self.params["run_id"] if "run_id" in self.params.values else ""
         self.incarnation = 0
@@ -226,8 +242,10 @@ class DacNode(Node):
         """Set by SIGINT/SIGTERM: the node stops after the running callback and close() saves its state."""
         self.status_pub = self.create_publisher(Status, STATUS, STATUS_QOS)
         self._status_timer = self.create_timer(self.params["status_period"], self.publish_status)
-        self.get_logger().info(f"{self.params.run.algorithm} on {self.params.run.task}, seed {self.params.run.seed}"
-                               + (f", run {self.run_id}" if self.run_id else ""))
+        self.get_logger().info(
+            f"{self.params.run.algorithm} on {self.params.run.task}, seed {self.params.run.seed}"
+            + (f", run {self.run_id}" if self.run_id else "")
+        )
 
     # ---- Status ---------------------------------------------------------------------------------------
     def status(self) -> Status:
@@ -293,8 +311,9 @@ class DacNode(Node):
 
 def _stopped_while_starting(e: _StopWhileStarting) -> int:
     name = signal.Signals(e.args[0]).name if e.args else "signal"
-    print(f"[INFO] {name} while starting: stopped before the node was up (nothing to save)", file=sys.stderr,
-          flush=True)
+    print(
+        f"[INFO] {name} while starting: stopped before the node was up (nothing to save)", file=sys.stderr, flush=True
+    )
     return 0
 
 

@@ -1,7 +1,7 @@
 """ROS parameters mapped onto the typed config dataclasses: every RunConfig field and every field of the
 algorithm's config (with its Table 1 defaults for the task) becomes a parameter of the same name, plus the
 node's own settings (NodeSettings) and the Rerun options (RerunConfig, as RERUN_PARAMS names). Types,
-ranges and descriptions come from the dataclass fields (dac_ros.params). Values are checked on start-up
+ranges and descriptions come from the dataclass fields (dac_ros.fields). Values are checked on start-up
 (ParameterError) and on every set-parameters request (rejected with a reason naming the parameter)."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
 from dac_ros.config import AlgoConfig, RerunConfig, RunConfig, config_for
-from dac_ros.params import field_docs
+from dac_ros.fields import field_docs
 from dac_ros.ros.schema import (  # the rclpy-free schema (re-exported: the names this module always had)
     NODE_SPECS,
     RERUN,
@@ -27,8 +27,19 @@ from dac_ros.ros.schema import (  # the rclpy-free schema (re-exported: the name
     find_spec,
 )
 
-__all__ = ["NODE_SPECS", "NodeParameters", "NodeSettings", "ParamSpec", "ParameterError", "RERUN", "RERUN_SPECS",
-           "RUNTIME", "coerce", "field_docs", "find_spec"]
+__all__ = [
+    "NODE_SPECS",
+    "NodeParameters",
+    "NodeSettings",
+    "ParamSpec",
+    "ParameterError",
+    "RERUN",
+    "RERUN_SPECS",
+    "RUNTIME",
+    "coerce",
+    "field_docs",
+    "find_spec",
+]
 
 
 class NodeParameters:
@@ -36,8 +47,13 @@ class NodeParameters:
     (RerunConfig, from the RERUN parameters), and every value by name (`params["mode"]`). Rejected changes
     go to `on_rejected(reason)`; accepted runtime changes to `on_change(name, value)`."""
 
-    def __init__(self, node: Node, settings: list[str], on_rejected: Callable[[str], None] | None = None,
-                 on_change: Callable[[str, Any], None] | None = None):
+    def __init__(
+        self,
+        node: Node,
+        settings: list[str],
+        on_rejected: Callable[[str], None] | None = None,
+        on_change: Callable[[str, Any], None] | None = None,
+    ):
         self.node, self.on_rejected, self.on_change = node, on_rejected, on_change
         self.specs: dict[str, ParamSpec] = {}
         self.values: dict[str, Any] = {}
@@ -58,8 +74,9 @@ class NodeParameters:
                 raise ValueError(f"{name!r} is not a node setting; known: {sorted([*NODE_SPECS, *RERUN_SPECS])}")
             self._declare(name, NODE_SPECS.get(name) or RERUN_SPECS[name])
         try:
-            self.run = RunConfig(**{name: self.values[name] for name in run_specs},
-                                 algo={k: self.values[k] for k in self.algo_fields})
+            self.run = RunConfig(
+                **{name: self.values[name] for name in run_specs}, algo={k: self.values[k] for k in self.algo_fields}
+            )
             self.algo: AlgoConfig = config_for(algorithm, task, self.run.algo)
             self.rerun = RerunConfig.from_params(self.values)
         except ValueError as e:
@@ -98,8 +115,9 @@ class NodeParameters:
             except ValueError as e:
                 return self._reject(f"parameter {p.name}: {e}")
             if p.name not in RUNTIME and value != self.values[p.name]:
-                return self._reject(f"parameter {p.name}: fixed while {self.node.get_name()} runs "
-                                    f"(restart it with -p {p.name}:=...)")
+                return self._reject(
+                    f"parameter {p.name}: fixed while {self.node.get_name()} runs (restart it with -p {p.name}:=...)"
+                )
             accepted[p.name] = value
         for name, value in accepted.items():
             changed = value != self.values[name]

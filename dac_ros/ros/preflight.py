@@ -4,7 +4,7 @@ rclpy starts (`dac_ros.ros.node_main.main`), `dac-train` before it builds its tr
 
 - the task and every parameter (`dac_ros.ros.schema.check_parameters`);
 - the demonstrations (`demos:=` or the launcher's `bag:=`): opened and read in full, schema, task and
-  dimensions checked (`dac_ros.demos.load_demonstrations`: the learner's own reader; under a second for every
+  dimensions checked (`dac_ros.run.demos.load_demonstrations`: the learner's own reader; under a second for every
   shipped bag);
 - each output folder: created, writable (a probe file written and removed), and with free space for a
   checkpoint (`checkpoint_bytes`: an estimate from the replay capacity, the networks and their Adam moments).
@@ -30,8 +30,8 @@ MIN_FREE = 64 * 2**20
 def check_demos(path: str, task: str, trajectories: int = 0, source: str = "demos:=") -> tuple[str, int]:
     """('PATH: N transitions, M trajectories of TASK (...)', N); ValueError '<source>PATH: reason' with the
     reader's one-line reason (missing, not a bag, truncated, wrong schema, another task, other dimensions)."""
-    from dac_ros.demos import DemonstrationError, load_demonstrations
     from dac_ros.envs import env_spec
+    from dac_ros.run.demos import DemonstrationError, load_demonstrations
 
     spec = env_spec(task)
     try:
@@ -41,8 +41,11 @@ def check_demos(path: str, task: str, trajectories: int = 0, source: str = "demo
         raise ValueError(f"{source}{text if text.startswith(str(path)) else f'{path}: {text}'}") from None
     except (OSError, ValueError) as e:  # anything the reader did not name: still one line
         raise ValueError(f"{source}{path}: unreadable ({type(e).__name__}: {e})") from None
-    return (f"{path}: {len(demos.obs)} transitions, {len(set(demos.episode_ids.tolist()))} trajectories of "
-            f"{task} (obs {spec.obs_dim}, action {spec.act_dim})", len(demos.obs))
+    return (
+        f"{path}: {len(demos.obs)} transitions, {len(set(demos.episode_ids.tolist()))} trajectories of "
+        f"{task} (obs {spec.obs_dim}, action {spec.act_dim})",
+        len(demos.obs),
+    )
 
 
 def _mlp_params(sizes: list[int]) -> int:
@@ -78,8 +81,9 @@ def check_folder(folder: str | Path, what: str, need_bytes: int = 0) -> None:
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise ValueError(f"{what} {folder}: cannot create the folder ({e.strerror or e}; under "
-                         f"{_existing_parent(folder)})") from None
+        raise ValueError(
+            f"{what} {folder}: cannot create the folder ({e.strerror or e}; under {_existing_parent(folder)})"
+        ) from None
     if not folder.is_dir():
         raise ValueError(f"{what} {folder}: not a folder")
     probe = folder / f".dac_write_probe_{os.getpid()}_{uuid.uuid4().hex[:8]}"
@@ -91,9 +95,11 @@ def check_folder(folder: str | Path, what: str, need_bytes: int = 0) -> None:
     need = max(int(need_bytes * MARGIN), MIN_FREE)
     free = shutil.disk_usage(folder).free
     if free < need:
-        raise ValueError(f"{what} {folder}: {free / 2**20:.0f} MiB free, a checkpoint of this run needs about "
-                         f"{need / 2**20:.0f} MiB (replay of min(total_steps, replay_size) transitions, networks, "
-                         "Adam moments); free space or choose another folder")
+        raise ValueError(
+            f"{what} {folder}: {free / 2**20:.0f} MiB free, a checkpoint of this run needs about "
+            f"{need / 2**20:.0f} MiB (replay of min(total_steps, replay_size) transitions, networks, "
+            "Adam moments); free space or choose another folder"
+        )
 
 
 def output_folders(params: dict[str, Any]) -> dict[str, Path]:

@@ -1,6 +1,6 @@
 """The launcher's live progress line, drawn from the run's own topics: the learner's /dac/status (steps,
 updates, state) and /dac/evaluations (the last evaluation's mean return). The line has the format of
-`dac_ros.session.format_progress`, the one `dac-train` shows:
+`dac_ros.run.session.format_progress`, the one `dac-train` shows:
 
     [launch] step 12,000/100,000 | 85 steps/s | 84 upd/s | eval 1234.5 @10,000 | 17m left | learner training
 """
@@ -11,7 +11,7 @@ import threading
 import time
 from typing import Any
 
-from dac_ros.session import format_progress
+from dac_ros.run.session import format_progress
 
 
 class ProgressMonitor:
@@ -33,8 +33,9 @@ class ProgressMonitor:
         self._rates = (0.0, 0.0)
         self._eval: tuple[int, float] | None = None
         self.context = rclpy.Context()
-        rclpy.init(args=[], context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)  # not the launcher's name:=value arguments
+        rclpy.init(
+            args=[], context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO
+        )  # not the launcher's name:=value arguments
         self.node = rclpy.create_node("launch_progress", context=self.context)
         self.node.create_subscription(Status, topics.STATUS, self._on_status, topics.STATUS_SUB_QOS)
         self.node.create_subscription(EvaluationResult, topics.EVALUATIONS, self._on_evaluation, topics.RESULTS_QOS)
@@ -77,9 +78,16 @@ class ProgressMonitor:
             steps_s, updates_s = self._rates
             last_step, last_return = self._eval if self._eval is not None else (-1, float("nan"))
         left = max(self.total_steps - env_step, 0)
-        p = {"env_step": env_step, "total_steps": self.total_steps, "update_step": update_step,
-             "steps_per_s": steps_s, "updates_per_s": updates_s, "last_eval_step": last_step,
-             "last_eval_return": last_return, "seconds_left": left / steps_s if steps_s > 0 else float("nan")}
+        p = {
+            "env_step": env_step,
+            "total_steps": self.total_steps,
+            "update_step": update_step,
+            "steps_per_s": steps_s,
+            "updates_per_s": updates_s,
+            "last_eval_step": last_step,
+            "last_eval_return": last_return,
+            "seconds_left": left / steps_s if steps_s > 0 else float("nan"),
+        }
         return f"{format_progress(p)} | learner {state}"
 
     def close(self) -> None:

@@ -18,8 +18,13 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dac_ros.robot.config import ActionConfig, RobotConfig
 
-SOURCE_MSGS = {"joint_state": JointState, "float64_array": Float64MultiArray, "pose": PoseStamped,
-               "twist": TwistStamped, "imu": Imu}
+SOURCE_MSGS = {
+    "joint_state": JointState,
+    "float64_array": Float64MultiArray,
+    "pose": PoseStamped,
+    "twist": TwistStamped,
+    "imu": Imu,
+}
 RELIABLE = QoSProfile(depth=10)
 """Commands, the e-stop: reliable, volatile (what ros2_control's controllers and `ros2 topic pub` use)."""
 SENSOR_QOS = qos_profile_sensor_data
@@ -59,8 +64,7 @@ def command_msg(cfg: ActionConfig, values: np.ndarray, period: float):
     if cfg.interface == "forward_command":
         return Float64MultiArray(data=data)
     nanos = int(round(period * 1e9))
-    point = JointTrajectoryPoint(positions=data, time_from_start=DurationMsg(sec=nanos // 10**9,
-                                                                             nanosec=nanos % 10**9))
+    point = JointTrajectoryPoint(positions=data, time_from_start=DurationMsg(sec=nanos // 10**9, nanosec=nanos % 10**9))
     return JointTrajectory(joint_names=list(cfg.joints), points=[point])
 
 
@@ -97,8 +101,10 @@ def type_problem(node: Node, cfg: RobotConfig) -> str:
         services = dict(node.get_service_names_and_types())
         found = services.get(cfg.episode.reset_service)
         if found and type_name(Trigger) not in found:
-            return (f"episode.reset_service: service {cfg.episode.reset_service} is {', '.join(found)}; the robot "
-                    f"config expects {type_name(Trigger)}")
+            return (
+                f"episode.reset_service: service {cfg.episode.reset_service} is {', '.join(found)}; the robot "
+                f"config expects {type_name(Trigger)}"
+            )
     return ""
 
 
@@ -106,33 +112,52 @@ class RobotIO:
     """The bridge's subscriptions, command publisher and reset client. Every message goes to `handle(kind, topic,
     values...)`; a callback that raises is reported to `on_error(exception)`."""
 
-    def __init__(self, node: Node, cfg: RobotConfig, bridge, on_error: Callable[[Exception], None],
-                 on_estop: Callable[[bool], None], on_reset: Callable[[bool, str], None]):
+    def __init__(
+        self,
+        node: Node,
+        cfg: RobotConfig,
+        bridge,
+        on_error: Callable[[Exception], None],
+        on_estop: Callable[[bool], None],
+        on_reset: Callable[[bool, str], None],
+    ):
         self.node, self.cfg, self.bridge = node, cfg, bridge
         self.on_error, self.on_estop, self.on_reset = on_error, on_estop, on_reset
         self.subscriptions = []
         for topic, kind in cfg.observation.topics.items():
             if kind == "joint_state":
+
                 def fn(msg, t=topic):
-                    bridge.on_joint_state(t, msg.name, msg.position, msg.velocity, msg.effort,
-                                          stamp_seconds(msg.header))
+                    bridge.on_joint_state(
+                        t, msg.name, msg.position, msg.velocity, msg.effort, stamp_seconds(msg.header)
+                    )
             else:
+
                 def fn(msg, t=topic, k=kind):
                     values, stamp = source_values(k, msg)
                     bridge.on_source(t, values, stamp)
+
             self.subscriptions.append(node.create_subscription(SOURCE_MSGS[kind], topic, self.wrap(fn), SENSOR_QOS))
         if cfg.reward.topic:
-            self.subscriptions.append(node.create_subscription(
-                Float64, cfg.reward.topic, self.wrap(lambda m: bridge.on_reward(m.data)), SENSOR_QOS))
+            self.subscriptions.append(
+                node.create_subscription(
+                    Float64, cfg.reward.topic, self.wrap(lambda m: bridge.on_reward(m.data)), SENSOR_QOS
+                )
+            )
         if cfg.episode.end_topic:
-            self.subscriptions.append(node.create_subscription(
-                Bool, cfg.episode.end_topic, self.wrap(lambda m: bridge.on_end(m.data)), SENSOR_QOS))
+            self.subscriptions.append(
+                node.create_subscription(
+                    Bool, cfg.episode.end_topic, self.wrap(lambda m: bridge.on_end(m.data)), SENSOR_QOS
+                )
+            )
         if cfg.safety.estop_topic:
-            self.subscriptions.append(node.create_subscription(
-                Bool, cfg.safety.estop_topic, lambda m: on_estop(bool(m.data)), RELIABLE))
+            self.subscriptions.append(
+                node.create_subscription(Bool, cfg.safety.estop_topic, lambda m: on_estop(bool(m.data)), RELIABLE)
+            )
         self.command_pub = node.create_publisher(command_type(cfg.action), cfg.action.topic, RELIABLE)
-        self.reset_client = node.create_client(Trigger, cfg.episode.reset_service) if cfg.episode.reset_service \
-            else None
+        self.reset_client = (
+            node.create_client(Trigger, cfg.episode.reset_service) if cfg.episode.reset_service else None
+        )
         self.reset_future = None
 
     def wrap(self, fn):
@@ -141,6 +166,7 @@ class RobotIO:
                 fn(msg)
             except Exception as e:  # BridgeInputError: the node decides (fatal before the first step)
                 self.on_error(e)
+
         return callback
 
     def command(self, values: np.ndarray) -> None:

@@ -18,11 +18,27 @@ from pathlib import Path
 from typing import Any
 
 from dac_ros.config import CONFIGS, RERUN_PARAMS, AlgoConfig, RerunConfig, RunConfig, config_for
-from dac_ros.params import NONNEGATIVE, check_value, chosen, field_docs, field_types, ranged, validate
+from dac_ros.fields import NONNEGATIVE, check_value, chosen, field_docs, field_types, ranged, validate
 
-__all__ = ["NodeSettings", "ParamSpec", "ParameterError", "RERUN", "RUNTIME", "NODE_SPECS", "RERUN_SPECS",
-           "find_spec", "coerce", "node_specs", "known_names", "check_parameters", "parse_ros_args", "RosArgs",
-           "describe_spec", "node_help", "ros_value"]
+__all__ = [
+    "NodeSettings",
+    "ParamSpec",
+    "ParameterError",
+    "RERUN",
+    "RUNTIME",
+    "NODE_SPECS",
+    "RERUN_SPECS",
+    "find_spec",
+    "coerce",
+    "node_specs",
+    "known_names",
+    "check_parameters",
+    "parse_ros_args",
+    "RosArgs",
+    "describe_spec",
+    "node_help",
+    "ros_value",
+]
 
 
 class ParameterError(ValueError):
@@ -104,8 +120,10 @@ def _specs(cls: type, defaults: Any, names: dict[str, str] | None = None) -> dic
     docs, types_ = field_docs(cls), field_types(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     names = names or {name: name for name in fields if name != "algo"}
-    return {param: ParamSpec(getattr(defaults, key), types_[key], fields[key].metadata, docs.get(key, ""))
-            for param, key in names.items()}
+    return {
+        param: ParamSpec(getattr(defaults, key), types_[key], fields[key].metadata, docs.get(key, ""))
+        for param, key in names.items()
+    }
 
 
 NODE_SPECS = _specs(NodeSettings, NodeSettings())
@@ -142,15 +160,20 @@ def algo_specs(algorithm: str, task: str) -> dict[str, ParamSpec]:
     return _specs(type(default), default)
 
 
-def node_specs(settings: list[str], task: str = RunConfig.task, algorithm: str = RunConfig.algorithm
-               ) -> dict[str, ParamSpec]:
+def node_specs(
+    settings: list[str], task: str = RunConfig.task, algorithm: str = RunConfig.algorithm
+) -> dict[str, ParamSpec]:
     """Every parameter a node with these NodeSettings names declares for (task, algorithm), in declaration
     order: RunConfig's fields, the algorithm config's, the settings, the Rerun options."""
     unknown = [s for s in settings if s not in NODE_SPECS and s not in RERUN_SPECS]
     if unknown:
         raise ValueError(f"{unknown} are not node settings; known: {sorted([*NODE_SPECS, *RERUN_SPECS])}")
-    return {**RUN_SPECS, **algo_specs(algorithm, task), **{s: NODE_SPECS.get(s) or RERUN_SPECS[s] for s in settings},
-            **{s: RERUN_SPECS[s] for s in RERUN}}
+    return {
+        **RUN_SPECS,
+        **algo_specs(algorithm, task),
+        **{s: NODE_SPECS.get(s) or RERUN_SPECS[s] for s in settings},
+        **{s: RERUN_SPECS[s] for s in RERUN},
+    }
 
 
 def known_names() -> dict[str, list[str]]:
@@ -197,9 +220,11 @@ def check_parameters(values: dict[str, Any], where: str = "parameter") -> RunCon
     for name in values:
         if name not in known:
             close = difflib.get_close_matches(name, known, n=3, cutoff=0.75)
-            raise ParameterError(f"{where} {name}: unknown parameter"
-                                 + (f" (did you mean {', '.join(close)}?)" if close else "")
-                                 + f"; known: {', '.join(sorted(known))}")
+            raise ParameterError(
+                f"{where} {name}: unknown parameter"
+                + (f" (did you mean {', '.join(close)}?)" if close else "")
+                + f"; known: {', '.join(sorted(known))}"
+            )
     task, algorithm = RunConfig.task, RunConfig.algorithm
     for name in ("task", "algorithm"):
         if name in values:
@@ -212,8 +237,10 @@ def check_parameters(values: dict[str, Any], where: str = "parameter") -> RunCon
     typed: dict[str, Any] = {}
     for name, value in values.items():
         if name not in specs:
-            raise ParameterError(f"{where} {name}: not a parameter of algorithm {algorithm} (a field of "
-                                 f"{', '.join(known[name])}'s config)")
+            raise ParameterError(
+                f"{where} {name}: not a parameter of algorithm {algorithm} (a field of "
+                f"{', '.join(known[name])}'s config)"
+            )
         if value is None:
             continue
         try:
@@ -222,8 +249,9 @@ def check_parameters(values: dict[str, Any], where: str = "parameter") -> RunCon
             raise ParameterError(f"{where} {name}: {e}") from None
     algo_fields = algo_specs(algorithm, task)
     try:
-        run = RunConfig(**{n: typed[n] for n in RUN_SPECS if n in typed},
-                        algo={n: typed[n] for n in algo_fields if n in typed})
+        run = RunConfig(
+            **{n: typed[n] for n in RUN_SPECS if n in typed}, algo={n: typed[n] for n in algo_fields if n in typed}
+        )
         RerunConfig.from_params(typed)
     except ValueError as e:
         raise ParameterError(str(e)) from None
@@ -231,11 +259,25 @@ def check_parameters(values: dict[str, Any], where: str = "parameter") -> RunCon
 
 
 # ---- the ROS command line ------------------------------------------------------------------------------
-ROS_FLAGS_WITH_VALUE = {"-p": "param", "--param": "param", "-r": "remap", "--remap": "remap",
-                        "--params-file": "params_file", "--log-level": "log", "--log-config-file": "log",
-                        "-e": "enclave", "--enclave": "enclave"}
-ROS_FLAGS = {"--disable-stdout-logs", "--enable-stdout-logs", "--disable-rosout-logs", "--enable-rosout-logs",
-             "--disable-external-lib-logs", "--enable-external-lib-logs"}
+ROS_FLAGS_WITH_VALUE = {
+    "-p": "param",
+    "--param": "param",
+    "-r": "remap",
+    "--remap": "remap",
+    "--params-file": "params_file",
+    "--log-level": "log",
+    "--log-config-file": "log",
+    "-e": "enclave",
+    "--enclave": "enclave",
+}
+ROS_FLAGS = {
+    "--disable-stdout-logs",
+    "--enable-stdout-logs",
+    "--disable-rosout-logs",
+    "--enable-rosout-logs",
+    "--disable-external-lib-logs",
+    "--enable-external-lib-logs",
+}
 """The rcl arguments a node accepts after --ros-args (rcl's own set; the node reads -p and --params-file)."""
 
 
@@ -266,8 +308,10 @@ def parse_ros_args(argv: list[str], prog: str) -> RosArgs:
             if a in ("-h", "--help"):
                 out.help = True
             else:
-                raise ValueError(f"{prog}: unknown argument {a!r}; a node takes -h/--help and --ros-args "
-                                 f"[{' | '.join(sorted({*ROS_FLAGS_WITH_VALUE, *ROS_FLAGS}))}] ...")
+                raise ValueError(
+                    f"{prog}: unknown argument {a!r}; a node takes -h/--help and --ros-args "
+                    f"[{' | '.join(sorted({*ROS_FLAGS_WITH_VALUE, *ROS_FLAGS}))}] ..."
+                )
         elif a in ROS_FLAGS_WITH_VALUE:
             if i + 1 >= len(argv):
                 raise ValueError(f"{prog}: {a} needs a value")
@@ -285,8 +329,10 @@ def parse_ros_args(argv: list[str], prog: str) -> RosArgs:
         elif a in ("-h", "--help"):
             out.help = True
         else:
-            raise ValueError(f"{prog}: unknown ROS argument {a!r}; known after --ros-args: "
-                             f"{', '.join(sorted({*ROS_FLAGS_WITH_VALUE, *ROS_FLAGS}))}")
+            raise ValueError(
+                f"{prog}: unknown ROS argument {a!r}; known after --ros-args: "
+                f"{', '.join(sorted({*ROS_FLAGS_WITH_VALUE, *ROS_FLAGS}))}"
+            )
         i += 1
     return out
 
@@ -313,8 +359,7 @@ def read_params_file(path: str, node: str) -> dict[str, Any]:
         reason = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise ValueError(f"params file {path}: unreadable ({reason})") from None
     if not isinstance(data, dict):
-        raise ValueError(f"params file {path}: expected a mapping of node names (e.g. '/**:') to "
-                         "'ros__parameters:'")
+        raise ValueError(f"params file {path}: expected a mapping of node names (e.g. '/**:') to 'ros__parameters:'")
     values: dict[str, Any] = {}
     for key, section in data.items():
         if not isinstance(section, dict) or "ros__parameters" not in section:
@@ -349,7 +394,7 @@ def command_line_values(args: RosArgs, node: str) -> dict[str, Any]:
 # ---- help ----------------------------------------------------------------------------------------------
 def value_choices(name: str) -> tuple[str, ...] | None:
     """The values a field with a check function allows, where they are a list: task and algorithm."""
-    from dac_ros.config import TASKS, TEST_TASKS
+    from dac_ros.tasks import TASKS, TEST_TASKS
 
     return {"task": (*TASKS, *TEST_TASKS), "algorithm": tuple(CONFIGS)}.get(name)
 
@@ -361,8 +406,12 @@ def public_doc(name: str, doc: str) -> str:
     """A field's docstring line for help text: without the names of Python constants ('(one of TASKS or
     TEST_TASKS)', '(CONFIGS)'), whose values the help lists instead."""
     doc = _CONSTANTS.sub("", doc).strip()
-    for code, words in (("config_for takes it from TASKS", "taken from Table 1"), ("TEST_TASKS", "the test tasks"),
-                        ("TASKS", "Table 1"), ("CONFIGS", "the algorithm configs")):
+    for code, words in (
+        ("config_for takes it from TASKS", "taken from Table 1"),
+        ("TEST_TASKS", "the test tasks"),
+        ("TASKS", "Table 1"),
+        ("CONFIGS", "the algorithm configs"),
+    ):
         doc = re.sub(rf"\b{code}\b", words, doc)
     if name == "task" and "Pendulum" not in doc:
         doc = doc.rstrip(".") + ": the paper's five tasks (Table 1), or a small test task."
@@ -392,24 +441,34 @@ def describe_spec(spec: ParamSpec, name: str = "") -> str:
     return f"{kind}{allowed}, default {default!r}"
 
 
-def node_help(prog: str, settings: list[str], task: str = RunConfig.task, algorithm: str = RunConfig.algorithm,
-              summary: str = "") -> str:
+def node_help(
+    prog: str, settings: list[str], task: str = RunConfig.task, algorithm: str = RunConfig.algorithm, summary: str = ""
+) -> str:
     """The text of `<node> --help`: usage and every parameter the node declares, with type, range, default and
     description (the defaults for task and algorithm)."""
     specs = node_specs(settings, task, algorithm)
-    groups = [("Run (RunConfig, the same on every node)", list(RUN_SPECS)),
-              (f"Algorithm {algorithm} on {task} (its config's fields; Table 1 defaults of the task)",
-               list(algo_specs(algorithm, task))),
-              ("This node's settings", [s for s in settings if s in NODE_SPECS]),
-              ("Rerun", RERUN)]
-    lines = [f"usage: {prog} [-h] [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] [-r __node:=NAME] ...]",
-             ""]
+    groups = [
+        ("Run (RunConfig, the same on every node)", list(RUN_SPECS)),
+        (
+            f"Algorithm {algorithm} on {task} (its config's fields; Table 1 defaults of the task)",
+            list(algo_specs(algorithm, task)),
+        ),
+        ("This node's settings", [s for s in settings if s in NODE_SPECS]),
+        ("Rerun", RERUN),
+    ]
+    lines = [f"usage: {prog} [-h] [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] [-r __node:=NAME] ...]", ""]
     if summary:
         lines += [summary, ""]
-    lines += [*textwrap.wrap(f"Parameters (-p NAME:=VALUE; the defaults shown are those of task:={task} "
-                             f"algorithm:={algorithm}: add -p task:=... -p algorithm:=... to --help for theirs). "
-                             "Names of another node's settings are accepted and ignored; any other unknown name is "
-                             "refused. (runtime): may change while the node runs.", 110), ""]
+    lines += [
+        *textwrap.wrap(
+            f"Parameters (-p NAME:=VALUE; the defaults shown are those of task:={task} "
+            f"algorithm:={algorithm}: add -p task:=... -p algorithm:=... to --help for theirs). "
+            "Names of another node's settings are accepted and ignored; any other unknown name is "
+            "refused. (runtime): may change while the node runs.",
+            110,
+        ),
+        "",
+    ]
     for title, names in groups:
         lines.append(f"{title}:")
         for name in names:
@@ -417,7 +476,8 @@ def node_help(prog: str, settings: list[str], task: str = RunConfig.task, algori
             runtime = " (runtime)" if name in RUNTIME else ""
             lines.append(f"  {name}: {describe_spec(spec, name)}{runtime}")
             if spec.doc:
-                lines += textwrap.wrap(public_doc(name, spec.doc), 110, initial_indent="      ",
-                                       subsequent_indent="      ")
+                lines += textwrap.wrap(
+                    public_doc(name, spec.doc), 110, initial_indent="      ", subsequent_indent="      "
+                )
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"

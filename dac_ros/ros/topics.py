@@ -66,8 +66,11 @@ FINISHING_STATE = "finishing"
 learner's Status says done (a fleet's pairs end together)."""
 
 
-def _qos(depth: int, durability: DurabilityPolicy = DurabilityPolicy.VOLATILE,
-         history: HistoryPolicy = HistoryPolicy.KEEP_LAST) -> QoSProfile:
+def _qos(
+    depth: int,
+    durability: DurabilityPolicy = DurabilityPolicy.VOLATILE,
+    history: HistoryPolicy = HistoryPolicy.KEEP_LAST,
+) -> QoSProfile:
     return QoSProfile(history=history, depth=depth, reliability=ReliabilityPolicy.RELIABLE, durability=durability)
 
 
@@ -99,18 +102,29 @@ STATUS_SUB_QOS = _qos(100, DurabilityPolicy.TRANSIENT_LOCAL)
 """Status (subscribers): the latched latest of every node, and room for several nodes' updates."""
 
 QOS: dict[str, QoSProfile] = {
-    OBSERVATION: STEP_QOS, ACTION: STEP_QOS, TRAINER_ACK: ACK_QOS, TRANSITIONS: TRANSITIONS_QOS,
+    OBSERVATION: STEP_QOS,
+    ACTION: STEP_QOS,
+    TRAINER_ACK: ACK_QOS,
+    TRANSITIONS: TRANSITIONS_QOS,
     TRANSITION_BATCHES: TRANSITION_BATCHES_QOS,
-    DEMONSTRATIONS: DEMONSTRATIONS_QOS, POLICY: POLICY_SUB_QOS, EPISODES: RESULTS_QOS, EVALUATIONS: RESULTS_QOS,
+    DEMONSTRATIONS: DEMONSTRATIONS_QOS,
+    POLICY: POLICY_SUB_QOS,
+    EPISODES: RESULTS_QOS,
+    EVALUATIONS: RESULTS_QOS,
     STATUS: STATUS_SUB_QOS,
 }
 """The QoS a subscriber (e.g. `ros2 topic echo`) should request on each topic."""
 
 TYPES: dict[str, str] = {
-    OBSERVATION: "dac_msgs/msg/Observation", ACTION: "dac_msgs/msg/Action", TRANSITIONS: "dac_msgs/msg/Transition",
+    OBSERVATION: "dac_msgs/msg/Observation",
+    ACTION: "dac_msgs/msg/Action",
+    TRANSITIONS: "dac_msgs/msg/Transition",
     TRANSITION_BATCHES: "dac_msgs/msg/TransitionBatch",
-    DEMONSTRATIONS: "dac_msgs/msg/Transition", POLICY: "dac_msgs/msg/PolicyWeights",
-    TRAINER_ACK: "dac_msgs/msg/TrainerAck", EPISODES: "dac_msgs/msg/EpisodeResult",
-    EVALUATIONS: "dac_msgs/msg/EvaluationResult", STATUS: "dac_msgs/msg/Status",
+    DEMONSTRATIONS: "dac_msgs/msg/Transition",
+    POLICY: "dac_msgs/msg/PolicyWeights",
+    TRAINER_ACK: "dac_msgs/msg/TrainerAck",
+    EPISODES: "dac_msgs/msg/EpisodeResult",
+    EVALUATIONS: "dac_msgs/msg/EvaluationResult",
+    STATUS: "dac_msgs/msg/Status",
 }
 """The message type carried on each topic."""

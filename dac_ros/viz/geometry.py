@@ -13,8 +13,9 @@ import rerun as rr
 from dac_ros.viz.stream import Stream
 
 # mjtGeom: plane, hfield, sphere, capsule, ellipsoid, cylinder, box, mesh
-_GEOM_PLANE, _GEOM_HFIELD, _GEOM_SPHERE, _GEOM_CAPSULE, _GEOM_ELLIPSOID, _GEOM_CYLINDER, _GEOM_BOX, _GEOM_MESH = (
-    range(8))
+_GEOM_PLANE, _GEOM_HFIELD, _GEOM_SPHERE, _GEOM_CAPSULE, _GEOM_ELLIPSOID, _GEOM_CYLINDER, _GEOM_BOX, _GEOM_MESH = range(
+    8
+)
 _DEFAULT_RGBA = (0.5, 0.5, 0.5, 1.0)
 
 
@@ -39,8 +40,9 @@ def geom_primitive(model, i: int, plane_extent: float = 5.0):
     if gtype == _GEOM_SPHERE:
         return rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], colors=color, fill_mode="solid")
     if gtype == _GEOM_CAPSULE:
-        return rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]], translations=[[0, 0, -size[1]]], colors=color,
-                             fill_mode="solid")
+        return rr.Capsules3D(
+            lengths=[2 * size[1]], radii=[size[0]], translations=[[0, 0, -size[1]]], colors=color, fill_mode="solid"
+        )
     if gtype == _GEOM_ELLIPSOID:
         return rr.Ellipsoids3D(half_sizes=[size[:3]], colors=color, fill_mode="solid")
     if gtype == _GEOM_CYLINDER:
@@ -53,8 +55,11 @@ def geom_primitive(model, i: int, plane_extent: float = 5.0):
             return None
         v0, nv = int(model.mesh_vertadr[m]), int(model.mesh_vertnum[m])
         f0, nf = int(model.mesh_faceadr[m]), int(model.mesh_facenum[m])
-        return rr.Mesh3D(vertex_positions=np.asarray(model.mesh_vert[v0:v0 + nv]),
-                         triangle_indices=np.asarray(model.mesh_face[f0:f0 + nf]), albedo_factor=color[0])
+        return rr.Mesh3D(
+            vertex_positions=np.asarray(model.mesh_vert[v0 : v0 + nv]),
+            triangle_indices=np.asarray(model.mesh_face[f0 : f0 + nf]),
+            albedo_factor=color[0],
+        )
     return None
 
 
@@ -131,8 +136,10 @@ class Robots:
                 continue  # invisible, or in a group MuJoCo's viewer hides by default
             prim = geom_primitive(model, i, self.plane_extent)
             if prim is None:
-                stream.warn_once(f"geom:{entity}:{int(model.geom_type[i])}",
-                                 f"{entity}: geom type {int(model.geom_type[i])} is not drawn")
+                stream.warn_once(
+                    f"geom:{entity}:{int(model.geom_type[i])}",
+                    f"{entity}: geom type {int(model.geom_type[i])} is not drawn",
+                )
                 continue
             path = f"{entity}/{names[i]}"
             stream.log(path, prim)
@@ -163,9 +170,11 @@ class Robots:
     def _flush_track(stream: Stream, entity: str, track: RobotTrack) -> None:
         if not track.env_steps:
             return
-        idx = [rr.TimeColumn("env_step", sequence=np.asarray(track.env_steps, dtype=np.int64)),
-               rr.TimeColumn("sim_frame", sequence=np.asarray(track.sim_frames, dtype=np.int64)),
-               rr.TimeColumn("wall_time", timestamp=np.asarray(track.wall))]
+        idx = [
+            rr.TimeColumn("env_step", sequence=np.asarray(track.env_steps, dtype=np.int64)),
+            rr.TimeColumn("sim_frame", sequence=np.asarray(track.sim_frames, dtype=np.int64)),
+            rr.TimeColumn("wall_time", timestamp=np.asarray(track.wall)),
+        ]
         xpos = np.stack(track.frames_xpos)  # [frames, geoms, 3]
         xmat = np.stack(track.frames_xmat).reshape(len(track.env_steps), len(track.geoms), 3, 3)
         for g, path in enumerate(track.paths):

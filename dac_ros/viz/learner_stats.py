@@ -84,8 +84,15 @@ class LearnerStats:
         self._rate_t0 = time.perf_counter()
         self._rate_u0: int | None = None
 
-    def add(self, update_step: int, env_step: int, stats: Mapping[str, Any], replay_size: int,
-            policy_version: int, updates_per_s: float | None) -> bool:
+    def add(
+        self,
+        update_step: int,
+        env_step: int,
+        stats: Mapping[str, Any],
+        replay_size: int,
+        policy_version: int,
+        updates_per_s: float | None,
+    ) -> bool:
         if self._rate_u0 is None:  # updates/s is measured from the first update on
             self._rate_u0, self._rate_t0 = int(update_step), time.perf_counter()
         self.window.add(stats)
@@ -116,8 +123,9 @@ class LearnerStats:
         stream.scalar("learner/replay/size", replay_size)
         stream.scalar("learner/policy/version", policy_version)
 
-    def support(self, stream: Stream, update_step: int, replay_support: Any, demo_support: Any,
-                env_step: int | None) -> None:
+    def support(
+        self, stream: Stream, update_step: int, replay_support: Any, demo_support: Any, env_step: int | None
+    ) -> None:
         """The support indicator (Eq. 15) on replay and/or demonstration states (either may be None)."""
         stream.set_times(env_step=env_step, update_step=update_step)
         if replay_support is not None:

@@ -1,6 +1,6 @@
 """RunLogger, one process's view of the run's Rerun recording, and `make_logger`, its factory for nodes.
 
-RunLogger is a run session observer (dac_ros.hooks.RunHooks). It composes the pieces of this package: the
+RunLogger is a run session observer (dac_ros.run.hooks.RunHooks). It composes the pieces of this package: the
 sinks (`sinks.open_recording`), the time-stamped scalar buffer (`stream.Stream`), the learner's windows
 (`learner_stats.LearnerStats`), the drawn robots (`geometry.Robots`) and the layout
 (`blueprint.send_layout`); it holds the lock and the flush timer."""
@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from dac_ros.evaluation import EpisodeRecord, EvaluationRecord
-from dac_ros.hooks import RunHooks
+from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord
+from dac_ros.run.hooks import RunHooks
 from dac_ros.viz.blueprint import send_layout
 from dac_ros.viz.geometry import Robots
 from dac_ros.viz.learner_stats import LearnerStats
@@ -33,7 +33,7 @@ from dac_ros.viz.stream import Stream, to_floats
 class RunLogger(RunHooks):
     """One node's view of the run's Rerun recording. All methods are cheap no-ops for sink 'none'.
 
-    A run session observer (`dac_ros.hooks.RunHooks`): `InProcessTrainer(run, hooks=[logger])` logs the
+    A run session observer (`dac_ros.run.hooks.RunHooks`): `InProcessTrainer(run, hooks=[logger])` logs the
     whole in-process run; the nodes call the `log_*` methods of what they own.
 
     Args:
@@ -57,12 +57,26 @@ class RunLogger(RunHooks):
         quiet: do not print where the data goes.
     """
 
-    def __init__(self, run_id: str, node: str, sink: str = "rrd", path: str | os.PathLike | None = None, *,
-                 out_dir: str | os.PathLike = "runs", learner_every: int = 100, robot_train_every: int = 20,
-                 robot_eval_episodes: int = 1, flush_s: float | None = None,
-                 grpc_port: int = DEFAULT_GRPC_PORT, web_port: int = DEFAULT_WEB_PORT, bind: str = "0.0.0.0",
-                 connect: str | None = None, blueprint: bool | None = None, plane_extent: float = 5.0,
-                 quiet: bool = False):
+    def __init__(
+        self,
+        run_id: str,
+        node: str,
+        sink: str = "rrd",
+        path: str | os.PathLike | None = None,
+        *,
+        out_dir: str | os.PathLike = "runs",
+        learner_every: int = 100,
+        robot_train_every: int = 20,
+        robot_eval_episodes: int = 1,
+        flush_s: float | None = None,
+        grpc_port: int = DEFAULT_GRPC_PORT,
+        web_port: int = DEFAULT_WEB_PORT,
+        bind: str = "0.0.0.0",
+        connect: str | None = None,
+        blueprint: bool | None = None,
+        plane_extent: float = 5.0,
+        quiet: bool = False,
+    ):
         if not run_id:
             raise ValueError("RunLogger needs a run_id (the launcher passes one to every node)")
         if not node or "/" in node:
@@ -90,9 +104,20 @@ class RunLogger(RunHooks):
         self.stream: Stream | None = None
         if not self.enabled:
             return
-        opened = open_recording(self.run_id, self.node, self.mode, self.save_rrd, path=path, out_dir=out_dir,
-                                flush_s=flush_s, grpc_port=self.grpc_port, web_port=self.web_port, bind=bind,
-                                connect=connect, say=self._say)
+        opened = open_recording(
+            self.run_id,
+            self.node,
+            self.mode,
+            self.save_rrd,
+            path=path,
+            out_dir=out_dir,
+            flush_s=flush_s,
+            grpc_port=self.grpc_port,
+            web_port=self.web_port,
+            bind=bind,
+            connect=connect,
+            say=self._say,
+        )
         self.rec, self.mode, self.save_rrd, self.flush_s = opened.rec, opened.mode, opened.save_rrd, opened.flush_s
         self.rrd_path, self.grpc_url, self.web_url = opened.rrd_path, opened.grpc_url, opened.web_url
         self.stream = Stream(self.rec, self.node)
@@ -127,8 +152,15 @@ class RunLogger(RunHooks):
         self.robots.flush(self._stream)
 
     # ---- learner -------------------------------------------------------------------------------
-    def log_learner(self, update_step: int, env_step: int, stats: Mapping[str, Any] | None, replay_size: int = 0,
-                    policy_version: int = 0, updates_per_s: float | None = None) -> None:
+    def log_learner(
+        self,
+        update_step: int,
+        env_step: int,
+        stats: Mapping[str, Any] | None,
+        replay_size: int = 0,
+        policy_version: int = 0,
+        updates_per_s: float | None = None,
+    ) -> None:
         """One update's statistics (scalar tensors or floats); averaged and logged every `learner_every`
         updates, at the window's last update_step/env_step. Converts tensors once per window."""
         if not self.enabled or stats is None:
@@ -138,8 +170,13 @@ class RunLogger(RunHooks):
                 self.learner.flush(self._stream)
                 self._flush_if_due()
 
-    def log_support(self, update_step: int, replay_support: float | None, demo_support: float | None = None,
-                    env_step: int | None = None) -> None:
+    def log_support(
+        self,
+        update_step: int,
+        replay_support: float | None,
+        demo_support: float | None = None,
+        env_step: int | None = None,
+    ) -> None:
         """Support indicator (Eq. 15) on replay states against demonstration states (either may be None).
         The demonstration value is kept and repeated with every later learner window (a reference line)."""
         if not self.enabled:
@@ -189,9 +226,14 @@ class RunLogger(RunHooks):
             s.scalar("evaluation/return/lower", mean - std)
             s.scalar("evaluation/std_return", std)
             s.scalar("evaluation/policy_version", ev.policy_version)
-            s.log("evaluation/log", rr.TextLog(
-                f"env_step {ev.env_step}: return {mean:.1f} +- {std:.1f} over {len(ev.returns)} episodes "
-                f"(policy v{ev.policy_version})", level="INFO"))
+            s.log(
+                "evaluation/log",
+                rr.TextLog(
+                    f"env_step {ev.env_step}: return {mean:.1f} +- {std:.1f} over {len(ev.returns)} episodes "
+                    f"(policy v{ev.policy_version})",
+                    level="INFO",
+                ),
+            )
             self._flush_if_due()
 
     def log_robot(self, model, data, env_step: int, entity: str = "sim/robot", *, frame: int | None = None) -> None:
@@ -208,7 +250,7 @@ class RunLogger(RunHooks):
         return self.robots.due(request)
 
     def log_sim(self, loop, request, result, records: bool = True) -> None:
-        """Everything the sim side shows for one fed request of a SimLoop (dac_ros.simloop): the delayed
+        """Everything the sim side shows for one fed request of a SimLoop (dac_ros.run.simloop): the delayed
         reward, the robot (rate limited), and, with `records`, finished episodes and evaluation rounds.
         The sim node calls this after `loop.feed()`; `on_sim_step` does it for the in-process trainer."""
         if not self.enabled or request is None:
@@ -229,8 +271,9 @@ class RunLogger(RunHooks):
                 self.log_evaluation(result.evaluation)
 
     # ---- actors, bag recorder, anything else ----------------------------------------------------
-    def log_scalars(self, root: str, values: Mapping[str, Any], *, env_step: int | None = None,
-                    update_step: int | None = None) -> None:
+    def log_scalars(
+        self, root: str, values: Mapping[str, Any], *, env_step: int | None = None, update_step: int | None = None
+    ) -> None:
         """Free-form scalars under `root` (e.g. 'actor/actor0', 'bag'): values[k] -> /<root>/<k>."""
         if not self.enabled:
             return
@@ -258,12 +301,20 @@ class RunLogger(RunHooks):
         with self._lock:
             self.rec.send_property(name, rr.AnyValues(drop_untyped_nones=True, **flat))
 
-    # ---- the run session's hooks (dac_ros.hooks.RunHooks) ---------------------------------------
+    # ---- the run session's hooks (dac_ros.run.hooks.RunHooks) ---------------------------------------
     def on_start(self, run, algo_config, demo_stats: Mapping[str, float]) -> None:
         """The run's config in the recording's properties, and the demonstrations' support unless
         `on_demonstrations` logged it already."""
-        self.log_config("run", {"task": run.task, "algorithm": run.algorithm, "seed": run.seed,
-                                "total_steps": run.total_steps, "reward_delay": run.reward_delay})
+        self.log_config(
+            "run",
+            {
+                "task": run.task,
+                "algorithm": run.algorithm,
+                "seed": run.seed,
+                "total_steps": run.total_steps,
+                "reward_delay": run.reward_delay,
+            },
+        )
         if "rnd/support_on_demos" in (demo_stats or {}) and self.learner.demo_support is None:
             self.log_support(0, None, demo_stats["rnd/support_on_demos"], env_step=0)
 
@@ -276,8 +327,9 @@ class RunLogger(RunHooks):
         """The in-process sim side: delayed reward and robot (episodes and evaluations come as their hooks)."""
         self.log_sim(loop, request, outcome, records=False)
 
-    def on_learner(self, update_step: int, env_step: int, stats: Mapping[str, Any] | None, replay_size: int,
-                   policy_version: int) -> None:
+    def on_learner(
+        self, update_step: int, env_step: int, stats: Mapping[str, Any] | None, replay_size: int, policy_version: int
+    ) -> None:
         self.log_learner(update_step, env_step, stats, replay_size=replay_size, policy_version=policy_version)
 
     def on_episode(self, record: EpisodeRecord) -> None:
@@ -334,6 +386,8 @@ def _close_all() -> None:
 # The factory for nodes, the launcher and the trainer
 # ---------------------------------------------------------------------------------------------
 ENV_SINK, ENV_RUN_ID, ENV_DIR = "DAC_RERUN", "DAC_RUN_ID", "DAC_RERUN_DIR"
+
+
 def make_logger(params: Mapping[str, Any] | None = None, *, node: str, **overrides: Any) -> RunLogger:
     """A RunLogger from node/launcher parameters, e.g. a dict of ROS parameter values: `run_id` (env DAC_RUN_ID;
     default a fresh one: give every node the same) and the Rerun options of `dac_ros.config.RerunConfig`

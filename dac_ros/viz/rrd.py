@@ -23,8 +23,7 @@ class Rows:
     def series(self, timeline: str = "env_step", component: str = "Scalars:scalars") -> list[tuple[int, Any]]:
         """(time, value) pairs sorted by time, value the component's batch (list) at that row."""
         times, values = self.times.get(timeline, []), self.components.get(component, [])
-        return sorted(((t, v) for t, v in zip(times, values) if t is not None and v is not None),
-                      key=lambda x: x[0])
+        return sorted(((t, v) for t, v in zip(times, values) if t is not None and v is not None), key=lambda x: x[0])
 
     def last(self, component: str) -> Any:
         """The component's last logged value (static or not), or None."""
@@ -148,6 +147,11 @@ def load_blueprint(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> di
             raise ValueError(f"layout entity {path}: a view without ViewBlueprint:display_name")
         contents = entities.get(f"{path}/ViewContents", Rows()).last("ViewContents:query") or []
         eye = entities.get(f"{path}/EyeControls3D", Rows()).last("EyeControls3D:tracking_entity")
-        views[name] = View(name, one(rows.last("ViewBlueprint:class_identifier")),
-                           one(rows.last("ViewBlueprint:space_origin")), list(contents), one(eye))
+        views[name] = View(
+            name,
+            one(rows.last("ViewBlueprint:class_identifier")),
+            one(rows.last("ViewBlueprint:space_origin")),
+            list(contents),
+            one(eye),
+        )
     return views

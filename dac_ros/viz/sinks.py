@@ -94,20 +94,35 @@ class OpenedRecording:
     web_url: str | None = None
 
 
-def open_recording(run_id: str, node: str, mode: str, save_rrd: bool, *, path: str | os.PathLike | None,
-                   out_dir: str | os.PathLike, flush_s: float | None, grpc_port: int, web_port: int, bind: str,
-                   connect: str | None, say: Callable[[str], None]) -> OpenedRecording:
+def open_recording(
+    run_id: str,
+    node: str,
+    mode: str,
+    save_rrd: bool,
+    *,
+    path: str | os.PathLike | None,
+    out_dir: str | os.PathLike,
+    flush_s: float | None,
+    grpc_port: int,
+    web_port: int,
+    bind: str,
+    connect: str | None,
+    say: Callable[[str], None],
+) -> OpenedRecording:
     """Open run `run_id`'s recording for `node` on the sinks of `parse_sink`'s (mode, save_rrd); `say`
     reports where the data goes."""
     if mode == "viewer" and not has_display():
-        say("rerun: no display for the native viewer (DISPLAY/WAYLAND_DISPLAY unset); writing an .rrd "
-            "instead (rerun:=serve watches from another machine)")
+        say(
+            "rerun: no display for the native viewer (DISPLAY/WAYLAND_DISPLAY unset); writing an .rrd "
+            "instead (rerun:=serve watches from another machine)"
+        )
         mode, save_rrd = "rrd", True
     # An .rrd alone needs no low latency: fewer, larger chunks (5 s instead of 200 ms) keep the file small.
     flush_s = float(flush_s if flush_s is not None else (5.0 if mode == "rrd" else 1.0))
     batcher = rr.ChunkBatcherConfig(flush_tick=max(flush_s, 0.2)) if mode == "rrd" else None
-    out = OpenedRecording(rr.RecordingStream(APPLICATION_ID, recording_id=run_id, batcher_config=batcher), mode,
-                          save_rrd, flush_s)
+    out = OpenedRecording(
+        rr.RecordingStream(APPLICATION_ID, recording_id=run_id, batcher_config=batcher), mode, save_rrd, flush_s
+    )
     sinks: list[Any] = []
     if save_rrd or mode == "rrd":
         out.rrd_path = Path(path) if path else next_part(Path(out_dir) / run_id / "rerun", node)
@@ -129,23 +144,27 @@ def open_recording(run_id: str, node: str, mode: str, save_rrd: bool, *, path: s
     return out
 
 
-def _serve_sink(out: OpenedRecording, run_id: str, node: str, grpc_port: int, web_port: int, bind: str,
-                say: Callable[[str], None]):
+def _serve_sink(
+    out: OpenedRecording, run_id: str, node: str, grpc_port: int, web_port: int, bind: str, say: Callable[[str], None]
+):
     """Host the gRPC server and the web viewer, or join the run's server when a node already hosts it."""
     local = grpc_url("127.0.0.1", grpc_port)
     out.grpc_url = local
     if _port_in_use(grpc_port):
         say(f"rerun: {node} joins the run's Rerun server at {local}")
         return rr.GrpcSink(local)
-    sink = rr.GrpcServerSink(bind_ip=bind, port=grpc_port,
-                             cors_allow_origin=[f"http://*:{web_port}", f"https://*:{web_port}"])
+    sink = rr.GrpcServerSink(
+        bind_ip=bind, port=grpc_port, cors_allow_origin=[f"http://*:{web_port}", f"https://*:{web_port}"]
+    )
     rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=local)
     out.web_url = web_viewer_url("localhost", web_port, local)
     host = socket.gethostname()
     remote = grpc_url(host, grpc_port)
-    say(f"rerun: serving run {run_id}\n"
+    say(
+        f"rerun: serving run {run_id}\n"
         f"  web viewer (this machine):   {out.web_url}\n"
         f"  web viewer (other machines): {web_viewer_url(host, web_port, remote)}\n"
         f"  native viewer:               rerun --connect {remote}"
-        + ("" if bind != "127.0.0.1" else "  (bound to 127.0.0.1: use an SSH tunnel)"))
+        + ("" if bind != "127.0.0.1" else "  (bound to 127.0.0.1: use an SSH tunnel)")
+    )
     return sink

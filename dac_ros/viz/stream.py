@@ -44,11 +44,15 @@ class Stream:
         self._scalars: dict[tuple[str, tuple[str, ...]], list[tuple[tuple[int, ...], float, float]]] = {}
         self._warned: set[str] = set()
 
-    def set_times(self, env_step: int | None = None, update_step: int | None = None,
-                  sim_frame: int | None = None) -> None:
+    def set_times(
+        self, env_step: int | None = None, update_step: int | None = None, sim_frame: int | None = None
+    ) -> None:
         """The times of what is logged next (buffered scalars and direct `log` calls alike)."""
-        self.times = {k: int(v) for k, v in (("env_step", env_step), ("update_step", update_step),
-                                              ("sim_frame", sim_frame)) if v is not None}
+        self.times = {
+            k: int(v)
+            for k, v in (("env_step", env_step), ("update_step", update_step), ("sim_frame", sim_frame))
+            if v is not None
+        }
         self.wall = time.time()
         rec = self.rec
         rec.reset_time()  # timelines are stateful per stream: drop those of the previous call
@@ -68,8 +72,10 @@ class Stream:
     def flush_scalars(self) -> None:
         buf, self._scalars = self._scalars, {}
         for (path, timelines), rows in buf.items():
-            idx = [rr.TimeColumn(name, sequence=np.array([r[0][i] for r in rows], dtype=np.int64))
-                   for i, name in enumerate(timelines)]
+            idx = [
+                rr.TimeColumn(name, sequence=np.array([r[0][i] for r in rows], dtype=np.int64))
+                for i, name in enumerate(timelines)
+            ]
             idx.append(rr.TimeColumn("wall_time", timestamp=np.array([r[1] for r in rows])))
             self.rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.array([r[2] for r in rows])))
 

@@ -29,9 +29,7 @@ import numpy as np
 import torch
 from dac_msgs.msg import EvaluationResult, PolicyWeights, Status, TrainerAck, Transition, TransitionBatch
 
-from dac_ros.core import CoreReport, TrainingCore
 from dac_ros.envs import env_spec
-from dac_ros.hooks import RunHooks
 from dac_ros.link import Ack as AckData
 from dac_ros.link import End, Receiver
 from dac_ros.ros import topics
@@ -46,11 +44,22 @@ from dac_ros.ros.convert import (
 )
 from dac_ros.ros.node_main import DacNode
 from dac_ros.ros.node_main import main as node_main
-from dac_ros.session import ResultsConflict, RunSession
+from dac_ros.run.core import CoreReport, TrainingCore
+from dac_ros.run.hooks import RunHooks
+from dac_ros.run.session import ResultsConflict, RunSession
 from dac_ros.types import Transition as TransitionData
 
-SETTINGS = ["mode", "run_id", "status_period", "exit_on_done", "threads", "replay_ratio", "demo_count",
-            "demo_idle_timeout", "demo_marker_node"]
+SETTINGS = [
+    "mode",
+    "run_id",
+    "status_period",
+    "exit_on_done",
+    "threads",
+    "replay_ratio",
+    "demo_count",
+    "demo_idle_timeout",
+    "demo_marker_node",
+]
 TRAIN_SLICE = 0.02
 """Free-running: seconds of updates per timer callback before incoming messages are served again."""
 
@@ -77,8 +86,9 @@ class LearnerNode(DacNode):
         self.lockstep = p["mode"] == "lockstep"
         spec = env_spec(run.task)
         checkpoint_path = Path(run.checkpoint_dir) / "learner" if run.checkpoint_dir else None
-        self.session = RunSession(run, spec, checkpoint_path=checkpoint_path, hooks=[LearnerViz(self.viz)],
-                                  log=self.get_logger().info)
+        self.session = RunSession(
+            run, spec, checkpoint_path=checkpoint_path, hooks=[LearnerViz(self.viz)], log=self.get_logger().info
+        )
         self.checker = TransitionChecker(run.task, spec.obs_dim, spec.act_dim, counters=self.counters)
         self.incarnation = time.time_ns() // 1_000_000
         self.durable_eval = -1  # latest evaluation step in the latest checkpoint
@@ -106,17 +116,20 @@ class LearnerNode(DacNode):
         if demos is not None:
             self.start_fit(demos, run.demos)
         elif not self.session.ready:
-            demo_checker = TransitionChecker(run.task, spec.obs_dim, spec.act_dim, "demonstration",
-                                             counters=self.counters)
+            demo_checker = TransitionChecker(
+                run.task, spec.obs_dim, spec.act_dim, "demonstration", counters=self.counters
+            )
             self.collector = DemoCollector(demo_checker, p["demo_count"], p["demo_idle_timeout"])
-            self.create_subscription(Transition, topics.DEMONSTRATIONS, self.on_demonstration,
-                                     topics.DEMONSTRATIONS_QOS)
+            self.create_subscription(
+                Transition, topics.DEMONSTRATIONS, self.on_demonstration, topics.DEMONSTRATIONS_QOS
+            )
             self.create_timer(0.1, self.check_demonstrations)
             self.get_logger().info(f"waiting for demonstrations on {topics.DEMONSTRATIONS}")
 
         self.create_subscription(Transition, topics.TRANSITIONS, self.on_transition, topics.TRANSITIONS_QOS)
-        self.create_subscription(TransitionBatch, topics.TRANSITION_BATCHES, self.on_batch,
-                                 topics.TRANSITION_BATCHES_QOS)
+        self.create_subscription(
+            TransitionBatch, topics.TRANSITION_BATCHES, self.on_batch, topics.TRANSITION_BATCHES_QOS
+        )
         self.batch_senders = (0, -1.0)  # (publishers of batches, when counted): free-running, see on_transition
         self.create_subscription(EvaluationResult, topics.EVALUATIONS, self.on_evaluation, topics.RESULTS_QOS)
         self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
@@ -126,8 +139,10 @@ class LearnerNode(DacNode):
             self.session.start()
         self.publish_weights(self.core.weights())
         self.set_state(self.train_state())
-        self.get_logger().info(f"{p['mode']} mode; policy v{self.core.policy_version} published; "
-                               f"{self.core.env_steps} transitions consumed so far")
+        self.get_logger().info(
+            f"{p['mode']} mode; policy v{self.core.policy_version} published; "
+            f"{self.core.env_steps} transitions consumed so far"
+        )
 
     @property
     def core(self) -> TrainingCore:
@@ -147,17 +162,28 @@ class LearnerNode(DacNode):
     def status(self) -> Status:
         core = self.core
         demo_size = core.demo_size if self.collector is None or self.ready else len(self.collector.transitions)
-        return status_msg(self.get_name(), self.state, self.counters, env_step=core.env_steps,
-                          update_step=core.update_steps, policy_version=core.policy_version,
-                          replay_size=len(core.algo.replay), demo_size=demo_size, run_id=self.run_id,
-                          incarnation=self.incarnation)
+        return status_msg(
+            self.get_name(),
+            self.state,
+            self.counters,
+            env_step=core.env_steps,
+            update_step=core.update_steps,
+            policy_version=core.policy_version,
+            replay_size=len(core.algo.replay),
+            demo_size=demo_size,
+            run_id=self.run_id,
+            incarnation=self.incarnation,
+        )
 
     # ---- demonstrations -------------------------------------------------------------------------------
     def on_demonstration(self, msg: Transition) -> None:
         if self.ready:
             self.counters.received += 1
-            return self.reject("duplicate", f"demonstration seq {msg.seq} from {msg.actor_id!r}: the demonstration "
-                                            f"set is already complete ({self.core.demo_size} transitions)")
+            return self.reject(
+                "duplicate",
+                f"demonstration seq {msg.seq} from {msg.actor_id!r}: the demonstration "
+                f"set is already complete ({self.core.demo_size} transitions)",
+            )
         t = msg_to_transition(msg)
         verdict = self.collector.add(t, time.monotonic())
         if not verdict.ok:
@@ -173,11 +199,15 @@ class LearnerNode(DacNode):
         if self.ready or self.collector is None:
             return
         now, c = time.monotonic(), self.collector
-        if self.wrong_demos is not None and not c.transitions and (
-                c.expected is not None or now - self.wrong_demos[1] > max(c.idle_timeout, 1.0)):
+        if (
+            self.wrong_demos is not None
+            and not c.transitions
+            and (c.expected is not None or now - self.wrong_demos[1] > max(c.idle_timeout, 1.0))
+        ):
             # the stream is over (end marker, or idle) and brought only another task's: as from a file
-            return self.fatal(f"{topics.DEMONSTRATIONS}: demonstrations of {self.wrong_demos[0]!r}, expected "
-                              f"{self.params.run.task!r}")
+            return self.fatal(
+                f"{topics.DEMONSTRATIONS}: demonstrations of {self.wrong_demos[0]!r}, expected {self.params.run.task!r}"
+            )
         if not c.complete(now):
             return
         try:
@@ -248,8 +278,10 @@ class LearnerNode(DacNode):
 
     def batch_valid(self, b: BatchColumns) -> bool:
         """Every row of `b` passes the checker (task, dims, finite values), judged on whole columns."""
-        c, dims = self.checker, {"obs": self.checker.obs_dim, "action": self.checker.act_dim,
-                                 "next_obs": self.checker.obs_dim}
+        c, dims = (
+            self.checker,
+            {"obs": self.checker.obs_dim, "action": self.checker.act_dim, "next_obs": self.checker.obs_dim},
+        )
         if b.ragged or b.strings.get("task") != c.task:
             return False
         if any(b.cols[name].shape[1] != dim for name, dim in dims.items()):
@@ -290,8 +322,10 @@ class LearnerNode(DacNode):
         total = self.params.run.total_steps
         if self.core.env_steps >= total:
             if self.receiver.past_budget() == 1:
-                self.get_logger().info(f"step budget reached ({self.core.env_steps} transitions); later ones (first: "
-                                       f"seq {t.seq} from {t.actor_id!r}) are not trained on")
+                self.get_logger().info(
+                    f"step budget reached ({self.core.env_steps} transitions); later ones (first: "
+                    f"seq {t.seq} from {t.actor_id!r}) are not trained on"
+                )
             if self.lockstep:
                 self.ack_pub.publish(self.ack_msg(self.receiver.ack(t.actor_id, t.seq)))
             return
@@ -310,10 +344,24 @@ class LearnerNode(DacNode):
         """The TrainerAck of a receiver's ack, with this learner's counts and the evaluations the sim may forget
         (those in the latest checkpoint; without checkpoints, those recorded)."""
         core = self.core
-        durable_eval = (self.durable_eval if self.session.checkpoint_path is not None
-                        else max(self.session.evaluated_steps, default=-1))
-        return ack_msg(a.actor_id, a.seq, core.env_steps, core.update_steps, core.policy_version, self.run_id,
-                       self.incarnation, a.next_seq, a.durable_seq, durable_eval, a.nack)
+        durable_eval = (
+            self.durable_eval
+            if self.session.checkpoint_path is not None
+            else max(self.session.evaluated_steps, default=-1)
+        )
+        return ack_msg(
+            a.actor_id,
+            a.seq,
+            core.env_steps,
+            core.update_steps,
+            core.policy_version,
+            self.run_id,
+            self.incarnation,
+            a.next_seq,
+            a.durable_seq,
+            durable_eval,
+            a.nack,
+        )
 
     def report(self, report: CoreReport) -> None:
         if report.weights is not None:
@@ -342,8 +390,10 @@ class LearnerNode(DacNode):
         """Report a wait for demonstrations; nacks again and (free-running) the position; the run-end rules."""
         if not self.ready and self.collector is not None and time.monotonic() - self.waiting_logged > 10.0:
             self.waiting_logged = time.monotonic()
-            self.get_logger().info(f"still waiting for demonstrations: {len(self.collector.transitions)} received, "
-                                   f"{len(self.queue)} transitions queued")
+            self.get_logger().info(
+                f"still waiting for demonstrations: {len(self.collector.transitions)} received, "
+                f"{len(self.queue)} transitions queued"
+            )
         for a in self.receiver.tick(done=self.state == "done"):
             self.ack_pub.publish(self.ack_msg(a))
         self.check_done(tick=True)
@@ -360,8 +410,10 @@ class LearnerNode(DacNode):
         except ResultsConflict as e:
             self.get_logger().error(str(e))
             return self.check_done()
-        self.get_logger().info(f"evaluation at step {record.env_step} (policy v{record.policy_version}): "
-                               f"{record.mean_return:.1f} +- {record.std_return:.1f}")
+        self.get_logger().info(
+            f"evaluation at step {record.env_step} (policy v{record.policy_version}): "
+            f"{record.mean_return:.1f} +- {record.std_return:.1f}"
+        )
         self.check_done()
 
     def on_status(self, msg: Status) -> None:
@@ -396,16 +448,21 @@ class LearnerNode(DacNode):
         self.closed = True
         core, r, total = self.core, self.receiver, self.params.run.total_steps
         self.set_state("done")
-        self.get_logger().info(f"done: {core.env_steps} transitions, {core.update_steps} updates, policy "
-                               f"v{core.policy_version} in {time.monotonic() - self.started:.1f} s; "
-                               f"{self.counters.rejected} rejected, {self.counters.gaps} missing; consumed per actor: "
-                               f"{r.stats.per_actor(r.consumed)}; {r.stats.past_budget} past the budget")
+        self.get_logger().info(
+            f"done: {core.env_steps} transitions, {core.update_steps} updates, policy "
+            f"v{core.policy_version} in {time.monotonic() - self.started:.1f} s; "
+            f"{self.counters.rejected} rejected, {self.counters.gaps} missing; consumed per actor: "
+            f"{r.stats.per_actor(r.consumed)}; {r.stats.past_budget} past the budget"
+        )
         if rate := r.stats.rate(core.env_steps):
             self.get_logger().info(rate)
         problems = [p for p in (r.losses(), self.session.results_problems()) if p]
         if not end.complete:
-            lacking = (f"{core.env_steps} of {total} transitions consumed" if core.env_steps < total
-                       else f"the final evaluation (step {total}) did not arrive")
+            lacking = (
+                f"{core.env_steps} of {total} transitions consumed"
+                if core.env_steps < total
+                else f"the final evaluation (step {total}) did not arrive"
+            )
             problems.insert(0, f"{end.reason}; {lacking}")
         if problems:
             self.get_logger().error(f"run incomplete, exiting with code 1: {'; '.join(problems)}")
@@ -430,8 +487,10 @@ class LearnerNode(DacNode):
             self.closed = True
             if self.state not in ("done", "error") and self.session.checkpoint_path is not None and self.ready:
                 self.checkpoint()
-                self.get_logger().info(f"stopped: checkpoint at {self.core.env_steps} transitions, "
-                                       f"{self.core.update_steps} updates in {self.session.checkpoint_path}")
+                self.get_logger().info(
+                    f"stopped: checkpoint at {self.core.env_steps} transitions, "
+                    f"{self.core.update_steps} updates in {self.session.checkpoint_path}"
+                )
             self.session.close()
         super().close()
 

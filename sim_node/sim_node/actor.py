@@ -17,13 +17,13 @@ from collections import OrderedDict
 import torch
 from dac_msgs.msg import Action, Observation, PolicyWeights, Status
 
-from dac_ros.actor import PolicyActor
 from dac_ros.envs import env_spec
 from dac_ros.ros import topics
 from dac_ros.ros.checks import check_policy_arch, check_vector
 from dac_ros.ros.convert import action_msg, msg_to_weights, np32, status_msg
 from dac_ros.ros.node_main import DacNode
 from dac_ros.ros.node_main import main as node_main
+from dac_ros.run.actor import PolicyActor
 from dac_ros.weights import WeightsError
 
 SETTINGS = ["mode", "actor_id", "pair", "run_id", "status_period", "exit_on_done", "threads"]
@@ -41,28 +41,32 @@ class ActorNode(DacNode):
         self.actor_id = topics.pair_actor_id(self.pair, p["actor_id"])
         spec = env_spec(run.task)
         self.obs_dim, self.act_dim = spec.obs_dim, spec.act_dim
-        self.actor = PolicyActor(spec, seed=topics.pair_seed(run.seed, self.pair),
-                                 run_id=self.run_id)  # weights of this run's learner only
+        self.actor = PolicyActor(
+            spec, seed=topics.pair_seed(run.seed, self.pair), run_id=self.run_id
+        )  # weights of this run's learner only
         self.answers: OrderedDict[int, Action] = OrderedDict()
         self.waiting: Observation | None = None  # lockstep: needs a newer policy than the one held
         self.sim_done = False
         self.env_step = 0  # of the latest Observation (the time of the actor's Rerun series)
         self.action_pub = self.create_publisher(Action, topics.pair_topic(topics.ACTION, self.pair), topics.STEP_QOS)
         self.create_subscription(PolicyWeights, topics.POLICY, self.on_weights, topics.POLICY_SUB_QOS)
-        self.create_subscription(Observation, topics.pair_topic(topics.OBSERVATION, self.pair), self.on_observation,
-                                 topics.STEP_QOS)
+        self.create_subscription(
+            Observation, topics.pair_topic(topics.OBSERVATION, self.pair), self.on_observation, topics.STEP_QOS
+        )
         self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
         self.set_state("waiting")
 
     def status(self) -> Status:
-        return status_msg(self.get_name(), self.state, self.counters, policy_version=self.actor.version,
-                          run_id=self.run_id)
+        return status_msg(
+            self.get_name(), self.state, self.counters, policy_version=self.actor.version, run_id=self.run_id
+        )
 
     def on_weights(self, msg: PolicyWeights) -> None:
         self.counters.received += 1
         if msg.run_id != self.run_id:
-            return self.reject("peer", f"policy weights v{msg.version} of run {msg.run_id!r}, this actor serves run "
-                                       f"{self.run_id!r}")
+            return self.reject(
+                "peer", f"policy weights v{msg.version} of run {msg.run_id!r}, this actor serves run {self.run_id!r}"
+            )
         problem = check_policy_arch(msg.layout, self.params.algo.hidden) if msg.task == self.actor.task else ""
         if problem:
             return self.reject("task", f"policy weights v{msg.version} from {msg.algorithm or '?'}: {problem}")
@@ -73,8 +77,11 @@ class ActorNode(DacNode):
         self.counters.accepted += 1
         self.viz.log_scalars(f"actor/{self.actor_id}", {"policy_version": msg.version}, env_step=self.env_step)
         if self.state == "waiting" or msg.incarnation != self.incarnation:
-            self.get_logger().info(f"policy v{msg.version} received ({len(msg.data)} floats"
-                                   + (", a restarted learner's" if self.incarnation else "") + ")")
+            self.get_logger().info(
+                f"policy v{msg.version} received ({len(msg.data)} floats"
+                + (", a restarted learner's" if self.incarnation else "")
+                + ")"
+            )
             self.incarnation = msg.incarnation
             self.set_state("acting")
         if self.waiting is not None and self.actor.version >= self.waiting.min_policy_version:
@@ -117,8 +124,12 @@ class ActorNode(DacNode):
         """Exit once the run is done: a node's Status 'done' with every step taken (a single pair's sim), or the
         learner's 'done' (a fleet: the learner ends the run, its sims end with it)."""
         learner_done = msg.incarnation > 0 and msg.run_id == self.run_id
-        if (msg.node != self.get_name() and msg.state == "done" and not self.sim_done
-                and (msg.env_step >= self.params.run.total_steps or learner_done)):
+        if (
+            msg.node != self.get_name()
+            and msg.state == "done"
+            and not self.sim_done
+            and (msg.env_step >= self.params.run.total_steps or learner_done)
+        ):
             self.sim_done = True
             self.get_logger().info(f"{msg.node} is done; actor stopping")
             self.set_state("done")

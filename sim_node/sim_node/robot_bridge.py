@@ -39,12 +39,24 @@ class RobotBridgeNode(DacNode):
         if run.task != cfg.task:
             raise ValueError(f"parameter task: {run.task}, the robot config {cfg.path} is for {cfg.task}")
         if p["mode"] != "free":
-            raise ValueError("parameter mode: the robot bridge runs free-running only (mode:=free); a robot does not "
-                             "wait for the learner")
+            raise ValueError(
+                "parameter mode: the robot bridge runs free-running only (mode:=free); a robot does not "
+                "wait for the learner"
+            )
         self.cfg = cfg
         self.actor_id = p["actor_id"]
-        self.bridge = Bridge(cfg, run.total_steps, p.algo.warmup_steps, run.reward_delay, run.eval_interval,
-                             run.eval_episodes, self.actor_id, run.algorithm, run.seed, now=self.clock)
+        self.bridge = Bridge(
+            cfg,
+            run.total_steps,
+            p.algo.warmup_steps,
+            run.reward_delay,
+            run.eval_interval,
+            run.eval_episodes,
+            self.actor_id,
+            run.algorithm,
+            run.seed,
+            now=self.clock,
+        )
         self.io = RobotIO(self, cfg, self.bridge, self.on_input_error, self.on_estop, self.on_reset)
         self.obs_pub = self.create_publisher(Observation, topics.OBSERVATION, topics.STEP_QOS)
         self.transition_pub = self.create_publisher(Transition, topics.TRANSITIONS, topics.TRANSITIONS_QOS)
@@ -58,9 +70,11 @@ class RobotBridgeNode(DacNode):
         self.stats_at = time.monotonic()
         self.started = False
         self.set_state("waiting")
-        self.get_logger().info(f"robot {cfg.path}: {cfg.rate_hz:g} Hz, observation {cfg.observation.size} values "
-                               f"from {', '.join(cfg.observation.topics)}, commands on {cfg.action.topic} "
-                               f"({', '.join(cfg.action.joints)}), hold {cfg.action.hold}; {run.total_steps} steps")
+        self.get_logger().info(
+            f"robot {cfg.path}: {cfg.rate_hz:g} Hz, observation {cfg.observation.size} values "
+            f"from {', '.join(cfg.observation.topics)}, commands on {cfg.action.topic} "
+            f"({', '.join(cfg.action.joints)}), hold {cfg.action.hold}; {run.total_steps} steps"
+        )
 
     def clock(self) -> float:
         """The ROS clock in seconds (the clock of the robot's stamps)."""
@@ -68,8 +82,7 @@ class RobotBridgeNode(DacNode):
 
     # ---- Status ---------------------------------------------------------------------------------------
     def status(self) -> Status:
-        return status_msg(self.get_name(), self.state, self.counters, env_step=self.bridge.env_step,
-                          run_id=self.run_id)
+        return status_msg(self.get_name(), self.state, self.counters, env_step=self.bridge.env_step, run_id=self.run_id)
 
     def step_state(self) -> str:
         b = self.bridge
@@ -95,8 +108,10 @@ class RobotBridgeNode(DacNode):
         if out.evaluation is not None:
             e = out.evaluation
             self.evaluation_pub.publish(evaluation_to_msg(e))
-            self.get_logger().info(f"evaluation at step {e.env_step} (policy v{e.policy_version}): return "
-                                   f"{e.mean_return:.1f} +- {e.std_return:.1f} over {len(e.returns)} episodes")
+            self.get_logger().info(
+                f"evaluation at step {e.env_step} (policy v{e.policy_version}): return "
+                f"{e.mean_return:.1f} +- {e.std_return:.1f} over {len(e.returns)} episodes"
+            )
         if out.reset:
             self.io.reset()
         for text, warning in out.notes:
@@ -114,8 +129,10 @@ class RobotBridgeNode(DacNode):
 
     def peers_ready(self) -> bool:
         actor = self.obs_pub.get_subscription_count() > 0 and self.count_publishers(topics.ACTION) > 0
-        learner = (self.transition_pub.get_subscription_count() >= self.params["transition_readers"]
-                   and self.count_publishers(topics.TRAINER_ACK) > 0)
+        learner = (
+            self.transition_pub.get_subscription_count() >= self.params["transition_readers"]
+            and self.count_publishers(topics.TRAINER_ACK) > 0
+        )
         return actor and learner
 
     def on_tick(self) -> None:
@@ -173,8 +190,9 @@ class RobotBridgeNode(DacNode):
             return
         self.bridge.on_learner()
         done = self.state == "done"
-        out = self.bridge.sender.on_ack(msg.incarnation, msg.next_seq, msg.durable_seq, msg.durable_eval_step,
-                                        msg.nack, done, not done)
+        out = self.bridge.sender.on_ack(
+            msg.incarnation, msg.next_seq, msg.durable_seq, msg.durable_eval_step, msg.nack, done, not done
+        )
         if out.ignored:
             return
         for e in out.evaluations:
@@ -237,11 +255,16 @@ def main(args: list[str] | None = None) -> int:
     argv = list(sys.argv if args is None else args)
     robot, rest = split_robot_arg(argv)
     if any(a in ("-h", "--help") for a in rest[1:]):
-        print("robot_bridge: the robot bridge node (docs/robot.md); -p robot:=<robot.yaml> names its YAML; the other "
-              "parameters are the run's (as sim_node --help lists them).")
+        print(
+            "robot_bridge: the robot bridge node (docs/robot.md); -p robot:=<robot.yaml> names its YAML; the other "
+            "parameters are the run's (as sim_node --help lists them)."
+        )
     elif robot is None:
-        print("[FATAL] robot_bridge: parameter robot: missing; give -p robot:=<robot.yaml> (docs/robot.md)",
-              file=sys.stderr, flush=True)
+        print(
+            "[FATAL] robot_bridge: parameter robot: missing; give -p robot:=<robot.yaml> (docs/robot.md)",
+            file=sys.stderr,
+            flush=True,
+        )
         return 2
     else:
         try:

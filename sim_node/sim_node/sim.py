@@ -36,7 +36,6 @@ from dac_msgs.msg import (
     TransitionBatch,
 )
 
-from dac_ros.evaluation import EvaluationRecord
 from dac_ros.link import Batcher, Sender, chunks
 from dac_ros.link.store import transition_from_json, transition_to_json
 from dac_ros.ros import topics
@@ -54,10 +53,21 @@ from dac_ros.ros.convert import (
 )
 from dac_ros.ros.node_main import DacNode
 from dac_ros.ros.node_main import main as node_main
-from dac_ros.simloop import ActRequest, SimLoop
+from dac_ros.run.evaluation import EvaluationRecord
+from dac_ros.run.simloop import ActRequest, SimLoop
 
-SETTINGS = ["mode", "actor_id", "pair", "transition_readers", "run_id", "status_period", "exit_on_done",
-            "action_timeout", "ack_timeout", "rate_hz"]
+SETTINGS = [
+    "mode",
+    "actor_id",
+    "pair",
+    "transition_readers",
+    "run_id",
+    "status_period",
+    "exit_on_done",
+    "action_timeout",
+    "ack_timeout",
+    "rate_hz",
+]
 
 
 class SimNode(DacNode):
@@ -69,9 +79,17 @@ class SimNode(DacNode):
         self.actor_id = topics.pair_actor_id(self.pair, p["actor_id"])
         self.evaluator = self.pair == 0  # one evaluation schedule per run: pair 0's sim runs it
         # every sim may take the whole budget (total_steps) itself; the learner's count ends a fleet's run
-        self.loop = SimLoop(run.task, topics.pair_seed(run.seed, self.pair), run.reward_delay, run.total_steps,
-                            p.algo.warmup_steps, run.eval_interval, run.eval_episodes if self.evaluator else 0,
-                            actor_id=self.actor_id, algorithm=run.algorithm)
+        self.loop = SimLoop(
+            run.task,
+            topics.pair_seed(run.seed, self.pair),
+            run.reward_delay,
+            run.total_steps,
+            p.algo.warmup_steps,
+            run.eval_interval,
+            run.eval_episodes if self.evaluator else 0,
+            actor_id=self.actor_id,
+            algorithm=run.algorithm,
+        )
         self.learner_steps = 0  # transitions the learner consumed, all pairs together (its acks and Status)
         self.min_policy_version = 1 if self.lockstep else 0  # lockstep: the learner's initial weights
         self.update_step = 0
@@ -83,13 +101,15 @@ class SimNode(DacNode):
             self.restore(self.checkpoint_path)
         self.sender.head = self.loop.transition_seq
 
-        self.obs_topic, self.action_topic = (topics.pair_topic(t, self.pair) for t in (topics.OBSERVATION,
-                                                                                      topics.ACTION))
+        self.obs_topic, self.action_topic = (
+            topics.pair_topic(t, self.pair) for t in (topics.OBSERVATION, topics.ACTION)
+        )
         self.obs_pub = self.create_publisher(Observation, self.obs_topic, topics.STEP_QOS)
         self.transition_pub = self.create_publisher(Transition, topics.TRANSITIONS, topics.TRANSITIONS_QOS)
         # free-running: batches (lockstep: one Transition per message, each waiting for its ack)
-        self.batch_pub = self.create_publisher(TransitionBatch, topics.TRANSITION_BATCHES,
-                                               topics.TRANSITION_BATCHES_QOS)
+        self.batch_pub = self.create_publisher(
+            TransitionBatch, topics.TRANSITION_BATCHES, topics.TRANSITION_BATCHES_QOS
+        )
         self.batcher: Batcher[Transition] = Batcher(time.monotonic)
         self.mirror = False  # free-running: a reader of single transitions only (a recorder) gets each one too
         self.episode_pub = self.create_publisher(EpisodeResult, topics.EPISODES, topics.RESULTS_QOS)
@@ -112,16 +132,28 @@ class SimNode(DacNode):
         if not self.lockstep and p["rate_hz"] > 0:
             self.rate_timer = self.create_timer(1.0 / p["rate_hz"], self.on_rate)
         self.set_state("waiting")
-        self.get_logger().info(f"{p['mode']} mode, actor {self.actor_id!r}"
-                               + (f" (pair {self.pair}: {self.obs_topic}, {self.action_topic}, seed "
-                                  f"{self.loop.seed}, no evaluations)" if self.pair else "")
-                               + f", {run.total_steps} steps from step {self.loop.env_step}; waiting for the actor "
-                               f"and the learner")
+        self.get_logger().info(
+            f"{p['mode']} mode, actor {self.actor_id!r}"
+            + (
+                f" (pair {self.pair}: {self.obs_topic}, {self.action_topic}, seed {self.loop.seed}, no evaluations)"
+                if self.pair
+                else ""
+            )
+            + f", {run.total_steps} steps from step {self.loop.env_step}; waiting for the actor "
+            f"and the learner"
+        )
 
     # ---- Status ---------------------------------------------------------------------------------------
     def status(self) -> Status:
-        return status_msg(self.get_name(), self.state, self.counters, env_step=self.loop.env_step,
-                          update_step=self.update_step, policy_version=self.min_policy_version, run_id=self.run_id)
+        return status_msg(
+            self.get_name(),
+            self.state,
+            self.counters,
+            env_step=self.loop.env_step,
+            update_step=self.update_step,
+            policy_version=self.min_policy_version,
+            run_id=self.run_id,
+        )
 
     def step_state(self) -> str:
         if self.loop.done:
@@ -200,8 +232,10 @@ class SimNode(DacNode):
             e = out.evaluation
             self.sender.add_evaluation(e.env_step, evaluation_to_msg(e))
             self.evaluation_pub.publish(self.sender.eval_log[e.env_step])
-            self.get_logger().info(f"evaluation at step {e.env_step} (policy v{e.policy_version}): return "
-                                   f"{e.mean_return:.1f} +- {e.std_return:.1f} over {len(e.returns)} episodes")
+            self.get_logger().info(
+                f"evaluation at step {e.env_step} (policy v{e.policy_version}): return "
+                f"{e.mean_return:.1f} +- {e.std_return:.1f} over {len(e.returns)} episodes"
+            )
         if out.transition is not None:
             if self.sender.waiting:
                 return  # lockstep: on_ack continues
@@ -234,17 +268,22 @@ class SimNode(DacNode):
             return  # another pair's
         if msg.run_id != self.run_id:
             self.counters.received += 1
-            return self.reject("peer", f"ack of seq {msg.seq} from a learner of run {msg.run_id!r}, this sim "
-                                       f"serves run {self.run_id!r}")
+            return self.reject(
+                "peer",
+                f"ack of seq {msg.seq} from a learner of run {msg.run_id!r}, this sim serves run {self.run_id!r}",
+            )
         done = self.state == "done"
         stepping = self.state not in ("done", topics.FINISHING_STATE) and not self.sender.paused
-        out = self.sender.on_ack(msg.incarnation, msg.next_seq, msg.durable_seq, msg.durable_eval_step, msg.nack,
-                                 done, stepping)
+        out = self.sender.on_ack(
+            msg.incarnation, msg.next_seq, msg.durable_seq, msg.durable_eval_step, msg.nack, done, stepping
+        )
         if out.ignored:
             return  # from a learner that has since restarted, still in flight
         if out.restarted:
-            self.get_logger().info(f"the learner restarted (incarnation {msg.incarnation}); it needs seq "
-                                   f"{msg.next_seq} next, this sim is at {self.loop.transition_seq}")
+            self.get_logger().info(
+                f"the learner restarted (incarnation {msg.incarnation}); it needs seq "
+                f"{msg.next_seq} next, this sim is at {self.loop.transition_seq}"
+            )
         for e in out.evaluations:  # the learner records each evaluation once
             self.evaluation_pub.publish(e)
         if self.lockstep:
@@ -278,8 +317,14 @@ class SimNode(DacNode):
             was = self.loop.evaluating
             if self.loop.schedule_until(steps) and not was:
                 self.snapshot_round()
-        if (not self.lockstep and self.budget_reached and self.request is None and self.stored_action is None
-                and self.state not in ("waiting", "starting", "done") and not self.sender.replaying):
+        if (
+            not self.lockstep
+            and self.budget_reached
+            and self.request is None
+            and self.stored_action is None
+            and self.state not in ("waiting", "starting", "done")
+            and not self.sender.replaying
+        ):
             self.next_request()
 
     def finish_run(self) -> None:
@@ -291,8 +336,10 @@ class SimNode(DacNode):
             self.publish_batch(self.batcher.flush())
             self.maybe_checkpoint(force=True)
             self.set_state(topics.FINISHING_STATE)
-            self.get_logger().info(f"the learner's step budget is reached ({self.learner_steps} transitions); "
-                                   f"this sim took {self.loop.env_step} steps and ends with the learner")
+            self.get_logger().info(
+                f"the learner's step budget is reached ({self.learner_steps} transitions); "
+                f"this sim took {self.loop.env_step} steps and ends with the learner"
+            )
 
     def snapshot_round(self) -> None:
         """An evaluation round begins: a stop during it resumes from here (and runs the round again)."""
@@ -358,16 +405,22 @@ class SimNode(DacNode):
         if self.request is not None and self.stored_action is None and now - self.obs_sent > p["action_timeout"]:
             self.obs_resends += 1
             self.counters.gaps += 1
-            self.log_rejection("timeout", f"no action for request seq {self.request.seq} within "
-                                          f"{p['action_timeout']} s; re-sending it ({self.obs_resends} re-sends)")
+            self.log_rejection(
+                "timeout",
+                f"no action for request seq {self.request.seq} within "
+                f"{p['action_timeout']} s; re-sending it ({self.obs_resends} re-sends)",
+            )
             self.obs_pub.publish(self.obs_msg)
             self.obs_sent = now
         again = self.sender.timed_out(p["ack_timeout"])
         if again is not None:
             self.transition_resends += 1
             self.counters.gaps += 1
-            self.log_rejection("timeout", f"no ack for transition seq {again.seq} within "
-                                          f"{p['ack_timeout']} s; re-sending it ({self.transition_resends} re-sends)")
+            self.log_rejection(
+                "timeout",
+                f"no ack for transition seq {again.seq} within "
+                f"{p['ack_timeout']} s; re-sending it ({self.transition_resends} re-sends)",
+            )
             self.transition_pub.publish(again)
 
     def on_done(self) -> None:
@@ -378,8 +431,10 @@ class SimNode(DacNode):
         self.maybe_checkpoint(force=True)
         self.set_state("done")
         self.sender.finished()
-        self.get_logger().info(f"done: {self.loop.env_step} steps in {elapsed:.1f} s; {self.obs_resends} "
-                               f"observation and {self.transition_resends} transition re-sends")
+        self.get_logger().info(
+            f"done: {self.loop.env_step} steps in {elapsed:.1f} s; {self.obs_resends} "
+            f"observation and {self.transition_resends} transition re-sends"
+        )
         self.maybe_exit()
 
     def maybe_exit(self) -> None:
@@ -390,11 +445,14 @@ class SimNode(DacNode):
         if self.sender.holding:
             if not self.exit_held:
                 self.exit_held = True
-                self.get_logger().info(f"keeping {len(self.sender.log)} transition(s) and {len(self.sender.eval_log)} "
-                                       f"evaluation(s) the learner has not checkpointed; exiting when it is done")
+                self.get_logger().info(
+                    f"keeping {len(self.sender.log)} transition(s) and {len(self.sender.eval_log)} "
+                    f"evaluation(s) the learner has not checkpointed; exiting when it is done"
+                )
             return
-        self.wait_for_all_acked([self.transition_pub, self.batch_pub, self.evaluation_pub, self.episode_pub,
-                                 self.status_pub], 5.0)
+        self.wait_for_all_acked(
+            [self.transition_pub, self.batch_pub, self.evaluation_pub, self.episode_pub, self.status_pub], 5.0
+        )
         self.finish(0)
 
     # ---- checkpoint / resume --------------------------------------------------------------------------
@@ -408,9 +466,13 @@ class SimNode(DacNode):
     def write_checkpoint(self, loop_state: dict, evaluating: int | bool) -> None:
         """The loop, the version to ask for, and the transitions and evaluations the learner has not yet
         checkpointed (JSON, written atomically); `evaluating`: the label of the round a stop interrupted."""
-        state = {"loop": loop_state, "evaluating": evaluating, "min_policy_version": self.min_policy_version,
-                 "log": [transition_to_json(msg_to_transition(m)) for m in self.sender.log.values()],
-                 "evaluations": [msg_to_evaluation(e).row() for e in self.sender.eval_log.values()]}
+        state = {
+            "loop": loop_state,
+            "evaluating": evaluating,
+            "min_policy_version": self.min_policy_version,
+            "log": [transition_to_json(msg_to_transition(m)) for m in self.sender.log.values()],
+            "evaluations": [msg_to_evaluation(e).row() for e in self.sender.eval_log.values()],
+        }
         self.checkpoint_path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.checkpoint_path.with_name(self.checkpoint_path.name + ".tmp")
         tmp.write_text(json.dumps(state))
@@ -436,8 +498,10 @@ class SimNode(DacNode):
             self.loop.scheduled_step = min(self.loop.scheduled_step, label - 1)
             self.loop.schedule_evaluation(label)
         self.last_checkpoint_step = self.loop.env_step
-        self.get_logger().info(f"resumed from {path} at step {self.loop.env_step} ({len(self.sender.log)} "
-                               f"transition(s) and {len(self.sender.eval_log)} evaluation(s) kept for the learner)")
+        self.get_logger().info(
+            f"resumed from {path} at step {self.loop.env_step} ({len(self.sender.log)} "
+            f"transition(s) and {len(self.sender.eval_log)} evaluation(s) kept for the learner)"
+        )
 
     def close(self) -> None:
         """On a stop (SIGINT/SIGTERM) before the end: a final checkpoint (during an evaluation round, the state

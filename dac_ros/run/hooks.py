@@ -1,4 +1,4 @@
-"""Observers of a run session (`dac_ros.session.RunSession`): Rerun logging, progress lines, the expert
+"""Observers of a run session (`dac_ros.run.session.RunSession`): Rerun logging, progress lines, the expert
 trainer's selection and tests attach here instead of wrapping the session's objects. Every method is a
 no-op by default; a hook overrides what it needs. The session calls them on the thread that trains."""
 
@@ -20,12 +20,13 @@ class RunHooks:
     def on_sim_step(self, loop: Any, request: Any, outcome: Any) -> None:
         """In-process runs only: one `SimLoop.request()` / `feed()` cycle (the sim node logs its own)."""
 
-    def on_learner(self, update_step: int, env_step: int, stats: dict[str, float], replay_size: int,
-                   policy_version: int) -> None:
+    def on_learner(
+        self, update_step: int, env_step: int, stats: dict[str, float], replay_size: int, policy_version: int
+    ) -> None:
         """After the updates one transition made due, with the last update's statistics."""
 
     def on_episode(self, record: Any) -> None:
-        """A training episode ended (`dac_ros.evaluation.EpisodeRecord`)."""
+        """A training episode ended (`dac_ros.run.evaluation.EpisodeRecord`)."""
 
     def on_evaluation(self, record: Any) -> None:
         """An evaluation of the Section 5.1 protocol was recorded (`EvaluationRecord`)."""

@@ -31,15 +31,29 @@ class StepRecord:
     step: int
 
     def to_json(self) -> dict:
-        return {"obs": self.obs.tolist(), "action": self.action.tolist(), "reward": self.reward,
-                "next_obs": self.next_obs.tolist(), "terminated": self.terminated, "truncated": self.truncated,
-                "episode_id": self.episode_id, "step": self.step}
+        return {
+            "obs": self.obs.tolist(),
+            "action": self.action.tolist(),
+            "reward": self.reward,
+            "next_obs": self.next_obs.tolist(),
+            "terminated": self.terminated,
+            "truncated": self.truncated,
+            "episode_id": self.episode_id,
+            "step": self.step,
+        }
 
     @staticmethod
     def from_json(d: dict) -> StepRecord:
-        return StepRecord(np.asarray(d["obs"], dtype=np.float32), np.asarray(d["action"], dtype=np.float32),
-                          float(d["reward"]), np.asarray(d["next_obs"], dtype=np.float32), bool(d["terminated"]),
-                          bool(d["truncated"]), int(d["episode_id"]), int(d["step"]))
+        return StepRecord(
+            np.asarray(d["obs"], dtype=np.float32),
+            np.asarray(d["action"], dtype=np.float32),
+            float(d["reward"]),
+            np.asarray(d["next_obs"], dtype=np.float32),
+            bool(d["terminated"]),
+            bool(d["truncated"]),
+            int(d["episode_id"]),
+            int(d["step"]),
+        )
 
 
 class NStepBuilder:
@@ -76,9 +90,18 @@ class NStepBuilder:
     def row(self, window: list[StepRecord]) -> tuple:
         """(obs, action, r, s', d, sum_k gamma^k r_k, s_{t+n'}, d_{t+n'}, gamma^{n'}) of window[0]."""
         first, last = window[0], window[-1]
-        n_reward = sum(self.gamma ** k * w.reward for k, w in enumerate(window))
-        return (first.obs, first.action, first.reward, first.next_obs, float(first.terminated), n_reward,
-                last.next_obs, float(last.terminated), self.gamma ** len(window))
+        n_reward = sum(self.gamma**k * w.reward for k, w in enumerate(window))
+        return (
+            first.obs,
+            first.action,
+            first.reward,
+            first.next_obs,
+            float(first.terminated),
+            n_reward,
+            last.next_obs,
+            float(last.terminated),
+            self.gamma ** len(window),
+        )
 
 
 def demonstration_records(demos: Demonstrations) -> list[StepRecord]:
@@ -89,24 +112,42 @@ def demonstration_records(demos: Demonstrations) -> list[StepRecord]:
     segment, step = 0, 0
     for k in range(len(demos)):
         if k > 0:
-            contiguous = (demos.episode_ids[k] == demos.episode_ids[k - 1] and not demos.dones[k - 1]
-                          and np.allclose(demos.next_obs[k - 1], demos.obs[k]))
+            contiguous = (
+                demos.episode_ids[k] == demos.episode_ids[k - 1]
+                and not demos.dones[k - 1]
+                and np.allclose(demos.next_obs[k - 1], demos.obs[k])
+            )
             if contiguous:
                 step += 1
             else:
                 segment, step = segment + 1, 0
-        records.append(StepRecord(np.asarray(demos.obs[k], dtype=np.float32),
-                                  np.asarray(demos.actions[k], dtype=np.float32), float(demos.rewards[k]),
-                                  np.asarray(demos.next_obs[k], dtype=np.float32), bool(demos.dones[k]), False,
-                                  segment, step))
+        records.append(
+            StepRecord(
+                np.asarray(demos.obs[k], dtype=np.float32),
+                np.asarray(demos.actions[k], dtype=np.float32),
+                float(demos.rewards[k]),
+                np.asarray(demos.next_obs[k], dtype=np.float32),
+                bool(demos.dones[k]),
+                False,
+                segment,
+                step,
+            )
+        )
     return records
 
 
 def record_of(t: Transition) -> StepRecord:
     """The StepRecord of one environment transition."""
-    return StepRecord(np.asarray(t.obs, dtype=np.float32), np.asarray(t.action, dtype=np.float32), float(t.reward),
-                      np.asarray(t.next_obs, dtype=np.float32), bool(t.terminated), bool(t.truncated),
-                      int(t.episode_id), int(t.step))
+    return StepRecord(
+        np.asarray(t.obs, dtype=np.float32),
+        np.asarray(t.action, dtype=np.float32),
+        float(t.reward),
+        np.asarray(t.next_obs, dtype=np.float32),
+        bool(t.terminated),
+        bool(t.truncated),
+        int(t.episode_id),
+        int(t.step),
+    )
 
 
 class NStep(NamedTuple):
@@ -132,8 +173,9 @@ def nstep_rows(batch: Batch, n: int, gamma: float) -> tuple[Batch, NStep]:
                 step += 1
             else:
                 segment, step = segment + 1, 0
-        rows += builder.push(StepRecord(obs[k], actions[k], float(rewards[k]), next_obs[k], bool(dones[k]), False,
-                                        segment, step))
+        rows += builder.push(
+            StepRecord(obs[k], actions[k], float(rewards[k]), next_obs[k], bool(dones[k]), False, segment, step)
+        )
     rows += builder.flush()
     dev = batch.obs.device
     col = lambda i: torch.as_tensor(np.stack([r[i] for r in rows]), dtype=torch.float32, device=dev)  # noqa: E731
@@ -146,21 +188,37 @@ def pending_state(builder: NStepBuilder, prefix: str) -> dict[str, torch.Tensor]
     k = len(p)
     obs_dim = p[0].obs.shape[0] if p else 0
     act_dim = p[0].action.shape[0] if p else 0
-    return {f"{prefix}.obs": torch.as_tensor(np.stack([r.obs for r in p]) if p else np.zeros((0, obs_dim)),
-                                             dtype=torch.float32),
-            f"{prefix}.action": torch.as_tensor(np.stack([r.action for r in p]) if p else np.zeros((0, act_dim)),
-                                                dtype=torch.float32),
-            f"{prefix}.next_obs": torch.as_tensor(np.stack([r.next_obs for r in p]) if p else np.zeros((0, obs_dim)),
-                                                  dtype=torch.float32),
-            f"{prefix}.reward": torch.tensor([r.reward for r in p], dtype=torch.float64).reshape(k),
-            f"{prefix}.flags": torch.tensor([[r.terminated, r.truncated, r.episode_id, r.step] for r in p],
-                                            dtype=torch.int64).reshape(k, 4)}
+    return {
+        f"{prefix}.obs": torch.as_tensor(
+            np.stack([r.obs for r in p]) if p else np.zeros((0, obs_dim)), dtype=torch.float32
+        ),
+        f"{prefix}.action": torch.as_tensor(
+            np.stack([r.action for r in p]) if p else np.zeros((0, act_dim)), dtype=torch.float32
+        ),
+        f"{prefix}.next_obs": torch.as_tensor(
+            np.stack([r.next_obs for r in p]) if p else np.zeros((0, obs_dim)), dtype=torch.float32
+        ),
+        f"{prefix}.reward": torch.tensor([r.reward for r in p], dtype=torch.float64).reshape(k),
+        f"{prefix}.flags": torch.tensor(
+            [[r.terminated, r.truncated, r.episode_id, r.step] for r in p], dtype=torch.int64
+        ).reshape(k, 4),
+    }
 
 
 def load_pending(builder: NStepBuilder, state: dict[str, torch.Tensor], prefix: str) -> None:
     """Restore what `pending_state` wrote (KeyError when the checkpoint has no window)."""
     obs, action, next_obs = (state[f"{prefix}.{f}"].numpy() for f in ("obs", "action", "next_obs"))
     reward, flags = state[f"{prefix}.reward"].tolist(), state[f"{prefix}.flags"].tolist()
-    builder.pending = deque(StepRecord(obs[i].astype(np.float32), action[i].astype(np.float32), float(reward[i]),
-                                       next_obs[i].astype(np.float32), bool(f[0]), bool(f[1]), int(f[2]), int(f[3]))
-                            for i, f in enumerate(flags))
+    builder.pending = deque(
+        StepRecord(
+            obs[i].astype(np.float32),
+            action[i].astype(np.float32),
+            float(reward[i]),
+            next_obs[i].astype(np.float32),
+            bool(f[0]),
+            bool(f[1]),
+            int(f[2]),
+            int(f[3]),
+        )
+        for i, f in enumerate(flags)
+    )

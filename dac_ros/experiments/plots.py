@@ -4,10 +4,10 @@ mean over seeds of the evaluation return (solid) and +- one sample standard devi
 averages only the seeds that reach its last step, at the steps every one of them has (`aggregate`): a seed still
 behind is left out and counted in the legend, never averaged into part of the curve.
 
-    python -m dac_ros.plots results/*.csv -o out.png [--no-demo-line] [--dpi 100] [--cols 3]
+    python -m dac_ros.experiments.plots results/*.csv -o out.png [--no-demo-line] [--dpi 100] [--cols 3]
         [--label dacreg="DAC, policy_reg=1e-3"]     # rows of files matching 'dacreg' as their own curve
 
-CSV columns (dac_ros.evaluation.CSV_FIELDS): task, algorithm, seed, env_step, policy_version, mean_return,
+CSV columns (dac_ros.run.evaluation.CSV_FIELDS): task, algorithm, seed, env_step, policy_version, mean_return,
 std_return, returns, commit; only task, algorithm, seed, env_step and mean_return are needed here. A row
 repeated for the same (task, algorithm, seed, env_step), as a resumed run may write, counts once (the last).
 """
@@ -25,12 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-from dac_ros.config import TASKS
-from dac_ros.methods import COLORS, LABELS  # one record per method: dac_ros/methods.py
+from dac_ros.experiments.methods import COLORS, LABELS  # one record per method: dac_ros/experiments/methods.py
+from dac_ros.tasks import TASKS
 
 REQUIRED = ("task", "algorithm", "seed", "env_step", "mean_return")
 
-_TASK_ORDER = tuple(TASKS)  # the paper's order (config.TASKS)
+_TASK_ORDER = tuple(TASKS)  # the paper's order (tasks.TASKS)
 
 
 class PlotError(ValueError):
@@ -77,8 +77,11 @@ def read_points(path: str | os.PathLike) -> list[Point]:
         points = []
         for line, row in enumerate(reader, start=2):
             try:
-                points.append(Point(row["task"], row["algorithm"], int(row["seed"]), int(row["env_step"]),
-                                    float(row["mean_return"])))
+                points.append(
+                    Point(
+                        row["task"], row["algorithm"], int(row["seed"]), int(row["env_step"]), float(row["mean_return"])
+                    )
+                )
             except (TypeError, ValueError) as e:
                 raise PlotError(f"{path}: line {line}: {e} in {dict(row)}") from None
             if not points[-1].task or not points[-1].algorithm:
@@ -120,7 +123,7 @@ def _algo_key(algo: str) -> tuple[int, str]:
 
 def demo_quality(task: str) -> float | None:
     """Table 1's demonstration return for `task` (None for tasks without one)."""
-    from dac_ros.config import TASKS, TEST_TASKS
+    from dac_ros.tasks import TASKS, TEST_TASKS
 
     spec = TASKS.get(task) or TEST_TASKS.get(task)
     return spec.demo_quality if spec is not None else None
@@ -133,8 +136,10 @@ def seed_count(c: Curve) -> str:
     return text + (f", +{len(c.behind)} behind, not drawn" if c.behind else "")
 
 
-BAND_CAPTION = ("line: mean over the n seeds in the legend (those that reach the curve's last step); band: ± 1 "
-                "sample std (ddof = 1) over them (none for n = 1)")
+BAND_CAPTION = (
+    "line: mean over the n seeds in the legend (those that reach the curve's last step); band: ± 1 "
+    "sample std (ddof = 1) over them (none for n = 1)"
+)
 """What a learning curve's line and band are, written on every figure of `plot_learning_curves`."""
 
 
@@ -154,11 +159,19 @@ def load_curves(paths: Sequence[str | os.PathLike], labels: dict[str, str] | Non
     return aggregate(p for path in paths for p in relabel(read_points(path), path, labels or {}))
 
 
-def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathLike, *, demo_line: bool = True,
-                         dpi: int = 100, panel_size: tuple[float, float] = (4.5, 3.5), cols: int | None = None,
-                         title: str | None = None, labels: dict[str, str] | None = None,
-                         curves: list[Curve] | None = None,
-                         demo_values: dict[str, tuple[float | None, str]] | None = None) -> Path:
+def plot_learning_curves(
+    paths: Sequence[str | os.PathLike],
+    out: str | os.PathLike,
+    *,
+    demo_line: bool = True,
+    dpi: int = 100,
+    panel_size: tuple[float, float] = (4.5, 3.5),
+    cols: int | None = None,
+    title: str | None = None,
+    labels: dict[str, str] | None = None,
+    curves: list[Curve] | None = None,
+    demo_values: dict[str, tuple[float | None, str]] | None = None,
+) -> Path:
     """Read the CSVs (or take `curves` already read), draw one panel per task and write a PNG of
     (cols * panel_w * dpi) x (rows * panel_h * dpi) pixels to `out` (a panel's size holds its legend, under the
     axes, outside the data). Returns the path. `demo_values`: per task the dashed line's (return, legend label)
@@ -174,9 +187,15 @@ def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathL
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(nrows, ncols, figsize=(panel_size[0] * ncols, panel_size[1] * nrows), dpi=dpi,
-                             squeeze=False, layout="constrained")
-    for ax in axes.flat[len(tasks):]:
+    fig, axes = plt.subplots(
+        nrows,
+        ncols,
+        figsize=(panel_size[0] * ncols, panel_size[1] * nrows),
+        dpi=dpi,
+        squeeze=False,
+        layout="constrained",
+    )
+    for ax in axes.flat[len(tasks) :]:
         ax.set_visible(False)
     palette = iter(plt.rcParams["axes.prop_cycle"].by_key()["color"][6:] * 10)
     colors = {a: COLORS.get(a) or next(palette) for a in sorted({c.algorithm for c in curves}, key=_algo_key)}
@@ -184,8 +203,9 @@ def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathL
         for c in sorted((c for c in curves if c.task == task), key=lambda c: _algo_key(c.algorithm)):
             color = colors[c.algorithm]
             label = f"{LABELS.get(c.algorithm, c.algorithm)} ({seed_count(c)})"
-            ax.plot(c.steps, c.mean, color=color, lw=1.6, label=label,
-                    marker="o" if len(c.steps) < 3 else None, ms=4)  # a lone point is visible too
+            ax.plot(
+                c.steps, c.mean, color=color, lw=1.6, label=label, marker="o" if len(c.steps) < 3 else None, ms=4
+            )  # a lone point is visible too
             if len(c.seeds) > 1:
                 ax.fill_between(c.steps, c.mean - c.std, c.mean + c.std, color=color, alpha=0.2, lw=0)
         quality, demo_label = (demo_values or {}).get(task) or (demo_quality(task), "demonstrations (Table 1)")
@@ -210,16 +230,19 @@ def plot_learning_curves(paths: Sequence[str | os.PathLike], out: str | os.PathL
     return out
 
 
-def summary_table(paths: Sequence[str | os.PathLike], labels: dict[str, str] | None = None,
-                  curves: list[Curve] | None = None) -> str:
+def summary_table(
+    paths: Sequence[str | os.PathLike], labels: dict[str, str] | None = None, curves: list[Curve] | None = None
+) -> str:
     """A markdown table: per task and env_step, each algorithm's mean +- std over seeds (n seeds)."""
     curves = curves if curves is not None else load_curves(paths, labels)
     lines = []
     for task in sorted({c.task for c in curves}, key=_task_key):
         cs = sorted((c for c in curves if c.task == task), key=lambda c: _algo_key(c.algorithm))
         steps = sorted({int(s) for c in cs for s in c.steps})
-        lines += [f"| {task} | " + " | ".join(LABELS.get(c.algorithm, c.algorithm) for c in cs) + " |",
-                  "|---|" + "---|" * len(cs)]
+        lines += [
+            f"| {task} | " + " | ".join(LABELS.get(c.algorithm, c.algorithm) for c in cs) + " |",
+            "|---|" + "---|" * len(cs),
+        ]
         for step in steps:
             cells = []
             for c in cs:
@@ -231,32 +254,44 @@ def summary_table(paths: Sequence[str | os.PathLike], labels: dict[str, str] | N
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dac_ros.plots", description=__doc__.split("\n\n")[0])
-    p.add_argument("csv", nargs="+", help="evaluation CSVs (dac_ros.evaluation format)")
+    p = argparse.ArgumentParser(prog="python -m dac_ros.experiments.plots", description=__doc__.split("\n\n")[0])
+    p.add_argument("csv", nargs="+", help="evaluation CSVs (dac_ros.run.evaluation format)")
     p.add_argument("-o", "--output", default="learning_curves.png")
     p.add_argument("--no-demo-line", action="store_true", help="no dashed line at Table 1's demonstration quality")
     p.add_argument("--dpi", type=int, default=100)
     p.add_argument("--cols", type=int, default=0, help="panels per row (default: up to 3)")
     p.add_argument("--title", default="")
     p.add_argument("--table", action="store_true", help="also print mean +- std over seeds per step (markdown)")
-    p.add_argument("--label", action="append", default=[], metavar="PATTERN=NAME",
-                   help="draw the rows of CSVs whose path contains PATTERN as the curve NAME (repeatable)")
+    p.add_argument(
+        "--label",
+        action="append",
+        default=[],
+        metavar="PATTERN=NAME",
+        help="draw the rows of CSVs whose path contains PATTERN as the curve NAME (repeatable)",
+    )
     a = p.parse_args(argv)
     labels = {}
     for item in a.label:
         pattern, sep, name = item.partition("=")
         if not sep or not pattern or not name:
-            print(f"dac_ros.plots: --label {item!r}: expected PATTERN=NAME", file=sys.stderr)
+            print(f"dac_ros.experiments.plots: --label {item!r}: expected PATTERN=NAME", file=sys.stderr)
             return 2
         labels[pattern] = name
     try:
         curves = load_curves(a.csv, labels)
-        out = plot_learning_curves(a.csv, a.output, demo_line=not a.no_demo_line, dpi=a.dpi, cols=a.cols or None,
-                                   title=a.title or None, curves=curves)
+        out = plot_learning_curves(
+            a.csv,
+            a.output,
+            demo_line=not a.no_demo_line,
+            dpi=a.dpi,
+            cols=a.cols or None,
+            title=a.title or None,
+            curves=curves,
+        )
         if a.table:
             print(summary_table(a.csv, curves=curves))
     except PlotError as e:
-        print(f"dac_ros.plots: {e}", file=sys.stderr)
+        print(f"dac_ros.experiments.plots: {e}", file=sys.stderr)
         return 2
     print(out)
     return 0

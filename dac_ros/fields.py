@@ -213,8 +213,13 @@ def field_docs(cls: type) -> dict[str, str]:
             continue
         body = class_def.body
         for prev, node in zip(body, body[1:]):
-            if (isinstance(prev, ast.AnnAssign) and isinstance(prev.target, ast.Name) and isinstance(node, ast.Expr)
-                    and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str)):
+            if (
+                isinstance(prev, ast.AnnAssign)
+                and isinstance(prev.target, ast.Name)
+                and isinstance(node, ast.Expr)
+                and isinstance(node.value, ast.Constant)
+                and isinstance(node.value.value, str)
+            ):
                 docs[prev.target.id] = node.value.value.strip().splitlines()[0]
     return docs
 

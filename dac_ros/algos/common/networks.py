@@ -23,7 +23,7 @@ such as Humanoid's contact forces before the first contact, is not blown up when
 
 class MLP(nn.Sequential):
     """nn.Sequential whose hidden-to-hidden Linear layers (indices in `hidden_layers`) run under bfloat16
-    autocast when `bf16_hidden` is set (AlgoConfig.precision, dac_ros/compiled.py); float32 otherwise."""
+    autocast when `bf16_hidden` is set (AlgoConfig.precision, dac_ros/algos/common/compiled.py); float32 otherwise."""
 
     bf16_hidden = False
 
@@ -50,8 +50,14 @@ def set_hidden_bf16(module: nn.Module, on: bool = True) -> None:
             m.bf16_hidden = on
 
 
-def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation=nn.ReLU, out_hidden: bool = False,
-        layer_norm: bool = False) -> MLP:
+def mlp(
+    in_dim: int,
+    hidden: tuple[int, ...],
+    out_dim: int,
+    activation=nn.ReLU,
+    out_hidden: bool = False,
+    layer_norm: bool = False,
+) -> MLP:
     """Feed-forward network: Linear-ReLU blocks then a linear output (Section 5.1: 2x256, ReLU).
     `out_hidden`: the output layer is itself hidden-to-hidden (a policy trunk), so bf16 may apply to it.
     `layer_norm`: a LayerNorm without affine parameters between each hidden Linear and its ReLU
@@ -59,8 +65,11 @@ def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation=nn.ReLU, 
     layers: list[nn.Module] = []
     last = in_dim
     for width in hidden:
-        layers += [nn.Linear(last, width), *([nn.LayerNorm(width, elementwise_affine=False)] if layer_norm else []),
-                   activation()]
+        layers += [
+            nn.Linear(last, width),
+            *([nn.LayerNorm(width, elementwise_affine=False)] if layer_norm else []),
+            activation(),
+        ]
         last = width
     layers.append(nn.Linear(last, out_dim))
     linear = [i for i, m in enumerate(layers) if isinstance(m, nn.Linear)]
@@ -186,8 +195,9 @@ class TanhGaussianPolicy(nn.Module):
     action_scale: torch.Tensor
     action_bias: torch.Tensor
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], action_low, action_high,
-                 obs_norm: bool = False):
+    def __init__(
+        self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], action_low, action_high, obs_norm: bool = False
+    ):
         super().__init__()
         self.trunk = mlp(obs_dim, hidden[:-1], hidden[-1], out_hidden=True) if len(hidden) > 1 else nn.Identity()
         trunk_out = hidden[-1] if len(hidden) > 1 else obs_dim
@@ -209,7 +219,10 @@ class TanhGaussianPolicy(nn.Module):
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def forward(
-        self, obs: torch.Tensor, deterministic: bool = False, generator: torch.Generator | None = None,
+        self,
+        obs: torch.Tensor,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
         eps: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Returns (action, log pi(action|s)); deterministic uses the mean (log pi is then of the mean)."""
@@ -217,11 +230,14 @@ class TanhGaussianPolicy(nn.Module):
         return action, log_prob
 
     def sample(
-        self, obs: torch.Tensor, deterministic: bool = False, generator: torch.Generator | None = None,
+        self,
+        obs: torch.Tensor,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
         eps: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(action, log pi(action|s), pre-tanh mean, log std) from one forward pass. `eps`: the standard
-        normals of Eq. 12, drawn beforehand (the compiled update, dac_ros/compiled.py); else drawn here."""
+        normals of Eq. 12, drawn beforehand (the compiled update, dac_ros/algos/common/compiled.py); else drawn here."""
         mean, log_std = self._dist_params(obs)
         std = log_std.exp()
         if deterministic:
@@ -252,8 +268,9 @@ def normal_draws(like: torch.Tensor, generator: torch.Generator | list[torch.Gen
     """Standard normals shaped like `like`. A list of E generators (an ensemble, `like` is [E, ...]): seed e's
     draws come from generator e, shaped like[e], so member e consumes the numbers that seed e alone would."""
     if isinstance(generator, (list, tuple)):
-        return torch.stack([torch.randn(like.shape[1:], generator=g, dtype=like.dtype, device=like.device)
-                            for g in generator])
+        return torch.stack(
+            [torch.randn(like.shape[1:], generator=g, dtype=like.dtype, device=like.device) for g in generator]
+        )
     return torch.randn(like.shape, generator=generator, dtype=like.dtype, device=like.device)
 
 
@@ -329,8 +346,16 @@ class RNDSupport(nn.Module):
         x = self._scaled(obs)
         return (self.predictor(x) - self.label(x)).pow(2).sum(-1)
 
-    def fit(self, demo_obs: torch.Tensor, epochs: int, lr: float, batch_size: int,
-            generator: torch.Generator | None = None, window: int = 5, min_gain: float = 0.1) -> list[float]:
+    def fit(
+        self,
+        demo_obs: torch.Tensor,
+        epochs: int,
+        lr: float,
+        batch_size: int,
+        generator: torch.Generator | None = None,
+        window: int = 5,
+        min_gain: float = 0.1,
+    ) -> list[float]:
         """Eq. 14: psi* = argmin 1/N sum ||f_hat(s_i; psi) - f(s_i)||^2 over the demonstration states.
 
         At most `epochs` epochs: the fit stops once the mean epoch loss of the last `window` epochs is less
@@ -347,7 +372,7 @@ class RNDSupport(nn.Module):
             perm = torch.randperm(n, generator=generator, device=demo_obs.device)
             total: torch.Tensor | float = 0.0
             for start in range(0, n, batch_size):
-                idx = perm[start:start + batch_size]
+                idx = perm[start : start + batch_size]
                 loss = self.prediction_error(demo_obs[idx]).mean()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -355,7 +380,7 @@ class RNDSupport(nn.Module):
                 total += loss.detach() * idx.numel()
             losses.append(float(total) / n)
             if window > 0 and len(losses) >= 2 * window:
-                recent, before = sum(losses[-window:]), sum(losses[-2 * window:-window])
+                recent, before = sum(losses[-window:]), sum(losses[-2 * window : -window])
                 if recent > (1.0 - min_gain) * before:
                     break
         return losses
@@ -374,6 +399,7 @@ def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
 
 
 # ---- seed ensembles: E single-seed modules as one module with a seed axis in front ----------------------------
+
 
 def stack_seeds(members: list[nn.Module]) -> nn.Module:
     """One module computing E single-seed modules of the same structure at once (inputs and outputs get a seed
@@ -431,12 +457,13 @@ def member_views(ens: nn.Module, skeleton: nn.Module) -> dict[str, Callable[[tor
             assert isinstance(single, EnsembleLinear)  # of a QEnsemble's q members
 
             def rows(t, e, q=single.weight.shape[0]):
-                return t[e * q:(e + 1) * q]
+                return t[e * q : (e + 1) * q]
 
             views[key] = rows
         elif tuple(ens.state_dict()[key].shape) == tuple(s.shape):
             views[key] = lambda t, e: t  # shared (the action bounds)
         else:
+
             def sliced(t, e, shape=tuple(s.shape)):
                 return t[e].view(shape)
 

@@ -28,7 +28,7 @@ class SumTree:
 
     @property
     def leaves(self) -> np.ndarray:
-        return self.sums[self.leaf0:self.leaf0 + self.capacity]
+        return self.sums[self.leaf0 : self.leaf0 + self.capacity]
 
     def total(self) -> float:
         return float(self.sums[1])
@@ -52,14 +52,14 @@ class SumTree:
         self.sums[:] = 0.0
         self.mins[:] = np.inf
         n = len(leaves)
-        self.sums[self.leaf0:self.leaf0 + n] = leaves
-        self.mins[self.leaf0:self.leaf0 + n] = leaves
+        self.sums[self.leaf0 : self.leaf0 + n] = leaves
+        self.mins[self.leaf0 : self.leaf0 + n] = leaves
         width = self.leaf0
         while width > 1:
             half = width // 2
-            lo = self.sums[width:2 * width].reshape(half, 2)
+            lo = self.sums[width : 2 * width].reshape(half, 2)
             self.sums[half:width] = lo.sum(1)
-            self.mins[half:width] = self.mins[width:2 * width].reshape(half, 2).min(1)
+            self.mins[half:width] = self.mins[width : 2 * width].reshape(half, 2).min(1)
             width = half
 
     def prefix_sum(self, n: int) -> float:
@@ -115,8 +115,17 @@ class PrioritizedReplay:
 
     FIELDS = ("obs", "actions", "rewards", "next_obs", "dones", "n_rewards", "n_next_obs", "n_dones", "n_discounts")
 
-    def __init__(self, obs_dim: int, act_dim: int, capacity: int, device: torch.device | str = "cpu",
-                 alpha: float = 0.6, eps: float = 1e-3, eps_demo: float = 0.1, n_demo: int = 0):
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        capacity: int,
+        device: torch.device | str = "cpu",
+        alpha: float = 0.6,
+        eps: float = 1e-3,
+        eps_demo: float = 0.1,
+        n_demo: int = 0,
+    ):
         if capacity < 1:
             raise ValueError(f"replay capacity must be >= 1, got {capacity}")
         self.obs_dim, self.act_dim, self.device = obs_dim, act_dim, torch.device(device)
@@ -154,9 +163,21 @@ class PrioritizedReplay:
         """Store one agent transition with priority max_i p_i (Schaul et al.); returns its index. When the
         ring is full the oldest agent transition is overwritten, never a demonstration."""
         i = self.n_demo + self.pos
-        self._write(i, (obs, action, float(reward), next_obs, float(done), float(n_reward), n_next_obs,
-                        float(n_done), float(n_discount)))
-        self.tree.update(np.array([i]), np.array([self.max_priority ** self.alpha]))
+        self._write(
+            i,
+            (
+                obs,
+                action,
+                float(reward),
+                next_obs,
+                float(done),
+                float(n_reward),
+                n_next_obs,
+                float(n_done),
+                float(n_discount),
+            ),
+        )
+        self.tree.update(np.array([i]), np.array([self.max_priority**self.alpha]))
         self.pos = (self.pos + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
         return i
@@ -169,7 +190,7 @@ class PrioritizedReplay:
         for i, row in enumerate(rows):
             self._write(i, row)
         p = self.max_priority + self.eps_demo
-        self.tree.rebuild(np.full(len(rows), p ** self.alpha))
+        self.tree.rebuild(np.full(len(rows), p**self.alpha))
 
     def priorities(self, td_abs: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """p_i = |delta_i| + eps, plus eps_D where i is a demonstration."""
@@ -180,7 +201,7 @@ class PrioritizedReplay:
         idx = idx.detach().cpu().numpy() if torch.is_tensor(idx) else np.asarray(idx)
         td = td_abs.detach().cpu().numpy() if torch.is_tensor(td_abs) else np.asarray(td_abs)
         p = self.priorities(td.astype(np.float64), idx)
-        self.tree.update(idx, p ** self.alpha)
+        self.tree.update(idx, p**self.alpha)
         self.max_priority = max(self.max_priority, float(p.max()))
 
     # ---- sampling ------------------------------------------------------------------------------------
@@ -195,20 +216,24 @@ class PrioritizedReplay:
         limit = self.n_demo if demo_only else self.n_demo + self.size
         return np.minimum(idx, limit - 1)
 
-    def sample(self, batch_size: int, generator: torch.Generator, beta: float = 1.0,
-               demo_only: bool = False) -> PrioritizedBatch:
+    def sample(
+        self, batch_size: int, generator: torch.Generator, beta: float = 1.0, demo_only: bool = False
+    ) -> PrioritizedBatch:
         idx = self.sample_indices(batch_size, generator, demo_only)
         if demo_only:
-            leaves = self.tree.leaves[:self.n_demo]
+            leaves = self.tree.leaves[: self.n_demo]
             total, n, p_min = leaves.sum(), self.n_demo, leaves.min()
         else:
             total, n, p_min = self.tree.total(), len(self), self.tree.min()
         probs = self.tree.leaves[idx] / total
         weights = (n * probs) ** (-beta) / (n * p_min / total) ** (-beta)
         t = torch.as_tensor(idx, device=self.device)
-        return PrioritizedBatch(**{f: getattr(self, f)[t] for f in self.FIELDS},
-                                weights=torch.as_tensor(weights, dtype=torch.float32, device=self.device), indices=t,
-                                is_demo=(t < self.n_demo).float())
+        return PrioritizedBatch(
+            **{f: getattr(self, f)[t] for f in self.FIELDS},
+            weights=torch.as_tensor(weights, dtype=torch.float32, device=self.device),
+            indices=t,
+            is_demo=(t < self.n_demo).float(),
+        )
 
     # ---- persistence ---------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, torch.Tensor]:

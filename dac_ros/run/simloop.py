@@ -18,14 +18,8 @@ import gymnasium as gym
 import numpy as np
 
 from dac_ros.envs import DelayedReward, EnvSpec, make_env
-from dac_ros.evaluation import EpisodeRecord, EvaluationRecord
+from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord, evaluation_due
 from dac_ros.types import Transition
-
-
-def evaluation_due(env_step: int, total_steps: int, eval_interval: int, eval_episodes: int) -> bool:
-    """Whether an evaluation round (Section 5.1) starts right after training step `env_step`: every
-    `eval_interval` steps and after the last one. The one rule of the sim and of the learning side."""
-    return eval_episodes > 0 and ((eval_interval > 0 and env_step % eval_interval == 0) or env_step == total_steps)
 
 
 @dataclass
@@ -47,9 +41,19 @@ class StepResult:
 
 
 class SimLoop:
-    def __init__(self, task: str, seed: int = 0, reward_delay: int = 10, total_steps: int = 100_000,
-                 warmup_steps: int = 5000, eval_interval: int = 10_000, eval_episodes: int = 10,
-                 actor_id: str = "actor0", algorithm: str = "", env_kwargs: dict | None = None):
+    def __init__(
+        self,
+        task: str,
+        seed: int = 0,
+        reward_delay: int = 10,
+        total_steps: int = 100_000,
+        warmup_steps: int = 5000,
+        eval_interval: int = 10_000,
+        eval_episodes: int = 10,
+        actor_id: str = "actor0",
+        algorithm: str = "",
+        env_kwargs: dict | None = None,
+    ):
         self.task, self.seed, self.actor_id, self.algorithm = task, seed, actor_id, algorithm
         self.total_steps, self.warmup_steps = total_steps, warmup_steps
         self.eval_interval, self.eval_episodes = eval_interval, eval_episodes
@@ -100,11 +104,19 @@ class SimLoop:
                 self.eval_obs = np.asarray(obs, dtype=np.float32)
                 self.eval_episode_return = self.eval_episode_delayed = 0.0
                 self.eval_episode_step = 0
-            req = ActRequest(self.request_seq, self.episode_id, self.eval_episode_step, self.env_step, True,
-                             False, self.eval_obs)
+            req = ActRequest(
+                self.request_seq, self.episode_id, self.eval_episode_step, self.env_step, True, False, self.eval_obs
+            )
         else:
-            req = ActRequest(self.request_seq, self.episode_id, self.episode_step, self.env_step, False,
-                             self.env_step < self.warmup_steps, self.obs)
+            req = ActRequest(
+                self.request_seq,
+                self.episode_id,
+                self.episode_step,
+                self.env_step,
+                False,
+                self.env_step < self.warmup_steps,
+                self.obs,
+            )
         self._pending = req
         return req
 
@@ -115,8 +127,10 @@ class SimLoop:
             raise RuntimeError("feed() without a pending request()")
         action = np.asarray(action, dtype=np.float32).reshape(-1)
         if action.shape != (self.act_dim,) or not np.isfinite(action).all():
-            raise ValueError(f"action for request {req.seq} has shape {action.shape} or non-finite values; "
-                             f"expected {self.act_dim} finite floats")
+            raise ValueError(
+                f"action for request {req.seq} has shape {action.shape} or non-finite values; "
+                f"expected {self.act_dim} finite floats"
+            )
         self._pending = None
         self.request_seq += 1
         return self._eval_step(action, policy_version) if req.evaluation else self._train_step(action, policy_version)
@@ -124,9 +138,21 @@ class SimLoop:
     def _train_step(self, action: np.ndarray, policy_version: int) -> StepResult:
         next_obs, reward, terminated, truncated, info = self.env.step(action)
         next_obs = np.asarray(next_obs, dtype=np.float32)
-        t = Transition(self.transition_seq, self.actor_id, self.episode_id, self.episode_step, policy_version,
-                       self.task, self.obs, action, float(reward), float(info["true_reward"]), next_obs,
-                       bool(terminated), bool(truncated))
+        t = Transition(
+            self.transition_seq,
+            self.actor_id,
+            self.episode_id,
+            self.episode_step,
+            policy_version,
+            self.task,
+            self.obs,
+            action,
+            float(reward),
+            float(info["true_reward"]),
+            next_obs,
+            bool(terminated),
+            bool(truncated),
+        )
         self.transition_seq += 1
         self.env_step += 1
         self.episode_step += 1
@@ -134,8 +160,16 @@ class SimLoop:
         self.episode_delayed += float(reward)
         result = StepResult(transition=t)
         if terminated or truncated:
-            result.episode = EpisodeRecord(self.actor_id, self.episode_id, self.env_step, False, policy_version,
-                                           self.episode_return, self.episode_delayed, self.episode_step)
+            result.episode = EpisodeRecord(
+                self.actor_id,
+                self.episode_id,
+                self.env_step,
+                False,
+                policy_version,
+                self.episode_return,
+                self.episode_delayed,
+                self.episode_step,
+            )
             self.episode_id += 1
             self.episode_step = 0
             self.episode_return = self.episode_delayed = 0.0
@@ -190,13 +224,21 @@ class SimLoop:
         if terminated or truncated:
             assert self.eval_pending is not None
             self.eval_pending.append(self.eval_episode_return)
-            result.episode = EpisodeRecord(self.actor_id, -1, self.env_step, True, policy_version,
-                                           self.eval_episode_return, self.eval_episode_delayed,
-                                           self.eval_episode_step)
+            result.episode = EpisodeRecord(
+                self.actor_id,
+                -1,
+                self.env_step,
+                True,
+                policy_version,
+                self.eval_episode_return,
+                self.eval_episode_delayed,
+                self.eval_episode_step,
+            )
             self.eval_obs = None
             if len(self.eval_pending) == self.eval_episodes:
-                result.evaluation = EvaluationRecord(self.task, self.algorithm, self.seed, self.eval_step,
-                                                     policy_version, list(self.eval_pending))
+                result.evaluation = EvaluationRecord(
+                    self.task, self.algorithm, self.seed, self.eval_step, policy_version, list(self.eval_pending)
+                )
                 self.eval_pending = None
                 self.eval_round += 1
                 self.evaluated_step = self.eval_step
@@ -228,19 +270,29 @@ class SimLoop:
             raise ValueError(f"{self.task}: only MuJoCo environments can be checkpointed (no qpos/qvel state)")
         limit = _find_wrapper(self.env, gym.wrappers.TimeLimit)
         return {
-            "counters": [self.env_step, self.transition_seq, self.request_seq, self.episode_id, self.episode_step,
-                         self.eval_round],
+            "counters": [
+                self.env_step,
+                self.transition_seq,
+                self.request_seq,
+                self.episode_id,
+                self.episode_step,
+                self.eval_round,
+            ],
             "returns": [self.episode_return, self.episode_delayed],
             "delay": [getattr(self.env, "_accumulated", 0.0), getattr(self.env, "_steps", 0)],
             "elapsed": getattr(limit, "_elapsed_steps", 0),
             "np_random": json.dumps(base.np_random.bit_generator.state),
-            "qpos": base.data.qpos.tolist(), "qvel": base.data.qvel.tolist(), "time": float(base.data.time),
-            "obs": self.obs.tolist(), "evaluated": self.evaluated_step,
+            "qpos": base.data.qpos.tolist(),
+            "qvel": base.data.qvel.tolist(),
+            "time": float(base.data.time),
+            "obs": self.obs.tolist(),
+            "evaluated": self.evaluated_step,
         }
 
     def load_state_dict(self, s: dict) -> None:
-        (self.env_step, self.transition_seq, self.request_seq, self.episode_id, self.episode_step,
-         self.eval_round) = s["counters"]
+        (self.env_step, self.transition_seq, self.request_seq, self.episode_id, self.episode_step, self.eval_round) = s[
+            "counters"
+        ]
         self.episode_return, self.episode_delayed = s["returns"]
         if isinstance(self.env, DelayedReward):  # (the one env with `_accumulated`: make_env's outer wrapper)
             self.env._accumulated, self.env._steps = s["delay"]
@@ -258,8 +310,7 @@ class SimLoop:
         else:  # a state from before the schedule was saved: the loop's own rounds up to its step were run
             done = self.eval_episodes > 0 and self.env_step >= self.total_steps
             interval = self.eval_interval if self.eval_episodes > 0 else 0
-            self.evaluated_step = (self.env_step if done else (self.env_step // interval * interval if interval
-                                                               else -1))
+            self.evaluated_step = self.env_step if done else (self.env_step // interval * interval if interval else -1)
         self.scheduled_step = self.evaluated_step
 
 

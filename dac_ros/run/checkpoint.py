@@ -38,13 +38,12 @@ def optimizer_to_flat(prefix: str, opt: OptimizerState) -> tuple[dict[str, torch
     return tensors, {"param_groups": sd["param_groups"], "scalars": scalars, "n_state": len(sd["state"])}
 
 
-def optimizer_from_flat(prefix: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor],
-                        meta: dict) -> None:
+def optimizer_from_flat(prefix: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict) -> None:
     state: dict[int, dict[str, Any]] = {}
     head = prefix + ".state."
     for key, v in tensors.items():
         if key.startswith(head):
-            idx, name = key[len(head):].split(".", 1)
+            idx, name = key[len(head) :].split(".", 1)
             state.setdefault(int(idx), {})[name] = v.clone()  # never the caller's tensor (an in-memory copy)
     for key, v in meta["scalars"].items():
         idx, name = key.split(".", 1)

@@ -34,53 +34,6 @@ from typing import Any
 import torch
 
 
-def cpu_flags() -> set[str]:
-    """The CPU's feature flags from /proc/cpuinfo (empty where that file does not exist)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
-
-
-ISA_FLAGS = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_tile", "amx_bf16", "amx_int8")
-"""The vector/matrix extensions that decide which float32/bf16 kernels run (and so their rounding)."""
-
-
-def cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo ("unknown" where that file does not exist)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "unknown")
-    except OSError:
-        return "unknown"
-
-
-def machine_record() -> dict[str, Any]:
-    """What a result depends on of the machine it was computed on: CPU model, extensions, cores, torch."""
-    flags = cpu_flags()
-    return {"cpu": cpu_model(), "isa": [f for f in ISA_FLAGS if f in flags], "cores": os.cpu_count(),
-            "torch": torch.__version__}
-
-
-def native_bf16(device: torch.device) -> bool:
-    """True where bfloat16 matmuls run natively: AMX or AVX512-BF16 (oneDNN) on the CPU, Ampere+ on CUDA."""
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
-    return bool(cpu_flags() & {"amx_bf16", "avx512_bf16"}) and torch.backends.mkldnn.is_available()
-
-
-def check_precision(precision: str, device: torch.device) -> None:
-    """ValueError when `precision` cannot run on `device` (bf16 without native hardware support)."""
-    if precision == "bf16" and not native_bf16(device):
-        what = "this GPU" if device.type == "cuda" else "this CPU (no amx_bf16 or avx512_bf16 flag)"
-        raise ValueError(f"AlgoConfig.precision='bf16' needs native bfloat16 matmuls, which {what} lacks; "
-                         "use precision='fp32'")
-
-
 @functools.cache
 def compile_available() -> str:
     """'' when torch.compile works here (a tiny function compiled and run once per process), else why not."""
@@ -130,7 +83,7 @@ class UpdateRunner:
         algo, cfg = self.algo, self.algo.cfg
         label = type(algo).__name__
         if cfg.precision == "bf16":
-            from dac_ros.networks import set_hidden_bf16
+            from dac_ros.algos.common.networks import set_hidden_bf16
 
             for module in algo.modules().values():
                 set_hidden_bf16(module)
@@ -146,8 +99,10 @@ class UpdateRunner:
         compiled = GraphUpdate(algo) if hasattr(algo, "graph_step") else torch.compile(self.eager, dynamic=False)
         t = time.perf_counter()
         out = compiled(*args, **kwargs)
-        print(f"compiled {label} update in {time.perf_counter() - t:.1f} s (cache {inductor_cache_dir()})",
-              file=sys.stderr)
+        print(
+            f"compiled {label} update in {time.perf_counter() - t:.1f} s (cache {inductor_cache_dir()})",
+            file=sys.stderr,
+        )
         self.fn = compiled
         return out
 
@@ -172,11 +127,12 @@ class FlatParams:
 
     def views(self, flat: torch.Tensor | None = None) -> Tensors:
         f = self.flat if flat is None else flat
-        return {k: f[o:o + n].view(shape) for k, o, n, shape in self.layout}
+        return {k: f[o : o + n].view(shape) for k, o, n, shape in self.layout}
 
 
-def call(module: torch.nn.Module, params: Tensors | FlatParams, *args: Any, method: str = "forward",
-         **kwargs: Any) -> Any:
+def call(
+    module: torch.nn.Module, params: Tensors | FlatParams, *args: Any, method: str = "forward", **kwargs: Any
+) -> Any:
     """module.<method>(*args, **kwargs) with the module's parameters replaced by `params` (name -> tensor, or
     a FlatParams' views) for the call: torch.func.functional_call for any method (TanhGaussianPolicy.sample as
     well as forward)."""
@@ -233,7 +189,7 @@ def adam_bias_corrections(t: float, hyper: tuple[float, float, float, float]) ->
     the graph and passed in as a tensor: inside it inductor inlined the two float64 pows into the elementwise
     Adam kernel, once per 16 elements (seen: most of a 70k-parameter Adam kernel's time)."""
     lr, beta1, beta2, _ = hyper
-    return lr / (1.0 - beta1 ** t), math.sqrt(1.0 - beta2 ** t)
+    return lr / (1.0 - beta1**t), math.sqrt(1.0 - beta2**t)
 
 
 def adam_bias_tensor(t: torch.Tensor, hyper: tuple[float, float, float, float]) -> torch.Tensor:
@@ -241,7 +197,7 @@ def adam_bias_tensor(t: torch.Tensor, hyper: tuple[float, float, float, float]) 
     where reading the step to the host would wait for the device every update (`BIAS_IN_GRAPH`)."""
     lr, beta1, beta2, _ = hyper
     t = t.double()
-    return torch.stack([lr / (1.0 - beta1 ** t), torch.sqrt(1.0 - beta2 ** t)])
+    return torch.stack([lr / (1.0 - beta1**t), torch.sqrt(1.0 - beta2**t)])
 
 
 BIAS_IN_GRAPH: bool | None = None
@@ -282,8 +238,12 @@ class FlatBuffers:
     so state_dict, checkpoints and eager Adam see the same layout as before. `intact()` says whether they are
     still views (an optimiser's load_state_dict makes new state tensors): `bind()` then copies them back in."""
 
-    def __init__(self, modules: dict[str, torch.nn.Module], extra: dict[str, torch.Tensor],
-                 optimizers: dict[str, torch.optim.Optimizer]):
+    def __init__(
+        self,
+        modules: dict[str, torch.nn.Module],
+        extra: dict[str, torch.Tensor],
+        optimizers: dict[str, torch.optim.Optimizer],
+    ):
         self.modules, self.extra, self.optimizers = modules, extra, optimizers
         self.bind()
 
@@ -291,14 +251,16 @@ class FlatBuffers:
     def flatten_(label: str, tensors: list[torch.Tensor]) -> torch.Tensor:
         """One new buffer holding `tensors`' values, each tensor's .data then a view of its slice."""
         if len({(t.dtype, t.device) for t in tensors}) > 1:
-            raise ValueError(f"{label}: flat buffers need one dtype and device, got "
-                             f"{sorted({(str(t.dtype), str(t.device)) for t in tensors})}")
+            raise ValueError(
+                f"{label}: flat buffers need one dtype and device, got "
+                f"{sorted({(str(t.dtype), str(t.device)) for t in tensors})}"
+            )
         if not tensors:
             return torch.zeros(0)
         flat = torch.cat([t.detach().reshape(-1) for t in tensors])
         o = 0
         for t in tensors:
-            t.data = flat[o:o + t.numel()].view(t.shape)
+            t.data = flat[o : o + t.numel()].view(t.shape)
             o += t.numel()
         return flat
 
@@ -325,9 +287,16 @@ class FlatBuffers:
         self.opt_state, self.opt_checks = {}, []
         for name, opt in self.optimizers.items():
             self.opt_state[name] = self.bind_adam(name, opt)
-            self.opt_checks.append((opt, opt.state, [(opt.state[p], opt.state[p]["exp_avg"],
-                                                      opt.state[p]["exp_avg_sq"], opt.state[p]["step"])
-                                                     for p in opt.param_groups[0]["params"]]))
+            self.opt_checks.append(
+                (
+                    opt,
+                    opt.state,
+                    [
+                        (opt.state[p], opt.state[p]["exp_avg"], opt.state[p]["exp_avg_sq"], opt.state[p]["step"])
+                        for p in opt.param_groups[0]["params"]
+                    ],
+                )
+            )
         if self.static:
             self.mark_static()
 
@@ -347,8 +316,9 @@ class FlatBuffers:
         state = adam_state(opt)
         steps = {float(t) for t in state["step"]}
         if len(steps) > 1:
-            raise ValueError(f"{label}: the compiled update steps all parameters together; their Adam steps "
-                             f"differ ({sorted(steps)})")
+            raise ValueError(
+                f"{label}: the compiled update steps all parameters together; their Adam steps differ ({sorted(steps)})"
+            )
         out = {k: self.flatten_(f"{label}.{k}", state[k]) for k in ("exp_avg", "exp_avg_sq")}
         out["step"] = torch.stack([t.detach().reshape(()) for t in state["step"]])
         for i, p in enumerate(opt.param_groups[0]["params"]):
@@ -429,8 +399,9 @@ class GraphUpdate:
         if "bias" in opts:
             bias = opts["bias"]
         else:  # bias_in_graph: from each optimiser's step vector, for the step about to be taken
-            bias = [adam_bias_tensor(opts[k]["step"][0] + 1.0, self.hyper[k]).to(opts[k]["exp_avg"].dtype)
-                    for k in names]
+            bias = [
+                adam_bias_tensor(opts[k]["step"][0] + 1.0, self.hyper[k]).to(opts[k]["exp_avg"].dtype) for k in names
+            ]
         opts_ = {k: {**opts[k], "hyper": self.hyper[k], "bias": bias[i]} for i, k in enumerate(names)}
         return self.algo.graph_step(nets_, extra, opts_, inputs)
 

@@ -16,7 +16,7 @@ derivations and findings in `docs/dpi.md`). Notation follows the paper:
   is an independent check through the demonstration optimal Bellman operator.
 * `objective_J` is Eq. 16/17 through the occupancy measure of Eq. 2; `original_return` is eta of Eq. 1.
 * `appendix_b_*` measure the optimal-policy invariance claim of Appendix B; `main()` prints the table
-  (`python -m dac_ros.dpi`).
+  (`python -m dac_ros.theory.dpi`).
 
 No torch, no rclpy: numpy only.
 """
@@ -187,9 +187,7 @@ def one_hot_policy(actions: Sequence[int] | Array, n_actions: int) -> Array:
     return pi
 
 
-def random_policy(
-    n_states: int, n_actions: int, rng: np.random.Generator, concentration: float = 1.0
-) -> Array:
+def random_policy(n_states: int, n_actions: int, rng: np.random.Generator, concentration: float = 1.0) -> Array:
     """A random stochastic policy, pi(.|s) ~ Dirichlet(concentration) independently per state."""
     return rng.dirichlet(np.full(n_actions, concentration), size=n_states)
 
@@ -247,9 +245,7 @@ def occupancy_measure(mdp: FiniteMDP, pi: Array, p0: Array | None = None) -> Arr
     return np.linalg.solve(np.eye(mdp.n_states) - mdp.gamma * P_pi.T, start)
 
 
-def support_from_occupancy(
-    mdp: FiniteMDP, pi_E: Array, *, tol: float = 1e-12, p0: Array | None = None
-) -> Array:
+def support_from_occupancy(mdp: FiniteMDP, pi_E: Array, *, tol: float = 1e-12, p0: Array | None = None) -> Array:
     """supp rho_E: the boolean vector 1[rho_{pi_E}(s) > tol] (Eq. 2 occupancy of the expert).
 
     `p0` lets the demonstrations start elsewhere than the agent (e.g. demonstrations recorded from
@@ -332,9 +328,7 @@ def demonstration_value_from_q(q: Array, pi: Array, pi_E: Array, support: Array,
     return np.sum(pi * q, axis=1) + kl_reward(pi, pi_E, support, M)
 
 
-def demonstration_bellman_backup(
-    mdp: FiniteMDP, q: Array, pi: Array, pi_E: Array, support: Array, M: float
-) -> Array:
+def demonstration_bellman_backup(mdp: FiniteMDP, q: Array, pi: Array, pi_E: Array, support: Array, M: float) -> Array:
     """Eq. 6: T^pi Q(s, a) = r(s, a) + gamma E_{s'~P(.|s,a)}[V(s')], with V from Eq. 7."""
     v = demonstration_value_from_q(q, pi, pi_E, support, M)  # Eq. 7
     return mdp.r + mdp.gamma * mdp.P @ v  # Eq. 6
@@ -375,9 +369,7 @@ def evaluate_policy_iterative(
     raise RuntimeError(f"policy evaluation did not reach tol={tol} in {max_iter} iterations")
 
 
-def evaluate_policy_exact(
-    mdp: FiniteMDP, pi: Array, pi_E: Array, support: Array, M: float
-) -> tuple[Array, Array]:
+def evaluate_policy_exact(mdp: FiniteMDP, pi: Array, pi_E: Array, support: Array, M: float) -> tuple[Array, Array]:
     """Exact demonstration Q^pi and V^pi (Eq. 18-21) by one linear solve.
 
     Substituting Eq. 21 into Eq. 20 gives V = r_pi + b_pi + gamma P_pi V, where r_pi(s) = E_pi[r(s, .)] and
@@ -556,9 +548,7 @@ def optimal_policy_original(mdp: FiniteMDP, max_iter: int = 10_000) -> tuple[Arr
     idx = np.arange(mdp.n_states)
     for _ in range(max_iter):
         pi = one_hot_policy(actions, mdp.n_actions)
-        v = np.linalg.solve(
-            np.eye(mdp.n_states) - mdp.gamma * policy_transition(mdp, pi), mdp.r[idx, actions]
-        )
+        v = np.linalg.solve(np.eye(mdp.n_states) - mdp.gamma * policy_transition(mdp, pi), mdp.r[idx, actions])
         q = mdp.r + mdp.gamma * mdp.P @ v
         best = np.argmax(q, axis=1)
         keep = q[idx, actions] >= q[idx, best] - 1e-12
@@ -667,9 +657,7 @@ def appendix_b_suboptimal_expert(mdp: FiniteMDP, base: Array, deltas: Sequence[f
     return rows
 
 
-def appendix_b_restricted_support(
-    mdp: FiniteMDP, demo_p0: Array, deltas: Sequence[float]
-) -> list[InvarianceRow]:
+def appendix_b_restricted_support(mdp: FiniteMDP, demo_p0: Array, deltas: Sequence[float]) -> list[InvarianceRow]:
     """Counterexample (c1): an optimal-plus-noise expert pi_E = soften_policy(pi*, delta) whose
     demonstrations start from `demo_p0`, so supp rho_E (Eq. 2 from demo_p0) misses part of the agent's
     reachable states."""
@@ -721,10 +709,7 @@ def main() -> None:
             grid_mdp = random_mdp(n_states, n_actions, np.random.default_rng(seed), gamma=0.9)
             (row,) = appendix_b_soft_optimal_expert(grid_mdp, [1e-6])
             ratios.append(row.eta_gap / row.delta)
-        print(
-            f"    S={n_states:<2d} A={n_actions}: "
-            + "  ".join(f"seed {i}: {x:7.3f}" for i, x in enumerate(ratios))
-        )
+        print(f"    S={n_states:<2d} A={n_actions}: " + "  ".join(f"seed {i}: {x:7.3f}" for i, x in enumerate(ratios)))
     pi_star, _ = optimal_policy_original(mdp)
     bad = one_hot_policy((np.argmax(pi_star, axis=1) + 1) % mdp.n_actions, mdp.n_actions)
     print()

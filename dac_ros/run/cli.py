@@ -1,4 +1,4 @@
-"""`dac-train`: train DAC or a baseline in-process (no DDS; dac_ros.trainer.InProcessTrainer).
+"""`dac-train`: train DAC or a baseline in-process (no DDS; dac_ros.run.trainer.InProcessTrainer).
 
 Usage:
     dac-train --task Hopper-v5 --algorithm dac --demos bags/hopper --steps 100000 --seed 0
@@ -15,7 +15,7 @@ hyperparameters of `--task-config PATH.yaml` (default: <module>.yaml beside the 
 out come from the nearest Table 1 row, stated in one line at start (docs/tasks.md).
 
 `--seeds 0-4` (or `0,2,5`) trains those seeds of the run as one vectorised model in this process (sac and
-dac; dac_ros/ensemble.py): each seed writes its own results CSV and checkpoint, in the single-seed formats, at
+dac; dac_ros/run/ensemble.py): each seed writes its own results CSV and checkpoint, in the single-seed formats, at
 the paths of --results and --checkpoint-dir with '{seed}' replaced by the seed (or, without '{seed}', '_s<seed>'
 added: runs/x.csv -> runs/x_s3.csv); --seed is then ignored.
 
@@ -38,19 +38,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from dac_ros.config import (
-    CONFIGS,
-    TASKS,
-    TEST_TASKS,
-    RunConfig,
-    config_for,
-    is_user_task,
-    parse_overrides,
-    set_task_config,
-    user_task,
-)
-from dac_ros.params import check_value, field_docs, field_types
+from dac_ros.config import CONFIGS, RunConfig, config_for, parse_overrides, user_task
+from dac_ros.fields import check_value, field_docs, field_types
 from dac_ros.ros.schema import RUN_SPECS, describe_spec, public_doc
+from dac_ros.tasks import TASKS, TEST_TASKS, is_user_task, set_task_config
 
 ALIASES: dict[str, list[str]] = {"total_steps": ["--steps"]}
 """RunConfig field -> flags it also answers to (listed first in --help)."""
@@ -80,14 +71,21 @@ def _reader(f: dataclasses.Field, annotation: Any) -> Callable[[str], Any]:
 
 def build_parser() -> argparse.ArgumentParser:
     """The dac-train parser: one flag per RunConfig field (but `algo`), plus --threads and --set."""
-    p = argparse.ArgumentParser(prog="dac-train", description="Train DAC or a baseline in-process (no DDS).",
-                                epilog=f"--set takes fields of the algorithm's config: "
-                                       f"{', '.join(f'{k}: {c.__name__}' for k, c in CONFIGS.items())} "
-                                       f"(dac_ros/config.py).")
+    p = argparse.ArgumentParser(
+        prog="dac-train",
+        description="Train DAC or a baseline in-process (no DDS).",
+        epilog=f"--set takes fields of the algorithm's config: "
+        f"{', '.join(f'{k}: {c.__name__}' for k, c in CONFIGS.items())} "
+        f"(dac_ros/config.py).",
+    )
     docs, types_, base = field_docs(RunConfig), field_types(RunConfig), RunConfig()
-    p.add_argument("--run-id", default="", metavar="ID",
-                   help="the run's id (default: <task>_<algorithm>_s<seed>_<date>-<time>, -2, -3, ... added while its "
-                        "folder exists); the same id again resumes the run")
+    p.add_argument(
+        "--run-id",
+        default="",
+        metavar="ID",
+        help="the run's id (default: <task>_<algorithm>_s<seed>_<date>-<time>, -2, -3, ... added while its "
+        "folder exists); the same id again resumes the run",
+    )
     p.add_argument("--output", default="", metavar="DIR", help="the run's folder (default: runs/<run_id>)")
     for f in dataclasses.fields(RunConfig):
         if f.name in SKIPPED:
@@ -99,22 +97,45 @@ def build_parser() -> argparse.ArgumentParser:
             default = None
         else:
             default_text = repr(default)
-        p.add_argument(*flags(f.name), dest=f.name, type=_reader(f, types_[f.name]), default=default,
-                       metavar=metavar, help=f"{public_doc(f.name, docs.get(f.name, ''))} ({described}; "
-                                             f"default: {default_text})")
-    p.add_argument("--task-config", default=None, metavar="YAML",
-                   help="hyperparameters of a user task (--task module:callable or a Gymnasium id): TaskSpec fields, "
-                        "the rest from the nearest Table 1 row (docs/tasks.md; default: <module>.yaml beside the "
-                        "module, where there is one)")
+        p.add_argument(
+            *flags(f.name),
+            dest=f.name,
+            type=_reader(f, types_[f.name]),
+            default=default,
+            metavar=metavar,
+            help=f"{public_doc(f.name, docs.get(f.name, ''))} ({described}; default: {default_text})",
+        )
+    p.add_argument(
+        "--task-config",
+        default=None,
+        metavar="YAML",
+        help="hyperparameters of a user task (--task module:callable or a Gymnasium id): TaskSpec fields, "
+        "the rest from the nearest Table 1 row (docs/tasks.md; default: <module>.yaml beside the "
+        "module, where there is one)",
+    )
     p.add_argument("--threads", type=int, default=0, help="torch threads (default: 0, torch's default)")
-    p.add_argument("--seeds", default="", metavar="A-B|A,B,..",
-                   help="train these seeds as one vectorised model (sac, dac); per-seed results and checkpoints "
-                        "at the paths with '{seed}' replaced (or '_s<seed>' added)")
-    p.add_argument("--set", nargs="*", action="extend", default=[], metavar="FIELD=VALUE",
-                   help="algorithm config overrides, e.g. warmup_steps=1000 use_kl_reward=false")
-    p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
-                   help="each off-policy update one compiled graph (--set compile=true), or eager (--no-compile); "
-                        f"default: the algorithm config's, {compile_defaults()}")
+    p.add_argument(
+        "--seeds",
+        default="",
+        metavar="A-B|A,B,..",
+        help="train these seeds as one vectorised model (sac, dac); per-seed results and checkpoints "
+        "at the paths with '{seed}' replaced (or '_s<seed>' added)",
+    )
+    p.add_argument(
+        "--set",
+        nargs="*",
+        action="extend",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="algorithm config overrides, e.g. warmup_steps=1000 use_kl_reward=false",
+    )
+    p.add_argument(
+        "--compile",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="each off-policy update one compiled graph (--set compile=true), or eager (--no-compile); "
+        f"default: the algorithm config's, {compile_defaults()}",
+    )
     return p
 
 
@@ -176,8 +197,10 @@ def prepare_task(argv: list[str]) -> str:
     if known.task_config is not None:
         set_task_config(known.task_config)
     if known.task_config and (known.task in TASKS or known.task in TEST_TASKS):
-        raise ValueError(f"--task-config {known.task_config}: --task {known.task} is a registered task (config.py); "
-                         f"a task YAML is for a task of your own (module:callable or another Gymnasium id)")
+        raise ValueError(
+            f"--task-config {known.task_config}: --task {known.task} is a registered task (config.py); "
+            f"a task YAML is for a task of your own (module:callable or another Gymnasium id)"
+        )
     return user_task(known.task).describe() if is_user_task(known.task) else ""
 
 
@@ -196,17 +219,19 @@ def main(argv: list[str] | None = None) -> int:
         flush_denormals()  # before any tensor op, so torch's worker threads inherit the mode
         seeds = None
         if a.seeds:
-            from dac_ros.ensemble import parse_seeds
+            from dac_ros.run.ensemble import parse_seeds
 
             seeds = parse_seeds(a.seeds)
         run_config(a)  # every value checked before any folder is made
         if task_line:
             from dac_ros.envs import checkpointable
 
-            if not checkpointable(a.task):  # (dac_ros.simloop saves a MuJoCo state only)
+            if not checkpointable(a.task):  # (dac_ros.run.simloop saves a MuJoCo state only)
                 if a.checkpoint_dir:
-                    raise ValueError(f"--checkpoint-dir {a.checkpoint_dir}: task {a.task} is not a MuJoCo "
-                                     f"environment (no qpos/qvel state), so it cannot be checkpointed; leave it out")
+                    raise ValueError(
+                        f"--checkpoint-dir {a.checkpoint_dir}: task {a.task} is not a MuJoCo "
+                        f"environment (no qpos/qvel state), so it cannot be checkpointed; leave it out"
+                    )
                 a.checkpoint_dir = ""
                 task_line += "; not a MuJoCo environment, so no checkpoints"
         run_id, output = output_folder(a)
@@ -222,23 +247,26 @@ def main(argv: list[str] | None = None) -> int:
         preflight.check_outputs(run, {name: getattr(run, name) for name in OUTPUTS}, count)
         if task_line:
             print(f"dac-train: {task_line}", file=sys.stderr)
-        print(f"dac-train: run {run_id}: output {output} (results {run.results or 'none'}, checkpoints "
-              f"{run.checkpoint_dir or 'none'}, statistics {run.train_stats or 'none'})", file=sys.stderr)
+        print(
+            f"dac-train: run {run_id}: output {output} (results {run.results or 'none'}, checkpoints "
+            f"{run.checkpoint_dir or 'none'}, statistics {run.train_stats or 'none'})",
+            file=sys.stderr,
+        )
     except ValueError as e:
         print(f"dac-train: {e}", file=sys.stderr)
         return 2
     import torch
 
-    from dac_ros.checkpoint import CheckpointError
-    from dac_ros.evaluation import EvaluationRecord
-    from dac_ros.trainer import InProcessTrainer
+    from dac_ros.run.checkpoint import CheckpointError
+    from dac_ros.run.evaluation import EvaluationRecord
+    from dac_ros.run.trainer import InProcessTrainer
 
     if a.threads:
         torch.set_num_threads(a.threads)
     per_seed: dict[int | None, list[EvaluationRecord]]
     try:
         if seeds is not None:
-            from dac_ros.ensemble import EnsembleTrainer
+            from dac_ros.run.ensemble import EnsembleTrainer
 
             per_seed = {s: evs for s, evs in EnsembleTrainer(run, seeds, progress=True).train().items()}
         else:
@@ -248,8 +276,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     for seed, evals in per_seed.items():
         for ev in evals:
-            row = {"env_step": ev.env_step, "mean_return": round(ev.mean_return, 2),
-                   "std_return": round(ev.std_return, 2)}
+            row = {
+                "env_step": ev.env_step,
+                "mean_return": round(ev.mean_return, 2),
+                "std_return": round(ev.std_return, 2),
+            }
             print(json.dumps(row if seed is None else {"seed": seed, **row}))
     return 0
 

@@ -26,8 +26,7 @@ STATS_FIELDS = ["task", "algorithm", "seed", "env_step", "update_step", "updates
 class TrainStats:
     """Accumulates the statistics of each report and appends a window's means at its end."""
 
-    def __init__(self, path: str | os.PathLike, task: str, algorithm: str, seed: int, interval: int,
-                 commit: str = ""):
+    def __init__(self, path: str | os.PathLike, task: str, algorithm: str, seed: int, interval: int, commit: str = ""):
         if interval < 1:
             raise ValueError(f"train_stats_interval must be >= 1, got {interval}")
         self.path, self.interval = Path(path), int(interval)
@@ -70,9 +69,19 @@ class TrainStats:
         for k in sorted(self.sums):
             total = self.sums[k]
             mean = float(np.mean(total.float().cpu().numpy() if hasattr(total, "cpu") else total)) / self.counts[k]
-            rows.append({"task": self.task, "algorithm": self.algorithm, "seed": self.seed, "env_step": int(env_step),
-                         "update_step": int(update_step), "updates": self.counts[k], "stat": k,
-                         "mean": f"{mean:.7g}", "commit": self.commit})
+            rows.append(
+                {
+                    "task": self.task,
+                    "algorithm": self.algorithm,
+                    "seed": self.seed,
+                    "env_step": int(env_step),
+                    "update_step": int(update_step),
+                    "updates": self.counts[k],
+                    "stat": k,
+                    "mean": f"{mean:.7g}",
+                    "commit": self.commit,
+                }
+            )
         self.path.parent.mkdir(parents=True, exist_ok=True)
         new = not self.path.exists() or self.path.stat().st_size == 0
         with self.path.open("a", newline="") as f:

@@ -8,9 +8,9 @@ environment steps, five seeds, on Ray Tune; then the figures and the summary tab
     dac-study plot    [--out benchmarks/results/study]     # fig1.png, fig2.png, variants.png, diagnostics.png
     dac-study summary [--out benchmarks/results/study]     # the tables of README.md, between its markers
 
-One Ray Tune trial per (task, method, seed) by default, each the in-process trainer (dac_ros.trainer) with its
+One Ray Tune trial per (task, method, seed) by default, each the in-process trainer (dac_ros.run.trainer) with its
 checkpoint in <state>/<task>/<method>_s<seed>/ckpt/ every 10k steps and its evaluation rows (Section 5.1)
-in <out>/<task>/<method>_s<seed>.csv, the learner's statistics (dac_ros/train_stats.py: losses, DAC's support
+in <out>/<task>/<method>_s<seed>.csv, the learner's statistics (dac_ros/run/train_stats.py: losses, DAC's support
 estimate on the replay states and KL reward, the policy's log std, ...) in <out>/<task>/train/, same name. A
 finished trial leaves done.json beside ckpt/ (which it removes unless --keep-checkpoints) and a later study
 skips it; a killed study started again with the same command resumes every unfinished trial from its
@@ -23,7 +23,7 @@ need this checkout importable (PYTHONPATH is handed to the workers when set). Me
 and the two Fig. 2 ablations of DAC, dac_no_kl_reward (use_kl_reward=false) and dac_no_kl_policy
 (use_kl_policy_loss=false), which run only on --ablation-tasks (HalfCheetah-v5, as in Fig. 2).
 
---ensemble N: one trial trains up to N seeds of a (task, method) as one vectorised model (dac_ros/ensemble.py;
+--ensemble N: one trial trains up to N seeds of a (task, method) as one vectorised model (dac_ros/run/ensemble.py;
 sac, dac and the two ablations; the other methods stay one seed a trial), with --cpus-per-trial CPUs whatever
 its seeds. The groups are consecutive seeds of the plan (`group_trials`; with cheap-first none spans the
 third seed of its cell, so every cell still gets three seeds before any gets a fourth: --ensemble 5, seeds
@@ -53,14 +53,21 @@ from typing import Any
 
 import numpy as np
 
-from dac_ros.config import TASKS
-from dac_ros.methods import ABLATIONS, COST_TIER, FIG1_METHODS, METHODS, MODERN, VARIANTS  # one record per method
+from dac_ros.experiments.methods import (  # one record per method
+    ABLATIONS,
+    COST_TIER,
+    FIG1_METHODS,
+    METHODS,
+    MODERN,
+    VARIANTS,
+)
+from dac_ros.tasks import TASKS
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = "benchmarks/results/study"
 DEFAULT_STATE = "runs/study"
 
-DEMO_BAGS = {name: spec.bag for name, spec in TASKS.items()}  # config.TaskSpec.bag
+DEMO_BAGS = {name: spec.bag for name, spec in TASKS.items()}  # tasks.TaskSpec.bag
 PAPER_TASKS = tuple(TASKS)
 SUMMARY_STEPS = (50_000, 100_000, 200_000)
 # the first seeds every cell gets before any cell gets another one (issue: "3 seeds in every cell first")
@@ -74,6 +81,7 @@ class StudyError(ValueError):
 
 
 # ---- the plan: which trials, in which order ------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Trial:
@@ -103,7 +111,7 @@ class Trial:
 
     @property
     def train_stats(self) -> str:
-        """<out>/<task>/train/<method>_s<seed>.csv: the learner's statistics over the run (dac_ros/train_stats.py)."""
+        """<out>/<task>/train/<method>_s<seed>.csv: the learner's statistics over the run (run/train_stats.py)."""
         return str(Path(self.results).parent / "train" / Path(self.results).name)
 
     @property
@@ -182,7 +190,7 @@ def _overrides(method: str, task: str, common: dict[str, str], per_method: dict[
     try:
         from dac_ros.config import parse_overrides
     except ImportError:  # its home before the config refactor (the study may run from an older snapshot)
-        from dac_ros.params import parse_overrides  # type: ignore[attr-defined,no-redef]
+        from dac_ros.fields import parse_overrides  # type: ignore[attr-defined,no-redef]
 
     algorithm, fixed = METHODS[method]
     fields = {f.name for f in dataclasses.fields(config_for(algorithm, task))}
@@ -198,9 +206,20 @@ def _overrides(method: str, task: str, common: dict[str, str], per_method: dict[
     return {**out, **fixed}
 
 
-def plan(tasks: list[str], methods: list[str], seeds: list[int], steps: int, out: Path, state: Path, *,
-         ablation_tasks: list[str] | None = None, order: str = "seed-major", sets: list[str] | None = None,
-         demos: dict[str, str] | None = None, **run_fields: Any) -> list[Trial]:
+def plan(
+    tasks: list[str],
+    methods: list[str],
+    seeds: list[int],
+    steps: int,
+    out: Path,
+    state: Path,
+    *,
+    ablation_tasks: list[str] | None = None,
+    order: str = "seed-major",
+    sets: list[str] | None = None,
+    demos: dict[str, str] | None = None,
+    **run_fields: Any,
+) -> list[Trial]:
     """The trials of the study, in the order they are started.
 
     seed-major: seed by seed (each seed on every task and method before the next seed). cheap-first: the
@@ -241,9 +260,18 @@ def plan(tasks: list[str], methods: list[str], seeds: list[int], steps: int, out
                     if task not in demos:
                         raise StudyError(f"{method} on {task} needs demonstrations: give --demos {task}=PATH")
                     demo = str((ROOT / demos[task]).resolve()) if not Path(demos[task]).is_absolute() else demos[task]
-                trial = Trial(task, method, algorithm, seed, steps, demo,
-                              str((out / task / f"{method}_s{seed}.csv").resolve()),
-                              str((state / task / f"{method}_s{seed}" / "ckpt").resolve()), algo, **run_fields)
+                trial = Trial(
+                    task,
+                    method,
+                    algorithm,
+                    seed,
+                    steps,
+                    demo,
+                    str((out / task / f"{method}_s{seed}.csv").resolve()),
+                    str((state / task / f"{method}_s{seed}" / "ckpt").resolve()),
+                    algo,
+                    **run_fields,
+                )
                 rnd = max(0, si - FIRST_ROUND_SEEDS + 1)
                 tier = COST_TIER[method]
                 key = (si, ti, mi) if order == "seed-major" else (rnd, tier > 0, si, tier, ti, mi)
@@ -271,7 +299,7 @@ def seed_label(seeds: list[int] | tuple[int, ...]) -> str:
 
 @dataclass(frozen=True)
 class Group:
-    """The seeds of one (task, method) that one Ray Tune trial trains, as one ensemble (dac_ros/ensemble.py)
+    """The seeds of one (task, method) that one Ray Tune trial trains, as one ensemble (dac_ros/run/ensemble.py)
     when it holds several; every seed keeps the files of a trial of its own (Trial: CSV, ckpt/, done.json)."""
 
     trials: tuple[Trial, ...]
@@ -338,7 +366,7 @@ def read_marker(trial: Trial) -> dict | None:
 
 def curve_steps(trial: Trial) -> list[int]:
     """The environment steps of the trial's rows in its results CSV (none for a missing or unreadable file)."""
-    from dac_ros.evaluation import read_csv
+    from dac_ros.run.evaluation import read_csv
 
     try:
         rows = read_csv(trial.results)
@@ -352,18 +380,28 @@ def curve_marker(trial: Trial) -> dict | None:
     """A trial is done, without its done.json, when its results CSV holds every evaluation of the run to its
     steps (`evaluation_due`, the trainer's own rule): a fresh clone carries the committed CSVs but not
     <state>, and a study started there must neither train those trials again nor delete their rows."""
-    from dac_ros.simloop import evaluation_due
+    from dac_ros.run.evaluation import evaluation_due
 
     if trial.eval_episodes <= 0:
         return None
     every = range(trial.eval_interval, trial.steps + 1, trial.eval_interval) if trial.eval_interval > 0 else ()
-    due = [s for s in sorted({*every, trial.steps})
-           if evaluation_due(s, trial.steps, trial.eval_interval, trial.eval_episodes)]
+    due = [
+        s
+        for s in sorted({*every, trial.steps})
+        if evaluation_due(s, trial.steps, trial.eval_interval, trial.eval_episodes)
+    ]
     have = set(curve_steps(trial))
     if not due or not set(due) <= have:
         return None
-    return {"task": trial.task, "method": trial.method, "seed": trial.seed, "steps": trial.steps,
-            "env_step": max(have), "evaluations": len(due), "from": "results CSV (no done.json in <state>)"}
+    return {
+        "task": trial.task,
+        "method": trial.method,
+        "seed": trial.seed,
+        "steps": trial.steps,
+        "env_step": max(have),
+        "evaluations": len(due),
+        "from": "results CSV (no done.json in <state>)",
+    }
 
 
 def last_row_step(path: Path, trial: Trial) -> int:
@@ -371,9 +409,11 @@ def last_row_step(path: Path, trial: Trial) -> int:
     algorithm, seed and env_step columns); -1 for a missing or unreadable file or one without its rows."""
     try:
         with path.open(newline="") as f:
-            steps = [int(r["env_step"]) for r in csv.DictReader(f)
-                     if (r.get("task"), r.get("algorithm"), r.get("seed")) == (trial.task, trial.algorithm,
-                                                                                str(trial.seed))]
+            steps = [
+                int(r["env_step"])
+                for r in csv.DictReader(f)
+                if (r.get("task"), r.get("algorithm"), r.get("seed")) == (trial.task, trial.algorithm, str(trial.seed))
+            ]
     except (OSError, KeyError, TypeError, ValueError, csv.Error):
         return -1
     return max(steps, default=-1)
@@ -404,14 +444,17 @@ def stage_rows(trial: Trial) -> None:
     in <out> where they are (said when there are some); one resuming from a checkpoint keeps its staged rows,
     or, where there are none (a run checkpointed by a study that wrote to <out> itself), starts from a copy
     of the published files, which the session then cuts back to the checkpoint (`RunSession.resume`)."""
-    from dac_ros.checkpoint import checkpoint_exists
+    from dac_ros.run.checkpoint import checkpoint_exists
 
     if not checkpoint_exists(trial.checkpoint_dir):
         shutil.rmtree(trial.rows_dir, ignore_errors=True)  # rows of a start killed before its checkpoint
         if (last := last_row_step(Path(trial.results), trial)) >= 0:  # (or of a run whose <state> is lost)
-            print(f"dac-study: {trial.name}: its CSV has rows to step {last} but {trial.checkpoint_dir} has no "
-                  f"checkpoint: trained again from step 0; the rows in {trial.results} stay until the new run "
-                  "passes them", flush=True)
+            print(
+                f"dac-study: {trial.name}: its CSV has rows to step {last} but {trial.checkpoint_dir} has no "
+                f"checkpoint: trained again from step 0; the rows in {trial.results} stay until the new run "
+                "passes them",
+                flush=True,
+            )
         return
     trial.rows_dir.mkdir(parents=True, exist_ok=True)
     for staged, out in zip(trial.staged, trial.published):
@@ -427,6 +470,7 @@ def _write_json(path: Path, data: dict) -> None:
 
 # ---- one trial, in a Ray worker ------------------------------------------------------------------------
 
+
 def _evaluation_observer(trainer_cls, callback) -> dict:
     """The trainer's keyword that calls `callback(EvaluationRecord)` after every evaluation: a RunHooks
     observer (hooks=) where the trainer takes one, else its on_evaluation= callback (the API before the
@@ -435,7 +479,7 @@ def _evaluation_observer(trainer_cls, callback) -> dict:
 
     params = inspect.signature(trainer_cls.__init__).parameters
     if "hooks" in params:
-        from dac_ros.hooks import RunHooks
+        from dac_ros.run.hooks import RunHooks
 
         class Report(RunHooks):
             def on_evaluation(self, record) -> None:
@@ -461,7 +505,7 @@ def run_trial(config: dict) -> None:
 
 def checkpoint_step(trial: Trial) -> int:
     """The environment step of the trial's checkpoint (0 without one)."""
-    from dac_ros.checkpoint import STATE, CheckpointError, checkpoint_exists
+    from dac_ros.run.checkpoint import STATE, CheckpointError, checkpoint_exists
 
     if not checkpoint_exists(trial.checkpoint_dir):
         return 0
@@ -472,22 +516,33 @@ def checkpoint_step(trial: Trial) -> int:
         raise CheckpointError(f"{path}: no environment step counter ({e!r})") from None
 
 
-def _run_config(trial: Trial, results: str | None = None, checkpoint_dir: str | None = None,
-                train_stats: str | None = None):
+def _run_config(
+    trial: Trial, results: str | None = None, checkpoint_dir: str | None = None, train_stats: str | None = None
+):
     from dac_ros.config import RunConfig
 
-    return RunConfig(task=trial.task, algorithm=trial.algorithm, seed=trial.seed, total_steps=trial.steps,
-                     reward_delay=trial.reward_delay, demos=trial.demos, eval_interval=trial.eval_interval,
-                     eval_episodes=trial.eval_episodes, results=results or trial.results,
-                     checkpoint_dir=checkpoint_dir or trial.checkpoint_dir,
-                     train_stats=train_stats or trial.train_stats, train_stats_interval=trial.train_stats_interval,
-                     checkpoint_interval=trial.checkpoint_interval, algo=dict(trial.algo))
+    return RunConfig(
+        task=trial.task,
+        algorithm=trial.algorithm,
+        seed=trial.seed,
+        total_steps=trial.steps,
+        reward_delay=trial.reward_delay,
+        demos=trial.demos,
+        eval_interval=trial.eval_interval,
+        eval_episodes=trial.eval_episodes,
+        results=results or trial.results,
+        checkpoint_dir=checkpoint_dir or trial.checkpoint_dir,
+        train_stats=train_stats or trial.train_stats,
+        train_stats_interval=trial.train_stats_interval,
+        checkpoint_interval=trial.checkpoint_interval,
+        algo=dict(trial.algo),
+    )
 
 
 def _reporter(seeds: list[int], report, t0: float):
     """A RunHooks observer that calls `report` once every seed of `seeds` has its evaluation at a step: the
     step, the mean return over the seeds (a seed's own with one seed) and each seed's."""
-    from dac_ros.hooks import RunHooks
+    from dac_ros.run.hooks import RunHooks
 
     class Report(RunHooks):
         def __init__(self):
@@ -498,8 +553,11 @@ def _reporter(seeds: list[int], report, t0: float):
             got[record.seed] = record.mean_return
             if len(got) == len(seeds):
                 del self.pending[record.env_step]
-                metrics = {"env_step": record.env_step, "mean_return": float(np.mean(list(got.values()))),
-                           "elapsed_s": time.time() - t0}
+                metrics = {
+                    "env_step": record.env_step,
+                    "mean_return": float(np.mean(list(got.values()))),
+                    "elapsed_s": time.time() - t0,
+                }
                 if len(seeds) > 1:
                     metrics.update({f"return_s{s}": got[s] for s in seeds})
                 report(metrics)
@@ -509,7 +567,7 @@ def _reporter(seeds: list[int], report, t0: float):
 
 def _publisher(trials: list[Trial]):
     """A RunHooks observer that publishes a seed's staged rows (`publish_rows`) after each of its evaluations."""
-    from dac_ros.hooks import RunHooks
+    from dac_ros.run.hooks import RunHooks
 
     by_seed = {t.seed: t for t in trials}
 
@@ -525,7 +583,7 @@ def _trainer(trials: list[Trial], report, t0: float):
     """The trainer of these seeds of one cell: one seed, an InProcessTrainer (the single-seed code path);
     several, an EnsembleTrainer, whose members have the seeds' own checkpoint paths. Each writes its rows to
     the seed's staged files (`Trial.staged`), published to <out> after every evaluation."""
-    from dac_ros.trainer import InProcessTrainer
+    from dac_ros.run.trainer import InProcessTrainer
 
     hook, publish = _reporter([t.seed for t in trials], report, t0), _publisher(trials)
     if len(trials) == 1:
@@ -536,9 +594,10 @@ def _trainer(trials: list[Trial], report, t0: float):
             publish.on_evaluation(record)
             hook.on_evaluation(record)
 
-        return InProcessTrainer(_run_config(t, results, train_stats=stats),
-                                **_evaluation_observer(InProcessTrainer, observe))
-    from dac_ros.ensemble import EnsembleTrainer
+        return InProcessTrainer(
+            _run_config(t, results, train_stats=stats), **_evaluation_observer(InProcessTrainer, observe)
+        )
+    from dac_ros.run.ensemble import EnsembleTrainer
 
     first = trials[0]
     for t in trials[1:]:
@@ -547,14 +606,17 @@ def _trainer(trials: list[Trial], report, t0: float):
             raise StudyError(f"{t.name} and {first.name} differ in more than seed and paths: not one ensemble")
     seed_dir = first.trial_dir.parent / f"{first.method}_s{{seed}}"
     results, stats = (str(seed_dir / p.relative_to(first.trial_dir)) for p in first.staged)
-    ensemble = EnsembleTrainer(_run_config(first, results, str(seed_dir / "ckpt"), stats), [t.seed for t in trials],
-                               hooks=[publish, hook])
+    ensemble = EnsembleTrainer(
+        _run_config(first, results, str(seed_dir / "ckpt"), stats), [t.seed for t in trials], hooks=[publish, hook]
+    )
     for t, m in zip(trials, ensemble.members):
         mine = (str(t.staged[0]), t.checkpoint_dir, str(t.staged[1]))
         if (m.run.results, m.run.checkpoint_dir, m.run.train_stats) != mine:
             ensemble.close()
-            raise StudyError(f"{t.name}: the ensemble's paths {m.run.results}, {m.run.checkpoint_dir} are not the "
-                             f"trial's {mine[0]}, {mine[1]} (is '{{seed}}' in --out or --state?)")
+            raise StudyError(
+                f"{t.name}: the ensemble's paths {m.run.results}, {m.run.checkpoint_dir} are not the "
+                f"trial's {mine[0]}, {mine[1]} (is '{{seed}}' in --out or --state?)"
+            )
     return ensemble
 
 
@@ -575,8 +637,10 @@ def lock_trial(t: Trial):
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         f.close()
-        raise RuntimeError(f"{t.name}: another process is training this trial (lock {path} is held); "
-                           "two studies on one state directory must not plan the same trial") from None
+        raise RuntimeError(
+            f"{t.name}: another process is training this trial (lock {path} is held); "
+            "two studies on one state directory must not plan the same trial"
+        ) from None
     return f
 
 
@@ -605,8 +669,8 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
     of them on together. A seed trained alone for a stretch differs from its run in an ensemble at float32
     rounding only (docs/algorithm.md, "Many seeds in one process"). `report(metrics)` gets env_step and
     mean_return (over the seeds) after each evaluation step."""
-    from dac_ros.compiled import machine_record
-    from dac_ros.evaluation import current_commit
+    from dac_ros.machine import machine_record
+    from dac_ros.run.evaluation import current_commit
 
     report = report or (lambda metrics: None)
     for t in trials:
@@ -625,8 +689,15 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
             starts[t.seed], history = 1, []
         # trainer starts (resumes and retries count), each with the step it starts from and the machine: rows
         # of one trial may come from several machines, whose float32 kernels round differently
-        history.append({"start": starts[t.seed], "from_step": checkpoint_step(t), "commit": current_commit(),
-                        "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **machine_record()})
+        history.append(
+            {
+                "start": starts[t.seed],
+                "from_step": checkpoint_step(t),
+                "commit": current_commit(),
+                "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                **machine_record(),
+            }
+        )
         _write_json(starts_path, {"starts": starts[t.seed], "history": history})
     if not todo:
         return []
@@ -661,11 +732,20 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
         # the commit this start's rows carry (the session's, read when it began), not the checkout's HEAD now
         commit = getattr(getattr(m, "session", None), "commit", None) or current_commit()
         marker = {
-            "task": t.task, "method": t.method, "algorithm": t.algorithm, "seed": t.seed,
-            "steps": t.steps, "env_step": m.loop.env_step, "commit": commit, "starts": starts[t.seed],
-            "evaluations": len(m.evaluations), "final_mean_return": last.mean_return if last else None,
-            "resumed_from_step": start_step[t.seed], "seconds_this_start": round(time.time() - t0, 1),
-            "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "algo": t.algo,
+            "task": t.task,
+            "method": t.method,
+            "algorithm": t.algorithm,
+            "seed": t.seed,
+            "steps": t.steps,
+            "env_step": m.loop.env_step,
+            "commit": commit,
+            "starts": starts[t.seed],
+            "evaluations": len(m.evaluations),
+            "final_mean_return": last.mean_return if last else None,
+            "resumed_from_step": start_step[t.seed],
+            "seconds_this_start": round(time.time() - t0, 1),
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "algo": t.algo,
             "machine": machine_record(),  # of this last start; starts.json has every start's
         }
         if len(todo) > 1:
@@ -678,6 +758,7 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
 
 
 # ---- the driver ----------------------------------------------------------------------------------------
+
 
 def _config_name(config: dict) -> str:
     """The group's name (Hopper-v5/dac_s0-2) of a Tune trial's config."""
@@ -698,8 +779,11 @@ def _progress_callback(total: int, skipped: int):
         def line(self, event: str) -> None:
             pending = total - self.done - len(self.running) - len(self.failed)
             stamp = time.strftime("%H:%M:%S")
-            print(f"[dac-study {stamp}] done {self.done}/{total} | running {len(self.running)} | pending {pending}"
-                  f" | failed {len(self.failed)} | {event}", flush=True)
+            print(
+                f"[dac-study {stamp}] done {self.done}/{total} | running {len(self.running)} | pending {pending}"
+                f" | failed {len(self.failed)} | {event}",
+                flush=True,
+            )
 
         @staticmethod
         def name(trial) -> str:
@@ -711,8 +795,10 @@ def _progress_callback(total: int, skipped: int):
 
         def on_trial_result(self, iteration, trials, trial, result, **info):
             if "env_step" in result:
-                self.line(f"{self.name(trial)} step {result['env_step']} return {result['mean_return']:.1f} "
-                          f"({result.get('elapsed_s', 0) / 60:.1f} min)")
+                self.line(
+                    f"{self.name(trial)} step {result['env_step']} return {result['mean_return']:.1f} "
+                    f"({result.get('elapsed_s', 0) / 60:.1f} min)"
+                )
 
         def on_trial_complete(self, iteration, trials, trial, **info):
             self.running.discard(trial.trial_id)
@@ -741,9 +827,18 @@ def experiment_name(when: float | None = None, host: str | None = None, pid: int
     return f"study_{stamp}_{host}_{os.getpid() if pid is None else pid}"
 
 
-def run_study(groups: list[Group] | list[Trial], *, address: str = "", cpus: int | None = None,
-              cpus_per_trial: float = 1, gpus_per_trial: float | None = None, max_concurrent: int | None = None,
-              retries: int = 1, state: Path, verbose: int = 0) -> int:
+def run_study(
+    groups: list[Group] | list[Trial],
+    *,
+    address: str = "",
+    cpus: int | None = None,
+    cpus_per_trial: float = 1,
+    gpus_per_trial: float | None = None,
+    max_concurrent: int | None = None,
+    retries: int = 1,
+    state: Path,
+    verbose: int = 0,
+) -> int:
     """Run the groups (`group_trials`; a Trial is a group of one) with a seed lacking done.json on Ray Tune,
     one Tune trial per group, each with `cpus_per_trial` CPUs whatever its number of seeds; 0 when every seed
     of the plan is done, 1 otherwise."""
@@ -752,7 +847,7 @@ def run_study(groups: list[Group] | list[Trial], *, address: str = "", cpus: int
     import ray
     from ray import tune
 
-    from dac_ros import study as this  # the trainable by module reference, also when run as __main__
+    from dac_ros.experiments import study as this  # the trainable by module reference, also when run as __main__
 
     groups = [g if isinstance(g, Group) else Group((g,)) for g in groups]
     trials = [t for g in groups for t in g.trials]
@@ -763,16 +858,20 @@ def run_study(groups: list[Group] | list[Trial], *, address: str = "", cpus: int
         print(f"dac-study: {len(trials)} trials, {skipped} already done, {len(todo)} to run {where}", flush=True)
     else:
         left = sum(read_marker(t) is None for t in trials)
-        print(f"dac-study: {len(groups)} trials of {len(trials)} seeds, {skipped} already done, {len(todo)} to run "
-              f"({left} seeds) {where}", flush=True)
+        print(
+            f"dac-study: {len(groups)} trials of {len(trials)} seeds, {skipped} already done, {len(todo)} to run "
+            f"({left} seeds) {where}",
+            flush=True,
+        )
     if not todo:
         return 0
     threads = str(max(1, int(cpus_per_trial)))
     env_vars = {"OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
     if os.environ.get("PYTHONPATH"):
         env_vars["PYTHONPATH"] = os.environ["PYTHONPATH"]  # e.g. a snapshot work tree, also on cluster workers
-    init: dict[str, Any] = dict(include_dashboard=False, logging_level=logging.WARNING,
-                                runtime_env={"env_vars": env_vars})
+    init: dict[str, Any] = dict(
+        include_dashboard=False, logging_level=logging.WARNING, runtime_env={"env_vars": env_vars}
+    )
     if address:
         ray.init(address=address, **init)
     else:  # "local": a Ray of its own, never one another study or `ray start` left on this machine
@@ -787,8 +886,11 @@ def run_study(groups: list[Group] | list[Trial], *, address: str = "", cpus: int
             slots = max_concurrent or max(1, int(ray.cluster_resources().get("CPU", 1) // cpus_per_trial))
             gpus_per_trial = min(1.0, gpus / slots) if gpus else 0.0
         resources = {"cpu": cpus_per_trial, "gpu": gpus_per_trial}
-        print(f"dac-study: Ray {ray.__version__}, cluster {ray.cluster_resources()}, per trial {resources}, "
-              f"at most {max_concurrent or 'as many as fit'} at once", flush=True)
+        print(
+            f"dac-study: Ray {ray.__version__}, cluster {ray.cluster_resources()}, per trial {resources}, "
+            f"at most {max_concurrent or 'as many as fit'} at once",
+            flush=True,
+        )
 
         def dirname(tr) -> str:
             return _config_name(tr.config).replace("/", "_").replace(",", "_")
@@ -796,12 +898,17 @@ def run_study(groups: list[Group] | list[Trial], *, address: str = "", cpus: int
         tuner = tune.Tuner(
             tune.with_resources(this.run_trial, resources),
             param_space={"group": tune.grid_search([[asdict(t) for t in g.trials] for g in todo])},
-            tune_config=tune.TuneConfig(max_concurrent_trials=max_concurrent, trial_name_creator=dirname,
-                                        trial_dirname_creator=dirname),
+            tune_config=tune.TuneConfig(
+                max_concurrent_trials=max_concurrent, trial_name_creator=dirname, trial_dirname_creator=dirname
+            ),
             run_config=tune.RunConfig(
-                name=experiment_name(), storage_path=str((state / "tune").resolve()),
-                failure_config=tune.FailureConfig(max_failures=retries), verbose=verbose,
-                callbacks=[_progress_callback(len(groups), skipped)]))
+                name=experiment_name(),
+                storage_path=str((state / "tune").resolve()),
+                failure_config=tune.FailureConfig(max_failures=retries),
+                verbose=verbose,
+                callbacks=[_progress_callback(len(groups), skipped)],
+            ),
+        )
         grid = tuner.fit()
         errors = {}
         for result in (grid[i] for i in range(len(grid))):  # (ResultGrid: indexable, not declared iterable)
@@ -816,17 +923,21 @@ def run_study(groups: list[Group] | list[Trial], *, address: str = "", cpus: int
     for name in missing:
         print(f"dac-study: NOT DONE {name}: {errors.get(name, 'no done.json (stopped?)')}", file=sys.stderr)
     unit = "trials" if len(groups) == len(trials) else "seeds"
-    print(f"dac-study: {len(trials) - len(missing)}/{len(trials)} {unit} done"
-          + (f", {len(missing)} not done" if missing else ""), flush=True)
+    print(
+        f"dac-study: {len(trials) - len(missing)}/{len(trials)} {unit} done"
+        + (f", {len(missing)} not done" if missing else ""),
+        flush=True,
+    )
     return 1 if missing else 0
 
 
 # ---- results: the CSVs of a study ------------------------------------------------------------------------
 
+
 def study_points(out: Path):
     """The evaluation rows of <out>/<task>/<method>_s<seed>.csv, each labelled with the file's method
     (the ablations' rows say algorithm dac); PlotError naming a file whose rows disagree with its name."""
-    from dac_ros.plots import PlotError, Point, read_points
+    from dac_ros.experiments.plots import PlotError, Point, read_points
 
     points = []
     files = sorted(out.glob("*/*_s*.csv"))
@@ -839,8 +950,9 @@ def study_points(out: Path):
         method, seed, task = m.group(1), int(m.group(2)), path.parent.name
         for p in read_points(path):
             if p.task != task or p.seed != seed or p.algorithm != METHODS.get(method, (p.algorithm,))[0]:
-                raise PlotError(f"{path}: row of {p.task} {p.algorithm} seed {p.seed} in the file of {task} "
-                                f"{method} seed {seed}")
+                raise PlotError(
+                    f"{path}: row of {p.task} {p.algorithm} seed {p.seed} in the file of {task} {method} seed {seed}"
+                )
             points.append(Point(task, method, seed, p.env_step, p.mean_return))
     return points
 
@@ -855,7 +967,7 @@ def demo_return(task: str) -> tuple[float | None, str]:
         value = (meta.get("rosbag2_bagfile_information", {}).get("custom_data") or {}).get("mean_return")
         if value is not None:
             return float(value), "bag"
-    from dac_ros.plots import demo_quality
+    from dac_ros.experiments.plots import demo_quality
 
     q = demo_quality(task)
     return q, "Table 1" if q is not None else "-"
@@ -866,26 +978,52 @@ def plot_study(out: Path, dpi: int = 100) -> list[Path]:
     variants.png (per task with a variant: each variant beside the method it changes), each with the
     demonstrations' mean return (the bag's) dashed; diagnostics.png (the learner's statistics,
     `plot_diagnostics`) when the trials wrote them."""
-    from dac_ros.plots import aggregate, plot_learning_curves
+    from dac_ros.experiments.plots import aggregate, plot_learning_curves
 
     curves = aggregate(study_points(out))
     demo_lines = {c.task: (demo_return(c.task)[0], "demonstrations (bag mean)") for c in curves}
     written = []
     fig1 = [c for c in curves if c.algorithm not in ABLATIONS and c.algorithm not in VARIANTS]
     if fig1:
-        written.append(plot_learning_curves([], out / "fig1.png", curves=fig1, dpi=dpi, demo_values=demo_lines,
-                                            panel_size=(4.8, 5.0), title="Delayed reward, N = 10"))
+        written.append(
+            plot_learning_curves(
+                [],
+                out / "fig1.png",
+                curves=fig1,
+                dpi=dpi,
+                demo_values=demo_lines,
+                panel_size=(4.8, 5.0),
+                title="Delayed reward, N = 10",
+            )
+        )
     fig2 = [c for c in curves if c.task == "HalfCheetah-v5" and c.algorithm in ("dac", *ABLATIONS)]
     if any(c.algorithm in ABLATIONS for c in fig2):
-        written.append(plot_learning_curves([], out / "fig2.png", curves=fig2, dpi=dpi, demo_values=demo_lines,
-                                            panel_size=(6.0, 5.0), title="DAC without one KL term, N = 10"))
+        written.append(
+            plot_learning_curves(
+                [],
+                out / "fig2.png",
+                curves=fig2,
+                dpi=dpi,
+                demo_values=demo_lines,
+                panel_size=(6.0, 5.0),
+                title="DAC without one KL term, N = 10",
+            )
+        )
     variants = [(c.task, c.algorithm) for c in curves if c.algorithm in VARIANTS]
     bases = {(task, METHODS[v][0]) for task, v in variants}
     shown = [c for c in curves if (c.task, c.algorithm) in {*variants, *bases}]
     if variants:
-        written.append(plot_learning_curves([], out / "variants.png", curves=shown, dpi=dpi,
-                                            demo_values=demo_lines, panel_size=(6.0, 6.0),
-                                            title="Labelled variants beside the method each changes"))
+        written.append(
+            plot_learning_curves(
+                [],
+                out / "variants.png",
+                curves=shown,
+                dpi=dpi,
+                demo_values=demo_lines,
+                panel_size=(6.0, 6.0),
+                title="Labelled variants beside the method each changes",
+            )
+        )
     diagnostics = plot_diagnostics(out, dpi)
     if diagnostics is not None:
         written.append(diagnostics)
@@ -898,9 +1036,9 @@ def plot_study(out: Path, dpi: int = 100) -> list[Path]:
 def plot_profiles(out: Path, step: int | None = None, dpi: int = 100) -> Path | None:
     """profiles.png: rliable's performance profiles of the normalised scores at `step` (None: the furthest step up
     to 200k at which a method has seeds on all five paper tasks), over the five tasks and per task, for the methods
-    with seeds on all five (dac_ros.study_stats.write_profiles); None if no method has."""
-    from dac_ros.plots import _algo_key
-    from dac_ros.study_stats import aggregate_matrices, scores_at, write_profiles
+    with seeds on all five (dac_ros.experiments.stats.write_profiles); None if no method has."""
+    from dac_ros.experiments.plots import _algo_key
+    from dac_ros.experiments.stats import aggregate_matrices, scores_at, write_profiles
 
     cells = study_cells(out)
     tasks = [t for t in PAPER_TASKS if any(k[0] == t for k in cells)]
@@ -915,11 +1053,15 @@ def plot_profiles(out: Path, step: int | None = None, dpi: int = 100) -> Path | 
     return write_profiles(runs, demos, tasks, methods, step, PAPER_TASKS, out / "profiles.png", dpi=dpi)
 
 
-DIAGNOSTICS = (("support/replay", "support estimate on replay states (Eq. 15)"),
-               ("kl_reward", "augmented reward (Eq. 9, clipped)"), ("log_ratio", "log D/(1-D) ~ log pi/pi_E"),
-               ("policy/log_std", "policy log std (mean)"), ("entropy", "policy entropy estimate (SAC)"),
-               ("q_mean", "mean Q on replay"))
-"""The learner statistics of diagnostics.png (dac_ros/train_stats.py names), each with its panel's label."""
+DIAGNOSTICS = (
+    ("support/replay", "support estimate on replay states (Eq. 15)"),
+    ("kl_reward", "augmented reward (Eq. 9, clipped)"),
+    ("log_ratio", "log D/(1-D) ~ log pi/pi_E"),
+    ("policy/log_std", "policy log std (mean)"),
+    ("entropy", "policy entropy estimate (SAC)"),
+    ("q_mean", "mean Q on replay"),
+)
+"""The learner statistics of diagnostics.png (dac_ros/run/train_stats.py names), each with its panel's label."""
 
 
 def train_stats_curves(out: Path) -> dict[tuple[str, str, str], tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
@@ -927,9 +1069,9 @@ def train_stats_curves(out: Path) -> dict[tuple[str, str, str], tuple[np.ndarray
     from <out>/<task>/train/*.csv: over the seeds that reach the cell's furthest step of the statistic (a seed still
     behind is left out, not allowed to cut the curve short), at the steps each of them has; PlotError naming a
     file that does not parse."""
-    from dac_ros.plots import PlotError
-    from dac_ros.study_stats import sample_std
-    from dac_ros.train_stats import read_train_stats
+    from dac_ros.experiments.plots import PlotError
+    from dac_ros.experiments.stats import sample_std
+    from dac_ros.run.train_stats import read_train_stats
 
     per_seed: dict[tuple[str, str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     for path in sorted(out.glob("*/train/*_s*.csv")):
@@ -962,7 +1104,7 @@ def plot_diagnostics(out: Path, dpi: int = 100) -> Path | None:
     method that reports them: the mean over the seeds that reach the furthest logged step (`train_stats_curves`)
     with a band of one sample standard deviation (ddof = 1) among them; one legend per task under its column, with
     each method's seeds; None without train/ data."""
-    from dac_ros.plots import COLORS, LABELS, _algo_key, _task_key
+    from dac_ros.experiments.plots import COLORS, LABELS, _algo_key, _task_key
 
     curves = train_stats_curves(out)
     stats = [(k, label) for k, label in DIAGNOSTICS if any(key[2] == k for key in curves)]
@@ -974,8 +1116,14 @@ def plot_diagnostics(out: Path, dpi: int = 100) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(stats), len(tasks), figsize=(4.6 * len(tasks), 2.9 * len(stats) + 2.4), dpi=dpi,
-                             squeeze=False, layout="constrained")
+    fig, axes = plt.subplots(
+        len(stats),
+        len(tasks),
+        figsize=(4.6 * len(tasks), 2.9 * len(stats) + 2.4),
+        dpi=dpi,
+        squeeze=False,
+        layout="constrained",
+    )
     for col, task in enumerate(tasks):
         handles: dict[str, Any] = {}
         seeds: dict[str, set[int]] = {}
@@ -984,8 +1132,9 @@ def plot_diagnostics(out: Path, dpi: int = 100) -> Path | None:
             for method in sorted({k[1] for k in curves if k[0] == task and k[2] == stat}, key=_algo_key):
                 steps, mean, std, n = curves[(task, method, stat)]
                 color = COLORS.get(method, "0.3")
-                (line,) = ax.plot(steps, mean, color=color, lw=1.5,
-                                  marker="o" if len(steps) < 3 else None, ms=3)  # a lone window is visible too
+                (line,) = ax.plot(
+                    steps, mean, color=color, lw=1.5, marker="o" if len(steps) < 3 else None, ms=3
+                )  # a lone window is visible too
                 if n > 1:
                     ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, lw=0)
                 handles.setdefault(method, line)
@@ -999,13 +1148,23 @@ def plot_diagnostics(out: Path, dpi: int = 100) -> Path | None:
             ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
         axes[-1][col].set_xlabel("environment steps", fontsize=10)
         if handles:
-            names = [f"{LABELS.get(m, m)} (n={'-'.join(str(k) for k in sorted({min(seeds[m]), max(seeds[m])}))})"
-                     for m in handles]
-            axes[-1][col].legend(list(handles.values()), names, fontsize=10, loc="upper center",
-                                 bbox_to_anchor=(0.5, -0.32), frameon=False)
-    fig.suptitle("Learner statistics over training (5k-step windows). Line: mean over the n seeds (legend) that "
-                 "reach the furthest logged step; band: ± 1 sample std (ddof = 1) over them (none for n = 1)",
-                 fontsize=13)
+            names = [
+                f"{LABELS.get(m, m)} (n={'-'.join(str(k) for k in sorted({min(seeds[m]), max(seeds[m])}))})"
+                for m in handles
+            ]
+            axes[-1][col].legend(
+                list(handles.values()),
+                names,
+                fontsize=10,
+                loc="upper center",
+                bbox_to_anchor=(0.5, -0.32),
+                frameon=False,
+            )
+    fig.suptitle(
+        "Learner statistics over training (5k-step windows). Line: mean over the n seeds (legend) that "
+        "reach the furthest logged step; band: ± 1 sample std (ddof = 1) over them (none for n = 1)",
+        fontsize=13,
+    )
     path = out / "diagnostics.png"
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
@@ -1047,7 +1206,7 @@ def _k(step: int) -> str:
 
 def _fmt(vals: np.ndarray, digits: int = 0) -> str:
     """'mean ± sample std (n)'; 'mean ± – (1)' for one value (the sample std needs two)."""
-    from dac_ros.study_stats import sample_std
+    from dac_ros.experiments.stats import sample_std
 
     if not len(vals):
         return "–"
@@ -1066,23 +1225,31 @@ def _auc(cell: Cell, budget: int, start: int, demo: float | None) -> np.ndarray:
     return np.array(out)
 
 
-def summary_markdown(out: Path, budget: int = 200_000, at: tuple[int, ...] = SUMMARY_STEPS,
-                     commands: list[str] | None = None, reference: str = "dac_plus",
-                     reps: int | None = None) -> str:
+def summary_markdown(
+    out: Path,
+    budget: int = 200_000,
+    at: tuple[int, ...] = SUMMARY_STEPS,
+    commands: list[str] | None = None,
+    reference: str = "dac_plus",
+    reps: int | None = None,
+) -> str:
     """The generated part of README.md: returns at `at`, normalised AUC, IQM and mean with bootstrap CIs, the
     probability of improvement of `reference` (dac where the data has none of it) over each method, DAC's rank,
     seeds per cell. The same CSVs give the same text, byte for byte (no clock; the bootstrap is seeded)."""
-    from dac_ros.plots import LABELS, _algo_key, _task_key
-    from dac_ros.study_stats import BOOTSTRAP_REPS, stats_markdown
+    from dac_ros.experiments.plots import LABELS, _algo_key, _task_key
+    from dac_ros.experiments.stats import BOOTSTRAP_REPS, stats_markdown
 
     cells = study_cells(out)
     tasks = sorted({t for t, _ in cells}, key=_task_key)
     methods = sorted({m for _, m in cells}, key=_algo_key)
     label = {**LABELS}
     lines = [f"Generated by `dac-study summary` from the CSVs of this folder (budget {budget:,} steps).", ""]
-    lines += ["### Evaluation return, mean ± sample std (ddof = 1) over seeds (seeds)", "",
-              "| task | method | " + " | ".join(_k(s) for s in at) + " | normalised AUC |",
-              "|---|---|" + "---|" * (len(at) + 1)]
+    lines += [
+        "### Evaluation return, mean ± sample std (ddof = 1) over seeds (seeds)",
+        "",
+        "| task | method | " + " | ".join(_k(s) for s in at) + " | normalised AUC |",
+        "|---|---|" + "---|" * (len(at) + 1),
+    ]
     eval_start = {}
     for task in tasks:
         demo, _ = demo_return(task)
@@ -1093,27 +1260,49 @@ def summary_markdown(out: Path, budget: int = 200_000, at: tuple[int, ...] = SUM
             if c is None:
                 continue
             auc = _auc(c, budget, first, demo)
-            lines.append(f"| {task} | {label.get(method, method)} | " + " | ".join(_fmt(c.at(s)) for s in at)
-                         + f" | {_fmt(auc, 2)} |")
-    lines += ["", f"Normalised AUC: per seed that reached {budget:,} steps, the area under its evaluation curve "
-              f"(linear between evaluations) from the first evaluation (step {min(eval_start.values()):,}) to "
-              f"{budget:,}, divided by that width (the mean return over training) and by the demonstrations' mean "
-              "return (the shipped bag's, else Table 1's; 1.0 = demonstrator level all along); mean ± sample std "
-              "(ddof = 1; – for one seed) over those seeds (seeds)."]
-    lines += stats_markdown({k: c.runs for k, c in cells.items()}, {t: demo_return(t)[0] for t in tasks}, tasks,
-                            methods, at, budget, label, PAPER_TASKS, reference=reference,
-                            reps=BOOTSTRAP_REPS if reps is None else reps)
+            lines.append(
+                f"| {task} | {label.get(method, method)} | "
+                + " | ".join(_fmt(c.at(s)) for s in at)
+                + f" | {_fmt(auc, 2)} |"
+            )
+    lines += [
+        "",
+        f"Normalised AUC: per seed that reached {budget:,} steps, the area under its evaluation curve "
+        f"(linear between evaluations) from the first evaluation (step {min(eval_start.values()):,}) to "
+        f"{budget:,}, divided by that width (the mean return over training) and by the demonstrations' mean "
+        "return (the shipped bag's, else Table 1's; 1.0 = demonstrator level all along); mean ± sample std "
+        "(ddof = 1; – for one seed) over those seeds (seeds).",
+    ]
+    lines += stats_markdown(
+        {k: c.runs for k, c in cells.items()},
+        {t: demo_return(t)[0] for t in tasks},
+        tasks,
+        methods,
+        at,
+        budget,
+        label,
+        PAPER_TASKS,
+        reference=reference,
+        reps=BOOTSTRAP_REPS if reps is None else reps,
+    )
     lines += [""]
-    lines += ["### DAC's rank", "", "| task | step | rank by mean return | best | rank by AUC |",
-              "|---|---|---|---|---|"]
+    lines += [
+        "### DAC's rank",
+        "",
+        "| task | step | rank by mean return | best | rank by AUC |",
+        "|---|---|---|---|---|",
+    ]
     notes = []
     for task in tasks:
         main = [m for m in methods if m in (*FIG1_METHODS, *MODERN) and (task, m) in cells]
         if "dac" not in main or len(main) < 2:
             lines.append(f"| {task} | – | – (DAC and at least one baseline needed) | – | – |")
             continue
-        common = [s for s in sorted({s for m in main for r in cells[(task, m)].runs.values() for s in r})
-                  if all(len(cells[(task, m)].at(s)) for m in main)]
+        common = [
+            s
+            for s in sorted({s for m in main for r in cells[(task, m)].runs.values() for s in r})
+            if all(len(cells[(task, m)].at(s)) for m in main)
+        ]
         if not common:
             lines.append(f"| {task} | – | – (no step every method reached) | – | – |")
             continue
@@ -1128,15 +1317,24 @@ def summary_markdown(out: Path, budget: int = 200_000, at: tuple[int, ...] = SUM
             auc_order = sorted(main, key=lambda m: -float(aucs[m].mean()))
             auc_rank = f"{auc_order.index('dac') + 1} of {len(main)}"
         best = order[0]
-        lines.append(f"| {task} | {_k(step)} | {rank} of {len(main)} | {label.get(best, best)} "
-                     f"({means[best]:.0f}) | {auc_rank} |")
+        lines.append(
+            f"| {task} | {_k(step)} | {rank} of {len(main)} | {label.get(best, best)} "
+            f"({means[best]:.0f}) | {auc_rank} |"
+        )
         if rank != 1:
-            notes.append(f"- {task}: DAC is not first at {_k(step)}; {label.get(best, best)} leads with "
-                         f"{means[best]:.0f} against DAC's {means['dac']:.0f}.")
+            notes.append(
+                f"- {task}: DAC is not first at {_k(step)}; {label.get(best, best)} leads with "
+                f"{means[best]:.0f} against DAC's {means['dac']:.0f}."
+            )
     if notes:
         lines += ["", *notes]
-    lines += ["", "### Seeds per cell (complete to the budget; + partial, with the last step of the furthest)", "",
-              "| task | " + " | ".join(label.get(m, m) for m in methods) + " |", "|---|" + "---|" * len(methods)]
+    lines += [
+        "",
+        "### Seeds per cell (complete to the budget; + partial, with the last step of the furthest)",
+        "",
+        "| task | " + " | ".join(label.get(m, m) for m in methods) + " |",
+        "|---|" + "---|" * len(methods),
+    ]
     for task in tasks:
         row = []
         for m in methods:
@@ -1146,19 +1344,31 @@ def summary_markdown(out: Path, budget: int = 200_000, at: tuple[int, ...] = SUM
                 continue
             done = c.complete(budget)
             partial = [s for s in c.runs if s not in done]
-            row.append(f"{len(done)}" + (f" + {len(partial)} (to {_k(max(max(c.runs[s]) for s in partial))})"
-                                        if partial else ""))
+            row.append(
+                f"{len(done)}"
+                + (f" + {len(partial)} (to {_k(max(max(c.runs[s]) for s in partial))})" if partial else "")
+            )
         lines.append(f"| {task} | " + " | ".join(row) + " |")
     lines += _diagnostics_table(out, at, label)
-    lines += ["", "Demonstrations' mean return per task (dashed in the figures): " + ", ".join(
-        f"{t} {demo_return(t)[0]:.0f} ({demo_return(t)[1]})" for t in tasks if demo_return(t)[0] is not None) + "."]
+    lines += [
+        "",
+        "Demonstrations' mean return per task (dashed in the figures): "
+        + ", ".join(
+            f"{t} {demo_return(t)[0]:.0f} ({demo_return(t)[1]})" for t in tasks if demo_return(t)[0] is not None
+        )
+        + ".",
+    ]
     if commands:
         lines += ["", "### Commands", "", "```", *commands, "```"]
     return "\n".join(lines)
 
 
-SUMMARY_STATS = (("policy/log_std", "policy log std"), ("support/replay", "support on replay states"),
-                 ("kl_reward", "KL reward"), ("entropy", "entropy (SAC)"))
+SUMMARY_STATS = (
+    ("policy/log_std", "policy log std"),
+    ("support/replay", "support on replay states"),
+    ("kl_reward", "KL reward"),
+    ("entropy", "entropy (SAC)"),
+)
 """The learner statistics of the summary's diagnostics table (a subset of DIAGNOSTICS)."""
 
 
@@ -1169,11 +1379,15 @@ def _diagnostics_table(out: Path, at: tuple[int, ...], label: dict[str, str]) ->
     keys = sorted({(t, m, k) for t, m, k in curves if k in dict(SUMMARY_STATS)})
     if not keys:
         return []
-    from dac_ros.plots import _algo_key, _task_key
+    from dac_ros.experiments.plots import _algo_key, _task_key
 
-    lines = ["", "### Learner statistics (`<task>/train/`; mean over seeds of the window ending at the step)", "",
-             "| task | method | statistic | " + " | ".join(_k(s) for s in at) + " |",
-             "|---|---|---|" + "---|" * len(at)]
+    lines = [
+        "",
+        "### Learner statistics (`<task>/train/`; mean over seeds of the window ending at the step)",
+        "",
+        "| task | method | statistic | " + " | ".join(_k(s) for s in at) + " |",
+        "|---|---|---|" + "---|" * len(at),
+    ]
     order = [k for k, _ in SUMMARY_STATS]
     for t, m, k in sorted(keys, key=lambda x: (_task_key(x[0]), _algo_key(x[1]), order.index(x[2]))):
         steps, mean, _, n = curves[(t, m, k)]
@@ -1195,9 +1409,15 @@ DEFAULT_COMMANDS = [
 ]
 
 
-def write_summary(out: Path, budget: int = 200_000, at: tuple[int, ...] = SUMMARY_STEPS,
-                  commands: list[str] | None = None, reference: str = "dac_plus", reps: int | None = None,
-                  dpi: int = 100) -> Path:
+def write_summary(
+    out: Path,
+    budget: int = 200_000,
+    at: tuple[int, ...] = SUMMARY_STEPS,
+    commands: list[str] | None = None,
+    reference: str = "dac_plus",
+    reps: int | None = None,
+    dpi: int = 100,
+) -> Path:
     """Replace the part of <out>/README.md between the markers (created with them when absent); write
     <out>/profiles.png (`plot_profiles`)."""
     readme = out / "README.md"
@@ -1216,6 +1436,7 @@ def write_summary(out: Path, budget: int = 200_000, at: tuple[int, ...] = SUMMAR
 
 
 # ---- command line ----------------------------------------------------------------------------------------
+
 
 def _demos_arg(items: list[str]) -> dict[str, str]:
     out = {}
@@ -1248,15 +1469,19 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in SUBCOMMANDS:
         cmd = argv.pop(0)
-        p = argparse.ArgumentParser(prog=f"dac-study {cmd}", description=SUBCOMMANDS[cmd],
-                                    formatter_class=_HelpFormatter)
+        p = argparse.ArgumentParser(
+            prog=f"dac-study {cmd}", description=SUBCOMMANDS[cmd], formatter_class=_HelpFormatter
+        )
         p.add_argument("--out", default=DEFAULT_OUT, help="the study's results folder (<out>/<task>/*.csv)")
         p.add_argument("--steps", type=int, default=200_000, help="the budget (summary: complete seeds, AUC end)")
         p.add_argument("--dpi", type=int, default=100, help="plot: resolution of the saved figures")
-        p.add_argument("--reference", default="dac_plus", help="summary: the method of the probability-of-"
-                       "improvement table (dac where the data has none of it)")
+        p.add_argument(
+            "--reference",
+            default="dac_plus",
+            help="summary: the method of the probability-of-improvement table (dac where the data has none of it)",
+        )
         a = p.parse_args(argv)
-        from dac_ros.plots import PlotError
+        from dac_ros.experiments.plots import PlotError
 
         try:
             if cmd == "plot":
@@ -1271,41 +1496,76 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     p = argparse.ArgumentParser(
-        prog="dac-study", usage="dac-study [summary | plot] [options]", description=__doc__.split("\n\n")[0],
+        prog="dac-study",
+        usage="dac-study [summary | plot] [options]",
+        description=__doc__.split("\n\n")[0],
         formatter_class=_HelpFormatter,
-        epilog="subcommands (each with its own --help):\n" + "\n".join(
-            f"  dac-study {name:<8} {text}" for name, text in SUBCOMMANDS.items())
-        + "\nwithout a subcommand: run (or resume) the study of the options above.")
+        epilog="subcommands (each with its own --help):\n"
+        + "\n".join(f"  dac-study {name:<8} {text}" for name, text in SUBCOMMANDS.items())
+        + "\nwithout a subcommand: run (or resume) the study of the options above.",
+    )
     p.add_argument("--tasks", default=",".join(PAPER_TASKS), help="comma-separated, or 'all' (the five)")
-    p.add_argument("--methods", default="all", help=f"comma-separated of {', '.join(METHODS)}, or 'all' (all but "
-                   f"the variants: {', '.join(VARIANTS)}; and {', '.join(MODERN)})")
+    p.add_argument(
+        "--methods",
+        default="all",
+        help=f"comma-separated of {', '.join(METHODS)}, or 'all' (all but "
+        f"the variants: {', '.join(VARIANTS)}; and {', '.join(MODERN)})",
+    )
     p.add_argument("--seeds", default="0-4", metavar="A-B|A,B,..", help="the seeds of every (task, method) cell")
     p.add_argument("--steps", type=int, default=200_000, help="environment steps of each trial (Fig. 1: 200k)")
     p.add_argument("--out", default=DEFAULT_OUT, help="results: <out>/<task>/<method>_s<seed>.csv")
-    p.add_argument("--state", default=DEFAULT_STATE, help="checkpoints (<state>/<task>/<method>_s<seed>/ckpt/), "
-                   "done.json markers, Tune's files")
+    p.add_argument(
+        "--state",
+        default=DEFAULT_STATE,
+        help="checkpoints (<state>/<task>/<method>_s<seed>/ckpt/), done.json markers, Tune's files",
+    )
     p.add_argument("--address", default="", help="join this Ray cluster (default: an embedded local Ray)")
     p.add_argument("--cpus", type=int, default=0, help="CPUs of the embedded Ray (default: all)")
     p.add_argument("--cpus-per-trial", type=float, default=1, help="CPUs each trial gets (and its torch threads)")
     p.add_argument("--gpus-per-trial", default="auto", help="a fraction, or auto (shared by the trials at once)")
     p.add_argument("--max-concurrent", type=int, default=0, help="trials at once (0: as many as fit)")
-    p.add_argument("--order", default="seed-major", choices=("seed-major", "cheap-first"),
-                   help="seed-major: every cell's seed 0 first, then seed 1, ...; cheap-first: the cheapest "
-                        "methods first, three seeds a cell before any fourth")
-    p.add_argument("--ensemble", type=int, default=1, metavar="N",
-                   help="up to N seeds of a (task, method) per trial, trained as one model (sac, dac and the "
-                        "ablations; other methods one seed a trial); 1: one seed a trial")
+    p.add_argument(
+        "--order",
+        default="seed-major",
+        choices=("seed-major", "cheap-first"),
+        help="seed-major: every cell's seed 0 first, then seed 1, ...; cheap-first: the cheapest "
+        "methods first, three seeds a cell before any fourth",
+    )
+    p.add_argument(
+        "--ensemble",
+        type=int,
+        default=1,
+        metavar="N",
+        help="up to N seeds of a (task, method) per trial, trained as one model (sac, dac and the "
+        "ablations; other methods one seed a trial); 1: one seed a trial",
+    )
     p.add_argument("--ablation-tasks", default="HalfCheetah-v5", help="tasks of dac_no_kl_* ('all': every task)")
-    p.add_argument("--set", nargs="*", action="extend", default=[], metavar="[METHOD:]FIELD=VALUE",
-                   help="algorithm config overrides, e.g. hidden=[32,32] dac:rnd_epochs=5")
-    p.add_argument("--demos", nargs="*", action="extend", default=[], metavar="TASK=PATH",
-                   help="demonstrations of a task (default: the shipped bags of the five tasks)")
+    p.add_argument(
+        "--set",
+        nargs="*",
+        action="extend",
+        default=[],
+        metavar="[METHOD:]FIELD=VALUE",
+        help="algorithm config overrides, e.g. hidden=[32,32] dac:rnd_epochs=5",
+    )
+    p.add_argument(
+        "--demos",
+        nargs="*",
+        action="extend",
+        default=[],
+        metavar="TASK=PATH",
+        help="demonstrations of a task (default: the shipped bags of the five tasks)",
+    )
     p.add_argument("--reward-delay", type=int, default=10, help="N: the delayed reward window (Section 5.1)")
     p.add_argument("--eval-interval", type=int, default=10_000, help="environment steps between evaluations")
     p.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation (Section 5.1)")
     p.add_argument("--checkpoint-interval", type=int, default=10_000, help="environment steps between checkpoints")
-    p.add_argument("--train-stats-interval", type=int, default=5_000,
-                   help="environment steps per window of the learner's statistics (<out>/<task>/train/)")
+    p.add_argument(
+        "--train-stats-interval",
+        type=int,
+        default=5_000,
+        help="environment steps per window of the learner's statistics (<out>/<task>/train/)",
+    )
     p.add_argument("--retries", type=int, default=1, help="retries of a failed trial (from its checkpoint)")
     p.add_argument("--keep-checkpoints", action="store_true", help="keep the checkpoint of a finished trial")
     p.add_argument("--dry-run", action="store_true", help="print the trials in order and exit")
@@ -1315,13 +1575,25 @@ def main(argv: list[str] | None = None) -> int:
         tasks = _names(a.tasks, PAPER_TASKS, "tasks")
         methods = _names(a.methods, [m for m in METHODS if m not in VARIANTS and m not in MODERN], "methods")
         gpus = None if a.gpus_per_trial == "auto" else float(a.gpus_per_trial)
-        trials = plan(tasks, methods, parse_seeds(a.seeds), a.steps, Path(a.out), Path(a.state),
-                      ablation_tasks=_names(a.ablation_tasks, ["all"], "ablation-tasks"), order=a.order,
-                      sets=a.set, demos=_demos_arg(a.demos), reward_delay=a.reward_delay,
-                      eval_interval=a.eval_interval, eval_episodes=a.eval_episodes,
-                      checkpoint_interval=a.checkpoint_interval, train_stats_interval=a.train_stats_interval,
-                      threads=max(1, int(a.cpus_per_trial)),
-                      keep_checkpoint=a.keep_checkpoints)
+        trials = plan(
+            tasks,
+            methods,
+            parse_seeds(a.seeds),
+            a.steps,
+            Path(a.out),
+            Path(a.state),
+            ablation_tasks=_names(a.ablation_tasks, ["all"], "ablation-tasks"),
+            order=a.order,
+            sets=a.set,
+            demos=_demos_arg(a.demos),
+            reward_delay=a.reward_delay,
+            eval_interval=a.eval_interval,
+            eval_episodes=a.eval_episodes,
+            checkpoint_interval=a.checkpoint_interval,
+            train_stats_interval=a.train_stats_interval,
+            threads=max(1, int(a.cpus_per_trial)),
+            keep_checkpoint=a.keep_checkpoints,
+        )
         groups = group_trials(trials, a.ensemble, a.order)
     except (StudyError, ValueError) as e:
         print(f"dac-study: {e}", file=sys.stderr)
@@ -1332,9 +1604,17 @@ def main(argv: list[str] | None = None) -> int:
             mark = "" if not done else "  (done)" if len(done) == len(g.trials) else f"  (done: s{seed_label(done)})"
             print(f"{g.name}{mark}  {g.trials[0].algo or ''}")
         return 0
-    return run_study(groups, address=a.address, cpus=a.cpus or None, cpus_per_trial=a.cpus_per_trial,
-                     gpus_per_trial=gpus, max_concurrent=a.max_concurrent or None, retries=a.retries,
-                     state=Path(a.state), verbose=a.verbose)
+    return run_study(
+        groups,
+        address=a.address,
+        cpus=a.cpus or None,
+        cpus_per_trial=a.cpus_per_trial,
+        gpus_per_trial=gpus,
+        max_concurrent=a.max_concurrent or None,
+        retries=a.retries,
+        state=Path(a.state),
+        verbose=a.verbose,
+    )
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import torch
 
-from dac_ros.nstep import NStep, NStepBuilder, load_pending, pending_state, record_of
+from dac_ros.algos.common.nstep import NStep, NStepBuilder, load_pending, pending_state, record_of
 from dac_ros.types import Batch, Demonstrations, Transition
 
 
@@ -79,7 +79,6 @@ class ReplayBuffer:
         self.pos, self.size = pos, size
 
 
-
 class ScoredReplay(ReplayBuffer):
     """ReplayBuffer with one float per row that the learner computes once from the row's state and reads back at
     sampling time: DAC's support indicator of Eq. 15, which depends on s alone through the RND estimate fixed
@@ -92,8 +91,15 @@ class ScoredReplay(ReplayBuffer):
 
     N_FIELDS = ("n_rewards", "n_next_obs", "n_dones", "n_discounts")
 
-    def __init__(self, obs_dim: int, act_dim: int, capacity: int, device: torch.device | str = "cpu",
-                 n_step: int = 1, gamma: float = 0.99):
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        capacity: int,
+        device: torch.device | str = "cpu",
+        n_step: int = 1,
+        gamma: float = 0.99,
+    ):
         super().__init__(obs_dim, act_dim, capacity, device)
         self.score = torch.full((self.capacity,), float("nan"), device=self.device)
         self.pending: list[int] = []
@@ -105,8 +111,18 @@ class ScoredReplay(ReplayBuffer):
             self.n_dones = torch.empty(self.capacity, device=self.device)
             self.n_discounts = torch.empty(self.capacity, device=self.device)
 
-    def add(self, obs, action, reward: float, next_obs, done: bool, n_reward: float | None = None, n_next_obs=None,
-            n_done: bool | None = None, n_discount: float | None = None) -> int:
+    def add(
+        self,
+        obs,
+        action,
+        reward: float,
+        next_obs,
+        done: bool,
+        n_reward: float | None = None,
+        n_next_obs=None,
+        n_done: bool | None = None,
+        n_discount: float | None = None,
+    ) -> int:
         """Store one row; with n-step columns, the n-step part defaults to the 1-step transition itself."""
         i = super().add(obs, action, reward, next_obs, done)
         self.score[i] = float("nan")
@@ -138,10 +154,10 @@ class ScoredReplay(ReplayBuffer):
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         state = super().state_dict()
-        state["replay.score"] = self.score[:self.size].cpu().contiguous()
+        state["replay.score"] = self.score[: self.size].cpu().contiguous()
         if self.builder is not None:
             for f in self.N_FIELDS:
-                state[f"replay.{f}"] = getattr(self, f)[:self.size].cpu().contiguous()
+                state[f"replay.{f}"] = getattr(self, f)[: self.size].cpu().contiguous()
             state.update(pending_state(self.builder, "replay.nstep_pending"))
         return state
 
@@ -149,19 +165,18 @@ class ScoredReplay(ReplayBuffer):
         super().load_state_dict(state)
         self.score.fill_(float("nan"))
         if "replay.score" in state:  # absent from checkpoints written before the column: every row rescored
-            self.score[:self.size] = state["replay.score"].to(self.device)
-        self.pending = torch.nonzero(torch.isnan(self.score[:self.size])).reshape(-1).tolist()
+            self.score[: self.size] = state["replay.score"].to(self.device)
+        self.pending = torch.nonzero(torch.isnan(self.score[: self.size])).reshape(-1).tolist()
         if self.builder is not None:
             missing = [f for f in self.N_FIELDS if f"replay.{f}" not in state]
             if missing:
                 raise ValueError(f"checkpoint replay has no n-step columns {missing}: written with n_step = 1")
             for f in self.N_FIELDS:
-                getattr(self, f)[:self.size] = state[f"replay.{f}"].to(self.device)
+                getattr(self, f)[: self.size] = state[f"replay.{f}"].to(self.device)
             load_pending(self.builder, state, "replay.nstep_pending")
 
 
 def demo_tensors(demos: Demonstrations, device: torch.device | str) -> Batch:
     """All demonstration pairs as one Batch on `device` (D_E is small: 25 trajectories)."""
     as_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
-    return Batch(as_t(demos.obs), as_t(demos.actions), as_t(demos.rewards), as_t(demos.next_obs),
-                 as_t(demos.dones))
+    return Batch(as_t(demos.obs), as_t(demos.actions), as_t(demos.rewards), as_t(demos.next_obs), as_t(demos.dones))

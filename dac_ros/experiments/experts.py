@@ -2,7 +2,7 @@
 sessions, keeping the checkpoint whose evaluated return is closest to the paper's demonstration quality
 (Table 1). One command per task (re)produces an expert:
 
-    python -m dac_ros.experts --task Hopper-v5            # resumes runs/experts/Hopper-v5 if present
+    python -m dac_ros.experiments.experts --task Hopper-v5            # resumes runs/experts/Hopper-v5 if present
 
 Outputs in runs/experts/<task>/: `train/` (resumable trainer checkpoint), `best/` (TrainingCore checkpoint
 of the chosen expert), `best.json` (its evaluated return, step, seed, commit), `evaluations.csv` (the
@@ -25,12 +25,12 @@ from pathlib import Path
 
 import torch
 
-from dac_ros.actor import PolicyActor
 from dac_ros.config import RunConfig, task_spec
 from dac_ros.envs import env_spec, make_env
-from dac_ros.evaluation import EvaluationRecord, append_csv, drop_rows_after
-from dac_ros.hooks import RunHooks
-from dac_ros.trainer import InProcessTrainer
+from dac_ros.run.actor import PolicyActor
+from dac_ros.run.evaluation import EvaluationRecord, append_csv, drop_rows_after
+from dac_ros.run.hooks import RunHooks
+from dac_ros.run.trainer import InProcessTrainer
 from dac_ros.weights import PolicyWeights
 
 POLICY_PREFIX = "module.policy."
@@ -64,17 +64,27 @@ def sampled_returns(task: str, weights: PolicyWeights, episodes: int, seed: int 
         env.close()
 
 
-def train_expert(task: str, out: Path, seed: int = 0, steps: int | None = None, hidden=None,
-                 eval_episodes: int = 5, threads: int = 0, progress: bool = True,
-                 stop_within: float = 0.0, select: str = "sampled", select_episodes: int = 25,
-                 eval_interval: int = 10_000) -> dict:
+def train_expert(
+    task: str,
+    out: Path,
+    seed: int = 0,
+    steps: int | None = None,
+    hidden=None,
+    eval_episodes: int = 5,
+    threads: int = 0,
+    progress: bool = True,
+    stop_within: float = 0.0,
+    select: str = "sampled",
+    select_episodes: int = 25,
+    eval_interval: int = 10_000,
+) -> dict:
     """Train until the budget, or (stop_within > 0) until an evaluation point's measure (`select`: the
     sampled or the deterministic return) lands within that fraction of Table 1's demonstration return;
     the run stays resumable either way."""
     if select not in ("sampled", "deterministic"):
         raise ValueError(f"select must be 'sampled' or 'deterministic', not {select!r}")
     spec = task_spec(task)
-    spec = task_spec(task)  # the expert's budget and size: config.TaskSpec
+    spec = task_spec(task)  # the expert's budget and size: tasks.TaskSpec
     steps = steps or spec.expert_steps
     hidden = tuple(hidden or spec.expert_hidden)
     if threads:
@@ -84,13 +94,24 @@ def train_expert(task: str, out: Path, seed: int = 0, steps: int | None = None, 
     best = json.loads(best_file.read_text()) if best_file.exists() else None
     chosen_by = best.get("select", "deterministic") if best is not None else select  # older files: deterministic
     if chosen_by != select:
-        print(f"expert {task}: {best_file} was chosen by the {chosen_by} return; choosing anew by the {select} one",
-              flush=True)
+        print(
+            f"expert {task}: {best_file} was chosen by the {chosen_by} return; choosing anew by the {select} one",
+            flush=True,
+        )
         best = None
-    run = RunConfig(task=task, algorithm="sac", seed=seed, total_steps=steps, reward_delay=1,
-                    eval_interval=eval_interval, eval_episodes=eval_episodes, results=str(out / "evaluations.csv"),
-                    checkpoint_dir=str(out / "train"), checkpoint_interval=20_000,
-                    algo={"hidden": hidden, "warmup_steps": 5000})
+    run = RunConfig(
+        task=task,
+        algorithm="sac",
+        seed=seed,
+        total_steps=steps,
+        reward_delay=1,
+        eval_interval=eval_interval,
+        eval_episodes=eval_episodes,
+        results=str(out / "evaluations.csv"),
+        checkpoint_dir=str(out / "train"),
+        checkpoint_interval=20_000,
+        algo={"hidden": hidden, "warmup_steps": 5000},
+    )
     holder: dict = {}
 
     def on_evaluation(e: EvaluationRecord) -> None:
@@ -106,16 +127,32 @@ def train_expert(task: str, out: Path, seed: int = 0, steps: int | None = None, 
         gap = abs(measure - spec.demo_quality)
         if best is None or gap < best["gap"]:
             trainer.core.save(out / "best")
-            best = {"task": task, "env_step": e.env_step, "mean_return": e.mean_return,
-                    "std_return": e.std_return, "returns": e.returns, "gap": gap, "seed": seed,
-                    "target": spec.demo_quality, "commit": commit, "hidden": list(hidden),
-                    "select": select}
+            best = {
+                "task": task,
+                "env_step": e.env_step,
+                "mean_return": e.mean_return,
+                "std_return": e.std_return,
+                "returns": e.returns,
+                "gap": gap,
+                "seed": seed,
+                "target": spec.demo_quality,
+                "commit": commit,
+                "hidden": list(hidden),
+                "select": select,
+            }
             if sampled is not None:
-                best.update(sampled_mean_return=sampled.mean_return, sampled_std_return=sampled.std_return,
-                            sampled_returns=sampled.returns, sampled_seed=SELECT_SEED)
+                best.update(
+                    sampled_mean_return=sampled.mean_return,
+                    sampled_std_return=sampled.std_return,
+                    sampled_returns=sampled.returns,
+                    sampled_seed=SELECT_SEED,
+                )
             best_file.write_text(json.dumps(best, indent=1))
-            print(f"expert {task}: new best at step {e.env_step}: {select} {measure:.1f} "
-                  f"(deterministic {e.mean_return:.1f}, target {spec.demo_quality})", flush=True)
+            print(
+                f"expert {task}: new best at step {e.env_step}: {select} {measure:.1f} "
+                f"(deterministic {e.mean_return:.1f}, target {spec.demo_quality})",
+                flush=True,
+            )
         if stop_within > 0 and gap <= stop_within * spec.demo_quality:
             trainer.request_stop()
 
@@ -126,8 +163,9 @@ def train_expert(task: str, out: Path, seed: int = 0, steps: int | None = None, 
     trainer = InProcessTrainer(run, hooks=[Selection()], progress=progress)
     holder["trainer"] = trainer
     # as the trainer does for evaluations.csv: the resumed run measures the points past its checkpoint anew
-    drop_rows_after(out / "sampled_evaluations.csv", task, "sac", seed,
-                    max((e.env_step for e in trainer.evaluations), default=0))
+    drop_rows_after(
+        out / "sampled_evaluations.csv", task, "sac", seed, max((e.env_step for e in trainer.evaluations), default=0)
+    )
     trainer.train()
     return best or {}
 
@@ -139,7 +177,7 @@ def export_policy(src: Path, dst: Path) -> dict:
     from safetensors import safe_open
     from safetensors.torch import save_file
 
-    from dac_ros.checkpoint import STATE, TENSORS, CheckpointError
+    from dac_ros.run.checkpoint import STATE, TENSORS, CheckpointError
 
     if not (src / TENSORS).is_file() or not (src / STATE).is_file():
         raise CheckpointError(f"{src}: not a TrainingCore checkpoint (needs {TENSORS} and {STATE})")
@@ -167,21 +205,43 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="", help="default runs/experts/<task>")
     p.add_argument("--threads", type=int, default=0)
     p.add_argument("--eval-episodes", type=int, default=5)
-    p.add_argument("--stop-within", type=float, default=0.0, metavar="FRAC",
-                   help="stop once an evaluation is within FRAC of Table 1's return (0: run the whole budget)")
-    p.add_argument("--select", choices=("sampled", "deterministic"), default="sampled",
-                   help="measure each evaluation point by sampled-action episodes (as the bag records) or by "
-                        "the deterministic evaluation")
+    p.add_argument(
+        "--stop-within",
+        type=float,
+        default=0.0,
+        metavar="FRAC",
+        help="stop once an evaluation is within FRAC of Table 1's return (0: run the whole budget)",
+    )
+    p.add_argument(
+        "--select",
+        choices=("sampled", "deterministic"),
+        default="sampled",
+        help="measure each evaluation point by sampled-action episodes (as the bag records) or by "
+        "the deterministic evaluation",
+    )
     p.add_argument("--select-episodes", type=int, default=25, help="sampled episodes per evaluation point")
-    p.add_argument("--export", default="", metavar="DIR",
-                   help="do not train: copy the policy tensors of <out>/best to DIR (e.g. bags/experts/<task>/best)")
+    p.add_argument(
+        "--export",
+        default="",
+        metavar="DIR",
+        help="do not train: copy the policy tensors of <out>/best to DIR (e.g. bags/experts/<task>/best)",
+    )
     a = p.parse_args(argv)
     out = Path(a.out or f"runs/experts/{a.task}")
     if a.export:
         print(json.dumps(export_policy(out / "best", Path(a.export))["counters"]))
         return 0
-    best = train_expert(a.task, out, a.seed, a.steps or None, eval_episodes=a.eval_episodes, threads=a.threads,
-                        stop_within=a.stop_within, select=a.select, select_episodes=a.select_episodes)
+    best = train_expert(
+        a.task,
+        out,
+        a.seed,
+        a.steps or None,
+        eval_episodes=a.eval_episodes,
+        threads=a.threads,
+        stop_within=a.stop_within,
+        select=a.select,
+        select_episodes=a.select_episodes,
+    )
     print(json.dumps(best))
     return 0
 

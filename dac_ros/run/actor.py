@@ -12,8 +12,8 @@ import time
 import numpy as np
 import torch
 
+from dac_ros.algos.common.networks import DeterministicPolicy, TanhGaussianPolicy
 from dac_ros.envs import EnvSpec
-from dac_ros.networks import DeterministicPolicy, TanhGaussianPolicy
 from dac_ros.numerics import flush_denormals
 from dac_ros.weights import PolicyWeights, WeightsError, unpack_into
 
@@ -41,8 +41,14 @@ def build_policy(cls, arch: dict, obs_dim: int, act_dim: int, action_low, action
 
 
 class PolicyActor:
-    def __init__(self, spec: EnvSpec, seed: int = 0, exploration_noise: float = 0.1, arch: dict | None = None,
-                 run_id: str | None = None):
+    def __init__(
+        self,
+        spec: EnvSpec,
+        seed: int = 0,
+        exploration_noise: float = 0.1,
+        arch: dict | None = None,
+        run_id: str | None = None,
+    ):
         """`arch`: the policy architecture to accept; None locks onto the first weights received. `run_id`:
         accept weights of this run only (None: any)."""
         flush_denormals()  # the learner's floating-point mode (dac_ros/numerics.py): lockstep equivalence
@@ -69,16 +75,21 @@ class PolicyActor:
             raise WeightsError(f"{where}: of run {w.run_id!r}, this actor serves run {self.run_id!r}", "peer")
         if w.incarnation != self.incarnation:
             if w.incarnation < self.incarnation:
-                raise WeightsError(f"{where}: from learner incarnation {w.incarnation}, older than the held "
-                                   f"{self.incarnation}", "duplicate")
+                raise WeightsError(
+                    f"{where}: from learner incarnation {w.incarnation}, older than the held {self.incarnation}",
+                    "duplicate",
+                )
             if w.incarnation > time.time() * 1000 + INCARNATION_AHEAD_MS:
                 raise WeightsError(f"{where}: learner incarnation {w.incarnation} lies in the future", "peer")
             # a restarted learner: its versions continue from its checkpoint, below the held one
         elif w.version <= self.version:
             raise WeightsError(f"{where}: not newer than the held version {self.version}", "duplicate")
         elif self.version > 0 and w.version - self.version > VERSION_WINDOW:
-            raise WeightsError(f"{where}: {w.version - self.version} versions ahead of the held v{self.version} "
-                               f"(at most {VERSION_WINDOW})", "peer")
+            raise WeightsError(
+                f"{where}: {w.version - self.version} versions ahead of the held v{self.version} "
+                f"(at most {VERSION_WINDOW})",
+                "peer",
+            )
         try:
             arch = json.loads(w.layout)["arch"]
             cls = POLICY_KINDS[arch["kind"]]

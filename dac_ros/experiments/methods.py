@@ -49,30 +49,68 @@ CATALOGUE: tuple[Method, ...] = (
     Method("ddpgfd", "ddpgfd", "fig1", 1, "#8c564b", "DDPGfD"),
     # Fig. 2: DAC with one KL term removed
     Method("dac_no_kl_reward", "dac", "ablation", 2, "#17becf", "DAC w/o KL reward", {"use_kl_reward": False}),
-    Method("dac_no_kl_policy", "dac", "ablation", 2, "#e377c2", "DAC w/o KL policy loss",
-           {"use_kl_policy_loss": False}),
+    Method(
+        "dac_no_kl_policy", "dac", "ablation", 2, "#e377c2", "DAC w/o KL policy loss", {"use_kl_policy_loss": False}
+    ),
     # labelled variants: against the collapse of the policy's std that Eq. 13 alone lets happen (docs/algorithm.md
     # "Policy std"), against the support estimate that scores nearly every state as demonstrated ("Support estimator
     # inputs"), and DDPGfD with 1-step returns (does its lead come from a 10-step return across the N = 10 delay?)
     Method("dac_policy_reg", "dac", "variant", 2, "#7f7f7f", "DAC + policy_reg 1e-3 (variant)", {"policy_reg": 1e-3}),
     Method("dac_exact_log_pi", "dac", "variant", 2, "#bcbd22", "DAC + exact log pi gradient (variant)", ELP),
-    Method("dac_exact_log_pi_mu_x10", "dac", "variant", 2, "#000000", "DAC + exact log pi gradient, 10x mu (variant)",
-           {**ELP, "mu_factor": 10.0}),
+    Method(
+        "dac_exact_log_pi_mu_x10",
+        "dac",
+        "variant",
+        2,
+        "#000000",
+        "DAC + exact log pi gradient, 10x mu (variant)",
+        {**ELP, "mu_factor": 10.0},
+    ),
     Method("ddpgfd_n1", "ddpgfd", "variant", 1, "#c49c94", "DDPGfD, 1-step returns (variant)", {"n_step": 1}),
     # the screening of DAC's switches (docs/algorithm.md, "DAC+: the switches"): one at a time on top of ELP, and
     # the std switch disc_form=log_pi_e against ELP itself
-    Method("dac_elp_n10", "dac", "screening", 2, "#08306b", "DAC+elp, 10-step Q target (screening)",
-           {**ELP, "n_step": 10}),
-    Method("dac_elp_demo50", "dac", "screening", 2, "#d95f02", "DAC+elp, D_E in half the batch (screening)",
-           {**ELP, "demo_batch_fraction": 0.5}),
-    Method("dac_elp_ln", "dac", "screening", 2, "#6baed6", "DAC+elp, LayerNorm critics (screening)",
-           {**ELP, "critic_layer_norm": True}),
-    Method("dac_elp_gp10", "dac", "screening", 2, "#9ecae1", "DAC+elp, D gradient penalty 10 (screening)",
-           {**ELP, "disc_grad_penalty": 10.0}),
-    Method("dac_elp_warm1k", "dac", "screening", 2, "#4292c6", "DAC+elp, 1k warm-up (screening)",
-           {**ELP, "warmup_steps": 1000}),
-    Method("dac_lpe", "dac", "screening", 2, "#41ab5d", "DAC, D estimates log pi_E (screening)",
-           {"disc_form": "log_pi_e"}),
+    Method(
+        "dac_elp_n10", "dac", "screening", 2, "#08306b", "DAC+elp, 10-step Q target (screening)", {**ELP, "n_step": 10}
+    ),
+    Method(
+        "dac_elp_demo50",
+        "dac",
+        "screening",
+        2,
+        "#d95f02",
+        "DAC+elp, D_E in half the batch (screening)",
+        {**ELP, "demo_batch_fraction": 0.5},
+    ),
+    Method(
+        "dac_elp_ln",
+        "dac",
+        "screening",
+        2,
+        "#6baed6",
+        "DAC+elp, LayerNorm critics (screening)",
+        {**ELP, "critic_layer_norm": True},
+    ),
+    Method(
+        "dac_elp_gp10",
+        "dac",
+        "screening",
+        2,
+        "#9ecae1",
+        "DAC+elp, D gradient penalty 10 (screening)",
+        {**ELP, "disc_grad_penalty": 10.0},
+    ),
+    Method(
+        "dac_elp_warm1k",
+        "dac",
+        "screening",
+        2,
+        "#4292c6",
+        "DAC+elp, 1k warm-up (screening)",
+        {**ELP, "warmup_steps": 1000},
+    ),
+    Method(
+        "dac_lpe", "dac", "screening", 2, "#41ab5d", "DAC, D estimates log pi_E (screening)", {"disc_form": "log_pi_e"}
+    ),
     # the modern anchor (docs/baselines.md "RLPD"); rlpd_utd5 at update-to-data ratio 5, for machines where the
     # published ratio of 20 is beyond the study's compute
     Method("rlpd", "rlpd", "modern", 3, "#ff1493", "RLPD"),

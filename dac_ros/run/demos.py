@@ -17,8 +17,13 @@ from dac_ros.types import Demonstrations
 __all__ = ["DemonstrationError", "load_demonstrations", "save_npz"]
 
 
-def load_demonstrations(path: str | Path, obs_dim: int | None = None, act_dim: int | None = None,
-                        trajectories: int = 0, task: str | None = None) -> Demonstrations:
+def load_demonstrations(
+    path: str | Path,
+    obs_dim: int | None = None,
+    act_dim: int | None = None,
+    trajectories: int = 0,
+    task: str | None = None,
+) -> Demonstrations:
     """D_E from `path`, checked against the task's dims (and, for bags, its name); the first
     `trajectories` trajectories (all when 0)."""
     path = Path(path)
@@ -45,15 +50,24 @@ def _load_npz(path: Path) -> Demonstrations:
     except (ValueError, OSError) as e:
         raise DemonstrationError(f"{path}: unreadable ({e})") from None
     try:
-        return Demonstrations(**{k: (v.astype(np.float32) if k != "episode_ids" else v.astype(np.int64))
-                                 for k, v in arrays.items()}, returns=returns)
+        return Demonstrations(
+            **{k: (v.astype(np.float32) if k != "episode_ids" else v.astype(np.int64)) for k, v in arrays.items()},
+            returns=returns,
+        )
     except ValueError as e:
         raise DemonstrationError(f"{path}: {e}") from None
 
 
 def save_npz(path: str | Path, demos: Demonstrations) -> None:
     ids = sorted(demos.returns)
-    np.savez_compressed(path, obs=demos.obs, actions=demos.actions, next_obs=demos.next_obs,
-                        rewards=demos.rewards, dones=demos.dones, episode_ids=demos.episode_ids,
-                        return_ids=np.array(ids, dtype=np.int64),
-                        returns=np.array([demos.returns[i] for i in ids], dtype=np.float64))
+    np.savez_compressed(
+        path,
+        obs=demos.obs,
+        actions=demos.actions,
+        next_obs=demos.next_obs,
+        rewards=demos.rewards,
+        dones=demos.dones,
+        episode_ids=demos.episode_ids,
+        return_ids=np.array(ids, dtype=np.int64),
+        returns=np.array([demos.returns[i] for i in ids], dtype=np.float64),
+    )

@@ -1,7 +1,7 @@
 """Many seeds in one process (`dac-train --seeds 0-4`): E seeds of one (task, algorithm) trained as one
 vectorised model (dac_ros/algos/base.py, `seeds`; docs/algorithm.md, "Many seeds in one process").
 
-Each seed is a whole in-process run of its own (dac_ros/trainer.py: its SimLoop and environments, its actor
+Each seed is a whole in-process run of its own (dac_ros/run/trainer.py: its SimLoop and environments, its actor
 and RNG streams, its RunSession with results CSV and checkpoint, both in the single-seed formats); they share
 one algorithm, which each seed's TrainingCore reaches through a `SeedView`. Every environment step, each seed
 advances its sim to its next training transition (through any evaluation round due), stores it in its own
@@ -21,12 +21,12 @@ import torch
 
 from dac_ros.algos import ALGORITHMS, Algorithm
 from dac_ros.algos.base import Stats
-from dac_ros.checkpoint import CheckpointError
 from dac_ros.config import RunConfig, config_for
 from dac_ros.envs import EnvSpec
-from dac_ros.evaluation import EvaluationRecord
-from dac_ros.hooks import RunHooks
-from dac_ros.trainer import InProcessTrainer
+from dac_ros.run.checkpoint import CheckpointError
+from dac_ros.run.evaluation import EvaluationRecord
+from dac_ros.run.hooks import RunHooks
+from dac_ros.run.trainer import InProcessTrainer
 from dac_ros.types import Demonstrations, Transition
 
 
@@ -110,8 +110,10 @@ class EnsembleTrainer:
     def __init__(self, run: RunConfig, seeds: list[int], hooks: Iterable[RunHooks] = (), progress: bool = False):
         cls = ALGORITHMS.get(run.algorithm)
         if cls is not None and not cls.supports_ensemble:
-            raise ValueError(f"--seeds: {run.algorithm} trains one seed per process (several seeds in one model: "
-                             f"{', '.join(sorted(k for k, c in ALGORITHMS.items() if c.supports_ensemble))})")
+            raise ValueError(
+                f"--seeds: {run.algorithm} trains one seed per process (several seeds in one model: "
+                f"{', '.join(sorted(k for k, c in ALGORITHMS.items() if c.supports_ensemble))})"
+            )
         self.run, self.seeds, self.progress = run, list(seeds), progress
         self.algo: Algorithm | None = None
         cfg = config_for(run.algorithm, run.task, run.algo)
@@ -122,22 +124,34 @@ class EnsembleTrainer:
                 if self.algo is None:
                     self.algo = cls(spec, cfg, seeds=self.seeds)
                 return SeedView(self.algo, e)
+
             return make
 
         n = len(self.seeds)
-        self.members = [InProcessTrainer(dataclasses.replace(run, seed=s, results=seed_path(run.results, s, n),
-                                                             checkpoint_dir=seed_path(run.checkpoint_dir, s, n),
-                                                             train_stats=seed_path(run.train_stats, s, n)),
-                                         hooks=hooks, algo=view(e))
-                        for e, s in enumerate(self.seeds)]
+        self.members = [
+            InProcessTrainer(
+                dataclasses.replace(
+                    run,
+                    seed=s,
+                    results=seed_path(run.results, s, n),
+                    checkpoint_dir=seed_path(run.checkpoint_dir, s, n),
+                    train_stats=seed_path(run.train_stats, s, n),
+                ),
+                hooks=hooks,
+                algo=view(e),
+            )
+            for e, s in enumerate(self.seeds)
+        ]
         if self.algo is not None and cfg.compile:  # once for all seeds (SeedView has no warm-up of its own)
             print(f"compiling the {run.algorithm} update of seeds {self.seeds} before the run starts", flush=True)
             self.algo.warm_up()
         steps = {m.core.env_steps for m in self.members}
         if len(steps) > 1:
-            raise CheckpointError("the seeds' checkpoints are at different steps "
-                                  f"({', '.join(f's{m.run.seed}: {m.core.env_steps}' for m in self.members)}); "
-                                  "an ensemble resumes from one step")
+            raise CheckpointError(
+                "the seeds' checkpoints are at different steps "
+                f"({', '.join(f's{m.run.seed}: {m.core.env_steps}' for m in self.members)}); "
+                "an ensemble resumes from one step"
+            )
 
     @property
     def evaluations(self) -> dict[int, list[EvaluationRecord]]:
@@ -152,15 +166,21 @@ class EnsembleTrainer:
         if self.progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=self.run.total_steps, initial=first.loop.env_step, unit="step", dynamic_ncols=True,
-                       desc=f"{self.run.algorithm} {self.run.task} seeds {self.seeds}")
+            bar = tqdm(
+                total=self.run.total_steps,
+                initial=first.loop.env_step,
+                unit="step",
+                dynamic_ncols=True,
+                desc=f"{self.run.algorithm} {self.run.task} seeds {self.seeds}",
+            )
         while True:
             stored = [self._advance(m, target) for m in self.members]
             if not any(stored):
                 break
             if not all(stored):
-                raise RuntimeError("the seeds of an ensemble fell out of step (one stored a transition, another "
-                                   "did not)")
+                raise RuntimeError(
+                    "the seeds of an ensemble fell out of step (one stored a transition, another did not)"
+                )
             n = first.core.algo.updates_due(first.core.env_steps)
             if any(m.core.algo.updates_due(m.core.env_steps) != n for m in self.members):
                 raise RuntimeError("the seeds of an ensemble are due different numbers of updates")

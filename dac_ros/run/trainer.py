@@ -10,36 +10,53 @@ A run killed midway resumes from its checkpoint when started again with the same
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable, Iterable
 
-from dac_ros.actor import PolicyActor
 from dac_ros.algos import Algorithm
-from dac_ros.checkpoint import CheckpointError
 from dac_ros.config import RunConfig, config_for, task_spec
-from dac_ros.core import CoreReport, TrainingCore, numpy_rng_state, set_numpy_rng_state
 from dac_ros.envs import EnvSpec
-from dac_ros.evaluation import EpisodeRecord, EvaluationRecord
-from dac_ros.hooks import RunHooks
-from dac_ros.session import RunSession
-from dac_ros.simloop import SimLoop, StepResult
+from dac_ros.run.actor import PolicyActor
+from dac_ros.run.checkpoint import CheckpointError
+from dac_ros.run.core import CoreReport, TrainingCore, numpy_rng_state, set_numpy_rng_state
+from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord
+from dac_ros.run.hooks import RunHooks
+from dac_ros.run.session import RunSession
+from dac_ros.run.simloop import SimLoop, StepResult
 
 
 class InProcessTrainer:
     """The sim loop and the actor of a run, driving its RunSession by direct calls."""
 
-    def __init__(self, run: RunConfig, hooks: Iterable[RunHooks] = (), progress: bool = False,
-                 algo: Callable[[EnvSpec], Algorithm] | None = None):
+    def __init__(
+        self,
+        run: RunConfig,
+        hooks: Iterable[RunHooks] = (),
+        progress: bool = False,
+        algo: Callable[[EnvSpec], Algorithm] | None = None,
+    ):
         """`algo`: makes the algorithm for the task's spec instead of the session (one seed of an ensemble,
-        dac_ros/ensemble.py)."""
+        dac_ros/run/ensemble.py)."""
         self.run = run
         task_spec(run.task)
         warmup = config_for(run.algorithm, run.task, run.algo).warmup_steps
-        self.loop = SimLoop(run.task, run.seed, run.reward_delay, run.total_steps, warmup, run.eval_interval,
-                            run.eval_episodes, algorithm=run.algorithm)
-        self.session = RunSession(run, self.loop.spec, checkpoint_path=run.checkpoint_dir or None, hooks=hooks,
-                                  algo=algo(self.loop.spec) if algo is not None else None)
+        self.loop = SimLoop(
+            run.task,
+            run.seed,
+            run.reward_delay,
+            run.total_steps,
+            warmup,
+            run.eval_interval,
+            run.eval_episodes,
+            algorithm=run.algorithm,
+        )
+        self.session = RunSession(
+            run,
+            self.loop.spec,
+            checkpoint_path=run.checkpoint_dir or None,
+            hooks=hooks,
+            algo=algo(self.loop.spec) if algo is not None else None,
+        )
         self.actor = PolicyActor(self.loop.spec, seed=run.seed)
         self.actor.load_weights(self.core.weights())
         self.episodes: list[EpisodeRecord] = []
@@ -113,8 +130,13 @@ class InProcessTrainer:
         if self.progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=self.run.total_steps, initial=self.loop.env_step, unit="step", dynamic_ncols=True,
-                       desc=f"{self.run.algorithm} {self.run.task} s{self.run.seed}")
+            bar = tqdm(
+                total=self.run.total_steps,
+                initial=self.loop.env_step,
+                unit="step",
+                dynamic_ncols=True,
+                desc=f"{self.run.algorithm} {self.run.task} s{self.run.seed}",
+            )
         shown, t_shown = self.loop.env_step, time.monotonic()
         while self.loop.env_step < target or self.loop.evaluating:
             if self._stop and not self.loop.evaluating:
@@ -160,9 +182,3 @@ class InProcessTrainer:
             raise CheckpointError(f"{self.session.checkpoint_path}: missing trainer state {e}") from None
         self.actor.version = 0
         self.actor.load_weights(self.core.weights())
-
-
-if __name__ == "__main__":
-    from dac_ros.train_cli import main
-
-    sys.exit(main())

@@ -13,16 +13,27 @@ from pathlib import Path
 
 import numpy as np
 
-CSV_FIELDS = ["task", "algorithm", "seed", "env_step", "policy_version", "mean_return", "std_return",
-              "returns", "commit", "machine", "precision"]
+CSV_FIELDS = [
+    "task",
+    "algorithm",
+    "seed",
+    "env_step",
+    "policy_version",
+    "mean_return",
+    "std_return",
+    "returns",
+    "commit",
+    "machine",
+    "precision",
+]
 """`machine` (CPU model and vector/matrix extensions: a row's bits reproduce only on the same kind of CPU) and
 `precision` (the learner's fp32 or bf16) were added on 2026-12-24; rows written before are blank there."""
 
 
 def machine_label() -> str:
-    """The machine a result was computed on, for its row: 'CPU model | extensions | N cores' (compiled.machine_record),
+    """The machine a result was computed on, for its row: 'CPU model | extensions | N cores' (machine.machine_record),
     with the CUDA device where one is used."""
-    from dac_ros.compiled import machine_record
+    from dac_ros.machine import machine_record
 
     m = machine_record()
     label = f"{m['cpu']} | {' '.join(m['isa']) or 'no listed extensions'} | {m['cores']} cores"
@@ -38,12 +49,18 @@ def machine_label() -> str:
 
 def current_commit() -> str:
     """The checkout's commit (with '-dirty' when it has changes), or 'unknown'."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     try:
-        sha = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True,
-                             text=True, timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=5).stdout.strip()
+        sha = subprocess.run(
+            ["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
         return (sha + ("-dirty" if dirty else "")) if sha else "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -91,8 +108,17 @@ class EvaluationRecord:
     @classmethod
     def from_row(cls, r: dict) -> EvaluationRecord:
         """The record of one `row()` (as read back from a checkpoint or the results CSV)."""
-        return cls(r["task"], r["algorithm"], int(r["seed"]), int(r["env_step"]), int(r["policy_version"]),
-                   json.loads(r["returns"]), r.get("commit", ""), r.get("machine") or "", r.get("precision") or "")
+        return cls(
+            r["task"],
+            r["algorithm"],
+            int(r["seed"]),
+            int(r["env_step"]),
+            int(r["policy_version"]),
+            json.loads(r["returns"]),
+            r.get("commit", ""),
+            r.get("machine") or "",
+            r.get("precision") or "",
+        )
 
 
 def append_csv(path: str | os.PathLike, record: EvaluationRecord) -> None:
@@ -210,3 +236,8 @@ def restore_rows(path: str | os.PathLike, records: list[EvaluationRecord]) -> in
     os.replace(tmp, path)
     return len(missing)
 
+
+def evaluation_due(env_step: int, total_steps: int, eval_interval: int, eval_episodes: int) -> bool:
+    """Whether an evaluation round (Section 5.1) starts right after training step `env_step`: every
+    `eval_interval` steps and after the last one. The one rule of the sim and of the learning side."""
+    return eval_episodes > 0 and ((eval_interval > 0 and env_step % eval_interval == 0) or env_step == total_steps)

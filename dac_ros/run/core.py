@@ -15,9 +15,9 @@ import torch
 
 from dac_ros.algos import ALGORITHMS, Algorithm
 from dac_ros.algos.base import Stats
-from dac_ros.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from dac_ros.config import AlgoConfig, config_for
 from dac_ros.envs import EnvSpec
+from dac_ros.run.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from dac_ros.types import Demonstrations, Transition
 from dac_ros.weights import PolicyWeights
 
@@ -32,9 +32,16 @@ class CoreReport:
 
 
 class TrainingCore:
-    def __init__(self, spec: EnvSpec, algorithm: str, seed: int = 0, algo_config: AlgoConfig | None = None,
-                 weights_interval: int = 1, algo: Algorithm | None = None):
-        """`algo`: the algorithm to drive instead of a new one (one seed of an ensemble: dac_ros/ensemble.py)."""
+    def __init__(
+        self,
+        spec: EnvSpec,
+        algorithm: str,
+        seed: int = 0,
+        algo_config: AlgoConfig | None = None,
+        weights_interval: int = 1,
+        algo: Algorithm | None = None,
+    ):
+        """`algo`: the algorithm to drive instead of a new one (one seed of an ensemble: dac_ros/run/ensemble.py)."""
         if algorithm not in ALGORITHMS:
             raise ValueError(f"unknown algorithm {algorithm!r}; known: {', '.join(sorted(ALGORITHMS))}")
         self.spec, self.task, self.algorithm_name, self.seed = spec, spec.task, algorithm, seed
@@ -61,8 +68,16 @@ class TrainingCore:
 
     def weights(self) -> PolicyWeights:
         layout, data = self.algo.policy_state()
-        return PolicyWeights(self.policy_version, self.algorithm_name, self.task, self.obs_dim, self.act_dim,
-                             layout, data, self.update_steps)
+        return PolicyWeights(
+            self.policy_version,
+            self.algorithm_name,
+            self.task,
+            self.obs_dim,
+            self.act_dim,
+            layout,
+            data,
+            self.update_steps,
+        )
 
     def add_transition(self, t: Transition) -> CoreReport:
         """Consume one (validated) transition: store it, then run the updates it makes due."""
@@ -97,24 +112,32 @@ class TrainingCore:
     # ---- persistence ------------------------------------------------------------------------------
     def state(self) -> tuple[dict[str, torch.Tensor], dict]:
         tensors, algo_meta = self.algo.state_dict()
-        meta: dict = {"task": self.task, "algorithm": self.algorithm_name, "seed": self.seed,
-                      "config": json.loads(json.dumps(dataclasses.asdict(self.cfg))),
-                      "counters": [self.env_steps, self.update_steps, self.policy_version, self.algo.updates,
-                                   self.demo_size],
-                      "demo_stats": self.demo_stats, "dims": [self.obs_dim, self.act_dim], **algo_meta}
+        meta: dict = {
+            "task": self.task,
+            "algorithm": self.algorithm_name,
+            "seed": self.seed,
+            "config": json.loads(json.dumps(dataclasses.asdict(self.cfg))),
+            "counters": [self.env_steps, self.update_steps, self.policy_version, self.algo.updates, self.demo_size],
+            "demo_stats": self.demo_stats,
+            "dims": [self.obs_dim, self.act_dim],
+            **algo_meta,
+        }
         tensors["rng.torch"] = torch.get_rng_state()
         return tensors, meta
 
     def load_state(self, tensors: dict[str, torch.Tensor], meta: dict, where: str = "checkpoint") -> None:
         if meta.get("task") != self.task or meta.get("algorithm") != self.algorithm_name:
-            raise CheckpointError(f"{where}: for {meta.get('algorithm')}/{meta.get('task')}, "
-                                  f"this run is {self.algorithm_name}/{self.task}")
+            raise CheckpointError(
+                f"{where}: for {meta.get('algorithm')}/{meta.get('task')}, "
+                f"this run is {self.algorithm_name}/{self.task}"
+            )
         if meta.get("dims") != [self.obs_dim, self.act_dim]:
             raise CheckpointError(f"{where}: dims {meta.get('dims')} != {[self.obs_dim, self.act_dim]}")
         try:
             self.algo.load_state_dict(tensors, meta)
-            (self.env_steps, self.update_steps, self.policy_version, self.algo.updates,
-             self.demo_size) = meta["counters"]
+            (self.env_steps, self.update_steps, self.policy_version, self.algo.updates, self.demo_size) = meta[
+                "counters"
+            ]
             rng = tensors["rng.torch"]
         except (KeyError, RuntimeError, ValueError) as e:
             raise CheckpointError(f"{where}: does not fit this {self.algorithm_name} network ({e})") from None

@@ -3,7 +3,7 @@ mean with stratified-bootstrap 95% confidence intervals, the probability of impr
 over each other one, and performance profiles (`profiles.png`); the sample standard deviation of the tables' ±.
 
 A score is one seed's evaluation return at a step divided by the demonstrations' mean return of its task (the
-shipped bag's recorded mean, else Table 1's: `dac_ros.study.demo_return`, the same divisor as the summary's
+shipped bag's recorded mean, else Table 1's: `dac_ros.experiments.study.demo_return`, the same divisor as the summary's
 normalised AUC), so 1.0 is demonstrator level. A score matrix is (seeds x tasks), rliable's layout. Per task it
 holds every seed with an evaluation at the step; over several tasks the first n seeds (by seed number) of each
 task, n the fewest any task has at the step (rliable's matrices hold one count of runs per task).
@@ -87,7 +87,7 @@ def _iqm_mean_fast(scores: np.ndarray) -> np.ndarray:
     """[IQM, mean] as `iqm` and `mean` compute them (scipy's trim_mean cuts int(0.25 n) values at each end)."""
     v = np.sort(scores, axis=None)
     k = int(0.25 * v.size)
-    return np.array([v[k:v.size - k].mean(), scores.mean(axis=0).mean()])
+    return np.array([v[k : v.size - k].mean(), scores.mean(axis=0).mean()])
 
 
 def _poi_fast(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -111,8 +111,9 @@ class Estimate:
         return f"{self.value:.{digits}f} [{self.low:.{digits}f}, {self.high:.{digits}f}] (n={self.n})"
 
 
-def _interval(data: np.ndarray | tuple[np.ndarray, np.ndarray], func: Callable[..., np.ndarray],
-              reps: int) -> np.ndarray:
+def _interval(
+    data: np.ndarray | tuple[np.ndarray, np.ndarray], func: Callable[..., np.ndarray], reps: int
+) -> np.ndarray:
     """rliable's stratified (independent, for a pair) percentile bootstrap CI of `func`: (2, k), seeded."""
     from rliable import library as rly
 
@@ -179,14 +180,24 @@ def profile(scores: np.ndarray, taus: np.ndarray, reps: int = PROFILE_REPS) -> t
         return (s.reshape(-1, 1) > t.reshape(1, -1)).mean(axis=0)
 
     with seeded():
-        prof, ci = rly.create_performance_profile({"x": np.asarray(scores, dtype=float)}, taus,
-                                                  custom_profile_func=fraction_above, reps=reps,
-                                                  confidence_interval_size=CI_SIZE)
+        prof, ci = rly.create_performance_profile(
+            {"x": np.asarray(scores, dtype=float)},
+            taus,
+            custom_profile_func=fraction_above,
+            reps=reps,
+            confidence_interval_size=CI_SIZE,
+        )
     return np.asarray(prof["x"], dtype=float), np.asarray(ci["x"], dtype=float)
 
 
-def plot_profiles(panels: Sequence[tuple[str, Mapping[str, np.ndarray]]], out, *, dpi: int = 100,
-                  title: str = "", reps: int = PROFILE_REPS):
+def plot_profiles(
+    panels: Sequence[tuple[str, Mapping[str, np.ndarray]]],
+    out,
+    *,
+    dpi: int = 100,
+    title: str = "",
+    reps: int = PROFILE_REPS,
+):
     """profiles.png: per panel (a title and {method: score matrix}) each method's score distribution (line) with
     its 95% stratified-bootstrap band, the demonstrators' level (score 1) dotted. Returns the path."""
     from pathlib import Path
@@ -196,22 +207,28 @@ def plot_profiles(panels: Sequence[tuple[str, Mapping[str, np.ndarray]]], out, *
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from dac_ros.plots import COLORS, LABELS
+    from dac_ros.experiments.plots import COLORS, LABELS
 
     top = max((float(np.max(m)) for _, d in panels for m in d.values()), default=1.0)
     taus = np.linspace(0.0, max(1.25, 1.05 * top), 121)
     ncols = min(len(panels), 3)
     nrows = -(-len(panels) // ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4.8 * ncols, 3.9 * nrows), dpi=dpi, squeeze=False,
-                             layout="constrained")
-    for ax in axes.flat[len(panels):]:
+    fig, axes = plt.subplots(
+        nrows, ncols, figsize=(4.8 * ncols, 3.9 * nrows), dpi=dpi, squeeze=False, layout="constrained"
+    )
+    for ax in axes.flat[len(panels) :]:
         ax.set_visible(False)
     for ax, (name, by_method) in zip(axes.flat, panels):
         for method, scores in by_method.items():
             prof, band = profile(scores, taus, reps)
             color = COLORS.get(method, "0.3")
-            ax.plot(taus, prof, color=color, lw=1.6,
-                    label=f"{LABELS.get(method, method)} (n={scores.shape[0]} x {scores.shape[1]})")
+            ax.plot(
+                taus,
+                prof,
+                color=color,
+                lw=1.6,
+                label=f"{LABELS.get(method, method)} (n={scores.shape[0]} x {scores.shape[1]})",
+            )
             ax.fill_between(taus, band[0], band[1], color=color, alpha=0.18, lw=0)
         ax.axvline(1.0, color="0.35", ls=":", lw=1.0)
         ax.set_title(name, fontsize=10)
@@ -220,8 +237,11 @@ def plot_profiles(panels: Sequence[tuple[str, Mapping[str, np.ndarray]]], out, *
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, frameon=False)
-    fig.suptitle((title + "\n" if title else "") + "line: fraction of runs (seeds x tasks, n in the legend) above "
-                 f"tau; band: 95% stratified-bootstrap CI ({reps:,} resamples, seed {BOOTSTRAP_SEED})", fontsize=9)
+    fig.suptitle(
+        (title + "\n" if title else "") + "line: fraction of runs (seeds x tasks, n in the legend) above "
+        f"tau; band: 95% stratified-bootstrap CI ({reps:,} resamples, seed {BOOTSTRAP_SEED})",
+        fontsize=9,
+    )
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=dpi, metadata={"Software": None})
@@ -232,7 +252,7 @@ def plot_profiles(panels: Sequence[tuple[str, Mapping[str, np.ndarray]]], out, *
 # ---- the summary's tables and profiles.png from a study's cells -------------------------------------------
 
 Runs = Mapping[tuple[str, str], Mapping[int, Mapping[int, float]]]
-"""{(task, method): {seed: {env_step: mean evaluation return}}}, e.g. dac_ros.study.study_cells' runs."""
+"""{(task, method): {seed: {env_step: mean evaluation return}}}, e.g. dac_ros.experiments.study.study_cells' runs."""
 
 
 def _k(step: int) -> str:
@@ -249,8 +269,9 @@ def scores_at(runs: Runs, demos: Mapping[str, float | None], step: int) -> dict[
     return out
 
 
-def aggregate_matrices(scores: Mapping[tuple[str, str], Mapping[int, float]], tasks: Sequence[str],
-                       methods: Sequence[str]) -> dict[str, np.ndarray]:
+def aggregate_matrices(
+    scores: Mapping[tuple[str, str], Mapping[int, float]], tasks: Sequence[str], methods: Sequence[str]
+) -> dict[str, np.ndarray]:
     """{method: (seeds x tasks) matrix over `tasks`} of the methods with scores on every one of them."""
     out = {}
     for m in methods:
@@ -261,9 +282,19 @@ def aggregate_matrices(scores: Mapping[tuple[str, str], Mapping[int, float]], ta
     return out
 
 
-def stats_markdown(runs: Runs, demos: Mapping[str, float | None], tasks: Sequence[str], methods: Sequence[str],
-                   at: Sequence[int], budget: int, labels: Mapping[str, str], paper_tasks: Sequence[str], *,
-                   reference: str = REFERENCE, reps: int = BOOTSTRAP_REPS) -> list[str]:
+def stats_markdown(
+    runs: Runs,
+    demos: Mapping[str, float | None],
+    tasks: Sequence[str],
+    methods: Sequence[str],
+    at: Sequence[int],
+    budget: int,
+    labels: Mapping[str, str],
+    paper_tasks: Sequence[str],
+    *,
+    reference: str = REFERENCE,
+    reps: int = BOOTSTRAP_REPS,
+) -> list[str]:
     """Markdown lines of the summary: IQM and mean with 95% CIs per task and over `paper_tasks` at each step of
     `at`, and the probability of improvement of the reference method over each other one at `budget`."""
     label = {m: labels.get(m, m) for m in methods}
@@ -273,63 +304,110 @@ def stats_markdown(runs: Runs, demos: Mapping[str, float | None], tasks: Sequenc
     def cell(est: Estimate | None) -> str:
         return est.fmt() if est is not None else "–"
 
-    lines = ["", "### Normalised score: IQM and mean with 95% stratified-bootstrap CIs (rliable)", "",
-             "Score: a seed's evaluation return at the step divided by the demonstrations' mean return of its task "
-             "(the divisor of the normalised AUC; 1.0 = demonstrator level). IQM: rliable's interquartile mean, the "
-             "25% trimmed mean over all runs (with fewer than 4 runs nothing is trimmed and it is the mean). "
-             f"[low, high]: rliable's stratified percentile bootstrap, {reps:,} resamples of the seeds within each "
-             f"task, numpy's global generator seeded with {BOOTSTRAP_SEED} before every estimate; n: seeds per task.",
-             ""]
+    lines = [
+        "",
+        "### Normalised score: IQM and mean with 95% stratified-bootstrap CIs (rliable)",
+        "",
+        "Score: a seed's evaluation return at the step divided by the demonstrations' mean return of its task "
+        "(the divisor of the normalised AUC; 1.0 = demonstrator level). IQM: rliable's interquartile mean, the "
+        "25% trimmed mean over all runs (with fewer than 4 runs nothing is trimmed and it is the mean). "
+        f"[low, high]: rliable's stratified percentile bootstrap, {reps:,} resamples of the seeds within each "
+        f"task, numpy's global generator seeded with {BOOTSTRAP_SEED} before every estimate; n: seeds per task.",
+        "",
+    ]
     if agg_tasks:
-        lines += [f"Over the {len(agg_tasks)} tasks ({', '.join(agg_tasks)}), the methods with seeds on every one: "
-                  "per task its first n seeds (by seed number), n the fewest any of the tasks has at the step.", "",
-                  "| method | " + " | ".join(f"IQM {_k(s)}" for s in at) + " | " +
-                  " | ".join(f"mean {_k(s)}" for s in at) + " |", "|---|" + "---|" * (2 * len(at))]
+        lines += [
+            f"Over the {len(agg_tasks)} tasks ({', '.join(agg_tasks)}), the methods with seeds on every one: "
+            "per task its first n seeds (by seed number), n the fewest any of the tasks has at the step.",
+            "",
+            "| method | "
+            + " | ".join(f"IQM {_k(s)}" for s in at)
+            + " | "
+            + " | ".join(f"mean {_k(s)}" for s in at)
+            + " |",
+            "|---|" + "---|" * (2 * len(at)),
+        ]
         agg = {s: aggregate_matrices(per_step[s], agg_tasks, methods) for s in at}
         for m in methods:
             if not any(m in agg[s] for s in at):
                 continue
             est = {s: iqm_and_mean(agg[s][m], reps) if m in agg[s] else (None, None) for s in at}
-            lines.append(f"| {label[m]} | " + " | ".join(cell(est[s][0]) for s in at) + " | "
-                         + " | ".join(cell(est[s][1]) for s in at) + " |")
+            lines.append(
+                f"| {label[m]} | "
+                + " | ".join(cell(est[s][0]) for s in at)
+                + " | "
+                + " | ".join(cell(est[s][1]) for s in at)
+                + " |"
+            )
         lines.append("")
-    lines += ["Per task:", "", "| task | method | " + " | ".join(f"IQM {_k(s)}" for s in at) + " | "
-              + " | ".join(f"mean {_k(s)}" for s in at) + " |", "|---|---|" + "---|" * (2 * len(at))]
+    lines += [
+        "Per task:",
+        "",
+        "| task | method | "
+        + " | ".join(f"IQM {_k(s)}" for s in at)
+        + " | "
+        + " | ".join(f"mean {_k(s)}" for s in at)
+        + " |",
+        "|---|---|" + "---|" * (2 * len(at)),
+    ]
     for t in tasks:
         for m in methods:
             if not any((t, m) in per_step[s] for s in at):
                 continue
-            est = {s: iqm_and_mean(cell_matrix(per_step[s][(t, m)]), reps) if (t, m) in per_step[s] else (None, None)
-                   for s in at}
-            lines.append(f"| {t} | {label[m]} | " + " | ".join(cell(est[s][0]) for s in at) + " | "
-                         + " | ".join(cell(est[s][1]) for s in at) + " |")
+            est = {
+                s: iqm_and_mean(cell_matrix(per_step[s][(t, m)]), reps) if (t, m) in per_step[s] else (None, None)
+                for s in at
+            }
+            lines.append(
+                f"| {t} | {label[m]} | "
+                + " | ".join(cell(est[s][0]) for s in at)
+                + " | "
+                + " | ".join(cell(est[s][1]) for s in at)
+                + " |"
+            )
 
     present = sorted({m for (_, m) in runs}, key=list(methods).index)
     ref = reference_method(present, reference)
     lines += [""]
     if ref is None:
-        return lines + [f"### Probability of improvement at {_k(budget)}", "",
-                        f"– (neither `{reference}` nor `{FALLBACK_REFERENCE}` has cells: no reference method)"]
-    why = (f"reference `{ref}`" if ref == reference else
-           f"reference `{ref}`: the requested reference `{reference}` has no cells yet")
+        return lines + [
+            f"### Probability of improvement at {_k(budget)}",
+            "",
+            f"– (neither `{reference}` nor `{FALLBACK_REFERENCE}` has cells: no reference method)",
+        ]
+    why = (
+        f"reference `{ref}`"
+        if ref == reference
+        else f"reference `{ref}`: the requested reference `{reference}` has no cells yet"
+    )
     scores = per_step.get(budget) or scores_at(runs, demos, budget)
     cols = [t for t in tasks if (t, ref) in scores]
-    lines += [f"### Probability of improvement of {label.get(ref, ref)} over each method at {_k(budget)} ({why})", "",
-              f"P({label.get(ref, ref)} > method): the probability that a seed of {label.get(ref, ref)} scores above "
-              "a seed of the method, ties counted 1/2 (rliable's probability_of_improvement, the Mann-Whitney U over "
-              "n_x n_y); over the tasks, the mean of the per-task probabilities (first n seeds per task as above). "
-              f"[low, high]: rliable's stratified independent bootstrap ({reps:,} resamples, each method's seeds "
-              "resampled on their own within each task, seeded as above); n: the fewer seeds of the two; 0.5: no "
-              "difference.", ""]
+    lines += [
+        f"### Probability of improvement of {label.get(ref, ref)} over each method at {_k(budget)} ({why})",
+        "",
+        f"P({label.get(ref, ref)} > method): the probability that a seed of {label.get(ref, ref)} scores above "
+        "a seed of the method, ties counted 1/2 (rliable's probability_of_improvement, the Mann-Whitney U over "
+        "n_x n_y); over the tasks, the mean of the per-task probabilities (first n seeds per task as above). "
+        f"[low, high]: rliable's stratified independent bootstrap ({reps:,} resamples, each method's seeds "
+        "resampled on their own within each task, seeded as above); n: the fewer seeds of the two; 0.5: no "
+        "difference.",
+        "",
+    ]
     agg_cols = bool(agg_tasks) and all((t, ref) in scores for t in agg_tasks)
-    lines += ["| method | " + " | ".join(cols) + (f" | over the {len(agg_tasks)} tasks" if agg_cols else "") + " |",
-              "|---|" + "---|" * (len(cols) + agg_cols)]
+    lines += [
+        "| method | " + " | ".join(cols) + (f" | over the {len(agg_tasks)} tasks" if agg_cols else "") + " |",
+        "|---|" + "---|" * (len(cols) + agg_cols),
+    ]
     ref_agg = matrix([scores[(t, ref)] for t in agg_tasks]) if agg_cols else None
     for m in methods:
         if m == ref or not any((t, m) in scores for t in cols):
             continue
-        row = [cell(improvement(cell_matrix(scores[(t, ref)]), cell_matrix(scores[(t, m)]), reps))
-               if (t, m) in scores else "–" for t in cols]
+        row = [
+            cell(improvement(cell_matrix(scores[(t, ref)]), cell_matrix(scores[(t, m)]), reps))
+            if (t, m) in scores
+            else "–"
+            for t in cols
+        ]
         if agg_cols:
             other = aggregate_matrices(scores, agg_tasks, [m]).get(m)
             assert ref_agg is not None  # every task of agg_tasks has a cell of ref
@@ -338,8 +416,18 @@ def stats_markdown(runs: Runs, demos: Mapping[str, float | None], tasks: Sequenc
     return lines
 
 
-def write_profiles(runs: Runs, demos: Mapping[str, float | None], tasks: Sequence[str], methods: Sequence[str],
-                   step: int, paper_tasks: Sequence[str], out, *, dpi: int = 100, reps: int = PROFILE_REPS):
+def write_profiles(
+    runs: Runs,
+    demos: Mapping[str, float | None],
+    tasks: Sequence[str],
+    methods: Sequence[str],
+    step: int,
+    paper_tasks: Sequence[str],
+    out,
+    *,
+    dpi: int = 100,
+    reps: int = PROFILE_REPS,
+):
     """profiles.png at `step`: over `paper_tasks` (the methods with seeds on every one) and one panel per task
     (the same methods); None when no method has seeds on every task."""
     scores = scores_at(runs, demos, step)
@@ -349,5 +437,10 @@ def write_profiles(runs: Runs, demos: Mapping[str, float | None], tasks: Sequenc
         return None
     panels = [(f"over the {len(agg_tasks)} tasks, {_k(step)}", agg)]
     panels += [(f"{t}, {_k(step)}", {m: cell_matrix(scores[(t, m)]) for m in agg}) for t in agg_tasks]
-    return plot_profiles(panels, out, dpi=dpi, reps=reps,
-                         title=f"Performance profiles: normalised score at {_k(step)} (return / demonstrations' mean)")
+    return plot_profiles(
+        panels,
+        out,
+        dpi=dpi,
+        reps=reps,
+        title=f"Performance profiles: normalised score at {_k(step)} (return / demonstrations' mean)",
+    )

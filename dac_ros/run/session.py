@@ -2,13 +2,13 @@
 and everything a run keeps around it. Transport (DDS or a direct call) stays with the caller.
 
 A RunSession owns
-- demonstration set-up, with the task and dimension checks of `dac_ros.demos.load_demonstrations`;
+- demonstration set-up, with the task and dimension checks of `dac_ros.run.demos.load_demonstrations`;
 - resume from its checkpoint, and the one rule for when a checkpoint is due;
 - the results CSV (the evaluation protocol of Section 5.1), one row per evaluation step of the run, and done
   detection;
-- the learner's statistics CSV (`train_stats`, dac_ros/train_stats.py);
+- the learner's statistics CSV (`train_stats`, dac_ros/run/train_stats.py);
 - the update budget: K per transition in lockstep, capped by `replay_ratio` when free-running;
-- progress (steps/s, updates/s, last evaluation, time left) and its observers (`dac_ros.hooks.RunHooks`).
+- progress (steps/s, updates/s, last evaluation, time left) and its observers (`dac_ros.run.hooks.RunHooks`).
 """
 
 from __future__ import annotations
@@ -19,24 +19,24 @@ from pathlib import Path
 
 import torch
 
-from dac_ros.checkpoint import checkpoint_exists
 from dac_ros.config import RunConfig, config_for, task_spec
-from dac_ros.core import CoreReport, TrainingCore
-from dac_ros.demos import load_demonstrations
 from dac_ros.envs import EnvSpec
-from dac_ros.evaluation import (
+from dac_ros.run.checkpoint import checkpoint_exists
+from dac_ros.run.core import CoreReport, TrainingCore
+from dac_ros.run.demos import load_demonstrations
+from dac_ros.run.evaluation import (
     EpisodeRecord,
     EvaluationRecord,
     append_csv,
     current_commit,
     drop_rows_after,
+    evaluation_due,
     machine_label,
     read_run_rows,
     restore_rows,
 )
-from dac_ros.hooks import RunHooks
-from dac_ros.simloop import evaluation_due
-from dac_ros.train_stats import TrainStats
+from dac_ros.run.hooks import RunHooks
+from dac_ros.run.train_stats import TrainStats
 from dac_ros.types import Demonstrations, Transition
 
 
@@ -46,16 +46,29 @@ class ResultsConflict(ValueError):
 
 
 class RunSession:
-    def __init__(self, run: RunConfig, spec: EnvSpec, checkpoint_path: str | Path | None = None,
-                 hooks: Iterable[RunHooks] = (), log: Callable[[str], None] | None = None, algo=None):
+    def __init__(
+        self,
+        run: RunConfig,
+        spec: EnvSpec,
+        checkpoint_path: str | Path | None = None,
+        hooks: Iterable[RunHooks] = (),
+        log: Callable[[str], None] | None = None,
+        algo=None,
+    ):
         """`algo`: an algorithm for the core to drive instead of a new one (TrainingCore)."""
         task_spec(run.task)
         if spec.task and spec.task != run.task:
             raise ValueError(f"environment spec is for {spec.task!r}, the run is {run.task!r}")
         self.run, self.spec = run, spec
         self.algo_cfg = config_for(run.algorithm, run.task, run.algo)
-        self.core = TrainingCore(spec, run.algorithm, seed=run.seed, algo_config=self.algo_cfg,
-                                 weights_interval=run.weights_interval, algo=algo)
+        self.core = TrainingCore(
+            spec,
+            run.algorithm,
+            seed=run.seed,
+            algo_config=self.algo_cfg,
+            weights_interval=run.weights_interval,
+            algo=algo,
+        )
         self.checkpoint_path = Path(checkpoint_path) if checkpoint_path else None
         self.hooks: list[RunHooks] = list(hooks)
         self.log = log or (lambda message: print(message, flush=True))
@@ -71,8 +84,11 @@ class RunSession:
         """Steps refused because the results CSV holds a different row for them (ResultsConflict)."""
         self.deduplicated: list[int] = []
         """Steps the results CSV already held identically (a re-sent evaluation after a restart): not written."""
-        self.train_stats = (TrainStats(run.train_stats, run.task, run.algorithm, run.seed, run.train_stats_interval,
-                                       self.commit) if run.train_stats else None)
+        self.train_stats = (
+            TrainStats(run.train_stats, run.task, run.algorithm, run.seed, run.train_stats_interval, self.commit)
+            if run.train_stats
+            else None
+        )
         self.last_checkpoint_step = 0
         self.started = time.monotonic()
         self._rate_mark = (self.started, 0, 0)  # (time, env_steps, update_steps) of the last progress sample
@@ -86,8 +102,10 @@ class RunSession:
         algo = self.core.algo
         if not getattr(self.algo_cfg, "compile", False) or not hasattr(algo, "warm_up"):
             return
-        self.log(f"compiling the {self.run.algorithm} update before the run starts (compile=true; eager: "
-                 "compile:=false or --no-compile)")
+        self.log(
+            f"compiling the {self.run.algorithm} update before the run starts (compile=true; eager: "
+            "compile:=false or --no-compile)"
+        )
         algo.warm_up()
 
     # ---- resume ----------------------------------------------------------------------------------------
@@ -112,8 +130,10 @@ class RunSession:
             last = max(self.evaluated_steps, default=0)
             dropped = drop_rows_after(run.results, run.task, run.algorithm, run.seed, last)
             if dropped:
-                self.log(f"{run.results}: dropped {dropped} row(s) past step {last}, written after the checkpoint "
-                         "this run resumes from")
+                self.log(
+                    f"{run.results}: dropped {dropped} row(s) past step {last}, written after the checkpoint "
+                    "this run resumes from"
+                )
             restored = restore_rows(run.results, self.evaluations)
             if restored:
                 self.log(f"{run.results}: wrote back {restored} row(s) of the checkpoint that the file lacked")
@@ -122,8 +142,10 @@ class RunSession:
             drop_rows_after(run.train_stats, run.task, run.algorithm, run.seed, self.core.env_steps)
             self.train_stats.restart()
         core = self.core
-        self.log(f"resumed from {self.checkpoint_path}: {core.env_steps} transitions, {core.update_steps} updates, "
-                 f"policy v{core.policy_version}")
+        self.log(
+            f"resumed from {self.checkpoint_path}: {core.env_steps} transitions, {core.update_steps} updates, "
+            f"policy v{core.policy_version}"
+        )
         return tensors, extra
 
     # ---- demonstrations --------------------------------------------------------------------------------
@@ -138,8 +160,9 @@ class RunSession:
         run = self.run
         if not run.demos or self.core.demo_size:
             return None
-        return load_demonstrations(run.demos, self.spec.obs_dim, self.spec.act_dim, run.demo_trajectories,
-                                   task=run.task)
+        return load_demonstrations(
+            run.demos, self.spec.obs_dim, self.spec.act_dim, run.demo_trajectories, task=run.task
+        )
 
     def load_demonstrations(self) -> bool:
         """Set D_E from `run.demos` (demonstrations_file). True when the session is ready; False when the
@@ -153,8 +176,10 @@ class RunSession:
         t0 = time.monotonic()
         stats = self.core.set_demonstrations(demos)
         summary = ", ".join(f"{k} {v:.4g}" for k, v in stats.items())
-        self.log(f"demonstrations set from {source}: {len(demos)} transitions, {demos.n_trajectories} trajectories "
-                 f"({time.monotonic() - t0:.1f} s{'; ' + summary if summary else ''})")
+        self.log(
+            f"demonstrations set from {source}: {len(demos)} transitions, {demos.n_trajectories} trajectories "
+            f"({time.monotonic() - t0:.1f} s{'; ' + summary if summary else ''})"
+        )
         for h in self.hooks:
             h.on_demonstrations(self.core.update_steps, self.core.env_steps, stats)
         return stats
@@ -237,13 +262,15 @@ class RunSession:
                 f"{self.run.results} already holds a different row for step {step} of {record.task} "
                 f"{record.algorithm} seed {record.seed} (policy v{held.policy_version}, return "
                 f"{held.mean_return:.2f}; this one v{record.policy_version}, {record.mean_return:.2f}); not written "
-                "(a results file of an earlier run? give this run its own)")
+                "(a results file of an earlier run? give this run its own)"
+            )
         self.evaluations.append(record)
         self.evaluated_steps.add(step)
         if held is not None:
             self.deduplicated.append(step)
-            self.log(f"{self.run.results} already holds this evaluation at step {step} (the same result); "
-                     "not written again")
+            self.log(
+                f"{self.run.results} already holds this evaluation at step {step} (the same result); not written again"
+            )
         elif self.run.results:
             append_csv(self.run.results, record)
             self.held_rows()[step] = record
@@ -258,9 +285,11 @@ class RunSession:
         if self.doubled:
             problems.append(f"{self.run.results} holds step(s) {', '.join(map(str, sorted(self.doubled)))} twice")
         if self.conflicts:
-            problems.append(f"{len(self.conflicts)} evaluation(s) refused (step(s) "
-                            f"{', '.join(map(str, sorted(self.conflicts)))}): {self.run.results} holds other rows "
-                            "for them")
+            problems.append(
+                f"{len(self.conflicts)} evaluation(s) refused (step(s) "
+                f"{', '.join(map(str, sorted(self.conflicts)))}): {self.run.results} holds other rows "
+                "for them"
+            )
         return "; ".join(problems)
 
     @property
@@ -276,17 +305,28 @@ class RunSession:
         """Every `checkpoint_interval` environment steps, never right before an evaluation round (the sim
         checkpoints between training steps only, so both sides checkpoint at the same step)."""
         run, step = self.run, self.core.env_steps
-        return (self.checkpoint_path is not None and step - self.last_checkpoint_step >= run.checkpoint_interval
-                and not evaluation_due(step, run.total_steps, run.eval_interval, run.eval_episodes))
+        return (
+            self.checkpoint_path is not None
+            and step - self.last_checkpoint_step >= run.checkpoint_interval
+            and not evaluation_due(step, run.total_steps, run.eval_interval, run.eval_episodes)
+        )
 
-    def checkpoint(self, extra_tensors: dict[str, torch.Tensor] | None = None, extra_state: dict | None = None,
-                   path: str | Path | None = None) -> None:
+    def checkpoint(
+        self,
+        extra_tensors: dict[str, torch.Tensor] | None = None,
+        extra_state: dict | None = None,
+        path: str | Path | None = None,
+    ) -> None:
         """Save the core, the evaluations so far and the caller's own state (to `path` or checkpoint_path)."""
         target = Path(path) if path is not None else self.checkpoint_path
         if target is None:
             raise ValueError("this session has no checkpoint path")
-        extra = {"evaluations": [e.row() for e in self.evaluations], "evaluated": sorted(self.evaluated_steps),
-                 "commit": self.commit, **(extra_state or {})}
+        extra = {
+            "evaluations": [e.row() for e in self.evaluations],
+            "evaluated": sorted(self.evaluated_steps),
+            "commit": self.commit,
+            **(extra_state or {}),
+        }
         self.core.save(target, extra_tensors, extra)
         if path is None or target == self.checkpoint_path:
             self.last_checkpoint_step = self.core.env_steps
@@ -305,12 +345,17 @@ class RunSession:
         steps_s, updates_s = self._rates
         left = max(self.run.total_steps - core.env_steps, 0)
         last = self.evaluations[-1] if self.evaluations else None
-        return {"env_step": core.env_steps, "total_steps": self.run.total_steps, "update_step": core.update_steps,
-                "steps_per_s": steps_s, "updates_per_s": updates_s,
-                "last_eval_step": last.env_step if last else -1,
-                "last_eval_return": last.mean_return if last else float("nan"),
-                "seconds_left": left / steps_s if steps_s > 0 else float("nan"),
-                "elapsed": now - self.started}
+        return {
+            "env_step": core.env_steps,
+            "total_steps": self.run.total_steps,
+            "update_step": core.update_steps,
+            "steps_per_s": steps_s,
+            "updates_per_s": updates_s,
+            "last_eval_step": last.env_step if last else -1,
+            "last_eval_return": last.mean_return if last else float("nan"),
+            "seconds_left": left / steps_s if steps_s > 0 else float("nan"),
+            "elapsed": now - self.started,
+        }
 
     def close(self) -> None:
         """The run ends here (normally or on a stop): the last window of train_stats is written (a resume drops
@@ -323,18 +368,28 @@ class RunSession:
 
 def same_result(a: EvaluationRecord, b: EvaluationRecord) -> bool:
     """The same evaluation: run, step, policy version and every return (the commit may differ)."""
-    return ((a.task, a.algorithm, a.seed, a.env_step, a.policy_version) ==
-            (b.task, b.algorithm, b.seed, b.env_step, b.policy_version) and list(map(float, a.returns)) ==
-            list(map(float, b.returns)))
+    return (a.task, a.algorithm, a.seed, a.env_step, a.policy_version) == (
+        b.task,
+        b.algorithm,
+        b.seed,
+        b.env_step,
+        b.policy_version,
+    ) and list(map(float, a.returns)) == list(map(float, b.returns))
 
 
 def format_progress(p: dict[str, float], label: str = "") -> str:
     """One line: `label step 12,000/100,000 | 85 steps/s | 84 upd/s | eval 1234.5 @10,000 | 17m left`."""
-    evaluation = (f"eval {p['last_eval_return']:.1f} @{int(p['last_eval_step']):,}" if p["last_eval_step"] >= 0
-                  else "eval -")
+    evaluation = (
+        f"eval {p['last_eval_return']:.1f} @{int(p['last_eval_step']):,}" if p["last_eval_step"] >= 0 else "eval -"
+    )
     left = p["seconds_left"]
-    left_text = "-" if left != left else (f"{left / 3600:.1f}h" if left >= 5400 else f"{left / 60:.0f}m"
-                                          if left >= 90 else f"{left:.0f}s")
+    left_text = (
+        "-"
+        if left != left
+        else (f"{left / 3600:.1f}h" if left >= 5400 else f"{left / 60:.0f}m" if left >= 90 else f"{left:.0f}s")
+    )
     head = f"{label} " if label else ""
-    return (f"{head}step {int(p['env_step']):,}/{int(p['total_steps']):,} | {p['steps_per_s']:.0f} steps/s | "
-            f"{p['updates_per_s']:.0f} upd/s | {evaluation} | {left_text} left")
+    return (
+        f"{head}step {int(p['env_step']):,}/{int(p['total_steps']):,} | {p['steps_per_s']:.0f} steps/s | "
+        f"{p['updates_per_s']:.0f} upd/s | {evaluation} | {left_text} left"
+    )

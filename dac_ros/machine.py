@@ -1,0 +1,59 @@
+"""The machine a result was computed on, and what it can run: CPU model and vector/matrix extensions,
+native bfloat16, the record written beside every result row."""
+
+import os
+from typing import Any
+
+import torch
+
+
+def cpu_flags() -> set[str]:
+    """The CPU's feature flags from /proc/cpuinfo (empty where that file does not exist)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+ISA_FLAGS = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_tile", "amx_bf16", "amx_int8")
+"""The vector/matrix extensions that decide which float32/bf16 kernels run (and so their rounding)."""
+
+
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo ("unknown" where that file does not exist)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "unknown")
+    except OSError:
+        return "unknown"
+
+
+def machine_record() -> dict[str, Any]:
+    """What a result depends on of the machine it was computed on: CPU model, extensions, cores, torch."""
+    flags = cpu_flags()
+    return {
+        "cpu": cpu_model(),
+        "isa": [f for f in ISA_FLAGS if f in flags],
+        "cores": os.cpu_count(),
+        "torch": torch.__version__,
+    }
+
+
+def native_bf16(device: torch.device) -> bool:
+    """True where bfloat16 matmuls run natively: AMX or AVX512-BF16 (oneDNN) on the CPU, Ampere+ on CUDA."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return bool(cpu_flags() & {"amx_bf16", "avx512_bf16"}) and torch.backends.mkldnn.is_available()
+
+
+def check_precision(precision: str, device: torch.device) -> None:
+    """ValueError when `precision` cannot run on `device` (bf16 without native hardware support)."""
+    if precision == "bf16" and not native_bf16(device):
+        what = "this GPU" if device.type == "cuda" else "this CPU (no amx_bf16 or avx512_bf16 flag)"
+        raise ValueError(
+            f"AlgoConfig.precision='bf16' needs native bfloat16 matmuls, which {what} lacks; use precision='fp32'"
+        )

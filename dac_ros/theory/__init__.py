@@ -1,0 +1,1 @@
+"""The theory: Demonstration Policy Iteration on tabular MDPs."""
