@@ -9,6 +9,7 @@ bash scripts/setup.sh
 bash scripts/setup_system.sh
 source scripts/env.sh
 ruff check .
+ruff format --check .  # the one code style (ruff format, line length 120: [tool.ruff] in pyproject.toml)
 mypy  # the type check ([tool.mypy] in pyproject.toml: the library and the nodes)
 # Two workers (DAC_TEST_WORKERS; 0: one process): the real-DDS tests mostly wait on their nodes (about 0.6 of
 # a core each), so two at once roughly halve the suite's time on 2 cores; tests marked xdist_group share a worker.
