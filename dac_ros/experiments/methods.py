@@ -111,6 +111,44 @@ CATALOGUE: tuple[Method, ...] = (
     Method(
         "dac_lpe", "dac", "screening", 2, "#41ab5d", "DAC, D estimates log pi_E (screening)", {"disc_form": "log_pi_e"}
     ),
+    # the screening's second round: dac_elp_demo50, the one switch that lifted DAC on Hopper-v5, with each other
+    # switch on top (DDPGfD's critic data in full: D_E's delayed rewards with returns across the delay)
+    Method(
+        "dac_elp_demo50_n10",
+        "dac",
+        "screening",
+        2,
+        "#a63603",
+        "DAC+elp, D_E in half the batch, 10-step Q target (screening)",
+        {**ELP, "demo_batch_fraction": 0.5, "n_step": 10},
+    ),
+    Method(
+        "dac_elp_demo50_ln",
+        "dac",
+        "screening",
+        2,
+        "#fd8d3c",
+        "DAC+elp, D_E in half the batch, LayerNorm critics (screening)",
+        {**ELP, "demo_batch_fraction": 0.5, "critic_layer_norm": True},
+    ),
+    Method(
+        "dac_elp_demo50_warm1k",
+        "dac",
+        "screening",
+        2,
+        "#fdd0a2",
+        "DAC+elp, D_E in half the batch, 1k warm-up (screening)",
+        {**ELP, "demo_batch_fraction": 0.5, "warmup_steps": 1000},
+    ),
+    Method(
+        "dac_lpe_demo50",
+        "dac",
+        "screening",
+        2,
+        "#006d2c",
+        "DAC, D estimates log pi_E, D_E in half the batch (screening)",
+        {"disc_form": "log_pi_e", "demo_batch_fraction": 0.5},
+    ),
     # the modern anchor (docs/baselines.md "RLPD"); rlpd_utd5 at update-to-data ratio 5, for machines where the
     # published ratio of 20 is beyond the study's compute
     Method("rlpd", "rlpd", "modern", 3, "#ff1493", "RLPD"),
