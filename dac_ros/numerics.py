@@ -3,7 +3,7 @@
 Over a long run, Adam's moments of dead ReLU units (gradient exactly zero) decay geometrically, and weights
 under an L2 penalty (DDPGfD) shrink, into the denormal range below 1.2e-38. On x86 CPUs every arithmetic
 operation on a denormal takes a slow microcode path: a DDPGfD Hopper-v5 update from the study's checkpoint
-at 130k steps took 44 ms with denormals kept and 5.7 ms flushed (`benchmarks/bench_denormal.py`,
+at 130k steps took 44 ms with denormals kept and 5.7 ms flushed (`benchmarks/speed/bench_denormal.py`,
 docs/algorithm.md "Denormals"). XLA (and so SBX) runs with flush-to-zero on the CPU by default; so does this
 project. A flushed value differs from the kept one by less than 1.2e-38 absolute.
 

@@ -19,7 +19,7 @@ class ReplayBuffer:
         self.obs_dim, self.act_dim = obs_dim, act_dim
         # torch.empty, not zeros: rows are only read below `size`, after they are written, and an untouched
         # page costs no memory (a 1M-row Humanoid-v5 replay held 2.8 GB from its first step with zeros;
-        # benchmarks/bench_replay_memory.py)
+        # benchmarks/speed/bench_replay_memory.py)
         self.obs = torch.empty(self.capacity, obs_dim, device=self.device)
         self.actions = torch.empty(self.capacity, act_dim, device=self.device)
         self.rewards = torch.empty(self.capacity, device=self.device)

@@ -8,8 +8,8 @@ taken to do SB3's FLOPs, the same networks and losses) times updates/s over the 
 the same run. The CPU model, its vector/matrix extensions and the load average are printed with it.
 
 Usage:
-    bash benchmarks/setup_sbx.sh   # once: SBX pinned into build/sbx-venv (never the project venv)
-    .venv/bin/python benchmarks/bench_throughput.py [--task Hopper-v5] [--threads 2] [--updates 300]
+    bash benchmarks/speed/setup_sbx.sh   # once: SBX pinned into build/sbx-venv (never the project venv)
+    .venv/bin/python benchmarks/speed/bench_throughput.py [--task Hopper-v5] [--threads 2] [--updates 300]
 Stable-Baselines3 is installed into the venv for this benchmark only (pinned below) when missing; SBX runs
 in a subprocess of build/sbx-venv that prints one JSON line (`--sbx-worker`), pinned to --threads CPUs.
 Last line: one JSON object with the figures (keys sb3_sac, sbx_sac, sac, dac, ddpgfd, ensemble).
@@ -24,60 +24,16 @@ import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
-import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: harness.py
+from harness import ROOT, ensemble_rates, machine, synthetic_demonstrations, update_rate  # noqa: E402
+
 SB3 = "stable-baselines3==2.9.2"
-SBX_PYTHON = "build/sbx-venv/bin/python"
-EXTENSIONS = (
-    "sse4_2",
-    "avx2",
-    "fma",
-    "avx512f",
-    "avx512_vnni",
-    "avx512_bf16",
-    "avx512_fp16",
-    "amx_tile",
-    "amx_bf16",
-    "amx_int8",
-)
-"""CPU flags that decide matmul speed (printed with the figures)."""
-
-
-def machine() -> dict:
-    """CPU model, its vector/matrix extensions and the load average."""
-    from dac_ros.machine import cpu_flags, cpu_model
-
-    flags = cpu_flags()
-    return {
-        "cpu": cpu_model(),
-        "cores": os.cpu_count(),
-        "extensions": [e for e in EXTENSIONS if e in flags],
-        "loadavg": [round(x, 2) for x in os.getloadavg()],
-        "torch": torch.__version__,
-    }
-
-
-def print_paired(runs: dict[str, list[float]], base_of, unit: str, ratio: str) -> dict:
-    """The table of an interleaved A/B benchmark: per key the median of its runs, that median over its
-    baseline's (`base_of(key)`: the key it is compared with) and every run; the load average at the end
-    printed first. Returns {key: {unit: median, ratio: x, "runs": [...]}, "loadavg_end": [...]} for the JSON."""
-    end = [round(x, 2) for x in os.getloadavg()]
-    print(f"load average at end {end}")
-    width = max(len(k) for k in runs) + 2
-    print(f"{'':{width}s} {unit:>10s} {ratio.replace('_', ' '):>8s}   runs")
-    out: dict = {"loadavg_end": end}
-    for key, v in runs.items():
-        med, base = statistics.median(v), statistics.median(runs[base_of(key)])
-        print(f"{key:{width}s} {med:10.1f} {med / base:8.3f}   {' '.join(f'{x:.1f}' for x in v)}")
-        out[key] = {
-            unit.replace("/", "_per_"): round(med, 1),
-            ratio: round(med / base, 3),
-            "runs": [round(x, 1) for x in v],
-        }
-    return out
+SBX_PYTHON = str(ROOT / "build/sbx-venv/bin/python")
 
 
 def matmul_peak(threads: int) -> float:
@@ -104,89 +60,6 @@ def ours(name: str, task: str, updates: int, compile: bool = False) -> dict:
     if name in OFF_POLICY:
         out.update(update_rate(name, task, updates, compile=compile))
     return out
-
-
-def filled_algorithm(name: str, task: str, **overrides):
-    """`name` on `task` with 2000 random transitions (and random demonstrations) stored, not yet updated."""
-    from dac_ros.algos import ALGORITHMS
-    from dac_ros.config import config_for
-    from dac_ros.envs import env_spec
-
-    spec = env_spec(task)
-    cfg = config_for(name, task, {"warmup_steps": 0, "device": "cpu", **overrides})
-    if hasattr(cfg, "rnd_epochs"):
-        cfg.rnd_epochs = 1
-    algo = ALGORITHMS[name](spec, cfg, seed=0)
-    fill(algo, algo.uses_demonstrations, task, np.random.default_rng(0))
-    return algo
-
-
-def fill(algo, demonstrations: bool, task: str, rng: np.random.Generator) -> None:
-    """Random demonstrations (if `demonstrations`) and 2000 random transitions into `algo` (an algorithm or
-    one seed of an ensemble, dac_ros.run.ensemble.SeedView)."""
-    from dac_ros.envs import env_spec
-
-    obs_dim, act_dim, low, high = env_spec(task).dims()
-    if demonstrations:
-        algo.set_demonstrations(synthetic_demonstrations(obs_dim, act_dim, low, high))
-    for i in range(2000):
-        algo.observe(random_transition(i, task, rng))
-
-
-def random_transition(i: int, task: str, rng: np.random.Generator):
-    """Step i of consecutive 100-step episodes of random states and actions in `task`'s shapes."""
-    from dac_ros.envs import env_spec
-    from dac_ros.types import Transition
-
-    obs_dim, _, low, high = env_spec(task).dims()
-    return Transition(
-        i,
-        "bench",
-        i // 100,
-        i % 100,
-        1,
-        task,
-        rng.normal(size=obs_dim).astype(np.float32),
-        rng.uniform(low, high).astype(np.float32),
-        1.0,
-        1.0,
-        rng.normal(size=obs_dim).astype(np.float32),
-        False,
-        i % 100 == 99,
-    )
-
-
-def update_rate(name: str, task: str, updates: int, compile: bool = False, precision: str = "fp32") -> dict:
-    algo = filled_algorithm(name, task, compile=False, precision=precision)
-    for _ in range(10):
-        algo.update()
-    with FlopCounterMode(display=False) as fc:  # the eager update: the compiled one does the same arithmetic
-        algo.update()
-    flops = fc.get_total_flops()
-    if compile:
-        algo = filled_algorithm(name, task, compile=True, precision=precision)
-        for _ in range(10):  # the first call compiles (announced with its time), later ones specialise
-            algo.update()
-    t = time.perf_counter()
-    for _ in range(updates):
-        algo.update()
-    return {"updates_per_s": updates / (time.perf_counter() - t), "flops_per_update": flops}
-
-
-def synthetic_demonstrations(obs_dim: int, act_dim: int, low, high, n: int = 2500):
-    """Random stand-in demonstrations of the right shapes (throughput does not depend on their content)."""
-    from dac_ros.types import Demonstrations
-
-    rng = np.random.default_rng(0)
-    return Demonstrations(
-        rng.normal(size=(n, obs_dim)).astype(np.float32),
-        rng.uniform(low, high, (n, act_dim)).astype(np.float32),
-        rng.normal(size=(n, obs_dim)).astype(np.float32),
-        np.zeros(n, np.float32),
-        np.zeros(n, np.float32),
-        np.repeat(np.arange(25), n // 25),
-        {},
-    )
 
 
 def trainer_steps(name: str, task: str, steps: int, rerun: bool = False, compile: bool = False) -> float:
@@ -266,9 +139,9 @@ def sb3_sac(task: str, updates: int) -> dict:
 
 
 def sbx_sac(task: str, updates: int, threads: int) -> dict:
-    """SBX's SAC, measured like sb3_sac, in build/sbx-venv (benchmarks/setup_sbx.sh) as a subprocess."""
+    """SBX's SAC, measured like sb3_sac, in build/sbx-venv (benchmarks/speed/setup_sbx.sh) as a subprocess."""
     if not os.path.exists(SBX_PYTHON):
-        subprocess.run(["bash", "benchmarks/setup_sbx.sh"], check=True)
+        subprocess.run(["bash", str(ROOT / "benchmarks/speed/setup_sbx.sh")], check=True)
     cmd = [SBX_PYTHON, __file__, "--sbx-worker", "--task", task, "--updates", str(updates), "--threads", str(threads)]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -426,9 +299,7 @@ def main() -> None:
         out[n] = {**by_mode[best], "mode": best, "modes": by_mode}
     if bf16:
         out["sac"]["bf16"] = {"eager": rows["sac/bf16"], "compiled": rows["sac/bf16+compiled"]}
-    if a.ensemble:  # per-seed updates/s of E seeds as one model (benchmarks/bench_ensemble.py)
-        from bench_ensemble import measure
-
+    if a.ensemble:  # per-seed updates/s of E seeds as one model (benchmarks/speed/bench_ensemble.py)
         sizes = sorted({1, *(int(x) for x in a.ensemble.split(","))})
         compiled = "compiled" in modes["sac"]  # eager, compiled, and bf16 (compiled where it can be)
         ens_modes = [
@@ -436,7 +307,7 @@ def main() -> None:
             *(["/compiled"] if compiled else []),
             *([("/bf16+compiled" if compiled else "/bf16")] if bf16 else []),
         ]
-        out["ensemble"] = measure(a.task, sizes, a.updates, a.repeats, modes=ens_modes)
+        out["ensemble"] = ensemble_rates(a.task, sizes, a.updates, a.repeats, modes=ens_modes)
         for n, by in out["ensemble"].items():
             print(
                 f"ensemble {n}: per-seed updates/s "

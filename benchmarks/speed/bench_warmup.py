@@ -4,7 +4,7 @@ DDPGfD on Hopper-v5 (batch 256, 2x256) as bench_throughput.py builds them. The f
 nothing; the second finds the kernels cached. Each process's first warm-up also pays torch.compile's one-off
 probe and imports (`compiled.compile_available`).
 
-Usage: .venv/bin/python benchmarks/bench_warmup.py [--threads 1] [--algos sac,dac,ddpgfd]
+Usage: .venv/bin/python benchmarks/speed/bench_warmup.py [--threads 1] [--algos sac,dac,ddpgfd]
 Last line: one JSON object {algo: {cold_s, warm_s}}.
 """
 
@@ -19,14 +19,14 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def worker(algos: list[str], threads: int) -> None:
     import torch
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from bench_throughput import filled_algorithm
+    from harness import filled_algorithm
 
     torch.set_num_threads(threads)
     out = {}
@@ -46,7 +46,7 @@ def main() -> None:
     if a.worker:
         return worker(algos, a.threads)
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from bench_throughput import machine
+    from harness import machine
 
     print(json.dumps(machine()))
     cache = tempfile.mkdtemp(prefix="inductor_cache_")

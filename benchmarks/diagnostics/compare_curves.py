@@ -11,8 +11,8 @@ Criterion (an interpretation of "within seed noise"): every per-step difference 
 mean returns over training within 2 standard errors. With 3 seeds a group this is a loose test: it can
 only say the difference is not larger than the seeds' own spread, not that there is none.
 
-    .venv/bin/python benchmarks/compare_curves.py --a 'results/x/dac_fp32_s*.csv' --b 'results/x/dac_bf16_s*.csv'
-        [--names fp32,bf16]
+    .venv/bin/python benchmarks/diagnostics/compare_curves.py --a 'results/x/dac_fp32_s*.csv' \
+        --b 'results/x/dac_bf16_s*.csv' [--names fp32,bf16]
 Last line: one JSON object.
 """
 

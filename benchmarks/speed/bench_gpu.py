@@ -8,7 +8,7 @@ no simulator (the update alone: what the learner node runs per transition).
 Before timing, each CUDA-graph configuration is checked against the compiled one without graphs: the same
 updates from the same state must give the same parameters to float rounding (`max_rel_diff`).
 
-    python benchmarks/bench_gpu.py [--updates 200] [--seeds 1,10] [--algorithms sac,dac] [--modes ...]
+    python benchmarks/speed/bench_gpu.py [--updates 200] [--seeds 1,10] [--algorithms sac,dac] [--modes ...]
         [--cpu-threads 16] [--out DIR]
 
 One line per configuration as it finishes (and `bench_gpu.json` in --out, rewritten after each, so a run cut
@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 OBS, ACT = 11, 3  # Hopper-v5

@@ -10,7 +10,7 @@
    receive and convert to numpy in this one (median and p99 over --broadcasts, sent at 20 Hz), and with
    PolicyActor.load_weights (what the actor node does) on top.
 
-    .venv/bin/python benchmarks/bench_dds.py [--task Hopper-v5] [--steps 3000] [--broadcasts 200]
+    .venv/bin/python benchmarks/speed/bench_dds.py [--task Hopper-v5] [--steps 3000] [--broadcasts 200]
 
 Targets: ratio >= 0.5, broadcast p99 < 20 ms. Last line: one JSON object with the figures.
 """
@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 
 

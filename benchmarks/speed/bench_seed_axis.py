@@ -3,7 +3,7 @@
 against E = 4, side by side in one invocation. On 2 threads the seed axis is what the matmul splits across
 threads, so an odd E leaves one thread a seed more than the other.
 
-Usage: .venv/bin/python benchmarks/bench_seed_axis.py [--threads 2] [--seeds 1,4,5,6,8] [--repeats 3]
+Usage: .venv/bin/python benchmarks/speed/bench_seed_axis.py [--threads 2] [--seeds 1,4,5,6,8] [--repeats 3]
 Last line: one JSON object {dtype: {E: microseconds per seed}}.
 """
 
@@ -34,8 +34,8 @@ def main() -> None:
     p.add_argument("--seeds", default="1,4,5,6,8")
     p.add_argument("--repeats", type=int, default=3)
     a = p.parse_args()
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from bench_throughput import machine
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from harness import machine
 
     print(json.dumps(machine()))
     torch.set_num_threads(a.threads)

@@ -3,7 +3,7 @@ compiled graph, dac_ros/algos/common/compiled.py), side by side in one invocatio
 (Hopper-v5, batch 256, 2x256, filled replay, 10 updates of warm-up, the compile announced with its time)
 without the SB3/SBX baselines, interleaved over the repeats, the median printed with the load average.
 
-Usage: .venv/bin/python benchmarks/bench_compile.py [--threads 1] [--updates 200] [--repeats 2] [--algos sac,dac]
+Usage: .venv/bin/python benchmarks/speed/bench_compile.py [--threads 1] [--updates 200] [--repeats 2] [--algos sac,dac]
 Last line: one JSON object with the figures.
 """
 
@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
+from pathlib import Path
 
 import torch
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_throughput import machine, print_paired, update_rate  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: harness.py
+from harness import machine, print_paired, update_rate  # noqa: E402
 
 
 def main() -> None:

@@ -10,7 +10,7 @@ The two-lane variant exists only here: it is the experiment behind a design deci
 not a code path of the library. Synthetic Hopper-sized batches (11/3), batch 256, 2x256.
 
 Usage:
-    .venv/bin/python benchmarks/bench_interop.py [--updates 300] [--repeats 3]
+    .venv/bin/python benchmarks/speed/bench_interop.py [--updates 300] [--repeats 3]
 Last line: one JSON object.
 """
 

@@ -5,7 +5,7 @@ compiled, interleaved over the repeats, side by side in one invocation. Hopper-v
 of 2000 random transitions to start with; the timed loop stores a new transition before each update, so the
 stored path pays for scoring it.
 
-Usage: .venv/bin/python benchmarks/bench_support_cache.py [--threads 1] [--steps 200] [--repeats 3]
+Usage: .venv/bin/python benchmarks/speed/bench_support_cache.py [--threads 1] [--steps 200] [--repeats 3]
 Last line: one JSON object with the figures.
 """
 
@@ -13,15 +13,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_throughput import fill, machine, print_paired, random_transition  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: harness.py
+from harness import fill, machine, print_paired, random_transition  # noqa: E402
 
 from dac_ros.algos.common.compiled import call  # noqa: E402
 from dac_ros.algos.dac import DAC  # noqa: E402

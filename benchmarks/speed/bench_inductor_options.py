@@ -4,7 +4,8 @@ shipped compile (the baseline) against the leads for the float32 update on the C
 in a fresh subprocess (inductor's options are process-global and its cache is keyed by them), pinned to the same
 thread count; the CPU model, its extensions and the load average are printed with the table.
 
-Usage: .venv/bin/python benchmarks/bench_inductor_options.py [--algos sac,dac,ddpgfd] [--threads 1] [--updates 300]
+Usage: .venv/bin/python benchmarks/speed/bench_inductor_options.py [--algos sac,dac,ddpgfd] [--threads 1]
+        [--updates 300]
 Prints one line per (algorithm, options) with updates/s (median of --repeats) and the ratio to the baseline;
 last line: the figures as one JSON object.
 """
@@ -20,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 OPTIONS = {
     "baseline": {},
     "cpp_gemm": {"max_autotune": True, "max_autotune_gemm_backends": "CPP,ATEN"},
@@ -35,7 +36,7 @@ def worker(algo: str, options: str, threads: int, updates: int) -> None:
     import torch._inductor.config as inductor
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from bench_throughput import filled_algorithm
+    from harness import filled_algorithm
 
     torch.set_num_threads(threads)
     for key, value in OPTIONS[options].items():

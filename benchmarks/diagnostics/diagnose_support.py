@@ -17,7 +17,7 @@ a DAC checkpoint (single seed, as the study writes them):
   - the spread of the label network's output f(s) over D_E, the scale against which an error is large.
 
 Usage:
-    .venv/bin/python benchmarks/diagnose_support.py --checkpoint study_state/HalfCheetah-v5/dac_s0/ckpt \
+    .venv/bin/python benchmarks/diagnostics/diagnose_support.py --checkpoint study_state/HalfCheetah-v5/dac_s0/ckpt \
         [--checkpoint ...] [--states 2000]
 Last line: one JSON object (per checkpoint, per state set: error quantiles, indicator means at the three mu,
 nearest-demonstration distance quantiles).
@@ -32,8 +32,8 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 NOISE = (0.1, 0.3, 1.0, 3.0)
 MU_FACTORS = (1, 10, 100)
@@ -66,7 +66,7 @@ def main() -> None:
     p.add_argument("--checkpoint", action="append", required=True, help="a DAC checkpoint directory (repeatable)")
     p.add_argument("--states", type=int, default=2000, help="states of each set")
     a = p.parse_args()
-    from diagnose_log_ratio import restore  # the DAC algorithm of a checkpoint, its state restored
+    from harness import restore  # the DAC algorithm of a checkpoint, its state restored
 
     torch.set_num_threads(1)
     out = {}

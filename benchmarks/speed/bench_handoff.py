@@ -10,7 +10,7 @@ a (layout, float32 blob) pair and the actor loads it. Two paths, timed interleav
 
 Both produce the same bytes (tests/test_ensemble.py, test_member_policy_blob_is_the_skeletons_exactly).
 
-    python benchmarks/bench_handoff.py [--algorithm sac] [--seeds 3] [--obs 11] [--act 3] [--hidden 256]
+    python benchmarks/speed/bench_handoff.py [--algorithm sac] [--seeds 3] [--obs 11] [--act 3] [--hidden 256]
         [--rounds 5] [--calls 300] [--threads 1]
 
 Prints the machine, per path the microseconds per hand-off (median over rounds, per seed), the ratio, and ends
@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
@@ -52,7 +52,7 @@ def skeleton_unpack(module: torch.nn.Module, layout: str, data: np.ndarray) -> N
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bench_throughput import machine
+    from harness import machine
 
     from dac_ros.algos import ALGORITHMS
     from dac_ros.config import config_for

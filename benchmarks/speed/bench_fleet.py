@@ -21,7 +21,7 @@ transport"). Run it with PYTHONPATH at another checkout (and its sim_node, learn
 nodes. Prints the CPU count and the load average before and after (other jobs on the machine share its cores).
 Last line: one JSON object.
 
-    .venv/bin/python benchmarks/bench_fleet.py [--task Hopper-v5] [--steps 4000] [--train-steps 2000]
+    .venv/bin/python benchmarks/speed/bench_fleet.py [--task Hopper-v5] [--steps 4000] [--train-steps 2000]
         [--per-pair 2000] [--pairs 1,2,4,8] [--modes lockstep,free]
 
 Target: 4 free-running pairs collect at least 2.5x what one pair does.

@@ -8,7 +8,7 @@ capacity 1,000,000 (config.AlgoConfig.replay_size), 200,000 rows (the study's bu
 dimensions (obs 348, action 17).
 
 Usage:
-    .venv/bin/python benchmarks/bench_replay_memory.py [--capacity 1000000] [--rows 200000]
+    .venv/bin/python benchmarks/speed/bench_replay_memory.py [--capacity 1000000] [--rows 200000]
         [--obs-dim 348] [--act-dim 17]
 Last line: one JSON object (machine, MiB per kind and storage, ratios).
 """
@@ -22,7 +22,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
@@ -78,7 +78,7 @@ def main() -> None:
         return
     if not Path("/proc/self/statm").exists():
         raise SystemExit("bench_replay_memory: needs Linux /proc/self/statm to read the resident set size")
-    from bench_throughput import machine
+    from harness import machine
 
     info = machine()
     print(f"machine: {info['cpu']}, {info['cores']} cores; torch {info['torch']}; load average {info['loadavg']}")

@@ -9,7 +9,7 @@ argument: any checkpoint directory this project writes (`dac-train --checkpoint-
 restored as the seeds of one ensemble.
 
 Usage:
-    .venv/bin/python benchmarks/bench_denormal.py --checkpoint study_state/Hopper-v5/ddpgfd_s0/ckpt
+    .venv/bin/python benchmarks/speed/bench_denormal.py --checkpoint study_state/Hopper-v5/ddpgfd_s0/ckpt
         [--checkpoint ...] [--updates 100] [--repeats 2] [--threads 1]
 Each repeat restores the checkpoint again (a flushed update writes the denormals back as zeros).
 Last line: one JSON object (machine, denormal counts, ms per update by state and mode, ratios).
@@ -28,8 +28,8 @@ from pathlib import Path
 os.environ["DAC_FLUSH_DENORMAL"] = "0"  # the library leaves the mode alone: each timing sets it explicitly
 import torch  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 
 def denormal_count(tensors: dict[str, torch.Tensor]) -> dict[str, int]:
@@ -48,8 +48,7 @@ def denormal_count(tensors: dict[str, torch.Tensor]) -> dict[str, int]:
 def build(dirs: list[str], compile: bool):
     """The algorithm of the checkpoints' run (E = len(dirs) seeds), filled like bench_throughput's, and a
     function that restores the checkpoints into it."""
-    from bench_ensemble import filled_ensemble
-    from bench_throughput import filled_algorithm
+    from harness import filled_algorithm, filled_ensemble
 
     from dac_ros.run.checkpoint import load_checkpoint
 
@@ -96,7 +95,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-compile", action="store_true", help="eager updates")
     a = p.parse_args()
-    from bench_throughput import machine
+    from harness import machine
 
     torch.set_num_threads(a.threads)
     info = machine()

@@ -14,7 +14,7 @@ If D's logit tracked log pi - log pi_E, the logit would be at least log pi minus
 expert's spread allows, and its u-gradient would carry the -(u - mean)/std^2 part.
 
 Usage:
-    .venv/bin/python benchmarks/diagnose_log_ratio.py --checkpoint study_state/Hopper-v5/dac_s0/ckpt
+    .venv/bin/python benchmarks/diagnostics/diagnose_log_ratio.py --checkpoint study_state/Hopper-v5/dac_s0/ckpt
         [--checkpoint ...] [--states 2000] [--samples 16]
 Last line: one JSON object (per checkpoint: the figures above on replay and demonstration states).
 """
@@ -28,22 +28,8 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-
-def restore(path: str):
-    """The DAC algorithm of a checkpoint (eager), its state restored."""
-    from bench_throughput import filled_algorithm
-
-    from dac_ros.run.checkpoint import load_checkpoint
-
-    tensors, meta = load_checkpoint(path)
-    if meta["algorithm"] != "dac":
-        raise SystemExit(f"diagnose_log_ratio: {path} is a {meta['algorithm']} checkpoint; a dac one expected")
-    algo = filled_algorithm("dac", meta["task"], compile=False)
-    algo.load_state_dict(tensors, meta)
-    return algo, tensors, meta
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 
 def measure(algo, obs: torch.Tensor, samples: int, generator: torch.Generator) -> dict:
@@ -80,6 +66,8 @@ def main() -> None:
     p.add_argument("--states", type=int, default=2000, help="states of each kind (the replay's latest, D_E's)")
     p.add_argument("--samples", type=int, default=16, help="policy samples per state")
     a = p.parse_args()
+    from harness import restore  # the DAC algorithm of a checkpoint, its state restored
+
     out = {}
     for path in a.checkpoint:
         algo, tensors, meta = restore(path)

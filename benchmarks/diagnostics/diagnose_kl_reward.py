@@ -15,7 +15,7 @@ computed whether the run adds it or not, since the discriminator and the support
   - the value each would add if paid forever (mean / (1 - gamma)).
 
 Usage:
-    .venv/bin/python benchmarks/diagnose_kl_reward.py --checkpoint study_state/HalfCheetah-v5/dac_s0/ckpt \
+    .venv/bin/python benchmarks/diagnostics/diagnose_kl_reward.py --checkpoint study_state/HalfCheetah-v5/dac_s0/ckpt \
         [--checkpoint ...] [--states 4000] [--samples 16]
 Last line: one JSON object (per checkpoint: the figures above).
 """
@@ -29,8 +29,8 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 
 def q(x: torch.Tensor, at=(0.1, 0.5, 0.9)) -> list[float]:
@@ -61,7 +61,7 @@ def main() -> None:
     p.add_argument("--states", type=int, default=4000, help="states of each kind (the replay's latest, D_E's)")
     p.add_argument("--samples", type=int, default=16, help="policy samples per state")
     a = p.parse_args()
-    from diagnose_log_ratio import restore  # the DAC algorithm of a checkpoint, its state restored
+    from harness import restore  # the DAC algorithm of a checkpoint, its state restored
 
     torch.set_num_threads(1)
     out = {}

@@ -3,7 +3,7 @@ the actor and a SAC learner, through `dac-launch robot:=`, free-running. Prints 
 episodes run on the stand-in robot by the bridge, true return) and the bridge's statistics line (transitions,
 stale, late, dropped, resets, answer latency).
 
-    source scripts/env.sh && python benchmarks/bench_robot.py [--steps 8000] [--out runs/bench_robot]
+    source scripts/env.sh && python benchmarks/speed/bench_robot.py [--steps 8000] [--out runs/bench_robot]
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "dac_ros" / "robot" / "configs" / "standin_inverted_pendulum.yaml"
 
 

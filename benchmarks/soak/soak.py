@@ -22,8 +22,8 @@ resumes from its checkpoints when run again (the dds phase through the launcher'
 bit-identical to inproc, which summary.json says). Small networks by default so that 200k steps fit on one
 core of a shared machine:
 
-    .venv/bin/python benchmarks/soak.py --steps 200000 --out benchmarks/results/soak
-    .venv/bin/python benchmarks/soak.py --steps 3000 --out /tmp/soak_small      # an end-to-end check
+    .venv/bin/python benchmarks/soak/soak.py --steps 200000 --out benchmarks/results/soak
+    .venv/bin/python benchmarks/soak/soak.py --steps 3000 --out /tmp/soak_small      # an end-to-end check
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 DOMAIN_LOCKS = Path(tempfile.gettempdir()) / "dac_ros_domains"  # shared with tests/conftest.py and dac-launch
 PHASES = ("dds", "inproc", "kill")

@@ -12,7 +12,7 @@ the sum of each reward term the environment reports in `info` (`reward_forward`,
 distance travelled along x, and the mean squared action.
 
 Usage:
-    .venv/bin/python benchmarks/diagnose_rollout.py --checkpoint study_state/Ant-v5/gail_s0/ckpt \
+    .venv/bin/python benchmarks/diagnostics/diagnose_rollout.py --checkpoint study_state/Ant-v5/gail_s0/ckpt \
         [--checkpoint ...] [--episodes 5] [--label NAME ...]
 Last line: one JSON object (per checkpoint label: the means above and the per-episode values).
 """
@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 
 def restore(path: str):

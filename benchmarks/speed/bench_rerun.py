@@ -8,7 +8,7 @@ the logged trainer's wall time). The logger runs at its defaults (learner scalar
 every step of one evaluation episode per round and of one training episode in 20) and is the logged
 trainer's hook (`InProcessTrainer(run, hooks=[logger])`), so it also draws the sim side.
 
-    python benchmarks/bench_rerun.py [--task Hopper-v5] [--algorithm sac] [--steps 2500] [--sink rrd]
+    python benchmarks/speed/bench_rerun.py [--task Hopper-v5] [--algorithm sac] [--steps 2500] [--sink rrd]
 
 Prints a table and ends with one JSON line.
 """
@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 
