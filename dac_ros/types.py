@@ -11,6 +11,22 @@ if TYPE_CHECKING:  # torch only for annotations: tools that read bags need not i
     import torch
 
 
+class Header(NamedTuple):
+    """The library twin of std_msgs/Header: when (and where) a message's data was taken."""
+
+    stamp_ns: int = 0
+    """Nanoseconds: the robot's stamp (ROS time) on the robot path, the simulated time in the sim; 0 for none."""
+    frame_id: str = ""
+
+
+NO_HEADER = Header()
+
+
+def stamp_ns(seconds: float) -> int:
+    """A stamp in seconds as integer nanoseconds (Header.stamp_ns)."""
+    return int(round(seconds * 1e9))
+
+
 @dataclass
 class Transition:
     """One environment step (the library twin of dac_msgs/Transition)."""
@@ -30,6 +46,9 @@ class Transition:
     next_obs: np.ndarray
     terminated: bool
     truncated: bool
+    header: Header = NO_HEADER
+    """Stamp of s_t: the robot's observation stamp, or the sim's simulated time; NO_HEADER in bags recorded before
+    the header."""
 
 
 TRANSITION_WIRE: tuple[tuple[str, str], ...] = (
@@ -46,11 +65,17 @@ TRANSITION_WIRE: tuple[tuple[str, str], ...] = (
     ("next_obs", "float32[]"),
     ("terminated", "bool"),
     ("truncated", "bool"),
+    ("header", "std_msgs/Header"),
 )
 """The one wire table of Transition: (field, ROS type) in msgs/msg/Transition.msg order. The ROS conversion
 (dac_ros.ros.convert), the CDR codec of the bags (dac_ros.bags.cdr, schema.TRANSITION_FIELDS) and the sim's JSON log
 (dac_ros.link.store) are derived from it; a new field is this table, the dataclass above, the .msg and the code
-that fills it (tests/test_wire.py checks the four agree)."""
+that fills it (tests/test_wire.py checks the four agree). The header is the last field (of the dataclass, which
+gives it a default, and of the .msg): the fields before it keep the CDR offsets of the bags recorded without it, and
+`seq` stays the message's first field."""
+
+TRANSITION_WIRE_NO_HEADER = TRANSITION_WIRE[:-1]
+"""dac_msgs/Transition as recorded before the header (the shipped bags/*/): the same fields without it."""
 
 
 class Batch(NamedTuple):

@@ -20,11 +20,13 @@ import yaml
 from dac_ros import bags
 from dac_ros.ros import bag_cli
 from dac_ros.run.demos import DemonstrationError, load_demonstrations
-from dac_ros.types import Transition
+from dac_ros.types import NO_HEADER, Header, Transition
 
 ROOT = Path(__file__).resolve().parent.parent
 TASK = "InvertedPendulum-v5"  # obs 4, action 1
 SHIPPED = sorted(p.parent for p in (ROOT / "bags").glob("*/metadata.yaml"))
+SHIPPED_LEGACY = "RIHS01_582f69a8b439090309ef689e28ef201c5ae5b548a59f1e23793d6a02f585da79"
+"""The definition the shipped bags/*/ were recorded with (`uint64 episode_id`, no header)."""
 HUMANOID_TRAJECTORIES = 25  # not the paper's 240: ~1.06 MiB per 1000 steps, 240 would be ~250 MiB (bags/README.md)
 
 
@@ -56,10 +58,19 @@ def synthetic_transitions(
                     rng.standard_normal(obs_dim).astype(np.float32),
                     terminated,
                     last and not terminated,
+                    Header(1_700_000_000 * 10**9 + seq * 20_000_000 + 7, "base" if seq % 2 else ""),
                 )
             )
             seq += 1
     return out
+
+
+def fields_of(t: Transition, **changes) -> dict:
+    """`t` as the dict of its message's fields mcap_ros2's and rosbags' encoders take (the header nested)."""
+    sec, nanosec = divmod(t.header.stamp_ns, 10**9)
+    d = {**t.__dict__, "obs": t.obs.tolist(), "action": t.action.tolist(), "next_obs": t.next_obs.tolist()}
+    d["header"] = {"stamp": {"sec": sec, "nanosec": nanosec}, "frame_id": t.header.frame_id}
+    return {**d, **changes}
 
 
 def assert_same_transitions(got: list[Transition], want: list[Transition]) -> None:
@@ -74,6 +85,7 @@ def assert_same_transitions(got: list[Transition], want: list[Transition]) -> No
             assert a.dtype == np.float32 and a.tobytes() == b.astype(np.float32).tobytes(), name
         for name in ("reward", "true_reward"):
             assert f32.pack(getattr(g, name)) == f32.pack(getattr(w, name)), name
+        assert g.header == w.header
 
 
 @pytest.fixture
@@ -137,8 +149,8 @@ def mcap_ros2_codec(type_name: str, text: str):
 
 
 def test_codec_is_byte_identical_to_mcap_ros2():
-    text = (ROOT / "msgs" / "msg" / "Transition.msg").read_text()
-    assert bags.msg_fields(text) == bags.TRANSITION_FIELDS
+    text = bags.message_definition(bags.TRANSITION_TYPE)  # with std_msgs/Header and builtin_interfaces/Time
+    assert bags.msg_fields(text) == bags.TRANSITION_FIELDS and "\nMSG: std_msgs/Header\n" in text
     encode, decode = mcap_ros2_codec(bags.TRANSITION_TYPE, text)
     ts = synthetic_transitions(lengths=(4,), actor_id="", obs_dim=3, act_dim=2) + synthetic_transitions(
         lengths=(2,), actor_id="abcdefg", obs_dim=11, act_dim=3
@@ -146,28 +158,28 @@ def test_codec_is_byte_identical_to_mcap_ros2():
     ts[1].episode_id, ts[2].episode_id = -1, -(2**63)  # int64: an evaluation episode's -1, the extreme
     for t in ts:
         ours = bags.encode_transition(t)
-        theirs = encode(
-            {**t.__dict__, "obs": t.obs.tolist(), "action": t.action.tolist(), "next_obs": t.next_obs.tolist()}
-        )
+        theirs = encode(fields_of(t))
         assert ours == theirs
         assert_same_transitions([bags.decode_transition(theirs)], [t])
         m = decode(ours)
         assert np.float32(m.next_obs).tobytes() == t.next_obs.tobytes() and m.truncated == t.truncated
         assert m.episode_id == t.episode_id
+        assert (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.header.frame_id) == t.header
 
 
 def test_encode_message_is_mcap_ros2s_encoder():
-    text = (ROOT / "msgs" / "msg" / "Transition.msg").read_text()
+    text = bags.message_definition(bags.TRANSITION_TYPE)
     t = synthetic_transitions(lengths=(1,), obs_dim=5, act_dim=2)[0]
     t.episode_id = -1
-    fields = {**t.__dict__, "obs": t.obs.tolist(), "action": t.action.tolist(), "next_obs": t.next_obs.tolist()}
-    assert bags.encode_message(bags.TRANSITION_TYPE, text, fields) == bags.encode_transition(t)
+    assert bags.encode_message(bags.TRANSITION_TYPE, text, fields_of(t)) == bags.encode_transition(t)
 
 
-def legacy_bag(path: Path, transitions_bytes: list[bytes], type_hash: str | None = None) -> Path:
-    """A bag as the previous dac_ros wrote it: the legacy Transition definition (`uint64 episode_id`) with its
-    type hash (or `type_hash`) in the channel metadata and metadata.yaml."""
-    ((legacy_hash, text),) = bags.LEGACY_TRANSITION_DEFINITIONS.items()
+def legacy_bag(
+    path: Path, transitions_bytes: list[bytes], type_hash: str | None = None, legacy: str = SHIPPED_LEGACY
+) -> Path:
+    """A bag as an earlier dac_ros wrote it: the legacy Transition definition `legacy` (default the shipped bags'
+    `uint64 episode_id`, no header) with its type hash (or `type_hash`) in the channel metadata and metadata.yaml."""
+    legacy_hash, text = legacy, bags.LEGACY_TRANSITION_DEFINITIONS[legacy]
     with bags.BagWriter(path) as w:
         w.add_topic(
             bags.DEMO_TOPIC,
@@ -189,29 +201,50 @@ def test_decode_rejects_malformed_cdr(demo_bag):
 
 
 def test_legacy_transition_definition_reads_episode_id_as_int64(tmp_path):
-    """Bags written with the previous definition (`uint64 episode_id`, bags/*/) still read: same CDR layout,
-    the 8 bytes read as int64, so a -1 that a uint64 writer stored as 2**64 - 1 reads as -1."""
-    ((legacy_hash, text),) = bags.LEGACY_TRANSITION_DEFINITIONS.items()
-    assert bags.msg_fields(text) == [("uint64", n) if n == "episode_id" else (t, n) for t, n in bags.TRANSITION_FIELDS]
-    assert legacy_hash != bags.type_description_hash(bags.TRANSITION_TYPE)
+    """Bags written with the shipped bags' definition (`uint64 episode_id`, no header, bags/*/) still read: the
+    layout without the header, the 8 bytes read as int64, so a -1 that a uint64 writer stored as 2**64 - 1 reads as
+    -1; each Transition has NO_HEADER."""
+    text = bags.LEGACY_TRANSITION_DEFINITIONS[SHIPPED_LEGACY]
+    no_header = [(t, n) for t, n in bags.TRANSITION_FIELDS if n != "header"]
+    assert bags.msg_fields(text) == [("uint64", n) if n == "episode_id" else (t, n) for t, n in no_header]
+    assert SHIPPED_LEGACY != bags.type_description_hash(bags.TRANSITION_TYPE)
     ts = synthetic_transitions()
-    old = legacy_bag(tmp_path / "old", [bags.encode_transition(t) for t in ts])
-    assert_same_transitions(bags.read_transitions(old), ts)
+    unstamped = [Transition(**{**t.__dict__, "header": NO_HEADER}) for t in ts]
+    old = legacy_bag(tmp_path / "old", [bags.encode_transition(t, header=False) for t in ts])
+    assert_same_transitions(bags.read_transitions(old), unstamped)
     assert bags.read_demonstrations(tmp_path / "old", task=TASK).n_trajectories == 3
-    assert bags.read_transitions(legacy_bag(tmp_path / "nohash", [bags.encode_transition(ts[0])], type_hash=""))
+    one = [bags.encode_transition(ts[0], header=False)]
+    assert bags.read_transitions(legacy_bag(tmp_path / "nohash", one, type_hash=""))
     encode_u64, _ = mcap_ros2_codec(bags.TRANSITION_TYPE, text)
-    t = ts[0]
-    data = encode_u64(
-        {
-            **t.__dict__,
-            "episode_id": 2**64 - 1,
-            "obs": t.obs.tolist(),
-            "action": t.action.tolist(),
-            "next_obs": t.next_obs.tolist(),
-        }
-    )
+    data = encode_u64({k: v for k, v in fields_of(ts[0], episode_id=2**64 - 1).items() if k != "header"})
     (got,) = bags.read_transitions(legacy_bag(tmp_path / "minus1", [data]))
-    assert got.episode_id == -1
+    assert got.episode_id == -1 and got.header == NO_HEADER
+
+
+def test_both_layouts_read_and_the_schema_says_which(tmp_path):
+    """The layout without the header (either legacy definition) and the current one with it, each read by what
+    the bag's schema text says; read the other way, a bag's bytes do not decode (one error naming the message)."""
+    ts = synthetic_transitions()
+    assert len(bags.LEGACY_TRANSITION_DEFINITIONS) == 2
+    for legacy, text in bags.LEGACY_TRANSITION_DEFINITIONS.items():
+        assert not bags.transition_has_header(text, "ros2msg") and "Header" not in text
+        old = legacy_bag(tmp_path / legacy[7:15], [bags.encode_transition(t, header=False) for t in ts], legacy=legacy)
+        assert [t.header for t in bags.read_transitions(old)] == [NO_HEADER] * len(ts)
+        info = bags.bag_info(old)["demonstrations"]
+        assert info["header"] is False and info["stamped"] == 0
+    assert bags.transition_has_header(bags.message_definition(bags.TRANSITION_TYPE), "ros2msg")
+    new = bags.write_demonstration_bag(tmp_path / "new", ts, {})
+    assert [t.header for t in bags.read_transitions(new)] == [t.header for t in ts]
+    stamped_as_legacy = legacy_bag(tmp_path / "mixed", [bags.encode_transition(t) for t in ts])
+    got = bags.read_transitions(stamped_as_legacy)  # trailing header bytes are not part of the legacy layout
+    assert [t.header for t in got] == [NO_HEADER] * len(ts)
+    raw = raw_bag(
+        tmp_path / "unstamped_as_current",
+        [bags.encode_transition(t, header=False) for t in ts],
+        definition=bags.message_definition(bags.TRANSITION_TYPE),
+    )
+    with pytest.raises(bags.CorruptBagError, match="Transition 0 .* does not decode: CDR data of .* ends inside"):
+        bags.read_transitions(raw)
 
 
 def test_shipped_bags_carry_a_known_transition_definition():
@@ -219,7 +252,7 @@ def test_shipped_bags_carry_a_known_transition_definition():
     from mcap.reader import make_reader
 
     known = {
-        bags.type_description_hash(bags.TRANSITION_TYPE): (ROOT / "msgs" / "msg" / "Transition.msg").read_text(),
+        bags.type_description_hash(bags.TRANSITION_TYPE): bags.message_definition(bags.TRANSITION_TYPE),
         **bags.LEGACY_TRANSITION_DEFINITIONS,
     }
     for bag in SHIPPED:
@@ -286,7 +319,8 @@ def test_mcap_layout_as_rosbag2_writes_it(demo_bag):
         (schema,) = summary.schemas.values()
         (channel,) = summary.channels.values()
         assert (schema.name, schema.encoding) == (bags.TRANSITION_TYPE, "ros2msg")
-        assert schema.data.decode() == (ROOT / "msgs" / "msg" / "Transition.msg").read_text()
+        assert schema.data.decode() == bags.message_definition(bags.TRANSITION_TYPE)
+        assert schema.data.decode().startswith((ROOT / "msgs" / "msg" / "Transition.msg").read_text())
         assert channel.message_encoding == "cdr"
         qos = yaml.safe_load(channel.metadata["offered_qos_profiles"])
         assert (qos[0]["reliability"], qos[0]["history"], qos[0]["depth"]) == ("reliable", "keep_last", len(ts))
@@ -398,11 +432,14 @@ def test_reads_a_bag_written_by_rosbags(tmp_path):
 
     store = rosbags_typestore()
     Msg = store.types[bags.TRANSITION_TYPE]
+    Header_, Time_ = store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
     ts = synthetic_transitions()
     with Writer(tmp_path / "theirs", version=9, storage_plugin=StoragePlugin.MCAP) as w:
         conn = w.add_connection(bags.DEMO_TOPIC, bags.TRANSITION_TYPE, typestore=store)
         for i, t in enumerate(ts):
-            w.write(conn, 1000 + i, store.serialize_cdr(Msg(**t.__dict__), bags.TRANSITION_TYPE))
+            sec, nanosec = divmod(t.header.stamp_ns, 10**9)
+            header = Header_(stamp=Time_(sec=sec, nanosec=nanosec), frame_id=t.header.frame_id)
+            w.write(conn, 1000 + i, store.serialize_cdr(Msg(**{**t.__dict__, "header": header}), bags.TRANSITION_TYPE))
     assert_same_transitions(bags.read_transitions(tmp_path / "theirs"), ts)
     assert bags.bag_info(tmp_path / "theirs")["demonstrations"]["complete_trajectories"] == 3
 
@@ -424,6 +461,11 @@ def test_bag_info_and_cli_info(demo_bag, capsys):
     out = capsys.readouterr().out
     assert "Topic: /dac/demonstrations | Type: dac_msgs/msg/Transition | Count: 16" in out
     assert "Table 1 reference 1000.0" in out and "expert_seed: 7" in out
+    assert (d["header"], d["stamped"], d["frame_ids"]) == (True, 16, ["", "base"])
+    assert "Stamps:          1700000000.000000007 .. 1700000000.300000007 (0.300 s; 16 of 16 stamped; " in out
+    assert bag_cli.main(["info", str(SHIPPED[0])]) == 0  # recorded before the header
+    out = capsys.readouterr().out
+    assert "Stamps:          none (recorded before dac_msgs/Transition carried a std_msgs/Header)" in out
 
 
 # ---- bad bags: each raises its documented error; info and play exit 1 with the message ---------------------
@@ -483,16 +525,16 @@ def _old_definition(tmp_path, demo):
 def _legacy_other_hash(tmp_path, demo):
     return legacy_bag(
         tmp_path / "legacyhash",
-        [bags.encode_transition(t) for t in demo_bag_transitions()],
+        [bags.encode_transition(t, header=False) for t in demo_bag_transitions()],
         type_hash="RIHS01_" + "0" * 64,
     )
 
 
 def _legacy_changed(tmp_path, demo):
-    (text,) = bags.LEGACY_TRANSITION_DEFINITIONS.values()
+    text = bags.LEGACY_TRANSITION_DEFINITIONS[SHIPPED_LEGACY]
     return raw_bag(
         tmp_path / "legacychanged",
-        [bags.encode_transition(t) for t in demo_bag_transitions()],
+        [bags.encode_transition(t, header=False) for t in demo_bag_transitions()],
         definition=text.replace("uint32 step", "uint64 step"),
     )
 

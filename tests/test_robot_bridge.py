@@ -353,3 +353,24 @@ def test_bridge_is_a_link_sender_and_resends_on_nack():
     assert [t.seq for t in rig.bridge.sender.burst()] == [2, 3, 4]
     rig.bridge.sender.on_ack(1, 5, 4, -1, nack=False, done=False, stepping=True)
     assert not rig.bridge.sender.log  # durable up to 4: forgotten
+
+
+def test_requests_and_transitions_carry_the_observations_stamp():
+    """The header of each request and of the transition from it is the stamp of its observation (the robot's
+    JointState stamp, not the time the bridge received it or ticked), in nanoseconds."""
+    from dac_ros.types import Header
+
+    rig = Rig()
+    stamps = [100.25, 100.27, 100.29]
+    requests = []
+    for s in stamps:
+        rig.bridge.on_learner()
+        rig.t = s + 0.003  # received 3 ms after it was taken
+        rig.sense(stamp=s)
+        rig.t += 0.004  # the tick, within max_age
+        out = rig.take(rig.bridge.tick())
+        requests.append(out.request)
+        rig.t += 0.001
+        rig.take(rig.bridge.on_action(out.request.seq, [0.5], 3))
+    assert [r.header for r in requests] == [Header(round(s * 1e9)) for s in stamps]
+    assert [t.header for t in rig.transitions] == [Header(round(s * 1e9)) for s in stamps[:2]]

@@ -129,6 +129,10 @@ def test_import_aligns_at_the_bridge_rate_and_reports_what_it_dropped(recorded):
         assert sum(t.reward for t in traj) == pytest.approx(sum(t.true_reward for t in traj))
         assert all(t.reward == 0.0 for t in traj[:-1] if (t.step + 1) % 10)  # paid every 10 steps and at the end
     assert report.transitions == len(ts) == 200 - sum(d.values())
+    # each transition stamped with its tick t_k = t_0 + k / rate_hz, on the bag's clock, in order
+    ticks = [(t.header.stamp_ns - ts[0].header.stamp_ns) / 20e6 for t in ts]
+    assert ts[0].header.stamp_ns >= 10**12 and ticks == [round(k) for k in ticks] and ticks == sorted(set(ticks))
+    assert report.stamps == (ts[0].header.stamp_ns * 1e-9, ts[-1].header.stamp_ns * 1e-9)
 
 
 def test_dac_bag_import_cli(recorded, tmp_path):
@@ -144,9 +148,11 @@ def test_dac_bag_import_cli(recorded, tmp_path):
     assert run.returncode == 0, run.stderr
     lines = run.stdout.splitlines()
     assert lines[0].startswith("import: 200 ticks at the bridge's rate -> ") and "in 4 trajectories" in lines[0]
-    assert lines[2].startswith("import: dropped: ") and "during an e-stop" in lines[2]
+    assert lines[2].startswith("import: stamps: 1000.") and "s of the bag's clock)" in lines[2]
+    assert lines[3].startswith("import: dropped: ") and "during an e-stop" in lines[3]
     assert lines[-1].startswith(f"import: wrote {out} (")
     demos = read_demonstrations(out, task="InvertedPendulum-v5")
+    assert [t.header for t in read_transitions(out)][0].stamp_ns // 10**9 == 1000  # the stamps are in the bag
     assert demos.n_trajectories == 4 and demos.obs.shape[1] == 4 and demos.actions.shape[1] == 1
     assert len(read_transitions(out)) == len(demos)
 

@@ -12,7 +12,7 @@ import pytest
 from dac_ros.bags import TRANSITION_FIELDS, msg_fields
 from dac_ros.bags.cdr import decode_transition, encode_transition
 from dac_ros.link.store import transition_from_json, transition_to_json
-from dac_ros.types import TRANSITION_WIRE, Transition
+from dac_ros.types import NO_HEADER, TRANSITION_WIRE, Header, Transition
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -33,6 +33,7 @@ def sample() -> Transition:
         rng.normal(size=11).astype(np.float32),
         True,
         False,
+        Header(1_766_000_000 * 10**9 + 123_456_789, "base_link"),
     )
 
 
@@ -56,10 +57,18 @@ def test_cdr_and_json_round_trips_are_exact_and_malformed_cdr_is_one_error():
     assert same(transition_from_json(transition_to_json(t)), t)
     with pytest.raises(ValueError, match="ends inside a field"):
         decode_transition(data[:-5])
-    bad = bytearray(data)
+    old = encode_transition(t, header=False)  # the layout recorded before the header: the same bytes, less it
+    assert data.startswith(old) and len(data) == len(old) + (-(len(old) - 4) % 4) + 8 + 4 + len("base_link") + 1
+    assert same(decode_transition(old, header=False), dataclasses.replace(t, header=NO_HEADER))
+    with pytest.raises(ValueError, match="ends inside a field"):
+        decode_transition(old)  # read as the current layout, the header is missing
+    bad = bytearray(old)
     bad[-1] = 7  # truncated's byte
     with pytest.raises(ValueError, match="not 0 or 1"):
-        decode_transition(bytes(bad))
+        decode_transition(bytes(bad), header=False)
+    # a sim log written before the header resumes, its transitions without one
+    logged = {k: v for k, v in transition_to_json(t).items() if k != "header"}
+    assert transition_from_json(logged).header == NO_HEADER
 
 
 def test_ros_conversion_round_trip_and_cdr_equals_the_ros_serialisation():
@@ -76,3 +85,25 @@ def test_ros_conversion_round_trip_and_cdr_equals_the_ros_serialisation():
     assert same(
         msg_to_transition(rclpy_serialization.deserialize_message(encode_transition(t), dac_msgs.Transition)), t
     )
+
+
+def test_the_sim_stamps_its_simulated_time_and_the_answer_carries_the_observations_header():
+    """SimLoop's requests and transitions carry the simulated time of the training steps before them (env_step x
+    dt); an Observation's header goes into its Action, and both survive the ROS conversion."""
+    pytest.importorskip("dac_msgs")
+    from dac_ros.ros.convert import action_msg, msg_to_header, msg_to_request, request_to_msg
+    from dac_ros.run.simloop import SimLoop
+
+    loop = SimLoop("InvertedPendulum-v5", seed=1, total_steps=30, warmup_steps=30, eval_interval=0, eval_episodes=0)
+    assert loop.dt == pytest.approx(0.04)  # frame_skip 2 x 0.02 s
+    stamps = []
+    for k in range(30):
+        req = loop.request()
+        assert req.header == Header(round(k * loop.dt * 1e9))
+        obs = request_to_msg(req, "actor0")
+        assert msg_to_request(obs).header == req.header
+        assert msg_to_header(action_msg(obs, "actor0", np.zeros(1, np.float32), 0).header) == req.header
+        out = loop.feed(np.zeros(1, np.float32))
+        assert out.transition.header == req.header
+        stamps.append(out.transition.header.stamp_ns)
+    assert stamps == sorted(set(stamps)) and stamps[-1] == round(29 * loop.dt * 1e9)

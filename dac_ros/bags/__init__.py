@@ -48,6 +48,7 @@ from dac_ros.bags.schema import (
     message_definition,
     msg_fields,
     transition_definition_problem,
+    transition_has_header,
     type_description_hash,
 )
 from dac_ros.bags.transitions import read_demonstrations, read_transitions
@@ -95,6 +96,7 @@ __all__ = [
     "read_transitions",
     "table1_reference",
     "transition_definition_problem",
+    "transition_has_header",
     "transition_seq",
     "type_description_hash",
     "validate_transitions",

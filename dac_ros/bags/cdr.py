@@ -17,9 +17,10 @@ from mcap.writer import CompressionType
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer as Ros2Writer
 
-from dac_ros.types import TRANSITION_WIRE, Transition
+from dac_ros.types import NO_HEADER, TRANSITION_WIRE, TRANSITION_WIRE_NO_HEADER, Header, Transition
 
 _U32, _U64, _I64 = struct.Struct("<I"), struct.Struct("<Q"), struct.Struct("<q")
+_TIME = struct.Struct("<iI")  # builtin_interfaces/Time: int32 sec, uint32 nanosec
 _F32 = struct.Struct("<f")
 _CDR_LE = b"\x00\x01\x00\x00"
 
@@ -61,6 +62,13 @@ def _write_f32(w: _CdrOut, v: float) -> None:
     w.buf += _F32.pack(v)
 
 
+def _write_header(w: _CdrOut, h: Header) -> None:
+    """std_msgs/Header: builtin_interfaces/Time stamp (int32 sec, uint32 nanosec), string frame_id."""
+    w._align(4)
+    w.buf += _TIME.pack(*divmod(int(h.stamp_ns), 10**9))
+    w.string(h.frame_id)
+
+
 _WRITERS: dict[str, Callable[[_CdrOut, Any], None]] = {
     "uint64": _CdrOut.u64,
     "int64": _CdrOut.i64,
@@ -69,14 +77,16 @@ _WRITERS: dict[str, Callable[[_CdrOut, Any], None]] = {
     "float32[]": _CdrOut.f32_array,
     "float32": _write_f32,
     "bool": lambda w, v: w.buf.append(bool(v)),
+    "std_msgs/Header": _write_header,
 }
 
 
-def encode_transition(t: Transition) -> bytes:
+def encode_transition(t: Transition, header: bool = True) -> bytes:
     """CDR bytes of dac_msgs/Transition `t` (byte for byte what mcap_ros2's encoder writes), field by field from the
-    wire table (types.TRANSITION_WIRE)."""
+    wire table (types.TRANSITION_WIRE); `header=False`: the layout recorded before the header (for tests of the
+    reading of old bags)."""
     w = _CdrOut()
-    for name, kind in TRANSITION_WIRE:
+    for name, kind in TRANSITION_WIRE if header else TRANSITION_WIRE_NO_HEADER:
         _WRITERS[kind](w, getattr(t, name))
     return bytes(w.buf)
 
@@ -99,6 +109,8 @@ def _read_string(data: bytes, o: int) -> tuple[str, int]:
     (n,) = _U32.unpack_from(data, o)
     if o + 4 + n > len(data):
         raise IndexError("string runs past the end")
+    if n and data[o + 3 + n] != 0:
+        raise ValueError("a string without its terminating NUL")
     return (bytes(data[o + 4 : o + 3 + n]).decode() if n else ""), o + 4 + n
 
 
@@ -117,6 +129,13 @@ def _read_bool(data: bytes, o: int) -> tuple[bool, int]:
     return bool(b), o + 1
 
 
+def _read_header(data: bytes, o: int) -> tuple[Header, int]:
+    o += -(o - 4) % 4
+    sec, nanosec = _TIME.unpack_from(data, o)
+    frame_id, o = _read_string(data, o + _TIME.size)
+    return Header(sec * 10**9 + nanosec, frame_id), o
+
+
 _READERS: dict[str, Callable[[bytes, int], tuple[Any, int]]] = {
     "uint64": _read_scalar(_U64, 8),
     "int64": _read_scalar(_I64, 8),
@@ -125,25 +144,33 @@ _READERS: dict[str, Callable[[bytes, int], tuple[Any, int]]] = {
     "string": _read_string,
     "float32[]": _read_f32_array,
     "bool": _read_bool,
+    "std_msgs/Header": _read_header,
 }
 _TRANSITION_READERS = tuple((name, _READERS[kind]) for name, kind in TRANSITION_WIRE)
+_NO_HEADER_READERS = tuple((name, _READERS[kind]) for name, kind in TRANSITION_WIRE_NO_HEADER)
 
 
-def decode_transition(data: bytes) -> Transition:
+def decode_transition(data: bytes, header: bool = True) -> Transition:
     """A Transition from its CDR bytes (float arrays as float32, bit for bit); ValueError when malformed.
 
     Plain CDR, little endian: alignment is relative to the byte after the 4-byte encapsulation header. The fields
-    are read in the wire table's order (types.TRANSITION_WIRE), one reader per ROS type."""
+    are read in the wire table's order (types.TRANSITION_WIRE), one reader per ROS type. `header=False`: the layout
+    recorded before the header (TRANSITION_WIRE_NO_HEADER, the shipped bags), whose Transition has NO_HEADER; which
+    layout a bag holds its schema says (schema.transition_layout)."""
     if data[:2] != b"\x00\x01":
         raise ValueError(f"not little-endian CDR (encapsulation {bytes(data[:4]).hex()})")
-    values, o = {}, 4
+    values: dict[str, Any] = {}
+    o = 4
+    name = ""
     try:
-        for name, read in _TRANSITION_READERS:
+        for name, read in _TRANSITION_READERS if header else _NO_HEADER_READERS:
             values[name], o = read(data, o)
     except (struct.error, IndexError) as e:
         raise ValueError(f"CDR data of {len(data)} bytes ends inside a field ({e})") from None
     except ValueError as e:
         raise ValueError(f"field {name}: {e}") from None
+    if not header:
+        values["header"] = NO_HEADER
     return Transition(**values)
 
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from dac_ros.bags.layout import DEMO_TOPIC, TRANSITION_TYPE
 from dac_ros.bags.reader import _decoded, _iter_raw, _open, _require_messages
+from dac_ros.bags.schema import transition_has_header
 from dac_ros.bags.transitions import _transition_topic, _transitions
 from dac_ros.bags.validate import validate_transitions
 
@@ -58,8 +59,9 @@ def bag_info(path: str | os.PathLike) -> dict:
     if has_demos:
         transitions = _transitions(bag, validate=False)
         s = validate_transitions(transitions, str(bag.mcap_path))
-        ch, _ = _transition_topic(bag)
+        ch, schema = _transition_topic(bag)
         ref = table1_reference(s.task)
+        stamps = [t.header.stamp_ns for t in transitions]
         mean = s.mean_return
         info["demonstrations"] = {
             "topic": ch.topic,
@@ -73,6 +75,11 @@ def bag_info(path: str | os.PathLike) -> dict:
             "std_return": float(np.std(s.returns)) if s.returns else float("nan"),
             "table1_reference": ref,
             "difference_pct": (100.0 * (mean - ref) / abs(ref)) if ref and s.returns else None,
+            "header": transition_has_header(schema.data.decode(errors="replace"), schema.encoding),
+            "stamp_first_ns": min(stamps),
+            "stamp_last_ns": max(stamps),
+            "stamped": sum(1 for x in stamps if x),
+            "frame_ids": sorted({t.header.frame_id for t in transitions}),
         }
     others = {t.name for t in topics if t.type != TRANSITION_TYPE}
     if others:  # decode every other message once (mcap_ros2), so an undecodable bag fails here as well
@@ -117,6 +124,15 @@ def format_info(info: dict) -> str:
             f"Demonstrations:    {d['topic']}: {d['task']}, obs {d['obs_dim']} / action {d['act_dim']}, "
             f"{d['transitions']} transitions, {d['complete_trajectories']} complete trajectories"
         )
+        if not d["header"]:
+            lines.append("  Stamps:          none (recorded before dac_msgs/Transition carried a std_msgs/Header)")
+        else:
+            first, last = d["stamp_first_ns"], d["stamp_last_ns"]
+            frames = ", ".join(repr(f) for f in d["frame_ids"])
+            lines.append(
+                f"  Stamps:          {first // 10**9}.{first % 10**9:09d} .. {last // 10**9}.{last % 10**9:09d} "
+                f"({(last - first) / 1e9:.3f} s; {d['stamped']} of {d['transitions']} stamped; frame_id {frames})"
+            )
         lines.append(f"  {'#':>3} {'actor':<10} {'episode':>7} {'steps':>6} {'return':>11} {'delayed':>11}  end")
         for k, tr in enumerate(d["trajectories"]):
             lines.append(

@@ -137,27 +137,34 @@ def msg_fields(definition: str) -> list[tuple[str, str]]:
 TRANSITION_FIELDS = [(kind, name) for name, kind in TRANSITION_WIRE]
 """The fields dac_ros.bags.cdr reads and writes, in msgs/msg/Transition.msg order (checked on every read)."""
 
+_BODY_TEXT = (
+    "uint64 seq              # per-actor sequence number, starts at 0 and increases by one per message\n"
+    "string actor_id         # which actor/sim pair produced this step\n"
+    "{episode_id}\n"
+    "uint32 step             # step index inside the episode (0 = first action of the episode)\n"
+    "uint64 policy_version   # version of the policy weights that chose the action (0 = random warm-up)\n"
+    "string task             # task name, e.g. Hopper-v5\n"
+    "float32[] obs           # observation s_t\n"
+    "float32[] action        # action a_t in the environment's action space\n"
+    "float32 reward          # delayed (sparse) reward paid at this step; 0 inside a window\n"
+    "float32 true_reward     # undelayed environment reward (for reporting only; learners must not use it)\n"
+    "float32[] next_obs      # observation s_{{t+1}} (the true final observation on termination/truncation)\n"
+    "bool terminated         # s_{{t+1}} is terminal (no bootstrapping)\n"
+    "bool truncated          # the episode was cut by the time limit (bootstrapping allowed)\n"
+)
+_FIRST_LINE = "# One environment step as seen by the learner (also used for demonstrations on /dac/demonstrations).\n"
+
 LEGACY_TRANSITION_DEFINITIONS = {
-    "RIHS01_582f69a8b439090309ef689e28ef201c5ae5b548a59f1e23793d6a02f585da79": (
-        "# One environment step as seen by the learner (also used for demonstrations on /dac/demonstrations).\n"
-        "uint64 seq              # per-actor sequence number, starts at 0 and increases by one per message\n"
-        "string actor_id         # which actor/sim pair produced this step\n"
-        "uint64 episode_id       # per-actor episode counter\n"
-        "uint32 step             # step index inside the episode (0 = first action of the episode)\n"
-        "uint64 policy_version   # version of the policy weights that chose the action (0 = random warm-up)\n"
-        "string task             # task name, e.g. Hopper-v5\n"
-        "float32[] obs           # observation s_t\n"
-        "float32[] action        # action a_t in the environment's action space\n"
-        "float32 reward          # delayed (sparse) reward paid at this step; 0 inside a window\n"
-        "float32 true_reward     # undelayed environment reward (for reporting only; learners must not use it)\n"
-        "float32[] next_obs      # observation s_{t+1} (the true final observation on termination/truncation)\n"
-        "bool terminated         # s_{t+1} is terminal (no bootstrapping)\n"
-        "bool truncated          # the episode was cut by the time limit (bootstrapping allowed)\n"
-    ),
+    "RIHS01_582f69a8b439090309ef689e28ef201c5ae5b548a59f1e23793d6a02f585da79": _FIRST_LINE
+    + _BODY_TEXT.format(episode_id="uint64 episode_id       # per-actor episode counter"),
+    "RIHS01_b4bc72b4356efa25ee604af8c417b42934b3521c0da6f2b0c0b7b0e8ebb695ea": _FIRST_LINE
+    + _BODY_TEXT.format(episode_id="int64 episode_id        # per-actor episode counter"),
 }
-"""Earlier dac_msgs/Transition definitions whose bags still read, by RIHS01 type hash: the exact .msg text.
-RIHS01_582f...: `uint64 episode_id` (the shipped bags/*/ were written with it); the 8 bytes are read as
-int64, which is the same CDR size and alignment (docs/bags.md, "Reading")."""
+"""Earlier dac_msgs/Transition definitions whose bags still read, by RIHS01 type hash: the exact .msg text. Both
+are without the header (the codec reads them as types.TRANSITION_WIRE_NO_HEADER, each Transition with NO_HEADER).
+RIHS01_582f...: `uint64 episode_id` (the shipped bags/*/ were written with it); the 8 bytes are read as int64, which
+is the same CDR size and alignment. RIHS01_b4bc...: `int64 episode_id`, what this project wrote before the header
+(docs/bags.md, "Reading")."""
 
 
 def transition_definition_problem(definition: str, encoding: str, type_hash: str) -> str | None:
@@ -178,3 +185,9 @@ def transition_definition_problem(definition: str, encoding: str, type_hash: str
         f"missing: {', '.join(missing) or '-'}; extra: {', '.join(extra) or '-'}"
         f"{'' if missing or extra else '; fields in another order'}"
     )
+
+
+def transition_has_header(definition: str, encoding: str) -> bool:
+    """True when a bag's Transition schema (one transition_definition_problem accepts) is the current layout with
+    the std_msgs/Header; False for a legacy one recorded without it."""
+    return encoding == "ros2msg" and msg_fields(definition) == TRANSITION_FIELDS

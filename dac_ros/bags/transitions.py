@@ -1,5 +1,6 @@
 """The demonstrations of a bag: its dac_msgs/Transition topic (current or legacy definition, decoded by the
-flat codec), `read_transitions` and `read_demonstrations` (D_E, Section 3.2 of the paper)."""
+flat codec: with the std_msgs/Header, or without it for a bag recorded before it), `read_transitions`
+and `read_demonstrations` (D_E, Section 3.2 of the paper)."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from dac_ros.bags.errors import (
 )
 from dac_ros.bags.layout import DEMO_TOPIC, TRANSITION_TYPE
 from dac_ros.bags.reader import _Bag, _iter_raw, _open, _require_messages
-from dac_ros.bags.schema import transition_definition_problem
+from dac_ros.bags.schema import transition_definition_problem, transition_has_header
 from dac_ros.bags.validate import validate_transitions
 from dac_ros.types import Demonstrations, Transition
 
@@ -63,11 +64,12 @@ def read_transitions(path: str | os.PathLike, validate: bool = True) -> list[Tra
 
 def _transitions(bag: _Bag, validate: bool) -> list[Transition]:
     _require_messages(bag)
-    ch, _ = _transition_topic(bag)
+    ch, schema = _transition_topic(bag)
+    header = transition_has_header(schema.data.decode(errors="replace"), schema.encoding)
     out = []
     for _, _, log_time, data in _iter_raw(bag, {ch.topic}):
         try:
-            out.append(decode_transition(data))
+            out.append(decode_transition(data, header))
         except (ValueError, struct.error, UnicodeDecodeError) as e:
             raise CorruptBagError(
                 f"{bag.mcap_path}: Transition {len(out)} on {ch.topic} (log time {log_time}) does not decode: {e}"

@@ -6,7 +6,8 @@ reward and the episode end, handed to the delivery protocol (`dac_ros.link.Sende
 one more sender, its log re-sent when the learner asks). Then o_k goes to the actor (`Step.request`). Its answer
 (`on_action`) becomes the command at once, clipped and rate-limited; an answer later than `action.deadline`
 (`poll(now)`, called a few times per period) is dropped and the hold command goes out instead (counted `late`),
-and the transition records what was sent.
+and the transition records what was sent. The request and the transition carry the observation's stamp (the
+oldest stamp among the messages it was assembled from) in their header.
 
 Safety: an e-stop (`on_estop`), no message from the learner for `safety.learner_timeout` s, or no peers holds the
 robot (the hold command, every tick) and pauses collection: the step under way is dropped (counted), and once
@@ -36,7 +37,7 @@ from dac_ros.robot.config import RobotConfig
 from dac_ros.robot.safety import CommandLimiter
 from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord, evaluation_due
 from dac_ros.run.simloop import ActRequest
-from dac_ros.types import Transition
+from dac_ros.types import Header, Transition, stamp_ns
 
 LATENCIES_KEPT = 10_000
 
@@ -203,6 +204,9 @@ class Bridge:
         self.eval_version = 0
         """The newest policy version that acted in the running round (late steps act with the hold, version 0)."""
         self.waiting_for = ""
+        self.obs_stamp = 0.0
+        """The stamp of the observation assembled at this tick (its oldest source's): the header of its request
+        and of the transition from it."""
 
     # ---- inputs -------------------------------------------------------------------------------------------
     def on_joint_state(self, topic: str, names, position, velocity, effort, stamp: float) -> None:
@@ -377,6 +381,7 @@ class Bridge:
             self.drop("stale")
             out.command = self.limiter.hold()
             return out
+        self.obs_stamp = a.stamp
         if self.current is not None:
             if self.complete(self.current, a.obs, now, out):
                 return out
@@ -401,6 +406,7 @@ class Bridge:
             evaluation,
             not evaluation and self.env_step < self.warmup_steps,
             obs,
+            Header(stamp_ns(self.obs_stamp)),
         )
         self.request_seq += 1
         self.current = _Pending(req, now, now + self.cfg.action.deadline)
@@ -455,6 +461,7 @@ class Bridge:
                 next_obs,
                 terminated,
                 truncated,
+                cur.request.header,
             )
             self.transition_seq += 1
             self.env_step += 1

@@ -9,6 +9,7 @@ header stamp, else the time the bag logged it). Step k is (o_k, a_k, r_k, o_{k+1
 (t_k, t_{k+1}], else the one in effect before (counted `held`); r_k the latest reward at t_{k+1} (the bridge's rule,
 or the YAML's reward function); the end as the bridge decides it (end topic in the step, or the termination
 function), plus the time limit; the delayed reward of the run applied per episode (dac_ros.envs.DelayedReward).
+Each transition's header is stamped t_k, on the clock of the bag's stamps.
 
 Dropped, with the reason counted: a tick whose observation is older than max_age (stale), steps before the first
 command, steps after an episode's end until the robot is up again (its reset), steps during an e-stop, and the
@@ -25,7 +26,7 @@ import numpy as np
 from dac_ros.robot.assembly import Assembler
 from dac_ros.robot.bridge import RewardDelay
 from dac_ros.robot.config import RobotConfig
-from dac_ros.types import Transition
+from dac_ros.types import Header, Transition, stamp_ns
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 SOURCE_TYPES = {
@@ -53,6 +54,8 @@ class ImportReport:
     """Steps whose command is the one in effect from before the step (none logged in it)."""
     dropped: Counter = field(default_factory=Counter)
     returns: list[float] = field(default_factory=list)
+    stamps: tuple[float, float] | None = None
+    """The first and last transition's stamp (s), None for no transition."""
 
     def lines(self) -> list[str]:
         out = [
@@ -68,6 +71,9 @@ class ImportReport:
             f"commands: {self.transitions - self.held} logged within their step, {self.held} held from before; "
             f"{self.cut} trajectories cut short by a dropped step (their last step truncated)"
         )
+        if self.stamps is not None:
+            first, last = self.stamps
+            out.append(f"stamps: {first:.9f} .. {last:.9f} ({last - first:.3f} s of the bag's clock)")
         if self.dropped:
             out.append("dropped: " + ", ".join(f"{n} {why}" for why, n in self.dropped.most_common()))
         else:
@@ -272,6 +278,7 @@ def import_robot_bag(
                 next_obs,
                 terminated,
                 truncated,
+                Header(stamp_ns(t0)),
             )
         )
         report.held += int(held)
@@ -286,5 +293,7 @@ def import_robot_bag(
         report.dropped["the last tick (no next observation)"] += 1
     cut()
     report.transitions = len(transitions)
+    if transitions:
+        report.stamps = (transitions[0].header.stamp_ns * 1e-9, transitions[-1].header.stamp_ns * 1e-9)
     report.episodes = len(report.returns)
     return transitions, report

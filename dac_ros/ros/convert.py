@@ -8,12 +8,14 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
 from dac_msgs import msg as dac_msgs
+from std_msgs.msg import Header as HeaderMsg
 
 from dac_ros.ros.checks import Counters
 from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord
 from dac_ros.run.simloop import ActRequest
-from dac_ros.types import TRANSITION_WIRE, Transition
+from dac_ros.types import NO_HEADER, TRANSITION_WIRE, Header, Transition
 from dac_ros.weights import PolicyWeights
 
 
@@ -31,6 +33,17 @@ def np32(values) -> np.ndarray:
     return np.array(values, dtype=np.float32)
 
 
+# ---- std_msgs/Header --------------------------------------------------------------------------------
+def header_to_msg(h: Header) -> HeaderMsg:
+    """std_msgs/Header of `h` (stamp_ns split into builtin_interfaces/Time's sec and nanosec)."""
+    sec, nanosec = divmod(int(h.stamp_ns), 10**9)
+    return HeaderMsg(stamp=TimeMsg(sec=sec, nanosec=nanosec), frame_id=h.frame_id)
+
+
+def msg_to_header(m: HeaderMsg) -> Header:
+    return Header(int(m.stamp.sec) * 10**9 + int(m.stamp.nanosec), str(m.frame_id))
+
+
 # ---- Transition -------------------------------------------------------------------------------------
 _TO_MSG: dict[str, Callable[[Any], Any]] = {
     "float32[]": f32,
@@ -40,8 +53,9 @@ _TO_MSG: dict[str, Callable[[Any], Any]] = {
     "string": str,
     "float32": float,
     "bool": bool,
+    "std_msgs/Header": header_to_msg,
 }
-_FROM_MSG: dict[str, Callable[[Any], Any]] = {**_TO_MSG, "float32[]": np32}
+_FROM_MSG: dict[str, Callable[[Any], Any]] = {**_TO_MSG, "float32[]": np32, "std_msgs/Header": msg_to_header}
 
 
 def transition_to_msg(t: Transition) -> dac_msgs.Transition:
@@ -56,6 +70,7 @@ def msg_to_transition(m: dac_msgs.Transition) -> Transition:
 
 # ---- Observation / Action ---------------------------------------------------------------------------
 def request_to_msg(req: ActRequest, actor_id: str, min_policy_version: int = 0) -> dac_msgs.Observation:
+    """The Observation of `req`, its header from the request's stamp (the robot's or the sim's time)."""
     return dac_msgs.Observation(
         seq=int(req.seq),
         actor_id=actor_id,
@@ -66,15 +81,25 @@ def request_to_msg(req: ActRequest, actor_id: str, min_policy_version: int = 0) 
         evaluation=bool(req.evaluation),
         warmup=bool(req.warmup),
         obs=f32(req.obs),
+        header=header_to_msg(req.header),
     )
 
 
 def msg_to_request(m: dac_msgs.Observation) -> ActRequest:
-    return ActRequest(m.seq, m.episode_id, m.step, m.env_step, bool(m.evaluation), bool(m.warmup), np32(m.obs))
+    return ActRequest(
+        m.seq,
+        m.episode_id,
+        m.step,
+        m.env_step,
+        bool(m.evaluation),
+        bool(m.warmup),
+        np32(m.obs),
+        msg_to_header(m.header),
+    )
 
 
 def action_msg(obs: dac_msgs.Observation, actor_id: str, action: np.ndarray, policy_version: int) -> dac_msgs.Action:
-    """The Action answering `obs`."""
+    """The Action answering `obs` (with its header: the answer says which observation, taken when, it acts on)."""
     return dac_msgs.Action(
         seq=obs.seq,
         actor_id=actor_id,
@@ -82,6 +107,7 @@ def action_msg(obs: dac_msgs.Observation, actor_id: str, action: np.ndarray, pol
         policy_version=int(policy_version),
         deterministic=bool(obs.evaluation),
         action=f32(action),
+        header=obs.header,
     )
 
 
@@ -257,6 +283,8 @@ def transitions_to_batch(ms: list[dac_msgs.Transition]) -> dac_msgs.TransitionBa
         values = [getattr(m, name) for m in ms]
         if kind == "string":
             cols[name] = values[0] if values else ""
+        elif kind == "std_msgs/Header":
+            cols[name] = values
         elif kind == "bool":
             cols[name] = [bool(v) for v in values]
         elif kind == "float32[]":
@@ -271,17 +299,24 @@ def transitions_to_batch(ms: list[dac_msgs.Transition]) -> dac_msgs.TransitionBa
 class BatchColumns:
     """The columns of a received TransitionBatch as numpy arrays (one buffer view each, no per-row Python):
     `n` rows; `strings[name]`; `cols[name]` of shape (n,) or, for a float32[] field, (n, width), with `ragged` the
-    float32[] fields whose length is no multiple of n (their rows are unknown: every row is then invalid)."""
+    float32[] fields whose length is no multiple of n (their rows are unknown: every row is then invalid);
+    `headers[name]` the rows' Headers (NO_HEADER for each row when the column is empty or ragged)."""
 
     def __init__(self, m: dac_msgs.TransitionBatch):
         self.n = n = len(m.seq)
         self.strings: dict[str, str] = {}
         self.cols: dict[str, np.ndarray] = {}
         self.ragged: list[str] = []
+        self.headers: dict[str, list[Header]] = {}
         for name, kind in TRANSITION_WIRE:
             v = getattr(m, name)
             if kind == "string":
                 self.strings[name] = v
+                continue
+            if kind == "std_msgs/Header":
+                if len(v) not in (0, n):
+                    self.ragged.append(name)
+                self.headers[name] = [msg_to_header(h) for h in v] if len(v) == n else [NO_HEADER] * n
                 continue
             a = np.asarray(v, dtype=_COLUMN_DTYPE[kind])
             if kind == "float32[]":
@@ -304,6 +339,8 @@ class BatchColumns:
             for name, kind in TRANSITION_WIRE:
                 if kind == "string":
                     kw[name] = self.strings[name]
+                elif kind == "std_msgs/Header":
+                    kw[name] = self.headers[name][i]
                 elif kind == "float32[]":
                     kw[name] = self.cols[name][i]
                 else:

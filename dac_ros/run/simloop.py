@@ -19,7 +19,7 @@ import numpy as np
 
 from dac_ros.envs import DelayedReward, EnvSpec, make_env
 from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord, evaluation_due
-from dac_ros.types import Transition
+from dac_ros.types import NO_HEADER, Header, Transition
 
 
 @dataclass
@@ -31,6 +31,8 @@ class ActRequest:
     evaluation: bool
     warmup: bool
     obs: np.ndarray
+    header: Header = NO_HEADER
+    """When obs was taken: the sim's simulated time, the robot's stamp (dac_msgs/Observation's header)."""
 
 
 @dataclass
@@ -60,6 +62,8 @@ class SimLoop:
         self.env = make_env(task, reward_delay, **(env_kwargs or {}))
         self.eval_env = make_env(task, reward_delay, **(env_kwargs or {}))
         self.spec = EnvSpec.of_env(self.env, task)
+        self.dt = float(getattr(self.env.unwrapped, "dt", 0.0) or 0.0)
+        """Simulated seconds per step (MuJoCo: frame_skip x the model's timestep): the clock of the stamps."""
         self.obs_dim, self.act_dim, self.action_low, self.action_high = self.spec.dims()
         self.env_step = 0
         self.transition_seq = 0
@@ -91,6 +95,11 @@ class SimLoop:
     def evaluating(self) -> bool:
         return self.eval_pending is not None
 
+    def sim_time(self) -> Header:
+        """The stamp of the training state s_t: the simulated time of the training steps so far (env_step x the
+        env's dt; an evaluation round's requests carry the time at which the round runs); 0 without a dt."""
+        return Header(int(round(self.env_step * self.dt * 1e9)))
+
     def request(self) -> ActRequest | None:
         """The next observation to act on (the same request again until it is fed); None when done."""
         if self._pending is not None:
@@ -105,7 +114,14 @@ class SimLoop:
                 self.eval_episode_return = self.eval_episode_delayed = 0.0
                 self.eval_episode_step = 0
             req = ActRequest(
-                self.request_seq, self.episode_id, self.eval_episode_step, self.env_step, True, False, self.eval_obs
+                self.request_seq,
+                self.episode_id,
+                self.eval_episode_step,
+                self.env_step,
+                True,
+                False,
+                self.eval_obs,
+                self.sim_time(),
             )
         else:
             req = ActRequest(
@@ -116,6 +132,7 @@ class SimLoop:
                 False,
                 self.env_step < self.warmup_steps,
                 self.obs,
+                self.sim_time(),
             )
         self._pending = req
         return req
@@ -136,6 +153,7 @@ class SimLoop:
         return self._eval_step(action, policy_version) if req.evaluation else self._train_step(action, policy_version)
 
     def _train_step(self, action: np.ndarray, policy_version: int) -> StepResult:
+        header = self.sim_time()
         next_obs, reward, terminated, truncated, info = self.env.step(action)
         next_obs = np.asarray(next_obs, dtype=np.float32)
         t = Transition(
@@ -152,6 +170,7 @@ class SimLoop:
             next_obs,
             bool(terminated),
             bool(truncated),
+            header,
         )
         self.transition_seq += 1
         self.env_step += 1

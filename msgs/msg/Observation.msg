@@ -8,3 +8,4 @@ uint64 min_policy_version # lockstep: the actor must hold at least this policy v
 bool evaluation         # true: act deterministically (evaluation episode)
 bool warmup             # true: act uniformly at random (warm-up steps before training)
 float32[] obs           # observation s_t
+std_msgs/Header header  # stamp of obs (the robot's observation stamp; in the sim, its simulated time)

@@ -12,3 +12,4 @@ float32 true_reward     # undelayed environment reward (for reporting only; lear
 float32[] next_obs      # observation s_{t+1} (the true final observation on termination/truncation)
 bool terminated         # s_{t+1} is terminal (no bootstrapping)
 bool truncated          # the episode was cut by the time limit (bootstrapping allowed)
+std_msgs/Header header  # stamp of s_t (robot: its observation stamp; sim: simulated time); last: older bags keep their offsets

@@ -16,3 +16,4 @@ float32[] true_reward
 float32[] next_obs
 bool[] terminated
 bool[] truncated
+std_msgs/Header[] header
