@@ -355,8 +355,9 @@ def test_dac_train_runs_rlpd_from_a_bag(tmp_path, capsys):
 
 
 def test_study_methods_and_labels(capsys):
+    from dac_ros.experiments.methods import COST_TIER, FIG1_METHODS, METHODS, MODERN
     from dac_ros.experiments.plots import COLORS, LABELS
-    from dac_ros.experiments.study import COST_TIER, FIG1_METHODS, METHODS, MODERN, main
+    from dac_ros.experiments.study import main
 
     assert METHODS["rlpd"] == ("rlpd", {}) and "rlpd" in MODERN and "rlpd" not in FIG1_METHODS
     utd = [m for m in METHODS if m.startswith("rlpd_utd")]

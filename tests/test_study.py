@@ -17,24 +17,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dac_ros.experiments.study import (
+from dac_ros.experiments.driver import experiment_name
+from dac_ros.experiments.methods import METHODS as STUDY_METHODS
+from dac_ros.experiments.plan import (
     BEGIN,
     END,
     FIRST_ROUND_SEEDS,
     StudyError,
-    experiment_name,
     group_trials,
-    main,
     parse_seeds,
     plan,
     seed_label,
-    summary_markdown,
-    train_stats_curves,
-    write_summary,
 )
-from dac_ros.experiments.study import (
-    METHODS as STUDY_METHODS,
-)
+from dac_ros.experiments.report import summary_markdown, train_stats_curves, write_summary
+from dac_ros.experiments.study import main
 from dac_ros.run.evaluation import EvaluationRecord, append_csv
 from dac_ros.run.train_stats import read_train_stats
 
@@ -69,7 +65,7 @@ def _plan(tmp_path, order, methods=("dac", "sac", "gail", "dac_no_kl_reward"), s
 
 
 def test_a_trial_another_process_trains_is_refused_naming_its_lock(tmp_path):
-    from dac_ros.experiments.study import lock_trial, train_group
+    from dac_ros.experiments.driver import lock_trial, train_group
 
     trial = next(t for t in _plan(tmp_path, "seed-major", methods=["sac"], seeds=[0]) if t.task == "Hopper-v5")
     trial.trial_dir.mkdir(parents=True)
@@ -119,7 +115,7 @@ def test_cheap_first_gives_every_cell_three_seeds_before_a_fourth_and_on_policy_
 
 
 def test_variants_run_only_when_named_with_their_override_and_are_not_ranked(tmp_path, capsys):
-    from dac_ros.experiments.study import VARIANTS
+    from dac_ros.experiments.methods import VARIANTS
 
     assert (
         main(
@@ -309,7 +305,8 @@ def test_a_trial_whose_csv_holds_its_whole_curve_is_done_without_its_marker_and_
     """A fresh clone has the committed CSVs but no <state>: a trial whose CSV has every evaluation to its
     steps counts as done (the trainer's rows are not deleted, nothing trains); a gap or a missing last row
     does not, and rows of another seed or method in the file do not count."""
-    from dac_ros.experiments import study
+    from dac_ros.experiments import driver
+    from dac_ros.experiments.plan import read_marker
 
     trial, other = plan(["Hopper-v5"], ["sac"], [0, 1], 1500, tmp_path / "out", tmp_path / "state", eval_interval=500)
     path = Path(trial.results)
@@ -317,13 +314,13 @@ def test_a_trial_whose_csv_holds_its_whole_curve_is_done_without_its_marker_and_
         append_csv(path, EvaluationRecord("Hopper-v5", "sac", 0, step, step, [1.0], "c0ffee"))
     append_csv(path, EvaluationRecord("Hopper-v5", "dac", 0, 1500, 1500, [1.0], "c0ffee"))  # not this run's
     append_csv(Path(other.results), EvaluationRecord("Hopper-v5", "sac", 1, 1500, 1500, [1.0], "c0ffee"))
-    assert study.read_marker(trial) is None and study.read_marker(other) is None  # 1500 missing; only 1500
+    assert read_marker(trial) is None and read_marker(other) is None  # 1500 missing; only 1500
     append_csv(path, EvaluationRecord("Hopper-v5", "sac", 0, 1500, 1500, [2.0], "c0ffee"))
-    marker = study.read_marker(trial)
+    marker = read_marker(trial)
     assert marker["env_step"] == 1500 and marker["evaluations"] == 3 and "results CSV" in marker["from"]
     assert not trial.marker.exists()
     before = path.read_bytes()
-    assert study.train_group([trial]) == [] and path.read_bytes() == before  # nothing trained or deleted
+    assert driver.train_group([trial]) == [] and path.read_bytes() == before  # nothing trained or deleted
     assert (
         main(
             [
@@ -349,7 +346,7 @@ def test_a_trial_whose_csv_holds_its_whole_curve_is_done_without_its_marker_and_
     assert capsys.readouterr().out.splitlines()[:2] == ["Hopper-v5/sac_s0  (done)  ", "Hopper-v5/sac_s1  "]
     # a longer study wants more of the curve
     (longer,) = plan(["Hopper-v5"], ["sac"], [0], 2000, tmp_path / "out", tmp_path / "state", eval_interval=500)
-    assert study.read_marker(longer) is None
+    assert read_marker(longer) is None
 
 
 # ---- a tiny study under local Ray, killed and resumed --------------------------------------------------
@@ -547,7 +544,7 @@ def test_a_group_skips_its_done_seed_and_brings_the_others_to_one_step_first(tmp
     """Seed 0 done, seed 1 checkpointed at step 600, seed 2 not started: seed 2 alone to 600, then 1 and 2 as
     one ensemble to the end; seed 0's files are not touched. Without Ray (`train_group` is the trial's body)."""
     import dac_ros.run.ensemble
-    from dac_ros.experiments import study
+    from dac_ros.experiments import driver
     from dac_ros.run.trainer import InProcessTrainer
 
     steps = 1000
@@ -567,10 +564,10 @@ def test_a_group_skips_its_done_seed_and_brings_the_others_to_one_step_first(tmp
     t0.trial_dir.mkdir(parents=True)
     t0.marker.write_text(json.dumps({"steps": steps, "by": "hand"}))
     before = t0.marker.read_text()
-    alone = InProcessTrainer(study._run_config(t1))
+    alone = InProcessTrainer(driver._run_config(t1))
     alone.train(600)  # checkpoints at step 600 (its evaluation at 500 in its CSV)
     alone.close()
-    assert study.checkpoint_step(t1) == 600 and study.checkpoint_step(t2) == 0
+    assert driver.checkpoint_step(t1) == 600 and driver.checkpoint_step(t2) == 0
 
     ensembles = []
 
@@ -581,7 +578,7 @@ def test_a_group_skips_its_done_seed_and_brings_the_others_to_one_step_first(tmp
 
     monkeypatch.setattr(dac_ros.run.ensemble, "EnsembleTrainer", Spy)
     reports = []
-    assert [t.seed for t in study.train_group(trials, reports.append)] == [1, 2]
+    assert [t.seed for t in driver.train_group(trials, reports.append)] == [1, 2]
     assert ensembles == [[1, 2]]  # seed 2 caught up alone (the single-seed trainer), then one ensemble
     assert [r["env_step"] for r in reports] == [500, 1000]
     assert "return_s1" not in reports[0] and {"return_s1", "return_s2"} <= set(reports[1])
@@ -594,7 +591,7 @@ def test_a_group_skips_its_done_seed_and_brings_the_others_to_one_step_first(tmp
         assert marker["resumed_from_step"] == resumed and marker["starts"] == 1
         assert _rows(Path(t.results)) == [500, 1000]  # each evaluation once
         assert not Path(t.checkpoint_dir).exists()
-    assert study.train_group(trials, reports.append) == [] and len(reports) == 2  # all done: nothing runs
+    assert driver.train_group(trials, reports.append) == [] and len(reports) == 2  # all done: nothing runs
 
 
 def test_a_seed_trained_again_from_step_0_keeps_its_old_rows_until_the_new_run_passes_them(tmp_path, one_torch_thread):
@@ -602,7 +599,7 @@ def test_a_seed_trained_again_from_step_0_keeps_its_old_rows_until_the_new_run_p
     from step 0: its old evaluation and learner-statistics rows stay in <out> while the new run is behind them,
     the new rows replace them once they reach step 1000, and rows a start killed before its first checkpoint
     left staged are not carried over. Without Ray (`train_group` is the trial's body)."""
-    from dac_ros.experiments import study
+    from dac_ros.experiments import driver
     from dac_ros.run.train_stats import STATS_FIELDS
 
     (trial,) = plan(
@@ -650,7 +647,7 @@ def test_a_seed_trained_again_from_step_0_keeps_its_old_rows_until_the_new_run_p
             {r["commit"] for r in _csv(stats)},
         )
 
-    assert [t.seed for t in study.train_group([trial], report)] == [0]
+    assert [t.seed for t in driver.train_group([trial], report)] == [0]
     assert sorted(seen) == [500, 1000, 1500]
     assert seen[500] == ([("500", "01d"), ("1000", "01d")], {"01d"})  # the new run is behind: old rows stay
     new_commit = {c for _, c in seen[1000][0]}
@@ -766,7 +763,7 @@ def test_ensemble_study_killed_midway_resumes_and_writes_what_dac_train_seeds_wr
 
 def test_plot_draws_fig1_without_the_ablations_and_variants_fig2_and_variants_png_with_them(tmp_path, monkeypatch):
     import dac_ros.experiments.plots
-    from dac_ros.experiments.study import plot_study
+    from dac_ros.experiments.report import plot_study
 
     out = tmp_path / "study"
     for task, method in (

@@ -149,7 +149,8 @@ def _write(out: Path, task: str, method: str, seed: int, curve: dict[int, float]
 
 
 def _study(out: Path, with_plus: bool = False):
-    from dac_ros.experiments.study import PAPER_TASKS, demo_return
+    from dac_ros.experiments.plan import PAPER_TASKS
+    from dac_ros.experiments.report import demo_return
 
     for i, task in enumerate(PAPER_TASKS):
         demo = demo_return(task)[0]
@@ -162,7 +163,7 @@ def _study(out: Path, with_plus: bool = False):
 
 
 def test_summary_tables_normalise_by_the_bag_mean_and_name_the_reference(tmp_path):
-    from dac_ros.experiments.study import summary_markdown
+    from dac_ros.experiments.report import summary_markdown
 
     out = tmp_path / "study"
     _study(out)
@@ -205,7 +206,7 @@ def test_summary_tables_normalise_by_the_bag_mean_and_name_the_reference(tmp_pat
 
 
 def test_summary_and_profiles_are_the_same_byte_for_byte(tmp_path):
-    from dac_ros.experiments.study import write_summary
+    from dac_ros.experiments.report import write_summary
 
     out = tmp_path / "study"
     _study(out)
@@ -219,14 +220,14 @@ def test_summary_and_profiles_are_the_same_byte_for_byte(tmp_path):
 
 def test_study_curves_average_only_seeds_that_reach_the_last_step(tmp_path):
     from dac_ros.experiments.plots import aggregate, seed_count
-    from dac_ros.experiments.study import study_points
+    from dac_ros.experiments.report import study_points
 
     out = tmp_path / "study"
     _study(out)
     curves = {(c.task, c.algorithm): c for c in aggregate(study_points(out))}
     dac = curves[("Hopper-v5", "dac")]  # seed 3 stops at 10k, seeds 0-2 reach 20k
     assert dac.seeds == (0, 1, 2) and dac.behind == (3,) and dac.n_seeds.tolist() == [3, 3]
-    from dac_ros.experiments.study import demo_return
+    from dac_ros.experiments.report import demo_return
 
     assert dac.mean[0] == pytest.approx(0.1 * demo_return("Hopper-v5")[0])  # not pulled up by seed 3's 0.9
     assert seed_count(dac) == "n=3 seeds, +1 behind, not drawn"
@@ -235,7 +236,7 @@ def test_study_curves_average_only_seeds_that_reach_the_last_step(tmp_path):
 def test_figures_say_what_line_and_band_are(tmp_path, monkeypatch):
     import matplotlib.figure
 
-    from dac_ros.experiments.study import plot_study
+    from dac_ros.experiments.report import plot_study
 
     titles = {}
     real = matplotlib.figure.Figure.savefig
