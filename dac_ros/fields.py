@@ -17,6 +17,7 @@ import dataclasses
 import inspect
 import math
 import numbers
+import re
 import types
 import typing
 from collections.abc import Callable
@@ -230,3 +231,20 @@ def split_assignment(item: str) -> tuple[str, str]:
         raise ValueError(f"override {item!r}: expected FIELD=VALUE")
     k, v = item.split("=", 1)
     return k.strip(), v.strip()
+
+
+def parse_seeds(text: str) -> list[int]:
+    """The --seeds of dac-train and dac-study: '0-4' -> [0, 1, 2, 3, 4]; '0,2,5' -> [0, 2, 5] (ranges may be
+    mixed in: '0-2,7'). ValueError naming the text otherwise (empty, negative, a reversed range, a seed twice)."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
+        if not m:
+            raise ValueError(f"--seeds {text!r}: {part!r} is not a seed or a range A-B")
+        a, b = int(m.group(1)), int(m.group(2) if m.group(2) is not None else m.group(1))
+        if b < a:
+            raise ValueError(f"--seeds {text!r}: range {a}-{b} is reversed")
+        seeds.extend(range(a, b + 1))
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds {text!r}: a seed appears twice")
+    return seeds

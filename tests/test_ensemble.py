@@ -240,7 +240,8 @@ def test_ensemble_run_stopped_and_resumed_continues_exactly(tmp_path):
 
 
 def test_seeds_flag_parsing_and_refusals(tmp_path):
-    from dac_ros.run.ensemble import EnsembleTrainer, parse_seeds, seed_path
+    from dac_ros.fields import parse_seeds
+    from dac_ros.run.ensemble import EnsembleTrainer, seed_path
 
     assert parse_seeds("0-4") == [0, 1, 2, 3, 4] and parse_seeds("0,2,5") == [0, 2, 5]
     assert parse_seeds("0-1,7") == [0, 1, 7]

@@ -45,8 +45,8 @@ STEPS = 1500
 
 def test_seeds_parse_ranges_and_lists_and_reject_garbage():
     assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
-    assert parse_seeds("0,2,5-6,2") == [0, 2, 5, 6]
-    for bad in ("", "a", "3-1", "0-"):
+    assert parse_seeds("0,2,5-6") == [0, 2, 5, 6]
+    for bad in ("", "a", "3-1", "0-", "0,2,5-6,2"):  # a seed twice is refused, as by dac-train --seeds
         with pytest.raises(StudyError, match="--seeds"):
             parse_seeds(bad)
 

@@ -7,12 +7,12 @@ import csv
 import dataclasses
 import json
 import os
-import re
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dac_ros import fields
 from dac_ros.experiments.methods import (  # one record per method
     ABLATIONS,
     COST_TIER,
@@ -98,18 +98,11 @@ class Trial:
 
 
 def parse_seeds(text: str) -> list[int]:
-    """'0-4' -> [0, 1, 2, 3, 4]; '0,2,5-6' -> [0, 2, 5, 6]."""
-    seeds: list[int] = []
-    for part in text.split(","):
-        part = part.strip()
-        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
-        if not m:
-            raise StudyError(f"--seeds {text!r}: expected e.g. 0-4 or 0,2,3 (bad part {part!r})")
-        lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
-        if hi < lo:
-            raise StudyError(f"--seeds {text!r}: empty range {part!r}")
-        seeds += [s for s in range(lo, hi + 1) if s not in seeds]
-    return seeds
+    """`fields.parse_seeds` (the rule of dac-train --seeds too: a seed twice is refused), as a StudyError."""
+    try:
+        return fields.parse_seeds(text)
+    except ValueError as e:
+        raise StudyError(str(e)) from None
 
 
 def parse_names(text: str, known: tuple[str, ...] | list[str], what: str) -> list[str]:

@@ -219,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         flush_denormals()  # before any tensor op, so torch's worker threads inherit the mode
         seeds = None
         if a.seeds:
-            from dac_ros.run.ensemble import parse_seeds
+            from dac_ros.fields import parse_seeds
 
             seeds = parse_seeds(a.seeds)
         run_config(a)  # every value checked before any folder is made

@@ -11,7 +11,6 @@ slice of the policy. A seed's checkpoint is that of a single-seed run, so it can
 from __future__ import annotations
 
 import dataclasses
-import re
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -28,23 +27,6 @@ from dac_ros.run.evaluation import EvaluationRecord
 from dac_ros.run.hooks import RunHooks
 from dac_ros.run.trainer import InProcessTrainer
 from dac_ros.types import Demonstrations, Transition
-
-
-def parse_seeds(text: str) -> list[int]:
-    """'0-4' -> [0, 1, 2, 3, 4]; '0,2,5' -> [0, 2, 5] (ranges may be mixed in: '0-2,7'). ValueError naming
-    the text otherwise (empty, negative, a reversed range, a seed twice)."""
-    seeds: list[int] = []
-    for part in text.split(","):
-        m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
-        if not m:
-            raise ValueError(f"--seeds {text!r}: {part!r} is not a seed or a range A-B")
-        a, b = int(m.group(1)), int(m.group(2) if m.group(2) is not None else m.group(1))
-        if b < a:
-            raise ValueError(f"--seeds {text!r}: range {a}-{b} is reversed")
-        seeds.extend(range(a, b + 1))
-    if len(set(seeds)) != len(seeds):
-        raise ValueError(f"--seeds {text!r}: a seed appears twice")
-    return seeds
 
 
 def seed_path(path: str, seed: int, n_seeds: int) -> str:
