@@ -36,7 +36,9 @@ FAKE_NODE = textwrap.dedent("""\
     interrupted = []
     signal.signal(signal.SIGINT, lambda *a: interrupted.append(1))
     out = pathlib.Path(results).parent
-    (out / f"fake_{{node}}.json").write_text(json.dumps({{"env": env, "args": args, "pid": os.getpid()}}))
+    tmp = out / f".fake_{{node}}.json.tmp"  # written whole, then renamed: a reader never sees half a file
+    tmp.write_text(json.dumps({{"env": env, "args": args, "pid": os.getpid()}}))
+    os.replace(tmp, out / f"fake_{{node}}.json")
     print(f"[INFO] [0.0] [{{node}}]: up", flush=True)
     if mode == "fatal":
         print(f"[FATAL] [0.1] [{{node}}]: Exception in 'subscriptions' callback", flush=True)
