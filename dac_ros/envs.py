@@ -104,6 +104,14 @@ def entry_point(task: str) -> Callable[..., Any]:
     return obj
 
 
+def _box_space(env: gym.Env, task: str, what: str, space: gym.Space) -> gym.spaces.Box:
+    """`space` (the env's observation or action space) as the Box it must be; ValueError (the env closed) if not."""
+    if not isinstance(space, gym.spaces.Box):
+        env.close()
+        raise ValueError(f"task {task}: its {what} space is {space!r}, not a gymnasium.spaces.Box")
+    return space
+
+
 def _has_time_limit(env: gym.Env) -> bool:
     while True:
         if isinstance(env, gym.wrappers.TimeLimit):
@@ -134,15 +142,13 @@ def make_user_env(task: str, **kwargs) -> gym.Env:
             env = gym.make(task, **kwargs, **({"max_episode_steps": limit} if limit else {}))
         except Exception as e:  # a registered id whose dependencies are missing, a bad keyword, ...
             raise ValueError(f"task {task}: gymnasium.make raised {type(e).__name__}: {e}") from None
-    for what, space in (("observation", env.observation_space), ("action", env.action_space)):
-        if not isinstance(space, gym.spaces.Box):
-            env.close()
-            raise ValueError(f"task {task}: its {what} space is {space!r}, not a gymnasium.spaces.Box")
-    low, high = env.action_space.low, env.action_space.high
+    obs_space = _box_space(env, task, "observation", env.observation_space)
+    act_space = _box_space(env, task, "action", env.action_space)
+    low, high = act_space.low, act_space.high
     if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(low < high)):
         env.close()
         raise ValueError(f"task {task}: its action bounds must be finite with low < high (low {low}, high {high})")
-    if len(env.observation_space.shape) != 1:
+    if len(obs_space.shape) != 1:
         env = gym.wrappers.FlattenObservation(env)
     if is_entry_point(task) and (limit or not _has_time_limit(env)):
         env = gym.wrappers.TimeLimit(env, limit or DEFAULT_EPISODE_STEPS)

@@ -30,7 +30,6 @@ setup(
     description="Demonstration Actor Critic (DAC) as a ROS 2 node-based learning system: the library",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [f"{name} = {target}" for name, target in project["scripts"].items()
-                            if name != "ros2"],
+        "console_scripts": [f"{name} = {target}" for name, target in project["scripts"].items() if name != "ros2"],
     },
 )

@@ -473,8 +473,36 @@ def test_link_imports_neither_rclpy_nor_torch():
     import subprocess
 
     code = (
-        "import sys, dac_ros.link, dac_ros.link.store; "
+        "import sys, dac_ros.link, dac_ros.link.store, dac_ros.link.answers; "
         "print(sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'torch')))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_an_actor_answers_each_observation_once_and_holds_one_for_its_policy():
+    from dac_ros.link.answers import Answers
+
+    a: Answers[str, str] = Answers(lockstep=True, size=3)
+    assert a.again(0) is None and not a.hold("obs0", 0, 1, 1)  # the policy asked for is held: answer now
+    a.answered(0, "act0")
+    assert a.again(0) == "act0"  # a re-sent observation: the same answer again, no new draw
+    assert a.hold("obs1", 1, 2, 1) and a.is_waiting(1) and not a.is_waiting(0)
+    assert a.release(1) is None and a.is_waiting(1)  # still too old
+    assert a.release(2) == "obs1" and not a.is_waiting(1)
+    a.answered(1, "act1")
+    for seq in (2, 3, 4):
+        a.answered(seq, f"act{seq}")
+    assert a.again(1) is None and a.again(4) == "act4"  # the oldest beyond `size` are forgotten
+    free: Answers[str, str] = Answers(lockstep=False)
+    assert not free.hold("obs9", 9, 5, 0)  # free-running: never held
+
+
+def test_an_actor_s_run_ends_on_a_done_sim_with_every_step_or_the_learner_s_done():
+    from dac_ros.link.answers import run_over
+
+    assert run_over(False, "done", 100, 100, learner_done=False)  # a single pair's sim took every step
+    assert not run_over(False, "done", 60, 100, learner_done=False)  # a fleet's sim ends with the learner
+    assert run_over(False, "done", 60, 100, learner_done=True)
+    assert not run_over(True, "done", 100, 100, learner_done=False)  # its own Status
+    assert not run_over(False, "training", 100, 100, learner_done=True)

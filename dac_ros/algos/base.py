@@ -73,6 +73,9 @@ class Algorithm:
     """True when the algorithm needs D_E before training (set_demonstrations)."""
     supports_ensemble: ClassVar[bool] = False
     """True when `seeds` may hold several seeds (SAC, DAC: docs/algorithm.md, "Many seeds in one process")."""
+    fit_progress: Callable[[int, int, float], None] | None = None
+    """Told (epoch k, epochs, mean loss) after each epoch of a fit in `set_demonstrations` (DAC's support
+    estimate, Eq. 14): the run's progress line (dac_ros/run/phases.py). None: nobody listens."""
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int = 0, seeds: Sequence[int] | None = None):
         """`seeds`: E seeds trained as one vectorised model (E = 1, the default, is `[seed]`: no seed axis).

@@ -115,6 +115,7 @@ class DAC(Algorithm):
             self.cfg.batch_size,
             self.generators[member],
             window=self.cfg.rnd_fit_window,
+            on_epoch=self.fit_progress,
         )  # Eq. 14
         self.put_member_module("support", member, support)
         self._scorers = self._demo_rows = None

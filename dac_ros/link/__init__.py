@@ -9,9 +9,12 @@ injected (`now: Callable[[], float]`), so every rule is tested without DDS (test
 - `Receiver` (the learner's side): each actor's expected seq, duplicates, gaps, nacks with their repeats, the
   learner's position for the sims, and the run-end rules (when the sims are done, how long to wait for what is
   missing, and what counts as complete).
+- `answers.Answers` (the actor's side of the step protocol): each Observation answered once, a re-sent one gets
+  the cached Action; lockstep holds one until the policy version it asks for.
 
-The nodes (sim_node/sim.py, learner_node/learner.py) only move messages: they hand what arrives to these
-objects and publish what the decisions (the dataclasses below) say. docs/ros.md, "Faults and restarts", gives
+The nodes (sim_node/sim.py, sim_node/actor.py, learner_node/learner.py) only move messages: they hand what
+arrives to these objects (the sim through `dac_ros.run.simloop.SimRun`) and publish what the decisions (the
+dataclasses below) say. docs/ros.md, "Faults and restarts", gives
 the protocol in prose.
 """
 

@@ -34,9 +34,13 @@ import zlib
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from dac_ros.config import RerunConfig, rerun_param, user_task
 from dac_ros.tasks import TASKS, TEST_TASKS, is_user_task, set_task_config
+
+if TYPE_CHECKING:
+    from dac_ros.ros.progress import ProgressMonitor
 
 NODES = {"learner": "learner_node", "actor": "actor_node", "sim": "sim_node"}
 """Node name -> console script, in start order (the learner first: it publishes the initial policy)."""
@@ -69,7 +73,7 @@ LAUNCH_ARG_DOCS: dict[str, tuple[str, str]] = {
         "sim/actor pairs feeding the one learner: actor, sim, then actor1, sim1, ... with -p pair:=i "
         "(their own observation/action topics, actor id actor<i>, seed + i * 15485863); 1..64",
     ),
-    "progress": ("10", "seconds between progress lines drawn from /dac/status (0: none)"),
+    "progress": ("10", "seconds between progress lines drawn from /dac/progress, one at each new phase too (0: none)"),
     "task_config": (
         "<module>.yaml beside the module",
         "the hyperparameter YAML of a task of your own (task:=module:callable or another Gymnasium id; "
@@ -111,7 +115,7 @@ class Child:
     errors: int = 0
     """ERROR lines in its output."""
     first_problem: str = ""
-    first_problem_at: float | None = None
+    first_problem_at: float = 0.0
     """time.monotonic() of first_problem."""
     first_problem_after_stop: bool = False
     """first_problem came after the launcher asked the node to stop (no problem came before)."""
@@ -121,6 +125,13 @@ class Child:
     """When the launcher first signalled it to stop."""
     sigint_pending: bool = False
     """A SIGINT is due but the process still ignores SIGINT (it is starting): sent once it catches it."""
+
+    @property
+    def popen(self) -> subprocess.Popen:
+        """Its process: the launcher watches and stops only children it started."""
+        if self.proc is None:
+            raise RuntimeError(f"{self.name} was not started")
+        return self.proc
 
     def scan(self, line: str) -> None:
         m = PROBLEM.match(line)
@@ -159,7 +170,8 @@ def stop_with_parent() -> None:
 
 def parse_args(argv: list[str]) -> tuple[dict[str, str], dict[str, str]]:
     """(launch arguments, node parameters) from name:=value items; ValueError for anything else."""
-    launch, params = {}, {}
+    launch: dict[str, str] = {}
+    params: dict[str, str] = {}
     for item in argv:
         if ":=" not in item:
             raise ValueError(f"argument {item!r}: expected name:=value")
@@ -402,7 +414,7 @@ class Launcher:
             raise ValueError("give bag:= (streamed) or demos:= (read by the learner), not both")
         self.grace = parse_seconds(launch.get("grace", "60"), "grace:=")
         self.progress_period = parse_seconds(launch.get("progress", "10"), "progress:=")
-        self.monitor = None
+        self.monitor: ProgressMonitor | None = None
         self.explicit_domain: tuple[int, str] | None = None
         """(domain, where it came from) when given by domain_id:= or $ROS_DOMAIN_ID."""
         if "domain_id" in launch:
@@ -681,11 +693,17 @@ class Launcher:
             self.monitor = ProgressMonitor(self.domain, total)
         except Exception as e:  # progress is a convenience: the run goes on without it
             self.log(f"no progress line ({type(e).__name__}: {e})")
-        self.progress_shown = (time.monotonic(), "")
+        self.progress_shown = (-float("inf"), "")
+        self.progress_phase = ""
 
     def show_progress(self) -> None:
-        if self.monitor is None or time.monotonic() - self.progress_shown[0] < self.progress_period:
+        """The progress line: at once, at each new phase of the learner's, and every progress:= seconds."""
+        if self.monitor is None:
             return
+        phase = self.monitor.phase
+        if phase == self.progress_phase and time.monotonic() - self.progress_shown[0] < self.progress_period:
+            return
+        self.progress_phase = phase
         line = self.monitor.line()
         if line and line != self.progress_shown[1]:
             self.log(line)
@@ -693,8 +711,11 @@ class Launcher:
 
     def relay(self, child: Child, path: Path) -> None:
         """Copy a child's output to our stdout (prefixed) and to its log file."""
+        stdout = child.popen.stdout
+        if stdout is None:  # (started with stdout=PIPE)
+            return
         with path.open("w") as f:
-            for line in child.proc.stdout:
+            for line in stdout:
                 child.tail.append(line.rstrip())
                 child.scan(line)
                 f.write(line)
@@ -733,9 +754,9 @@ class Launcher:
             if self.stop_reason:
                 return self.stop_all(self.stop_reason, self.stop_code)
             for child in self.children:
-                if child.code is not None or child.proc.poll() is None:
+                if child.code is not None or child.popen.poll() is None:
                     continue
-                child.code = child.proc.returncode
+                child.code = child.popen.returncode
                 if child.reader is not None:
                     child.reader.join(timeout=2)
                 self.log(f"{child.name} exited with {describe_exit(child.code)}")
@@ -768,7 +789,7 @@ class Launcher:
         for c in children:
             self.log(f"{c.name} has not finished; its stacks (SIGUSR1) follow")
             try:
-                os.kill(c.proc.pid, signal.SIGUSR1)
+                os.kill(c.popen.pid, signal.SIGUSR1)
             except ProcessLookupError:
                 pass
         time.sleep(1.0)
@@ -792,29 +813,29 @@ class Launcher:
             (signal.SIGKILL, 5.0),
         ):
             for c in alive:
-                if c.proc.poll() is None:
+                if c.popen.poll() is None:
                     if sig == signal.SIGINT:
                         self.interrupt(c)
                         continue
                     c.sigint_pending = False
                     try:
-                        os.killpg(c.proc.pid, sig)
+                        os.killpg(c.popen.pid, sig)
                     except ProcessLookupError:
                         pass
             deadline = time.monotonic() + timeout
-            while time.monotonic() < deadline and any(c.proc.poll() is None for c in alive):
+            while time.monotonic() < deadline and any(c.popen.poll() is None for c in alive):
                 for c in alive:
-                    if c.sigint_pending and c.proc.poll() is None:
+                    if c.sigint_pending and c.popen.poll() is None:
                         self.interrupt(c)
                 time.sleep(0.05)
-            if all(c.proc.poll() is not None for c in alive):
+            if all(c.popen.poll() is not None for c in alive):
                 break
             self.log(
-                f"{', '.join(c.name for c in alive if c.proc.poll() is None)} still running after "
+                f"{', '.join(c.name for c in alive if c.popen.poll() is None)} still running after "
                 f"{sig.name}; escalating"
             )
         for c in alive:
-            c.code, c.stopped = c.proc.returncode, True
+            c.code, c.stopped = c.popen.returncode, True
             if c.reader is not None:
                 c.reader.join(timeout=2)
             self.log(f"{c.name} stopped with {describe_exit(c.code, stopped=True)}")
@@ -823,12 +844,12 @@ class Launcher:
     def interrupt(self, child: Child) -> None:
         """SIGINT to the child process itself (its own workers are its to stop), or, while it still ignores SIGINT
         (started so, `start_child`: it is importing), as soon as it catches it."""
-        if sigint_disposition(child.proc.pid) == "ignored":
+        if sigint_disposition(child.popen.pid) == "ignored":
             child.sigint_pending = True
             return
         child.sigint_pending = False
         try:
-            os.kill(child.proc.pid, signal.SIGINT)
+            os.kill(child.popen.pid, signal.SIGINT)
         except ProcessLookupError:
             pass
 

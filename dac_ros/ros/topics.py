@@ -27,6 +27,10 @@ EVALUATIONS = "/dac/evaluations"
 """sim -> learner and anyone: dac_msgs/EvaluationResult per evaluation round (Section 5.1)."""
 STATUS = "/dac/status"
 """every node -> anyone: dac_msgs/Status, health and counters; latched (each node's latest)."""
+PROGRESS = "/dac/progress"
+"""learner -> anyone (the launcher's progress line): std_msgs/String, one JSON object, `RunSession.progress()`
+(the phase, its detail such as the support fit's epoch and loss, steps, rates, the time left over the phases
+ahead: dac_ros/run/phases.py) with `node` and `state`; at each phase event and every status period, latched."""
 
 PAIR_SEED_STRIDE = 15_485_863
 """Pair i of a fleet seeds its training environment and its actor with `seed + i * PAIR_SEED_STRIDE` (a large
@@ -100,6 +104,9 @@ STATUS_QOS = _qos(1, DurabilityPolicy.TRANSIENT_LOCAL)
 """Status (publishers): reliable + transient_local + keep last 1, each node's latest status latched."""
 STATUS_SUB_QOS = _qos(100, DurabilityPolicy.TRANSIENT_LOCAL)
 """Status (subscribers): the latched latest of every node, and room for several nodes' updates."""
+PROGRESS_QOS = _qos(50, DurabilityPolicy.TRANSIENT_LOCAL)
+"""Progress: reliable + transient_local + keep last 50, so a reader keeps up with a fit's epochs and a late one
+gets the latest."""
 
 QOS: dict[str, QoSProfile] = {
     OBSERVATION: STEP_QOS,
@@ -112,6 +119,7 @@ QOS: dict[str, QoSProfile] = {
     EPISODES: RESULTS_QOS,
     EVALUATIONS: RESULTS_QOS,
     STATUS: STATUS_SUB_QOS,
+    PROGRESS: PROGRESS_QOS,
 }
 """The QoS a subscriber (e.g. `ros2 topic echo`) should request on each topic."""
 
@@ -126,5 +134,6 @@ TYPES: dict[str, str] = {
     EPISODES: "dac_msgs/msg/EpisodeResult",
     EVALUATIONS: "dac_msgs/msg/EvaluationResult",
     STATUS: "dac_msgs/msg/Status",
+    PROGRESS: "std_msgs/msg/String",
 }
 """The message type carried on each topic."""

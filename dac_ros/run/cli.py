@@ -25,6 +25,11 @@ of its name with '-' for '_' (`--reward-delay`), with the field's default and it
 (`dac_ros.config`), `--threads` sets torch's threads. Every value is checked against its field's type
 and range: a bad one ends dac-train with exit code 2 and a message naming the field, the value and the
 allowed range (`--set lr=5`: DACConfig.lr: 5.0 is out of range (0.0, 1.0]).
+
+From the first second a progress line on stderr says the run's phase (dac_ros/run/phases.py): the compile, with
+the folder its graphs are cached in; the demonstrations loaded; the support estimate at epoch k of rnd_epochs with
+its loss; the warm-up; training; each with the time left over the phases still ahead, estimated from measured
+rates. On a terminal the line is redrawn every second; otherwise one line per phase and every 10 s.
 """
 
 from __future__ import annotations
@@ -41,6 +46,8 @@ from typing import Any
 from dac_ros.config import CONFIGS, RunConfig, config_for, parse_overrides, user_task
 from dac_ros.fields import check_value, field_docs, field_types
 from dac_ros.ros.schema import RUN_SPECS, describe_spec, public_doc
+from dac_ros.run.hooks import RunHooks
+from dac_ros.run.phases import use_compile_cache
 from dac_ros.tasks import TASKS, TEST_TASKS, is_user_task, set_task_config
 
 ALIASES: dict[str, list[str]] = {"total_steps": ["--steps"]}
@@ -149,6 +156,63 @@ def compile_defaults() -> str:
     return "; ".join(parts) + (" (eager for every algorithm here: DAC_COMPILE=0)" if not on else "")
 
 
+class ProgressLine(RunHooks):
+    """dac-train's progress line (`dac_ros.run.session.format_progress`) on `stream`: at each new phase, then at
+    most every `period` seconds (on a terminal 1 s, redrawn in place; otherwise 10 s, one line each), and a line
+    per evaluation."""
+
+    def __init__(self, stream=None, period: float | None = None, prefix: str = "dac-train: "):
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.period = period if period is not None else (1.0 if self.tty else 10.0)
+        self.prefix = prefix
+        self.phase = ""
+        self.shown = -float("inf")
+        self.drawn = False  # a line redrawn in place is on the terminal, without its newline
+
+    def on_phase(self, progress: dict) -> None:
+        new = progress.get("phase", "") != self.phase
+        complete = progress.get("phase") in ("compile", "demonstrations", "support") and progress.get(
+            "phase_done", 0
+        ) >= progress.get("phase_total", 1)
+        self.show(progress, new, complete)
+
+    def on_progress(self, progress: dict) -> None:
+        self.show(progress, False)
+
+    def show(self, progress: dict, new_phase: bool, complete: bool = False) -> None:
+        """`complete`: the set-up phase is done (compiled, demonstrations loaded, the fit's last epoch): shown."""
+        from dac_ros.run.session import format_progress
+
+        now = time.monotonic()
+        if not (new_phase or complete) and now - self.shown < self.period:
+            return
+        self.phase, self.shown = progress.get("phase", ""), now
+        line = self.prefix + format_progress(progress)
+        if self.tty:
+            self.stream.write(("\n" if new_phase and self.drawn else "\r") + line + "\033[K")
+            self.drawn = True
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def on_evaluation(self, record) -> None:
+        self.end_line()
+        self.stream.write(
+            f"{self.prefix}evaluation at step {record.env_step:,}: {record.mean_return:.1f} +- "
+            f"{record.std_return:.1f} ({len(record.returns)} episodes)\n"
+        )
+        self.stream.flush()
+
+    def on_close(self) -> None:
+        self.end_line()
+
+    def end_line(self) -> None:
+        if self.drawn:
+            self.stream.write("\n")
+            self.drawn = False
+
+
 def timestamp() -> str:
     return time.strftime("%Y%m%d-%H%M%S")
 
@@ -217,6 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         from dac_ros.ros import preflight
 
         flush_denormals()  # before any tensor op, so torch's worker threads inherit the mode
+        use_compile_cache()  # before torch's compile reads the folder (dac_ros/run/phases.py)
         seeds = None
         if a.seeds:
             from dac_ros.fields import parse_seeds
@@ -270,7 +335,11 @@ def main(argv: list[str] | None = None) -> int:
 
             per_seed = {s: evs for s, evs in EnsembleTrainer(run, seeds, progress=True).train().items()}
         else:
-            per_seed = {None: InProcessTrainer(run, progress=True).train()}
+            trainer = InProcessTrainer(run, hooks=[ProgressLine()])
+            try:
+                per_seed = {None: trainer.train()}
+            finally:
+                trainer.close()
     except (ValueError, CheckpointError) as e:
         print(f"dac-train: {e}", file=sys.stderr)
         return 2

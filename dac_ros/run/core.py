@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +29,9 @@ class CoreReport:
     updates: int = 0
     stats: Stats | None = None
     weights: PolicyWeights | None = None
+    past_budget: bool = False
+    """The transition came when the run's step budget was consumed (RunSession.consume): not stored, not trained
+    on."""
 
 
 class TrainingCore:
@@ -58,11 +61,27 @@ class TrainingCore:
         self.demo_size = 0
 
     @property
+    def replay_size(self) -> int:
+        """Transitions in the algorithm's replay (0 for an ensemble's, which keeps one per seed)."""
+        replay = self.algo.replay
+        return len(replay) if replay is not None else 0
+
+    @property
     def needs_demonstrations(self) -> bool:
         return self.algo.uses_demonstrations and self.demo_size == 0
 
-    def set_demonstrations(self, demos: Demonstrations) -> dict[str, float]:
-        self.demo_stats = self.algo.set_demonstrations(demos)
+    def set_demonstrations(
+        self, demos: Demonstrations, on_epoch: Callable[[int, int, float], None] | None = None
+    ) -> dict[str, float]:
+        """Give the algorithm D_E; `on_epoch(k, epochs, loss)` follows its fit (DAC's support estimate, Eq. 14),
+        also for a seed of an ensemble, whose fit runs in the ensemble's algorithm."""
+        fitter = getattr(self.algo, "ensemble", self.algo)
+        previous = getattr(fitter, "fit_progress", None)
+        fitter.fit_progress = on_epoch
+        try:
+            self.demo_stats = self.algo.set_demonstrations(demos)
+        finally:
+            fitter.fit_progress = previous
         self.demo_size = len(demos)
         return self.demo_stats
 

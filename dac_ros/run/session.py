@@ -8,11 +8,14 @@ A RunSession owns
   detection;
 - the learner's statistics CSV (`train_stats`, dac_ros/run/train_stats.py);
 - the update budget: K per transition in lockstep, capped by `replay_ratio` when free-running;
-- progress (steps/s, updates/s, last evaluation, time left) and its observers (`dac_ros.run.hooks.RunHooks`).
+- the run's phases (compile, demonstrations, support estimate, warm-up, training: `dac_ros.run.phases`) and
+  progress (steps/s, updates/s, last evaluation, time left over the phases ahead) with its observers
+  (`dac_ros.run.hooks.RunHooks`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -36,6 +39,17 @@ from dac_ros.run.evaluation import (
     restore_rows,
 )
 from dac_ros.run.hooks import RunHooks
+from dac_ros.run.phases import (
+    EXPLAINED,
+    LABELS,
+    PHASES,
+    Phases,
+    Timings,
+    duration,
+    left_text,
+    timing_key,
+    use_compile_cache,
+)
 from dac_ros.run.train_stats import TrainStats
 from dac_ros.types import Demonstrations, Transition
 
@@ -90,9 +104,20 @@ class RunSession:
             else None
         )
         self.last_checkpoint_step = 0
+        self.past_budget = 0
+        """Transitions offered past the step budget (consume): not trained on."""
         self.started = time.monotonic()
         self._rate_mark = (self.started, 0, 0)  # (time, env_steps, update_steps) of the last progress sample
         self._rates = (0.0, 0.0)
+        self.cache = use_compile_cache()
+        self.timings = Timings(
+            timing_key(run.task, run.algorithm, dataclasses.asdict(self.algo_cfg), torch.get_num_threads())
+        )
+        self.phases = Phases(self.timings)
+        self._phase_step = 0  # env_steps when the warm-up or training phase began
+        self._progress_told = self.started  # when on_progress last ran
+        self._explained = False  # the time left's basis said (once, at the first phase)
+        self._compile_pending = bool(getattr(self.algo_cfg, "compile", False)) and hasattr(self.core.algo, "warm_up")
 
     # ---- compile at start-up -------------------------------------------------------------------------------
     def warm_up(self) -> None:
@@ -100,13 +125,21 @@ class RunSession:
         synthetic data, every piece of state left as it was). A seed of an ensemble has none of its own: the
         ensemble compiles once for all its seeds."""
         algo = self.core.algo
-        if not getattr(self.algo_cfg, "compile", False) or not hasattr(algo, "warm_up"):
+        if not self._compile_pending:
             return
         self.log(
             f"compiling the {self.run.algorithm} update before the run starts (compile=true; eager: "
-            "compile:=false or --no-compile)"
+            f"compile:=false or --no-compile); compiled graphs are cached in {self.cache}"
         )
+        if self.timings.rate("compile") is None and self.timings.rate("compile_cold") is None:
+            # the first compile of this config here fills the cache: its time is no estimate for the next ones
+            self.phases.record_as["compile"] = "compile_cold"
+        self.enter_phase("compile", detail=f"the {self.run.algorithm} update (cache {self.cache})")
+        t0 = time.monotonic()
         algo.warm_up()
+        self._compile_pending = False
+        self.phases.advance(1, f"the {self.run.algorithm} update compiled in {time.monotonic() - t0:.1f} s")
+        self.tell_phase()
 
     # ---- resume ----------------------------------------------------------------------------------------
     @property
@@ -118,9 +151,10 @@ class RunSession:
         included), the evaluations so far, and the results CSV cut back to them (rows a killed predecessor
         wrote after the checkpoint are written anew). Returns the caller's own (tensors, extra state), or
         None for a fresh run."""
-        if not self.has_checkpoint:
+        path = self.checkpoint_path
+        if path is None or not checkpoint_exists(path):
             return None
-        tensors, extra = self.core.load(self.checkpoint_path)
+        tensors, extra = self.core.load(path)
         self.evaluations = [EvaluationRecord.from_row(r) for r in extra.get("evaluations", [])]
         self.evaluated_steps = {int(s) for s in extra.get("evaluated", [])} | {e.env_step for e in self.evaluations}
         self.last_checkpoint_step = self.core.env_steps
@@ -160,9 +194,17 @@ class RunSession:
         run = self.run
         if not run.demos or self.core.demo_size:
             return None
+        self.enter_phase("demonstrations", detail=f"reading {run.demos}")
         return load_demonstrations(
             run.demos, self.spec.obs_dim, self.spec.act_dim, run.demo_trajectories, task=run.task
         )
+
+    def receiving_demonstrations(self, received: int, source: str) -> None:
+        """The demonstration phase while D_E arrives on a stream (`received` transitions so far)."""
+        detail = f"{received:,} transitions received on {source}"
+        if not self.enter_phase("demonstrations", detail=detail) and detail != self.phases.detail:
+            self.phases.advance(0, detail)
+            self.tell_phase()
 
     def load_demonstrations(self) -> bool:
         """Set D_E from `run.demos` (demonstrations_file). True when the session is ready; False when the
@@ -173,8 +215,21 @@ class RunSession:
         return self.ready
 
     def set_demonstrations(self, demos: Demonstrations, source: str) -> dict[str, float]:
+        """Give the core D_E (DAC: the support estimate is fitted, its epochs reported as the support phase)."""
         t0 = time.monotonic()
-        stats = self.core.set_demonstrations(demos)
+        self.enter_phase("demonstrations", detail="")
+        self.phases.advance(1, f"{len(demos):,} transitions, {demos.n_trajectories} trajectories loaded from {source}")
+        self.tell_phase()
+        epochs = self.support_epochs()
+        on_epoch = None
+        if epochs:
+            self.enter_phase("support", total=epochs, detail=f"epoch 0/{epochs}")
+
+            def on_epoch(k: int, total: int, loss: float) -> None:
+                self.phases.advance(k, f"epoch {k}/{total}, loss {loss:.4g}")
+                self.tell_phase()
+
+        stats = self.core.set_demonstrations(demos, on_epoch)
         summary = ", ".join(f"{k} {v:.4g}" for k, v in stats.items())
         self.log(
             f"demonstrations set from {source}: {len(demos)} transitions, {demos.n_trajectories} trajectories "
@@ -185,19 +240,81 @@ class RunSession:
         return stats
 
     def start(self) -> None:
-        """Announce the set-up session to the hooks (once the demonstrations are set, when there are any)."""
+        """Announce the set-up session to the hooks (once the demonstrations are set, when there are any); the
+        warm-up or training phase begins."""
         for h in self.hooks:
             h.on_start(self.run, self.algo_cfg, dict(self.core.demo_stats))
+        self.step_phase()
+
+    def support_epochs(self) -> int:
+        """Epochs of the support estimate's fit (Eq. 14) when D_E is set; 0 for an algorithm without one."""
+        return int(getattr(self.algo_cfg, "rnd_epochs", 0) or 0) if self.core.algo.uses_demonstrations else 0
+
+    # ---- phases ----------------------------------------------------------------------------------------
+    def enter_phase(self, name: str, total: float = 1.0, detail: str = "") -> bool:
+        """Begin phase `name` and tell the hooks; False (nothing told) when it is the current one."""
+        if not self.phases.enter(name, total, detail):
+            return False
+        if not self._explained:
+            self._explained = True
+            known = "" if self.timings.rates else "; none yet for this config"
+            self.log(f"{EXPLAINED} ({self.timings.path}{known})")
+        self.tell_phase()
+        return True
+
+    def tell_phase(self) -> None:
+        p = self.progress()
+        for h in self.hooks:
+            h.on_phase(p)
+
+    def step_phase(self) -> None:
+        """After a transition: the warm-up's or training's count, and the change from one to the other."""
+        steps, warmup = self.core.env_steps, self.core.cfg.warmup_steps
+        name = "warmup" if steps < warmup else "training"
+        if name != self.phases.name:
+            total = warmup - steps if name == "warmup" else self.run.total_steps - max(steps, warmup)
+            self._phase_step = steps
+            self.enter_phase(name, total=max(total, 0))
+        else:
+            self.phases.done = steps - self._phase_step
+        now = time.monotonic()
+        if now - self._progress_told >= 1.0:
+            self._progress_told = now
+            p = self.progress()
+            for h in self.hooks:
+                h.on_progress(p)
+
+    def ahead(self) -> list[tuple[str, float, float]]:
+        """The phases after the current one, as (phase, units, 1.0) for `Phases.left`."""
+        core, cfg, run = self.core, self.core.cfg, self.run
+        at = PHASES.index(self.phases.name) if self.phases.name in PHASES else -1
+        steps = core.env_steps
+        units = {
+            "compile": 1.0 if self._compile_pending else 0.0,
+            "demonstrations": 1.0 if core.needs_demonstrations else 0.0,
+            "support": float(self.support_epochs()) if core.needs_demonstrations else 0.0,
+            "warmup": float(max(cfg.warmup_steps - steps, 0)),
+            "training": float(max(run.total_steps - max(steps, cfg.warmup_steps), 0)),
+        }
+        return [(name, units[name], 1.0) for name in PHASES[at + 1 :] if units[name] > 0]
 
     # ---- transitions and updates -----------------------------------------------------------------------
     def consume(self, t: Transition, lockstep: bool = True) -> CoreReport:
         """One accepted transition. Lockstep: stored, then the K updates it makes due; free-running: stored
-        only (the caller runs `update_budget()` updates as time allows)."""
+        only (the caller runs `update_budget()` updates as time allows). Past the step budget (total_steps, from
+        every actor of a fleet together) it is neither stored nor trained on: `past_budget` in the report (the
+        one place the budget is judged; a lockstep learner still acks it, which tells its sim the budget is
+        reached)."""
+        if self.core.env_steps >= self.run.total_steps:
+            self.past_budget += 1
+            return CoreReport(past_budget=True)
         if not lockstep:
             self.core.observe(t)
+            self.step_phase()
             return CoreReport()
         report = self.core.add_transition(t)
         self.report(report)
+        self.step_phase()
         return report
 
     def update_budget(self, replay_ratio: float = 0.0) -> int:
@@ -223,7 +340,7 @@ class RunSession:
         if self.train_stats is not None:
             self.train_stats.add(report.stats, core.env_steps, core.update_steps)
         for h in self.hooks:
-            h.on_learner(core.update_steps, core.env_steps, report.stats, len(core.algo.replay), core.policy_version)
+            h.on_learner(core.update_steps, core.env_steps, report.stats, core.replay_size, core.policy_version)
 
     # ---- results ---------------------------------------------------------------------------------------
     def record_episode(self, record: EpisodeRecord) -> None:
@@ -336,16 +453,18 @@ class RunSession:
     # ---- progress --------------------------------------------------------------------------------------
     def progress(self) -> dict[str, float]:
         """Steps, rates over the time since the previous call (at least 1 s), the last evaluation's mean
-        return and the time left at the current step rate."""
+        return, the current phase and the time left over it and the phases ahead (`dac_ros.run.phases`:
+        `left_unknown` names those without a measured rate, whose time is not in `seconds_left`)."""
         core, now = self.core, time.monotonic()
         t0, s0, u0 = self._rate_mark
         if now - t0 >= 1.0:
             self._rates = ((core.env_steps - s0) / (now - t0), (core.update_steps - u0) / (now - t0))
             self._rate_mark = (now, core.env_steps, core.update_steps)
         steps_s, updates_s = self._rates
-        left = max(self.run.total_steps - core.env_steps, 0)
+        seconds_left, unknown = self.phases.left(self.ahead())
         last = self.evaluations[-1] if self.evaluations else None
         return {
+            **self.phases.snapshot(),
             "env_step": core.env_steps,
             "total_steps": self.run.total_steps,
             "update_step": core.update_steps,
@@ -353,7 +472,8 @@ class RunSession:
             "updates_per_s": updates_s,
             "last_eval_step": last.env_step if last else -1,
             "last_eval_return": last.mean_return if last else float("nan"),
-            "seconds_left": left / steps_s if steps_s > 0 else float("nan"),
+            "seconds_left": seconds_left,
+            "left_unknown": ",".join(unknown),
             "elapsed": now - self.started,
         }
 
@@ -362,6 +482,7 @@ class RunSession:
         it if it ends past the checkpoint), the hooks flush what they buffer."""
         if self.train_stats is not None:
             self.train_stats.flush()
+        self.phases.finish()  # the last phase's rate kept for the next run's estimate
         for h in self.hooks:
             h.on_close()
 
@@ -377,19 +498,24 @@ def same_result(a: EvaluationRecord, b: EvaluationRecord) -> bool:
     ) and list(map(float, a.returns)) == list(map(float, b.returns))
 
 
-def format_progress(p: dict[str, float], label: str = "") -> str:
-    """One line: `label step 12,000/100,000 | 85 steps/s | 84 upd/s | eval 1234.5 @10,000 | 17m left`."""
+def format_progress(p: dict, label: str = "") -> str:
+    """One line for the current phase:
+    `label compile: the dac update (cache ...) | 12s so far | ~3m left`,
+    `label support estimate: epoch 12/200, loss 0.0312 | 40s so far | ~3m left`,
+    `label warm-up step 1,200/7,000 | 440 steps/s | 0 upd/s | eval - | ~2m left`,
+    `label step 12,000/100,000 | 85 steps/s | 84 upd/s | eval 1234.5 @10,000 | ~17m left`
+    (a progress dict without a phase: the training line)."""
+    phase = str(p.get("phase") or "training")
+    left = left_text(float(p["seconds_left"]), p.get("left_unknown", ""))
+    head = f"{label} " if label else ""
+    if phase in ("compile", "demonstrations", "support"):
+        elapsed = duration(float(p.get("phase_elapsed", 0.0)))
+        return f"{head}{LABELS[phase]}: {p.get('phase_detail', '')} | {elapsed} so far | {left}"
     evaluation = (
         f"eval {p['last_eval_return']:.1f} @{int(p['last_eval_step']):,}" if p["last_eval_step"] >= 0 else "eval -"
     )
-    left = p["seconds_left"]
-    left_text = (
-        "-"
-        if left != left
-        else (f"{left / 3600:.1f}h" if left >= 5400 else f"{left / 60:.0f}m" if left >= 90 else f"{left:.0f}s")
-    )
-    head = f"{label} " if label else ""
+    step = "warm-up step" if phase == "warmup" else "step"
     return (
-        f"{head}step {int(p['env_step']):,}/{int(p['total_steps']):,} | {p['steps_per_s']:.0f} steps/s | "
-        f"{p['updates_per_s']:.0f} upd/s | {evaluation} | {left_text} left"
+        f"{head}{step} {int(p['env_step']):,}/{int(p['total_steps']):,} | {p['steps_per_s']:.0f} steps/s | "
+        f"{p['updates_per_s']:.0f} upd/s | {evaluation} | {left}"
     )

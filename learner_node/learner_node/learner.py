@@ -19,6 +19,8 @@ Usage (after `bash scripts/setup.sh && source scripts/env.sh`):
 
 from __future__ import annotations
 
+import json
+import math
 import sys
 import threading
 import time
@@ -28,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from dac_msgs.msg import EvaluationResult, PolicyWeights, Status, TrainerAck, Transition, TransitionBatch
+from std_msgs.msg import String
 
 from dac_ros.envs import env_spec
 from dac_ros.link import Ack as AckData
@@ -77,17 +80,34 @@ class LearnerViz(RunHooks):
         self.viz.log_learner(update_step, env_step, stats, replay_size=replay_size, policy_version=policy_version)
 
 
+class LearnerProgress(RunHooks):
+    """The learner's phases and progress on /dac/progress (the launcher's progress line): at each phase event
+    (the compile, the demonstrations, each epoch of the support fit, the warm-up, training), from whichever
+    thread runs it, and every status period (LearnerNode.publish_status)."""
+
+    def __init__(self, node: LearnerNode):
+        self.node = node
+
+    def on_phase(self, progress: dict) -> None:
+        self.node.publish_progress(progress)
+
+
 class LearnerNode(DacNode):
     def __init__(self):
         super().__init__("learner", SETTINGS)
         p, run = self.params, self.params.run
+        self.progress_pub = self.create_publisher(String, topics.PROGRESS, topics.PROGRESS_QOS)
         if p["threads"]:
             torch.set_num_threads(p["threads"])
         self.lockstep = p["mode"] == "lockstep"
         spec = env_spec(run.task)
         checkpoint_path = Path(run.checkpoint_dir) / "learner" if run.checkpoint_dir else None
         self.session = RunSession(
-            run, spec, checkpoint_path=checkpoint_path, hooks=[LearnerViz(self.viz)], log=self.get_logger().info
+            run,
+            spec,
+            checkpoint_path=checkpoint_path,
+            hooks=[LearnerViz(self.viz), LearnerProgress(self)],
+            log=self.get_logger().info,
         )
         self.checker = TransitionChecker(run.task, spec.obs_dim, spec.act_dim, counters=self.counters)
         self.incarnation = time.time_ns() // 1_000_000
@@ -169,11 +189,22 @@ class LearnerNode(DacNode):
             env_step=core.env_steps,
             update_step=core.update_steps,
             policy_version=core.policy_version,
-            replay_size=len(core.algo.replay),
+            replay_size=core.replay_size,
             demo_size=demo_size,
             run_id=self.run_id,
             incarnation=self.incarnation,
         )
+
+    def publish_status(self) -> None:
+        super().publish_status()
+        if hasattr(self, "session"):
+            self.publish_progress(self.session.progress())
+
+    def publish_progress(self, progress: dict) -> None:
+        """`progress` (RunSession.progress) as JSON on /dac/progress, with this node's name and state."""
+        values = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in progress.items()}
+        values.update(node=self.get_name(), state=self.state, run_id=self.run_id)
+        self.progress_pub.publish(String(data=json.dumps(values)))
 
     # ---- demonstrations -------------------------------------------------------------------------------
     def on_demonstration(self, msg: Transition) -> None:
@@ -184,6 +215,8 @@ class LearnerNode(DacNode):
                 f"demonstration seq {msg.seq} from {msg.actor_id!r}: the demonstration "
                 f"set is already complete ({self.core.demo_size} transitions)",
             )
+        if self.collector is None:  # (subscribed only with a collector)
+            return
         t = msg_to_transition(msg)
         verdict = self.collector.add(t, time.monotonic())
         if not verdict.ok:
@@ -317,10 +350,11 @@ class LearnerNode(DacNode):
 
     def consume(self, t: TransitionData) -> None:
         """Train on one accepted transition (lockstep: its K updates, then the ack). Past the step budget
-        (total_steps from all pairs together) a transition is not trained on; lockstep acks it with the count,
-        which tells its sim that the budget is reached."""
+        (RunSession.consume judges it) a transition is not trained on; lockstep acks it with the count, which
+        tells its sim that the budget is reached."""
         total = self.params.run.total_steps
-        if self.core.env_steps >= total:
+        report = self.session.consume(t, self.lockstep)
+        if report.past_budget:
             if self.receiver.past_budget() == 1:
                 self.get_logger().info(
                     f"step budget reached ({self.core.env_steps} transitions); later ones (first: "
@@ -329,14 +363,17 @@ class LearnerNode(DacNode):
             if self.lockstep:
                 self.ack_pub.publish(self.ack_msg(self.receiver.ack(t.actor_id, t.seq)))
             return
-        report = self.session.consume(t, self.lockstep)
         ack_due = self.receiver.consumed_one(t.actor_id, t.seq, self.core.env_steps, total)
         self.maybe_checkpoint()  # before the ack, which then tells the sim it may forget the transition
         if ack_due:  # lockstep first: the sim asks for the next action while the weights travel (the actor waits)
             self.ack_pub.publish(self.ack_msg(self.receiver.ack(t.actor_id, t.seq)))
         if self.lockstep:
             self.report(report)
-        elif self.train_timer.is_canceled() and self.session.update_budget(self.params["replay_ratio"]) > 0:
+        elif (
+            self.train_timer is not None
+            and self.train_timer.is_canceled()
+            and self.session.update_budget(self.params["replay_ratio"]) > 0
+        ):
             self.train_timer.reset()  # updates are due again
         self.check_done()
 
@@ -383,17 +420,19 @@ class LearnerNode(DacNode):
             self.report(self.session.update(1))
         if self.session.finished:
             self.check_done()
-        if self.state != "done" and self.session.update_budget(ratio) <= 0:
+        if self.state != "done" and self.train_timer is not None and self.session.update_budget(ratio) <= 0:
             self.train_timer.cancel()  # nothing due until the next transition (consume() re-arms it): no idle calls
 
     def on_tick(self) -> None:
         """Report a wait for demonstrations; nacks again and (free-running) the position; the run-end rules."""
-        if not self.ready and self.collector is not None and time.monotonic() - self.waiting_logged > 10.0:
-            self.waiting_logged = time.monotonic()
-            self.get_logger().info(
-                f"still waiting for demonstrations: {len(self.collector.transitions)} received, "
-                f"{len(self.queue)} transitions queued"
-            )
+        if not self.ready and self.fit is None and self.collector is not None:
+            self.session.receiving_demonstrations(len(self.collector.transitions), topics.DEMONSTRATIONS)
+            if time.monotonic() - self.waiting_logged > 10.0:
+                self.waiting_logged = time.monotonic()
+                self.get_logger().info(
+                    f"still waiting for demonstrations: {len(self.collector.transitions)} received, "
+                    f"{len(self.queue)} transitions queued"
+                )
         for a in self.receiver.tick(done=self.state == "done"):
             self.ack_pub.publish(self.ack_msg(a))
         self.check_done(tick=True)

@@ -12,12 +12,12 @@ serves /dac/pair<i>/observation with actor id actor<i> and seed + i * 15485863 (
 from __future__ import annotations
 
 import sys
-from collections import OrderedDict
 
 import torch
 from dac_msgs.msg import Action, Observation, PolicyWeights, Status
 
 from dac_ros.envs import env_spec
+from dac_ros.link.answers import Answers, run_over
 from dac_ros.ros import topics
 from dac_ros.ros.checks import check_policy_arch, check_vector
 from dac_ros.ros.convert import action_msg, msg_to_weights, np32, status_msg
@@ -27,8 +27,6 @@ from dac_ros.run.actor import PolicyActor
 from dac_ros.weights import WeightsError
 
 SETTINGS = ["mode", "actor_id", "pair", "run_id", "status_period", "exit_on_done", "threads"]
-CACHE = 64
-"""Answered Observations remembered for idempotent re-answers."""
 
 
 class ActorNode(DacNode):
@@ -44,8 +42,7 @@ class ActorNode(DacNode):
         self.actor = PolicyActor(
             spec, seed=topics.pair_seed(run.seed, self.pair), run_id=self.run_id
         )  # weights of this run's learner only
-        self.answers: OrderedDict[int, Action] = OrderedDict()
-        self.waiting: Observation | None = None  # lockstep: needs a newer policy than the one held
+        self.answers: Answers[Observation, Action] = Answers(self.lockstep)  # by seq; lockstep's held one
         self.sim_done = False
         self.env_step = 0  # of the latest Observation (the time of the actor's Rerun series)
         self.action_pub = self.create_publisher(Action, topics.pair_topic(topics.ACTION, self.pair), topics.STEP_QOS)
@@ -84,8 +81,9 @@ class ActorNode(DacNode):
             )
             self.incarnation = msg.incarnation
             self.set_state("acting")
-        if self.waiting is not None and self.actor.version >= self.waiting.min_policy_version:
-            self.answer(self.waiting)
+        held = self.answers.release(self.actor.version)
+        if held is not None:
+            self.answer(held)
 
     def on_observation(self, msg: Observation) -> None:
         if msg.actor_id != self.actor_id:
@@ -93,43 +91,33 @@ class ActorNode(DacNode):
         c = self.counters
         c.received += 1
         self.env_step = msg.env_step
-        cached = self.answers.get(msg.seq)
+        cached = self.answers.again(msg.seq)
         if cached is not None:  # the sim re-sent it: same answer, no new random draw
             c.duplicates += 1
             self.action_pub.publish(cached)
             return
-        if self.waiting is not None and self.waiting.seq == msg.seq:
+        if self.answers.is_waiting(msg.seq):
             c.duplicates += 1
             return
         problem = check_vector("obs", np32(msg.obs), self.obs_dim)
         if problem:
             return self.reject(problem[0], f"observation seq {msg.seq} (episode {msg.episode_id}): {problem[1]}")
-        if self.lockstep and msg.min_policy_version > self.actor.version:
-            self.waiting = msg
-            return
-        self.answer(msg)
+        if not self.answers.hold(msg, msg.seq, msg.min_policy_version, self.actor.version):
+            self.answer(msg)
 
     def answer(self, msg: Observation) -> None:
-        self.waiting = None
         action = self.actor.act(np32(msg.obs), deterministic=msg.evaluation, warmup=msg.warmup)
         reply = action_msg(msg, self.actor_id, action, 0 if msg.warmup else self.actor.version)
-        self.answers[msg.seq] = reply
-        while len(self.answers) > CACHE:
-            self.answers.popitem(last=False)
+        self.answers.answered(msg.seq, reply)
         self.action_pub.publish(reply)
         self.counters.accepted += 1
         self.counters.last_seq = msg.seq
 
     def on_status(self, msg: Status) -> None:
-        """Exit once the run is done: a node's Status 'done' with every step taken (a single pair's sim), or the
-        learner's 'done' (a fleet: the learner ends the run, its sims end with it)."""
+        """Exit once the run is over (`dac_ros.link.answers.run_over`)."""
         learner_done = msg.incarnation > 0 and msg.run_id == self.run_id
-        if (
-            msg.node != self.get_name()
-            and msg.state == "done"
-            and not self.sim_done
-            and (msg.env_step >= self.params.run.total_steps or learner_done)
-        ):
+        mine = msg.node == self.get_name()
+        if not self.sim_done and run_over(mine, msg.state, msg.env_step, self.params.run.total_steps, learner_done):
             self.sim_done = True
             self.get_logger().info(f"{msg.node} is done; actor stopping")
             self.set_state("done")

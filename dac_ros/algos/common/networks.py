@@ -355,20 +355,22 @@ class RNDSupport(nn.Module):
         generator: torch.Generator | None = None,
         window: int = 5,
         min_gain: float = 0.1,
+        on_epoch: Callable[[int, int, float], None] | None = None,
     ) -> list[float]:
         """Eq. 14: psi* = argmin 1/N sum ||f_hat(s_i; psi) - f(s_i)||^2 over the demonstration states.
 
         At most `epochs` epochs: the fit stops once the mean epoch loss of the last `window` epochs is less
         than `min_gain` (10%) below that of the `window` before (converged; interpretation: the paper gives
         no schedule, and on Hopper's demonstrations the loss is flat from about epoch 20 of 200, so the
-        remaining epochs only cost time). `window=0` runs every epoch. Deterministic for a given generator."""
+        remaining epochs only cost time). `window=0` runs every epoch. Deterministic for a given generator.
+        `on_epoch(k, epochs, loss)` is called after each epoch k (1-based) with its mean loss (the progress line)."""
         if self.normalize:
             self.obs_mean.copy_(demo_obs.mean(0))
             self.obs_std.copy_(demo_obs.std(0).clamp_min(1e-6))
         opt = torch.optim.Adam(self.predictor.parameters(), lr=lr)
         n = demo_obs.shape[0]
         losses = []
-        for _ in range(epochs):
+        for epoch in range(epochs):
             perm = torch.randperm(n, generator=generator, device=demo_obs.device)
             total: torch.Tensor | float = 0.0
             for start in range(0, n, batch_size):
@@ -379,6 +381,8 @@ class RNDSupport(nn.Module):
                 opt.step()
                 total += loss.detach() * idx.numel()
             losses.append(float(total) / n)
+            if on_epoch is not None:
+                on_epoch(epoch + 1, epochs, losses[-1])
             if window > 0 and len(losses) >= 2 * window:
                 recent, before = sum(losses[-window:]), sum(losses[-2 * window : -window])
                 if recent > (1.0 - min_gain) * before:
