@@ -268,3 +268,29 @@ def test_member_policy_blob_is_the_skeletons_exactly(algorithm):
         layout, data = ens.member_policy_state(e)
         ref_layout, ref = pack_module(ens.member_module("policy", e), ens.policy_arch())
         assert layout == ref_layout and data.dtype == ref.dtype and data.tobytes() == ref.tobytes()
+
+
+def test_catch_up_trains_the_seeds_furthest_behind_to_the_next_step_then_stops():
+    """Seeds at 20k, 0 and 10k: seed 1 trains 10k alone, then seeds 1 and 2 train 10k together; all end at 20k.
+    Seeds at one step train nothing; a seed that falls short is named."""
+    from dac_ros.run.ensemble import catch_up
+
+    calls = []
+    state = {}  # where each seed's (pretend) checkpoint stands
+
+    def train(seeds, steps):
+        calls.append((seeds, steps))
+        state.update({s: state[s] + steps for s in seeds})
+        return {s: state[s] for s in seeds}
+
+    at = {0: 20_000, 1: 0, 2: 10_000}
+    state.update(at)
+    result = catch_up(at, train)
+    assert calls == [([1], 10_000), ([1, 2], 10_000)]
+    assert result == {0: 20_000, 1: 20_000, 2: 20_000} and at == {0: 20_000, 1: 0, 2: 10_000}  # input not changed
+
+    calls.clear()
+    state.update({3: 5_000, 4: 5_000})
+    assert catch_up({3: 5_000, 4: 5_000}, train) == {3: 5_000, 4: 5_000} and calls == []
+    with pytest.raises(RuntimeError, match="seed 1: caught up to step 9000, not 10000"):
+        catch_up({0: 10_000, 1: 0}, lambda seeds, steps: {1: 9_000})

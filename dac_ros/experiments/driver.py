@@ -223,12 +223,12 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
     The group is the unit of scheduling, its seeds the unit of work: seeds with done.json are skipped (left as
     they are), the others train together, one ensemble (EnsembleTrainer) when they are several. An ensemble
     resumes from one step, so seeds whose checkpoints stand at different steps (a study killed between the
-    seeds' checkpoint saves of one step, or one run before with another --ensemble) first catch up: those
-    furthest behind train (as an ensemble of their own, or alone) to the next seed's step, and so on, then all
-    of them on together. A seed trained alone for a stretch differs from its run in an ensemble at float32
-    rounding only (docs/algorithm.md, "Many seeds in one process"). `report(metrics)` gets env_step and
+    seeds' checkpoint saves of one step, or one run before with another --ensemble) first catch up
+    (`dac_ros.run.ensemble.catch_up`: those furthest behind train to the next seed's step, and so on), then all
+    of them on together. `report(metrics)` gets env_step and
     mean_return (over the seeds) after each evaluation step."""
     from dac_ros.machine import machine_record
+    from dac_ros.run.ensemble import catch_up
     from dac_ros.run.evaluation import current_commit
 
     report = report or (lambda metrics: None)
@@ -263,18 +263,18 @@ def _train_group(trials: list[Trial], report=None) -> list[Trial]:
     t0 = time.time()
     at = {t.seed: checkpoint_step(t) for t in todo}
     start_step = dict(at)
-    while len(set(at.values())) > 1:  # catch up: the seeds furthest behind to the next step of another seed
-        low, step = sorted(set(at.values()))[:2]
-        behind = [t for t in todo if at[t.seed] == low]
+    by_seed = {t.seed: t for t in todo}
+
+    def train_behind(seeds: list[int], steps: int) -> dict[int, int]:
+        behind = [by_seed[s] for s in seeds]
         trainer = _trainer(behind, report, t0)
         try:
-            trainer.train(step - low)
+            trainer.train(steps)
         finally:
             trainer.close()
-        for t, m in zip(behind, _members(trainer)):
-            if m.loop.env_step != step:
-                raise RuntimeError(f"{t.name}: caught up to step {m.loop.env_step}, not {step}")
-            at[t.seed] = step
+        return {t.seed: m.loop.env_step for t, m in zip(behind, _members(trainer))}
+
+    catch_up(at, train_behind)  # seeds at different checkpoint steps first reach one step (dac_ros/run/ensemble.py)
     trainer = _trainer(todo, report, t0)
     try:
         trainer.train()

@@ -11,7 +11,7 @@ slice of the policy. A seed's checkpoint is that of a single-seed run, so it can
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +41,25 @@ def seed_path(path: str, seed: int, n_seeds: int) -> str:
         return path
     p = Path(path)
     return str(p.with_name(f"{p.stem}_s{seed}{p.suffix}"))
+
+
+def catch_up(at: Mapping[int, int], train: Callable[[list[int], int], Mapping[int, int]]) -> dict[int, int]:
+    """Seeds whose checkpoints stand at different steps (`at`: seed -> step), brought to one step: an ensemble
+    resumes from one step, so while the steps differ the seeds furthest behind train together, `train(seeds,
+    steps)` (one ensemble of their own, or one seed alone; it returns each seed's step after), to the next step
+    of another seed. A seed trained alone for a stretch differs from its run in an ensemble at float32 rounding
+    only (docs/algorithm.md, "Many seeds in one process"). Returns every seed's step (all equal); RuntimeError
+    naming the seed when one does not reach the step it trained to."""
+    at = dict(at)
+    while len(set(at.values())) > 1:
+        low, step = sorted(set(at.values()))[:2]
+        behind = sorted(seed for seed, s in at.items() if s == low)
+        reached = train(behind, step - low)
+        for seed in behind:
+            if reached.get(seed) != step:
+                raise RuntimeError(f"seed {seed}: caught up to step {reached.get(seed)}, not {step}")
+            at[seed] = step
+    return at
 
 
 class SeedView:
