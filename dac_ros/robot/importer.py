@@ -3,13 +3,15 @@
 JointState (and further sources) the robot YAML declares, the commands on /<controller>/commands, the reward topic,
 and where declared the episode-end and e-stop topics.
 
-Alignment, at the bridge's rate: ticks t_k = t_0 + k / rate_hz from the first moment every source has sent. At each
-tick the observation is assembled as the bridge does (the same `Assembler`, messages applied in stamp order: the
-header stamp, else the time the bag logged it). Step k is (o_k, a_k, r_k, o_{k+1}): a_k the last command logged in
-(t_k, t_{k+1}], else the one in effect before (counted `held`); r_k the latest reward at t_{k+1} (the bridge's rule,
-or the YAML's reward function); the end as the bridge decides it (end topic in the step, or the termination
-function), plus the time limit; the delayed reward of the run applied per episode (dac_ros.envs.DelayedReward).
-Each transition's header is stamped t_k, on the clock of the bag's stamps.
+Alignment, at the bridge's rate: ticks t_k = t_0 + (k + 1/2) / rate_hz, half a period after the first moment t_0
+every source has sent (PHASE). At each tick the observation o_k is assembled as the bridge does (the same
+`Assembler`, messages applied in stamp order: the header stamp, else the time the bag logged it); s_k is its stamp
+(its oldest source's), or a period before t_k if that is later (no new message since: a gap). Step k is
+(o_k, a_k, r_k, o_{k+1}): a_k the last command logged in (s_k, s_{k+1}], sent after o_k was taken and before o_{k+1}
+was, else the one in effect at s_{k+1} (counted `held`); r_k the latest reward at
+t_{k+1} (the bridge's rule, or the YAML's reward function); the end as the bridge decides it (end topic in the
+step, or the termination function), plus the time limit; the delayed reward of the run applied per episode
+(dac_ros.envs.DelayedReward). Each transition's header is stamped t_k, on the clock of the bag's stamps.
 
 Dropped, with the reason counted: a tick whose observation is older than max_age (stale), steps before the first
 command, steps after an episode's end until the robot is up again (its reset), steps during an e-stop, and the
@@ -20,6 +22,7 @@ from __future__ import annotations
 import os
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -37,6 +40,11 @@ SOURCE_TYPES = {
     "imu": "sensor_msgs/msg/Imu",
 }
 DEMO_ACTOR = "robot_demo"
+PHASE = 0.5
+"""The ticks lie this many periods after the observations of a robot that publishes at the bridge's rate: a
+JointState up to half a period late (a loaded robot's timer) still belongs to its own tick, and a reward or an end
+flag published just after it (no header: stamped when logged) still to its step. With ticks on the stamps
+themselves, every late JointState fell to the next tick, pairing the observation before it with its command."""
 
 
 class RobotBagError(ValueError):
@@ -137,7 +145,7 @@ def import_robot_bag(
         if have[topic] != type_name:
             raise RobotBagError(f"{bag}: topic {topic} is {have[topic]}; the robot config reads {type_name} there")
     kinds = cfg.observation.topics
-    events = []  # (stamp, order, topic, payload)
+    events: list[tuple[float, int, str, Any]] = []  # (stamp, order, topic, payload)
     for m in read_messages(bag, topics=[t for t in {**wanted, **optional} if t in have]):
         events.append((_stamp(m.message, m.log_time_ns), len(events), m.topic, m.message))
     events.sort(key=lambda e: (e[0], e[1]))
@@ -151,24 +159,26 @@ def import_robot_bag(
     rewards: list[tuple[float, float]] = []
     ends: list[tuple[float, bool]] = []
     estop: list[tuple[float, bool]] = []
-    obs_at: list[tuple[float, np.ndarray | None, str]] = []  # per tick: (t, obs or None, why not)
+    obs_at: list[tuple[float, np.ndarray | None, str, float]] = []  # per tick: (t, obs or None, why not, w)
 
     last_obs = max(e[0] for e in events if e[2] in kinds) if any(e[2] in kinds for e in events) else 0.0
     i, t = 0, None
-    first_all = None  # when every source has sent: the first tick
+    first_all = 0.0  # when every source has sent: the first tick (set with t, the first tick's time)
     while i < len(events) or t is not None:
         # the next tick: once every source has sent
-        if t is not None and t > last_obs + 1e-9:
-            break  # no tick past the last observation message
+        if t is not None and t > last_obs + PHASE * period + 1e-9:
+            break  # no tick past the last observation message's own
         if t is not None and (i >= len(events) or events[i][0] > t):
             a = assembler.assemble()
             if a.obs is None:
-                obs_at.append((t, None, "a source sent nothing yet"))
+                obs_at.append((t, None, "a source sent nothing yet", 0.0))
             elif t - a.stamp > cfg.observation.max_age:
-                obs_at.append((t, None, f"stale (observation older than max_age {cfg.observation.max_age:g} s)"))
+                obs_at.append(
+                    (t, None, f"stale (observation older than max_age {cfg.observation.max_age:g} s)", a.stamp)
+                )
             else:
-                obs_at.append((t, a.obs, ""))
-            t = first_all + len(obs_at) * period  # by index: no drift from summing the period
+                obs_at.append((t, a.obs, "", max(a.stamp, t - period)))
+            t = first_all + (len(obs_at) + 0.5) * period  # by index: no drift from summing the period
             if i >= len(events):
                 break
             continue
@@ -194,9 +204,9 @@ def import_robot_bag(
             ends.append((stamp, bool(msg.data)))
         if topic == cfg.safety.estop_topic:
             estop.append((stamp, bool(msg.data)))
-        if first_all is None and assembler.assemble().obs is not None:
+        if t is None and assembler.assemble().obs is not None:
             first_all = stamp
-            t = stamp
+            t = stamp + 0.5 * period  # half a period after it: see PHASE
     report.ticks = len(obs_at)
 
     def latest(series, at: float, after: float | None = None):
@@ -227,8 +237,8 @@ def import_robot_bag(
         delay.reset()
 
     for k in range(len(obs_at) - 1):
-        t0, obs, why = obs_at[k]
-        t1, next_obs, why1 = obs_at[k + 1]
+        t0, obs, why, w0 = obs_at[k]
+        t1, next_obs, why1, w1 = obs_at[k + 1]
         if obs is None or next_obs is None:
             report.dropped[why or why1] += 1
             cut()
@@ -237,10 +247,10 @@ def import_robot_bag(
             report.dropped["during an e-stop"] += 1
             cut()
             continue
-        command = latest(commands, t1, after=t0)
+        command = latest(commands, w1, after=w0)  # sent after o_k was taken, before o_{k+1} was
         held = command is None
         if held:
-            command = latest(commands, t0)
+            command = latest(commands, w1)
         if command is None:
             report.dropped["before the first command"] += 1
             continue

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import signal
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -47,15 +48,16 @@ def main(args: list[str] | None = None) -> int:
             controller = self.declare_parameter("controller", CONTROLLER).value
             prefix = self.declare_parameter("prefix", PREFIX).value.rstrip("/")
             joint_states = self.declare_parameter("joint_states", "/joint_states").value
-            self.env = gym.make(self.task).unwrapped
-            model = self.env.model
+            env: Any = gym.make(self.task).unwrapped  # a MuJoCo env: model, data, dt
+            self.env = env
+            model = env.model
             one_dof = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
             self.joints = [
                 (model.joint(j).name, int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j]))
                 for j in range(model.njnt)
                 if int(model.jnt_type[j]) in one_dof
             ]
-            self.act_dim = int(np.prod(self.env.action_space.shape))
+            self.act_dim = int(np.prod(env.action_space.shape))
             self.command = np.zeros(self.act_dim)
             self.bad_commands = 0
             self.resets = 0
@@ -69,7 +71,7 @@ def main(args: list[str] | None = None) -> int:
             self.create_service(Trigger, f"{prefix}/reset", self.on_reset)
             self.create_timer(1.0 / self.rate_hz, self.on_tick)
             self.get_logger().info(
-                f"stand-in robot {self.task}: {self.rate_hz:g} Hz ({self.env.dt:g} s simulated per "
+                f"stand-in robot {self.task}: {self.rate_hz:g} Hz ({env.dt:g} s simulated per "
                 f"step), joints {', '.join(n for n, _, _ in self.joints)}, commands on "
                 f"/{controller.strip('/')}/commands ({self.act_dim})"
             )
@@ -101,7 +103,7 @@ def main(args: list[str] | None = None) -> int:
         def on_tick(self) -> None:
             _, reward, terminated, _, _ = self.env.step(self.command.astype(np.float32))
             self.steps += 1
-            self.publish_state(reward, terminated)
+            self.publish_state(float(reward), bool(terminated))
 
         def on_reset(self, request, response):
             self.resets += 1
