@@ -219,6 +219,14 @@ def test_hold_on_late_answer(hold, expected):
     assert held.command.tolist() == [expected] and rig.bridge.stats.late == 1
     late = rig.bridge.on_action(out.request.seq, [1.0], 3)  # the answer, too late: dropped
     assert late.command is None and rig.bridge.stats.late_answers == 1
+    # its latency counts among the answers' (not among those within the deadline), once
+    stats = rig.bridge.stats
+    assert len(stats.latencies) == 1 and len(stats.answers) == 2
+    assert stats.answers[-1] == pytest.approx(rig.cfg.action.deadline + 0.001)
+    rig.bridge.on_action(out.request.seq, [1.0], 3)  # a duplicate
+    assert len(stats.answers) == 2 and "over 2 answers (1 within the deadline)" in stats.line()
+    seq, tick, published, answered = stats.timing[-1]  # the measurement's row (DAC_ROBOT_TIMING)
+    assert seq == out.request.seq and answered - tick == pytest.approx(stats.answers[-1]) and published != published
     rig.t += 0.02
     rig.tick()
     t = rig.transitions[-1]

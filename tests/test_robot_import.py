@@ -36,13 +36,14 @@ def stamp(t: float) -> dict:
     return {"sec": ns // 10**9, "nanosec": ns % 10**9}
 
 
-def record_standin_bag(path: Path) -> dict:
+def record_standin_bag(path: Path, late_ms=lambda i: 0.0, reward_after_ms: float = 0.0) -> dict:
     """The stand-in on InvertedPendulum-v5 for 200 ticks: expert; no JointState for ticks 60..69; from tick 100 a
-    push (+3) until the pole falls, 10 ticks down, a reset; an e-stop over ticks 160..165. Returns what was sent
-    per tick: {tick: (qpos, qvel)} and {tick: command}."""
+    push (+3) until the pole falls, 10 ticks down, a reset; an e-stop over ticks 160..165. `late_ms(i)`: tick i's
+    messages go out this late (a loaded robot's timer), the reward and end flag `reward_after_ms` after its
+    JointState. Returns what was sent per tick: {tick: (qpos, qvel)}, {tick: command} and {tick: reward}."""
     env = gym.make("InvertedPendulum-v5").unwrapped
     env.reset(seed=4)
-    states, commands = {}, {}
+    states, commands, rewards = {}, {}, {}
     command = 0.0
     fallen_at = None
     with BagWriter(path) as w:
@@ -52,7 +53,7 @@ def record_standin_bag(path: Path) -> dict:
         w.add_topic("/standin/terminated", "std_msgs/msg/Bool")
         w.add_topic("/estop", "std_msgs/msg/Bool")
         for i in range(200):
-            t = T0 + i * PERIOD
+            t = T0 + i * PERIOD + late_ms(i) * 1e-3
             if i > 0:
                 _, reward, terminated, _, _ = env.step(np.array([command], np.float32))
             else:
@@ -61,8 +62,9 @@ def record_standin_bag(path: Path) -> dict:
                 env.reset(seed=5)
                 terminated, fallen_at = False, -1
             qpos, qvel = env.data.qpos.copy(), env.data.qvel.copy()
-            states[i] = (qpos, qvel)
+            states[i], rewards[i] = (qpos, qvel), float(reward)
             ns = int(round(t * 1e9))
+            ns_reward = ns + int(reward_after_ms * 1e6)
             if not 60 <= i < 70:
                 w.write_message(
                     "/joint_states",
@@ -75,8 +77,8 @@ def record_standin_bag(path: Path) -> dict:
                     },
                     ns,
                 )
-            w.write_message("/standin/reward", {"data": float(reward)}, ns)
-            w.write_message("/standin/terminated", {"data": bool(terminated)}, ns)
+            w.write_message("/standin/reward", {"data": float(reward)}, ns_reward)
+            w.write_message("/standin/terminated", {"data": bool(terminated)}, ns_reward)
             if i in (160, 166):
                 w.write_message("/estop", {"data": i == 160}, ns + 1_000_000)
             if terminated and fallen_at is None:
@@ -88,7 +90,7 @@ def record_standin_bag(path: Path) -> dict:
                 {"layout": {"dim": [], "data_offset": 0}, "data": [command]},
                 ns + 4_000_000,
             )
-    return {"states": states, "commands": commands}
+    return {"states": states, "commands": commands, "rewards": rewards}
 
 
 @pytest.fixture(scope="module")
@@ -133,6 +135,24 @@ def test_import_aligns_at_the_bridge_rate_and_reports_what_it_dropped(recorded):
     ticks = [(t.header.stamp_ns - ts[0].header.stamp_ns) / 20e6 for t in ts]
     assert ts[0].header.stamp_ns >= 10**12 and ticks == [round(k) for k in ticks] and ticks == sorted(set(ticks))
     assert report.stamps == (ts[0].header.stamp_ns * 1e-9, ts[-1].header.stamp_ns * 1e-9)
+
+
+def test_a_late_jointstate_still_pairs_with_its_own_command_and_reward(tmp_path):
+    """A robot whose timer runs late by up to 4 ms on some ticks (a loaded machine), its reward and end flag logged
+    1 ms after the JointState (they have no header): each step is still (its own JointState, the command given
+    for it, the reward of the step to the next). Ticks on the stamps themselves paired every late JointState's
+    predecessor with its command."""
+    path = tmp_path / "jittered"
+    sent = record_standin_bag(path, late_ms=lambda i: [0.0, 3.0, 1.0, 4.0][i % 4], reward_after_ms=1.0)
+    ts, report = import_robot_bag(path, load_config(CONFIG), reward_delay=1)
+    by_obs = {tuple(np.float32(np.concatenate(s))): i for i, s in sent["states"].items()}
+    ticks = [by_obs[tuple(t.obs)] for t in ts]
+    fresh = [(t, k) for t, k in zip(ts, ticks, strict=True) if k != 59 and k + 1 in sent["states"]]
+    assert len(fresh) > 150
+    assert all(t.action[0] == np.float32(sent["commands"][k]) for t, k in fresh)
+    assert all(tuple(t.next_obs) == tuple(np.float32(np.concatenate(sent["states"][k + 1]))) for t, k in fresh)
+    assert all(t.true_reward == pytest.approx(sent["rewards"][k + 1]) for t, k in fresh)
+    assert report.held == 0
 
 
 def test_dac_bag_import_cli(recorded, tmp_path):

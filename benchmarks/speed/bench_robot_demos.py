@@ -146,7 +146,10 @@ def record(out: Path, cfg_path: Path, rate: float, steps: int, seed: int) -> dic
     return {"ticks": state["ticks"], "falls": state["falls"]}
 
 
-def train(demos: Path, trajectories: int, steps: int, seed: int, out: Path, threads: int) -> dict:
+def train(demos: Path, trajectories: int, steps: int, eval_interval: int, seeds: list[int], out: Path, a) -> list:
+    """`dac-train --algorithm dac` on the first `trajectories` of `demos`, the seeds as one vectorised model
+    (`--seeds`: one process, each seed its own networks, replay and results file). Started, not waited for: the
+    Popen and a function that reads its rows once it has exited."""
     cmd = [
         str(BIN / "dac-train"),
         "--task",
@@ -160,34 +163,66 @@ def train(demos: Path, trajectories: int, steps: int, seed: int, out: Path, thre
         "--steps",
         str(steps),
         "--eval-interval",
-        str(steps),
+        str(eval_interval),
         "--eval-episodes",
-        "5",
-        "--seed",
-        str(seed),
+        str(a.eval_episodes),
+        "--seeds",
+        ",".join(map(str, seeds)),
         "--threads",
-        str(threads),
+        str(a.threads),
         "--output",
         str(out),
+        "--results",
+        str(out / "results_s{seed}.csv"),
         "--checkpoint-dir",
         "",
+        *(["--set", *a.set] if a.set else []),
     ]
-    t = time.monotonic()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    (out.parent / f"{out.name}.log").write_text(proc.stdout + proc.stderr)
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)}: exit {proc.returncode}\n{proc.stderr[-3000:]}")
-    rows = list(csv.DictReader((out / "results.csv").open()))
-    return {"seed": seed, "return": float(rows[-1]["mean_return"]), "seconds": round(time.monotonic() - t, 1)}
+    log = open(out.parent / f"{out.name}.log", "w")
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    started = time.monotonic()
+
+    def rows() -> list[dict]:
+        if proc.wait() != 0:
+            raise RuntimeError(
+                f"{' '.join(cmd)}: exit {proc.returncode}\n{(out.parent / f'{out.name}.log').read_text()[-3000:]}"
+            )
+        seconds = round(time.monotonic() - started, 1)
+        result = []
+        for seed in seeds:
+            csv_rows = list(csv.DictReader((out / f"results_s{seed}.csv").open()))
+            result.append(
+                {
+                    "seed": seed,
+                    "return": float(csv_rows[-1]["mean_return"]),
+                    "curve": {int(row["env_step"]): float(row["mean_return"]) for row in csv_rows},
+                    "seconds": seconds,
+                }
+            )
+        return result
+
+    return rows
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--trajectories", type=int, default=5, help="K: demonstration trajectories of each bag")
     p.add_argument("--steps", type=int, default=10_000, help="DAC's budget (environment steps)")
+    p.add_argument("--eval-interval", type=int, default=0, help="evaluations every this many steps (0: at the end)")
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--rate", type=float, default=100.0, help="the stand-in's and the import's rate (Hz)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument(
+        "--set", nargs="*", default=[], help="DAC config overrides (dac-train --set), e.g. warmup_steps=1000"
+    )
+    p.add_argument(
+        "--bag",
+        action="append",
+        default=[],
+        metavar="NAME=PATH",
+        help="a further demonstration bag to train on beside the two (e.g. another import of the same recording)",
+    )
+    p.add_argument("--eval-episodes", type=int, default=5)
     p.add_argument("--out", default=f"runs/bench_robot_demos_{time.strftime('%Y%m%d-%H%M%S')}")
     p.add_argument("--imported", default="", help="an imported bag from an earlier run (skips the recording)")
     a = p.parse_args()
@@ -201,7 +236,15 @@ def main() -> int:
     cfg["rate_hz"] = a.rate
     cfg_path = out / "robot.yaml"
     cfg_path.write_text(yaml.safe_dump(cfg))
-    result: dict = {"task": TASK, "trajectories": a.trajectories, "steps": a.steps, "seeds": seeds, "rate_hz": a.rate}
+    result: dict = {
+        "task": TASK,
+        "trajectories": a.trajectories,
+        "steps": a.steps,
+        "set": a.set,
+        "seeds": seeds,
+        "rate_hz": a.rate,
+        "load_before": list(os.getloadavg()),
+    }
     if a.imported:
         imported = Path(a.imported)
     else:
@@ -220,23 +263,37 @@ def main() -> int:
         result["import"] = proc.stdout.splitlines()
     from dac_ros.bags import read_demonstrations
 
-    for name, bag in (("imported", imported), ("shipped", SHIPPED)):
+    bags = [("imported", imported), ("shipped", SHIPPED), *(tuple(b.split("=", 1)) for b in a.bag)]
+    for name, bag in bags:
         d = read_demonstrations(bag, task=TASK).first_trajectories(a.trajectories)
         r = list(d.returns.values())
         result[f"{name}_demos"] = {"bag": str(bag), "trajectories": d.n_trajectories, "return_mean": float(np.mean(r))}
         print(f"{name} demonstrations {bag}: {d.n_trajectories} trajectories, true return {np.mean(r):.1f} mean")
 
-    runs: dict[str, list[dict]] = {"imported": [], "shipped": []}
-    for seed in seeds:  # interleaved: the machine's load falls on both alike
-        for name, bag in (("imported", imported), ("shipped", SHIPPED)):
-            row = train(bag, a.trajectories, a.steps, seed, out / f"{name}_s{seed}", a.threads)
-            runs[name].append(row)
-            print(f"DAC on {name} demonstrations, seed {seed}: {row['return']:.1f} at {a.steps} ({row['seconds']} s)")
+    runs: dict[str, list[dict]] = {}
+    waits = {}
+    for name, bag in bags:  # side by side: the machine's load falls on all alike
+        run_out = out / name
+        run_out.mkdir(exist_ok=True)
+        waits[name] = train(bag, a.trajectories, a.steps, a.eval_interval or a.steps, seeds, run_out, a)
+    for name, rows in waits.items():
+        runs[name] = rows()
+        for row in runs[name]:
+            print(
+                f"DAC on {name} demonstrations, seed {row['seed']}: {row['return']:.1f} at {a.steps} "
+                f"({row['seconds']} s)"
+            )
     for name, rows in runs.items():
         r = np.array([row["return"] for row in rows])
         std = float(np.std(r, ddof=1)) if len(r) > 1 else float("nan")
-        result[name] = {"returns": r.tolist(), "mean": float(np.mean(r)), "std": std}
-        print(f"DAC on {name}: {np.mean(r):.1f} +- {std:.1f} (mean +- sample std over seeds {seeds})")
+        result[name] = {"returns": r.tolist(), "mean": float(np.mean(r)), "std": std, "runs": rows}
+        for step in sorted(rows[0]["curve"]):
+            c = np.array([row["curve"][step] for row in rows if step in row["curve"]])
+            s = float(np.std(c, ddof=1)) if len(c) > 1 else float("nan")
+            each = ", ".join(f"{v:.1f}" for v in c)
+            print(f"DAC on {name} at {step}: {np.mean(c):.1f} +- {s:.1f} (n={len(c)}; {each})")
+    result["load_after"] = list(os.getloadavg())
+    (out / "result.json").write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(result))
     return 0
 

@@ -23,6 +23,7 @@ deterministic actions, no transitions, the true return of each episode."""
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -40,6 +41,8 @@ from dac_ros.run.simloop import ActRequest
 from dac_ros.types import Header, Transition, stamp_ns
 
 LATENCIES_KEPT = 10_000
+REQUESTS_KEPT = 64
+"""Requests whose tick is kept, so that a late answer's latency is known too."""
 
 
 class _Feed(gym.Env):
@@ -133,15 +136,22 @@ class BridgeStats:
     clipped: int = 0
     bad_answers: int = 0
     latencies: deque = field(default_factory=lambda: deque(maxlen=LATENCIES_KEPT))
-    """Seconds from the request to the command, per answered step."""
+    """Seconds from the request (its tick) to the command, per step answered within the deadline."""
+    answers: deque = field(default_factory=lambda: deque(maxlen=LATENCIES_KEPT))
+    """Seconds from the request (its tick) to the bridge's handling of its answer, for every answer, late ones
+    included (the latency the deadline is set against)."""
+    timing: deque = field(default_factory=lambda: deque(maxlen=LATENCIES_KEPT))
+    """Per request, for a measurement (`DAC_ROBOT_TIMING`, docs/robot.md): [seq, tick, request published, answer
+    handled (nan: none)], seconds on the bridge's clock."""
 
     def latency_line(self) -> str:
-        if not self.latencies:
+        if not self.answers:
             return "no answers"
-        ms = np.asarray(self.latencies) * 1e3
+        ms = np.asarray(self.answers) * 1e3
         return (
             f"answer latency {np.mean(ms):.1f} ms mean, {np.percentile(ms, 50):.1f} median, "
-            f"{np.percentile(ms, 99):.1f} p99, {np.max(ms):.1f} max over {len(ms)} answers"
+            f"{np.percentile(ms, 90):.1f} p90, {np.percentile(ms, 99):.1f} p99, {np.max(ms):.1f} max over "
+            f"{len(ms)} answers ({len(self.latencies)} within the deadline)"
         )
 
     def line(self) -> str:
@@ -204,6 +214,8 @@ class Bridge:
         self.eval_version = 0
         """The newest policy version that acted in the running round (late steps act with the hold, version 0)."""
         self.waiting_for = ""
+        self.requests: dict[int, list] = {}
+        """seq: its timing row (stats.timing), for the last REQUESTS_KEPT requests."""
         self.obs_stamp = 0.0
         """The stamp of the observation assembled at this tick (its oldest source's): the header of its request
         and of the transition from it."""
@@ -242,6 +254,10 @@ class Bridge:
     def on_action(self, seq: int, action, policy_version: int) -> Step:
         """The actor's answer to request `seq`: the command now, or nothing (late, or not the step under way)."""
         out, cur = Step(), self.current
+        row = self.requests.get(seq)
+        if row is not None and math.isnan(row[3]):  # the first answer to this request
+            row[3] = self.now()
+            self.stats.answers.append(row[3] - row[1])
         if cur is None or cur.request.seq != seq:
             self.stats.late_answers += int(cur is None or seq < cur.request.seq)
             return out
@@ -411,6 +427,17 @@ class Bridge:
         self.request_seq += 1
         self.current = _Pending(req, now, now + self.cfg.action.deadline)
         out.request = req
+        row = [req.seq, now, float("nan"), float("nan")]
+        self.stats.timing.append(row)
+        self.requests[req.seq] = row
+        if len(self.requests) > REQUESTS_KEPT:
+            del self.requests[next(iter(self.requests))]
+
+    def published(self, seq: int) -> None:
+        """The node has published request `seq` (its timing row's third value)."""
+        row = self.requests.get(seq)
+        if row is not None:
+            row[2] = self.now()
 
     def reward(self, obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray) -> float:
         r = self.cfg.reward

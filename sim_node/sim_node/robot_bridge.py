@@ -11,6 +11,7 @@ A bad YAML, an unknown joint name in the first JointState, or a declared topic o
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -30,6 +31,8 @@ POLLS_PER_PERIOD = 4
 """The deadline and the re-sends are checked this many times per control period."""
 STATS_EVERY = 30.0
 """Seconds between the bridge's statistics lines."""
+TIMING_ENV = "DAC_ROBOT_TIMING"
+"""A CSV path: at the end the bridge writes each request's tick, publish and answer times there (a measurement)."""
 
 
 class RobotBridgeNode(DacNode):
@@ -100,6 +103,7 @@ class RobotBridgeNode(DacNode):
             self.io.command(out.command)
         if out.request is not None:
             self.obs_pub.publish(request_to_msg(out.request, self.actor_id, 0))
+            self.bridge.published(out.request.seq)
         for t in out.publish:
             self.transition_pub.publish(transition_to_msg(t))
             self.started = True
@@ -218,7 +222,21 @@ class RobotBridgeNode(DacNode):
         self.set_state("done")
         self.bridge.sender.finished()
         self.get_logger().info(f"bridge done: {self.bridge.stats.line()}")
+        self.write_timing()
         self.maybe_exit()
+
+    def write_timing(self) -> None:
+        """$DAC_ROBOT_TIMING, if set: one CSV row per request (docs/robot.md, "Where the answer's time goes")."""
+        path = os.environ.get(TIMING_ENV)
+        if not path:
+            return
+        try:
+            with open(path, "w") as f:
+                f.write("seq,tick,published,answered\n")
+                for seq, tick, published, answered in self.bridge.stats.timing:
+                    f.write(f"{seq},{tick:.6f},{published:.6f},{answered:.6f}\n")
+        except OSError as e:
+            self.get_logger().warning(f"{TIMING_ENV} {path}: {e}")
 
     def maybe_exit(self) -> None:
         if self.state != "done" or not self.params["exit_on_done"] or self.finished:
