@@ -5,13 +5,14 @@ classes only)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from dac_ros.link import BATCH_SIZE, BATCH_WINDOW, Ack, Batcher, Receiver, Sender, chunks
-from dac_ros.types import TRANSITION_WIRE
+from dac_ros.types import TRANSITION_WIRE, Header
 
 
 class Clock:
@@ -213,13 +214,16 @@ def _transitions(n: int, obs_dim: int = 11, act_dim: int = 3):
     ]
 
 
-def test_a_batch_converts_to_the_same_transitions_as_one_message_each():
+@pytest.mark.parametrize("given", ["messages", "records"])
+def test_a_batch_converts_to_the_same_transitions_as_one_message_each(given):
+    """From Transition messages or from the records a free-running sim's batcher holds (what sim.py publishes)."""
     pytest.importorskip("dac_msgs")
     from dac_ros.ros.convert import batch_to_transitions, msg_to_transition, transition_to_msg, transitions_to_batch
 
-    ts = _transitions(BATCH_SIZE)
+    ts = [replace(t, header=Header(10**9 * t.seq + 7, "sim")) for t in _transitions(BATCH_SIZE)]
     msgs = [transition_to_msg(t) for t in ts]
-    out = batch_to_transitions(transitions_to_batch(msgs))
+    out = batch_to_transitions(transitions_to_batch(msgs if given == "messages" else ts))
+    assert [t.header for t in out] == [t.header for t in ts]
     singles = [msg_to_transition(m) for m in msgs]
     assert len(out) == len(singles)
     for a, b in zip(out, singles):

@@ -274,17 +274,18 @@ _COLUMN_CODE = {"uint64": "Q", "int64": "q", "uint32": "I", "float32": "f", "flo
 _PY: dict[str, Callable[[Any], Any]] = {"uint64": int, "int64": int, "uint32": int, "float32": float, "bool": bool}
 
 
-def transitions_to_batch(ms: list[dac_msgs.Transition]) -> dac_msgs.TransitionBatch:
-    """One dac_msgs/TransitionBatch of Transition messages of one actor (in seq order), column by column from the
-    wire table: a string field once (the first message's), a float32[] field its rows one after another, any
-    other field one value per row."""
+def transitions_to_batch(ms: list[Transition] | list[dac_msgs.Transition]) -> dac_msgs.TransitionBatch:
+    """One dac_msgs/TransitionBatch of the transitions of one actor (in seq order; Transition records, as a
+    free-running sim's batcher holds them, or Transition messages), column by column from the wire table: a string
+    field once (the first one's), a float32[] field its rows one after another, any other field one value per
+    row."""
     cols: dict[str, Any] = {}
     for name, kind in TRANSITION_WIRE:
         values = [getattr(m, name) for m in ms]
         if kind == "string":
             cols[name] = values[0] if values else ""
         elif kind == "std_msgs/Header":
-            cols[name] = values
+            cols[name] = [v if isinstance(v, HeaderMsg) else header_to_msg(v) for v in values]
         elif kind == "bool":
             cols[name] = [bool(v) for v in values]
         elif kind == "float32[]":
