@@ -338,8 +338,9 @@ class Bridge:
     def tick(self, peers: bool = True) -> Step:
         now = self.now()
         cur = self.current
-        late = cur is not None and cur.command is None  # no poll since the deadline: the robot kept its command
-        if late:
+        late = False
+        if cur is not None and cur.command is None:  # no poll since the deadline: the robot kept its command
+            late = True
             self.stats.late += 1
             cur.command, cur.version = self.limiter.last.copy(), 0
         out = self.poll()
@@ -464,6 +465,7 @@ class Bridge:
     def complete(self, cur: _Pending, next_obs: np.ndarray, now: float, out: Step) -> bool:
         """The step under way ends with `next_obs`. True: no next step now (a reset, the end)."""
         self.current = None
+        assert cur.command is not None, "tick gives the step under way its command (the hold) before completing it"
         obs, action = cur.request.obs, cur.command.astype(np.float32)
         r = self.reward(obs, action, next_obs)
         terminated = self.terminated(next_obs, cur.started)
@@ -518,17 +520,19 @@ class Bridge:
         if evaluation:
             self.eval_version = max(self.eval_version, cur.version)
         if evaluation and (terminated or truncated):
+            label = self.eval_label
+            assert label is not None, "an evaluation step is begun only within a round (begin_step)"
             self.eval_returns.append(self.episode_return)
             if len(self.eval_returns) >= self.eval_episodes:
                 out.evaluation = EvaluationRecord(
                     self.cfg.task,
                     self.algorithm,
                     self.seed,
-                    self.eval_label,
+                    label,
                     self.eval_version,
                     list(self.eval_returns),
                 )
-                self.sender.add_evaluation(self.eval_label, out.evaluation)
+                self.sender.add_evaluation(label, out.evaluation)
                 self.eval_label, self.eval_returns = None, []
         self.episode_id += 1
         self.episode_step = 0

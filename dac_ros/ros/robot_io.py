@@ -11,6 +11,7 @@ from builtin_interfaces.msg import Duration as DurationMsg
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.task import Future
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool, Float64, Float64MultiArray
 from std_srvs.srv import Trigger
@@ -74,7 +75,7 @@ def command_type(cfg: ActionConfig):
 
 def expected_types(cfg: RobotConfig) -> dict[str, tuple[str, str, bool]]:
     """topic -> (the type the YAML reads or writes there, the field that declares it, the bridge reads it)."""
-    out = {}
+    out: dict[str, tuple[str, str, bool]] = {}
     for i, s in enumerate(cfg.observation.sources):
         out.setdefault(s.topic, (type_name(SOURCE_MSGS[s.type]), f"observation.sources[{i}]", True))
     if cfg.reward.topic:
@@ -99,10 +100,10 @@ def type_problem(node: Node, cfg: RobotConfig) -> str:
             return f"{where}: {topic}: a node {role} {found[0]} there; the robot config expects {wanted}"
     if cfg.episode.reset_service:
         services = dict(node.get_service_names_and_types())
-        found = services.get(cfg.episode.reset_service)
-        if found and type_name(Trigger) not in found:
+        types = services.get(cfg.episode.reset_service)
+        if types and type_name(Trigger) not in types:
             return (
-                f"episode.reset_service: service {cfg.episode.reset_service} is {', '.join(found)}; the robot "
+                f"episode.reset_service: service {cfg.episode.reset_service} is {', '.join(types)}; the robot "
                 f"config expects {type_name(Trigger)}"
             )
     return ""
@@ -125,17 +126,22 @@ class RobotIO:
         self.on_error, self.on_estop, self.on_reset = on_error, on_estop, on_reset
         self.subscriptions = []
         for topic, kind in cfg.observation.topics.items():
+            fn: Callable[[object], None]
             if kind == "joint_state":
 
-                def fn(msg, t=topic):
+                def on_joint_state(msg, t=topic):
                     bridge.on_joint_state(
                         t, msg.name, msg.position, msg.velocity, msg.effort, stamp_seconds(msg.header)
                     )
+
+                fn = on_joint_state
             else:
 
-                def fn(msg, t=topic, k=kind):
+                def on_source(msg, t=topic, k=kind):
                     values, stamp = source_values(k, msg)
                     bridge.on_source(t, values, stamp)
+
+                fn = on_source
 
             self.subscriptions.append(node.create_subscription(SOURCE_MSGS[kind], topic, self.wrap(fn), SENSOR_QOS))
         if cfg.reward.topic:
@@ -151,14 +157,16 @@ class RobotIO:
                 )
             )
         if cfg.safety.estop_topic:
-            self.subscriptions.append(
-                node.create_subscription(Bool, cfg.safety.estop_topic, lambda m: on_estop(bool(m.data)), RELIABLE)
-            )
+
+            def estop(msg: Bool) -> None:
+                on_estop(bool(msg.data))
+
+            self.subscriptions.append(node.create_subscription(Bool, cfg.safety.estop_topic, estop, RELIABLE))
         self.command_pub = node.create_publisher(command_type(cfg.action), cfg.action.topic, RELIABLE)
         self.reset_client = (
             node.create_client(Trigger, cfg.episode.reset_service) if cfg.episode.reset_service else None
         )
-        self.reset_future = None
+        self.reset_future: Future | None = None
 
     def wrap(self, fn):
         def callback(msg):
