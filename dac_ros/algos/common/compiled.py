@@ -200,6 +200,11 @@ def adam_bias_tensor(t: torch.Tensor, hyper: tuple[float, float, float, float]) 
     return torch.stack([lr / (1.0 - beta1**t), torch.sqrt(1.0 - beta2**t)])
 
 
+COMPILE_OPTIONS: dict[str, Any] = {}
+"""torch._inductor options of every GraphUpdate compiled after it is set (`torch.compile(options=...)`; empty as
+shipped). Benchmarks set it to measure inductor's own leads side by side in one process, e.g. {"cpp_wrapper":
+True} (benchmarks/speed/bench_lead_ab.py); it changes which code calls the kernels, not the kernels."""
+
 BIAS_IN_GRAPH: bool | None = None
 """Where GraphUpdate computes Adam's bias corrections: None (the default) inside the graph on CUDA and on the
 host on the CPU (bit-identical to eager torch.optim.Adam's float64 arithmetic there); True / False force it
@@ -386,6 +391,10 @@ class GraphUpdate:
         # float rounding, and a result that depended on what had run in the process before
         if not compile:
             self.step = self.graph
+            return
+        if COMPILE_OPTIONS:  # torch.compile takes a mode or options, not both: "reduce-overhead" is CUDA graphs
+            options = {**COMPILE_OPTIONS, **({"triton.cudagraphs": True} if self.cudagraphs else {})}
+            self.step = torch.compile(self.graph, dynamic=False, options=options)
             return
         self.step = torch.compile(self.graph, dynamic=False, mode="reduce-overhead" if self.cudagraphs else None)
 

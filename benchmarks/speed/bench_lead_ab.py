@@ -1,0 +1,128 @@
+"""One of issue 37's leads against the shipped compiled update, paired in one process: two instances of an
+algorithm built alike (same seed, same filled replay), A compiled as shipped and B compiled with the lead, their
+updates timed in alternating blocks (A, B, A, B, ...), each block by wall clock and by the thread's CPU time
+(`time.thread_time`: with one torch thread every kernel runs on the calling thread, so the CPU time leaves out
+the time other processes held the core, which on a shared machine is most of the spread of the wall clock).
+After the timed blocks A and B have made the same updates from the same state: whether their parameters are
+bit-identical is printed too (a lead that changes only how the kernels are called keeps them so).
+
+Leads (`--lead`):
+- aa: B is A's configuration again (the noise floor of the pairing);
+- cpp_wrapper: inductor's C++ wrapper (`compiled.COMPILE_OPTIONS = {"cpp_wrapper": True}`): the graph's kernels
+  called from generated C++ instead of generated Python (the graph-entry cost of the profile, profile_by_kind.py).
+
+Usage: .venv/bin/python benchmarks/speed/bench_lead_ab.py [--algos sac,dac,ddpgfd] [--lead cpp_wrapper]
+       [--threads 1] [--blocks 8] [--updates 50]
+Prints the CPU, torch version and load average, one line per algorithm; last line JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+LEADS: dict[str, dict] = {"aa": {}, "cpp_wrapper": {"cpp_wrapper": True}}
+"""compiled.COMPILE_OPTIONS of each lead's instance B."""
+
+
+def build(name: str, options: dict):
+    """A filled algorithm compiled (its first updates) with `options` as compiled.COMPILE_OPTIONS."""
+    from harness import filled_algorithm
+
+    from dac_ros.algos.common import compiled
+
+    algo = filled_algorithm(name, "Hopper-v5", compile=True)
+    compiled.COMPILE_OPTIONS.clear()
+    compiled.COMPILE_OPTIONS.update(options)
+    try:
+        t = time.perf_counter()
+        for _ in range(10):
+            algo.update()
+        return algo, time.perf_counter() - t
+    finally:
+        compiled.COMPILE_OPTIONS.clear()
+
+
+def same_state(a, b) -> bool:
+    import torch
+
+    for name, m in a.modules().items():
+        for (_, p), (_, q) in zip(m.state_dict().items(), b.modules()[name].state_dict().items()):
+            if not torch.equal(p, q):
+                return False
+    return True
+
+
+def block(algo, n: int) -> tuple[float, float]:
+    """(wall ms, CPU ms) per update over n updates."""
+    t, c = time.perf_counter(), time.thread_time()
+    for _ in range(n):
+        algo.update()
+    return (time.perf_counter() - t) / n * 1e3, (time.thread_time() - c) / n * 1e3
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--algos", default="sac,dac,ddpgfd")
+    p.add_argument("--lead", default="cpp_wrapper", choices=sorted(LEADS))
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--blocks", type=int, default=8, help="timed blocks of each instance, alternated")
+    p.add_argument("--updates", type=int, default=50, help="updates per block")
+    a = p.parse_args()
+    import torch
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from harness import machine
+
+    torch.set_num_threads(a.threads)
+    m = machine()
+    print(
+        f"CPU {m['cpu']} | {' '.join(m['extensions'])} | {m['cores']} cores | torch {m['torch']} | threads "
+        f"{a.threads} | lead {a.lead} | load {m['loadavg']}",
+        flush=True,
+    )
+    out: dict = {"machine": m, "threads": a.threads, "lead": a.lead, "blocks": a.blocks, "updates": a.updates}
+    print(
+        f"{'':8s} {'A ms/upd':>9s} {'B ms/upd':>9s} {'B/A':>6s} {'A cpu':>7s} {'B cpu':>7s} {'B/A cpu':>7s}  identical"
+    )
+    for name in a.algos.split(","):
+        ea, ca = build(name, {})
+        eb, cb = build(name, LEADS[a.lead])
+        first = same_state(ea, eb)
+        runs: dict[str, list[tuple[float, float]]] = {"A": [], "B": []}
+        for _ in range(a.blocks):
+            runs["A"].append(block(ea, a.updates))
+            runs["B"].append(block(eb, a.updates))
+        identical = first and same_state(ea, eb)
+        med = {k: (statistics.median(x[0] for x in v), statistics.median(x[1] for x in v)) for k, v in runs.items()}
+        pairs = [b[1] / x[1] for x, b in zip(runs["A"], runs["B"])]
+        print(
+            f"{name:8s} {med['A'][0]:9.2f} {med['B'][0]:9.2f} {med['B'][0] / med['A'][0]:6.3f} {med['A'][1]:7.2f} "
+            f"{med['B'][1]:7.2f} {med['B'][1] / med['A'][1]:7.3f}  {'yes' if identical else 'no'}   "
+            f"(compile A {ca:.0f} s, B {cb:.0f} s; per-block CPU B/A {min(pairs):.3f}-{max(pairs):.3f}; load "
+            f"{os.getloadavg()[0]:.2f})",
+            flush=True,
+        )
+        out[name] = {
+            "wall_ms": {k: round(v[0], 3) for k, v in med.items()},
+            "cpu_ms": {k: round(v[1], 3) for k, v in med.items()},
+            "cpu_ratio": round(med["B"][1] / med["A"][1], 3),
+            "wall_ratio": round(med["B"][0] / med["A"][0], 3),
+            "block_cpu_ratios": [round(x, 3) for x in pairs],
+            "bit_identical": identical,
+            "compile_s": {"A": round(ca, 1), "B": round(cb, 1)},
+        }
+    out["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
+    print(f"load at end {out['loadavg_end']}")
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
