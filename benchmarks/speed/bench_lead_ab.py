@@ -9,7 +9,18 @@ bit-identical is printed too (a lead that changes only how the kernels are calle
 Leads (`--lead`):
 - aa: B is A's configuration again (the noise floor of the pairing);
 - cpp_wrapper: inductor's C++ wrapper (`compiled.COMPILE_OPTIONS = {"cpp_wrapper": True}`): the graph's kernels
-  called from generated C++ instead of generated Python (the graph-entry cost of the profile, profile_by_kind.py).
+  called from generated C++ instead of generated Python (the graph-entry cost of the profile, diagnose_update_time.py);
+- cpp_gemm: inductor's own C++ GEMM templates (AVX-512 micro-kernels, not MKL) as autotuning choices beside
+  aten's (`max_autotune`, backends "CPP,ATEN"). As torch 2.13 ships, only bmm/baddbmm (the twin critics) can get
+  them: `use_cpp_gemm_template` offers them for mm/addmm only where the weight is a constant module buffer;
+- cpp_gemm_only: the same with backends "CPP" alone (no aten choice where the template applies);
+- cpp_gemm_mm: cpp_gemm with that constant-weight requirement lifted for mm (not addmm) while B compiles, so
+  the policy's and DDPGfD's mm can get the templates too (with backends "CPP" alone addmm would have no choice,
+  as in cpp_gemm_only). An experiment in this benchmark only (`any_weight_cpp_gemm`, a scoped monkeypatch of
+  torch's `_inductor.kernel.mm`), never in the library.
+  It also passes `fx_graph_cache=False`, so that B is compiled afresh rather than taken from a cache entry
+  made without the patch (the cache key does not see the patch; the option also makes the keys differ).
+With max_autotune inductor prints each autotuned GEMM's choices and timings ("AUTOTUNE ...") to stderr.
 
 Usage: .venv/bin/python benchmarks/speed/bench_lead_ab.py [--algos sac,dac,ddpgfd] [--lead cpp_wrapper]
        [--threads 1] [--blocks 8] [--updates 50]
@@ -19,6 +30,7 @@ Prints the CPU, torch version and load average, one line per algorithm; last lin
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -27,12 +39,48 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-LEADS: dict[str, dict] = {"aa": {}, "cpp_wrapper": {"cpp_wrapper": True}}
+CPP_GEMM = {"max_autotune": True, "max_autotune_gemm_backends": "CPP,ATEN"}
+CPP_GEMM_ONLY = {"max_autotune": True, "max_autotune_gemm_backends": "CPP"}
+LEADS: dict[str, dict] = {
+    "aa": {},
+    "cpp_wrapper": {"cpp_wrapper": True},
+    "cpp_gemm": CPP_GEMM,
+    "cpp_gemm_only": CPP_GEMM_ONLY,
+    "cpp_gemm_mm": {**CPP_GEMM, "fx_graph_cache": False},
+}
 """compiled.COMPILE_OPTIONS of each lead's instance B."""
 
 
-def build(name: str, options: dict):
-    """A filled algorithm compiled (its first updates) with `options` as compiled.COMPILE_OPTIONS."""
+@contextlib.contextmanager
+def any_weight_cpp_gemm():
+    """Experiment, this benchmark only: while B compiles, inductor's mm lowering (`tuned_mm`) may offer the C++
+    GEMM template for any weight, not only a constant module buffer (torch 2.13's `use_cpp_gemm_template` as
+    imported by `torch/_inductor/kernel/mm.py`, called with require_constant_mat2=False, as bmm's already is).
+    mm only: lifted for addmm too (`tuned_addmm`), the template's benchmark preprocessor raised IndexError in
+    `reorder_and_filter` (results/speed_epyc512/lead_ab_cpp_gemm_mm_addmm_crash.txt)."""
+    from torch._inductor.kernel import mm
+
+    original = mm.use_cpp_gemm_template
+
+    def lifted(*args, **kwargs):
+        if sys._getframe(1).f_code.co_name == "tuned_mm":
+            kwargs["require_constant_mat2"] = False
+        return original(*args, **kwargs)
+
+    mm.use_cpp_gemm_template = lifted
+    try:
+        yield
+    finally:
+        mm.use_cpp_gemm_template = original
+
+
+PATCHES = {"cpp_gemm_mm": any_weight_cpp_gemm}
+"""A context each lead's instance B is compiled in (none: contextlib.nullcontext)."""
+
+
+def build(name: str, options: dict, patch=contextlib.nullcontext):
+    """A filled algorithm compiled (its first updates) with `options` as compiled.COMPILE_OPTIONS, in the
+    context `patch()`."""
     from harness import filled_algorithm
 
     from dac_ros.algos.common import compiled
@@ -42,8 +90,9 @@ def build(name: str, options: dict):
     compiled.COMPILE_OPTIONS.update(options)
     try:
         t = time.perf_counter()
-        for _ in range(10):
-            algo.update()
+        with patch():
+            for _ in range(10):
+                algo.update()
         return algo, time.perf_counter() - t
     finally:
         compiled.COMPILE_OPTIONS.clear()
@@ -93,7 +142,7 @@ def main() -> int:
     )
     for name in a.algos.split(","):
         ea, ca = build(name, {})
-        eb, cb = build(name, LEADS[a.lead])
+        eb, cb = build(name, LEADS[a.lead], PATCHES.get(a.lead, contextlib.nullcontext))
         first = same_state(ea, eb)
         runs: dict[str, list[tuple[float, float]]] = {"A": [], "B": []}
         for _ in range(a.blocks):

@@ -10,8 +10,8 @@ Hopper-v5 trained on each, at a small budget, per seed.
    The expert hops on past the time limit, so the import cuts the run into 1000-step trajectories (truncated): the
    later ones start mid-stride, not from a reset state as bags/hopper's do.
 3. `dac-train --algorithm dac` on the first K trajectories of each bag (the imported and bags/hopper), the same seeds
-   and budget, each run in its own process, interleaved (seed by seed). Prints each evaluation and, per bag, the
-   mean +- sample standard deviation (ddof 1) over the seeds.
+   and budget, one process per bag with the seeds as one vectorised model (`dac-train --seeds`).
+   Prints each evaluation and, per bag, the mean +- sample standard deviation (ddof 1) over the seeds.
 
     source scripts/env.sh && python benchmarks/speed/bench_robot_demos.py [--trajectories 5] [--steps 10000]
         [--seeds 0,1,2] [--rate 100] [--out runs/bench_robot_demos]

@@ -32,7 +32,7 @@ addmm (MKL on x86), oneDNN's linear (`torch.ops.mkldnn._linear_pointwise`, what 
 weights), each a call from Python, and XLA's dot (`jax.jit`, in build/sbx-venv, which also sees torch: the dots
 run in a loop inside one program, so no dispatch is counted, as inside SBX's one-program update), interleaved.
 
-Usage: .venv/bin/python benchmarks/speed/profile_by_kind.py [--algos sac,dac] [--threads 1] [--updates 60]
+Usage: .venv/bin/python benchmarks/diagnostics/diagnose_update_time.py [--algos sac,dac] [--threads 1] [--updates 60]
        [--modes compiled] [--step-loop] [--gemm-xla]
 Prints the CPU, torch version and load average first; one table per algorithm and mode; last line JSON.
 """

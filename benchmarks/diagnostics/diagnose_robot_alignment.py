@@ -6,7 +6,7 @@ given for the one before (a command not yet in at the tick) or after (an observa
 Also, for a live recording (`--teleop`, the bag of the robot's own topics), the JointState stamps against the
 import's tick grid, and the command delays after the JointState they answer.
 
-    source scripts/env.sh && python benchmarks/diagnostics/robot_alignment.py runs/x/imported bags/hopper
+    source scripts/env.sh && python benchmarks/diagnostics/diagnose_robot_alignment.py runs/x/imported bags/hopper
         [--teleop runs/x/teleop --rate 100]
 """
 
