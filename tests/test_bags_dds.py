@@ -22,7 +22,7 @@ pytestmark = pytest.mark.dds
 
 TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))
-from test_bags import assert_same_transitions, rosbags_typestore, synthetic_transitions  # noqa: E402
+from test_bags import assert_same_transitions, legacy_bag, rosbags_typestore, synthetic_transitions  # noqa: E402
 
 BIN = Path(sys.executable).parent
 SUBSCRIBER = r'''
@@ -180,6 +180,29 @@ def test_play_to_early_and_late_subscribers_and_record(tmp_path, procs):
     assert seqs == list(range(n))
 
     player.p.send_signal(signal.SIGTERM)  # lingering: stops at once, cleanly
+    assert player.wait(30) == 0, player.output()
+
+
+def test_a_bag_recorded_before_the_header_plays_in_full_to_a_subscriber_of_todays_transition(tmp_path, procs):
+    """The shipped bags (bags/*/) have the Transition layout without std_msgs/Header: played raw, rclpy would drop
+    every one of them (its CDR does not deserialize as today's type) and the learner would wait for ever."""
+    ts = synthetic_transitions(lengths=(30, 20), obs_dim=11, act_dim=3, task="Hopper-v5")
+    bag = legacy_bag(tmp_path / "old", [bags.encode_transition(t, header=False) for t in ts])
+    assert bags.bag_info(bag)["demonstrations"]["header"] is False
+    n, env = len(ts), dds_env(1)
+    script = tmp_path / "listener.py"
+    script.write_text(SUBSCRIBER)
+    procs.append(Proc("listener", [sys.executable, str(script), str(tmp_path / "got.json"), str(n), "120"], env))
+    listener = procs[-1]
+    listener.wait_for("ready", 60)
+    cmd = [str(BIN / "dac-bag"), "play", str(bag), "--rate", "0", "--wait-for-subscribers", "1", "--linger", "60"]
+    procs.append(Proc("player", cmd, env))
+    player = procs[-1]
+    player.wait_for(f"published {n} messages ({n} demonstration transitions)", 120)
+    assert listener.wait(120) == 0, listener.output()
+    got = json.loads((tmp_path / "got.json").read_text())
+    assert sorted(got["seqs"]) == list(range(n)) and len(got["seqs"]) == n, f"{len(got['seqs'])} of {n}"
+    player.p.send_signal(signal.SIGTERM)
     assert player.wait(30) == 0, player.output()
 
 

@@ -149,9 +149,12 @@ def cmd_play(a, prog: str) -> int:
                         f"no {a.wait_for_subscribers} subscriber(s) on {sorted(publishers)} within {a.wait_timeout} s",
                     )
                 rclpy.spin_once(node, timeout_sec=0.05)
+        # a bag recorded before the header (bags/*/ as shipped) is published in today's layout: rclpy would
+        # drop the old CDR silently (it fails to deserialize), so its transitions go out with NO_HEADER
+        legacy = info.get("demonstrations", {}).get("header") is False
         passes = 0
         while not stop:
-            published, demos, last_seq = _play_once(a, topics, publishers, start_ns, stop)
+            published, demos, last_seq = _play_once(a, topics, publishers, start_ns, stop, legacy)
             if stop:
                 break
             for p in publishers.values():  # reliable: wait until the matched subscribers have everything
@@ -185,9 +188,12 @@ def cmd_play(a, prog: str) -> int:
         rclpy.try_shutdown()
 
 
-def _play_once(a, topics: dict[str, str], publishers: dict, start_ns: int, stop: _Stop) -> tuple[int, int, int]:
+def _play_once(
+    a, topics: dict[str, str], publishers: dict, start_ns: int, stop: _Stop, legacy: bool = False
+) -> tuple[int, int, int]:
     """One pass over the bag: publish every selected message (raw CDR) on its (remapped) topic, paced by
-    the log times divided by --rate (0: no pacing). Returns (published, transitions, last transition seq)."""
+    the log times divided by --rate (0: no pacing); `legacy`: the bag's Transitions have no header, each is
+    re-encoded in the current layout (the header empty). Returns (published, transitions, last transition seq)."""
     published = demos = last_seq = 0
     t0_wall = None
     for m in bags.read_messages(a.bag, topics=set(topics), raw=True):
@@ -201,7 +207,10 @@ def _play_once(a, topics: dict[str, str], publishers: dict, start_ns: int, stop:
             wait = t0_wall + (m.log_time_ns - t0_bag) / 1e9 / a.rate - time.monotonic()
             if wait > 0:
                 stop.event.wait(wait)
-        publishers[m.topic].publish(m.message)
+        data = m.message
+        if legacy and m.type == bags.TRANSITION_TYPE:
+            data = bags.encode_transition(bags.decode_transition(data, header=False))
+        publishers[m.topic].publish(data)
         published += 1
         if m.type == bags.TRANSITION_TYPE:
             demos += 1
