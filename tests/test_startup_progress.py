@@ -99,6 +99,23 @@ def test_compile_cache_is_the_stated_folder_unless_torch_s_variable_is_set(monke
     assert use_compile_cache() == str(tmp_path / "mine")
 
 
+def test_a_run_session_compiles_into_the_stated_folder(monkeypatch, tmp_path):
+    """The learner node's and dac-train's RunSession: building the algorithm imports inductor, which would fix
+    TORCHINDUCTOR_CACHE_DIR to torch's default (/tmp/torchinductor_<user>) before the session pointed it here."""
+    import os
+
+    from dac_ros.config import RunConfig
+    from dac_ros.envs import env_spec
+    from dac_ros.run.session import RunSession
+
+    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
+    monkeypatch.setenv("DAC_CACHE_DIR", str(tmp_path / "cache"))
+    session = RunSession(
+        RunConfig(task="Hopper-v5", algorithm="dac", total_steps=100, eval_interval=0), env_spec("Hopper-v5")
+    )
+    assert session.cache == os.environ["TORCHINDUCTOR_CACHE_DIR"] == str(tmp_path / "cache" / "inductor")
+
+
 PHASE_LINES = [
     ("compile", re.compile(r"^dac-train: compile: the dac update \(cache (\S+)\)")),
     ("demonstrations", re.compile(r"^dac-train: demonstrations: 400 transitions, 4 trajectories loaded from \S+npz")),

@@ -70,6 +70,8 @@ class RunSession:
         algo=None,
     ):
         """`algo`: an algorithm for the core to drive instead of a new one (TrainingCore)."""
+        # first: building the algorithm imports inductor, which fixes TORCHINDUCTOR_CACHE_DIR to torch's default
+        self.cache = use_compile_cache()
         task_spec(run.task)
         if spec.task and spec.task != run.task:
             raise ValueError(f"environment spec is for {spec.task!r}, the run is {run.task!r}")
@@ -109,7 +111,6 @@ class RunSession:
         self.started = time.monotonic()
         self._rate_mark = (self.started, 0, 0)  # (time, env_steps, update_steps) of the last progress sample
         self._rates = (0.0, 0.0)
-        self.cache = use_compile_cache()
         self.timings = Timings(
             timing_key(run.task, run.algorithm, dataclasses.asdict(self.algo_cfg), torch.get_num_threads())
         )
