@@ -267,6 +267,18 @@ class DACConfig(AlgoConfig):
 
 
 @dataclass
+class DACPlusConfig(DACConfig):
+    """DAC+ (`algorithm dac_plus`): DAC with the switches beyond the paper that the screening on delayed Hopper-v5
+    selected, on by default (docs/algorithm.md, "DAC+: which one to use"): Eq. 13 differentiated with the exact
+    log pi, D_E with its delayed rewards in half of every policy/V/Q batch, and 10-step Q targets across the reward
+    delay. Each can be set back (`--set n_step=1` ...); `dac` stays the paper's method."""
+
+    exact_log_pi: bool = True
+    demo_batch_fraction: float = ranged(0.5, 0.0, 1.0)
+    n_step: int = ranged(10, 1, 1000)
+
+
+@dataclass
 class RunConfig:
     """What a training run does around the algorithm: task, seed, evaluation, publishing."""
 
@@ -568,6 +580,7 @@ class RLPDConfig(SACConfig):
 
 CONFIGS: dict[str, type[AlgoConfig]] = {
     "dac": DACConfig,
+    "dac_plus": DACPlusConfig,
     "sac": SACConfig,
     "gail": GAILConfig,
     "pofd": POfDConfig,

@@ -35,7 +35,7 @@ from dac_ros.algos.common.networks import (
 )
 from dac_ros.algos.common.nstep import NStep, nstep_rows
 from dac_ros.algos.common.replay import ScoredReplay, demo_tensors
-from dac_ros.config import DACConfig
+from dac_ros.config import DACConfig, DACPlusConfig
 from dac_ros.envs import EnvSpec
 from dac_ros.types import Batch, Demonstrations
 
@@ -425,3 +425,12 @@ class DAC(Algorithm):
             }
         )
         return stats
+
+
+class DACPlus(DAC):
+    """DAC+ (`dac_plus`): this update with DACPlusConfig's defaults (exact log pi in Eq. 13, D_E in half of each
+    batch, 10-step Q targets; docs/algorithm.md, "DAC+: which one to use"). No code of its own: every switch is
+    DACConfig's, so `dac` with the same `--set` values is the same run."""
+
+    name = "dac_plus"
+    config_cls = DACPlusConfig

@@ -151,6 +151,7 @@ CATALOGUE: tuple[Method, ...] = (
     ),
     # the modern anchor (docs/baselines.md "RLPD"); rlpd_utd5 at update-to-data ratio 5, for machines where the
     # published ratio of 20 is beyond the study's compute
+    Method("dac_plus", "dac_plus", "modern", 2, "#000000", "DAC+"),
     Method("rlpd", "rlpd", "modern", 3, "#ff1493", "RLPD"),
     Method("rlpd_utd5", "rlpd", "modern", 3, "#ffa0d0", "RLPD, UTD 5", {"updates_per_step": 5}),
 )
