@@ -285,7 +285,7 @@ class RunConfig:
     task: str = checked("Hopper-v5", _known_task)
     """Gymnasium task id (one of TASKS or TEST_TASKS), another Gymnasium id or a module:callable (docs/tasks.md)."""
     algorithm: str = checked("dac", _known_algorithm)
-    """dac, sac, gail, pofd, pofd_bc or ddpgfd (CONFIGS)."""
+    """dac (the paper's), dac_plus (DAC+), or a baseline: sac, gail, pofd, pofd_bc, ddpgfd or rlpd (CONFIGS)."""
     seed: int = ranged(0, 0, 2**31 - 1)
     """Seed of everything (environment, networks, sampling)."""
     total_steps: int = ranged(100_000, 1)

@@ -74,7 +74,9 @@ def test_dac_train_refuses_bad_input_in_one_line_before_building(case, tmp_path)
     assert "Traceback" not in proc.stderr
 
 
-@pytest.mark.parametrize("compile_env, expected", [("1", "compiled for dac, sac"), ("0", "eager for dac, sac")])
+@pytest.mark.parametrize(
+    "compile_env, expected", [("1", "compiled for dac, dac_plus, sac"), ("0", "eager for dac, dac_plus, sac")]
+)
 def test_dac_train_help_shows_the_real_defaults_and_no_python_constants(compile_env, expected, tmp_path):
     proc = run([str(VENV_BIN / "dac-train"), "--help"], tmp_path, DAC_COMPILE=compile_env)
     assert proc.returncode == 0

@@ -8,17 +8,17 @@ from pathlib import Path
 
 from dac_ros import config
 from dac_ros.config import config_for
-from dac_ros.experiments import plots, study
+from dac_ros.experiments import plan, plots, study
 from dac_ros.tasks import TASKS, TEST_TASKS, TaskSpec
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_every_paper_task_names_a_shipped_bag_and_the_study_reads_it_from_the_record():
-    assert study.PAPER_TASKS == tuple(TASKS)
+    assert plan.PAPER_TASKS == tuple(TASKS)
     for name, spec in TASKS.items():
         assert spec.env_id == name and (ROOT / spec.bag).is_dir(), spec.bag
-        assert study.DEMO_BAGS[name] == spec.bag
+        assert plan.DEMO_BAGS[name] == spec.bag
 
 
 def test_a_new_task_entry_reaches_the_plots_order_and_the_on_policy_rollout(monkeypatch):
