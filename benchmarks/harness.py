@@ -13,8 +13,10 @@ root goes on the path as well, for `dac_ros` without an installed checkout.
 
 from __future__ import annotations
 
+import json
 import os
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -47,7 +49,7 @@ EXTENSIONS = (
 
 
 def machine() -> dict:
-    """CPU model, its vector/matrix extensions and the load average."""
+    """CPU model, its vector/matrix extensions, the load average and the commit the figures come from."""
     from dac_ros.machine import cpu_flags, cpu_model
 
     flags = cpu_flags()
@@ -57,7 +59,22 @@ def machine() -> dict:
         "extensions": [e for e in EXTENSIONS if e in flags],
         "loadavg": [round(x, 2) for x in os.getloadavg()],
         "torch": torch.__version__,
+        **commit(),
     }
+
+
+def commit() -> dict:
+    """The checkout's commit and whether the code under it (dac_ros, the nodes, msgs) has uncommitted changes."""
+    git = lambda *a: subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout.strip()  # noqa: E731
+    code = ("dac_ros", "sim_node", "learner_node", "msgs")
+    return {"commit": git("rev-parse", "HEAD"), "code_dirty": bool(git("status", "--porcelain", "-uno", "--", *code))}
+
+
+def print_machine() -> dict:
+    """Print the machine record as the first line of a benchmark's output (`machine: {...}`); returns it."""
+    info = machine()
+    print(f"machine: {json.dumps(info)}", flush=True)
+    return info
 
 
 def print_paired(runs: dict[str, list[float]], base_of, unit: str, ratio: str) -> dict:

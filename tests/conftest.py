@@ -172,6 +172,26 @@ class Probe:
                 pytest.fail(f"timed out after {timeout} s waiting for {what}\n{detail}")
             self.executor.spin_once(timeout_sec=0.05)
 
+    def wait_exit(self, proc: subprocess.Popen, timeout: float, what: str, log: Path) -> int:
+        """Spin until `proc` exits (its exit code); after `timeout` s kill its process group and fail naming
+        `what`, with the end of `log`."""
+        try:
+            self.spin_until(lambda: proc.poll() is not None, timeout, what, lambda: log.read_text()[-4000:])
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(5)
+        return proc.returncode
+
+    def run(
+        self, command: list[str], log: Path, timeout: float, what: str = "the command to finish"
+    ) -> tuple[int, str]:
+        """Run `command` (a session of its own, output to `log`) to its end while spinning: (exit code, output)."""
+        with open(log, "w") as f:
+            proc = subprocess.Popen(command, stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+            code = self.wait_exit(proc, timeout, what, log)
+        return code, log.read_text()
+
     def close(self) -> None:
         import rclpy
 

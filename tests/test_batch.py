@@ -10,21 +10,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fakes import FakeClock
 
 from dac_ros.link import BATCH_SIZE, BATCH_WINDOW, Ack, Batcher, Receiver, Sender, chunks
 from dac_ros.types import TRANSITION_WIRE, Header
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        return self.t
-
-
 def test_a_batch_flushes_at_its_size_in_order():
-    b: Batcher[int] = Batcher(Clock())
+    b: Batcher[int] = Batcher(FakeClock())
     out = [b.add(i) for i in range(BATCH_SIZE + 3)]
     assert out[: BATCH_SIZE - 1] == [None] * (BATCH_SIZE - 1)
     assert out[BATCH_SIZE - 1] == list(range(BATCH_SIZE)) and out[BATCH_SIZE:] == [None] * 3
@@ -32,7 +25,7 @@ def test_a_batch_flushes_at_its_size_in_order():
 
 
 def test_a_batch_flushes_after_its_window_from_the_first_transition():
-    clock = Clock()
+    clock = FakeClock()
     b: Batcher[int] = Batcher(clock)
     assert b.due() is None  # nothing collected
     b.add(0)
@@ -44,24 +37,24 @@ def test_a_batch_flushes_after_its_window_from_the_first_transition():
 
 
 def test_an_episode_end_flushes_at_once():
-    b: Batcher[int] = Batcher(Clock())
+    b: Batcher[int] = Batcher(FakeClock())
     assert b.add(0) is None and b.add(1, end=True) == [0, 1]
     assert b.add(2, end=True) == [2]
 
 
 def test_clear_and_chunks():
-    b: Batcher[int] = Batcher(Clock(), size=4)
+    b: Batcher[int] = Batcher(FakeClock(), size=4)
     b.add(0), b.add(1)
     assert b.clear() == 2 and b.flush() is None
     assert chunks(list(range(10)), 4) == [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9]] and chunks([]) == []
     with pytest.raises(ValueError):
-        Batcher(Clock(), size=0)
+        Batcher(FakeClock(), size=0)
 
 
 class BatchingSim:
     """A free-running sim node's use of a Sender and a Batcher; `wire`: the batches it published (seqs)."""
 
-    def __init__(self, clock: Clock, actor: str = "actor0", size: int = BATCH_SIZE):
+    def __init__(self, clock: FakeClock, actor: str = "actor0", size: int = BATCH_SIZE):
         self.s: Sender[int, int] = Sender(False, clock)
         self.b: Batcher[int] = Batcher(clock, size)
         self.actor, self.wire = actor, []
@@ -99,7 +92,7 @@ class BatchingSim:
 class Learner:
     """A learner node's use of a Receiver for batches: each transition of a batch judged by its seq."""
 
-    def __init__(self, clock: Clock):
+    def __init__(self, clock: FakeClock):
         self.r = Receiver(False, clock, checkpointing=False)
         self.trained: dict[str, list[int]] = {}
         self.out: list[Ack] = []
@@ -123,7 +116,7 @@ class Learner:
 
 
 def test_seqs_stay_in_order_inside_and_across_batches_with_episode_ends():
-    clock = Clock()
+    clock = FakeClock()
     sim, learner = BatchingSim(clock), Learner(clock)
     sim.step(200, end_every=45)  # episodes of 45 steps: batches end at 32, 45, 77, 90, ...
     clock.t += 2 * BATCH_WINDOW
@@ -137,7 +130,7 @@ def test_seqs_stay_in_order_inside_and_across_batches_with_episode_ends():
 
 
 def test_a_lost_batch_is_nacked_and_re_sent_from_the_log_in_batches():
-    clock = Clock()
+    clock = FakeClock()
     sim, learner = BatchingSim(clock), Learner(clock)
     sim.step(100)  # [0..31] [32..63] [64..95] published, 96..99 collected
     first, lost, third = sim.take()
@@ -166,7 +159,7 @@ def test_a_lost_batch_is_nacked_and_re_sent_from_the_log_in_batches():
 
 
 def test_a_fleet_of_batching_sims_keeps_each_actors_seqs():
-    clock = Clock()
+    clock = FakeClock()
     sims = [BatchingSim(clock, f"actor{i}") for i in range(3)]
     learner = Learner(clock)
     for _ in range(4):  # interleaved on the wire, a batch at a time

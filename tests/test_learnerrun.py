@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from fakes import FakeClock, RecordingWire
 
 from dac_ros.config import RunConfig
 from dac_ros.link import LOCKSTEP_DONE_GRACE, NACK_PERIOD, Ack
@@ -26,22 +27,11 @@ SMALL = {"hidden": (8, 8), "batch_size": 4, "warmup_steps": 2}
 DAC_SMALL = {**SMALL, "disc_hidden": (8, 8), "rnd_hidden": (8, 8), "rnd_epochs": 2}
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        return self.t
-
-    def advance(self, seconds: float) -> None:
-        self.t += seconds
-
-
-class Wire:
+class Wire(RecordingWire):
     """Records the run's calls as the learner node would publish them: `events` as (kind, payload)."""
 
     def __init__(self) -> None:
-        self.events: list[tuple[str, Any]] = []
+        super().__init__()
         self.senders = 0
         self.fit_watched = False
         self.code: int | None = None
@@ -51,18 +41,6 @@ class Wire:
 
     def publish_weights(self, weights: PolicyWeights) -> None:
         self.events.append(("weights", weights.version))
-
-    def set_state(self, state: str) -> None:
-        self.events.append(("state", state))
-
-    def info(self, line: str) -> None:
-        self.events.append(("info", line))
-
-    def warning(self, line: str) -> None:
-        self.events.append(("warning", line))
-
-    def error(self, line: str) -> None:
-        self.events.append(("error", line))
 
     def log_rejection(self, kind: str, reason: str) -> None:
         self.events.append(("rejected", (kind, reason)))
@@ -87,12 +65,6 @@ class Wire:
         self.code = exit_code
         self.events.append(("finish", exit_code))
 
-    def take(self, kind: str) -> list[Any]:
-        """The payloads of `kind` since the last take (all kinds are cleared)."""
-        out = [p for k, p in self.events if k == kind]
-        self.events.clear()
-        return out
-
     def acks(self) -> list[tuple[int, int, bool]]:
         """(seq, next_seq, nack) of the acks since the last take (all kinds are cleared)."""
         return [(a.seq, a.next_seq, a.nack) for a in self.take("ack")]
@@ -106,12 +78,12 @@ def make(
     total: int = 20,
     algorithm: str = "sac",
     eval_episodes: int = 0,
-    clock: Clock | None = None,
+    clock: FakeClock | None = None,
     algo: dict | None = None,
     demo_count: int = 0,
     **run_kw: Any,
-) -> tuple[LearnerRun, Wire, Clock]:
-    clock = clock or Clock()
+) -> tuple[LearnerRun, Wire, FakeClock]:
+    clock = clock or FakeClock()
     wire = Wire()
     run = RunConfig(
         task=TASK,

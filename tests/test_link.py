@@ -7,6 +7,7 @@ from __future__ import annotations
 import sys
 
 import pytest
+from fakes import FakeClock
 
 from dac_ros.link import (
     AWAIT_TIMEOUT,
@@ -23,23 +24,12 @@ from dac_ros.link import (
 )
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        return self.t
-
-    def advance(self, seconds: float) -> None:
-        self.t += seconds
-
-
 class Learner:
     """A learner node's use of a Receiver: trains on what it accepts, checkpoints every `interval`, acks."""
 
     def __init__(
         self,
-        clock: Clock,
+        clock: FakeClock,
         lockstep: bool,
         resumed: dict[str, int] | None = None,
         incarnation: int = 1,
@@ -76,7 +66,7 @@ class Learner:
 class Sim:
     """A sim node's use of a Sender; `wire`: what it published, in order (the test delivers it)."""
 
-    def __init__(self, clock: Clock, lockstep: bool, actor: str = "actor0", head: int = 0):
+    def __init__(self, clock: FakeClock, lockstep: bool, actor: str = "actor0", head: int = 0):
         self.s: Sender[int, int] = Sender(lockstep, clock, head)
         self.actor, self.wire, self.done, self.notes = actor, [], False, []
 
@@ -110,7 +100,7 @@ def pump(
     steps: int,
     drop=lambda actor, seq: False,
     rounds: int = 100_000,
-    clock: Clock | None = None,
+    clock: FakeClock | None = None,
     until: int | None = None,
 ) -> None:
     """Lockstep or free-running to `steps` transitions trained: each round every sim steps once (up to seq
@@ -143,7 +133,7 @@ def pump(
 # ---- one sim, one learner ------------------------------------------------------------------------------
 @pytest.mark.parametrize("lockstep", [True, False])
 def test_in_order_delivery_trains_every_seq_once_and_the_log_drains_to_the_checkpoint(lockstep):
-    clock = Clock()
+    clock = FakeClock()
     learner, sim = Learner(clock, lockstep, interval=50), Sim(clock, lockstep)
     pump(learner, [sim], 510, clock=clock)
     assert learner.seqs() == list(range(510)) and learner.rejected == [] and learner.r.losses() == ""
@@ -155,7 +145,7 @@ def test_in_order_delivery_trains_every_seq_once_and_the_log_drains_to_the_check
 
 
 def test_free_running_loss_is_nacked_and_re_sent_from_the_log():
-    clock = Clock()
+    clock = FakeClock()
     learner, sim = Learner(clock, lockstep=False), Sim(clock, lockstep=False)
     lost = {40, 41, 42, 300}
     pump(learner, [sim], 600, drop=lambda a, s: s in lost and not lost.discard(s), clock=clock)
@@ -165,7 +155,7 @@ def test_free_running_loss_is_nacked_and_re_sent_from_the_log():
 
 
 def test_reordering_delivers_each_seq_once_in_order():
-    clock = Clock()
+    clock = FakeClock()
     learner, sim = Learner(clock, lockstep=False), Sim(clock, lockstep=False)
     for _ in range(8):
         sim.step()
@@ -188,7 +178,7 @@ def test_reordering_delivers_each_seq_once_in_order():
 
 @pytest.mark.parametrize("lockstep", [True, False])
 def test_duplicates_are_refused_and_lockstep_re_acks_them(lockstep):
-    clock = Clock()
+    clock = FakeClock()
     learner = Learner(clock, lockstep)
     for seq in (0, 1, 1, 2, 0):
         learner.deliver("actor0", seq)
@@ -200,7 +190,7 @@ def test_duplicates_are_refused_and_lockstep_re_acks_them(lockstep):
 
 
 def test_lockstep_lost_ack_times_out_and_the_re_sent_transition_is_re_acked():
-    clock = Clock()
+    clock = FakeClock()
     learner, sim = Learner(clock, lockstep=True), Sim(clock, lockstep=True)
     sim.step()
     learner.deliver("actor0", sim.wire.pop())
@@ -216,7 +206,7 @@ def test_lockstep_lost_ack_times_out_and_the_re_sent_transition_is_re_acked():
 
 
 def test_hold_defers_the_lockstep_ack_timeout():
-    clock = Clock()
+    clock = FakeClock()
     sim = Sim(clock, lockstep=True)
     sim.step()
     sim.s.hold_until = clock() + 10
@@ -235,7 +225,7 @@ def test_learner_restarted_without_a_checkpoint_asks_for_seq_0_and_gets_everythi
     """The case of issue 34: a learner killed before its first checkpoint and started again. It used to take
     the next seq as a gap (`seq 2121 ... 2121 seq(s) missing (0..2120)`) and train on 2879 of 5000 steps; now
     it asks for seq 0 and the sim re-sends its whole log (the learner never made any of it durable)."""
-    clock = Clock()
+    clock = FakeClock()
     total, killed_at = 5000, 2121
     first, sim = Learner(clock, lockstep, interval=10_000, total=total), Sim(clock, lockstep)
     for step in (1000, 2000):
@@ -262,7 +252,7 @@ def test_learner_restarted_without_a_checkpoint_asks_for_seq_0_and_gets_everythi
 
 
 def test_learner_restarted_from_a_checkpoint_asks_for_the_seq_after_it():
-    clock = Clock()
+    clock = FakeClock()
     first, sim = Learner(clock, lockstep=True, interval=300), Sim(clock, lockstep=True)
     pump(first, [sim], 1150, clock=clock)
     sim.step()  # seq 1150, lost with the learner
@@ -277,7 +267,7 @@ def test_learner_restarted_from_a_checkpoint_asks_for_the_seq_after_it():
 
 
 def test_free_running_learner_restarted_from_a_checkpoint_gets_the_rest():
-    clock = Clock()
+    clock = FakeClock()
     first, sim = Learner(clock, lockstep=False, interval=500), Sim(clock, lockstep=False)
     pump(first, [sim], 1200, clock=clock)
     first.out += first.r.tick()
@@ -294,7 +284,7 @@ def test_sim_restarted_behind_the_learner_steps_on_without_re_publishing(checkpo
     """Lockstep. With its checkpoint the sim resumes behind the learner and re-sends its oldest logged
     transition; without, it starts again at seq 0. Either way the learner re-acks the duplicate with the seq
     it needs next, and the sim publishes nothing below it."""
-    clock = Clock()
+    clock = FakeClock()
     learner, sim = Learner(clock, lockstep=True, interval=300), Sim(clock, lockstep=True)
     pump(learner, [sim], 1150, clock=clock)
     restored = Sim(clock, lockstep=True, head=900 if checkpoint else 0)
@@ -313,7 +303,7 @@ def test_a_sim_without_the_seq_asked_for_re_sends_what_it_holds_and_the_rest_is_
     """Free-running: the learner asks for seq 0 of a sim whose log starts at 500 (its learner had no checkpoint
     directory, so all it consumed counted as durable): the sim re-sends from 500 and does not stall; after
     AWAIT_TIMEOUT the learner accepts 500 and reports 0..499 as lost."""
-    clock = Clock()
+    clock = FakeClock()
     sim = Sim(clock, lockstep=False, head=500)
     for seq in range(500, 700):
         sim.s.log[seq] = seq
@@ -335,7 +325,7 @@ def test_a_sim_without_the_seq_asked_for_re_sends_what_it_holds_and_the_rest_is_
 # ---- a fleet ----------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("lockstep", [True, False])
 def test_a_fleet_keeps_seqs_nacks_and_positions_per_actor(lockstep):
-    clock = Clock()
+    clock = FakeClock()
     learner = Learner(clock, lockstep, interval=100, total=1500)
     sims = [Sim(clock, lockstep, f"actor{i}") for i in range(3)]
     lost = {("actor1", 7), ("actor2", 123)} if not lockstep else set()
@@ -351,7 +341,7 @@ def test_a_fleet_keeps_seqs_nacks_and_positions_per_actor(lockstep):
 
 
 def test_an_actor_first_heard_past_seq_0_is_asked_for_it_and_one_far_ahead_is_refused():
-    clock = Clock()
+    clock = FakeClock()
     learner = Learner(clock, lockstep=True)
     learner.deliver("actor3", 2)
     assert learner.out[-1] == Ack("actor3", -1, 0, -1, nack=True)
@@ -363,7 +353,7 @@ def test_an_actor_first_heard_past_seq_0_is_asked_for_it_and_one_far_ahead_is_re
 
 # ---- the end of a run ---------------------------------------------------------------------------------------
 def test_a_nack_after_the_sim_is_done_re_sends_until_the_learner_is_done():
-    clock = Clock()
+    clock = FakeClock()
     sim = Sim(clock, lockstep=False)
     for _ in range(300):
         sim.step()
@@ -383,7 +373,7 @@ def test_a_nack_after_the_sim_is_done_re_sends_until_the_learner_is_done():
 
 
 def test_a_lockstep_nack_after_done_re_sends_one_per_ack():
-    clock = Clock()
+    clock = FakeClock()
     learner, sim = Learner(clock, lockstep=True), Sim(clock, lockstep=True)
     pump(learner, [sim], 50, clock=clock)
     sim.done = True
@@ -396,7 +386,7 @@ def test_a_lockstep_nack_after_done_re_sends_one_per_ack():
 
 
 def test_a_done_sim_re_sends_a_lost_tail_once_the_position_stands_still():
-    clock = Clock()
+    clock = FakeClock()
     learner, sim = Learner(clock, lockstep=False), Sim(clock, lockstep=False)
     pump(learner, [sim], 197, clock=clock)
     for _ in range(3):
@@ -416,7 +406,7 @@ def test_free_running_first_position_does_not_re_send_what_is_in_flight():
     """The spurious `rejected (duplicate #1)` of every free-running run: the learner's first position (a new
     incarnation to the sim) came while transitions were on the wire, and the sim re-sent them. A sim that
     steps on re-sends only when asked: its next seqs would show a restarted learner what it lacks."""
-    clock = Clock()
+    clock = FakeClock()
     learner, sim = Learner(clock, lockstep=False), Sim(clock, lockstep=False)
     for _ in range(50):
         sim.step()
@@ -440,7 +430,7 @@ def test_free_running_first_position_does_not_re_send_what_is_in_flight():
 
 @pytest.mark.parametrize("lockstep", [True, False])
 def test_run_end_grace_after_the_sims_done(lockstep):
-    clock = Clock()
+    clock = FakeClock()
     learner = Learner(clock, lockstep)
     grace = LOCKSTEP_DONE_GRACE if lockstep else FREE_DONE_GRACE
     learner.deliver("actor0", 0)
@@ -459,7 +449,7 @@ def test_run_end_grace_after_the_sims_done(lockstep):
 
 
 def test_free_running_finish_waits_for_the_updates_still_allowed():
-    clock = Clock()
+    clock = FakeClock()
     r = Receiver(False, clock)
     assert r.end(finished=True, updates_left=True) is None
     clock.advance(1.0)

@@ -6,8 +6,6 @@ steps on it (`dac-train --demos`). Every wait is on an event (a process's exit, 
 
 from __future__ import annotations
 
-import os
-import signal
 import subprocess
 import sys
 import time
@@ -33,17 +31,6 @@ def expert_command(names, position, velocity) -> float:
     q = dict(zip(names, position, strict=True))
     v = dict(zip(names, velocity, strict=True))
     return float(np.clip(5.0 * q["hinge"] + 0.5 * v["slider"] + 0.5 * v["hinge"], -3.0, 3.0))
-
-
-def wait_exit(probe, proc: subprocess.Popen, timeout: float, what: str, log: Path) -> int:
-    """Spin the probe (the expert answers the robot meanwhile) until `proc` exits; its exit code."""
-    try:
-        probe.spin_until(lambda: proc.poll() is not None, timeout, what, lambda: log.read_text()[-3000:])
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(5)
-    return proc.returncode
 
 
 @pytest.mark.dds
@@ -77,7 +64,7 @@ def test_a_bag_recorded_live_from_the_standin_imports_and_trains_dac(nodes, prob
             stderr=subprocess.STDOUT,
             start_new_session=True,
         )
-        assert wait_exit(probe, rec, 120, "dac-bag record to take its messages", rec_log) == 0, rec_log.read_text()
+        assert probe.wait_exit(rec, 120, "dac-bag record to take its messages", rec_log) == 0, rec_log.read_text()
     ended = time.time()
     counts = {t["name"]: t["count"] for t in bag_info(bag)["topics"]}
     assert set(counts) == set(TOPICS) and sum(counts.values()) == 2 * TICKS, counts
@@ -138,7 +125,7 @@ def test_a_bag_recorded_live_from_the_standin_imports_and_trains_dac(nodes, prob
             stderr=subprocess.STDOUT,
             start_new_session=True,
         )
-        assert wait_exit(probe, train, 300, "dac-train on the imported demonstrations", log) == 0, log.read_text()
+        assert probe.wait_exit(train, 300, "dac-train on the imported demonstrations", log) == 0, log.read_text()
     rows = (out / "results.csv").read_text().splitlines()
     header = rows[0].split(",")
     last = dict(zip(header, rows[-1].split(","), strict=True))

@@ -240,23 +240,10 @@ def test_launch_robot_runs_learner_actor_bridge_and_standin_to_the_end(domain_id
         f"output:={out}",
         "transition_readers:=2",
     ]
-    log = tmp_path / "launch.log"
-    with open(log, "w") as f:
-        proc = subprocess.Popen(
-            [str(Path(sys.executable).parent / "dac-launch"), *args],
-            stdout=f,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-        try:
-            probe.spin_until(
-                lambda: proc.poll() is not None, 180, "the launch to finish", lambda: log.read_text()[-4000:]
-            )
-        finally:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
-    text = log.read_text()
-    assert proc.returncode == 0, text[-4000:]
+    code, text = probe.run(
+        [str(Path(sys.executable).parent / "dac-launch"), *args], tmp_path / "launch.log", 180, "the launch to finish"
+    )
+    assert code == 0, text[-4000:]
     assert "[launch] bridge: exit code 0 (finished); no FATAL/ERROR lines" in text
     assert "[launch] robot: exit code 0 (clean shutdown)" in text
     assert "consumed per actor: actor0 250 (seq 0..249)" in text

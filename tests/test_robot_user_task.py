@@ -7,8 +7,6 @@ runs the learner, the actor and the bridge on it to a clean end. Every wait is o
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
 import sys
 from pathlib import Path
 
@@ -68,23 +66,10 @@ def test_a_user_task_that_is_not_mujoco_runs_through_dac_launch_robot(nodes, pro
         f"output:={out}",
         "transition_readers:=2",
     ]
-    log = tmp_path / "launch.log"
-    with open(log, "w") as f:
-        proc = subprocess.Popen(
-            [str(Path(sys.executable).parent / "dac-launch"), *args],
-            stdout=f,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-        try:
-            probe.spin_until(
-                lambda: proc.poll() is not None, 180, "the launch to finish", lambda: log.read_text()[-4000:]
-            )
-        finally:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
-    text = log.read_text()
-    assert proc.returncode == 0, text[-4000:]
+    code, text = probe.run(
+        [str(Path(sys.executable).parent / "dac-launch"), *args], tmp_path / "launch.log", 180, "the launch to finish"
+    )
+    assert code == 0, text[-4000:]
     assert "[launch] bridge: exit code 0 (finished); no FATAL/ERROR lines" in text
     assert f"consumed per actor: actor0 {STEPS} (seq 0..{STEPS - 1})" in text
     probe.spin_until(lambda: len(seen) == STEPS, 10, "every transition seen by the probe")

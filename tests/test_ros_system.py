@@ -461,22 +461,13 @@ def test_bad_input_is_rejected_counted_and_the_run_goes_on(nodes, probe, tmp_pat
 
 def launch(args: list[str], log: Path, timeout: float, probe) -> str:
     """Run `ros2 launch dac_ros train ARGS` to the end while the probe spins; its output."""
-    with open(log, "w") as f:
-        proc = subprocess.Popen(
-            [str(Path(sys.executable).parent / "ros2"), "launch", "dac_ros", "train", *args],
-            stdout=f,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-        try:
-            probe.spin_until(
-                lambda: proc.poll() is not None, timeout, "the launch to finish", lambda: log.read_text()[-4000:]
-            )
-        finally:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
-    out = log.read_text()
-    assert proc.returncode == 0, out[-4000:]
+    code, out = probe.run(
+        [str(Path(sys.executable).parent / "ros2"), "launch", "dac_ros", "train", *args],
+        log,
+        timeout,
+        "the launch to finish",
+    )
+    assert code == 0, out[-4000:]
     return out
 
 

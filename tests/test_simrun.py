@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from fakes import FakeClock, RecordingWire
 
 from dac_ros.link import BATCH_SIZE, BATCH_WINDOW
 from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord
@@ -29,23 +30,12 @@ from dac_ros.types import Transition
 TASK = "InvertedPendulum-v5"
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.t = 50.0
-
-    def __call__(self) -> float:
-        return self.t
-
-    def advance(self, seconds: float) -> None:
-        self.t += seconds
-
-
-class Wire:
+class Wire(RecordingWire):
     """Records the run's calls as the sim node would publish them: `events` as (kind, payload)."""
 
     def __init__(self) -> None:
+        super().__init__()
         self.ready = True
-        self.events: list[tuple[str, Any]] = []
         self.exits = 0
 
     def peers_ready(self) -> bool:
@@ -69,26 +59,11 @@ class Wire:
     def log_step(self, loop: SimLoop, req: ActRequest | None, out: StepResult) -> None:
         pass
 
-    def set_state(self, state: str) -> None:
-        self.events.append(("state", state))
-
-    def info(self, line: str) -> None:
-        self.events.append(("info", line))
-
-    def warning(self, line: str) -> None:
-        self.events.append(("warning", line))
-
     def timed_out(self, line: str) -> None:
         self.events.append(("timeout", line))
 
     def exit(self) -> None:
         self.exits += 1
-
-    def take(self, kind: str) -> list[Any]:
-        """The payloads of `kind` since the last take (all kinds are cleared)."""
-        out = [p for k, p in self.events if k == kind]
-        self.events.clear()
-        return out
 
     def seqs(self) -> list[int]:
         """The seqs of every transition published since the last take, singles and batches in order."""
@@ -110,10 +85,10 @@ def make(
     total: int = 40,
     eval_interval: int = 0,
     eval_episodes: int = 0,
-    clock: Clock | None = None,
+    clock: FakeClock | None = None,
     **kw: Any,
-) -> tuple[SimRun, Wire, Clock]:
-    clock = clock or Clock()
+) -> tuple[SimRun, Wire, FakeClock]:
+    clock = clock or FakeClock(50.0)
     wire = Wire()
     loop = SimLoop(TASK, 3, 10, total_steps=total, warmup_steps=5, eval_interval=eval_interval,
                    eval_episodes=eval_episodes)  # fmt: skip
@@ -340,3 +315,4 @@ def test_the_state_names_are_the_topics_and_simloop_imports_no_rclpy():
     code = "import sys, dac_ros.run.simloop; print(sorted(m for m in sys.modules if m.split('.')[0] == 'rclpy'))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+

@@ -33,7 +33,6 @@ import csv
 import fcntl
 import json
 import os
-import platform
 import re
 import shutil
 import signal
@@ -44,6 +43,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: harness.py
+from harness import machine  # noqa: E402
+
 BIN = Path(sys.executable).parent
 DOMAIN_LOCKS = Path(tempfile.gettempdir()) / "dac_ros_domains"  # shared with tests/conftest.py and dac-launch
 PHASES = ("dds", "inproc", "kill")
@@ -474,27 +476,6 @@ def phase_kill(a, p: dict, out: Path) -> dict:
 
 
 # ---- main ------------------------------------------------------------------------------------------------
-def machine() -> dict:
-    from dac_ros.machine import cpu_model
-
-    model = cpu_model()
-    sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    dirty = subprocess.run(
-        ["git", "status", "--porcelain", "--untracked-files=no", "--", "dac_ros", "sim_node", "learner_node", "msgs"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-    ).stdout.strip()
-    return {
-        "cpu": model,
-        "cpus": os.cpu_count(),
-        "load_average": os.getloadavg(),
-        "commit": sha,
-        "code_dirty": bool(dirty),
-        "python": platform.python_version(),
-    }
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=200_000)

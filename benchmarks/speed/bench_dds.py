@@ -30,6 +30,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: harness.py
+from harness import print_machine  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 
@@ -169,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     ros_environment()
     domain = a.domain_id or (os.getpid() % 100 + 1)
     torch.set_num_threads(1)
+    info = print_machine()
     print(f"task {a.task}, {a.steps} steps, 256x256 policy, 1 torch thread, ROS_DOMAIN_ID {domain}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:  # the baseline before and after the DDS runs (load drifts)
         before = in_process_steps_per_s(a.task, a.steps, a.seed)
@@ -205,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
             "free_ratio>=0.5": free / inproc >= 0.5,
             "p99<20ms": lat["p99_ms"] < 20,
         },
-        "cpus": os.cpu_count(),
+        "machine": info,
     }
     print(json.dumps(result))
     return 0

@@ -41,6 +41,9 @@ import threading
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: harness.py
+from harness import print_machine  # noqa: E402
+
 BIN = Path(sys.executable).parent
 TICK = os.sysconf("SC_CLK_TCK")
 
@@ -190,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     domain = a.domain_id or (os.getpid() % 100 + 1)
     pairs = [int(x) for x in a.pairs.split(",")]
     modes = a.modes.split(",")
+    info = print_machine()
     load_before = os.getloadavg()
     print(
         f"{os.cpu_count()} CPUs, load average {load_before[0]:.2f} {load_before[1]:.2f} {load_before[2]:.2f}; "
@@ -245,6 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         "runs": results,
         "speedups": speedups,
         "targets_met": {"free_4_pairs>=2.5x": target is not None and target >= 2.5},
+        "machine": info,
     }
     print(json.dumps(summary))
     return 0

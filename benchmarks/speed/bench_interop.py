@@ -19,8 +19,10 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import torch
 
@@ -29,6 +31,9 @@ from dac_ros.algos.sac import SAC
 from dac_ros.config import SACConfig
 from dac_ros.envs import EnvSpec
 from dac_ros.types import Batch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: harness.py
+from harness import print_machine  # noqa: E402
 
 OBS, ACT, B = 11, 3, 256
 
@@ -105,6 +110,7 @@ def main() -> None:
     p.add_argument("--updates", type=int, default=300)
     p.add_argument("--repeats", type=int, default=3)
     a = p.parse_args()
+    info = print_machine()
     data = batches(20)
     modes = ["sequential", "one_thread", "two_lanes"]
     runs: dict[str, list[float]] = {m: [] for m in modes}
@@ -122,7 +128,7 @@ def main() -> None:
                 "updates_per_s": {m: round(v, 2) for m, v in med.items()},
                 "ratio_to_sequential": {m: round(med[m] / med["sequential"], 3) for m in modes},
                 "runs": {m: [round(x, 2) for x in v] for m, v in runs.items()},
-                "torch": torch.__version__,
+                "machine": info,
             }
         )
     )

@@ -22,6 +22,9 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: harness.py
+from harness import print_machine  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
@@ -49,6 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     from dac_ros.viz import RunLogger
 
     torch.set_num_threads(a.threads)
+    info = print_machine()
     out = Path(tempfile.mkdtemp(prefix="bench_rerun_"))
     algo = {"warmup_steps": a.warmup, "hidden": (a.hidden, a.hidden), "batch_size": a.batch}
     demos = ""
@@ -122,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         json.dumps(
             {
                 "bench": "rerun_logging",
+                "machine": info,
                 "task": a.task,
                 "algorithm": a.algorithm,
                 "updates": plain.core.update_steps - u0["without"],

@@ -36,6 +36,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: harness.py
+from harness import print_machine  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = {
     "inverted_pendulum": ROOT / "dac_ros" / "robot" / "configs" / "standin_inverted_pendulum.yaml",
@@ -247,7 +250,7 @@ def main() -> int:
         "steps": a.steps,
         "rate_hz": cfg.rate_hz,
         "deadline_ms": cfg.action.deadline * 1e3,
-        "cpu": cpu_model(),
+        "machine": print_machine(),
         "load_before": list(os.getloadavg()),
     }
     from dac_ros.ros.launch import claim_domain
@@ -292,7 +295,7 @@ def main() -> int:
     text = proc.stdout + proc.stderr
     (out / "bench.log").write_text(text)
     print(f"dac-launch exit code {proc.returncode} in {seconds:.0f} s ({a.steps} steps), ROS_DOMAIN_ID {domain}")
-    print(f"load average before {result['load_before']}, after {result['load_after']}; {result['cpu']}")
+    print(f"load average before {result['load_before']}, after {result['load_after']}")
     for line in text.splitlines():
         if re.search(r"bridge done:|\[learner\].*(done:|collected)", line):
             print(line)
@@ -383,16 +386,6 @@ def descendants(root: int) -> list[int]:
             out.append(c)
             todo.append(c)
     return out
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip() + f", {os.cpu_count()} CPUs"
-    except OSError:
-        pass
-    return "unknown"
 
 
 if __name__ == "__main__":

@@ -34,6 +34,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: harness.py
+from harness import print_machine  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 TASK = "Hopper-v5"
@@ -226,6 +229,7 @@ def main() -> int:
     p.add_argument("--out", default=f"runs/bench_robot_demos_{time.strftime('%Y%m%d-%H%M%S')}")
     p.add_argument("--imported", default="", help="an imported bag from an earlier run (skips the recording)")
     a = p.parse_args()
+    info = print_machine()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = [int(s) for s in a.seeds.split(",")]
@@ -243,6 +247,7 @@ def main() -> int:
         "set": a.set,
         "seeds": seeds,
         "rate_hz": a.rate,
+        "machine": info,
         "load_before": list(os.getloadavg()),
     }
     if a.imported:
