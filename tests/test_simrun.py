@@ -218,8 +218,8 @@ def test_a_done_sim_keeps_its_log_until_the_learner_holds_it_durably():
     assert not run.sender.log and wire.exits == 1
 
 
-def test_the_evaluating_sim_schedules_the_rounds_the_learners_count_reaches():
-    run, wire, _ = make(lockstep=False, total=40, eval_interval=10, eval_episodes=1)
+def test_the_evaluating_sim_schedules_the_rounds_the_learners_count_reaches(tmp_path):
+    run, wire, _ = make(lockstep=False, total=40, eval_interval=10, eval_episodes=1, checkpoint_dir=str(tmp_path))
     run.tick(1.0, 1.0)
     for _ in range(3):
         answer(run, version=0)
@@ -316,3 +316,12 @@ def test_the_state_names_are_the_topics_and_simloop_imports_no_rclpy():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
 
+
+def test_a_checkpoint_folder_for_an_environment_without_a_mujoco_state_is_refused_at_construction(tmp_path):
+    loop = SimLoop("Pendulum-v1", 3, 10, total_steps=40, warmup_steps=5, eval_interval=20, eval_episodes=1)
+    assert not loop.checkpointable
+    with pytest.raises(ValueError, match=r"checkpoint_dir:=.*: task Pendulum-v1 is not a MuJoCo environment"):
+        SimRun(loop, Wire(), FakeClock(), lockstep=True, checkpoint_dir=str(tmp_path))
+    run = SimRun(loop, Wire(), FakeClock(), lockstep=True)  # without one: no snapshot at a round's start
+    run.snapshot_round()
+    assert run.eval_snapshot is None

@@ -277,12 +277,38 @@ def test_launcher_passes_the_yaml_to_the_nodes_and_states_the_row(tmp_path, caps
     assert config_for(run.algorithm, run.task).mu == 5.0
 
 
-def test_launcher_refuses_a_task_the_sim_node_cannot_snapshot(tmp_path, capsys):
+def test_launcher_refuses_a_checkpoint_dir_for_a_task_the_sim_cannot_snapshot(tmp_path, capsys):
     from dac_ros.ros import launch
 
-    assert launch.main(["task:=user_envs:point_mass", f"output:={tmp_path / 'run'}"]) == 2
+    ckpt = tmp_path / "ckpt"
+    argv = ["task:=user_envs:point_mass", f"checkpoint_dir:={ckpt}", f"output:={tmp_path / 'run'}"]
+    assert launch.main(argv) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "is not a MuJoCo environment (no model, qpos or qvel)" in err
+    assert err.count("\n") == 1
+    assert f"checkpoint_dir:={ckpt}: task user_envs:point_mass is not a MuJoCo environment (no qpos/qvel" in err
+    assert not (tmp_path / "run").exists() and not ckpt.exists()
+
+
+@pytest.mark.dds
+@pytest.mark.parametrize("task", ["user_envs:point_mass", "Pendulum-v1"])
+def test_a_task_that_is_not_mujoco_trains_through_the_sim_node_with_evaluations(
+    task, domain_id, probe, tmp_path, monkeypatch
+):
+    """Through the nodes (lockstep), with an evaluation round every 100 steps: the sim keeps no checkpoint of an
+    environment without a MuJoCo state and says so, where it used to exit 1 as the first round began."""
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(p for p in (str(HERE), os.environ.get("PYTHONPATH")) if p))
+    path = yaml_file(tmp_path, "max_episode_steps: 40\n")
+    out = tmp_path / "run"
+    args = [f"task:={task}", "algorithm:=sac", "total_steps:=200", "warmup_steps:=50", "eval_interval:=100"]
+    args += ["eval_episodes:=1", "hidden:=[16,16]", "batch_size:=16", "rerun:=none", "progress:=0", f"output:={out}"]
+    if task.startswith("user_envs"):
+        args.append(f"task_config:={path}")
+    code, text = probe.run([str(Path(sys.executable).parent / "dac-launch"), *args], tmp_path / "launch.log", 240)
+    assert code == 0, text[-4000:]
+    assert f"task {task} is not a MuJoCo environment, so no checkpoints" in text
+    assert "checkpoints: none" in text and not (out / "checkpoints").exists()
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert [int(r["env_step"]) for r in rows] == [100, 200] and {r["task"] for r in rows} == {task}
 
 
 def test_launcher_refuses_a_bad_yaml_in_one_line(tmp_path, capsys):

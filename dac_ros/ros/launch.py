@@ -447,17 +447,15 @@ class Launcher:
         params = dict(self.given)
         params.setdefault("results", str(self.output / "results.csv"))
         task = params.get("task", "Hopper-v5")
-        if (
-            self.robot is None
-            and "sim" in self.wanted
-            and is_user_task(task)
-            and user_task(task)
-            and not _checkpointable(task)
-        ):  # (user_task: its entry point and YAML checked first)
-            raise ValueError(
-                f"task:={task} is not a MuJoCo environment (no model, qpos or qvel): the sim node "
-                f"snapshots and draws MuJoCo states only; train it with dac-train (docs/tasks.md)"
-            )
+        self.no_checkpoints = ""
+        if self.robot is None and "sim" in self.wanted and _snapshot_free(task):
+            if params.get("checkpoint_dir"):  # (dac-train's rule: --checkpoint-dir refused, else none)
+                raise ValueError(
+                    f"checkpoint_dir:={params['checkpoint_dir']}: task {task} is not a MuJoCo environment (no "
+                    f"qpos/qvel state), so the sim cannot be checkpointed; leave it out"
+                )
+            params["checkpoint_dir"] = ""
+            self.no_checkpoints = f"task {task} is not a MuJoCo environment, so no checkpoints"
         params.setdefault("checkpoint_dir", str(self.output / "checkpoints"))
         params.setdefault("train_stats", str(self.output / "train_stats.csv"))
         params["run_id"] = run_id
@@ -553,6 +551,8 @@ class Launcher:
         self.run = schema.check_parameters(values)
         if is_user_task(self.run.task):
             self.log(user_task(self.run.task).describe())
+        if self.no_checkpoints:
+            self.log(self.no_checkpoints)
         self.demo_transitions = 0
         demos, source = (self.launch["bag"], "bag:=") if self.launch.get("bag") else (self.run.demos, "demos:=")
         if demos and "learner" in self.wanted:
@@ -892,9 +892,13 @@ class Launcher:
             self.monitor.close()
             if line:
                 self.log(f"last progress: {line}")
-        results, ckpt = Path(self.params["results"]), Path(self.params["checkpoint_dir"])
+        results = Path(self.params["results"])
         self.log(f"results: {results}" + ("" if results.exists() else " (none written)"))
-        self.log(f"checkpoints: {ckpt}" + ("" if ckpt.exists() else " (none written)"))
+        if self.params["checkpoint_dir"]:
+            ckpt = Path(self.params["checkpoint_dir"])
+            self.log(f"checkpoints: {ckpt}" + ("" if ckpt.exists() else " (none written)"))
+        else:
+            self.log(f"checkpoints: none ({self.no_checkpoints or 'checkpoint_dir is empty'})")
         if self.params.get("train_stats"):
             stats = Path(self.params["train_stats"])
             self.log(f"learner statistics: {stats}" + ("" if stats.exists() else " (none written)"))
@@ -922,10 +926,15 @@ def robot_config(launch: dict[str, str], params: dict[str, str]):
     return cfg
 
 
-def _checkpointable(task: str) -> bool:
+def _snapshot_free(task: str) -> bool:
+    """Whether `task` (a registered one or a user's, its entry point and YAML checked first) is not a MuJoCo
+    environment, so the sim keeps no checkpoint of it (False for an unknown task: its own check names it)."""
     from dac_ros.envs import checkpointable
+    from dac_ros.tasks import TASKS, TEST_TASKS
 
-    return checkpointable(task)
+    if is_user_task(task):
+        return bool(user_task(task)) and not checkpointable(task)
+    return (task in TASKS or task in TEST_TASKS) and not checkpointable(task)
 
 
 def show_args() -> str:

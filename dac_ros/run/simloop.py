@@ -290,11 +290,17 @@ class SimLoop:
         finally:
             self._pending, self.eval_pending = saved
 
+    @property
+    def checkpointable(self) -> bool:
+        """Whether the environment's state can be saved: a MuJoCo one (qpos/qvel; dac_ros.envs.checkpointable)."""
+        base = self.env.unwrapped
+        return hasattr(base, "data") and hasattr(base, "set_state")
+
     def state_dict(self) -> dict:
         if self._pending is not None or self.eval_pending is not None:
             raise RuntimeError("SimLoop can be checkpointed between training steps only")
-        base = self.env.unwrapped
-        if not hasattr(base, "data") or not hasattr(base, "set_state"):
+        base: Any = self.env.unwrapped
+        if not self.checkpointable:
             raise ValueError(f"{self.task}: only MuJoCo environments can be checkpointed (no qpos/qvel state)")
         limit = _find_wrapper(self.env, gym.wrappers.TimeLimit)
         return {
@@ -442,6 +448,11 @@ class SimRun:
         self.exit_held = False  # done, waiting for the learner before exiting (logged once)
         self.exited = False
         self.checkpoint_interval = checkpoint_interval
+        if checkpoint_dir and not loop.checkpointable:
+            raise ValueError(
+                f"checkpoint_dir:={checkpoint_dir}: task {loop.task} is not a MuJoCo environment (no qpos/qvel "
+                f"state), so the sim cannot be checkpointed; leave checkpoint_dir empty"
+            )
         self.checkpoint_path = Path(checkpoint_dir) / f"sim_{loop.actor_id}.json" if checkpoint_dir else None
         self.last_checkpoint_step = 0
         if self.checkpoint_path is not None and self.checkpoint_path.exists():
@@ -655,7 +666,10 @@ class SimRun:
             )
 
     def snapshot_round(self) -> None:
-        """An evaluation round begins: a stop during it resumes from here (and runs the round again)."""
+        """An evaluation round begins: a stop during it resumes from here (and runs the round again). Without a
+        checkpoint folder there is nothing to resume, and no snapshot is taken."""
+        if self.checkpoint_path is None:
+            return
         self.eval_snapshot = (self.loop.checkpoint_state(), self.loop.eval_step)
 
     def tick(self, action_timeout: float, ack_timeout: float) -> None:

@@ -264,7 +264,8 @@ class RunLogger(RunHooks):
                 env = loop.eval_env if request.evaluation else loop.env
                 base = env.unwrapped
                 entity = "evaluation/robot" if request.evaluation else "sim/robot"
-                self.log_robot(base.model, base.data, loop.env_step, entity, frame=request.seq)
+                if hasattr(base, "model") and hasattr(base, "data"):  # a MuJoCo scene (other environments: none)
+                    self.log_robot(base.model, base.data, loop.env_step, entity, frame=request.seq)
             if records and result.episode is not None:
                 self.log_episode(result.episode)
             if records and result.evaluation is not None:
