@@ -141,6 +141,15 @@ CATALOGUE: tuple[Method, ...] = (
         {**ELP, "demo_batch_fraction": 0.5, "warmup_steps": 1000},
     ),
     Method(
+        "dac_elp_demo50_n10_ln",
+        "dac",
+        "screening",
+        2,
+        "#7f2704",
+        "DAC+elp, D_E in half the batch, 10-step Q target, LayerNorm critics (screening)",
+        {**ELP, "demo_batch_fraction": 0.5, "n_step": 10, "critic_layer_norm": True},
+    ),
+    Method(
         "dac_lpe_demo50",
         "dac",
         "screening",
