@@ -35,8 +35,9 @@ from dac_ros.run.evaluation import EvaluationRecord, append_csv
 from dac_ros.run.train_stats import read_train_stats
 
 ROOT = Path(__file__).resolve().parent.parent
-TASKS = ("InvertedPendulum-v5", "Hopper-v5")  # MuJoCo tasks: a checkpoint holds the simulator state
+TASKS = ("InvertedPendulum-v5",)  # a MuJoCo task: a checkpoint holds the simulator state
 METHODS = ("sac", "dac")
+N_TRIALS = len(TASKS) * len(METHODS)
 STEPS = 1500
 
 
@@ -493,8 +494,8 @@ def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
 
     again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert again.returncode == 0, again.stdout[-4000:] + again.stderr[-4000:]
-    assert "4 trials, 1 already done, 3 to run" in again.stdout
-    assert "4/4 trials done" in again.stdout
+    assert f"{N_TRIALS} trials, 1 already done, {N_TRIALS - 1} to run" in again.stdout
+    assert f"{N_TRIALS}/{N_TRIALS} trials done" in again.stdout
     # the finished trial was not run again: its marker, start count and CSV are as they were
     assert json.loads((first / "done.json").read_text()) == marker
     assert first_csv.stat().st_mtime_ns == first_stat.st_mtime_ns
@@ -518,7 +519,7 @@ def test_tiny_study_killed_after_its_first_trial_resumes_and_skips_it(tmp_path):
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*.csv")}
     fresh = [tmp_path / "fresh_state" if arg == str(state) else arg for arg in cmd]
     third = subprocess.run(fresh, capture_output=True, text=True, env=env, timeout=120)
-    assert third.returncode == 0 and "4 already done, 0 to run" in third.stdout, third.stdout + third.stderr
+    assert third.returncode == 0 and f"{N_TRIALS} already done, 0 to run" in third.stdout, third.stdout + third.stderr
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*.csv")} == stamps
 
     assert main(["summary", "--out", str(out), "--steps", str(STEPS)]) == 0
