@@ -105,6 +105,17 @@ def _device(name: str) -> None:
         raise ValueError(f"{name!r} is not auto, cpu, cuda or cuda:N")
 
 
+def _linear_backend(name: str) -> None:
+    if name == "onednn":  # (torch imported only then)
+        from dac_ros.algos.common import onednn
+
+        if not onednn.onednn_available():
+            raise ValueError(
+                "'onednn' needs oneDNN, which this torch lacks (torch.backends.mkldnn.is_available() is False); "
+                "use 'aten'"
+            )
+
+
 def _build(cls: type, values: dict[str, Any]) -> Any:
     """cls(**values) with a clear error for names that are not fields of `cls`."""
     names = {f.name for f in dataclasses.fields(cls)}
@@ -158,9 +169,17 @@ class AlgoConfig:
     cuda_graphs: bool = True
     """compile=true on a CUDA device: the compiled update replayed as CUDA graphs (torch.compile mode
     "reduce-overhead", dac_ros/algos/common/compiled.py); no effect on the CPU."""
+    linear_backend: str = chosen("aten", ("aten", "onednn"), check=_linear_backend)
+    """The networks' nn.Linear layers on torch's default GEMM (aten), or forward and backward in oneDNN (onednn:
+    faster on AVX-512 EPYC CPUs; dac_ros/algos/common/onednn.py). onednn: CPU, float32 only (not with bf16)."""
 
     def __post_init__(self) -> None:
         validate(self)
+        if self.linear_backend == "onednn" and self.precision != "fp32":
+            raise ValueError(
+                f"{type(self).__name__}.linear_backend='onednn' runs float32 GEMMs only, not with "
+                f"precision={self.precision!r}; set linear_backend='aten' or precision='fp32'"
+            )
 
     @classmethod
     def task_defaults(cls, spec: TaskSpec) -> dict[str, Any]:

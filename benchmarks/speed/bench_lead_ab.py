@@ -20,11 +20,15 @@ Leads (`--lead`):
   torch's `_inductor.kernel.mm`), never in the library.
   It also passes `fx_graph_cache=False`, so that B is compiled afresh rather than taken from a cache entry
   made without the patch (the cache key does not see the patch; the option also makes the keys differ).
+- onednn: B is built with `AlgoConfig.linear_backend="onednn"` (every nn.Linear of the networks forward and
+  backward in oneDNN, an opaque operator in the graph: dac_ros/algos/common/onednn.py), compiled as shipped
+  otherwise; float32 both. Not bit-identical to A (other GEMM kernels): "identical" then says no.
 With max_autotune inductor prints each autotuned GEMM's choices and timings ("AUTOTUNE ...") to stderr.
 
 Usage: .venv/bin/python benchmarks/speed/bench_lead_ab.py [--algos sac,dac,ddpgfd] [--lead cpp_wrapper]
        [--threads 1] [--blocks 8] [--updates 50]
-Prints the CPU, torch version and load average, one line per algorithm; last line JSON.
+Prints the CPU, torch version and load average, one line per algorithm (ms per update by wall clock and by CPU
+time, updates/s by wall clock, each with B/A); last line JSON.
 """
 
 from __future__ import annotations
@@ -47,8 +51,11 @@ LEADS: dict[str, dict] = {
     "cpp_gemm": CPP_GEMM,
     "cpp_gemm_only": CPP_GEMM_ONLY,
     "cpp_gemm_mm": {**CPP_GEMM, "fx_graph_cache": False},
+    "onednn": {},
 }
 """compiled.COMPILE_OPTIONS of each lead's instance B."""
+CONFIGS: dict[str, dict] = {"onednn": {"linear_backend": "onednn"}}
+"""AlgoConfig overrides of a lead's instance B (none: A's config)."""
 
 
 @contextlib.contextmanager
@@ -78,14 +85,14 @@ PATCHES = {"cpp_gemm_mm": any_weight_cpp_gemm}
 """A context each lead's instance B is compiled in (none: contextlib.nullcontext)."""
 
 
-def build(name: str, options: dict, patch=contextlib.nullcontext):
-    """A filled algorithm compiled (its first updates) with `options` as compiled.COMPILE_OPTIONS, in the
-    context `patch()`."""
+def build(name: str, options: dict, patch=contextlib.nullcontext, overrides: dict | None = None):
+    """A filled algorithm with the config `overrides` compiled (its first updates) with `options` as
+    compiled.COMPILE_OPTIONS, in the context `patch()`."""
     from harness import filled_algorithm
 
     from dac_ros.algos.common import compiled
 
-    algo = filled_algorithm(name, "Hopper-v5", compile=True)
+    algo = filled_algorithm(name, "Hopper-v5", compile=True, **(overrides or {}))
     compiled.COMPILE_OPTIONS.clear()
     compiled.COMPILE_OPTIONS.update(options)
     try:
@@ -138,11 +145,12 @@ def main() -> int:
     )
     out: dict = {"machine": m, "threads": a.threads, "lead": a.lead, "blocks": a.blocks, "updates": a.updates}
     print(
-        f"{'':8s} {'A ms/upd':>9s} {'B ms/upd':>9s} {'B/A':>6s} {'A cpu':>7s} {'B cpu':>7s} {'B/A cpu':>7s}  identical"
+        f"{'':8s} {'A ms/upd':>9s} {'B ms/upd':>9s} {'B/A':>6s} {'A cpu':>7s} {'B cpu':>7s} {'B/A cpu':>7s} "
+        f"{'A upd/s':>8s} {'B upd/s':>8s} {'B/A':>6s}  identical"
     )
     for name in a.algos.split(","):
         ea, ca = build(name, {})
-        eb, cb = build(name, LEADS[a.lead], PATCHES.get(a.lead, contextlib.nullcontext))
+        eb, cb = build(name, LEADS[a.lead], PATCHES.get(a.lead, contextlib.nullcontext), CONFIGS.get(a.lead))
         first = same_state(ea, eb)
         runs: dict[str, list[tuple[float, float]]] = {"A": [], "B": []}
         for _ in range(a.blocks):
@@ -151,9 +159,11 @@ def main() -> int:
         identical = first and same_state(ea, eb)
         med = {k: (statistics.median(x[0] for x in v), statistics.median(x[1] for x in v)) for k, v in runs.items()}
         pairs = [b[1] / x[1] for x, b in zip(runs["A"], runs["B"])]
+        rate = {k: 1e3 / v[0] for k, v in med.items()}  # updates/s by wall clock (the median block)
         print(
             f"{name:8s} {med['A'][0]:9.2f} {med['B'][0]:9.2f} {med['B'][0] / med['A'][0]:6.3f} {med['A'][1]:7.2f} "
-            f"{med['B'][1]:7.2f} {med['B'][1] / med['A'][1]:7.3f}  {'yes' if identical else 'no'}   "
+            f"{med['B'][1]:7.2f} {med['B'][1] / med['A'][1]:7.3f} {rate['A']:8.1f} {rate['B']:8.1f} "
+            f"{rate['B'] / rate['A']:6.3f}  {'yes' if identical else 'no'}   "
             f"(compile A {ca:.0f} s, B {cb:.0f} s; per-block CPU B/A {min(pairs):.3f}-{max(pairs):.3f}; load "
             f"{os.getloadavg()[0]:.2f})",
             flush=True,
@@ -161,6 +171,7 @@ def main() -> int:
         out[name] = {
             "wall_ms": {k: round(v[0], 3) for k, v in med.items()},
             "cpu_ms": {k: round(v[1], 3) for k, v in med.items()},
+            "updates_per_s": {k: round(v, 1) for k, v in rate.items()},
             "cpu_ratio": round(med["B"][1] / med["A"][1], 3),
             "wall_ratio": round(med["B"][0] / med["A"][0], 3),
             "block_cpu_ratios": [round(x, 3) for x in pairs],

@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from dac_ros.algos.common.compiled import UpdateRunner, release_compile_workers
+from dac_ros.algos.common.onednn import check_linear_backend
 from dac_ros.algos.common.replay import ReplayBuffer
 from dac_ros.config import AlgoConfig
 from dac_ros.envs import EnvSpec
@@ -96,8 +97,9 @@ class Algorithm:
         self.action_low, self.action_high = spec.action_low, spec.action_high
         self.device = resolve_device(cfg.device)
         check_precision(cfg.precision, self.device)
+        check_linear_backend(cfg.linear_backend, self.device)
         if (
-            cfg.compile or cfg.precision != "fp32" or hasattr(self, "graph_step")
+            cfg.compile or cfg.precision != "fp32" or cfg.linear_backend != "aten" or hasattr(self, "graph_step")
         ):  # dac_ros/algos/common/compiled.py: wraps
             self.update = UpdateRunner(self, self.update)  # type: ignore[method-assign]  # (graph_step: eager too)
         torch.manual_seed(seed)

@@ -18,6 +18,9 @@ layers in bfloat16 (`AlgoConfig.precision`). The update's equations stay in the 
 - precision "bf16": the hidden-to-hidden matmuls run under bfloat16 autocast (`networks.MLP`,
   `networks.QEnsemble`); the input layer (17 wide on Hopper) and the narrow output heads stay float32,
   as does everything else. Refused with a ValueError where the hardware has no native bfloat16.
+- linear_backend "onednn": every nn.Linear of the networks becomes a `onednn.OneDNNLinear` (forward and both
+  backward GEMMs one oneDNN call each, an opaque operator in the graph), from the first update (or warm_up) on;
+  EnsembleLinear (QEnsemble's twin critics, seed ensembles) stays aten. CPU and float32 only.
 """
 
 from __future__ import annotations
@@ -68,9 +71,9 @@ def release_compile_workers() -> None:
 
 
 class UpdateRunner:
-    """Algorithm.update as configured: applies the precision to the networks and compiles on the first call
-    (so the subclass has built its networks), prints one line with the compile time, and falls back to eager,
-    announced in one line, where torch.compile is unavailable. An algorithm with `graph_step` has its losses
+    """Algorithm.update as configured: applies the precision and the linear backend to the networks and compiles on
+    the first call (so the subclass has built its networks), prints one line with the compile time, and falls back
+    to eager, announced in one line, where torch.compile is unavailable. An algorithm with `graph_step` has its losses
     written once, there: eager mode runs the same GraphUpdate uncompiled (`GraphUpdate(algo, compile=False)`)."""
 
     def __init__(self, algo: Any, update: Callable[..., Any]):
@@ -87,6 +90,11 @@ class UpdateRunner:
 
             for module in algo.modules().values():
                 set_hidden_bf16(module)
+        if cfg.linear_backend != "aten":
+            from dac_ros.algos.common.networks import set_linear_backend
+
+            for module in algo.modules().values():
+                set_linear_backend(module, cfg.linear_backend)
         graph = hasattr(algo, "graph_step")
         if not cfg.compile:
             self.fn = GraphUpdate(algo, compile=False) if graph else self.eager

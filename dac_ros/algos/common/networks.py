@@ -50,6 +50,20 @@ def set_hidden_bf16(module: nn.Module, on: bool = True) -> None:
             m.bf16_hidden = on
 
 
+def set_linear_backend(module: nn.Module, backend: str) -> None:
+    """Run every nn.Linear inside `module` with `backend` (AlgoConfig.linear_backend, applied by
+    dac_ros/algos/common/compiled.py as precision is): "onednn" turns each into a `onednn.OneDNNLinear` in place
+    (the same parameter tensors, state_dict keys and values), "aten" turns them back. EnsembleLinear (the twin Q
+    networks of QEnsemble, and every layer of a seed ensemble, `stack_seeds`) keeps aten's batched matmul."""
+    from dac_ros.algos.common.onednn import LINEAR_BACKENDS, OneDNNLinear
+
+    if backend not in LINEAR_BACKENDS:
+        raise ValueError(f"linear_backend {backend!r} is not one of {', '.join(LINEAR_BACKENDS)}")
+    for m in module.modules():
+        if type(m) in (nn.Linear, OneDNNLinear):
+            m.__class__ = OneDNNLinear if backend == "onednn" else nn.Linear
+
+
 def mlp(
     in_dim: int,
     hidden: tuple[int, ...],
@@ -79,7 +93,8 @@ def mlp(
 class EnsembleLinear(nn.Module):
     """`n` independent linear layers evaluated in one batched matmul (twin Q in one kernel; the seeds of an
     ensemble, `stack_seeds`). `init=False` leaves the parameters uninitialised (they are filled by the caller)
-    and draws nothing from torch's global RNG."""
+    and draws nothing from torch's global RNG. Always aten's baddbmm: AlgoConfig.linear_backend="onednn" changes
+    the nn.Linear layers only (`set_linear_backend`)."""
 
     def __init__(self, n: int, in_dim: int, out_dim: int, init: bool = True):
         super().__init__()
