@@ -5,6 +5,7 @@ scripts/make_demo_bag.py. No ROS needed (the DDS part is tests/test_bags_dds.py)
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 import shutil
 import struct
@@ -931,3 +932,29 @@ def test_bag_writer_refuses_to_overwrite(tmp_path):
     w = bags.BagWriter(tmp_path / "d", overwrite=True)
     w.close()
     shutil.rmtree(tmp_path / "d")
+
+
+def test_play_re_encodes_a_legacy_bags_transitions_once_for_every_pass_of_loop(tmp_path, monkeypatch):
+    """`dac-bag play --loop` of a bag without the header: the first pass re-encodes each Transition in today's
+    layout, later passes publish the same bytes without decoding again."""
+    from types import SimpleNamespace
+
+    from dac_ros.ros import bag_cli
+
+    ts = synthetic_transitions(lengths=(4, 3), obs_dim=3, act_dim=2)
+    bag = legacy_bag(tmp_path / "old", [bags.encode_transition(t, header=False) for t in ts])
+    decoded = []
+    decode = bags.decode_transition
+    monkeypatch.setattr(bags, "decode_transition", lambda data, **kw: decoded.append(1) or decode(data, **kw))
+    sent: list[bytes] = []
+    publishers = {bags.DEMO_TOPIC: SimpleNamespace(publish=sent.append)}
+    cache: dict[int, bytes] = {}
+    args = SimpleNamespace(bag=str(bag), rate=0.0)
+    for _ in range(2):
+        out = bag_cli._play_once(args, {bags.DEMO_TOPIC: bags.TRANSITION_TYPE}, publishers, 0, bag_cli._Stop(), cache)
+        assert out == (len(ts), len(ts), ts[-1].seq)
+    assert len(decoded) == len(ts) and len(cache) == len(ts)  # decoded on the first pass only
+    assert sent[: len(ts)] == sent[len(ts) :]
+    # today's layout, with the empty header the legacy bag's transitions get
+    want = [dataclasses.replace(t, header=NO_HEADER) for t in ts]
+    assert_same_transitions([decode(b) for b in sent[: len(ts)]], want)

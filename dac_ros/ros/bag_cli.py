@@ -152,9 +152,10 @@ def cmd_play(a, prog: str) -> int:
         # a bag recorded before the header (bags/*/ as shipped) is published in today's layout: rclpy would
         # drop the old CDR silently (it fails to deserialize), so its transitions go out with NO_HEADER
         legacy = info.get("demonstrations", {}).get("header") is False
+        reencoded: dict[int, bytes] | None = {} if legacy else None  # by message index: once, for every pass
         passes = 0
         while not stop:
-            published, demos, last_seq = _play_once(a, topics, publishers, start_ns, stop, legacy)
+            published, demos, last_seq = _play_once(a, topics, publishers, start_ns, stop, reencoded)
             if stop:
                 break
             for p in publishers.values():  # reliable: wait until the matched subscribers have everything
@@ -189,14 +190,15 @@ def cmd_play(a, prog: str) -> int:
 
 
 def _play_once(
-    a, topics: dict[str, str], publishers: dict, start_ns: int, stop: _Stop, legacy: bool = False
+    a, topics: dict[str, str], publishers: dict, start_ns: int, stop: _Stop, reencoded: dict[int, bytes] | None = None
 ) -> tuple[int, int, int]:
     """One pass over the bag: publish every selected message (raw CDR) on its (remapped) topic, paced by
-    the log times divided by --rate (0: no pacing); `legacy`: the bag's Transitions have no header, each is
-    re-encoded in the current layout (the header empty). Returns (published, transitions, last transition seq)."""
+    the log times divided by --rate (0: no pacing); `reencoded` (not None: the bag's Transitions have no header):
+    each is re-encoded in the current layout (the header empty), on the first pass, and kept there by its index
+    for the passes of --loop. Returns (published, transitions, last transition seq)."""
     published = demos = last_seq = 0
     t0_wall = None
-    for m in bags.read_messages(a.bag, topics=set(topics), raw=True):
+    for i, m in enumerate(bags.read_messages(a.bag, topics=set(topics), raw=True)):
         if stop:
             break
         if m.log_time_ns < start_ns:
@@ -208,8 +210,10 @@ def _play_once(
             if wait > 0:
                 stop.event.wait(wait)
         data = m.message
-        if legacy and m.type == bags.TRANSITION_TYPE:
-            data = bags.encode_transition(bags.decode_transition(data, header=False))
+        if reencoded is not None and m.type == bags.TRANSITION_TYPE:
+            if i not in reencoded:
+                reencoded[i] = bags.encode_transition(bags.decode_transition(data, header=False))
+            data = reencoded[i]
         publishers[m.topic].publish(data)
         published += 1
         if m.type == bags.TRANSITION_TYPE:
