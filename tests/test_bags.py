@@ -334,11 +334,9 @@ def test_mcap_layout_as_rosbag2_writes_it(demo_bag):
 
 
 def test_message_definition_concatenates_dependencies_as_rosbag2():
-    try:
-        header = bags.find_msg_file("std_msgs/msg/Header").read_text()
-        stamp = bags.find_msg_file("builtin_interfaces/msg/Time").read_text()
-    except bags.UnknownMessageTypeError:
-        pytest.skip("std_msgs/builtin_interfaces .msg files not installed (run scripts/setup.sh)")
+    # (the ros-jazzy-common-interfaces wheels install these: a missing one is a failed set-up, not a skip)
+    header = bags.find_msg_file("std_msgs/msg/Header").read_text()
+    stamp = bags.find_msg_file("builtin_interfaces/msg/Time").read_text()
     assert (
         bags.message_definition("std_msgs/msg/Header")
         == header + "\n" + "=" * 80 + "\n" + "MSG: builtin_interfaces/Time\n" + stamp
@@ -349,10 +347,6 @@ def test_bag_of_a_nested_type_round_trips_through_both_readers(tmp_path):
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
-    try:
-        bags.find_msg_file("std_msgs/msg/Header")
-    except bags.UnknownMessageTypeError:
-        pytest.skip("std_msgs .msg files not installed (run scripts/setup.sh)")
     with bags.BagWriter(tmp_path / "hdr") as w:
         w.add_topic("/header", "std_msgs/msg/Header", [bags.qos_profile()])
         w.write_message("/header", {"stamp": {"sec": 12, "nanosec": 34}, "frame_id": "map"}, 5)

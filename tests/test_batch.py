@@ -210,7 +210,6 @@ def _transitions(n: int, obs_dim: int = 11, act_dim: int = 3):
 @pytest.mark.parametrize("given", ["messages", "records"])
 def test_a_batch_converts_to_the_same_transitions_as_one_message_each(given):
     """From Transition messages or from the records a free-running sim's batcher holds (what sim.py publishes)."""
-    pytest.importorskip("dac_msgs")
     from dac_ros.ros.convert import batch_to_transitions, msg_to_transition, transition_to_msg, transitions_to_batch
 
     ts = [replace(t, header=Header(10**9 * t.seq + 7, "sim")) for t in _transitions(BATCH_SIZE)]
@@ -230,7 +229,6 @@ def test_a_batch_converts_to_the_same_transitions_as_one_message_each(given):
 
 
 def test_a_batch_whose_columns_fit_no_rows_is_marked_ragged():
-    pytest.importorskip("dac_msgs")
     from dac_ros.ros.convert import BatchColumns, transition_to_msg, transitions_to_batch
 
     m = transitions_to_batch([transition_to_msg(t) for t in _transitions(4)])

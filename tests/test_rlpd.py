@@ -412,8 +412,7 @@ def test_study_methods_and_labels(capsys):
 def test_compiled_matches_eager_and_warm_up_compiles_both_graphs_leaving_state_alone():
     from dac_ros.algos.common import compiled
 
-    if compiled.compile_available():
-        pytest.skip(f"torch.compile unavailable: {compiled.compile_available()}")
+    assert compiled.compile_available() == "", compiled.compile_available()  # a C++ compiler is a dependency
     eager = filled(updates_per_step=3)
     fast = filled(updates_per_step=3, compile=True)
     before = [p.detach().clone() for m in fast.modules().values() for p in m.parameters()]

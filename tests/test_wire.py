@@ -90,7 +90,6 @@ def test_ros_conversion_round_trip_and_cdr_equals_the_ros_serialisation():
 def test_the_sim_stamps_its_simulated_time_and_the_answer_carries_the_observations_header():
     """SimLoop's requests and transitions carry the simulated time of the training steps before them (env_step x
     dt); an Observation's header goes into its Action, and both survive the ROS conversion."""
-    pytest.importorskip("dac_msgs")
     from dac_ros.ros.convert import action_msg, msg_to_header, msg_to_request, request_to_msg
     from dac_ros.run.simloop import SimLoop
 
