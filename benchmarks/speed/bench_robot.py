@@ -218,6 +218,7 @@ def main() -> int:
     p.add_argument("--algorithm", default="sac")
     p.add_argument("--demos", default="", help="demonstration bag (dac, ddpgfd, ...)")
     p.add_argument("--steps", type=int, default=8000)
+    p.add_argument("--hidden", type=int, default=64, help="width of the two hidden layers (Table 1: 256)")
     p.add_argument("--warmup", type=int, default=1000)
     p.add_argument("--eval-interval", type=int, default=4000)
     p.add_argument("--eval-episodes", type=int, default=2)
@@ -242,12 +243,13 @@ def main() -> int:
     config = out / "robot.yaml"
     config.write_text(yaml.safe_dump(raw, sort_keys=False))
     cfg = load_config(config)
-    hidden = [64, 64]
+    hidden = [a.hidden, a.hidden]
     result: dict = {
         "nice": a.nice,
         "task": cfg.task,
         "algorithm": a.algorithm,
         "steps": a.steps,
+        "hidden": [a.hidden, a.hidden],
         "rate_hz": cfg.rate_hz,
         "deadline_ms": cfg.action.deadline * 1e3,
         "machine": print_machine(),
