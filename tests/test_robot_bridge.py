@@ -382,3 +382,94 @@ def test_requests_and_transitions_carry_the_observations_stamp():
         rig.take(rig.bridge.on_action(out.request.seq, [0.5], 3))
     assert [r.header for r in requests] == [Header(round(s * 1e9)) for s in stamps]
     assert [t.header for t in rig.transitions] == [Header(round(s * 1e9)) for s in stamps[:2]]
+
+
+# ---- checkpoint and resume -----------------------------------------------------------------------------------
+def test_checkpoint_restore_continues_the_seqs_and_re_sends_the_log(tmp_path):
+    """A stop writes the bridge's checkpoint; a new Bridge with the same actor resumes from it: its seqs go on, the
+    episode cut by the stop is not resumed (a new one, not marked ended), and the log the learner has not
+    checkpointed is re-sent from the learner's position, before the new transitions."""
+    import json
+
+    rig = Rig(checkpoint_dir=str(tmp_path), checkpoint_interval=3)
+    for _ in range(8):  # 7 transitions: episode 0 (5 steps, truncated), episode 1 steps 0, 1
+        rig.tick()
+    assert [t.seq for t in rig.transitions] == list(range(7))
+    assert (tmp_path / "bridge_robot0.json").exists()  # every 3 steps
+    rig.bridge.sender.on_ack(1, 7, 2, -1, nack=False, done=False, stepping=True)  # durable up to seq 2
+    assert rig.bridge.stop() == f"stopped: checkpoint at step 7 in {tmp_path / 'bridge_robot0.json'}"
+    state = json.loads((tmp_path / "bridge_robot0.json").read_text())
+    assert [d["seq"] for d in state["log"]] == [3, 4, 5, 6] and state["episode_id"] == 2
+
+    again = Rig(checkpoint_dir=str(tmp_path), checkpoint_interval=3)
+    b = again.bridge
+    assert "resumed from" in b.resumed and b.transition_seq == b.env_step == 7 and list(b.sender.log) == [3, 4, 5, 6]
+    assert b.request_seq >= state["request_limit"]  # past every request of the earlier bridge (the actor's cache)
+    b.on_learner()
+    again.sense()
+    assert again.take(b.tick()).request is None  # waits for the learner's position of this actor
+    b.sender.on_ack(2, 5, 2, -1, nack=False, done=False, stepping=True)  # a learner that lacks 5 and 6
+    for _ in range(4):
+        again.tick()
+    assert again.transitions == []  # queued behind the re-send
+    sent = [t.seq for t in b.sender.burst()]
+    assert sent == [5, 6, 7, 8, 9]  # the log from the learner's position, then the new ones in order
+    new = [b.sender.log[s] for s in (7, 8, 9)]
+    assert [(t.episode_id, t.step) for t in new] == [(2, 0), (2, 1), (2, 2)]  # a new episode
+    assert not b.sender.log[6].terminated and not b.sender.log[6].truncated  # the cut one is not marked ended
+
+
+def test_restart_after_a_kill_numbers_on_from_the_learners_position(tmp_path):
+    """A kill leaves a checkpoint older than what the learner holds: the restarted bridge does not number new
+    transitions below the learner's position (the learner would refuse them as duplicates)."""
+    rig = Rig(checkpoint_dir=str(tmp_path), checkpoint_interval=4)
+    for _ in range(7):  # 6 transitions, a checkpoint at 4; killed: no stop()
+        rig.tick()
+    again = Rig(checkpoint_dir=str(tmp_path), checkpoint_interval=4)
+    b = again.bridge
+    assert b.transition_seq == 4
+    b.sender.on_ack(1, 6, 3, -1, nack=False, done=False, stepping=True)  # the learner has up to seq 5
+    notes = []
+    for _ in range(3):
+        notes += [n for n, _ in again.tick().notes]
+    assert [t.seq for t in again.transitions] == [6, 7] and b.env_step == 8
+    assert any("numbering on from seq 6" in n for n in notes), notes
+
+
+@pytest.mark.parametrize(
+    "text,why",
+    [
+        ("{not json", "JSONDecodeError"),
+        ('{"actor_id": "robot1", "task": "InvertedPendulum-v5"}', "the checkpoint of actor 'robot1' on"),
+        ('{"actor_id": "robot0", "task": "InvertedPendulum-v5"}', "KeyError('env_step')"),
+    ],
+)
+def test_a_bad_checkpoint_is_one_error_naming_the_file(tmp_path, text, why):
+    path = tmp_path / "bridge_robot0.json"
+    path.write_text(text)
+    with pytest.raises(ValueError) as e:
+        Rig(checkpoint_dir=str(tmp_path))
+    assert str(e.value).startswith(f"{path}: cannot resume the robot bridge from it (") and why in str(e.value)
+
+
+def test_periodic_checkpoints_in_the_background(tmp_path):
+    """The node's bridge writes its periodic checkpoints from a thread (no stall of the control loop); a stop
+    waits for it and writes the last one itself."""
+    import json
+
+    rig = Rig(checkpoint_dir=str(tmp_path), checkpoint_interval=2, background=True)
+    for _ in range(6):
+        rig.tick()
+    rig.bridge.join_writer()
+    assert json.loads((tmp_path / "bridge_robot0.json").read_text())["env_step"] in (2, 4, 5)
+    rig.tick()
+    assert rig.bridge.stop().startswith("stopped: checkpoint at step 6")
+    assert rig.bridge.writer is None and json.loads((tmp_path / "bridge_robot0.json").read_text())["env_step"] == 6
+
+
+def test_no_checkpoint_dir_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    rig = Rig()
+    for _ in range(4):
+        rig.tick()
+    assert rig.bridge.stop() == "" and list(tmp_path.iterdir()) == []

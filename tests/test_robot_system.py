@@ -183,6 +183,64 @@ def test_unknown_joint_and_wrong_type_exit_2_before_anything_moves(nodes, probe,
     ]
 
 
+@pytest.mark.dds
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_bridge_killed_and_restarted_resumes_from_its_checkpoint(nodes, probe, tmp_path, sig):
+    """The bridge stopped mid-run and started again with the same parameters, the stand-in robot, learner and actor
+    left running; the run ends cleanly and the learner consumed every seq 0..total-1 once. SIGKILL (a crash): no
+    final checkpoint, so the new bridge resumes from the last periodic one, behind what the learner holds, and
+    numbers on from the learner's position. SIGTERM (a stop, as the launcher's): the final checkpoint is exact and
+    the seqs go on from it."""
+    total = 400
+    ckpt = tmp_path / "ckpt"
+    run = dict(
+        RUN,
+        total_steps=total,
+        warmup_steps=100,
+        run_id="bridgekill",
+        results=str(tmp_path / "results.csv"),
+        checkpoint_dir=str(ckpt),
+        checkpoint_interval=100,
+    )
+    cfg = robot_yaml(tmp_path)
+    robot = nodes("standin_robot", {"task": "InvertedPendulum-v5", "rate_hz": 50.0})
+    learner = nodes("learner_node", run, name="learner")
+    actor = nodes("actor_node", run, name="actor")
+    params = dict(run, robot=str(cfg), transition_readers=2)
+    first = bridge = nodes("robot_bridge", params, name="bridge")
+    w = Watch(probe)
+    logs = lambda: "\n".join(f"--- {p.name}\n{p.log()[-2500:]}" for p in (bridge, actor, learner, robot))  # noqa: E731
+
+    probe.spin_until(
+        lambda: len(w.transitions) >= 150 and (ckpt / "bridge_actor0.json").exists(),
+        TIMEOUT,
+        "150 transitions and the bridge's checkpoint",
+        logs,
+    )
+    first.kill(sig)
+    assert first.wait(30) == (-signal.SIGKILL if sig == signal.SIGKILL else 0), first.log()[-3000:]
+    sent = max(w.transitions)
+    bridge = nodes("robot_bridge", params, name="bridge")
+    probe.spin_until(
+        lambda: not learner.alive() and not bridge.alive(), TIMEOUT, "the learner and the bridge to exit", logs
+    )
+    assert learner.proc.returncode == 0 and bridge.proc.returncode == 0, logs()
+    log, blog = learner.log(), bridge.log()
+    assert f"consumed per actor: actor0 {total} (seq 0..{total - 1})" in log, log[-3000:]
+    assert "resumed from" in blog, blog[-3000:]
+    resumed_at = int(blog.split("bridge_actor0.json at step ")[1].split(" ")[0])
+    if sig == signal.SIGKILL:
+        assert resumed_at % 100 == 0 and 100 <= resumed_at <= sent, (resumed_at, sent)  # the last periodic one
+        assert "numbering on from seq" in blog  # the learner held what was sent after the checkpoint
+    else:
+        stopped_at = int(first.log().split("stopped: checkpoint at step ")[1].split(" ")[0])
+        assert resumed_at == stopped_at and 150 <= stopped_at < total, (resumed_at, stopped_at)  # exact
+        assert "numbering on from seq" not in blog
+    assert sorted(w.transitions) == list(range(total)) and sent < total - 1
+    for text in (log, first.log(), blog):
+        assert "Traceback" not in text and "[FATAL]" not in text
+
+
 @pytest.mark.parametrize(
     "change,line",
     [
@@ -220,6 +278,36 @@ def test_bad_yaml_is_one_line_exit_2(change, line, tmp_path):
     )
     assert launch.returncode == 2 and launch.stderr.strip() == "dac-launch: " + line.format(path=path)
     assert not (tmp_path / "run").exists()  # nothing claimed, nothing started
+
+
+def test_bad_checkpoint_is_one_line_exit_2(tmp_path):
+    """An unreadable bridge checkpoint: one [FATAL] line naming the file, exit 2, before anything is published."""
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    bad = ckpt / "bridge_actor0.json"
+    bad.write_text('{"actor_id": "actor0"')
+    node = subprocess.run(
+        [
+            str(Path(sys.executable).parent / "robot_bridge"),
+            "--ros-args",
+            "-p",
+            f"robot:={STANDIN_IP}",
+            "-p",
+            "task:=InvertedPendulum-v5",
+            "-p",
+            "mode:=free",
+            "-p",
+            "rerun:=none",
+            "-p",
+            f"checkpoint_dir:={ckpt}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    fatal = [line for line in (node.stdout + node.stderr).splitlines() if "[FATAL]" in line]
+    assert node.returncode == 2 and len(fatal) == 1, node.stderr
+    assert fatal[0].startswith(f"[FATAL] {bad}: cannot resume the robot bridge from it (JSONDecodeError(")
 
 
 @pytest.mark.dds

@@ -19,20 +19,32 @@ Episodes end by `episode.end_topic` (a std_msgs/Bool true received during the st
 (terminated), or `episode.max_steps` (truncated); with `episode.reset_service` the bridge holds, asks for the
 reset (`Step.reset`) and starts the next episode with the first observation stamped after the answer. Evaluation
 rounds (the run's schedule, `eval_interval`/`eval_episodes`) run on the robot at the next episode boundary:
-deterministic actions, no transitions, the true return of each episode."""
+deterministic actions, no transitions, the true return of each episode.
+
+Checkpoint (`checkpoint_dir`): `<checkpoint_dir>/bridge_<actor_id>.json` (JSON, written atomically every
+`checkpoint_interval` transitions, at a stop and at the end) holds the counters and the sender's log and evaluations
+the learner has not checkpointed. A bridge started with that file resumes: the seqs go on (never below the learner's
+position of this actor, which after a SIGKILL is ahead of the checkpoint), the log is re-sent where the learner
+lacks it, and a new episode begins (the one running at the stop is cut, as by a pause; an evaluation round under
+way runs again)."""
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import threading
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 from dac_ros.envs import DelayedReward
 from dac_ros.link import LOG_LIMIT, Sender
+from dac_ros.link.store import transition_from_json, transition_to_json
 from dac_ros.robot.assembly import Assembler, BridgeInputError
 from dac_ros.robot.config import RobotConfig
 from dac_ros.robot.safety import CommandLimiter
@@ -43,6 +55,12 @@ from dac_ros.types import Header, Transition, stamp_ns
 LATENCIES_KEPT = 10_000
 REQUESTS_KEPT = 64
 """Requests whose tick is kept, so that a late answer's latency is known too."""
+REQUEST_BLOCK = 100_000
+"""Request seqs reserved by each checkpoint: a restarted bridge numbers its requests from the end of the block, so
+no request of a killed one (the actor caches its last answers by seq) has the seq of a new one."""
+RESUME_WAIT = 3.0
+"""Seconds a resumed bridge waits, once it hears the learner, for the learner's position of its actor (free-running
+learners send it twice a second; one that holds nothing of this actor sends none) before it steps."""
 
 
 class _Feed(gym.Env):
@@ -95,6 +113,8 @@ class Step:
     publish: list[Transition] = field(default_factory=list)
     episode: EpisodeRecord | None = None
     evaluation: EvaluationRecord | None = None
+    again: list[EvaluationRecord] = field(default_factory=list)
+    """Evaluations of a restored checkpoint to publish again (the learner records each once)."""
     reset: bool = False
     """Call the reset service now."""
     done: bool = False
@@ -180,6 +200,9 @@ class Bridge:
         algorithm: str = "",
         seed: int = 0,
         now: Callable[[], float] | None = None,
+        checkpoint_dir: str = "",
+        checkpoint_interval: int = 10_000,
+        background: bool = False,
     ):
         import time
 
@@ -219,6 +242,21 @@ class Bridge:
         self.obs_stamp = 0.0
         """The stamp of the observation assembled at this tick (its oldest source's): the header of its request
         and of the transition from it."""
+        self.learner_first: float | None = None
+        self.begun = False
+        """Collection has begun (the first tick with the peers and the learner there)."""
+        self.checkpoint_interval = checkpoint_interval
+        self.checkpoint_path = Path(checkpoint_dir) / f"bridge_{actor_id}.json" if checkpoint_dir else None
+        self.last_checkpoint_step = 0
+        self.request_limit = 0
+        """The end of the request seqs the last checkpoint written reserved (REQUEST_BLOCK)."""
+        self.background = background
+        self.writer: threading.Thread | None = None
+        self.write_failed = ""
+        self.resumed = ""
+        """The line for the log when resumed from a checkpoint ('' when not)."""
+        if self.checkpoint_path is not None and self.checkpoint_path.exists():
+            self.restore(self.checkpoint_path)
 
     # ---- inputs -------------------------------------------------------------------------------------------
     def on_joint_state(self, topic: str, names, position, velocity, effort, stamp: float) -> None:
@@ -236,6 +274,8 @@ class Bridge:
     def on_learner(self, done: bool = False) -> None:
         """A message from this run's learner (its Status or an ack): it is there. `done`: it finished the run."""
         self.learner_seen = self.now()
+        if self.learner_first is None:
+            self.learner_first = self.learner_seen
         self.learner_done = self.learner_done or done
 
     def on_estop(self, engaged: bool) -> Step:
@@ -333,6 +373,14 @@ class Bridge:
             return f"nothing from the learner for {now - self.learner_seen:.1f} s"
         if len(self.sender.log) >= LOG_LIMIT:
             return f"{len(self.sender.log)} transitions wait for the learner's checkpoint"
+        if (
+            self.resumed
+            and not self.begun
+            and self.sender.learner_next is None
+            and self.learner_first is not None
+            and now - self.learner_first < RESUME_WAIT
+        ):
+            return "resuming: waiting for the learner's position of this actor"
         return ""
 
     def tick(self, peers: bool = True) -> Step:
@@ -362,6 +410,10 @@ class Bridge:
             self.stats.held += 1
             out.command = self.limiter.hold()
             return out
+        if not self.begun:
+            self.begun = True
+            if self.begin_run(out):
+                return out
         if self.phase == "paused":
             out.note(f"resuming ({self.pause_reason} no more)")
             self.pause_reason = ""
@@ -414,6 +466,11 @@ class Bridge:
             self.current = None
 
     def begin_step(self, obs: np.ndarray, now: float, out: Step) -> None:
+        if self.checkpoint_path is not None:  # reserve the next block of request seqs before this one runs out
+            if self.request_seq >= self.request_limit:  # none reserved: durable before the request goes out
+                self.write_checkpoint()
+            elif self.request_seq >= self.request_limit - REQUEST_BLOCK // 2:
+                self.write_checkpoint(background=True)
         evaluation = self.eval_label is not None
         req = ActRequest(
             self.request_seq,
@@ -476,6 +533,7 @@ class Bridge:
         self.episode_return += r
         self.episode_delayed += paid
         if not evaluation:
+            self.align(out)
             t = Transition(
                 self.transition_seq,
                 self.actor_id,
@@ -503,6 +561,7 @@ class Bridge:
             ):
                 self.scheduled = self.env_step
                 self.eval_queue.append(self.env_step)
+            self.maybe_checkpoint()
         budget = not evaluation and self.env_step >= self.total_steps
         if not (terminated or truncated or budget):
             return False
@@ -570,7 +629,154 @@ class Bridge:
     def finish(self, out: Step, why: str) -> Step:
         self.drop("done")
         self.phase = "done"
+        if self.checkpoint_path is not None and self.begun:
+            self.write_checkpoint()
         out.done = True
         out.command = self.limiter.hold()
         out.note(f"done ({why}): holding the robot; {self.stats.line()}")
         return out
+
+    # ---- checkpoint and resume ----------------------------------------------------------------------------
+    def begin_run(self, out: Step) -> bool:
+        """Collection begins. Resumed: the log is re-sent where the learner lacks it (as by a sim), the seqs catch
+        up with the learner's position, and a run whose budget was taken ends at once (True: no step now)."""
+        if not self.resumed:
+            return False
+        out.again, _ = self.sender.start()
+        self.align(out)
+        if self.env_step >= self.total_steps and self.eval_label is None and not self.eval_queue:
+            self.finish(out, f"{self.env_step} steps taken before the restart")
+            return True
+        return False
+
+    def align(self, out: Step) -> None:
+        """No new transition is numbered below the learner's position of this actor: after a kill, the learner
+        holds the transitions a killed bridge sent after its last checkpoint. The seqs (and the step count, which
+        is the learner's count of this actor's transitions) go on from there."""
+        ahead = self.sender.learner_next
+        if ahead is None or ahead <= self.transition_seq:
+            return
+        first, skipped = self.transition_seq, ahead - self.transition_seq
+        for step in range(self.env_step + 1, self.env_step + skipped + 1):
+            if evaluation_due(step, self.total_steps, self.eval_interval, self.eval_episodes) and step > self.scheduled:
+                self.scheduled = step
+                self.eval_queue.append(step)
+        self.transition_seq, self.env_step = ahead, self.env_step + skipped
+        self.sender.head = max(self.sender.head, ahead)
+        out.note(
+            f"the learner holds seq {first}..{ahead - 1} of {self.actor_id} (sent after the checkpoint resumed "
+            f"from); numbering on from seq {ahead}",
+            warning=True,
+        )
+
+    def checkpoint_state(self) -> dict:
+        """The counters a restart resumes from, and what the learner has not checkpointed. The running episode is
+        not saved (a restart begins a new one); a running evaluation round goes first in the queue (run again). The
+        log is the logged Transitions themselves (`_write` encodes them, in a thread for a background write)."""
+        queue = ([self.eval_label] if self.eval_label is not None else []) + self.eval_queue
+        return {
+            "actor_id": self.actor_id,
+            "task": self.cfg.task,
+            "env_step": self.env_step,
+            "transition_seq": self.transition_seq,
+            "request_seq": self.request_seq,
+            "request_limit": self.request_seq + REQUEST_BLOCK,
+            "episode_id": self.episode_id + int(self.episode_step > 0),
+            "scheduled": self.scheduled,
+            "eval_queue": queue,
+            "log": list(self.sender.log.values()),
+            "evaluations": [e.row() for e in self.sender.eval_log.values()],
+        }
+
+    def write_checkpoint(self, background: bool = False) -> None:
+        """The checkpoint now (after any write under way). `background` (with `self.background`): encoded and
+        written by a thread, so the control loop does not stall (about 0.1 s per 10,000 logged transitions); a
+        periodic write is skipped while the previous one is under way."""
+        path = self.checkpoint_path
+        if path is None:
+            raise RuntimeError("Bridge.write_checkpoint: no checkpoint_dir")
+        if self.write_failed:
+            raise OSError(self.write_failed)
+        if background and self.background:
+            if self.writer is not None and self.writer.is_alive():
+                return
+            state = self.checkpoint_state()
+            self.writer = threading.Thread(target=self._write, args=(path, state), name="bridge-checkpoint")
+            self.writer.daemon = True
+            self.writer.start()
+        else:
+            self.join_writer()
+            self._write(path, self.checkpoint_state(), raise_error=True)
+        self.last_checkpoint_step = self.env_step
+
+    def _write(self, path: Path, state: dict, raise_error: bool = False) -> None:
+        try:
+            state["log"] = [transition_to_json(t) for t in state["log"]]
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text(json.dumps(state))
+            os.replace(tmp, path)
+        except OSError as e:
+            if raise_error:
+                raise
+            self.write_failed = f"{path}: the bridge's checkpoint could not be written ({e})"
+            return
+        self.request_limit = state["request_limit"]  # durable now
+
+    def join_writer(self) -> None:
+        if self.writer is not None:
+            self.writer.join()
+            self.writer = None
+        if self.write_failed:
+            raise OSError(self.write_failed)
+
+    def maybe_checkpoint(self) -> None:
+        """After a transition: every checkpoint_interval steps."""
+        if self.checkpoint_path is not None and self.env_step - self.last_checkpoint_step >= self.checkpoint_interval:
+            self.write_checkpoint(background=True)
+
+    def restore(self, path: Path) -> None:
+        """Resume from a checkpoint of `write_checkpoint` (ValueError naming the file when it cannot)."""
+        try:
+            state = json.loads(path.read_text())
+            if state["actor_id"] != self.actor_id or state["task"] != self.cfg.task:
+                raise ValueError(
+                    f"the checkpoint of actor {state['actor_id']!r} on {state['task']}, this bridge is actor "
+                    f"{self.actor_id!r} on {self.cfg.task}"
+                )
+            counters = {
+                k: int(state[k])
+                for k in ("env_step", "transition_seq", "request_seq", "request_limit", "episode_id", "scheduled")
+            }
+            if min(v for k, v in counters.items() if k != "scheduled") < 0:
+                raise ValueError("a negative counter")
+            queue = [int(x) for x in state["eval_queue"]]
+            log = [transition_from_json(d) for d in state["log"]]
+            evaluations = [EvaluationRecord.from_row(r) for r in state["evaluations"]]
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+            why = str(e) if type(e) is ValueError else repr(e)
+            raise ValueError(f"{path}: cannot resume the robot bridge from it ({why})") from None
+        self.env_step, self.transition_seq = counters["env_step"], counters["transition_seq"]
+        self.request_seq = self.request_limit = counters["request_limit"]
+        self.episode_id, self.scheduled = counters["episode_id"], counters["scheduled"]
+        self.eval_queue = queue
+        if self.eval_queue:  # the new episode is a boundary: a round due (or interrupted) runs now
+            self.eval_label, self.eval_returns, self.eval_version = self.eval_queue.pop(0), [], 0
+        for t in log:
+            self.sender.log[t.seq] = t
+        for record in evaluations:
+            self.sender.add_evaluation(record.env_step, record)
+        self.sender.head = self.transition_seq
+        self.last_checkpoint_step = self.env_step
+        self.resumed = (
+            f"resumed from {path} at step {self.env_step} (seq {self.transition_seq} next, episode "
+            f"{self.episode_id}; {len(log)} transition(s) and {len(evaluations)} evaluation(s) kept for the learner)"
+        )
+
+    def stop(self) -> str:
+        """A stop (SIGINT/SIGTERM) before the end: a checkpoint, so a restart resumes; the line to log ('' when
+        none: no checkpoint_dir, nothing collected yet, or the run is done and its checkpoint written)."""
+        if self.checkpoint_path is None or not self.begun or self.phase == "done":
+            return ""
+        self.write_checkpoint()
+        return f"stopped: checkpoint at step {self.env_step} in {self.checkpoint_path}"

@@ -6,7 +6,9 @@ DDS); the messages are converted in `dac_ros.ros.robot_io`.
 Usage (after `bash scripts/setup.sh && source scripts/env.sh`; with an actor, a learner and a robot running):
     ros2 run sim_node robot_bridge --ros-args -p robot:=robot.yaml -p task:=InvertedPendulum-v5 -p mode:=free
 A bad YAML, an unknown joint name in the first JointState, or a declared topic of another message type is one
-[FATAL] line and exit code 2, before any command goes to the robot.
+[FATAL] line and exit code 2, before any command goes to the robot. With `checkpoint_dir`, the bridge checkpoints to
+`<checkpoint_dir>/bridge_<actor_id>.json` and a restart resumes from it (a bad file: one [FATAL] line naming it, exit
+code 2).
 """
 
 from __future__ import annotations
@@ -59,6 +61,9 @@ class RobotBridgeNode(DacNode):
             run.algorithm,
             run.seed,
             now=self.clock,
+            checkpoint_dir=run.checkpoint_dir,
+            checkpoint_interval=run.checkpoint_interval,
+            background=True,
         )
         self.io = RobotIO(self, cfg, self.bridge, self.on_input_error, self.on_estop, self.on_reset)
         self.obs_pub = self.create_publisher(Observation, topics.OBSERVATION, topics.STEP_QOS)
@@ -78,6 +83,8 @@ class RobotBridgeNode(DacNode):
             f"from {', '.join(cfg.observation.topics)}, commands on {cfg.action.topic} "
             f"({', '.join(cfg.action.joints)}), hold {cfg.action.hold}; {run.total_steps} steps"
         )
+        if self.bridge.resumed:
+            self.get_logger().info(self.bridge.resumed)
 
     def clock(self) -> float:
         """The ROS clock in seconds (the clock of the robot's stamps)."""
@@ -107,6 +114,8 @@ class RobotBridgeNode(DacNode):
         for t in out.publish:
             self.transition_pub.publish(transition_to_msg(t))
             self.started = True
+        for e in out.again:
+            self.evaluation_pub.publish(evaluation_to_msg(e))
         if out.episode is not None:
             self.episode_pub.publish(episode_to_msg(out.episode))
         if out.evaluation is not None:
@@ -247,11 +256,18 @@ class RobotBridgeNode(DacNode):
         self.finish(0)
 
     def close(self) -> None:
-        """Hold the robot on the way out (a stop or the end)."""
+        """Hold the robot on the way out (a stop or the end); on a stop, the bridge's checkpoint."""
         try:
             self.io.command(self.bridge.limiter.hold())
         except Exception:
             pass
+        try:
+            line = self.bridge.stop()
+        except OSError as e:
+            self.get_logger().error(f"the bridge's checkpoint was not written: {e}")
+        else:
+            if line:
+                self.get_logger().info(line)
         super().close()
 
 
