@@ -170,8 +170,9 @@ class AlgoConfig:
     """compile=true on a CUDA device: the compiled update replayed as CUDA graphs (torch.compile mode
     "reduce-overhead", dac_ros/algos/common/compiled.py); no effect on the CPU."""
     linear_backend: str = chosen("aten", ("aten", "onednn"), check=_linear_backend)
-    """The networks' nn.Linear layers on torch's default GEMM (aten), or forward and backward in oneDNN (onednn:
-    faster on AVX-512 EPYC CPUs; dac_ros/algos/common/onednn.py). onednn: CPU, float32 only (not with bf16)."""
+    """The networks' linear layers (nn.Linear and the ensembles' EnsembleLinear) on torch's default GEMM (aten), or
+    forward and backward in oneDNN (onednn: faster on AVX-512 EPYC CPUs; dac_ros/algos/common/onednn.py). onednn:
+    CPU, float32 only (not with bf16)."""
 
     def __post_init__(self) -> None:
         validate(self)

@@ -1,7 +1,9 @@
 """AlgoConfig.linear_backend="onednn" (dac_ros/algos/common/onednn.py): the operator's forward and its gradients
-agree with aten's F.linear; OneDNNLinear is an nn.Linear with the same parameters; SAC with the switch runs the
-operator, repeats itself bit for bit and stays close to aten; the compiled update keeps the operator in one graph
-and equals the eager onednn update to float rounding; bad values are refused naming the field."""
+agree with aten's F.linear; OneDNNLinear is an nn.Linear with the same parameters; EnsembleLinear's oneDNN path
+(one call per member) agrees with its baddbmm forward and gradients; SAC with the switch runs the operator in the
+policy and the critics (and in every layer of a seed ensemble), repeats itself bit for bit and stays close to
+aten; the compiled update keeps the operator in one graph and equals the eager onednn update to float rounding;
+bad values are refused naming the field."""
 
 from __future__ import annotations
 
@@ -14,14 +16,21 @@ from torch import nn
 from torch.nn import functional as F
 
 from dac_ros.algos.common import onednn
-from dac_ros.algos.common.networks import TanhGaussianPolicy, set_linear_backend
-from dac_ros.algos.common.onednn import OneDNNLinear, check_linear_backend, onednn_available, onednn_linear
+from dac_ros.algos.common.networks import EnsembleLinear, QEnsemble, TanhGaussianPolicy, set_linear_backend
+from dac_ros.algos.common.onednn import (
+    OneDNNEnsembleLinear,
+    OneDNNLinear,
+    check_linear_backend,
+    onednn_available,
+    onednn_ensemble_linear,
+    onednn_linear,
+)
 from dac_ros.config import config_for
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_compiled import TASK, explained_step, parameters, trained  # noqa: E402
 
-pytestmark = pytest.mark.skipif(not onednn_available(), reason="this torch has no oneDNN")
+assert onednn_available(), "the pinned torch wheel has oneDNN (torch.backends.mkldnn): a set-up without it fails here"
 OP = "dac_ros::onednn_linear"
 TOL = {"rtol": 1e-5, "atol": 1e-5}
 
@@ -94,11 +103,61 @@ def test_onednn_linear_is_an_nn_linear_with_the_same_parameters_and_set_linear_b
     torch.testing.assert_close(out, policy(obs, deterministic=True)[0], **TOL)
 
 
+def aten_ensemble(x, w, b):
+    """EnsembleLinear's aten forward (baddbmm, a 2-D input broadcast to every member)."""
+    return torch.baddbmm(b, x.unsqueeze(0).expand(w.shape[0], -1, -1) if x.dim() == 2 else x, w)
+
+
+@pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.parametrize("dims", [(14, 256), (256, 256), (256, 1), (5, 3)])
+@pytest.mark.parametrize("shared", [True, False])  # QEnsemble's first layer ([B, in]) or a later one ([n, B, in])
+def test_ensemble_forward_and_gradients_match_aten(n, dims, shared):
+    i, o = dims
+    gen = torch.Generator().manual_seed(n * 1000 + i * 10 + o)
+    x = torch.randn(*(() if shared else (n,)), 256, i, generator=gen, requires_grad=True)
+    w = (torch.randn(n, i, o, generator=gen) / i**0.5).requires_grad_()
+    b = torch.randn(n, 1, o, generator=gen).requires_grad_()
+    dy = torch.randn(n, 256, o, generator=gen) / 16
+    y = onednn_ensemble_linear(x, w, b)
+    ref_y = aten_ensemble(x, w, b)
+    torch.testing.assert_close(y, ref_y, **TOL)
+    for g, r in zip(torch.autograd.grad(y, (x, w, b), dy), torch.autograd.grad(ref_y, (x, w, b), dy)):
+        torch.testing.assert_close(g, r, **TOL)  # dX, dW, db
+    assert op_calls(lambda: torch.autograd.grad(onednn_ensemble_linear(x, w, b), (x, w, b), dy)) == 3 * n
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_qensemble_with_onednn_keeps_its_parameters_and_matches_aten(n):
+    torch.manual_seed(n)
+    q = QEnsemble(11, 3, (32, 32), n=n)
+    before = {k: v.clone() for k, v in q.state_dict().items()}
+    weight = q.layers[1].weight
+    obs, act = torch.randn(7, 11), torch.randn(7, 3)
+    ref = q(obs, act)
+    ref_g = torch.autograd.grad(ref.square().sum(), list(q.parameters()))
+    set_linear_backend(q, "onednn")
+    assert all(type(m) is OneDNNEnsembleLinear for m in q.layers) and q.layers[1].weight is weight
+    assert q.state_dict().keys() == before.keys() and all(torch.equal(v, before[k]) for k, v in q.state_dict().items())
+    out = q(obs, act)
+    torch.testing.assert_close(out, ref, **TOL)
+    for g, r in zip(torch.autograd.grad(out.square().sum(), list(q.parameters())), ref_g):
+        torch.testing.assert_close(g, r, **TOL)
+    assert op_calls(lambda: q(obs, act)) == 3 * n
+    set_linear_backend(q, "onednn", min_width=32)  # the hidden-to-hidden layer alone
+    assert [type(m) for m in q.layers] == [EnsembleLinear, OneDNNEnsembleLinear, EnsembleLinear]
+    torch.testing.assert_close(q(obs, act), ref, **TOL)
+    set_linear_backend(q, "aten")
+    assert all(type(m) is EnsembleLinear for m in q.layers)
+    assert torch.equal(q(obs, act), ref)  # aten: the same kernels as before, bit for bit
+
+
 @pytest.mark.parametrize("name", ["sac", "dac"])
 def test_onednn_update_runs_the_operator_repeats_itself_and_stays_close_to_aten(name):
     a = trained(name, 5, linear_backend="onednn")
     assert type(a.policy.head) is OneDNNLinear  # the switch reached the networks
-    assert op_calls(a.update) > 0  # and the update runs the operator
+    assert all(type(m) is OneDNNEnsembleLinear for m in a.qf.layers)  # the twin critics too
+    calls = op_calls(a.update)
+    assert calls > 0  # and the update runs the operator
     b = trained(name, 6, linear_backend="onednn")
     assert all(torch.equal(p, q) for p, q in zip(parameters(a), parameters(b)))  # bit-identical within the mode
     aten = trained(name, 6)
@@ -106,16 +165,24 @@ def test_onednn_update_runs_the_operator_repeats_itself_and_stays_close_to_aten(
     b.update()
     for p, q in zip(parameters(b), parameters(aten)):  # 7 updates each: float rounding apart, not more
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5)
+    for key, module in a.modules().items():
+        if key.startswith("qf"):  # the critics (and SAC's target critics) back to aten
+            set_linear_backend(module, "aten")
+    assert 0 < op_calls(a.update) < calls  # the critics' calls are among them
 
 
 def test_compiled_onednn_update_is_one_graph_with_the_operator_and_equals_eager():
     algo = trained("sac", 0, linear_backend="onednn", compile=True)
-    set_linear_backend(algo.policy, "onednn")  # as the first update would (UpdateRunner), for explain
+    for module in algo.modules().values():
+        set_linear_backend(module, "onednn")  # as the first update would (UpdateRunner), for explain
     explained = explained_step(algo)
     for e, _ in explained:
         assert e.graph_count == 1 and not e.break_reasons, [r.reason for r in e.break_reasons]
         calls = [n for g in e.graphs for n in g.graph.nodes if n.target is torch.ops.dac_ros.onednn_linear.default]
-        assert len(calls) == 6  # the policy's 3 layers, at the next and the current observations (forward only)
+        # forward only: the policy's 3 layers at the next and the current observations (6); the twin critics'
+        # 3 layers x 2 members at (next obs, next action) for the target, (obs, action) for the loss and (obs,
+        # policy action) for the policy loss
+        assert len(calls) == 6 + 3 * 3 * 2, len(calls)
     compiled = trained("sac", 3, linear_backend="onednn", compile=True)
     eager = trained("sac", 3, linear_backend="onednn", compile=False)
     assert type(compiled.policy.head) is OneDNNLinear
@@ -137,3 +204,12 @@ def test_bad_values_are_refused_naming_the_field(monkeypatch):
     with pytest.raises(ValueError, match=r"AlgoConfig\.linear_backend='onednn' needs oneDNN"):
         check_linear_backend("onednn", torch.device("cpu"))
     assert config_for("sac", TASK, {}).linear_backend == "aten"
+
+
+def test_seed_ensemble_with_onednn_converts_every_layer_and_stays_close_to_aten():
+    ens = trained("sac", 2, seeds=[3, 4], linear_backend="onednn")
+    assert all(type(m) is OneDNNEnsembleLinear for m in ens.policy.modules() if isinstance(m, EnsembleLinear))
+    assert all(type(m) is OneDNNEnsembleLinear for m in ens.qf.layers) and ens.qf.layers[0].weight.shape[0] == 4
+    aten = trained("sac", 2, seeds=[3, 4])
+    for p, q in zip(parameters(ens), parameters(aten)):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5)

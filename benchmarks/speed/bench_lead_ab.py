@@ -20,9 +20,12 @@ Leads (`--lead`):
   torch's `_inductor.kernel.mm`), never in the library.
   It also passes `fx_graph_cache=False`, so that B is compiled afresh rather than taken from a cache entry
   made without the patch (the cache key does not see the patch; the option also makes the keys differ).
-- onednn: B is built with `AlgoConfig.linear_backend="onednn"` (every nn.Linear of the networks forward and
-  backward in oneDNN, an opaque operator in the graph: dac_ros/algos/common/onednn.py), compiled as shipped
-  otherwise; float32 both. Not bit-identical to A (other GEMM kernels): "identical" then says no.
+- onednn: B is built with `AlgoConfig.linear_backend="onednn"` (every nn.Linear and EnsembleLinear of the
+  networks forward and backward in oneDNN, an opaque operator in the graph, one call per ensemble member:
+  dac_ros/algos/common/onednn.py), compiled as shipped otherwise; float32 both. Not bit-identical to A (other
+  GEMM kernels): "identical" then says no;
+- onednn_wide: onednn for the 256-wide (hidden-to-hidden) layers only, the narrow input and output layers on aten
+  (`set_linear_backend(..., min_width=256)` while B compiles: a scoped patch in this benchmark, `wide_only`).
 With max_autotune inductor prints each autotuned GEMM's choices and timings ("AUTOTUNE ...") to stderr.
 
 Usage: .venv/bin/python benchmarks/speed/bench_lead_ab.py [--algos sac,dac,ddpgfd] [--lead cpp_wrapper]
@@ -52,9 +55,10 @@ LEADS: dict[str, dict] = {
     "cpp_gemm_only": CPP_GEMM_ONLY,
     "cpp_gemm_mm": {**CPP_GEMM, "fx_graph_cache": False},
     "onednn": {},
+    "onednn_wide": {},
 }
 """compiled.COMPILE_OPTIONS of each lead's instance B."""
-CONFIGS: dict[str, dict] = {"onednn": {"linear_backend": "onednn"}}
+CONFIGS: dict[str, dict] = {"onednn": {"linear_backend": "onednn"}, "onednn_wide": {"linear_backend": "onednn"}}
 """AlgoConfig overrides of a lead's instance B (none: A's config)."""
 
 
@@ -81,7 +85,21 @@ def any_weight_cpp_gemm():
         mm.use_cpp_gemm_template = original
 
 
-PATCHES = {"cpp_gemm_mm": any_weight_cpp_gemm}
+@contextlib.contextmanager
+def wide_only():
+    """While B compiles (its first update applies AlgoConfig.linear_backend), `networks.set_linear_backend` turns
+    only the layers with at least 256 input and output features to oneDNN (min_width=256)."""
+    from dac_ros.algos.common import networks
+
+    original = networks.set_linear_backend
+    networks.set_linear_backend = lambda module, backend: original(module, backend, min_width=256)
+    try:
+        yield
+    finally:
+        networks.set_linear_backend = original
+
+
+PATCHES = {"cpp_gemm_mm": any_weight_cpp_gemm, "onednn_wide": wide_only}
 """A context each lead's instance B is compiled in (none: contextlib.nullcontext)."""
 
 

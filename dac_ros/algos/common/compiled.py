@@ -18,9 +18,10 @@ layers in bfloat16 (`AlgoConfig.precision`). The update's equations stay in the 
 - precision "bf16": the hidden-to-hidden matmuls run under bfloat16 autocast (`networks.MLP`,
   `networks.QEnsemble`); the input layer (17 wide on Hopper) and the narrow output heads stay float32,
   as does everything else. Refused with a ValueError where the hardware has no native bfloat16.
-- linear_backend "onednn": every nn.Linear of the networks becomes a `onednn.OneDNNLinear` (forward and both
-  backward GEMMs one oneDNN call each, an opaque operator in the graph), from the first update (or warm_up) on;
-  EnsembleLinear (QEnsemble's twin critics, seed ensembles) stays aten. CPU and float32 only.
+- linear_backend "onednn": every nn.Linear of the networks becomes a `onednn.OneDNNLinear` and every
+  EnsembleLinear (QEnsemble's twin critics, seed ensembles) a `onednn.OneDNNEnsembleLinear` (forward and both
+  backward GEMMs one oneDNN call each per member, an opaque operator in the graph), from the first update (or
+  warm_up) on. CPU and float32 only.
 """
 
 from __future__ import annotations

@@ -27,6 +27,16 @@ transform does for a Function it runs), which torch.func.grad accepts.
 
 `OneDNNLinear` is an nn.Linear (same parameters, state_dict keys and initialisation) whose forward calls the
 operator; `networks.set_linear_backend` turns a network's nn.Linear layers into it.
+
+`OneDNNEnsembleLinear` is a `networks.EnsembleLinear` (n members, weight [n, in, out], bias [n, 1, out]; the same
+parameters and state_dict) whose forward calls the operator once per member, on member i's x, weight[i].T (a view)
+and bias[i, 0], and stacks the n outputs (`onednn_ensemble_linear`): n opaque calls forward and 2n backward
+(unbind's backward stacks the members' dW, db). torch 2.13 registers no batched float32 oneDNN GEMM to call
+instead (the `mkldnn::` linear takes a 2-D weight). Stacking the members' weights into one [n * out, in] GEMM for
+the first layer (its input shared by the members) came out ~250x slower eagerly (cause not investigated; perhaps
+oneDNN on the strided per-member slices of that output). `set_linear_backend(..., min_width=w)` leaves layers
+with fewer than w input or output features on aten (the hidden-to-hidden layers alone in oneDNN:
+benchmarks/speed/bench_lead_ab.py --lead onednn_wide).
 """
 
 from __future__ import annotations
@@ -36,6 +46,8 @@ from typing import Any
 
 import torch
 from torch import _C, nn
+
+from dac_ros.algos.common.networks import EnsembleLinear
 
 LINEAR_BACKENDS = ("aten", "onednn")
 """The values of AlgoConfig.linear_backend: torch's default linear (aten) or this module's operator (onednn)."""
@@ -148,3 +160,19 @@ class OneDNNLinear(nn.Linear):
 
     def forward(self, input: torch.Tensor) -> torch.Tensor:
         return _OP(input, self.weight, self.bias)
+
+
+def onednn_ensemble_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """torch.baddbmm(bias, x, weight) (EnsembleLinear's arithmetic) as one oneDNN GEMM per member, differentiable:
+    weight [n, in, out], bias [n, 1, out], x [n, ..., in] (member i's input x[i]) or [B, in] (every member's),
+    output [n, ..., out]. Float32 on the CPU."""
+    xs = (x,) * weight.shape[0] if x.dim() == 2 else x.unbind(0)
+    return torch.stack([_OP(xi, wi.t(), bi[0]) for xi, wi, bi in zip(xs, weight.unbind(0), bias.unbind(0))])
+
+
+class OneDNNEnsembleLinear(EnsembleLinear):
+    """EnsembleLinear whose forward (and backward) is `onednn_ensemble_linear`, one oneDNN GEMM per member: the
+    same parameters and state_dict as EnsembleLinear (AlgoConfig.linear_backend)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return onednn_ensemble_linear(x, self.weight, self.bias)
