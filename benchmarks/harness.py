@@ -166,8 +166,11 @@ def filled_algorithm(name: str, task: str, **overrides):
     return algo
 
 
-def update_rate(name: str, task: str, updates: int, compile: bool = False, precision: str = "fp32") -> dict:
-    """updates/s of `name` on a filled replay (after 10 untimed updates) and the FLOPs of one eager update."""
+def update_rate(
+    name: str, task: str, updates: int, compile: bool = False, precision: str = "fp32", linear_backend: str = "aten"
+) -> dict:
+    """updates/s of `name` on a filled replay (after 10 untimed updates) and the FLOPs of one eager update (with
+    aten's GEMMs: `linear_backend` changes the kernels, not the arithmetic)."""
     algo = filled_algorithm(name, task, compile=False, precision=precision)
     for _ in range(10):
         algo.update()
@@ -175,7 +178,7 @@ def update_rate(name: str, task: str, updates: int, compile: bool = False, preci
         algo.update()
     flops = fc.get_total_flops()
     if compile:
-        algo = filled_algorithm(name, task, compile=True, precision=precision)
+        algo = filled_algorithm(name, task, compile=True, precision=precision, linear_backend=linear_backend)
         for _ in range(10):  # the first call compiles (announced with its time), later ones specialise
             algo.update()
     t = time.perf_counter()

@@ -54,15 +54,18 @@ OFF_POLICY = ("sac", "dac", "ddpgfd")
 """Algorithms with one gradient update per environment step (updates/s measured on a filled replay)."""
 
 
-def ours(name: str, task: str, updates: int, compile: bool = False) -> dict:
+def ours(name: str, task: str, updates: int, compile: bool = False, linear_backend: str = "aten") -> dict:
     """updates/s and FLOPs per update (off-policy algorithms) and in-process trainer env steps/s (all)."""
-    out = {"env_steps_per_s": trainer_steps(name, task, updates if name in OFF_POLICY else 3000, compile=compile)}
+    steps = updates if name in OFF_POLICY else 3000
+    out = {"env_steps_per_s": trainer_steps(name, task, steps, compile=compile, linear_backend=linear_backend)}
     if name in OFF_POLICY:
-        out.update(update_rate(name, task, updates, compile=compile))
+        out.update(update_rate(name, task, updates, compile=compile, linear_backend=linear_backend))
     return out
 
 
-def trainer_steps(name: str, task: str, steps: int, rerun: bool = False, compile: bool = False) -> float:
+def trainer_steps(
+    name: str, task: str, steps: int, rerun: bool = False, compile: bool = False, linear_backend: str = "aten"
+) -> float:
     """Env steps/s of the in-process trainer, one update per step, after a 1000-step warm-up."""
     import tempfile
 
@@ -79,6 +82,8 @@ def trainer_steps(name: str, task: str, steps: int, rerun: bool = False, compile
     overrides = {"warmup_steps": 1000, "device": "cpu", **({"rnd_epochs": 1} if name == "dac" else {})}
     if name in OFF_POLICY:
         overrides["compile"] = compile
+    if linear_backend != "aten":
+        overrides["linear_backend"] = linear_backend
     run = RunConfig(
         task=task,
         algorithm=name,
@@ -202,6 +207,9 @@ def main() -> None:
     )
     p.add_argument("--with-rerun", action="store_true", help="also time DAC's trainer with Rerun logging on")
     p.add_argument("--no-bf16", action="store_true", help="skip the precision=bf16 row of SAC")
+    p.add_argument(
+        "--onednn", action="store_true", help="also each off-policy algorithm compiled with linear_backend=onednn"
+    )
     p.add_argument("--ensemble", default="1,4,5,8", help="ensemble sizes E of sac and dac ('' skips them)")
     p.add_argument("--sbx-worker", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args()
@@ -226,6 +234,7 @@ def main() -> None:
         "sbx_sac",
         *(f"{n}/{m}" for n in names for m in modes[n]),
         *(["sac/bf16", "sac/bf16+compiled"] if bf16 else []),
+        *(f"{n}/onednn+compiled" for n in names if a.onednn and "compiled" in modes[n]),
     ]
     runs: dict[str, list[dict]] = {k: [] for k in keys}
     for _ in range(a.repeats):  # interleaved, so drifting machine load hits every contender alike
@@ -234,6 +243,8 @@ def main() -> None:
         for n in names:
             for m in modes[n]:
                 runs[f"{n}/{m}"].append(ours(n, a.task, a.updates, compile=m == "compiled"))
+            if f"{n}/onednn+compiled" in runs:
+                runs[f"{n}/onednn+compiled"].append(ours(n, a.task, a.updates, compile=True, linear_backend="onednn"))
         if bf16:  # updates/s only (the trainer's env steps/s would add nothing new)
             for k, c in (("sac/bf16", False), ("sac/bf16+compiled", True)):
                 r = update_rate("sac", a.task, a.updates, compile=c, precision="bf16")
@@ -258,7 +269,7 @@ def main() -> None:
         f"load average at end {info['loadavg_end']}"
     )
     print(
-        f"{'':18s} {'updates/s':>10s} {'x SB3':>7s} {'x SBX':>7s} {'env steps/s':>12s} {'x SB3':>7s} "
+        f"{'':24s} {'updates/s':>10s} {'x SB3':>7s} {'x SBX':>7s} {'env steps/s':>12s} {'x SB3':>7s} "
         f"{'GFLOP/upd':>10s} {'roofline':>9s}"
     )
     rows = {}
@@ -281,13 +292,13 @@ def main() -> None:
             steps = "-" if row["env_steps_per_s"] is None else f"{row['env_steps_per_s']:.1f}"
             steps_ratio = "-" if row["env_steps_per_s"] is None else f"{row['env_steps_ratio_vs_sb3']:.2f}"
             print(
-                f"{k:18s} {m['updates_per_s']:10.1f} {row['updates_ratio_vs_sb3']:7.2f} "
+                f"{k:24s} {m['updates_per_s']:10.1f} {row['updates_ratio_vs_sb3']:7.2f} "
                 f"{row['updates_ratio_vs_sbx']:7.2f} {steps:>12s} {steps_ratio:>7s} "
                 f"{m['flops_per_update'] / 1e9:10.3f} {frac:9.1%}"
             )
         else:  # on-policy: one update per rollout, so only env steps/s compare
             print(
-                f"{k:18s} {'-':>10s} {'-':>7s} {'-':>7s} {m['env_steps_per_s']:12.1f} "
+                f"{k:24s} {'-':>10s} {'-':>7s} {'-':>7s} {m['env_steps_per_s']:12.1f} "
                 f"{row['env_steps_ratio_vs_sb3']:7.2f} {'-':>10s} {'-':>9s}"
             )
         rows[k] = row
@@ -297,6 +308,9 @@ def main() -> None:
         by_mode = {m: rows[f"{n}/{m}"] for m in modes[n]}
         best = max(by_mode, key=lambda m: by_mode[m].get("updates_per_s", by_mode[m]["env_steps_per_s"]))
         out[n] = {**by_mode[best], "mode": best, "modes": by_mode}
+    for n in names:  # float32 with oneDNN's GEMMs (AlgoConfig.linear_backend), beside the modes, not the headline
+        if f"{n}/onednn+compiled" in rows:
+            out[n]["onednn+compiled"] = rows[f"{n}/onednn+compiled"]
     if bf16:
         out["sac"]["bf16"] = {"eager": rows["sac/bf16"], "compiled": rows["sac/bf16+compiled"]}
     if a.ensemble:  # per-seed updates/s of E seeds as one model (benchmarks/speed/bench_ensemble.py)
