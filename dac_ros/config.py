@@ -290,12 +290,13 @@ class DACConfig(AlgoConfig):
 class DACPlusConfig(DACConfig):
     """DAC+ (`algorithm dac_plus`): DAC with the switches beyond the paper that the screening on delayed Hopper-v5
     selected, on by default (docs/algorithm.md, "DAC+: which one to use"): Eq. 13 differentiated with the exact
-    log pi, D_E with its delayed rewards in half of every policy/V/Q batch, and 10-step Q targets across the reward
-    delay. Each can be set back (`--set n_step=1` ...); `dac` stays the paper's method."""
+    log pi, D_E with its delayed rewards in half of every policy/V/Q batch, 10-step Q targets across the reward
+    delay, and LayerNorm critics. Each can be set back (`--set n_step=1` ...); `dac` stays the paper's method."""
 
     exact_log_pi: bool = True
     demo_batch_fraction: float = ranged(0.5, 0.0, 1.0)
     n_step: int = ranged(10, 1, 1000)
+    critic_layer_norm: bool = True
 
 
 @dataclass

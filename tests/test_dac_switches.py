@@ -303,14 +303,14 @@ def test_disc_form_log_pi_e_trains_g_as_log_pi_e_and_eq13_uses_the_exact_log_pi(
 
 
 def test_dac_plus_is_dac_with_the_screenings_switches_on():
-    """DAC+ (`dac_plus`, config.DACPlusConfig) has no update of its own: its defaults are three of DACConfig's
-    switches, everything else is DAC's, and a dac_plus run is bit for bit a dac run with those three set."""
+    """DAC+ (`dac_plus`, config.DACPlusConfig) has no update of its own: its defaults are four of DACConfig's
+    switches, everything else is DAC's, and a dac_plus run is bit for bit a dac run with those four set."""
     from dataclasses import asdict
 
     from dac_ros.config import DACPlusConfig
 
     plus, paper = DACPlusConfig.for_task("Hopper-v5"), DACConfig.for_task("Hopper-v5")
-    switches = {"exact_log_pi": True, "demo_batch_fraction": 0.5, "n_step": 10}
+    switches = {"exact_log_pi": True, "demo_batch_fraction": 0.5, "n_step": 10, "critic_layer_norm": True}
     assert {k: getattr(plus, k) for k in switches} == switches
     assert asdict(plus) == {**asdict(paper), **switches}
     small = {"disc_hidden": (32, 32), "rnd_hidden": (32, 32), "rnd_epochs": 1}
