@@ -16,7 +16,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from dac_ros.algos.common import onednn
-from dac_ros.algos.common.networks import EnsembleLinear, QEnsemble, TanhGaussianPolicy, set_linear_backend
+from dac_ros.algos.common.networks import EnsembleLinear, QEnsemble, TanhGaussianPolicy
 from dac_ros.algos.common.onednn import (
     OneDNNEnsembleLinear,
     OneDNNLinear,
@@ -24,6 +24,7 @@ from dac_ros.algos.common.onednn import (
     onednn_available,
     onednn_ensemble_linear,
     onednn_linear,
+    set_linear_backend,
 )
 from dac_ros.config import config_for
 

@@ -87,16 +87,16 @@ def any_weight_cpp_gemm():
 
 @contextlib.contextmanager
 def wide_only():
-    """While B compiles (its first update applies AlgoConfig.linear_backend), `networks.set_linear_backend` turns
+    """While B compiles (its first update applies AlgoConfig.linear_backend), `onednn.set_linear_backend` turns
     only the layers with at least 256 input and output features to oneDNN (min_width=256)."""
-    from dac_ros.algos.common import networks
+    from dac_ros.algos.common import onednn
 
-    original = networks.set_linear_backend
-    networks.set_linear_backend = lambda module, backend: original(module, backend, min_width=256)
+    original = onednn.set_linear_backend
+    onednn.set_linear_backend = lambda module, backend: original(module, backend, min_width=256)
     try:
         yield
     finally:
-        networks.set_linear_backend = original
+        onednn.set_linear_backend = original
 
 
 PATCHES = {"cpp_gemm_mm": any_weight_cpp_gemm, "onednn_wide": wide_only}

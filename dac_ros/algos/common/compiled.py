@@ -92,7 +92,7 @@ class UpdateRunner:
             for module in algo.modules().values():
                 set_hidden_bf16(module)
         if cfg.linear_backend != "aten":
-            from dac_ros.algos.common.networks import set_linear_backend
+            from dac_ros.algos.common.onednn import set_linear_backend
 
             for module in algo.modules().values():
                 set_linear_backend(module, cfg.linear_backend)

@@ -50,26 +50,6 @@ def set_hidden_bf16(module: nn.Module, on: bool = True) -> None:
             m.bf16_hidden = on
 
 
-def set_linear_backend(module: nn.Module, backend: str, min_width: int = 0) -> None:
-    """Run every nn.Linear and EnsembleLinear inside `module` with `backend` (AlgoConfig.linear_backend, applied by
-    dac_ros/algos/common/compiled.py as precision is): "onednn" turns each nn.Linear into a `onednn.OneDNNLinear`
-    and each EnsembleLinear (the twin Q networks of QEnsemble, every layer of a seed ensemble, `stack_seeds`) into a
-    `onednn.OneDNNEnsembleLinear`, in place (the same parameter tensors, state_dict keys and values); "aten" turns
-    them back. `min_width`: a layer with fewer input or output features than this stays (or turns back to) aten
-    (min_width=256: the hidden-to-hidden layers alone in oneDNN)."""
-    from dac_ros.algos.common.onednn import LINEAR_BACKENDS, OneDNNEnsembleLinear, OneDNNLinear
-
-    if backend not in LINEAR_BACKENDS:
-        raise ValueError(f"linear_backend {backend!r} is not one of {', '.join(LINEAR_BACKENDS)}")
-    for m in module.modules():
-        if isinstance(m, nn.Linear) and type(m) in (nn.Linear, OneDNNLinear):
-            wide = min(m.in_features, m.out_features) >= min_width
-            m.__class__ = OneDNNLinear if backend == "onednn" and wide else nn.Linear
-        elif isinstance(m, EnsembleLinear) and type(m) in (EnsembleLinear, OneDNNEnsembleLinear):
-            wide = min(m.weight.shape[1:]) >= min_width
-            m.__class__ = OneDNNEnsembleLinear if backend == "onednn" and wide else EnsembleLinear
-
-
 def mlp(
     in_dim: int,
     hidden: tuple[int, ...],
@@ -100,7 +80,7 @@ class EnsembleLinear(nn.Module):
     """`n` independent linear layers evaluated in one batched matmul (twin Q in one kernel; the seeds of an
     ensemble, `stack_seeds`). `init=False` leaves the parameters uninitialised (they are filled by the caller)
     and draws nothing from torch's global RNG. aten's baddbmm; AlgoConfig.linear_backend="onednn" turns it into
-    `onednn.OneDNNEnsembleLinear` (one oneDNN GEMM per member, `set_linear_backend`)."""
+    `onednn.OneDNNEnsembleLinear` (one oneDNN GEMM per member, `onednn.set_linear_backend`)."""
 
     def __init__(self, n: int, in_dim: int, out_dim: int, init: bool = True):
         super().__init__()

@@ -26,7 +26,7 @@ is, with the one difference that it records the backward node as a single-level 
 transform does for a Function it runs), which torch.func.grad accepts.
 
 `OneDNNLinear` is an nn.Linear (same parameters, state_dict keys and initialisation) whose forward calls the
-operator; `networks.set_linear_backend` turns a network's nn.Linear layers into it.
+operator; `set_linear_backend` turns a network's nn.Linear layers into it.
 
 `OneDNNEnsembleLinear` is a `networks.EnsembleLinear` (n members, weight [n, in, out], bias [n, 1, out]; the same
 parameters and state_dict) whose forward calls the operator once per member, on member i's x, weight[i].T (a view)
@@ -176,3 +176,21 @@ class OneDNNEnsembleLinear(EnsembleLinear):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return onednn_ensemble_linear(x, self.weight, self.bias)
+
+
+def set_linear_backend(module: nn.Module, backend: str, min_width: int = 0) -> None:
+    """Run every nn.Linear and EnsembleLinear inside `module` with `backend` (AlgoConfig.linear_backend, applied by
+    dac_ros/algos/common/compiled.py as precision is): "onednn" turns each nn.Linear into a `OneDNNLinear`
+    and each EnsembleLinear (the twin Q networks of QEnsemble, every layer of a seed ensemble, `stack_seeds`) into a
+    `OneDNNEnsembleLinear`, in place (the same parameter tensors, state_dict keys and values); "aten" turns
+    them back. `min_width`: a layer with fewer input or output features than this stays (or turns back to) aten
+    (min_width=256: the hidden-to-hidden layers alone in oneDNN)."""
+    if backend not in LINEAR_BACKENDS:
+        raise ValueError(f"linear_backend {backend!r} is not one of {', '.join(LINEAR_BACKENDS)}")
+    for m in module.modules():
+        if isinstance(m, nn.Linear) and type(m) in (nn.Linear, OneDNNLinear):
+            wide = min(m.in_features, m.out_features) >= min_width
+            m.__class__ = OneDNNLinear if backend == "onednn" and wide else nn.Linear
+        elif isinstance(m, EnsembleLinear) and type(m) in (EnsembleLinear, OneDNNEnsembleLinear):
+            wide = min(m.weight.shape[1:]) >= min_width
+            m.__class__ = OneDNNEnsembleLinear if backend == "onednn" and wide else EnsembleLinear
