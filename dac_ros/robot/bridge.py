@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import threading
 from collections import deque
 from collections.abc import Callable
@@ -44,7 +43,7 @@ import numpy as np
 
 from dac_ros.envs import DelayedReward
 from dac_ros.link import LOG_LIMIT, Sender
-from dac_ros.link.store import transition_from_json, transition_to_json
+from dac_ros.link.store import transition_from_json, transition_to_json, write_json_atomic
 from dac_ros.robot.assembly import Assembler, BridgeInputError
 from dac_ros.robot.config import RobotConfig
 from dac_ros.robot.safety import CommandLimiter
@@ -712,10 +711,7 @@ class Bridge:
     def _write(self, path: Path, state: dict, raise_error: bool = False) -> None:
         try:
             state["log"] = [transition_to_json(t) for t in state["log"]]
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(path.name + ".tmp")
-            tmp.write_text(json.dumps(state))
-            os.replace(tmp, path)
+            write_json_atomic(path, state)
         except OSError as e:
             if raise_error:
                 raise

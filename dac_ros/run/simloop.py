@@ -15,7 +15,6 @@ and the sim's checkpoint; the node only moves the messages it names (`SimWire`).
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +25,7 @@ import numpy as np
 
 from dac_ros.envs import DelayedReward, EnvSpec, make_env
 from dac_ros.link import Batcher, Sender, chunks
-from dac_ros.link.store import transition_from_json, transition_to_json
+from dac_ros.link.store import transition_from_json, transition_to_json, write_json_atomic
 from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord, evaluation_due
 from dac_ros.types import NO_HEADER, Header, Transition
 
@@ -764,10 +763,7 @@ class SimRun:
             "log": [transition_to_json(t) for t in self.sender.log.values()],
             "evaluations": [e.row() for e in self.sender.eval_log.values()],
         }
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(state))
-        os.replace(tmp, path)
+        write_json_atomic(path, state)
         self.last_checkpoint_step = self.loop.env_step
 
     def restore(self, path: Path) -> None:
