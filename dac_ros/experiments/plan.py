@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +17,7 @@ from dac_ros.experiments.methods import (  # one record per method
     COST_TIER,
     METHODS,
 )
+from dac_ros.files import atomic_write, write_json_atomic
 from dac_ros.tasks import TASKS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -380,10 +380,8 @@ def publish_rows(trial: Trial, final: bool = False) -> list[Path]:
             continue
         if not final and last_row_step(staged, trial) < max(0, last_row_step(out, trial)):
             continue  # behind the rows in <out> (or none of its own yet): they stay
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".publish")
-        shutil.copyfile(staged, tmp)
-        os.replace(tmp, out)
+        with atomic_write(out, newline="") as f, staged.open(newline="") as src:
+            shutil.copyfileobj(src, f)
         done.append(out)
     return done
 
@@ -412,6 +410,4 @@ def stage_rows(trial: Trial) -> None:
 
 
 def write_json(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=1) + "\n")
-    os.replace(tmp, path)
+    write_json_atomic(path, data, indent=1)

@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import json
-import os
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -40,12 +37,3 @@ def transition_from_json(d: dict) -> Transition:
     return Transition(
         **{name: _FROM_JSON[kind](d[name] if name in d else _ABSENT[name]) for name, kind in TRANSITION_WIRE}
     )
-
-
-def write_json_atomic(path: Path, state: dict) -> None:
-    """`state` as JSON at `path`, atomically (a temporary file beside it, then renamed): a node killed mid-write
-    leaves the previous checkpoint whole. The folder is made where missing."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(state))
-    os.replace(tmp, path)

@@ -42,8 +42,9 @@ import gymnasium as gym
 import numpy as np
 
 from dac_ros.envs import DelayedReward
+from dac_ros.files import write_json_atomic
 from dac_ros.link import LOG_LIMIT, Sender
-from dac_ros.link.store import transition_from_json, transition_to_json, write_json_atomic
+from dac_ros.link.store import transition_from_json, transition_to_json
 from dac_ros.robot.assembly import Assembler, BridgeInputError
 from dac_ros.robot.config import RobotConfig
 from dac_ros.robot.safety import CommandLimiter

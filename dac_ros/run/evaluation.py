@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dac_ros.files import atomic_write
+
 CSV_FIELDS = [
     "task",
     "algorithm",
@@ -133,12 +135,10 @@ def append_csv(path: str | os.PathLike, record: EvaluationRecord) -> None:
             fields = reader.fieldnames or []
             rows = list(reader) if set(CSV_FIELDS) - set(fields) else None
         if rows is not None:
-            tmp = path.with_name(path.name + ".tmp")
-            with tmp.open("w", newline="") as f:
+            with atomic_write(path, newline="") as f:
                 w = csv.DictWriter(f, fieldnames=[*CSV_FIELDS, *(c for c in fields if c not in CSV_FIELDS)])
                 w.writeheader()
                 w.writerows(rows)
-            os.replace(tmp, path)
     with path.open("a", newline="") as f:
         w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
         if new:
@@ -169,12 +169,10 @@ def drop_rows_after(path: str | os.PathLike, task: str, algorithm: str, seed: in
     kept = [r for r in rows if not later(r)]
     if len(kept) == len(rows):
         return 0
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
+    with atomic_write(path, newline="") as tmp:
+        w = csv.DictWriter(tmp, fieldnames=fields)
         w.writeheader()
         w.writerows(kept)
-    os.replace(tmp, path)
     return len(rows) - len(kept)
 
 
@@ -227,13 +225,10 @@ def restore_rows(path: str | os.PathLike, records: list[EvaluationRecord]) -> in
     if not missing:
         return 0
     mine = sorted([r for r in rows if of_run(r)] + [e.row() for e in missing], key=lambda r: int(r["env_step"]))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+    with atomic_write(path, newline="") as tmp:
+        w = csv.DictWriter(tmp, fieldnames=CSV_FIELDS)
         w.writeheader()
         w.writerows([r for r in rows if not of_run(r)] + mine)
-    os.replace(tmp, path)
     return len(missing)
 
 

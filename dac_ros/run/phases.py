@@ -19,12 +19,13 @@ import hashlib
 import json
 import math
 import os
-import tempfile
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from dac_ros.files import atomic_write
 
 PHASES = ("compile", "demonstrations", "support", "warmup", "training")
 """The phases in the order a run goes through them (each one only where the run has it)."""
@@ -90,7 +91,6 @@ class Timings:
         if not self.measured:
             return
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
             try:
                 table = json.loads(self.path.read_text())
                 if not isinstance(table, dict):
@@ -98,10 +98,8 @@ class Timings:
             except (OSError, ValueError):
                 table = {}
             table[self.key] = {**table.get(self.key, {}), **self.measured}
-            fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".timings.")
-            with os.fdopen(fd, "w") as f:
+            with atomic_write(self.path) as f:
                 json.dump(table, f, indent=1, sort_keys=True)
-            os.replace(tmp, self.path)
         except OSError:
             pass
 

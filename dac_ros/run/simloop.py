@@ -24,8 +24,9 @@ import gymnasium as gym
 import numpy as np
 
 from dac_ros.envs import DelayedReward, EnvSpec, make_env
+from dac_ros.files import write_json_atomic
 from dac_ros.link import Batcher, Sender, chunks
-from dac_ros.link.store import transition_from_json, transition_to_json, write_json_atomic
+from dac_ros.link.store import transition_from_json, transition_to_json
 from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord, evaluation_due
 from dac_ros.types import NO_HEADER, Header, Transition
 
