@@ -150,6 +150,15 @@ CATALOGUE: tuple[Method, ...] = (
         {**ELP, "demo_batch_fraction": 0.5, "n_step": 10, "critic_layer_norm": True},
     ),
     Method(
+        "dac_elp_demo50_n10_ln_gp10",
+        "dac",
+        "screening",
+        2,
+        "#3f007d",
+        "DAC+elp, D_E in half the batch, 10-step Q target, LayerNorm critics, D gradient penalty 10 (screening)",
+        {**ELP, "demo_batch_fraction": 0.5, "n_step": 10, "critic_layer_norm": True, "disc_grad_penalty": 10.0},
+    ),
+    Method(
         "dac_lpe_demo50",
         "dac",
         "screening",
@@ -158,6 +167,8 @@ CATALOGUE: tuple[Method, ...] = (
         "DAC, D estimates log pi_E, D_E in half the batch (screening)",
         {"disc_form": "log_pi_e", "demo_batch_fraction": 0.5},
     ),
+    # (dac_elp_demo50_n10_ln_gp10: DAC+'s four switches and the gradient penalty, against Humanoid-v5's
+    # discriminator that separates the agent from D_E outright)
     # the modern anchor (docs/baselines.md "RLPD"); rlpd_utd5 at update-to-data ratio 5, for machines where the
     # published ratio of 20 is beyond the study's compute
     Method("dac_plus", "dac_plus", "modern", 2, "#000000", "DAC+"),
