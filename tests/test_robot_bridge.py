@@ -144,6 +144,10 @@ class Rig:
             "observation.sources[0].type: expected one of joint_state, float64_array, pose, twist, imu, got 'lidar'",
         ),
         (config(task="Nope-v1"), "task: unknown task 'Nope-v1'"),
+        (
+            config(tick_on="/standin/reward"),
+            "tick_on: '/standin/reward' is not one of the observation's topics (/joint_states)",
+        ),
     ],
 )
 def test_config_errors_name_the_field_in_one_line(data, line):

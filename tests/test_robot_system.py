@@ -5,6 +5,7 @@ before anything moves; `dac-launch robot:=` runs the whole path to a clean end. 
 
 from __future__ import annotations
 
+import csv
 import os
 import signal
 import subprocess
@@ -161,6 +162,7 @@ def test_unknown_joint_and_wrong_type_exit_2_before_anything_moves(nodes, probe,
     other = probe.node.create_publisher(String, "/joint_states2", 10)
     cfg2 = robot_yaml(
         tmp_path,
+        tick_on="/joint_states2",  # never a JointState there: the watchdog timer's step finds the wrong type
         observation={
             "sources": [
                 {"type": "joint_state", "topic": "/joint_states2", "field": "position", "joints": ["slider", "hinge"]},
@@ -338,3 +340,44 @@ def test_launch_robot_runs_learner_actor_bridge_and_standin_to_the_end(domain_id
     probe.spin_until(lambda: len(w.transitions) == 250, 10, "every transition seen by the probe")
     assert sorted(w.transitions) == list(range(250))
     assert "mode:=free" in " ".join(__import__("json").loads((out / "launch.json").read_text())["commands"]["learner"])
+
+
+# The pendulum under a fixed command, InvertedPendulum-v5, 100 episodes (seeds 0-99): zero (the bridge's hold)
+# keeps it up 24.4 +- 6.1 steps (sample std; at most 57), uniform random commands 5.6 +- 4.2 (at most 22).
+FIXED_COMMAND_BEST = 57
+
+
+@pytest.mark.dds
+def test_sac_through_the_bridge_at_50_hz_learns_to_hold_the_pendulum_longer_than_any_fixed_command(
+    domain_id, probe, tmp_path
+):
+    """The whole robot path learns: SAC trained only on what the bridge makes of the stand-in robot's JointState,
+    reward and termination topics, free-running at 50 Hz, holds the pendulum up longer in its deterministic
+    evaluation episodes at step 4000 (run by the bridge on the stand-in) than any of 100 zero-command episodes
+    did. (Holding it to the time limit takes about 15000 steps at Table 1's 2x256: docs/robot.md, "Measured".)"""
+    out = tmp_path / "run"
+    args = [
+        f"robot:={STANDIN_IP}",
+        "algorithm:=sac",
+        "seed:=0",
+        "reward_delay:=1",  # the reward as it comes (the delayed-reward protocol's N = 10 learns far slower)
+        "total_steps:=4000",
+        "warmup_steps:=1000",
+        "eval_interval:=4000",
+        "eval_episodes:=3",
+        "hidden:=[64,64]",
+        "compile:=false",
+        "rerun:=none",
+        "progress:=0",
+        f"output:={out}",
+    ]
+    code, text = probe.run(
+        [str(Path(sys.executable).parent / "dac-launch"), *args], tmp_path / "launch.log", 400, "the launch to finish"
+    )
+    assert code == 0, text[-4000:]
+    assert "consumed per actor: actor0 4000 (seq 0..3999)" in text
+    rows = [r for r in csv.DictReader((out / "results.csv").open()) if int(r["env_step"]) == 4000]
+    assert len(rows) == 1, text[-4000:]
+    returns = [float(x) for x in rows[0]["returns"].strip("[]").split(",")]
+    assert len(returns) == 3
+    assert float(rows[0]["mean_return"]) > FIXED_COMMAND_BEST, (rows[0], text[-3000:])

@@ -222,7 +222,18 @@ def main() -> int:
     p.add_argument("--warmup", type=int, default=1000)
     p.add_argument("--eval-interval", type=int, default=4000)
     p.add_argument("--eval-episodes", type=int, default=2)
-    p.add_argument("--deadline", type=float, default=0.0, help="action.deadline in s (0: the YAML's, half a period)")
+    p.add_argument("--deadline", type=float, default=0.0, help="action.deadline in s (0: the YAML's)")
+    p.add_argument(
+        "--reward-delay",
+        type=int,
+        default=10,
+        help="the run's reward_delay (10: the delayed-reward protocol, the runs' default; 1: the reward as it comes)",
+    )
+    p.add_argument(
+        "--timer",
+        action="store_true",
+        help="step on the bridge's wall-clock timer instead of on each JointState (drops the YAML's tick_on)",
+    )
     p.add_argument("--no-probe", action="store_true", help="no probe node (its readers add a little DDS work)")
     p.add_argument(
         "--nice",
@@ -240,6 +251,8 @@ def main() -> int:
     raw = yaml.safe_load(CONFIGS[a.task].read_text())
     if a.deadline:
         raw.setdefault("action", {})["deadline"] = a.deadline
+    if a.timer:
+        raw.pop("tick_on", None)
     config = out / "robot.yaml"
     config.write_text(yaml.safe_dump(raw, sort_keys=False))
     cfg = load_config(config)
@@ -252,6 +265,8 @@ def main() -> int:
         "hidden": [a.hidden, a.hidden],
         "rate_hz": cfg.rate_hz,
         "deadline_ms": cfg.action.deadline * 1e3,
+        "tick_on": cfg.tick_on or "timer",
+        "reward_delay": a.reward_delay,
         "machine": print_machine(),
         "load_before": list(os.getloadavg()),
     }
@@ -265,6 +280,7 @@ def main() -> int:
         f"algorithm:={a.algorithm}",
         *([f"demos:={a.demos}"] if a.demos else []),
         f"total_steps:={a.steps}",
+        f"reward_delay:={a.reward_delay}",
         f"warmup_steps:={a.warmup}",
         f"eval_interval:={a.eval_interval}",
         f"eval_episodes:={a.eval_episodes}",

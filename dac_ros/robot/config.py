@@ -3,6 +3,7 @@ refuses a missing, extra or bad field with one line naming it (`RobotConfigError
 
     task: InvertedPendulum-v5          # the task whose observation and action sizes the policy has
     rate_hz: 50                        # the control rate (a wall-clock timer)
+    tick_on: /joint_states             # optional: a step on each message of this observation topic instead
     observation:
       max_age: 0.1                     # s; an older observation skips the step (counted)
       sources:                         # assembled in this order
@@ -143,6 +144,10 @@ class RobotConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     standin: StandinConfig | None = None
     path: str = ""
+    tick_on: str = ""
+    """An observation topic whose every message starts a step, so that the robot's own clock paces the bridge
+    (its messages and the bridge's steps stay in phase); the timer at rate_hz then only steps when that topic
+    has been silent for more than 1.5 periods, to hold and count stale steps. '': the timer."""
 
     @property
     def period(self) -> float:
@@ -315,6 +320,9 @@ def parse_config(data: Any, path: str = "<yaml>", check_task: bool = True) -> Ro
         sources.append(src)
     obs.done()
     observation = ObservationConfig(tuple(sources), max_age)
+    tick_on = top.get("tick_on", "", topic)
+    if tick_on and tick_on not in observation.topics:
+        fail("tick_on", f"{tick_on!r} is not one of the observation's topics ({', '.join(observation.topics)})")
 
     act = _Fields(fail, "action", top.get("action"))
     controller = act.get("controller", check=text)
@@ -372,7 +380,7 @@ def parse_config(data: Any, path: str = "<yaml>", check_task: bool = True) -> Ro
         fail("standin", f"expected true, false or a mapping (rate_hz, seed), got {_show(raw_standin)}")
     top.done()
 
-    cfg = RobotConfig(task, rate_hz, observation, action, reward, episode, safety, standin, path)
+    cfg = RobotConfig(task, rate_hz, observation, action, reward, episode, safety, standin, path, tick_on)
     if check_task:
         check_task_sizes(cfg, fail)
     return cfg

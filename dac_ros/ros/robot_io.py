@@ -121,10 +121,25 @@ class RobotIO:
         on_error: Callable[[Exception], None],
         on_estop: Callable[[bool], None],
         on_reset: Callable[[bool, str], None],
+        on_tick_topic: Callable[[], None] | None = None,
     ):
         self.node, self.cfg, self.bridge = node, cfg, bridge
         self.on_error, self.on_estop, self.on_reset = on_error, on_estop, on_reset
         self.subscriptions = []
+        # The reward and the episode end first: a step's reward published just before its observation is then
+        # handed over first where both wait in one spin (the executor takes ready subscriptions in this order).
+        if cfg.reward.topic:
+            self.subscriptions.append(
+                node.create_subscription(
+                    Float64, cfg.reward.topic, self.wrap(lambda m: bridge.on_reward(m.data)), SENSOR_QOS
+                )
+            )
+        if cfg.episode.end_topic:
+            self.subscriptions.append(
+                node.create_subscription(
+                    Bool, cfg.episode.end_topic, self.wrap(lambda m: bridge.on_end(m.data)), SENSOR_QOS
+                )
+            )
         for topic, kind in cfg.observation.topics.items():
             fn: Callable[[object], None]
             if kind == "joint_state":
@@ -143,19 +158,9 @@ class RobotIO:
 
                 fn = on_source
 
+            if topic == cfg.tick_on and on_tick_topic is not None:
+                fn = self.then(fn, on_tick_topic)
             self.subscriptions.append(node.create_subscription(SOURCE_MSGS[kind], topic, self.wrap(fn), SENSOR_QOS))
-        if cfg.reward.topic:
-            self.subscriptions.append(
-                node.create_subscription(
-                    Float64, cfg.reward.topic, self.wrap(lambda m: bridge.on_reward(m.data)), SENSOR_QOS
-                )
-            )
-        if cfg.episode.end_topic:
-            self.subscriptions.append(
-                node.create_subscription(
-                    Bool, cfg.episode.end_topic, self.wrap(lambda m: bridge.on_end(m.data)), SENSOR_QOS
-                )
-            )
         if cfg.safety.estop_topic:
 
             def estop(msg: Bool) -> None:
@@ -167,6 +172,14 @@ class RobotIO:
             node.create_client(Trigger, cfg.episode.reset_service) if cfg.episode.reset_service else None
         )
         self.reset_future: Future | None = None
+
+    @staticmethod
+    def then(fn: Callable[[object], None], after: Callable[[], None]) -> Callable[[object], None]:
+        def both(msg) -> None:
+            fn(msg)
+            after()
+
+        return both
 
     def wrap(self, fn):
         def callback(msg):

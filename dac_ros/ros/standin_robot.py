@@ -2,10 +2,10 @@
 (docs/robot.md, "The stand-in robot"). For tests, and for trying the robot path without a robot.
 
 On a wall-clock timer at `rate_hz` it steps the task's environment once (its own simulated dt) with the latest
-command and publishes:
-    /joint_states                 sensor_msgs/JointState (every 1-dof joint: position, velocity, actuator effort)
+command and publishes, in this order:
     <prefix>/reward               std_msgs/Float64, the task's reward for that step
     <prefix>/terminated           std_msgs/Bool, the task's termination (the robot fell)
+    /joint_states                 sensor_msgs/JointState (every 1-dof joint: position, velocity, actuator effort)
 It takes:
     /<controller>/commands        std_msgs/Float64MultiArray, one value per actuator (a forward command controller)
     <prefix>/reset                std_srvs/Trigger: the task's reset (a new initial state), then a JointState at once
@@ -95,10 +95,10 @@ def main(args: list[str] | None = None) -> int:
             msg.position = [float(d.qpos[q]) for _, q, _ in self.joints]
             msg.velocity = [float(d.qvel[v]) for _, _, v in self.joints]
             msg.effort = [float(d.qfrc_actuator[v]) for _, _, v in self.joints]
-            self.js_pub.publish(msg)
-            if reward is not None:
+            if reward is not None:  # the reward and the end first: a bridge stepping on JointState has them then
                 self.reward_pub.publish(Float64(data=float(reward)))
             self.term_pub.publish(Bool(data=bool(terminated)))
+            self.js_pub.publish(msg)
 
         def on_tick(self) -> None:
             _, reward, terminated, _, _ = self.env.step(self.command.astype(np.float32))

@@ -31,6 +31,8 @@ from dac_ros.ros.robot_io import RobotIO, type_problem
 SETTINGS = ["mode", "actor_id", "run_id", "status_period", "exit_on_done", "transition_readers"]
 POLLS_PER_PERIOD = 4
 """The deadline and the re-sends are checked this many times per control period."""
+WATCHDOG_PERIODS = 1.5
+"""With `tick_on`, the timer steps only when that topic has been silent for this many control periods."""
 STATS_EVERY = 30.0
 """Seconds between the bridge's statistics lines."""
 TIMING_ENV = "DAC_ROBOT_TIMING"
@@ -65,7 +67,8 @@ class RobotBridgeNode(DacNode):
             checkpoint_interval=run.checkpoint_interval,
             background=True,
         )
-        self.io = RobotIO(self, cfg, self.bridge, self.on_input_error, self.on_estop, self.on_reset)
+        self.io = RobotIO(self, cfg, self.bridge, self.on_input_error, self.on_estop, self.on_reset, self.on_tick_topic)
+        self.ticked_at = time.monotonic()
         self.obs_pub = self.create_publisher(Observation, topics.OBSERVATION, topics.STEP_QOS)
         self.transition_pub = self.create_publisher(Transition, topics.TRANSITIONS, topics.TRANSITIONS_QOS)
         self.episode_pub = self.create_publisher(EpisodeResult, topics.EPISODES, topics.RESULTS_QOS)
@@ -73,13 +76,15 @@ class RobotBridgeNode(DacNode):
         self.create_subscription(Action, topics.ACTION, self.on_action, topics.STEP_QOS)
         self.create_subscription(TrainerAck, topics.TRAINER_ACK, self.on_ack, topics.ACK_QOS)
         self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
-        self.create_timer(cfg.period, self.on_tick)
+        self.create_timer(cfg.period, self.on_timer)
         self.create_timer(cfg.period / POLLS_PER_PERIOD, self.on_poll)
         self.stats_at = time.monotonic()
         self.started = False
         self.set_state("waiting")
         self.get_logger().info(
-            f"robot {cfg.path}: {cfg.rate_hz:g} Hz, observation {cfg.observation.size} values "
+            f"robot {cfg.path}: {cfg.rate_hz:g} Hz"
+            f"{f' (a step on each {cfg.tick_on} message)' if cfg.tick_on else ''}, "
+            f"observation {cfg.observation.size} values "
             f"from {', '.join(cfg.observation.topics)}, commands on {cfg.action.topic} "
             f"({', '.join(cfg.action.joints)}), hold {cfg.action.hold}; {run.total_steps} steps"
         )
@@ -148,7 +153,16 @@ class RobotBridgeNode(DacNode):
         )
         return actor and learner
 
+    def on_timer(self) -> None:
+        if not self.cfg.tick_on or time.monotonic() - self.ticked_at > WATCHDOG_PERIODS * self.cfg.period:
+            self.on_tick()
+
+    def on_tick_topic(self) -> None:
+        """A message of `tick_on` has been handed to the bridge: the step it starts."""
+        self.on_tick()
+
     def on_tick(self) -> None:
+        self.ticked_at = time.monotonic()
         if self.finished:
             return
         if not self.started:

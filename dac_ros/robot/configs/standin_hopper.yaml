@@ -1,6 +1,7 @@
 # The stand-in robot on Hopper-v5 through the bridge (dac-launch robot:=<this file> demos:=bags/hopper).
 task: Hopper-v5
 rate_hz: 50
+tick_on: /joint_states   # a step on each JointState: the robot's clock paces the bridge
 observation:
   max_age: 0.1
   sources:
@@ -12,6 +13,7 @@ action:
   lower: [-1.0, -1.0, -1.0]
   upper: [1.0, 1.0, 1.0]
   hold: zero
+  deadline: 0.015   # s; stepping on JointState, an answer in by then reaches the robot before its next step
 reward:
   topic: /standin/reward
 episode:

@@ -1,6 +1,7 @@
 # The stand-in robot on InvertedPendulum-v5 through the bridge (dac-launch robot:=<this file>; docs/robot.md).
 task: InvertedPendulum-v5
 rate_hz: 50
+tick_on: /joint_states   # a step on each JointState: the robot's clock paces the bridge
 observation:
   max_age: 0.1
   sources:
@@ -13,6 +14,7 @@ action:
   upper: [3.0]
   max_rate: [300.0]
   hold: zero
+  deadline: 0.015   # s; stepping on JointState, an answer in by then reaches the robot before its next step
 reward:
   topic: /standin/reward
 episode:
