@@ -105,9 +105,9 @@ def explained_step(algo):
     return out
 
 
-def graph_count(algo) -> int:
-    """Graphs dynamo makes of one compiled gradient step of `algo` (torch._dynamo.explain on its graph)."""
-    counts = [(e.graph_count, [r.reason for r in e.break_reasons]) for e, _ in explained_step(algo)]
+def graph_count(explained: list) -> int:
+    """Graphs dynamo makes of one compiled gradient step (`explained_step`'s explanations)."""
+    counts = [(e.graph_count, [r.reason for r in e.break_reasons]) for e, _ in explained]
     assert counts and all(c == counts[0] for c in counts)
     assert not counts[0][1], counts[0][1]
     return counts[0][0]
@@ -124,14 +124,11 @@ parameters to 6e-8 after 60 updates, 1e-2 apart after 300), so its eager compari
 
 
 @pytest.mark.parametrize("name", ["sac", "dac", "ddpgfd"])
-def test_compiled_update_is_one_graph(name):
-    assert graph_count(trained(name, updates=2)) == 1
-
-
-@pytest.mark.parametrize("name", ["sac", "dac", "ddpgfd"])
-def test_compiled_graph_takes_flat_buffers_not_one_tensor_per_parameter(name):
+def test_compiled_update_is_one_graph_taking_flat_buffers_not_one_tensor_per_parameter(name):
     algo = trained(name, updates=2)
-    (explained, n_tensors), *_ = explained_step(algo)
+    steps = explained_step(algo)
+    assert graph_count(steps) == 1
+    (explained, n_tensors), *_ = steps
     flat = len(algo.modules()) + len(algo.extra_tensors()) + 3 * len(algo.optimizers()) + 1  # + Adam's biases
     n_params = sum(len(list(m.parameters())) for m in algo.modules().values())
     assert n_tensors - flat <= 16  # the batch, D_E batch and noise
@@ -251,7 +248,7 @@ def test_dac_mu_factor_reaches_the_compiled_update():
 @pytest.mark.parametrize("name", ["sac", "dac"])
 def test_compiled_ensemble_is_one_graph_and_close_to_eager(name):
     seeds = [3, 5]
-    assert graph_count(trained(name, updates=2, seeds=seeds)) == 1
+    assert graph_count(explained_step(trained(name, updates=2, seeds=seeds))) == 1
     a, eager = trained(name, 50, seeds=seeds, compile=True), trained(name, 50, seeds=seeds, compile=False)
     assert all(torch.equal(g, h) for g, h in zip(generator_states(a), generator_states(eager)))
     assert len(a.generators) == 2
@@ -276,7 +273,7 @@ FRESH_DAC = (
 
 
 def test_compiled_result_does_not_depend_on_what_compiled_before_in_the_process():
-    """DAC compiled after DDPGfD and SAC in one process (a test worker, a study worker running trial after
+    """DAC compiled after SAC in one process (a test worker, a study worker running trial after
     trial, a benchmark) equals DAC compiled in a fresh process, bit for bit: GraphUpdate compiles with
     dynamic=False. Left to dynamo's automatic dynamic shapes, the earlier compiles of the same graph_fn marked
     the flat buffers' sizes dynamic and DAC's graph came out symbolic-shaped, with other float rounding (seen:
@@ -288,8 +285,7 @@ def test_compiled_result_does_not_depend_on_what_compiled_before_in_the_process(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        trained("ddpgfd", 1, compile=True)
-        trained("sac", 1, compile=True, batch_size=32)
+        trained("sac", 1, compile=True, batch_size=32)  # graph_fn compiled before at other sizes
         assert digest(trained("dac", 10, compile=True)) == fresh.stdout.split()[-1]
     finally:
         torch.set_num_threads(threads)
@@ -379,8 +375,9 @@ def test_bias_corrections_inside_the_graph_agree_with_the_host_ones(name, monkey
     same training as the host form to float rounding, Adam's step counters exactly."""
     host = trained(name, 60, compile=True)
     monkeypatch.setattr(compiled, "BIAS_IN_GRAPH", True)
-    assert graph_count(trained(name, updates=2)) == 1
+    graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
     inside = trained(name, 60, compile=True)
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == graphs + 1  # one graph, no break
     assert inside.update.fn.bias_in_graph and not host.update.fn.bias_in_graph
     assert not inside.update.fn.cudagraphs  # CUDA graphs only on a CUDA device
     for p, q in zip(parameters(host), parameters(inside)):

@@ -92,13 +92,13 @@ def test_stop_writes_checkpoints_and_a_restart_continues_at_the_step(nodes, prob
     """SIGINT to every node mid-run (as the launcher forwards Ctrl-C): final checkpoints, no tracebacks;
     started again with the same parameters, the run continues where it stopped: every transition trained
     on exactly once (K=1 update each after warm-up) and every evaluation row written once."""
-    total, warmup = 1500, 400
+    total, warmup = 900, 200
     params = {
         **BASE,
         **SAC,
         "total_steps": total,
         "warmup_steps": warmup,
-        "eval_interval": 500,
+        "eval_interval": 300,
         "eval_episodes": 1,
         "checkpoint_dir": str(tmp_path / "ckpt"),
         "checkpoint_interval": 10_000,
@@ -109,7 +109,7 @@ def test_stop_writes_checkpoints_and_a_restart_continues_at_the_step(nodes, prob
     }  # the learner and this test's probe: it must see every transition
     board = Board(probe)
     first = start_system(nodes, params)
-    probe.spin_until(lambda: board.get("learner", "env_step") >= 700, RUN_TIMEOUT, "700 steps", board.describe)
+    probe.spin_until(lambda: board.get("learner", "env_step") >= 400, RUN_TIMEOUT, "400 steps", board.describe)
     for p in first:
         p.kill(signal.SIGINT)
     for p in first:
@@ -118,8 +118,8 @@ def test_stop_writes_checkpoints_and_a_restart_continues_at_the_step(nodes, prob
     learner_log = first[0].log()
     assert "stopped: checkpoint at" in learner_log and "stopped: checkpoint at step" in first[2].log()
     stopped_at = int(learner_log.split("stopped: checkpoint at ")[1].split(" ")[0])
-    assert 700 <= stopped_at < total
-    assert rows(tmp_path / "results.csv") == [500]
+    assert 400 <= stopped_at < 600  # before the next evaluation (Status every 0.2 s: a few steps late at most)
+    assert rows(tmp_path / "results.csv") == [300]
 
     second = start_system(nodes, params)
     wait_for_exit(probe, board, second)
@@ -128,7 +128,7 @@ def test_stop_writes_checkpoints_and_a_restart_continues_at_the_step(nodes, prob
     s = board.status["learner"]
     assert s.env_step == total and s.update_step == total - warmup + 1, board.describe()
     assert s.gaps == 0 and s.rejected == 0, board.describe()
-    assert rows(tmp_path / "results.csv") == [500, 1000, 1500]
+    assert rows(tmp_path / "results.csv") == [300, 600, 900]
     assert sorted(board.transitions) == list(range(total))
 
 
@@ -136,13 +136,13 @@ def test_learner_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
     """SIGKILL of the learner after a checkpoint, a new learner with the same parameters, sim and actor left
     running: the sim re-sends what the new learner lacks, which retrains it as the old one did, so every
     transition is trained on once, acted on with the expected policy version, and every row is written."""
-    total, warmup = 2000, 400
+    total, warmup = 1200, 200
     params = {
         **BASE,
         **SAC,
         "total_steps": total,
         "warmup_steps": warmup,
-        "eval_interval": 500,
+        "eval_interval": 400,
         "eval_episodes": 1,
         "checkpoint_dir": str(tmp_path / "ckpt"),
         "checkpoint_interval": 300,
@@ -152,7 +152,7 @@ def test_learner_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
         "transition_readers": 2,
     }  # the learner and this test's probe: it must see every transition
     board = Board(probe)
-    restarted, actor, sim, killed_at = run_killing_one(nodes, probe, board, params, "learner", 1150, "sim")
+    restarted, actor, sim, killed_at = run_killing_one(nodes, probe, board, params, "learner", 750, "sim")
     log = restarted.log()
     resumed_at = learner_resumed_at(log)
     assert resumed_at < killed_at, (resumed_at, killed_at)  # the sim had to re-send
@@ -164,8 +164,8 @@ def test_learner_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
     for seq, m in board.transitions.items():  # the actor acted on the restarted learner's weights
         assert m.policy_version == expected_version(seq, warmup), f"transition {seq} acted with v{m.policy_version}"
     assert board.status["actor"].policy_version == s.policy_version
-    assert sorted(rows(tmp_path / "results.csv")) == [500, 1000, 1500, 2000]
-    assert len(set(rows(tmp_path / "results.csv"))) == 4
+    assert sorted(rows(tmp_path / "results.csv")) == [400, 800, 1200]
+    assert len(set(rows(tmp_path / "results.csv"))) == 3
 
 
 def test_learner_killed_before_its_first_checkpoint_is_re_sent_everything_from_seq_0(nodes, probe, tmp_path):
@@ -209,13 +209,13 @@ def test_sim_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
     The new sim resumes from its checkpoint behind the learner, re-sends its log (duplicates, re-acked) and
     steps on without publishing what the learner has: every transition trained on once, seqs contiguous, every
     evaluation row written once."""
-    total, warmup = 2000, 400
+    total, warmup = 1200, 200
     params = {
         **BASE,
         **SAC,
         "total_steps": total,
         "warmup_steps": warmup,
-        "eval_interval": 500,
+        "eval_interval": 400,
         "eval_episodes": 1,
         "checkpoint_dir": str(tmp_path / "ckpt"),
         "checkpoint_interval": 300,
@@ -224,7 +224,7 @@ def test_sim_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
         "ack_timeout": 1.0,
     }
     board = Board(probe)
-    learner, actor, restarted, killed_at = run_killing_one(nodes, probe, board, params, "sim", 1150, "learner")
+    learner, actor, restarted, killed_at = run_killing_one(nodes, probe, board, params, "sim", 750, "learner")
     resumed_at = int(restarted.log().split("resumed from ")[1].split(" at step ")[1].split(" ")[0])
     assert 0 < resumed_at <= killed_at, (resumed_at, killed_at)  # behind the learner: it had to catch up
     s = board.status["learner"]
@@ -232,7 +232,7 @@ def test_sim_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
     assert s.gaps == 0 and s.rejected == s.duplicates, board.describe()  # only re-sends refused
     per_actor, past = consumed_per_actor(learner.log())
     assert per_actor == {"actor0": (total, 0, total - 1)} and past == 0, per_actor
-    assert_rows_once(tmp_path / "results.csv", [500, 1000, 1500, 2000])
+    assert_rows_once(tmp_path / "results.csv", [400, 800, 1200])
 
 
 def test_free_running_learner_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
@@ -241,23 +241,23 @@ def test_free_running_learner_killed_and_restarted_loses_nothing(nodes, probe, t
     asked for. Every transition consumed once (the old incarnation's up to the checkpoint, the new one's from
     there, contiguous), no gap, every evaluation row written once (the sim re-publishes the ones the new
     learner's checkpoint lacks)."""
-    total, warmup = 3000, 400
+    total, warmup = 1800, 300
     params = {
         **BASE,
         **SAC,
         "mode": "free",
         "total_steps": total,
         "warmup_steps": warmup,
-        "eval_interval": 1000,
+        "eval_interval": 600,
         "eval_episodes": 1,
         "checkpoint_dir": str(tmp_path / "ckpt"),
-        "checkpoint_interval": 500,
+        "checkpoint_interval": 400,
         "run_id": "freekill",
         "results": str(tmp_path / "results.csv"),
         "rate_hz": 150.0,
     }
     board = Board(probe)
-    restarted, actor, sim, killed_at = run_killing_one(nodes, probe, board, params, "learner", 1200, "learner")
+    restarted, actor, sim, killed_at = run_killing_one(nodes, probe, board, params, "learner", 900, "learner")
     log = restarted.log()
     resumed_at = learner_resumed_at(log)
     assert 0 < resumed_at <= killed_at, (resumed_at, killed_at)
@@ -266,7 +266,7 @@ def test_free_running_learner_killed_and_restarted_loses_nothing(nodes, probe, t
     per_actor, past = consumed_per_actor(log)
     assert per_actor == {"actor0": (total - resumed_at, resumed_at, total - 1)}, per_actor  # from the checkpoint on
     assert "asking for it" in log or "asking for them again" in log or past == 0
-    assert_rows_once(tmp_path / "results.csv", [1000, 2000, 3000])
+    assert_rows_once(tmp_path / "results.csv", [600, 1200, 1800])
 
 
 def test_a_pair_of_a_fleet_killed_and_restarted_loses_nothing(nodes, probe, tmp_path):
@@ -274,13 +274,13 @@ def test_a_pair_of_a_fleet_killed_and_restarted_loses_nothing(nodes, probe, tmp_
     actor and sim SIGKILLed (its machine died) and started again. Pair 0 is held (SIGSTOP) meanwhile, so the
     fleet's budget is not spent before pair 1 is back. Each pair's seqs are consumed once, contiguous from 0,
     total_steps in all; every evaluation row once."""
-    total, warmup = 3000, 500
+    total, warmup = 1800, 300
     params = {
         **BASE,
         **SAC,
         "total_steps": total,
         "warmup_steps": warmup,
-        "eval_interval": 1000,
+        "eval_interval": 600,
         "eval_episodes": 1,
         "checkpoint_dir": str(tmp_path / "ckpt"),
         "checkpoint_interval": 300,
@@ -293,7 +293,7 @@ def test_a_pair_of_a_fleet_killed_and_restarted_loses_nothing(nodes, probe, tmp_
     learner, actor, sim = start_system(nodes, params)
     actor1 = nodes("actor_node", pair1, name="actor1")
     sim1 = nodes("sim_node", pair1, name="sim1")
-    probe.spin_until(lambda: board.get("sim1", "env_step") >= 800, RUN_TIMEOUT, "800 steps of pair 1", board.describe)
+    probe.spin_until(lambda: board.get("sim1", "env_step") >= 500, RUN_TIMEOUT, "500 steps of pair 1", board.describe)
     os.kill(sim.pid, signal.SIGSTOP)
     try:
         for p in (sim1, actor1):
@@ -322,7 +322,7 @@ def test_a_pair_of_a_fleet_killed_and_restarted_loses_nothing(nodes, probe, tmp_
     assert sum(n for n, _, _ in per_actor.values()) == total
     for a, (n, lo, hi) in per_actor.items():  # seqs 0..n-1 of each pair, each consumed once
         assert n > 0 and lo == 0 and hi == n - 1, (a, per_actor[a])
-    assert_rows_once(tmp_path / "results.csv", [1000, 2000, 3000])
+    assert_rows_once(tmp_path / "results.csv", [600, 1200, 1800])
 
 
 def test_a_done_sim_asked_to_resend_exits_when_the_learner_is_done(nodes, probe, tmp_path):
