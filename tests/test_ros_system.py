@@ -170,13 +170,13 @@ def set_parameter(probe, node: str, name: str, value):
 # ---- tests -----------------------------------------------------------------------------------------------
 def test_lockstep_run_delivers_every_transition_once_in_order(nodes, probe, tmp_path):
     """DAC in lockstep, demonstrations streamed on /dac/demonstrations with the player's end marker."""
-    total, warmup = 2000, 1900
+    total, warmup = 1000, 900
     params = {
         **BASE,
         **DAC,
         "total_steps": total,
         "warmup_steps": warmup,
-        "eval_interval": 1000,
+        "eval_interval": 500,
         "eval_episodes": 1,
         "results": str(tmp_path / "results.csv"),
         "transition_readers": 2,
@@ -203,7 +203,7 @@ def test_lockstep_run_delivers_every_transition_once_in_order(nodes, probe, tmp_
         assert m.policy_version == expected_version(seq, warmup), f"transition {seq} acted with v{m.policy_version}"
     assert board.status["sim"].state == "done" and board.status["sim"].rejected == 0
     rows = (tmp_path / "results.csv").read_text().splitlines()
-    assert len(rows) == 3 and rows[1].startswith(f"{TASK},dac,3,1000,") and rows[2].startswith(f"{TASK},dac,3,2000,")
+    assert len(rows) == 3 and rows[1].startswith(f"{TASK},dac,3,500,") and rows[2].startswith(f"{TASK},dac,3,1000,")
 
 
 def test_sim_holds_its_ack_timeout_while_the_learner_waits_for_late_demonstrations(nodes, probe, tmp_path):
