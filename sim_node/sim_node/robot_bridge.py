@@ -67,7 +67,7 @@ class RobotBridgeNode(DacNode):
             checkpoint_interval=run.checkpoint_interval,
             background=True,
         )
-        self.io = RobotIO(self, cfg, self.bridge, self.on_input_error, self.on_estop, self.on_reset, self.on_tick_topic)
+        self.io = RobotIO(self, cfg, self.bridge, self.on_input_error, self.on_estop, self.on_reset, self.on_tick)
         self.ticked_at = time.monotonic()
         self.obs_pub = self.create_publisher(Observation, topics.OBSERVATION, topics.STEP_QOS)
         self.transition_pub = self.create_publisher(Transition, topics.TRANSITIONS, topics.TRANSITIONS_QOS)
@@ -156,10 +156,6 @@ class RobotBridgeNode(DacNode):
     def on_timer(self) -> None:
         if not self.cfg.tick_on or time.monotonic() - self.ticked_at > WATCHDOG_PERIODS * self.cfg.period:
             self.on_tick()
-
-    def on_tick_topic(self) -> None:
-        """A message of `tick_on` has been handed to the bridge: the step it starts."""
-        self.on_tick()
 
     def on_tick(self) -> None:
         self.ticked_at = time.monotonic()
