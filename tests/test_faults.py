@@ -25,6 +25,7 @@ from test_ros_system import (
     demo_transitions,
     expected_version,
     start_system,
+    transition_resends,
     wait_for_exit,
 )
 
@@ -577,8 +578,9 @@ def test_forged_transition_seq_far_ahead_is_rejected_and_poisons_nothing(nodes, 
     )
     wait_for_exit(probe, board, procs)
     s = board.status["learner"]
-    assert s.env_step == total and s.update_step == total - warmup + 1 and s.duplicates == 0 and s.gaps == 0
-    assert (s.rejected_peer, s.rejected) == (1, 1)
+    assert s.env_step == total and s.update_step == total - warmup + 1 and s.gaps == 0, board.describe()
+    assert s.duplicates <= transition_resends(procs[2].log()), board.describe()  # only the sim's own re-sends
+    assert (s.rejected_peer, s.rejected) == (1, 1 + s.duplicates)
     assert "ahead of the last accepted" in procs[0].log()
 
 

@@ -145,6 +145,15 @@ def wait_for_exit(probe, board, procs, timeout=RUN_TIMEOUT) -> None:
         assert p.proc.returncode == 0, f"{p.name} exited with {p.proc.returncode}\n{logs()}"
 
 
+def transition_resends(sim_log: str) -> int:
+    """The transition re-sends a lockstep sim made on an ack time-out (its 'done' line): each can reach the
+    learner as one duplicate, refused and re-acked. A learner stalled past ack_timeout on a loaded machine
+    causes them; nothing else may."""
+    m = re.search(r"done: \d+ steps in [\d.]+ s; \d+ observation and (\d+) transition re-sends", sim_log)
+    assert m, f"no 'done' line in the sim's log:\n{sim_log[-2000:]}"
+    return int(m.group(1))
+
+
 def expected_version(seq: int, warmup: int) -> int:
     """Lockstep, K=1, W=1: the policy version the action of transition `seq` must come from."""
     return 0 if seq < warmup else seq - warmup + 2

@@ -73,8 +73,8 @@ class RobotBridgeNode(DacNode):
         self.transition_pub = self.create_publisher(Transition, topics.TRANSITIONS, topics.TRANSITIONS_QOS)
         self.episode_pub = self.create_publisher(EpisodeResult, topics.EPISODES, topics.RESULTS_QOS)
         self.evaluation_pub = self.create_publisher(EvaluationResult, topics.EVALUATIONS, topics.RESULTS_QOS)
-        self.create_subscription(Action, topics.ACTION, self.on_action, topics.STEP_QOS)
-        self.create_subscription(TrainerAck, topics.TRAINER_ACK, self.on_ack, topics.ACK_QOS)
+        self.action_sub = self.create_subscription(Action, topics.ACTION, self.on_action, topics.STEP_QOS)
+        self.ack_sub = self.create_subscription(TrainerAck, topics.TRAINER_ACK, self.on_ack, topics.ACK_QOS)
         self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
         self.create_timer(cfg.period, self.on_timer)
         self.create_timer(cfg.period / POLLS_PER_PERIOD, self.on_poll)
@@ -146,10 +146,11 @@ class RobotBridgeNode(DacNode):
             self.get_logger().info(text)
 
     def peers_ready(self) -> bool:
-        actor = self.obs_pub.get_subscription_count() > 0 and self.count_publishers(topics.ACTION) > 0
+        """As the sim's: counted on this node's own matched readers and writers."""
+        actor = self.obs_pub.get_subscription_count() > 0 and self.action_sub.get_publisher_count() > 0
         learner = (
             self.transition_pub.get_subscription_count() >= self.params["transition_readers"]
-            and self.count_publishers(topics.TRAINER_ACK) > 0
+            and self.ack_sub.get_publisher_count() > 0
         )
         return actor and learner
 

@@ -109,9 +109,9 @@ class SimNode(DacNode):
         )
         self.episode_pub = self.create_publisher(EpisodeResult, topics.EPISODES, topics.RESULTS_QOS)
         self.evaluation_pub = self.create_publisher(EvaluationResult, topics.EVALUATIONS, topics.RESULTS_QOS)
-        self.create_subscription(Action, self.action_topic, self.on_action, topics.STEP_QOS)
+        self.action_sub = self.create_subscription(Action, self.action_topic, self.on_action, topics.STEP_QOS)
         # both modes: lockstep acks, and (free-running too) the learner's durable position and its nacks
-        self.create_subscription(TrainerAck, topics.TRAINER_ACK, self.on_ack, topics.ACK_QOS)
+        self.ack_sub = self.create_subscription(TrainerAck, topics.TRAINER_ACK, self.on_ack, topics.ACK_QOS)
         self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
         self.create_timer(0.01, self.on_tick)
         if self.run.paced:
@@ -192,12 +192,14 @@ class SimNode(DacNode):
 
     # ---- SimWire: what the run sends ------------------------------------------------------------------
     def peers_ready(self) -> bool:
-        """An actor and a learner are matched (free-running too: the first transitions must not go to nobody)."""
-        actor = self.obs_pub.get_subscription_count() > 0 and self.count_publishers(self.action_topic) > 0
+        """An actor and a learner are matched (free-running too: the first transitions must not go to nobody).
+        Matched to this node's own readers, not merely seen in the graph: a learner's ack writer that the ack
+        reader has not matched yet would lose the first ack, and the sim would re-send after ack_timeout."""
+        actor = self.obs_pub.get_subscription_count() > 0 and self.action_sub.get_publisher_count() > 0
         readers = self.transition_pub.get_subscription_count() >= self.params["transition_readers"]
         if not self.lockstep:  # the learner's reader of batches too (it reads both topics)
             readers = readers and self.batch_pub.get_subscription_count() > 0
-        learner = readers and self.count_publishers(topics.TRAINER_ACK) > 0
+        learner = readers and self.ack_sub.get_publisher_count() > 0
         return actor and learner
 
     def publish_observation(self, req: ActRequest, min_policy_version: int) -> None:
