@@ -17,7 +17,7 @@ from fakes import FakeClock, RecordingWire
 from dac_ros.config import RunConfig
 from dac_ros.link import LOCKSTEP_DONE_GRACE, NACK_PERIOD, Ack
 from dac_ros.run.evaluation import EvaluationRecord, append_csv, read_csv
-from dac_ros.run.learnerrun import DEMONSTRATIONS, DEMOS_DONE_STATE, LearnerRun, learner_session
+from dac_ros.run.learnerrun import DEMONSTRATIONS, DEMOS_DONE_STATE, TICK_PERIOD, LearnerRun, learner_session
 from dac_ros.run.simloop import LEARNER_DEMOS_STATE
 from dac_ros.types import TRANSITION_WIRE, Transition
 from dac_ros.weights import PolicyWeights
@@ -162,6 +162,23 @@ def test_a_gap_when_free_running_is_nacked_and_filled_by_the_re_sends():
     assert run.core.env_steps == 1 and run.counters.rejected == 0
     feed(run, [1, 2, 3])
     assert run.core.env_steps == 4 and run.counters.gaps == 0 and run.receiver.losses() == ""
+
+
+def test_free_running_train_slice_ticks_when_the_timer_of_tick_is_late():
+    """rclpy's events executor may leave the 0.5 s tick timer unserved while train_slice's keeps the learner busy:
+    train_slice then repeats the nack itself once TICK_PERIOD has passed, and not before."""
+    run, wire, clock = make(lockstep=False, total=50)
+    feed(run, range(4))
+    feed(run, [6])  # 4, 5 lost: the nack
+    assert wire.acks()[-1] == (3, 4, True)
+    wire.events.clear()
+    clock.advance(TICK_PERIOD / 2)
+    run.train_slice()
+    assert not [a for a in wire.acks() if a[2]]  # not due yet
+    clock.advance(NACK_PERIOD)
+    run.train_slice()  # no run.tick() call: the slice ticks
+    assert (3, 4, True) in wire.acks()
+    assert run.ticked_at == clock()
 
 
 def test_a_duplicate_is_rejected_and_acked_again_in_lockstep():

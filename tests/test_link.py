@@ -10,6 +10,7 @@ import pytest
 from fakes import FakeClock
 
 from dac_ros.link import (
+    AWAIT_NACKS,
     AWAIT_TIMEOUT,
     FREE_DONE_GRACE,
     LOCKSTEP_DONE_GRACE,
@@ -61,6 +62,12 @@ class Learner:
 
     def seqs(self, actor: str = "actor0") -> list[int]:
         return [s for a, s in self.trained if a == actor]
+
+    def wait(self, clock: FakeClock, seconds: float, period: float = 0.5) -> None:
+        """`seconds` pass with the learner's tick every `period` s (its repeated nacks go out)."""
+        for _ in range(round(seconds / period)):
+            clock.advance(period)
+            self.out += self.r.tick()
 
 
 class Sim:
@@ -317,9 +324,43 @@ def test_a_sim_without_the_seq_asked_for_re_sends_what_it_holds_and_the_rest_is_
     for seq in sim.wire:
         learner.deliver("actor0", seq)
     assert learner.trained == []  # within AWAIT_TIMEOUT: dropped, waiting for seq 0
-    clock.advance(AWAIT_TIMEOUT + 0.1)
+    learner.wait(clock, AWAIT_TIMEOUT + 0.5)
     learner.deliver("actor0", 500)
     assert learner.seqs() == [500] and learner.r.losses() == "500 transition(s) never arrived (actor0 seq 0..499)"
+
+
+def test_a_wait_for_a_re_send_does_not_run_out_on_a_learner_whose_tick_was_starved():
+    """The learner's tick (its repeated nacks) did not run for longer than AWAIT_TIMEOUT (a busy executor): the
+    sim has had one nack, so a later seq is still dropped, not accepted as a gap; once AWAIT_NACKS nacks went out
+    over AWAIT_TIMEOUT the wait may end. The re-send that comes meanwhile closes it with nothing lost."""
+    clock = FakeClock()
+    learner = Learner(clock, lockstep=False)
+    for seq in range(3):
+        learner.deliver("actor0", seq)
+    learner.deliver("actor0", 5)  # 3, 4 lost: a nack
+    assert learner.out[-1].nack and learner.out[-1].next_seq == 3
+    clock.advance(AWAIT_TIMEOUT + 5.0)  # no tick meanwhile
+    learner.deliver("actor0", 9)
+    assert learner.seqs() == [0, 1, 2] and learner.r.losses() == ""
+    assert "actor0" in learner.r.awaiting
+    learner.wait(clock, (AWAIT_NACKS - 1) * NACK_PERIOD)  # the tick again: the repeats go out
+    assert sum(a.nack for a in learner.out) == AWAIT_NACKS
+    for seq in range(3, 10):  # the re-send
+        learner.deliver("actor0", seq)
+    assert learner.seqs() == list(range(10)) and learner.r.losses() == ""
+
+
+def test_a_wait_runs_out_after_the_time_out_and_the_nacks():
+    clock = FakeClock()
+    learner = Learner(clock, lockstep=False)
+    learner.deliver("actor0", 0)
+    learner.deliver("actor0", 4)
+    learner.wait(clock, AWAIT_TIMEOUT - 0.5)  # nacks enough, time not yet
+    learner.deliver("actor0", 6)
+    assert learner.seqs() == [0]
+    learner.wait(clock, 1.0)
+    learner.deliver("actor0", 7)
+    assert learner.seqs() == [0, 7] and learner.r.losses() == "6 transition(s) never arrived (actor0 seq 1..6)"
 
 
 # ---- a fleet ----------------------------------------------------------------------------------------------
@@ -441,7 +482,7 @@ def test_run_end_grace_after_the_sims_done(lockstep):
     clock.advance(1.0)
     if not lockstep:
         assert learner.r.end(finished=False, tick=True) is None
-        clock.advance(AWAIT_TIMEOUT)  # nothing re-sent: the wait holds no longer
+        learner.wait(clock, AWAIT_TIMEOUT)  # nothing re-sent despite the nacks: the wait holds no longer
     else:
         clock.advance(grace)
     end = learner.r.end(finished=False, tick=True)

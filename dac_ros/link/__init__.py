@@ -20,6 +20,7 @@ the protocol in prose.
 
 from dac_ros.link.batcher import BATCH_SIZE, BATCH_WINDOW, Batcher, chunks
 from dac_ros.link.receiver import (
+    AWAIT_NACKS,
     AWAIT_TIMEOUT,
     DONE_GRACE,
     FREE_DONE_GRACE,
@@ -43,6 +44,7 @@ from dac_ros.link.sender import (
 )
 
 __all__ = [
+    "AWAIT_NACKS",
     "AWAIT_TIMEOUT",
     "BATCH_SIZE",
     "BATCH_WINDOW",

@@ -20,6 +20,9 @@ AWAIT_TIMEOUT = 10.0
 that keeps no log of its transitions, or no longer holds that seq, cannot re-send it)."""
 NACK_PERIOD = 1.0
 """Seconds between repeated nacks while waiting for a sim to re-send."""
+AWAIT_NACKS = 5
+"""Nacks sent (the first and the repeats) before a wait may run out at AWAIT_TIMEOUT: a learner too busy to
+repeat its nack each NACK_PERIOD (a starved timer) has not given the sim the chance the time-out means."""
 POSITION_EVERY = 100
 """Free-running: the learner's position goes to a pair's sim every this many of its transitions consumed (and
 every tick): it moves the sim's re-send window (sender.REPLAY_WINDOW) and lets it forget what is durable."""
@@ -85,6 +88,11 @@ class Wait:
     seq: int
     since: float
     last_nack: float
+    nacks: int = 1
+
+    def open(self, now: float) -> bool:
+        """Still waiting for the re-send: within AWAIT_TIMEOUT, or fewer than AWAIT_NACKS nacks sent yet."""
+        return now - self.since < AWAIT_TIMEOUT or self.nacks < AWAIT_NACKS
 
 
 @dataclass
@@ -168,13 +176,13 @@ class Receiver:
         if wait is not None:
             if seq < wait.seq:
                 return Receipt(DROP)  # sent before the sim saw the nack; it re-sends from wait.seq
-            if seq > wait.seq and now - wait.since < AWAIT_TIMEOUT:
+            if seq > wait.seq and wait.open(now):
                 return Receipt(DROP)
             del self.awaiting[a]
             if seq > wait.seq:
                 note = (
-                    f"{a!r} did not re-send seq {wait.seq} within {AWAIT_TIMEOUT:g} s (a sim without a log of its "
-                    f"transitions?); accepting seq {seq}"
+                    f"{a!r} did not re-send seq {wait.seq} within {now - wait.since:.1f} s and {wait.nacks} nacks "
+                    f"(a sim without a log of its transitions?); accepting seq {seq}"
                 )
         else:
             last = self.last_seq.get(a)
@@ -266,7 +274,7 @@ class Receiver:
         now, out = self.now(), []
         for a, wait in self.awaiting.items():
             if now - wait.last_nack >= NACK_PERIOD:
-                wait.last_nack = now
+                wait.last_nack, wait.nacks = now, wait.nacks + 1
                 out.append(self.ack(a, self.last_seq.get(a, 0), nack=True))
         if not self.lockstep and not done:
             out += [self.ack(a, seq) for a, seq in self.consumed.items() if a not in self.awaiting]
@@ -291,7 +299,7 @@ class Receiver:
         periodic call, which also stops a learner short of its finish LOCKSTEP_DONE_GRACE / FREE_DONE_GRACE s
         after the sims' done or the latest transition, whichever is later, and not while it waits for a re-send
         (a restarted learner sees a done sim's latched Status, then gets its log) that may still come: a wait
-        older than AWAIT_TIMEOUT, with nothing from that sim since, holds nothing up."""
+        no longer open (AWAIT_TIMEOUT and AWAIT_NACKS passed), with nothing from that sim since, holds nothing up."""
         now = self.now()
         if finished:
             if not self.lockstep:
@@ -301,7 +309,7 @@ class Receiver:
                     return None
             return End(True)
         grace = LOCKSTEP_DONE_GRACE if self.lockstep else FREE_DONE_GRACE
-        waiting = any(now - w.since <= AWAIT_TIMEOUT for w in self.awaiting.values())
+        waiting = any(w.open(now) for w in self.awaiting.values())
         if (
             tick
             and self.sims_done_at is not None

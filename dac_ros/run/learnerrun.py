@@ -42,6 +42,11 @@ from dac_ros.weights import PolicyWeights
 
 TRAIN_SLICE = 0.02
 """Free-running: seconds of updates per timer callback before incoming messages are served again."""
+TICK_PERIOD = 0.5
+"""Seconds between the learner's ticks (nacks again, positions, the run-end rules): its node's timer, and
+free-running also `train_slice` once that much time has passed. rclpy's events executor can leave a 0.5 s timer
+unserved for seconds while a 1 ms timer (train_slice) and a stream of messages keep it busy (2.4 s measured with
+0.5 ms per message at 100 Hz); a nack repeated that late let a re-send wait run out (docs/ros.md)."""
 DEMONSTRATIONS = "/dac/demonstrations"
 """The demonstration stream's topic (dac_ros.ros.topics.DEMONSTRATIONS), named in the learner's lines."""
 DEMOS_DONE_STATE = "done"
@@ -167,7 +172,7 @@ class LearnerRun:
         self.batch_senders = (0, -1.0)  # (publishers of batches, when counted): free-running, see takes_singles
         self.training = not lockstep  # free-running: the timer of train_slice is armed
         self.closed = False
-        self.started = self.waiting_logged = now()
+        self.started = self.waiting_logged = self.ticked_at = now()
         resumed = session.resume()
         position = None  # no checkpoint: every actor starts at seq 0 (its sim keeps its log and re-sends)
         if resumed is not None:
@@ -431,6 +436,8 @@ class LearnerRun:
         deadline = self.now() + TRAIN_SLICE
         while self.now() < deadline and self.session.update_budget(ratio) > 0:
             self.report(self.session.update(1))
+        if self.now() - self.ticked_at >= TICK_PERIOD:
+            self.tick()  # the node's timer may be starved meanwhile (TICK_PERIOD)
         if self.session.finished:
             self.check_done()
         if self.state != "done" and self.training and self.session.update_budget(ratio) <= 0:
@@ -438,8 +445,9 @@ class LearnerRun:
             self.wire.train(False)
 
     def tick(self) -> None:
-        """Every 0.5 s: report a wait for demonstrations; nacks again and (free-running) the position; the
-        run-end rules."""
+        """Every TICK_PERIOD s: report a wait for demonstrations; nacks again and (free-running) the position;
+        the run-end rules."""
+        self.ticked_at = self.now()
         if not self.ready and self.fit is None and self.collector is not None:
             self.session.receiving_demonstrations(len(self.collector.transitions), DEMONSTRATIONS)
             if self.now() - self.waiting_logged > WAITING_EVERY:

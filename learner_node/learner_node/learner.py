@@ -38,7 +38,7 @@ from dac_ros.ros.convert import BatchColumns, ack_msg, msg_to_evaluation, msg_to
 from dac_ros.ros.node_main import DacNode
 from dac_ros.ros.node_main import main as node_main
 from dac_ros.run.hooks import RunHooks
-from dac_ros.run.learnerrun import LearnerRun, learner_session
+from dac_ros.run.learnerrun import TICK_PERIOD, LearnerRun, learner_session
 from dac_ros.weights import PolicyWeights as WeightsData
 
 if TYPE_CHECKING:
@@ -120,7 +120,7 @@ class LearnerNode(DacNode):
         self.create_subscription(EvaluationResult, topics.EVALUATIONS, self.on_evaluation, topics.RESULTS_QOS)
         self.create_subscription(Status, topics.STATUS, self.on_status, topics.STATUS_SUB_QOS)
         self.train_timer = self.create_timer(0.001, self.run.train_slice) if not lockstep else None
-        self.create_timer(0.5, self.run.tick)
+        self.create_timer(TICK_PERIOD, self.run.tick)
         self.run.start()
 
     # ---- Status ---------------------------------------------------------------------------------------
