@@ -45,8 +45,9 @@ TRAIN_SLICE = 0.02
 TICK_PERIOD = 0.5
 """Seconds between the learner's ticks (nacks again, positions, the run-end rules): its node's timer, and
 free-running also `train_slice` once that much time has passed. rclpy's events executor can leave a 0.5 s timer
-unserved for seconds while a 1 ms timer (train_slice) and a stream of messages keep it busy (2.4 s measured with
-0.5 ms per message at 100 Hz); a nack repeated that late let a re-send wait run out (docs/ros.md)."""
+unserved for seconds while a 1 ms timer (train_slice) and a stream of messages keep it busy (2.5 s measured with
+0.5 ms per message at 100 Hz: benchmarks/diagnostics/diagnose_executor_tick.py); a nack repeated that late let
+a re-send wait run out (docs/ros.md)."""
 DEMONSTRATIONS = "/dac/demonstrations"
 """The demonstration stream's topic (dac_ros.ros.topics.DEMONSTRATIONS), named in the learner's lines."""
 DEMOS_DONE_STATE = "done"
