@@ -286,6 +286,30 @@ def test_free_running_learner_restarted_from_a_checkpoint_gets_the_rest():
     assert second.rejected.count("duplicate") == 0
 
 
+def test_free_running_learner_restarted_while_its_sim_re_sends_gets_the_re_send_from_its_own_position():
+    """Seen in CI: the learner nacked seq 1022, the sim began re-sending from it (taking no new step), the learner
+    was killed and its successor resumed from its checkpoint at 800. The sim kept its re-send queue from 1022,
+    whose burst never goes 200 past the new learner's 800: nothing more went out, and the run hung. A new
+    learner's first position restarts a re-send in progress from the seq that learner needs."""
+    clock = FakeClock()
+    first, sim = Learner(clock, lockstep=False, interval=800), Sim(clock, lockstep=False)
+    pump(first, [sim], 1000, clock=clock)
+    for _ in range(300):  # on to seq 1299; seqs 1022.. lost on the way
+        sim.step()
+    sim.wire.clear()
+    out = sim.s.on_ack(1, 1022, 799, -1, True, False, stepping=True)  # the first learner's nack
+    assert sim.s.replaying and out.note
+    sim.tick()  # the first burst (the first learner is killed before it arrives)
+    sim.wire.clear()
+    second = Learner(clock, lockstep=False, resumed={"actor0": 799}, incarnation=2)
+    second.out += second.r.tick()  # its first position: seq 800 next
+    for a in second.out:
+        sim.ack(a, 2)
+    second.out.clear()
+    pump(second, [sim], 1300 - 800, clock=clock, until=1300)
+    assert second.seqs() == list(range(800, 1300)) and second.r.losses() == ""
+
+
 @pytest.mark.parametrize("checkpoint", [True, False])
 def test_sim_restarted_behind_the_learner_steps_on_without_re_publishing(checkpoint):
     """Lockstep. With its checkpoint the sim resumes behind the learner and re-sends its oldest logged

@@ -144,11 +144,13 @@ class Sender(Generic[P, E]):
             and not self.replaying
             and now - max(self.learner_next_since, self.done_at) > TAIL_STALL
         )
-        # a nack; free-running also a new learner's first position when this sim sends nothing it could nack
+        # a nack; free-running also a new learner's first position when this sim sends nothing it could nack, or
+        # re-sends for the learner before it (that re-send starts at the old learner's seq, above what this one
+        # needs, and its bursts never go REPLAY_WINDOW past this one's position: it would never send again)
         if (
             behind
             and not self.learner_done
-            and (nack or (new and not self.lockstep and not self.replaying and not stepping))
+            and (nack or (new and not self.lockstep and (self.replaying or not stepping)))
         ):
             out.note = (
                 f"the learner asks for seq {learner_next} on; re-sending {self.head - learner_next} "
