@@ -114,13 +114,23 @@ def main(args: list[str] | None = None) -> int:
             return response
 
     ros_environment()
-    rclpy.init(args=sys.argv if args is None else args)
+    # this process's own SIGINT/SIGTERM handling: rclpy's shuts the context down under the executor, which
+    # then raised RCLError ("the given context is not valid") while building its wait set: exit code 1
+    # on a requested stop (seen in a test of `dac-launch robot:=`)
+    from rclpy.signals import SignalHandlerOptions
+
+    stop: list[int] = []
+    previous = {s: signal.signal(s, lambda n, _f: stop.append(n)) for s in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     node = StandinRobot()
     try:
-        rclpy.spin(node)
+        while rclpy.ok() and not stop:
+            rclpy.spin_once(node, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
         print(
             f"[INFO] stand-in robot: {node.steps} steps, {node.resets} resets, {node.bad_commands} bad commands",
             flush=True,
