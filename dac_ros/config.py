@@ -106,12 +106,12 @@ def _device(name: str) -> None:
 
 
 def _linear_backend(name: str) -> None:
-    if name == "onednn":  # (torch imported only then)
+    if name.startswith("onednn"):  # (torch imported only then)
         from dac_ros.algos.common import onednn
 
         if not onednn.onednn_available():
             raise ValueError(
-                "'onednn' needs oneDNN, which this torch lacks (torch.backends.mkldnn.is_available() is False); "
+                f"{name!r} needs oneDNN, which this torch lacks (torch.backends.mkldnn.is_available() is False); "
                 "use 'aten'"
             )
 
@@ -169,16 +169,16 @@ class AlgoConfig:
     cuda_graphs: bool = True
     """compile=true on a CUDA device: the compiled update replayed as CUDA graphs (torch.compile mode
     "reduce-overhead", dac_ros/algos/common/compiled.py); no effect on the CPU."""
-    linear_backend: str = chosen("aten", ("aten", "onednn"), check=_linear_backend)
+    linear_backend: str = chosen("aten", ("aten", "onednn", "onednn_wide"), check=_linear_backend)
     """The networks' linear layers (nn.Linear and the ensembles' EnsembleLinear) on torch's default GEMM (aten), or
-    forward and backward in oneDNN (onednn: faster on AVX-512 EPYC CPUs; dac_ros/algos/common/onednn.py). onednn:
-    CPU, float32 only (not with bf16)."""
+    forward and backward in oneDNN (onednn: faster on AVX-512 EPYC CPUs at 1 thread; dac_ros/algos/common/onednn.py),
+    or only the layers at least 256 wide on both sides in oneDNN (onednn_wide). CPU, float32 only (not with bf16)."""
 
     def __post_init__(self) -> None:
         validate(self)
-        if self.linear_backend == "onednn" and self.precision != "fp32":
+        if self.linear_backend != "aten" and self.precision != "fp32":
             raise ValueError(
-                f"{type(self).__name__}.linear_backend='onednn' runs float32 GEMMs only, not with "
+                f"{type(self).__name__}.linear_backend={self.linear_backend!r} runs float32 GEMMs only, not with "
                 f"precision={self.precision!r}; set linear_backend='aten' or precision='fp32'"
             )
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
@@ -152,6 +153,27 @@ def test_qensemble_with_onednn_keeps_its_parameters_and_matches_aten(n):
     assert torch.equal(q(obs, act), ref)  # aten: the same kernels as before, bit for bit
 
 
+def test_onednn_wide_puts_only_the_layers_at_least_256_wide_in_onednn():
+    wide, narrow = QEnsemble(11, 3, (256, 256), n=2), QEnsemble(11, 3, (32, 32), n=2)
+    set_linear_backend(wide, "onednn_wide")
+    set_linear_backend(narrow, "onednn_wide")
+    assert [type(m) for m in wide.layers] == [EnsembleLinear, OneDNNEnsembleLinear, EnsembleLinear]
+    assert all(type(m) is EnsembleLinear for m in narrow.layers)  # nothing 256 wide: all aten
+    policy = TanhGaussianPolicy(11, 3, (256, 256), -np.ones(3), np.ones(3))
+    set_linear_backend(policy, "onednn_wide")
+    kinds = {type(m) for m in policy.modules() if isinstance(m, nn.Linear)}
+    assert kinds == {nn.Linear, OneDNNLinear}
+    assert all(
+        (type(m) is OneDNNLinear) == (min(m.in_features, m.out_features) >= 256)
+        for m in policy.modules()
+        if isinstance(m, nn.Linear)
+    )
+    cfg = config_for("sac", TASK, {"linear_backend": "onednn_wide"})
+    assert cfg.linear_backend == "onednn_wide"
+    with pytest.raises(ValueError, match=r"linear_backend='onednn_wide' runs float32 GEMMs only"):
+        config_for("sac", TASK, {"linear_backend": "onednn_wide", "precision": "bf16"})
+
+
 @pytest.mark.parametrize("name", ["sac", "dac"])
 def test_onednn_update_runs_the_operator_repeats_itself_and_stays_close_to_aten(name):
     a = trained(name, 5, linear_backend="onednn")
@@ -192,7 +214,7 @@ def test_compiled_onednn_update_is_one_graph_with_the_operator_and_equals_eager(
 
 
 def test_bad_values_are_refused_naming_the_field(monkeypatch):
-    with pytest.raises(ValueError, match=r"SACConfig\.linear_backend: 'mkl' is not one of aten, onednn"):
+    with pytest.raises(ValueError, match=r"SACConfig\.linear_backend: 'mkl' is not one of aten, onednn, onednn_wide"):
         config_for("sac", TASK, {"linear_backend": "mkl"})
     with pytest.raises(ValueError, match=r"linear_backend='onednn' runs float32 GEMMs only.*precision='bf16'"):
         config_for("sac", TASK, {"linear_backend": "onednn", "precision": "bf16"})

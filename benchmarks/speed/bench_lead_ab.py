@@ -24,8 +24,11 @@ Leads (`--lead`):
   networks forward and backward in oneDNN, an opaque operator in the graph, one call per ensemble member:
   dac_ros/algos/common/onednn.py), compiled as shipped otherwise; float32 both. Not bit-identical to A (other
   GEMM kernels): "identical" then says no;
-- onednn_wide: onednn for the 256-wide (hidden-to-hidden) layers only, the narrow input and output layers on aten
-  (`set_linear_backend(..., min_width=256)` while B compiles: a scoped patch in this benchmark, `wide_only`).
+- onednn_wide: B is built with `AlgoConfig.linear_backend="onednn_wide"`: oneDNN for the layers at least 256 wide
+  on both sides (hidden-to-hidden) only, the narrow input and output layers on aten.
+- skip_guards: B compiled with dynamo's guards dropped (`guard_filter_fn=torch.compiler.skip_all_guards_unsafe`,
+  a torch.compile option): the graph entry without guard evaluation, the graph-entry part of the profile. Unsafe
+  in general (a changed input would not recompile); measured here only, never in the library.
 With max_autotune inductor prints each autotuned GEMM's choices and timings ("AUTOTUNE ...") to stderr.
 
 Usage: .venv/bin/python benchmarks/speed/bench_lead_ab.py [--algos sac,dac,ddpgfd] [--lead cpp_wrapper]
@@ -56,9 +59,10 @@ LEADS: dict[str, dict] = {
     "cpp_gemm_mm": {**CPP_GEMM, "fx_graph_cache": False},
     "onednn": {},
     "onednn_wide": {},
+    "skip_guards": {"guard_filter_fn": "skip_all_guards_unsafe"},
 }
 """compiled.COMPILE_OPTIONS of each lead's instance B."""
-CONFIGS: dict[str, dict] = {"onednn": {"linear_backend": "onednn"}, "onednn_wide": {"linear_backend": "onednn"}}
+CONFIGS: dict[str, dict] = {"onednn": {"linear_backend": "onednn"}, "onednn_wide": {"linear_backend": "onednn_wide"}}
 """AlgoConfig overrides of a lead's instance B (none: A's config)."""
 
 
@@ -85,21 +89,7 @@ def any_weight_cpp_gemm():
         mm.use_cpp_gemm_template = original
 
 
-@contextlib.contextmanager
-def wide_only():
-    """While B compiles (its first update applies AlgoConfig.linear_backend), `onednn.set_linear_backend` turns
-    only the layers with at least 256 input and output features to oneDNN (min_width=256)."""
-    from dac_ros.algos.common import onednn
-
-    original = onednn.set_linear_backend
-    onednn.set_linear_backend = lambda module, backend: original(module, backend, min_width=256)
-    try:
-        yield
-    finally:
-        onednn.set_linear_backend = original
-
-
-PATCHES = {"cpp_gemm_mm": any_weight_cpp_gemm, "onednn_wide": wide_only}
+PATCHES = {"cpp_gemm_mm": any_weight_cpp_gemm}
 """A context each lead's instance B is compiled in (none: contextlib.nullcontext)."""
 
 
@@ -111,8 +101,12 @@ def build(name: str, options: dict, patch=contextlib.nullcontext, overrides: dic
     from dac_ros.algos.common import compiled
 
     algo = filled_algorithm(name, "Hopper-v5", compile=True, **(overrides or {}))
+    import torch
+
     compiled.COMPILE_OPTIONS.clear()
     compiled.COMPILE_OPTIONS.update(options)
+    if isinstance(options.get("guard_filter_fn"), str):  # torch.compiler's helper of that name
+        compiled.COMPILE_OPTIONS["guard_filter_fn"] = getattr(torch.compiler, options["guard_filter_fn"])
     try:
         t = time.perf_counter()
         with patch():

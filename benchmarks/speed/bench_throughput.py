@@ -210,6 +210,11 @@ def main() -> None:
     p.add_argument(
         "--onednn", action="store_true", help="also each off-policy algorithm compiled with linear_backend=onednn"
     )
+    p.add_argument(
+        "--onednn-wide",
+        action="store_true",
+        help="also each off-policy algorithm compiled with linear_backend=onednn_wide (the 256-wide layers only)",
+    )
     p.add_argument("--ensemble", default="1,4,5,8", help="ensemble sizes E of sac and dac ('' skips them)")
     p.add_argument("--sbx-worker", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args()
@@ -229,12 +234,13 @@ def main() -> None:
     if compile_available():
         print(f"torch.compile unavailable ({compile_available()}): eager only")
     bf16 = not a.no_bf16 and native_bf16(torch.device("cpu"))
+    backends = [b for b, on in (("onednn", a.onednn), ("onednn_wide", a.onednn_wide)) if on]
     keys = [
         "sb3_sac",
         "sbx_sac",
         *(f"{n}/{m}" for n in names for m in modes[n]),
         *(["sac/bf16", "sac/bf16+compiled"] if bf16 else []),
-        *(f"{n}/onednn+compiled" for n in names if a.onednn and "compiled" in modes[n]),
+        *(f"{n}/{b}+compiled" for b in backends for n in names if "compiled" in modes[n]),
     ]
     runs: dict[str, list[dict]] = {k: [] for k in keys}
     for _ in range(a.repeats):  # interleaved, so drifting machine load hits every contender alike
@@ -243,8 +249,9 @@ def main() -> None:
         for n in names:
             for m in modes[n]:
                 runs[f"{n}/{m}"].append(ours(n, a.task, a.updates, compile=m == "compiled"))
-            if f"{n}/onednn+compiled" in runs:
-                runs[f"{n}/onednn+compiled"].append(ours(n, a.task, a.updates, compile=True, linear_backend="onednn"))
+            for b in backends:
+                if f"{n}/{b}+compiled" in runs:
+                    runs[f"{n}/{b}+compiled"].append(ours(n, a.task, a.updates, compile=True, linear_backend=b))
         if bf16:  # updates/s only (the trainer's env steps/s would add nothing new)
             for k, c in (("sac/bf16", False), ("sac/bf16+compiled", True)):
                 r = update_rate("sac", a.task, a.updates, compile=c, precision="bf16")
@@ -309,8 +316,9 @@ def main() -> None:
         best = max(by_mode, key=lambda m: by_mode[m].get("updates_per_s", by_mode[m]["env_steps_per_s"]))
         out[n] = {**by_mode[best], "mode": best, "modes": by_mode}
     for n in names:  # float32 with oneDNN's GEMMs (AlgoConfig.linear_backend), beside the modes, not the headline
-        if f"{n}/onednn+compiled" in rows:
-            out[n]["onednn+compiled"] = rows[f"{n}/onednn+compiled"]
+        for b in backends:
+            if f"{n}/{b}+compiled" in rows:
+                out[n][f"{b}+compiled"] = rows[f"{n}/{b}+compiled"]
     if bf16:
         out["sac"]["bf16"] = {"eager": rows["sac/bf16"], "compiled": rows["sac/bf16+compiled"]}
     if a.ensemble:  # per-seed updates/s of E seeds as one model (benchmarks/speed/bench_ensemble.py)

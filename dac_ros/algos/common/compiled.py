@@ -21,7 +21,8 @@ layers in bfloat16 (`AlgoConfig.precision`). The update's equations stay in the 
 - linear_backend "onednn": every nn.Linear of the networks becomes a `onednn.OneDNNLinear` and every
   EnsembleLinear (QEnsemble's twin critics, seed ensembles) a `onednn.OneDNNEnsembleLinear` (forward and both
   backward GEMMs one oneDNN call each per member, an opaque operator in the graph), from the first update (or
-  warm_up) on. CPU and float32 only.
+  warm_up) on. CPU and float32 only. linear_backend "onednn_wide": only the layers at least 256 wide on both
+  sides (hidden-to-hidden) so; the thin input and output layers stay aten.
 """
 
 from __future__ import annotations

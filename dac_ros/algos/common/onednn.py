@@ -49,8 +49,13 @@ from torch import _C, nn
 
 from dac_ros.algos.common.networks import EnsembleLinear
 
-LINEAR_BACKENDS = ("aten", "onednn")
-"""The values of AlgoConfig.linear_backend: torch's default linear (aten) or this module's operator (onednn)."""
+LINEAR_BACKENDS = ("aten", "onednn", "onednn_wide")
+"""The values of AlgoConfig.linear_backend: torch's default linear (aten), this module's operator for every
+layer (onednn), or for the layers with at least WIDE input and output features only (onednn_wide: the
+hidden-to-hidden layers of the 256-wide networks; the thin input and output layers, where oneDNN's call costs
+1.3-3.7x MKL's at 2 threads, stay aten)."""
+WIDE = 256
+"""onednn_wide: the narrower side a layer needs to run in oneDNN (the width the GEMM timings were measured at)."""
 
 
 @functools.cache
@@ -62,16 +67,16 @@ def onednn_available() -> bool:
 def check_linear_backend(backend: str, device: torch.device | None = None) -> None:
     """ValueError naming AlgoConfig.linear_backend where `backend` cannot run: onednn without oneDNN in this
     torch, or (a device given) on a device other than the CPU."""
-    if backend != "onednn":
+    if not backend.startswith("onednn"):
         return
     if not onednn_available():
         raise ValueError(
-            "AlgoConfig.linear_backend='onednn' needs oneDNN, which this torch lacks "
+            f"AlgoConfig.linear_backend={backend!r} needs oneDNN, which this torch lacks "
             "(torch.backends.mkldnn.is_available() is False); use linear_backend='aten'"
         )
     if device is not None and device.type != "cpu":
         raise ValueError(
-            f"AlgoConfig.linear_backend='onednn' runs on the CPU only, not on {device}; use linear_backend='aten'"
+            f"AlgoConfig.linear_backend={backend!r} runs on the CPU only, not on {device}; use linear_backend='aten'"
         )
 
 
@@ -184,9 +189,11 @@ def set_linear_backend(module: nn.Module, backend: str, min_width: int = 0) -> N
     and each EnsembleLinear (the twin Q networks of QEnsemble, every layer of a seed ensemble, `stack_seeds`) into a
     `OneDNNEnsembleLinear`, in place (the same parameter tensors, state_dict keys and values); "aten" turns
     them back. `min_width`: a layer with fewer input or output features than this stays (or turns back to) aten
-    (min_width=256: the hidden-to-hidden layers alone in oneDNN)."""
+    (min_width=256: the hidden-to-hidden layers alone in oneDNN); "onednn_wide" is "onednn" with min_width WIDE."""
     if backend not in LINEAR_BACKENDS:
         raise ValueError(f"linear_backend {backend!r} is not one of {', '.join(LINEAR_BACKENDS)}")
+    if backend == "onednn_wide":
+        backend, min_width = "onednn", max(min_width, WIDE)
     for m in module.modules():
         if isinstance(m, nn.Linear) and type(m) in (nn.Linear, OneDNNLinear):
             wide = min(m.in_features, m.out_features) >= min_width
