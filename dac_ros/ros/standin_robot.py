@@ -30,7 +30,7 @@ def main(args: list[str] | None = None) -> int:
     import gymnasium as gym
     import mujoco
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
@@ -123,9 +123,11 @@ def main(args: list[str] | None = None) -> int:
     previous = {s: signal.signal(s, lambda n, _f: stop.append(n)) for s in (signal.SIGINT, signal.SIGTERM)}
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     node = StandinRobot()
+    executor = SingleThreadedExecutor()  # one executor for the run (rclpy.spin_once adds and removes the node per call)
+    executor.add_node(node)
     try:
         while rclpy.ok() and not stop:
-            rclpy.spin_once(node, timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -135,6 +137,8 @@ def main(args: list[str] | None = None) -> int:
             f"[INFO] stand-in robot: {node.steps} steps, {node.resets} resets, {node.bad_commands} bad commands",
             flush=True,
         )  # the context may be shut down (SIGINT): not through rosout
+        executor.remove_node(node)
+        executor.shutdown(timeout_sec=5.0)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
