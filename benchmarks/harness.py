@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 """The repository root."""
 if str(ROOT) not in sys.path:
     sys.path.insert(1, str(ROOT))
+import dac_ros  # noqa: E402, F401 - DAC_MKL_DISPATCH acts here (dac_ros/mkl.py), before any benchmark's first GEMM
 
 EXTENSIONS = (
     "sse4_2",
@@ -49,8 +50,10 @@ EXTENSIONS = (
 
 
 def machine() -> dict:
-    """CPU model, its vector/matrix extensions, the load average and the commit the figures come from."""
+    """CPU model, its vector/matrix extensions, the load average, MKL's kernel choice (DAC_MKL_DISPATCH) and the
+    commit the figures come from."""
     from dac_ros.machine import cpu_flags, cpu_model
+    from dac_ros.mkl import mode
 
     flags = cpu_flags()
     return {
@@ -59,6 +62,7 @@ def machine() -> dict:
         "extensions": [e for e in EXTENSIONS if e in flags],
         "loadavg": [round(x, 2) for x in os.getloadavg()],
         "torch": torch.__version__,
+        "mkl_dispatch": mode(),
         **commit(),
     }
 

@@ -32,14 +32,42 @@ def cpu_model() -> str:
         return "unknown"
 
 
+def cpu_vendor() -> str:
+    """The CPU's vendor_id from /proc/cpuinfo (GenuineIntel, AuthenticAMD; "unknown" where that file does not exist)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("vendor_id")), "unknown")
+    except OSError:
+        return "unknown"
+
+
+def mkl_hint(precision: str = "fp32") -> str | None:
+    """A start-up line where MKL as shipped leaves this CPU's AVX-512 unused for float32 GEMMs: an AMD CPU with
+    avx512f, DAC_MKL_DISPATCH unset (dac_ros/mkl.py). None elsewhere."""
+    from dac_ros.mkl import ENV, mode
+
+    if precision != "fp32" or mode() != "vendor" or os.environ.get(ENV) or cpu_vendor() != "AuthenticAMD":
+        return None
+    if "avx512f" not in cpu_flags():
+        return None
+    return (
+        f"note: MKL runs its AVX2 kernels on this AMD CPU, not its AVX-512 ones; {ENV}=isa runs the float32 "
+        "update about 2x faster here (other kernels: results agree to rounding, not bit for bit; dac_ros/mkl.py)"
+    )
+
+
 def machine_record() -> dict[str, Any]:
-    """What a result depends on of the machine it was computed on: CPU model, extensions, cores, torch."""
+    """What a result depends on of the machine it was computed on: CPU model, extensions, cores, torch, and
+    MKL's kernel choice (dac_ros/mkl.py)."""
+    from dac_ros.mkl import mode
+
     flags = cpu_flags()
     return {
         "cpu": cpu_model(),
         "isa": [f for f in ISA_FLAGS if f in flags],
         "cores": os.cpu_count(),
         "torch": torch.__version__,
+        "mkl_dispatch": mode(),  # DAC_MKL_DISPATCH (dac_ros/mkl.py): which of MKL's float32 kernels ran
     }
 
 

@@ -365,7 +365,7 @@ def main() -> int:
     m = machine()
     print(
         f"CPU {m['cpu']} | {' '.join(m['extensions'])} | {m['cores']} cores | torch {m['torch']} | threads "
-        f"{a.threads} | load {m['loadavg']}",
+        f"{a.threads} | MKL {m['mkl_dispatch']} | load {m['loadavg']}",
         flush=True,
     )
     result: dict = {"machine": m, "threads": a.threads, "updates": a.updates}

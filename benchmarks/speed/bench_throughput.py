@@ -12,6 +12,9 @@ Usage:
     .venv/bin/python benchmarks/speed/bench_throughput.py [--task Hopper-v5] [--threads 2] [--updates 300]
 Stable-Baselines3 is installed into the venv for this benchmark only (pinned below) when missing; SBX runs
 in a subprocess of build/sbx-venv that prints one JSON line (`--sbx-worker`), pinned to --threads CPUs.
+`--mkl-isa` adds SB3's SAC and each off-policy algorithm compiled (and with every backend asked for) under
+`DAC_MKL_DISPATCH=isa` (MKL's kernels by instruction set, dac_ros/mkl.py), measured in a subprocess of the same
+venv (`--isa-worker`) each repeat, interleaved with the rest; every other row runs MKL as shipped.
 Last line: one JSON object with the figures (keys sb3_sac, sbx_sac, sac, dac, ddpgfd, ensemble).
 """
 
@@ -152,6 +155,30 @@ def sbx_sac(task: str, updates: int, threads: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def isa_rows(task: str, updates: int, threads: int, names: list[str], backends: list[str]) -> dict:
+    """SB3's SAC and `names` compiled (aten and `backends`) under DAC_MKL_DISPATCH=isa, in a subprocess of this
+    venv (the variable acts at the process's first GEMM, so it cannot be switched on within this one)."""
+    cmd = [sys.executable, __file__, "--isa-worker", "--task", task, "--updates", str(updates)]
+    cmd += ["--threads", str(threads), "--baselines", ",".join(names), "--isa-backends", ",".join(backends)]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env={**os.environ, "DAC_MKL_DISPATCH": "isa"})
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def isa_worker(task: str, updates: int, threads: int, names: list[str], backends: list[str]) -> None:
+    """Runs under DAC_MKL_DISPATCH=isa: one JSON line of rows, keyed as main's table keys them."""
+    import dac_ros.mkl
+
+    torch.set_num_threads(threads)
+    if dac_ros.mkl.mode() != "isa":
+        raise SystemExit(f"--isa-worker: MKL dispatch is {dac_ros.mkl.mode()!r}, not isa")
+    rows = {"sb3_sac/mkl_isa": sb3_sac(task, updates)}
+    for n in names:
+        rows[f"{n}/mkl_isa+compiled"] = ours(n, task, updates, compile=True)
+        for b in backends:
+            rows[f"{n}/mkl_isa+{b}+compiled"] = ours(n, task, updates, compile=True, linear_backend=b)
+    print(json.dumps(rows))
+
+
 def sbx_worker(task: str, updates: int, threads: int) -> None:
     """Runs inside build/sbx-venv: SBX SAC with SB3's settings, one JSON line (flops: SB3's, filled in by main)."""
     os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:threads]))  # XLA's threads on --threads CPUs
@@ -215,11 +242,21 @@ def main() -> None:
         action="store_true",
         help="also each off-policy algorithm compiled with linear_backend=onednn_wide (the 256-wide layers only)",
     )
+    p.add_argument(
+        "--mkl-isa",
+        action="store_true",
+        help="also SB3's SAC and each off-policy algorithm compiled under DAC_MKL_DISPATCH=isa (a subprocess)",
+    )
     p.add_argument("--ensemble", default="1,4,5,8", help="ensemble sizes E of sac and dac ('' skips them)")
     p.add_argument("--sbx-worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--isa-worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--isa-backends", default="", help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.sbx_worker:
         return sbx_worker(a.task, a.updates, a.threads)
+    if a.isa_worker:
+        names = [n for n in a.baselines.split(",") if n in OFF_POLICY]
+        return isa_worker(a.task, a.updates, a.threads, names, [b for b in a.isa_backends.split(",") if b])
     torch.set_num_threads(a.threads)
     from dac_ros.algos.common.compiled import compile_available
     from dac_ros.machine import native_bf16
@@ -227,7 +264,8 @@ def main() -> None:
     info = machine()
     print(
         f"machine: {info['cpu']}, {info['cores']} cores, extensions {' '.join(info['extensions'])}; "
-        f"torch {info['torch']}; load average at start {info['loadavg']}"
+        f"torch {info['torch']}; MKL dispatch {info['mkl_dispatch']} (the mkl_isa rows: isa); "
+        f"load average at start {info['loadavg']}"
     )
     names = ["sac", "dac", *(n for n in a.baselines.split(",") if n)]
     modes = {n: ["eager", "compiled"] if n in OFF_POLICY and not compile_available() else ["eager"] for n in names}
@@ -242,6 +280,10 @@ def main() -> None:
         *(["sac/bf16", "sac/bf16+compiled"] if bf16 else []),
         *(f"{n}/{b}+compiled" for b in backends for n in names if "compiled" in modes[n]),
     ]
+    isa_names = [n for n in names if n in OFF_POLICY and "compiled" in modes[n]] if a.mkl_isa else []
+    if a.mkl_isa:
+        keys += ["sb3_sac/mkl_isa", *(f"{n}/mkl_isa+compiled" for n in isa_names)]
+        keys += [f"{n}/mkl_isa+{b}+compiled" for b in backends for n in isa_names]
     runs: dict[str, list[dict]] = {k: [] for k in keys}
     for _ in range(a.repeats):  # interleaved, so drifting machine load hits every contender alike
         runs["sb3_sac"].append(sb3_sac(a.task, a.updates))
@@ -252,6 +294,9 @@ def main() -> None:
             for b in backends:
                 if f"{n}/{b}+compiled" in runs:
                     runs[f"{n}/{b}+compiled"].append(ours(n, a.task, a.updates, compile=True, linear_backend=b))
+        if a.mkl_isa:
+            for k, row in isa_rows(a.task, a.updates, a.threads, isa_names, backends).items():
+                runs[k].append(row)
         if bf16:  # updates/s only (the trainer's env steps/s would add nothing new)
             for k, c in (("sac/bf16", False), ("sac/bf16+compiled", True)):
                 r = update_rate("sac", a.task, a.updates, compile=c, precision="bf16")
@@ -276,7 +321,7 @@ def main() -> None:
         f"load average at end {info['loadavg_end']}"
     )
     print(
-        f"{'':24s} {'updates/s':>10s} {'x SB3':>7s} {'x SBX':>7s} {'env steps/s':>12s} {'x SB3':>7s} "
+        f"{'':36s} {'updates/s':>10s} {'x SB3':>7s} {'x SBX':>7s} {'env steps/s':>12s} {'x SB3':>7s} "
         f"{'GFLOP/upd':>10s} {'roofline':>9s}"
     )
     rows = {}
@@ -299,13 +344,13 @@ def main() -> None:
             steps = "-" if row["env_steps_per_s"] is None else f"{row['env_steps_per_s']:.1f}"
             steps_ratio = "-" if row["env_steps_per_s"] is None else f"{row['env_steps_ratio_vs_sb3']:.2f}"
             print(
-                f"{k:24s} {m['updates_per_s']:10.1f} {row['updates_ratio_vs_sb3']:7.2f} "
+                f"{k:36s} {m['updates_per_s']:10.1f} {row['updates_ratio_vs_sb3']:7.2f} "
                 f"{row['updates_ratio_vs_sbx']:7.2f} {steps:>12s} {steps_ratio:>7s} "
                 f"{m['flops_per_update'] / 1e9:10.3f} {frac:9.1%}"
             )
         else:  # on-policy: one update per rollout, so only env steps/s compare
             print(
-                f"{k:24s} {'-':>10s} {'-':>7s} {'-':>7s} {m['env_steps_per_s']:12.1f} "
+                f"{k:36s} {'-':>10s} {'-':>7s} {'-':>7s} {m['env_steps_per_s']:12.1f} "
                 f"{row['env_steps_ratio_vs_sb3']:7.2f} {'-':>10s} {'-':>9s}"
             )
         rows[k] = row
@@ -319,6 +364,12 @@ def main() -> None:
         for b in backends:
             if f"{n}/{b}+compiled" in rows:
                 out[n][f"{b}+compiled"] = rows[f"{n}/{b}+compiled"]
+    if a.mkl_isa:  # under DAC_MKL_DISPATCH=isa, beside the modes, not the headline
+        out["sb3_sac"]["mkl_isa"] = rows["sb3_sac/mkl_isa"]
+        for n in isa_names:
+            out[n]["mkl_isa+compiled"] = rows[f"{n}/mkl_isa+compiled"]
+            for b in backends:
+                out[n][f"mkl_isa+{b}+compiled"] = rows[f"{n}/mkl_isa+{b}+compiled"]
     if bf16:
         out["sac"]["bf16"] = {"eager": rows["sac/bf16"], "compiled": rows["sac/bf16+compiled"]}
     if a.ensemble:  # per-seed updates/s of E seeds as one model (benchmarks/speed/bench_ensemble.py)

@@ -34,11 +34,13 @@ CSV_FIELDS = [
 
 def machine_label() -> str:
     """The machine a result was computed on, for its row: 'CPU model | extensions | N cores' (machine.machine_record),
-    with the CUDA device where one is used."""
+    with ' | MKL isa' under DAC_MKL_DISPATCH=isa and the CUDA device where one is used."""
     from dac_ros.machine import machine_record
 
     m = machine_record()
     label = f"{m['cpu']} | {' '.join(m['isa']) or 'no listed extensions'} | {m['cores']} cores"
+    if m["mkl_dispatch"] != "vendor":  # DAC_MKL_DISPATCH=isa: other float32 kernels (dac_ros/mkl.py)
+        label += f" | MKL {m['mkl_dispatch']}"
     try:
         import torch
 

@@ -24,6 +24,7 @@ import torch
 
 from dac_ros.config import RunConfig, config_for, task_spec
 from dac_ros.envs import EnvSpec
+from dac_ros.machine import mkl_hint
 from dac_ros.run.checkpoint import checkpoint_exists
 from dac_ros.run.core import CoreReport, TrainingCore
 from dac_ros.run.demos import load_demonstrations
@@ -119,6 +120,7 @@ class RunSession:
         self._progress_told = self.started  # when on_progress last ran
         self._explained = False  # the time left's basis said (once, at the first phase)
         self._compile_pending = bool(getattr(self.algo_cfg, "compile", False)) and hasattr(self.core.algo, "warm_up")
+        self._hinted = False  # mkl_hint said (once)
 
     # ---- compile at start-up -------------------------------------------------------------------------------
     def warm_up(self) -> None:
@@ -126,6 +128,10 @@ class RunSession:
         synthetic data, every piece of state left as it was). A seed of an ensemble has none of its own: the
         ensemble compiles once for all its seeds."""
         algo = self.core.algo
+        hint = mkl_hint(getattr(self.algo_cfg, "precision", "fp32"))
+        if hint and not self._hinted:
+            self._hinted = True
+            self.log(hint)
         if not self._compile_pending:
             return
         self.log(
