@@ -162,3 +162,13 @@ def test_sac_updates_under_isa_repeat_bit_for_bit_across_processes():
         assert p.returncode == 0, p.stderr
         hashes.append(json.loads(p.stdout.strip().splitlines()[-1])["hash"])
     assert hashes[0] == hashes[1]
+
+
+def test_a_study_forwards_the_dispatch_to_its_trial_workers(monkeypatch):
+    from dac_ros.experiments.driver import worker_env
+
+    monkeypatch.setenv(mkl.ENV, "isa")  # read by the workers at their import of dac_ros, not here
+    env = worker_env(2)
+    assert env[mkl.ENV] == "isa" and env["OMP_NUM_THREADS"] == env["MKL_NUM_THREADS"] == "2"
+    monkeypatch.delenv(mkl.ENV)
+    assert mkl.ENV not in worker_env(1)

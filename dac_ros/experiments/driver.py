@@ -386,6 +386,20 @@ def experiment_name(when: float | None = None, host: str | None = None, pid: int
     return f"study_{stamp}_{host}_{os.getpid() if pid is None else pid}"
 
 
+FORWARDED_ENV = ("PYTHONPATH", "DAC_MKL_DISPATCH", "DAC_FLUSH_DENORMAL")
+"""The driver's variables a trial's worker gets as they are: the code's path (e.g. a snapshot work tree) and the
+learner's float modes (dac_ros/mkl.py, dac_ros/numerics.py), so every trial of a study computes alike, on a
+cluster's workers too."""
+
+
+def worker_env(cpus_per_trial: float) -> dict[str, str]:
+    """The environment variables of each trial's Ray worker: its BLAS/OpenMP threads and FORWARDED_ENV."""
+    threads = str(max(1, int(cpus_per_trial)))
+    env = {"OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
+    env.update({name: os.environ[name] for name in FORWARDED_ENV if os.environ.get(name)})
+    return env
+
+
 def run_study(
     groups: list[Group] | list[Trial],
     *,
@@ -422,12 +436,8 @@ def run_study(
         )
     if not todo:
         return 0
-    threads = str(max(1, int(cpus_per_trial)))
-    env_vars = {"OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
-    if os.environ.get("PYTHONPATH"):
-        env_vars["PYTHONPATH"] = os.environ["PYTHONPATH"]  # e.g. a snapshot work tree, also on cluster workers
     init: dict[str, Any] = dict(
-        include_dashboard=False, logging_level=logging.WARNING, runtime_env={"env_vars": env_vars}
+        include_dashboard=False, logging_level=logging.WARNING, runtime_env={"env_vars": worker_env(cpus_per_trial)}
     )
     if address:
         ray.init(address=address, **init)
