@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy  # noqa: F401  (fail loudly, not skip, when ROS is not importable)
-import torch
 from dac_msgs.msg import Action, Observation, PolicyWeights, Status, Transition
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
@@ -25,7 +24,6 @@ from dac_ros.envs import make_env
 from dac_ros.ros import topics
 from dac_ros.ros.convert import msg_to_transition, transition_to_msg, weights_to_msg
 from dac_ros.run.demos import save_npz
-from dac_ros.run.trainer import InProcessTrainer
 from dac_ros.types import Demonstrations
 from dac_ros.types import Transition as TransitionData
 from dac_ros.weights import PolicyWeights as PolicyWeightsData
@@ -259,10 +257,70 @@ def test_sim_holds_its_ack_timeout_while_the_learner_waits_for_late_demonstratio
     assert "re-sending" not in procs[2].log()
 
 
-@pytest.mark.parametrize("compile_update", [False, True], ids=["eager", "compiled"])
-def test_lockstep_over_dds_equals_in_process_trainer(compile_update, nodes, probe, tmp_path):
+REFERENCE_RUN = """
+import json, sys
+import dac_ros  # DAC_MKL_DISPATCH applies here, before the first GEMM
+import numpy as np
+import torch
+from dac_ros.config import RunConfig
+from dac_ros.run.trainer import InProcessTrainer
+fields = json.loads(sys.argv[1])
+fields["algo"] = {k: tuple(v) if isinstance(v, list) else v for k, v in fields["algo"].items()}
+run = RunConfig(**fields)
+torch.set_num_threads(1)
+trainer = InProcessTrainer(run)
+seen = []
+add = trainer.core.add_transition
+trainer.core.add_transition = lambda t: (seen.append(t), add(t))[1]
+evaluations = trainer.train()
+final = trainer.core.weights()
+np.savez(
+    sys.argv[2],
+    **{f: np.array([getattr(t, f) for t in seen]) for f in (
+        "seq", "episode_id", "step", "policy_version", "terminated", "truncated", "reward", "obs", "action", "next_obs"
+    )},
+    eval_step=np.array([e.env_step for e in evaluations]),
+    eval_version=np.array([e.policy_version for e in evaluations]),
+    eval_return=np.array([e.mean_return for e in evaluations]),
+    weights_version=np.array(final.version),
+    weights=np.frombuffer(final.data.tobytes(), np.uint8),
+)
+"""
+"""The in-process trainer's run in a fresh interpreter (DAC_MKL_DISPATCH acts on a whole process from its first
+GEMM): its transitions, evaluations and final policy, as arrays."""
+
+
+def in_process_reference(run: RunConfig, tmp_path: Path) -> dict:
+    """What InProcessTrainer(run) produces (one torch thread), in a subprocess with this process's environment."""
+    import dataclasses
+    import json
+
+    out = tmp_path / "reference.npz"
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    fields = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(run).items()}
+    fields["algo"] = {k: list(v) if isinstance(v, tuple) else v for k, v in run.algo.items()}
+    p = subprocess.run(
+        [sys.executable, "-c", REFERENCE_RUN, json.dumps(fields), str(out)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=RUN_TIMEOUT + 300,
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    with np.load(out) as z:
+        return {k: z[k] for k in z.files}
+
+
+@pytest.mark.parametrize(
+    "compile_update, dispatch",
+    [(False, "vendor"), (True, "vendor"), (False, "isa")],
+    ids=["eager", "compiled", "eager-mkl-isa"],
+)
+def test_lockstep_over_dds_equals_in_process_trainer(compile_update, dispatch, nodes, probe, tmp_path, monkeypatch):
     """Same seed and RunConfig: the same transitions, evaluation returns and final policy as InProcessTrainer,
-    eagerly and with the update compiled (compile:=true: the learner node compiles before it spins)."""
+    eagerly and with the update compiled (compile:=true: the learner node compiles before it spins), and with
+    DAC_MKL_DISPATCH=isa in every process (MKL's kernels by instruction set, dac_ros/mkl.py)."""
+    monkeypatch.setenv("DAC_MKL_DISPATCH", dispatch)  # the nodes and the reference inherit it
     total, warmup = 600, 450
     demos = demo_file(tmp_path / "demos.npz")
     params = {
@@ -280,6 +338,8 @@ def test_lockstep_over_dds_equals_in_process_trainer(compile_update, nodes, prob
     board = Board(probe)
     procs = start_system(nodes, params)
     wait_for_exit(probe, board, procs, RUN_TIMEOUT + (300 if compile_update else 0))  # a cold compile: 30-70 s
+    if dispatch != "vendor":
+        assert f"| MKL {dispatch}" in (tmp_path / "dds.csv").read_text(), "the rows do not record the dispatch"
 
     algo = {
         k: tuple(v) if isinstance(v, list) else v
@@ -296,38 +356,24 @@ def test_lockstep_over_dds_equals_in_process_trainer(compile_update, nodes, prob
         demos=str(demos),
         algo=algo,
     )
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        trainer = InProcessTrainer(run)
-        seen: list[TransitionData] = []
-        add = trainer.core.add_transition
-        trainer.core.add_transition = lambda t: (seen.append(t), add(t))[1]
-        evaluations = trainer.train()
-    finally:
-        torch.set_num_threads(threads)
+    ref = in_process_reference(run, tmp_path)
 
-    assert len(seen) == total and sorted(board.transitions) == list(range(total))
-    for t in seen:
-        d = msg_to_transition(board.transitions[t.seq])
-        assert (d.episode_id, d.step, d.policy_version, d.terminated, d.truncated) == (
-            t.episode_id,
-            t.step,
-            t.policy_version,
-            t.terminated,
-            t.truncated,
-        ), f"transition {t.seq}"
+    assert len(ref["seq"]) == total and sorted(board.transitions) == list(range(total))
+    for i, seq in enumerate(ref["seq"]):
+        d = msg_to_transition(board.transitions[int(seq)])
+        assert (d.episode_id, d.step, d.policy_version, d.terminated, d.truncated) == tuple(
+            ref[f][i].item() for f in ("episode_id", "step", "policy_version", "terminated", "truncated")
+        ), f"transition {seq}"
         for f in ("obs", "action", "next_obs"):
-            assert getattr(d, f).tobytes() == getattr(t, f).tobytes(), f"transition {t.seq}: {f} differs"
-        assert np.float32(d.reward) == np.float32(t.reward)
+            assert getattr(d, f).tobytes() == ref[f][i].tobytes(), f"transition {seq}: {f} differs"
+        assert np.float32(d.reward) == np.float32(ref["reward"][i])
     dds_rows = [r.split(",") for r in (tmp_path / "dds.csv").read_text().splitlines()[1:]]
-    assert [int(r[3]) for r in dds_rows] == [e.env_step for e in evaluations] == [300, 600]
-    for row, e in zip(dds_rows, evaluations):
-        assert int(row[4]) == e.policy_version
-        assert float(row[5]) == pytest.approx(e.mean_return, rel=1e-12, abs=1e-9)
-    final = trainer.core.weights()
-    assert board.weights is not None and board.weights.version == final.version
-    assert bytes(memoryview(board.weights.data)) == final.data.tobytes(), "final policies differ"
+    assert [int(r[3]) for r in dds_rows] == ref["eval_step"].tolist() == [300, 600]
+    for row, version, mean_return in zip(dds_rows, ref["eval_version"], ref["eval_return"]):
+        assert int(row[4]) == int(version)
+        assert float(row[5]) == pytest.approx(float(mean_return), rel=1e-12, abs=1e-9)
+    assert board.weights is not None and board.weights.version == int(ref["weights_version"])
+    assert bytes(memoryview(board.weights.data)) == ref["weights"].tobytes(), "final policies differ"
     learner_log = procs[0].log()
     assert ("compiling the dac update before the run starts" in learner_log) == compile_update, learner_log[-2000:]
 
