@@ -155,16 +155,23 @@ def sbx_sac(task: str, updates: int, threads: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def isa_rows(task: str, updates: int, threads: int, names: list[str], backends: list[str]) -> dict:
+def native_bf16_cpu() -> bool:
+    from dac_ros.machine import native_bf16
+
+    return native_bf16(torch.device("cpu"))
+
+
+def isa_rows(task: str, updates: int, threads: int, names: list[str], backends: list[str], bf16: bool) -> dict:
     """SB3's SAC and `names` compiled (aten and `backends`) under DAC_MKL_DISPATCH=isa, in a subprocess of this
     venv (the variable acts at the process's first GEMM, so it cannot be switched on within this one)."""
     cmd = [sys.executable, __file__, "--isa-worker", "--task", task, "--updates", str(updates)]
     cmd += ["--threads", str(threads), "--baselines", ",".join(names), "--isa-backends", ",".join(backends)]
+    cmd += [] if bf16 else ["--no-bf16"]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True, env={**os.environ, "DAC_MKL_DISPATCH": "isa"})
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def isa_worker(task: str, updates: int, threads: int, names: list[str], backends: list[str]) -> None:
+def isa_worker(task: str, updates: int, threads: int, names: list[str], backends: list[str], bf16: bool) -> None:
     """Runs under DAC_MKL_DISPATCH=isa: one JSON line of rows, keyed as main's table keys them."""
     import dac_ros.mkl
 
@@ -176,6 +183,9 @@ def isa_worker(task: str, updates: int, threads: int, names: list[str], backends
         rows[f"{n}/mkl_isa+compiled"] = ours(n, task, updates, compile=True)
         for b in backends:
             rows[f"{n}/mkl_isa+{b}+compiled"] = ours(n, task, updates, compile=True, linear_backend=b)
+    if bf16 and "sac" in names:  # the thin float32 layers beside bf16's oneDNN GEMMs go through MKL too
+        r = update_rate("sac", task, updates, compile=True, precision="bf16")
+        rows["sac/mkl_isa+bf16+compiled"] = {**r, "env_steps_per_s": float("nan")}
     print(json.dumps(rows))
 
 
@@ -256,7 +266,8 @@ def main() -> None:
         return sbx_worker(a.task, a.updates, a.threads)
     if a.isa_worker:
         names = [n for n in a.baselines.split(",") if n in OFF_POLICY]
-        return isa_worker(a.task, a.updates, a.threads, names, [b for b in a.isa_backends.split(",") if b])
+        bf16 = not a.no_bf16 and native_bf16_cpu()
+        return isa_worker(a.task, a.updates, a.threads, names, [b for b in a.isa_backends.split(",") if b], bf16)
     torch.set_num_threads(a.threads)
     from dac_ros.algos.common.compiled import compile_available
     from dac_ros.machine import native_bf16
@@ -284,6 +295,7 @@ def main() -> None:
     if a.mkl_isa:
         keys += ["sb3_sac/mkl_isa", *(f"{n}/mkl_isa+compiled" for n in isa_names)]
         keys += [f"{n}/mkl_isa+{b}+compiled" for b in backends for n in isa_names]
+        keys += ["sac/mkl_isa+bf16+compiled"] if bf16 and "sac" in isa_names else []
     runs: dict[str, list[dict]] = {k: [] for k in keys}
     for _ in range(a.repeats):  # interleaved, so drifting machine load hits every contender alike
         runs["sb3_sac"].append(sb3_sac(a.task, a.updates))
@@ -295,7 +307,7 @@ def main() -> None:
                 if f"{n}/{b}+compiled" in runs:
                     runs[f"{n}/{b}+compiled"].append(ours(n, a.task, a.updates, compile=True, linear_backend=b))
         if a.mkl_isa:
-            for k, row in isa_rows(a.task, a.updates, a.threads, isa_names, backends).items():
+            for k, row in isa_rows(a.task, a.updates, a.threads, isa_names, backends, bf16).items():
                 runs[k].append(row)
         if bf16:  # updates/s only (the trainer's env steps/s would add nothing new)
             for k, c in (("sac/bf16", False), ("sac/bf16+compiled", True)):
@@ -366,6 +378,8 @@ def main() -> None:
                 out[n][f"{b}+compiled"] = rows[f"{n}/{b}+compiled"]
     if a.mkl_isa:  # under DAC_MKL_DISPATCH=isa, beside the modes, not the headline
         out["sb3_sac"]["mkl_isa"] = rows["sb3_sac/mkl_isa"]
+        if "sac/mkl_isa+bf16+compiled" in rows:
+            out["sac"]["mkl_isa+bf16+compiled"] = rows["sac/mkl_isa+bf16+compiled"]
         for n in isa_names:
             out[n]["mkl_isa+compiled"] = rows[f"{n}/mkl_isa+compiled"]
             for b in backends:
