@@ -105,3 +105,52 @@ def test_dac_study_help_lists_subcommands_and_defaults(tmp_path):
     for sub in ("summary", "plot"):
         p = run([str(VENV_BIN / "dac-study"), sub, "--help"], tmp_path)
         assert p.returncode == 0 and "(default: benchmarks/results/study)" in " ".join(p.stdout.split())
+
+
+SMALL = ["--task", "InvertedPendulum-v5", "--algorithm", "sac", "--eval-episodes", "1", "--no-compile"]
+SMALL_SET = ["--set", "warmup_steps=100", "hidden=[16,16]"]
+
+
+def test_dac_train_seeds_with_a_seed_template_make_each_seeds_folder_and_none_named_by_the_template(tmp_path):
+    proc = run(
+        [str(VENV_BIN / "dac-train"), *SMALL, "--seeds", "0,1", "--steps", "200", "--eval-interval", "0"]
+        + ["--checkpoint-dir", "ck/run_{seed}", *SMALL_SET],
+        tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert sorted(p.name for p in (tmp_path / "ck").iterdir()) == ["run_0", "run_1"]
+    assert all((tmp_path / "ck" / f"run_{s}" / "state.json").is_file() for s in (0, 1))
+
+
+def test_dac_train_interrupted_says_where_it_resumes_in_one_line_and_exits_130(tmp_path):
+    import signal
+
+    cmd = [str(VENV_BIN / "dac-train"), *SMALL, "--steps", "1000000", "--eval-interval", "200", *SMALL_SET]
+    proc = subprocess.Popen(
+        cmd,
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, DAC_RERUN="none"),
+    )
+    try:
+        lines = []
+        for line in proc.stderr:  # the run is training once its first evaluation is reported
+            lines.append(line)
+            if "evaluation at step 200" in line:
+                break
+        else:
+            pytest.fail("no evaluation line:\n" + "".join(lines)[-2000:])
+        proc.send_signal(signal.SIGINT)
+        rest = proc.stderr.read()
+        assert proc.wait(timeout=60) == 130, rest[-2000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "Traceback" not in rest, rest[-2000:]
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    assert (
+        f"dac-train: interrupted; evaluation rows so far are in runs/{run_dir.name}/results.csv; the same command "
+        f"with --output runs/{run_dir.name} resumes from the last checkpoint in runs/{run_dir.name}/checkpoints" in rest
+    ), rest[-2000:]

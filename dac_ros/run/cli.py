@@ -309,7 +309,14 @@ def main(argv: list[str] | None = None) -> int:
             summary, count = preflight.check_demos(run.demos, run.task, run.demo_trajectories, "--demos ")
             print(f"dac-train: demonstrations {summary}", file=sys.stderr)
         preflight.check_folder(output, "--output")
-        preflight.check_outputs(run, {name: getattr(run, name) for name in OUTPUTS}, count)
+        if seeds is None:
+            preflight.check_outputs(run, {name: getattr(run, name) for name in OUTPUTS}, count)
+        else:  # each seed's own paths ('{seed}' replaced, or '_s<seed>'), never a folder named by the template
+            from dac_ros.run.ensemble import seed_path
+
+            for s in seeds:
+                paths = {name: seed_path(getattr(run, name), s, len(seeds)) for name in OUTPUTS}
+                preflight.check_outputs(run, paths, count)
         if task_line:
             print(f"dac-train: {task_line}", file=sys.stderr)
         print(
@@ -343,6 +350,18 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, CheckpointError) as e:
         print(f"dac-train: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: the rows written so far stay, the last checkpoint is where it resumes
+        again = "the same command" if (a.output or a.run_id) else f"the same command with --output {output}"
+        resume = (
+            f"{again} resumes from the last checkpoint in {run.checkpoint_dir}"
+            if run.checkpoint_dir
+            else "no --checkpoint-dir, so nothing to resume from"
+        )
+        print(
+            f"\ndac-train: interrupted; evaluation rows so far are in {run.results or 'no file'}; {resume}",
+            file=sys.stderr,
+        )
+        return 130
     for seed, evals in per_seed.items():
         for ev in evals:
             row = {
