@@ -51,8 +51,9 @@ def mkl_hint(precision: str = "fp32") -> str | None:
     if "avx512f" not in cpu_flags():
         return None
     return (
-        f"note: MKL runs its AVX2 kernels on this AMD CPU, not its AVX-512 ones; {ENV}=isa runs the float32 "
-        "update about 2x faster here (other kernels: results agree to rounding, not bit for bit; dac_ros/mkl.py)"
+        f"note: MKL runs its AVX2 kernels on this AMD CPU, not its AVX-512 ones; {ENV}=isa lets it use them (on an "
+        "AMD EPYC with AVX-512, 1.3-2.1x the updates/s of the float32 update: benchmarks/README.md; other kernels, "
+        "so results agree to rounding, not bit for bit: dac_ros/mkl.py)"
     )
 
 

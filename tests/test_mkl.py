@@ -172,3 +172,22 @@ def test_a_study_forwards_the_dispatch_to_its_trial_workers(monkeypatch):
     assert env[mkl.ENV] == "isa" and env["OMP_NUM_THREADS"] == env["MKL_NUM_THREADS"] == "2"
     monkeypatch.delenv(mkl.ENV)
     assert mkl.ENV not in worker_env(1)
+
+
+def test_the_start_up_note_appears_only_for_float32_on_an_amd_cpu_with_avx512_and_the_variable_unset(monkeypatch):
+    from dac_ros import machine
+
+    monkeypatch.delenv(mkl.ENV, raising=False)
+    monkeypatch.setattr(machine, "cpu_vendor", lambda: "AuthenticAMD")
+    monkeypatch.setattr(machine, "cpu_flags", lambda: {"avx2", "avx512f"})
+    note = machine.mkl_hint("fp32")
+    assert note is not None and f"{mkl.ENV}=isa" in note
+    assert machine.mkl_hint("bf16") is None  # bf16's GEMMs are oneDNN's
+    monkeypatch.setenv(mkl.ENV, "vendor")  # asked for as shipped: no note
+    assert machine.mkl_hint("fp32") is None
+    monkeypatch.delenv(mkl.ENV)
+    monkeypatch.setattr(machine, "cpu_flags", lambda: {"avx2"})  # no AVX-512 for MKL to use
+    assert machine.mkl_hint("fp32") is None
+    monkeypatch.setattr(machine, "cpu_flags", lambda: {"avx2", "avx512f"})
+    monkeypatch.setattr(machine, "cpu_vendor", lambda: "GenuineIntel")  # MKL picks by instruction set there
+    assert machine.mkl_hint("fp32") is None
