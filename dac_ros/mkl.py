@@ -14,7 +14,8 @@ the answer.
   `mkl_serv_intel_cpu_true` (its PLT slot) at six bytes that return 1 and count their calls, then runs one small
   GEMM and checks that MKL asked (so chose its kernels after the change). Where a GEMM ran before dac_ros was
   imported, MKL has chosen already: the slot is restored and RuntimeError says so, before any work. On an Intel
-  CPU the answer is the one MKL gets anyway (no change); on a CPU without AVX-512, MKL's AVX2 kernels for Intel.
+  CPU the answer is the one MKL gets anyway (no change, and no error: MKL's choice there is by instruction set
+  either way); on a CPU without AVX-512, MKL's AVX2 kernels for Intel.
   The kernels differ from `vendor`'s, so results agree to float rounding, not bit for bit; within `isa`, runs
   repeat bit for bit. Every process of a lockstep run needs the same value (it is an environment variable, so a
   launch passes it to all nodes), as every run of a comparison does; result rows record it (`machine_record`).
@@ -179,6 +180,14 @@ def _stub() -> tuple[mmap.mmap, mmap.mmap, int]:
     return page, counter, address
 
 
+def intel_cpu() -> bool:
+    """An Intel CPU (vendor_id GenuineIntel), where MKL as shipped already picks its kernels by instruction set, so
+    isa holds whether or not MKL asked the stub after the change."""
+    from dac_ros.machine import cpu_vendor
+
+    return cpu_vendor() == "GenuineIntel"
+
+
 def use_isa_kernels() -> None:
     """Make MKL choose its GEMM kernels by instruction set (see the module docstring). Idempotent. ValueError
     where it cannot apply (not x86-64 Linux, torch without MKL); RuntimeError where MKL chose before this call."""
@@ -200,7 +209,7 @@ def use_isa_kernels() -> None:
     _write_pointer(slot, address)
     a = torch.ones(16, 16)
     torch.mm(a, a)  # MKL's first GEMM chooses its kernels (and asks the stub), a later one does not ask
-    if ctypes.c_uint64.from_buffer(counter).value == 0:
+    if ctypes.c_uint64.from_buffer(counter).value == 0 and not intel_cpu():
         _write_pointer(slot, original)
         page.close()
         raise RuntimeError(

@@ -62,7 +62,7 @@ def test_isa_points_mkl_at_the_stub_and_agrees_with_vendor_to_rounding_and_repea
     assert results["vendor"][0] == {"mode": "vendor", "calls": 0, "patched": False}
     for name in ("isa", "isa2"):
         info = results[name][0]
-        assert info["mode"] == "isa" and info["patched"] and info["calls"] >= 1, info
+        assert info["mode"] == "isa" and info["patched"] and (info["calls"] >= 1 or mkl.intel_cpu()), info
     torch.testing.assert_close(results["isa"][1], results["vendor"][1], rtol=1e-5, atol=1e-4)
     assert torch.equal(results["isa"][1], results["isa2"][1])  # within the mode: bit for bit
 
@@ -90,6 +90,9 @@ def test_isa_after_a_gemm_is_refused_naming_the_variable_and_the_slot_is_restore
     p = run_python(code, None)
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout.strip().splitlines()[-1])
+    if mkl.intel_cpu():  # MKL picks by instruction set there as shipped: isa holds without an error
+        assert out["error"] is None
+        return
     assert out["error"] and "DAC_MKL_DISPATCH=isa" in out["error"] and "before dac_ros was imported" in out["error"]
     assert out["mode"] == "vendor" and out["restored"]
 
