@@ -183,9 +183,11 @@ def _stub() -> tuple[mmap.mmap, mmap.mmap, int]:
 def intel_cpu() -> bool:
     """An Intel CPU (vendor_id GenuineIntel), where MKL as shipped already picks its kernels by instruction set, so
     isa holds whether or not MKL asked the stub after the change."""
-    from dac_ros.machine import cpu_vendor
-
-    return cpu_vendor() == "GenuineIntel"
+    try:  # (read here, not through dac_ros.machine, which imports this module)
+        with open("/proc/cpuinfo") as f:
+            return any(ln.startswith("vendor_id") and "GenuineIntel" in ln for ln in f)
+    except OSError:
+        return False
 
 
 def use_isa_kernels() -> None:
