@@ -23,22 +23,23 @@ ISA_FLAGS = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_tile", "amx_bf16", "a
 """The vector/matrix extensions that decide which float32/bf16 kernels run (and so their rounding)."""
 
 
-def cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo ("unknown" where that file does not exist)."""
+def _cpuinfo(key: str) -> str:
+    """The first `key` line's value in /proc/cpuinfo ("unknown" where the file or the line does not exist)."""
     try:
         with open("/proc/cpuinfo") as f:
-            return next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "unknown")
+            return next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith(key)), "unknown")
     except OSError:
         return "unknown"
+
+
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo ("unknown" where that file does not exist)."""
+    return _cpuinfo("model name")
 
 
 def cpu_vendor() -> str:
     """The CPU's vendor_id from /proc/cpuinfo (GenuineIntel, AuthenticAMD; "unknown" where that file does not exist)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("vendor_id")), "unknown")
-    except OSError:
-        return "unknown"
+    return _cpuinfo("vendor_id")
 
 
 def mkl_hint(precision: str = "fp32") -> str | None:
