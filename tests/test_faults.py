@@ -338,7 +338,7 @@ def test_a_done_sim_asked_to_resend_exits_when_the_learner_is_done(nodes, probe,
         "total_steps": total,
         "warmup_steps": total,
         "eval_interval": 0,
-        "eval_episodes": 1,
+        "eval_episodes": 0,  # no final evaluation: the probe is no learner that names its last policy
         "run_id": run_id,
     }
     board = Board(probe)
@@ -387,7 +387,7 @@ def test_a_done_free_running_sim_re_sends_a_tail_the_learner_lacks(nodes, probe,
         "total_steps": total,
         "warmup_steps": total,
         "eval_interval": 0,
-        "eval_episodes": 1,
+        "eval_episodes": 0,  # no final evaluation: the probe is no learner that names its last policy
         "run_id": run_id,
         "rate_hz": 100.0,
     }  # 2 s of steps: positions come meanwhile

@@ -263,6 +263,18 @@ def test_free_running_updates_run_up_to_the_budget_then_the_timer_pauses_until_o
     assert run.core.update_steps == 2 * (6 - 2 + 1)
 
 
+def test_a_free_running_ack_names_the_policy_version_only_once_no_update_is_due():
+    """Free-running, the ack's policy version is 0 while updates are due (the final evaluation waits for a
+    version), then the learner's current one; lockstep, always the one the actor must use."""
+    run, _, _ = make(lockstep=False, total=5)
+    feed(run, range(5))
+    assert run.core.update_steps == 0 and run.ack_policy_version() == 0
+    run.train_slice()
+    assert run.core.update_steps == 4 and run.ack_policy_version() == run.core.policy_version > 1
+    locked, _, _ = make(lockstep=True, total=5)
+    assert locked.ack_policy_version() == locked.core.policy_version == 1
+
+
 def test_the_step_budget_is_reached_and_later_transitions_are_acked_not_trained_on():
     run, wire, _ = make(total=3, eval_episodes=1)
     feed(run, range(3))

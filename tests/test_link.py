@@ -538,7 +538,7 @@ def test_link_imports_neither_rclpy_nor_torch():
 def test_an_actor_answers_each_observation_once_and_holds_one_for_its_policy():
     from dac_ros.link.answers import Answers
 
-    a: Answers[str, str] = Answers(lockstep=True, size=3)
+    a: Answers[str, str] = Answers(size=3)
     assert a.again(0) is None and not a.hold("obs0", 0, 1, 1)  # the policy asked for is held: answer now
     a.answered(0, "act0")
     assert a.again(0) == "act0"  # a re-sent observation: the same answer again, no new draw
@@ -549,8 +549,7 @@ def test_an_actor_answers_each_observation_once_and_holds_one_for_its_policy():
     for seq in (2, 3, 4):
         a.answered(seq, f"act{seq}")
     assert a.again(1) is None and a.again(4) == "act4"  # the oldest beyond `size` are forgotten
-    free: Answers[str, str] = Answers(lockstep=False)
-    assert not free.hold("obs9", 9, 5, 0)  # free-running: never held
+    assert not a.hold("obs9", 9, 0, 0)  # a free-running step asks for no version (0): answered now
 
 
 def test_an_actor_s_run_ends_on_a_done_sim_with_every_step_or_the_learner_s_done():

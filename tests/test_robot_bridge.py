@@ -11,7 +11,7 @@ import pytest
 
 from dac_ros.robot import RobotConfigError, parse_config
 from dac_ros.robot.assembly import BridgeInputError
-from dac_ros.robot.bridge import Bridge
+from dac_ros.robot.bridge import FINAL_WAIT, Bridge
 
 BASE = {
     "task": "InvertedPendulum-v5",
@@ -84,7 +84,7 @@ class Rig:
         )
         self.bridge.on_reward(1.0)
 
-    def tick(self, answer=0.5, sense=True):
+    def tick(self, answer=0.5, sense=True, version=3):
         """One period: fresh sensing, the tick, and (answer not None) the actor's answer 1 ms later."""
         self.bridge.on_learner()
         if sense:
@@ -92,7 +92,7 @@ class Rig:
         out = self.take(self.bridge.tick())
         if out.request is not None and answer is not None:
             self.t += 0.001
-            self.take(self.bridge.on_action(out.request.seq, [answer], 3))
+            self.take(self.bridge.on_action(out.request.seq, [answer], version))
             self.t += 0.019
         else:
             self.t += 0.02
@@ -340,19 +340,30 @@ def test_reset_timeout_asks_again():
 
 # ---- the run: budget, evaluations, the delivery protocol -----------------------------------------------------
 def test_budget_evaluation_round_on_the_robot_and_done():
+    """The final round waits, the robot held, until the learner's position names the policy of its last update
+    (every transition consumed, no update due); its requests ask the actor for that version."""
     rig = Rig(total_steps=4, eval_interval=0, eval_episodes=2, warmup_steps=2)
     outs = [rig.tick() for _ in range(5)]
     assert [o.request.warmup for o in outs[:4]] == [True, True, False, False]
-    assert len(rig.transitions) == 4
-    evaluation, done = None, False
+    assert len(rig.transitions) == 4 and outs[4].request is None
+    b = rig.bridge
+    b.on_position(3, 7)  # not every transition consumed yet
+    b.on_position(4, 0)  # all consumed, updates still due
+    held = [rig.tick() for _ in range(3)]
+    assert all(o.request is None and o.command is not None and o.command[0] == 0.0 for o in held)
+    assert b.phase == "paused" and b.pause_reason == FINAL_WAIT and b.min_policy_version == 0
+    b.on_position(4, 7)
+    assert b.final_version == 7 and b.min_policy_version == 7
+    evaluation, done, requests = None, False, 0
     for _ in range(12):  # two evaluation episodes of 5 steps (max_steps), deterministic, no transitions
-        out = rig.tick()
+        out = rig.tick(version=7)
         assert out.request is None or out.request.evaluation
+        requests += out.request is not None
         evaluation = evaluation or out.evaluation
         done = done or out.done
-    assert len(rig.transitions) == 4 and done
-    assert evaluation.env_step == 4 and evaluation.returns == [5.0, 5.0] and evaluation.policy_version == 3
-    assert rig.bridge.sender.eval_log[4] is evaluation
+    assert len(rig.transitions) == 4 and done and requests == 10
+    assert evaluation.env_step == 4 and evaluation.returns == [5.0, 5.0] and evaluation.policy_version == 7
+    assert b.sender.eval_log[4] is evaluation
 
 
 def test_bridge_is_a_link_sender_and_resends_on_nack():

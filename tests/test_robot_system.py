@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -353,8 +354,9 @@ def test_sac_through_the_bridge_at_50_hz_learns_to_hold_the_pendulum_longer_than
 ):
     """The whole robot path learns: SAC trained only on what the bridge makes of the stand-in robot's JointState,
     reward and termination topics, free-running at 50 Hz, holds the pendulum up longer in its deterministic
-    evaluation episodes at step 4000 (run by the bridge on the stand-in) than any of 100 zero-command episodes
-    did. (Holding it to the time limit takes about 15000 steps at Table 1's 2x256: docs/robot.md, "Measured".)"""
+    evaluation episodes at step 4000 (run by the bridge on the stand-in, with the policy of the learner's last
+    update) than any of 100 zero-command episodes did. (Holding it to the time limit takes about 15000 steps at
+    Table 1's 2x256: docs/robot.md, "Measured".)"""
     out = tmp_path / "run"
     args = [
         f"robot:={STANDIN_IP}",
@@ -380,4 +382,9 @@ def test_sac_through_the_bridge_at_50_hz_learns_to_hold_the_pendulum_longer_than
     assert len(rows) == 1, text[-4000:]
     returns = [float(x) for x in rows[0]["returns"].strip("[]").split(",")]
     assert len(returns) == 3
+    # the final evaluation waited for every update the 4000 steps allow (1 per step after the warm-up) and acted
+    # with the policy of the last one, however far the learner was behind in real time
+    done = re.search(r"done: 4000 transitions, (\d+) updates, policy v(\d+)", text)
+    assert done is not None and int(done[1]) == 4000 - 1000 + 1, text[-4000:]
+    assert int(rows[0]["policy_version"]) == int(done[2]), (rows[0], done[0])
     assert float(rows[0]["mean_return"]) > FIXED_COMMAND_BEST, (rows[0], text[-3000:])

@@ -235,6 +235,30 @@ def test_the_evaluating_sim_schedules_the_rounds_the_learners_count_reaches(tmp_
     assert [e.env_step for e in evaluations] == [10, 20] and sorted(run.sender.eval_log) == [10, 20]
 
 
+def test_free_running_the_final_round_waits_for_the_learners_last_policy_and_asks_the_actor_for_it():
+    """Free-running, the final round begins only once an ack with every transition consumed names a version
+    (> 0: no update is due any more); its requests carry that version, which the actor holds them for. Earlier
+    acks (updates still due: version 0; or not every transition consumed) leave the robot of the sim idle."""
+    run, wire, _ = make(lockstep=False, total=20, eval_interval=0, eval_episodes=1)
+    run.tick(1.0, 1.0)
+    while answer(run, version=0):
+        pass
+    assert run.loop.env_step == 20 and run.request is None and run.state != "done"
+    assert "the final evaluation waits for the learner's last updates" in wire.lines()
+    ack(run, 15, version=9)  # not every transition consumed
+    ack(run, 20, version=0)  # all consumed, updates still due
+    assert run.request is None and run.final_version == 0
+    ack(run, 20, version=9)
+    req = run.request
+    assert req is not None and req.evaluation and run.final_version == 9
+    asked = [p for k, p in wire.events if k == "observation"][-1]
+    assert asked[0] is req and asked[1] == 9
+    while answer(run, version=9):
+        pass
+    evaluations = [p for k, p in wire.events if k == "evaluation"]
+    assert [(e.env_step, e.policy_version) for e in evaluations] == [(20, 9)] and run.state == "done"
+
+
 def test_timeouts_re_send_the_observation_and_the_unacked_transition():
     run, wire, clock = make(lockstep=True)
     run.tick(1.0, 2.0)

@@ -1,6 +1,7 @@
 """The actor's side of the step protocol (docs/ros.md, "Faults and restarts"): every Observation is answered once.
 A re-sent one (same seq: its Action was lost or late) gets the cached Action again, with no new random draw; in
-lockstep an Observation that asks for a newer policy than the one held waits for it. Pure logic, generic in the
+lockstep (and a free-running sim's final evaluation) an Observation that asks for a newer policy than the one held
+waits for it. Pure logic, generic in the
 messages (the actor node keeps the Observation and the Action it published)."""
 
 from __future__ import annotations
@@ -16,13 +17,13 @@ A = TypeVar("A")  # its Action
 
 
 class Answers(Generic[O, A]):
-    """Answers by seq and the one Observation held for a policy version (lockstep)."""
+    """Answers by seq and the one Observation held for a policy version."""
 
-    def __init__(self, lockstep: bool, size: int = ANSWER_CACHE):
-        self.lockstep, self.size = lockstep, size
+    def __init__(self, size: int = ANSWER_CACHE):
+        self.size = size
         self.answers: OrderedDict[int, A] = OrderedDict()
         self.waiting: O | None = None
-        """Lockstep: the Observation that needs a newer policy than the one held."""
+        """The Observation that needs a newer policy than the one held."""
         self.waiting_seq = -1
         self.waiting_version = 0
 
@@ -35,8 +36,9 @@ class Answers(Generic[O, A]):
         return self.waiting is not None and self.waiting_seq == seq
 
     def hold(self, obs: O, seq: int, min_policy_version: int, version: int) -> bool:
-        """Lockstep: keep `obs` until the policy it asks for arrives (True), instead of answering it now."""
-        if not self.lockstep or min_policy_version <= version:
+        """Keep `obs` until the policy it asks for arrives (True), instead of answering it now: lockstep, every
+        step's; free-running, the final evaluation's (its sim asks for the learner's last version; 0 otherwise)."""
+        if min_policy_version <= version:
             return False
         self.waiting, self.waiting_seq, self.waiting_version = obs, seq, min_policy_version
         return True

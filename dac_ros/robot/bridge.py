@@ -19,7 +19,9 @@ Episodes end by `episode.end_topic` (a std_msgs/Bool true received during the st
 (terminated), or `episode.max_steps` (truncated); with `episode.reset_service` the bridge holds, asks for the
 reset (`Step.reset`) and starts the next episode with the first observation stamped after the answer. Evaluation
 rounds (the run's schedule, `eval_interval`/`eval_episodes`) run on the robot at the next episode boundary:
-deterministic actions, no transitions, the true return of each episode.
+deterministic actions, no transitions, the true return of each episode. The final one (every training step taken)
+waits, the robot held, for the learner's position to name the policy version of its last update (`on_position`),
+and asks the actor for that version, so that it measures the policy of the run's whole update budget.
 
 Checkpoint (`checkpoint_dir`): `<checkpoint_dir>/bridge_<actor_id>.json` (JSON, written atomically every
 `checkpoint_interval` transitions, at a stop and at the end) holds the counters and the sender's log and evaluations
@@ -52,6 +54,8 @@ from dac_ros.run.evaluation import EpisodeRecord, EvaluationRecord, evaluation_d
 from dac_ros.run.simloop import ActRequest
 from dac_ros.types import Header, Transition, stamp_ns
 
+FINAL_WAIT = "the final evaluation waits for the learner's last updates"
+"""The pause before the final evaluation round until the learner names its last policy version (docs/robot.md)."""
 LATENCIES_KEPT = 10_000
 REQUESTS_KEPT = 64
 """Requests whose tick is kept, so that a late answer's latency is known too."""
@@ -224,6 +228,9 @@ class Bridge:
         self.estop = False
         self.learner_seen: float | None = None
         self.learner_done = False
+        self.final_version = 0
+        """The learner's policy version once it consumed the whole budget and ran every update that allows (its
+        position names it); the final evaluation waits for it (0: not yet)."""
         self.reward_latest: tuple[float, float] | None = None
         """(value, received)."""
         self.end_latest: tuple[bool, float] | None = None
@@ -277,6 +284,26 @@ class Bridge:
         if self.learner_first is None:
             self.learner_first = self.learner_seen
         self.learner_done = self.learner_done or done
+
+    def on_position(self, env_step: int, policy_version: int) -> None:
+        """The learner's position (an ack): with every transition of the budget consumed, a version > 0 names
+        the policy of its last update, which the final evaluation uses."""
+        if env_step >= self.total_steps and policy_version > 0 and not self.final_version:
+            self.final_version = policy_version
+
+    def awaiting_final_policy(self) -> bool:
+        """Every training step is taken, an evaluation is left, and the learner has not yet named the policy
+        version of its last update: the robot holds until it does."""
+        return (
+            self.env_step >= self.total_steps
+            and (self.eval_label is not None or bool(self.eval_queue))
+            and not self.final_version
+        )
+
+    @property
+    def min_policy_version(self) -> int:
+        """The version the actor must hold for the request now: the final evaluation's, else 0."""
+        return self.final_version if self.env_step >= self.total_steps else 0
 
     def on_estop(self, engaged: bool) -> Step:
         out = Step()
@@ -373,6 +400,8 @@ class Bridge:
             return f"nothing from the learner for {now - self.learner_seen:.1f} s"
         if len(self.sender.log) >= LOG_LIMIT:
             return f"{len(self.sender.log)} transitions wait for the learner's checkpoint"
+        if self.awaiting_final_policy():
+            return FINAL_WAIT
         if (
             self.resumed
             and not self.begun
@@ -403,7 +432,7 @@ class Bridge:
         if reason:
             if self.phase != "paused" or reason != self.pause_reason:
                 if self.phase in ("running", "resetting"):
-                    out.note(f"{reason}: holding the robot, collection paused", warning=True)
+                    out.note(f"{reason}: holding the robot, collection paused", warning=reason != FINAL_WAIT)
                 self.pause_reason = reason
             self.drop(reason)
             self.phase = "paused"
@@ -601,6 +630,9 @@ class Bridge:
         if self.eval_label is None and self.eval_queue:
             self.eval_label, self.eval_returns, self.eval_version = self.eval_queue.pop(0), [], 0
             out.note(f"evaluation round for step {self.eval_label}: {self.eval_episodes} episode(s) on the robot")
+        if self.awaiting_final_policy():  # the next tick pauses (FINAL_WAIT); the round begins once it is named
+            out.command = self.limiter.hold()
+            return True
         return self.new_episode(out, next_obs, now)
 
     def new_episode(self, out: Step, obs: np.ndarray | None = None, now: float = 0.0) -> bool:

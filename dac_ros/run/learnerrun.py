@@ -412,6 +412,16 @@ class LearnerRun:
             self.wire.train(True)
         self.check_done()
 
+    def ack_policy_version(self) -> int:
+        """The policy version an ack carries. Lockstep: the one the actor must use for the next step.
+        Free-running: the current one once no update is due (every one the transitions so far allow has run),
+        else 0; a free-running sim holds its final evaluation until an ack with every transition consumed names a
+        version (docs/ros.md, "The final evaluation"), so that it measures the policy of the whole budget of
+        updates and not how far a loaded machine got in real time."""
+        if self.lockstep or self.session.update_budget(self.replay_ratio) <= 0:
+            return self.core.policy_version
+        return 0
+
     def send_ack(self, a: Ack) -> None:
         """Publish a receiver's ack with the evaluations the sim may forget (those in the latest checkpoint;
         without checkpoints, those recorded)."""

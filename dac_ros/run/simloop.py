@@ -433,6 +433,10 @@ class SimRun:
         self.learner_steps = 0
         """Transitions the learner consumed, all pairs together (its acks and Status)."""
         self.min_policy_version = 1 if lockstep else 0  # lockstep: the learner's initial weights
+        self.final_version = 0
+        """Free-running: the learner's policy version once it consumed the whole budget and ran every update that
+        allows (an ack names it); the final evaluation waits for it (0: not yet)."""
+        self.final_wait_logged = False
         self.update_step = 0
         self.sender: Sender[Transition, EvaluationRecord] = Sender(lockstep, now)
         self.batcher: Batcher[Transition] = Batcher(now)
@@ -484,6 +488,11 @@ class SimRun:
             return  # tick() asks again
         if self.budget_reached and not self.loop.evaluating:
             return self.finish_run()
+        if self.awaiting_final_policy():
+            if not self.final_wait_logged:
+                self.final_wait_logged = True
+                self.wire.info("the final evaluation waits for the learner's last updates (its position names them)")
+            return  # ack() asks again
         req = self.loop.request()
         if req is None:  # this sim took the whole budget itself (a single pair)
             return self.on_done() if self.evaluator else self.finish_run()
@@ -491,6 +500,18 @@ class SimRun:
         self.wire.publish_observation(req, self.min_policy_version)
         self.obs_sent = self.now()
         self._set_state(self.step_state())
+
+    def awaiting_final_policy(self) -> bool:
+        """Free-running, the evaluating sim: no training step is left for it (the learner's budget is reached, or
+        it took the whole budget itself), an evaluation is left, and the learner has not yet named the policy
+        version of its last update (docs/ros.md, "The final evaluation")."""
+        return (
+            not self.lockstep
+            and self.evaluator
+            and not self.final_version
+            and (self.budget_reached or self.loop.env_step >= self.loop.total_steps)
+            and (self.loop.evaluating or bool(self.loop.eval_queue))
+        )
 
     def match(self, seq: int, episode_id: int) -> str:
         """An Action's seq and episode against the pending request: '' (its answer: `act` on it), DUPLICATE, or
@@ -593,6 +614,12 @@ class SimRun:
             self.wire.publish_evaluation(e)
         if self.lockstep:
             self.min_policy_version, self.update_step = policy_version, update_step
+        elif env_step >= self.loop.total_steps and policy_version > 0 and not self.final_version:
+            self.final_version = self.min_policy_version = policy_version  # the actor holds the rest for it
+            if self.evaluator:
+                self.wire.info(
+                    f"the learner ran its last updates (policy v{policy_version}); the final evaluation uses it"
+                )
         self.heard_learner(env_step)  # before the next request: a round it makes due comes first
         if out.note:
             (self.wire.warning if out.warning else self.wire.info)(out.note)

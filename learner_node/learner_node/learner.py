@@ -177,7 +177,7 @@ class LearnerNode(DacNode):
                 ack.seq,
                 core.env_steps,
                 core.update_steps,
-                core.policy_version,
+                self.run.ack_policy_version(),
                 self.run_id,
                 self.incarnation,
                 ack.next_seq,

@@ -4,7 +4,8 @@ an Action: uniform random in warm-up, the deterministic mean in evaluation, a po
 
 Usage (after `bash scripts/setup.sh && source scripts/env.sh`):
     ros2 run sim_node actor_node --ros-args -p task:=Hopper-v5 -p seed:=0
-In lockstep mode an Observation is answered only once the actor holds its min_policy_version. A re-sent
+An Observation is answered only once the actor holds its min_policy_version (lockstep: every step's; free-running:
+the final evaluation's, docs/ros.md). A re-sent
 Observation (same seq) gets the same cached Action again: no new random draw. In a fleet, `-p pair:=i` (i > 0)
 serves /dac/pair<i>/observation with actor id actor<i> and seed + i * 15485863 (docs/ros.md, "A fleet").
 """
@@ -34,7 +35,6 @@ class ActorNode(DacNode):
         super().__init__("actor", SETTINGS)
         p, run = self.params, self.params.run
         torch.set_num_threads(p["threads"] or 1)
-        self.lockstep = p["mode"] == "lockstep"
         self.pair = p["pair"]
         self.actor_id = topics.pair_actor_id(self.pair, p["actor_id"])
         spec = env_spec(run.task)
@@ -42,7 +42,7 @@ class ActorNode(DacNode):
         self.actor = PolicyActor(
             spec, seed=topics.pair_seed(run.seed, self.pair), run_id=self.run_id
         )  # weights of this run's learner only
-        self.answers: Answers[Observation, Action] = Answers(self.lockstep)  # by seq; lockstep's held one
+        self.answers: Answers[Observation, Action] = Answers()  # by seq; the one held for its policy
         self.sim_done = False
         self.env_step = 0  # of the latest Observation (the time of the actor's Rerun series)
         self.action_pub = self.create_publisher(Action, topics.pair_topic(topics.ACTION, self.pair), topics.STEP_QOS)

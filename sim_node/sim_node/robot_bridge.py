@@ -114,7 +114,7 @@ class RobotBridgeNode(DacNode):
         if out.command is not None:
             self.io.command(out.command)
         if out.request is not None:
-            self.obs_pub.publish(request_to_msg(out.request, self.actor_id, 0))
+            self.obs_pub.publish(request_to_msg(out.request, self.actor_id, self.bridge.min_policy_version))
             self.bridge.published(out.request.seq)
         for t in out.publish:
             self.transition_pub.publish(transition_to_msg(t))
@@ -219,6 +219,7 @@ class RobotBridgeNode(DacNode):
         )
         if out.ignored:
             return
+        self.bridge.on_position(msg.env_step, msg.policy_version)
         for e in out.evaluations:
             self.evaluation_pub.publish(evaluation_to_msg(e))
         if out.note:
