@@ -43,18 +43,16 @@ def cpu_vendor() -> str:
 
 
 def mkl_hint(precision: str = "fp32") -> str | None:
-    """A start-up line where MKL as shipped leaves this CPU's AVX-512 unused for float32 GEMMs: an AMD CPU with
-    avx512f, DAC_MKL_DISPATCH unset (dac_ros/mkl.py). None elsewhere."""
-    from dac_ros.mkl import ENV, mode
+    """A start-up line where DAC_MKL_DISPATCH=auto would give MKL's AVX-512 kernels (an AMD CPU with AVX-512) and
+    could not (dac_ros.mkl.fallback names why): float32 GEMMs then run MKL's AVX2 kernels. None elsewhere."""
+    from dac_ros.mkl import ENV, fallback, requested
 
-    if precision != "fp32" or mode() != "vendor" or os.environ.get(ENV) or cpu_vendor() != "AuthenticAMD":
-        return None
-    if "avx512f" not in cpu_flags():
+    if precision != "fp32" or requested() != "auto" or not fallback():
         return None
     return (
-        f"note: MKL runs its AVX2 kernels on this AMD CPU, not its AVX-512 ones; {ENV}=isa lets it use them (on an "
-        "AMD EPYC with AVX-512, 1.3-2.1x the updates/s of the float32 update: benchmarks/README.md; other kernels, "
-        "so results agree to rounding, not bit for bit: dac_ros/mkl.py)"
+        f"note: MKL runs its AVX2 kernels on this AMD CPU, not its AVX-512 ones ({ENV}=auto could not switch "
+        f"them: {fallback()}); on an AMD EPYC with AVX-512 they gave 1.3-2.1x the updates/s of the float32 "
+        "update (benchmarks/README.md, dac_ros/mkl.py)"
     )
 
 

@@ -9,7 +9,14 @@ MKL asks that question through one function, `mkl_serv_intel_cpu_true`, at the p
 the answer.
 
 `DAC_MKL_DISPATCH`:
-- `vendor` (default): MKL as shipped; the float32 results of every committed run.
+- `auto` (default): `isa` on an AMD CPU with AVX-512 (avx512f, bw, dq and vl, the set MKL's AVX-512 kernels
+  need), where it was measured 1.3-2.1x the float32 update's throughput (benchmarks/README.md); `vendor`
+  everywhere else. `import dac_ros` reads /proc/cpuinfo only (it does not import torch): the change is made right
+  after torch's own import, or at once where torch is imported already. Where it cannot be made (a GEMM ran
+  before, an MKL this module does not know), the process runs `vendor` and `fallback()` says why (the run's
+  start-up line, `dac_ros.machine.mkl_hint`): never an error.
+- `vendor`: MKL as shipped; the float32 results of the runs committed before `auto` was the default (their
+  rows' machine column has no `| MKL isa`).
 - `isa`: MKL's kernels chosen by the instruction set alone. `import dac_ros` points libtorch_cpu's call of
   `mkl_serv_intel_cpu_true` (its PLT slot) at six bytes that return 1 and count their calls, then runs one small
   GEMM and checks that MKL asked (so chose its kernels after the change). Where a GEMM ran before dac_ros was
@@ -17,26 +24,32 @@ the answer.
   CPU the answer is the one MKL gets anyway (no change, and no error: MKL's choice there is by instruction set
   either way); on a CPU without AVX-512, MKL's AVX2 kernels for Intel.
   The kernels differ from `vendor`'s, so results agree to float rounding, not bit for bit; within `isa`, runs
-  repeat bit for bit. Every process of a lockstep run needs the same value (it is an environment variable, so a
-  launch passes it to all nodes), as every run of a comparison does; result rows record it (`machine_record`).
+  repeat bit for bit. Every process of a lockstep run needs the same kernels (the variable is inherited by every
+  node of a launch, and `auto` decides the same on one machine), as every run of a comparison does; result rows
+  record the choice (`machine_record`).
 
-x86-64 Linux with torch's MKL only (ValueError naming the variable elsewhere). oneDNN's GEMMs (precision=bf16,
+`isa`: x86-64 Linux with torch's MKL only (ValueError naming the variable elsewhere). oneDNN's GEMMs (precision=bf16,
 linear_backend=onednn*) do not go through MKL and are not affected.
 """
 
 from __future__ import annotations
 
 import ctypes
+import importlib.abc
+import importlib.util
 import mmap
 import os
 import platform
 import struct
+import sys
 from pathlib import Path
 from typing import Any
 
 ENV = "DAC_MKL_DISPATCH"
-"""Environment variable naming MKL's kernel choice: vendor (default) or isa."""
-CHOICES = ("vendor", "isa")
+"""Environment variable naming MKL's kernel choice: auto (default), vendor or isa."""
+CHOICES = ("auto", "vendor", "isa")
+AVX512_SET = ("avx512f", "avx512bw", "avx512dq", "avx512vl")
+"""The AVX-512 subsets MKL's AVX-512 (Skylake-server) kernels run on: auto picks isa on an AMD CPU with all four."""
 SYMBOL = "mkl_serv_intel_cpu_true"
 """MKL's is-this-an-Intel-CPU function, called through libtorch_cpu's PLT when MKL picks its GEMM kernels."""
 LIBRARY = "libtorch_cpu.so"
@@ -46,8 +59,8 @@ _state: dict[str, Any] = {"mode": "vendor"}
 
 
 def requested() -> str:
-    """DAC_MKL_DISPATCH's value (vendor where unset). ValueError naming the variable for any other value."""
-    value = os.environ.get(ENV, "vendor").strip().lower() or "vendor"
+    """DAC_MKL_DISPATCH's value (auto where unset). ValueError naming the variable for any other value."""
+    value = os.environ.get(ENV, "auto").strip().lower() or "auto"
     if value not in CHOICES:
         raise ValueError(f"{ENV}={os.environ[ENV]!r}: expected one of {', '.join(CHOICES)}")
     return value
@@ -56,6 +69,11 @@ def requested() -> str:
 def mode() -> str:
     """The kernel choice in effect in this process: vendor or isa."""
     return str(_state["mode"])
+
+
+def fallback() -> str:
+    """auto on a CPU it picks isa for: why this process runs vendor instead ('' where it does not)."""
+    return str(_state.get("fallback", ""))
 
 
 def calls() -> int:
@@ -83,7 +101,7 @@ def _loaded(name: str) -> tuple[str, int]:
     libc = ctypes.CDLL(None)
     libc.dl_iterate_phdr(callback_type(visit), None)
     if not found:
-        raise ValueError(f"{ENV}=isa: {name} is not loaded in this process (torch's CPU library)")
+        raise ValueError(f"{ENV}={requested()}: {name} is not loaded in this process (torch's CPU library)")
     return found[0]
 
 
@@ -156,7 +174,7 @@ def _write_pointer(slot: int, value: int) -> None:
     page = slot & ~(mmap.PAGESIZE - 1)
     before = _protection(slot)
     if libc.mprotect(page, mmap.PAGESIZE, before | mmap.PROT_READ | mmap.PROT_WRITE) != 0:
-        raise OSError(ctypes.get_errno(), f"{ENV}=isa: mprotect of {LIBRARY}'s PLT slot failed")
+        raise OSError(ctypes.get_errno(), f"{ENV}={requested()}: mprotect of {LIBRARY}'s PLT slot failed")
     ctypes.c_uint64.from_address(slot).value = value
     libc.mprotect(page, mmap.PAGESIZE, before)
 
@@ -176,7 +194,7 @@ def _stub() -> tuple[mmap.mmap, mmap.mmap, int]:
     libc = ctypes.CDLL(None, use_errno=True)
     libc.mprotect.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
     if libc.mprotect(address, mmap.PAGESIZE, mmap.PROT_READ | mmap.PROT_EXEC) != 0:
-        raise OSError(ctypes.get_errno(), f"{ENV}=isa: this system refuses executable memory (mprotect)")
+        raise OSError(ctypes.get_errno(), f"{ENV}={requested()}: this system refuses executable memory (mprotect)")
     return page, counter, address
 
 
@@ -190,22 +208,70 @@ def intel_cpu() -> bool:
         return False
 
 
+def auto_isa_cpu() -> bool:
+    """Whether auto picks isa here: x86-64 Linux and an AMD CPU (vendor_id AuthenticAMD) with AVX512_SET. Reads
+    /proc/cpuinfo up to its first flags line (no torch)."""
+    if platform.system() != "Linux" or platform.machine() not in ("x86_64", "AMD64"):
+        return False
+    vendor, flags = "", set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for ln in f:
+                if ln.startswith("vendor_id"):
+                    vendor = ln.split(":", 1)[1].strip()
+                elif ln.startswith("flags"):
+                    flags = set(ln.split(":", 1)[1].split())
+                    break
+    except OSError:
+        return False
+    return vendor == "AuthenticAMD" and set(AVX512_SET) <= flags
+
+
+def _auto() -> None:
+    """auto: isa now, or vendor with the reason kept (fallback())."""
+    try:
+        use_isa_kernels()
+    except (ValueError, OSError, RuntimeError) as e:
+        _state["fallback"] = str(e)
+
+
+class _AfterTorch(importlib.abc.MetaPathFinder):
+    """Runs _auto() right after torch's package has executed (its first import), before any code can use it."""
+
+    def find_spec(self, fullname, path, target=None):
+        if fullname != "torch":
+            return None
+        sys.meta_path.remove(self)  # once; the other finders find torch
+        spec = importlib.util.find_spec(fullname)
+        loader = spec.loader if spec is not None else None
+        if loader is None or not hasattr(loader, "exec_module"):
+            return spec
+        run = loader.exec_module
+
+        def exec_module(module):
+            run(module)
+            _auto()
+
+        loader.exec_module = exec_module  # type: ignore[method-assign]  # this spec's loader only
+        return spec
+
+
 def use_isa_kernels() -> None:
     """Make MKL choose its GEMM kernels by instruction set (see the module docstring). Idempotent. ValueError
     where it cannot apply (not x86-64 Linux, torch without MKL); RuntimeError where MKL chose before this call."""
     if _state["mode"] == "isa":
         return
     if platform.system() != "Linux" or platform.machine() not in ("x86_64", "AMD64"):
-        raise ValueError(f"{ENV}=isa needs x86-64 Linux (this is {platform.system()} {platform.machine()})")
+        raise ValueError(f"{ENV}={requested()} needs x86-64 Linux (this is {platform.system()} {platform.machine()})")
     import torch
 
     if not torch.backends.mkl.is_available():
-        raise ValueError(f"{ENV}=isa needs torch built with MKL (this torch {torch.__version__} has none)")
+        raise ValueError(f"{ENV}={requested()} needs torch built with MKL (this torch {torch.__version__} has none)")
     path, bias = _loaded(LIBRARY)
     try:
         slot = bias + plt_slot(path, SYMBOL)
     except KeyError:
-        raise ValueError(f"{ENV}=isa: {path} calls no {SYMBOL} (an MKL this module does not know)") from None
+        raise ValueError(f"{ENV}={requested()}: {path} calls no {SYMBOL} (an MKL this module does not know)") from None
     page, counter, address = _stub()
     original = ctypes.c_uint64.from_address(slot).value
     _write_pointer(slot, address)
@@ -215,15 +281,22 @@ def use_isa_kernels() -> None:
         _write_pointer(slot, original)
         page.close()
         raise RuntimeError(
-            f"{ENV}=isa: MKL chose its kernels before dac_ros was imported (a float32 GEMM ran first in this "
-            "process); import dac_ros before anything that multiplies matrices, or unset the variable"
+            f"{ENV}={requested()}: MKL chose its kernels before dac_ros was imported (a float32 GEMM ran first in this "
+            "process); import dac_ros before anything that multiplies matrices"
+            + (", or unset the variable" if requested() == "isa" else "")
         )
     _state.update(mode="isa", page=page, counter=counter, slot=slot, original=original)
 
 
 def apply_environment() -> str:
-    """Apply DAC_MKL_DISPATCH (imported with dac_ros); returns the mode in effect. vendor touches nothing (and
-    imports nothing)."""
-    if requested() == "isa":
+    """Apply DAC_MKL_DISPATCH (imported with dac_ros); returns the mode in effect. vendor, and auto where it picks
+    vendor, touch nothing (and import nothing); auto where it picks isa acts once torch is imported."""
+    want = requested()
+    if want == "isa":
         use_isa_kernels()
+    elif want == "auto" and auto_isa_cpu() and _state["mode"] == "vendor" and "fallback" not in _state:
+        if "torch" in sys.modules:
+            _auto()
+        elif not any(isinstance(f, _AfterTorch) for f in sys.meta_path):
+            sys.meta_path.insert(0, _AfterTorch())
     return mode()

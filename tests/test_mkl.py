@@ -1,5 +1,6 @@
-"""DAC_MKL_DISPATCH (dac_ros/mkl.py): MKL's kernels by instruction set. The switch acts on the whole process at
-its first GEMM, so every case that turns it on runs in a fresh interpreter."""
+"""DAC_MKL_DISPATCH (dac_ros/mkl.py): MKL's kernels by instruction set (isa), as shipped (vendor), or isa on an AMD
+CPU with AVX-512 and vendor elsewhere (auto, the default). The switch acts on the whole process at its first GEMM,
+so every case that turns it on runs in a fresh interpreter."""
 
 from __future__ import annotations
 
@@ -53,7 +54,7 @@ PRODUCT = """
 
 def test_isa_points_mkl_at_the_stub_and_agrees_with_vendor_to_rounding_and_repeats_itself(tmp_path):
     results = {}
-    for name, dispatch in (("vendor", None), ("isa", "isa"), ("isa2", "isa")):
+    for name, dispatch in (("vendor", "vendor"), ("isa", "isa"), ("isa2", "isa")):
         d = tmp_path / name
         d.mkdir()
         p = run_python(PRODUCT, dispatch, d)
@@ -100,7 +101,7 @@ def test_isa_after_a_gemm_is_refused_naming_the_variable_and_the_slot_is_restore
 def test_an_unknown_value_is_refused_at_import_naming_the_variable_and_the_choices():
     p = run_python("import dac_ros", "fast")
     assert p.returncode != 0
-    assert "DAC_MKL_DISPATCH='fast': expected one of vendor, isa" in p.stderr
+    assert "DAC_MKL_DISPATCH='fast': expected one of auto, vendor, isa" in p.stderr
 
 
 def test_the_plt_slot_of_mkls_vendor_check_is_found_in_torchs_library_and_a_missing_symbol_is_a_keyerror():
@@ -109,7 +110,61 @@ def test_the_plt_slot_of_mkls_vendor_check_is_found_in_torchs_library_and_a_miss
     assert 0 < offset < os.path.getsize(path) * 2 and offset % 8 == 0
     with pytest.raises(KeyError):
         mkl.plt_slot(path, "no_such_symbol_anywhere")
-    assert mkl.mode() == "vendor" and mkl.calls() == 0  # this process (the suite) runs MKL as shipped
+    expected = "isa" if mkl.requested() == "isa" or (mkl.requested() == "auto" and mkl.auto_isa_cpu()) else "vendor"
+    assert mkl.mode() == expected  # the suite's own process
+    assert (mkl.calls() > 0 or mkl.intel_cpu()) if expected == "isa" else mkl.calls() == 0
+
+
+AUTO = """
+    import json, sys
+    import dac_ros
+    from dac_ros import mkl
+    before = {"torch": "torch" in sys.modules, "mode": mkl.mode()}
+    import torch
+    a = torch.ones(4, 4)
+    torch.mm(a, a)
+    print(json.dumps({"before": before, "mode": mkl.mode(), "calls": mkl.calls(), "fallback": mkl.fallback(),
+                      "auto_isa_cpu": mkl.auto_isa_cpu()}))
+"""
+
+
+def test_auto_is_the_default_and_picks_isa_after_torchs_import_on_an_amd_cpu_with_avx512_only():
+    """`import dac_ros` does not import torch; torch's import then brings isa where auto_isa_cpu() (checked here
+    against /proc/cpuinfo), and vendor elsewhere, with no fallback either way."""
+    with open("/proc/cpuinfo") as f:
+        text = f.read()
+    flags = set(next(ln for ln in text.splitlines() if ln.startswith("flags")).split(":", 1)[1].split())
+    amd512 = "AuthenticAMD" in text and {"avx512f", "avx512bw", "avx512dq", "avx512vl"} <= flags
+    for dispatch in (None, "auto"):
+        p = run_python(AUTO, dispatch)
+        assert p.returncode == 0, p.stderr
+        out = json.loads(p.stdout.strip().splitlines()[-1])
+        assert out["before"] == {"torch": False, "mode": "vendor"} and out["auto_isa_cpu"] == amd512
+        assert out["mode"] == ("isa" if amd512 else "vendor") and out["fallback"] == "", out
+        assert (out["calls"] > 0) == amd512, out
+
+
+def test_auto_after_a_gemm_falls_back_to_vendor_without_an_error_and_the_start_up_note_says_why():
+    code = """
+        import json
+        import torch
+        a = torch.ones(8, 8)
+        torch.mm(a, a)  # MKL chooses its kernels here, as shipped
+        import dac_ros
+        from dac_ros import mkl
+        from dac_ros.machine import mkl_hint
+        print(json.dumps({"mode": mkl.mode(), "fallback": mkl.fallback(), "note": mkl_hint("fp32"),
+                          "bf16": mkl_hint("bf16"), "auto_isa_cpu": mkl.auto_isa_cpu()}))
+    """
+    p = run_python(code, None)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["mode"] == "vendor" and out["bf16"] is None
+    if not out["auto_isa_cpu"]:  # auto picks vendor here: nothing to fall back from
+        assert out["fallback"] == "" and out["note"] is None
+        return
+    assert "before dac_ros was imported" in out["fallback"] and out["fallback"].startswith("DAC_MKL_DISPATCH=auto")
+    assert out["note"].startswith("note: MKL runs its AVX2 kernels") and out["fallback"] in out["note"]
 
 
 def test_rows_and_machine_records_name_the_dispatch():
@@ -120,7 +175,7 @@ def test_rows_and_machine_records_name_the_dispatch():
         from dac_ros.run.evaluation import machine_label
         print(json.dumps({"record": machine_record()["mkl_dispatch"], "label": machine_label()}))
     """
-    for dispatch, record in ((None, "vendor"), ("isa", "isa")):
+    for dispatch, record in (("vendor", "vendor"), ("isa", "isa")):
         p = run_python(code, dispatch)
         assert p.returncode == 0, p.stderr
         out = json.loads(p.stdout.strip().splitlines()[-1])
@@ -177,20 +232,16 @@ def test_a_study_forwards_the_dispatch_to_its_trial_workers(monkeypatch):
     assert mkl.ENV not in worker_env(1)
 
 
-def test_the_start_up_note_appears_only_for_float32_on_an_amd_cpu_with_avx512_and_the_variable_unset(monkeypatch):
+def test_the_start_up_note_appears_only_for_float32_where_auto_fell_back(monkeypatch):
     from dac_ros import machine
 
     monkeypatch.delenv(mkl.ENV, raising=False)
-    monkeypatch.setattr(machine, "cpu_vendor", lambda: "AuthenticAMD")
-    monkeypatch.setattr(machine, "cpu_flags", lambda: {"avx2", "avx512f"})
+    monkeypatch.setitem(mkl._state, "fallback", "DAC_MKL_DISPATCH=auto: some reason")
     note = machine.mkl_hint("fp32")
-    assert note is not None and f"{mkl.ENV}=isa" in note
+    assert note is not None and "some reason" in note and f"{mkl.ENV}=auto could not switch" in note
     assert machine.mkl_hint("bf16") is None  # bf16's GEMMs are oneDNN's
     monkeypatch.setenv(mkl.ENV, "vendor")  # asked for as shipped: no note
     assert machine.mkl_hint("fp32") is None
     monkeypatch.delenv(mkl.ENV)
-    monkeypatch.setattr(machine, "cpu_flags", lambda: {"avx2"})  # no AVX-512 for MKL to use
-    assert machine.mkl_hint("fp32") is None
-    monkeypatch.setattr(machine, "cpu_flags", lambda: {"avx2", "avx512f"})
-    monkeypatch.setattr(machine, "cpu_vendor", lambda: "GenuineIntel")  # MKL picks by instruction set there
+    monkeypatch.delitem(mkl._state, "fallback")  # auto did what it set out to (isa, or vendor where it picks that)
     assert machine.mkl_hint("fp32") is None

@@ -18,6 +18,7 @@ from dac_msgs.msg import Action, Observation, PolicyWeights, Status, Transition
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 
+from dac_ros import mkl
 from dac_ros.algos.common.networks import TanhGaussianPolicy
 from dac_ros.config import RunConfig
 from dac_ros.envs import make_env
@@ -311,15 +312,20 @@ def in_process_reference(run: RunConfig, tmp_path: Path) -> dict:
         return {k: z[k] for k in z.files}
 
 
+OTHER_DISPATCH = "vendor" if mkl.auto_isa_cpu() else "isa"
+"""The MKL kernel choice the default (auto) does not make on this CPU (dac_ros/mkl.py)."""
+
+
 @pytest.mark.parametrize(
     "compile_update, dispatch",
-    [(False, "vendor"), (True, "vendor"), (False, "isa")],
-    ids=["eager", "compiled", "eager-mkl-isa"],
+    [(False, "auto"), (True, "auto"), (False, OTHER_DISPATCH)],
+    ids=["eager", "compiled", "eager-mkl-other"],
 )
 def test_lockstep_over_dds_equals_in_process_trainer(compile_update, dispatch, nodes, probe, tmp_path, monkeypatch):
     """Same seed and RunConfig: the same transitions, evaluation returns and final policy as InProcessTrainer,
-    eagerly and with the update compiled (compile:=true: the learner node compiles before it spins), and with
-    DAC_MKL_DISPATCH=isa in every process (MKL's kernels by instruction set, dac_ros/mkl.py)."""
+    eagerly and with the update compiled (compile:=true: the learner node compiles before it spins), under the
+    default DAC_MKL_DISPATCH (auto) and under the MKL kernels auto does not pick here (vendor on an AMD CPU with
+    AVX-512, isa elsewhere), the same in every process (dac_ros/mkl.py)."""
     monkeypatch.setenv("DAC_MKL_DISPATCH", dispatch)  # the nodes and the reference inherit it
     total, warmup = 600, 450
     demos = demo_file(tmp_path / "demos.npz")
@@ -338,8 +344,8 @@ def test_lockstep_over_dds_equals_in_process_trainer(compile_update, dispatch, n
     board = Board(probe)
     procs = start_system(nodes, params)
     wait_for_exit(probe, board, procs, RUN_TIMEOUT + (300 if compile_update else 0))  # a cold compile: 30-70 s
-    if dispatch != "vendor":
-        assert f"| MKL {dispatch}" in (tmp_path / "dds.csv").read_text(), "the rows do not record the dispatch"
+    isa = dispatch == "isa" or (dispatch == "auto" and mkl.auto_isa_cpu())
+    assert ("| MKL isa" in (tmp_path / "dds.csv").read_text()) == isa, "the rows do not record the dispatch"
 
     algo = {
         k: tuple(v) if isinstance(v, list) else v

@@ -14,7 +14,9 @@ Stable-Baselines3 is installed into the venv for this benchmark only (pinned bel
 in a subprocess of build/sbx-venv that prints one JSON line (`--sbx-worker`), pinned to --threads CPUs.
 `--mkl-isa` adds SB3's SAC and each off-policy algorithm compiled (and with every backend asked for) under
 `DAC_MKL_DISPATCH=isa` (MKL's kernels by instruction set, dac_ros/mkl.py), measured in a subprocess of the same
-venv (`--isa-worker`) each repeat, interleaved with the rest; every other row runs MKL as shipped.
+venv (`--isa-worker`) each repeat, interleaved with the rest; every other row runs MKL as shipped (this script
+sets DAC_MKL_DISPATCH=vendor for itself unless the variable is set: the default, auto, picks isa on an AMD CPU with
+AVX-512, where the mkl_isa rows are then the default's).
 Last line: one JSON object with the figures (keys sb3_sac, sbx_sac, sac, dac, ddpgfd, ensemble).
 """
 
@@ -29,8 +31,10 @@ import sys
 import time
 from pathlib import Path
 
-import torch
-from torch.utils.flop_counter import FlopCounterMode
+os.environ.setdefault("DAC_MKL_DISPATCH", "vendor")  # the plain rows as shipped; the mkl_isa rows: isa
+
+import torch  # noqa: E402
+from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: harness.py
 from harness import ROOT, ensemble_rates, machine, synthetic_demonstrations, update_rate  # noqa: E402
