@@ -129,12 +129,16 @@ def test_dac_train_interrupted_says_where_it_resumes_in_one_line_and_exits_130(t
     proc = subprocess.Popen(
         cmd,
         cwd=tmp_path,
-        stdout=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
         env=dict(os.environ, DAC_RERUN="none"),
+        # Ctrl-C's default action, whatever this process inherited: a job started in the background by a
+        # non-interactive shell (nohup ... &) has SIGINT ignored, and its children would ignore it too
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
+        assert proc.stderr is not None
         lines = []
         for line in proc.stderr:  # the run is training once its first evaluation is reported
             lines.append(line)
@@ -143,8 +147,11 @@ def test_dac_train_interrupted_says_where_it_resumes_in_one_line_and_exits_130(t
         else:
             pytest.fail("no evaluation line:\n" + "".join(lines)[-2000:])
         proc.send_signal(signal.SIGINT)
-        rest = proc.stderr.read()
-        assert proc.wait(timeout=60) == 130, rest[-2000:]
+        try:
+            _, rest = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            pytest.fail("dac-train still runs 60 s after SIGINT")
+        assert proc.returncode == 130, rest[-2000:]
     finally:
         if proc.poll() is None:
             proc.kill()
