@@ -262,6 +262,8 @@ def test_summary_returns_auc_rank_and_seed_counts(tmp_path):
     _write(out, "Hopper-v5", "sac", 0, dict(zip(steps, [1000, 1000, 1000, 1000])))
     _write(out, "Hopper-v5", "sac", 1, {50_000: 0.0})  # a partial seed: counted at 50k, not in the AUC
     _write(out, "Hopper-v5", "dac_no_kl_policy", 0, {50_000: 7.0}, algorithm="dac")
+    _write(out, "Hopper-v5", "dac_plus", 0, dict(zip(steps, [500, 1000, 1500, 2000])), algorithm="dac_plus")
+    _write(out, "Hopper-v5", "rlpd", 0, {50_000: 9000.0}, algorithm="rlpd")  # a modern method not yet at 200k
     text = summary_markdown(out)
     returns = text.split("### Normalised score")[0]
     rows = {
@@ -278,8 +280,8 @@ def test_summary_returns_auc_rank_and_seed_counts(tmp_path):
     assert "500 ± 707 (2)" in sac and "1000 ± – (1)" in sac and f"{1000 / demo:.2f} ± – (1)" in sac
     assert "DAC w/o KL policy loss" in text  # the ablation's rows (algorithm dac) under its own name
     rank = next(line for line in text.splitlines() if line.startswith("| Hopper-v5 | 200k |"))
-    assert "| 2 of 2 | SAC (1000) | 2 of 2 |" in rank
-    assert "DAC is not first at 200k; SAC leads with 1000 against DAC's 500" in text
+    assert "| 3 of 3 | 1 of 3 | DAC+ (2000) | 3 of 3 | RLPD |" in rank  # RLPD, at 50k only, is not ranked
+    assert "DAC is not first at 200k; DAC+ leads with 2000 against DAC's 500" in text
     seeds = text.split("### Seeds per cell")[1]
     assert "| Hopper-v5 | 2 | 1 + 1 (to 50k) | 0 + 1 (to 50k) |" in seeds
 

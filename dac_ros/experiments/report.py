@@ -376,29 +376,38 @@ def summary_markdown(
     )
     lines += [""]
     lines += [
-        "### DAC's rank",
+        "### DAC's and DAC+'s rank",
         "",
-        "| task | step | rank by mean return | best | rank by AUC |",
-        "|---|---|---|---|---|",
+        "At the latest step that DAC and every Fig. 1 baseline of the task reached, among those methods and "
+        "the modern ones (DAC+, RLPD) that reached it too; a modern method not yet there is named in the last "
+        "column and not ranked.",
+        "",
+        "| task | step | DAC's rank by mean return | DAC+'s rank by mean return | best | DAC's rank by AUC | "
+        "not yet at the step |",
+        "|---|---|---|---|---|---|---|",
     ]
     notes = []
     for task in tasks:
-        main = [m for m in methods if m in (*FIG1_METHODS, *MODERN) and (task, m) in cells]
-        if "dac" not in main or len(main) < 2:
-            lines.append(f"| {task} | – | – (DAC and at least one baseline needed) | – | – |")
+        fig1 = [m for m in methods if m in FIG1_METHODS and (task, m) in cells]
+        if "dac" not in fig1 or len(fig1) < 2:
+            lines.append(f"| {task} | – | – (DAC and at least one baseline needed) | – | – | – | – |")
             continue
         common = [
             s
-            for s in sorted({s for m in main for r in cells[(task, m)].runs.values() for s in r})
-            if all(len(cells[(task, m)].at(s)) for m in main)
+            for s in sorted({s for m in fig1 for r in cells[(task, m)].runs.values() for s in r})
+            if all(len(cells[(task, m)].at(s)) for m in fig1)
         ]
         if not common:
-            lines.append(f"| {task} | – | – (no step every method reached) | – | – |")
+            lines.append(f"| {task} | – | – (no step every method reached) | – | – | – | – |")
             continue
         step = common[-1]
+        modern = [m for m in methods if m in MODERN and (task, m) in cells]
+        main = fig1 + [m for m in modern if len(cells[(task, m)].at(step))]
+        behind = [label.get(m, m) for m in modern if m not in main]
         means = {m: float(cells[(task, m)].at(step).mean()) for m in main}
         order = sorted(main, key=lambda m: -means[m])
         rank = order.index("dac") + 1
+        plus_rank = f"{order.index('dac_plus') + 1} of {len(main)}" if "dac_plus" in main else "–"
         demo, _ = demo_return(task)
         aucs = {m: _auc(cells[(task, m)], budget, eval_start[task], demo) for m in main}
         auc_rank = "–"
@@ -407,8 +416,8 @@ def summary_markdown(
             auc_rank = f"{auc_order.index('dac') + 1} of {len(main)}"
         best = order[0]
         lines.append(
-            f"| {task} | {_k(step)} | {rank} of {len(main)} | {label.get(best, best)} "
-            f"({means[best]:.0f}) | {auc_rank} |"
+            f"| {task} | {_k(step)} | {rank} of {len(main)} | {plus_rank} | {label.get(best, best)} "
+            f"({means[best]:.0f}) | {auc_rank} | {', '.join(behind) or '–'} |"
         )
         if rank != 1:
             notes.append(
