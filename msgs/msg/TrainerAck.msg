@@ -10,4 +10,4 @@ int64 durable_seq       # transitions up to this seq are in the learner's checkp
 int64 durable_eval_step # evaluations up to this env step are in the learner's checkpoint; -1 none
 uint64 env_step         # transitions consumed so far by the learner, from all actors
 uint64 update_step      # learner update count after the updates
-uint64 policy_version   # policy version the actor must use for the next step
+uint64 policy_version   # lockstep: policy version the actor must use for the next step; free-running: the current one once no update is due, else 0
