@@ -245,7 +245,10 @@ def test_free_running_the_final_round_waits_for_the_learners_last_policy_and_ask
         pass
     assert run.loop.env_step == 20 and run.request is None and run.state != "done"
     assert "the final evaluation waits for the learner's last updates" in wire.lines()
-    ack(run, 15, version=9)  # not every transition consumed
+    ack(run, 15, version=9)  # not every transition consumed: the sim sends no new one, so it re-sends 15..19
+    assert run.sender.replaying
+    run.tick(1.0, 1.0)
+    assert wire.seqs()[-5:] == list(range(15, 20)) and run.request is None
     ack(run, 20, version=0)  # all consumed, updates still due
     assert run.request is None and run.final_version == 0
     ack(run, 20, version=9)
@@ -257,6 +260,26 @@ def test_free_running_the_final_round_waits_for_the_learners_last_policy_and_ask
         pass
     evaluations = [p for k, p in wire.events if k == "evaluation"]
     assert [(e.env_step, e.policy_version) for e in evaluations] == [(20, 9)] and run.state == "done"
+
+
+def test_a_sim_waiting_for_the_final_policy_re_sends_its_log_to_a_restarted_learner():
+    """Waiting for the learner's last policy, the sim sends no new transition that would show a restarted learner
+    (a new incarnation, resumed from an older checkpoint) what it lacks: its first position re-sends the log
+    from the seq it needs, as for a done sim; once it has them all and names its version, the round runs."""
+    run, wire, clock = make(lockstep=False, total=20, eval_interval=0, eval_episodes=1)
+    run.tick(1.0, 1.0)
+    while answer(run, version=0):
+        pass
+    clock.advance(BATCH_WINDOW)
+    run.tick(1.0, 1.0)
+    assert wire.seqs() == list(range(20)) and run.awaiting_final_policy()
+    ack(run, 20, incarnation=1, version=0)  # the first learner had them all, then was killed
+    ack(run, 8, incarnation=2, version=0, env_step=8)  # its successor resumed from the checkpoint at 8
+    assert run.sender.replaying and "the learner asks for seq 8 on" in wire.lines()
+    run.tick(1.0, 1.0)
+    assert wire.seqs() == list(range(8, 20)) and run.request is None
+    ack(run, 20, incarnation=2, version=6)
+    assert run.request is not None and run.request.evaluation and run.final_version == 6
 
 
 def test_timeouts_re_send_the_observation_and_the_unacked_transition():

@@ -631,6 +631,7 @@ class Bridge:
             self.eval_label, self.eval_returns, self.eval_version = self.eval_queue.pop(0), [], 0
             out.note(f"evaluation round for step {self.eval_label}: {self.eval_episodes} episode(s) on the robot")
         if self.awaiting_final_policy():  # the next tick pauses (FINAL_WAIT); the round begins once it is named
+            self.sender.finished()  # its last transition is sent: a lost tail is re-sent after TAIL_STALL
             out.command = self.limiter.hold()
             return True
         return self.new_episode(out, next_obs, now)

@@ -491,6 +491,7 @@ class SimRun:
         if self.awaiting_final_policy():
             if not self.final_wait_logged:
                 self.final_wait_logged = True
+                self.sender.finished()  # its last transition is sent: a lost tail is re-sent after TAIL_STALL
                 self.wire.info("the final evaluation waits for the learner's last updates (its position names them)")
             return  # ack() asks again
         req = self.loop.request()
@@ -601,8 +602,9 @@ class SimRun:
         """An ack of this sim's actor from this run's learner (lockstep), a free-running learner's position, or a
         nack: the sender decides what follows."""
         done = self.state == "done"
-        stepping = self.state not in ("done", FINISHING_STATE) and not self.sender.paused
-        out = self.sender.on_ack(incarnation, next_seq, durable_seq, durable_eval_step, nack, done, stepping)
+        sent_all = done or self.awaiting_final_policy()  # no new transition will show a restarted learner a gap
+        stepping = not sent_all and self.state != FINISHING_STATE and not self.sender.paused
+        out = self.sender.on_ack(incarnation, next_seq, durable_seq, durable_eval_step, nack, sent_all, stepping)
         if out.ignored:
             return  # from a learner that has since restarted, still in flight
         if out.restarted:

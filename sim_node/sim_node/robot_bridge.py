@@ -214,8 +214,9 @@ class RobotBridgeNode(DacNode):
             return
         self.bridge.on_learner()
         done = self.state == "done"
+        sent_all = done or self.bridge.awaiting_final_policy()  # no new transition will show a restarted learner a gap
         out = self.bridge.sender.on_ack(
-            msg.incarnation, msg.next_seq, msg.durable_seq, msg.durable_eval_step, msg.nack, done, not done
+            msg.incarnation, msg.next_seq, msg.durable_seq, msg.durable_eval_step, msg.nack, sent_all, not sent_all
         )
         if out.ignored:
             return
