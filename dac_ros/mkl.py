@@ -198,32 +198,34 @@ def _stub() -> tuple[mmap.mmap, mmap.mmap, int]:
     return page, counter, address
 
 
-def intel_cpu() -> bool:
-    """An Intel CPU (vendor_id GenuineIntel), where MKL as shipped already picks its kernels by instruction set, so
-    isa holds whether or not MKL asked the stub after the change."""
-    try:  # (read here, not through dac_ros.machine, which imports this module)
-        with open("/proc/cpuinfo") as f:
-            return any(ln.startswith("vendor_id") and "GenuineIntel" in ln for ln in f)
-    except OSError:
-        return False
-
-
-def auto_isa_cpu() -> bool:
-    """Whether auto picks isa here: x86-64 Linux and an AMD CPU (vendor_id AuthenticAMD) with AVX512_SET. Reads
-    /proc/cpuinfo up to its first flags line (no torch)."""
-    if platform.system() != "Linux" or platform.machine() not in ("x86_64", "AMD64"):
-        return False
-    vendor, flags = "", set()
+def _cpu_vendor_and_flags() -> tuple[str, frozenset[str]]:
+    """(vendor_id, flags) of the first CPU in /proc/cpuinfo, read up to its first flags line (no torch; read here,
+    not through dac_ros.machine, which imports this module); ("", {}) where there is none."""
+    vendor, flags = "", frozenset[str]()
     try:
         with open("/proc/cpuinfo") as f:
             for ln in f:
                 if ln.startswith("vendor_id"):
                     vendor = ln.split(":", 1)[1].strip()
                 elif ln.startswith("flags"):
-                    flags = set(ln.split(":", 1)[1].split())
+                    flags = frozenset(ln.split(":", 1)[1].split())
                     break
     except OSError:
+        pass
+    return vendor, flags
+
+
+def intel_cpu() -> bool:
+    """An Intel CPU (vendor_id GenuineIntel), where MKL as shipped already picks its kernels by instruction set, so
+    isa holds whether or not MKL asked the stub after the change."""
+    return _cpu_vendor_and_flags()[0] == "GenuineIntel"
+
+
+def auto_isa_cpu() -> bool:
+    """Whether auto picks isa here: x86-64 Linux and an AMD CPU (vendor_id AuthenticAMD) with AVX512_SET."""
+    if platform.system() != "Linux" or platform.machine() not in ("x86_64", "AMD64"):
         return False
+    vendor, flags = _cpu_vendor_and_flags()
     return vendor == "AuthenticAMD" and set(AVX512_SET) <= flags
 
 
