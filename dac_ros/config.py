@@ -279,6 +279,11 @@ class DACConfig(AlgoConfig):
     """Weight of a zero-centred penalty E[||d/da log D/(1-D)(s, a_u)||^2] on the discriminator loss (Theorem 2),
     a_u = u a_pi + (1 - u) a_E with u ~ U(0, 1) per pair, against a discriminator that separates the agent from D_E
     outright (Humanoid-v5). 0 is Theorem 2's loss alone."""
+    eval_policy_tau: float = ranged(0.0, 0.0, 1.0)
+    """tau > 0: the evaluation episodes (Section 5.1) act with a Polyak average of the policy's parameters,
+    theta_bar <- (1 - tau) theta_bar + tau theta after every step of Eq. 13 (as V_target follows V), instead of
+    the latest theta; training, its behaviour policy and every loss are unchanged. The weights carry both
+    (`networks.EvalAveragedPolicy`). 0 is Section 5.1's protocol: the latest policy."""
 
     @classmethod
     def task_defaults(cls, spec: TaskSpec) -> dict[str, Any]:

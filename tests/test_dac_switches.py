@@ -1,7 +1,8 @@
 """DAC's switches beyond the paper (config.DACConfig: n_step, demo_batch_fraction, critic_layer_norm,
-disc_grad_penalty; docs/algorithm.md "DAC+: the switches"): each changes the loss it names to its formula,
-evaluated independently here; the off position is the paper's update bit for bit; the compiled update equals
-the eager one with every switch on, for one seed and for an ensemble; the n-step replay resumes exactly."""
+disc_grad_penalty, eval_policy_tau (its own tests: test_eval_average.py); docs/algorithm.md "DAC+: the switches"):
+each changes the loss it names to its formula, evaluated independently here; the off position is the paper's update
+bit for bit; the compiled update equals the eager one with every switch on, for one seed and for an ensemble; the
+n-step replay resumes exactly."""
 
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ ALL_ON = {
     "critic_layer_norm": True,
     "disc_grad_penalty": 1.0,
     "exact_log_pi": True,
+    "eval_policy_tau": 0.05,
 }
 LOG_PI_E_ON = {**ALL_ON, "exact_log_pi": False, "disc_form": "log_pi_e"}
 

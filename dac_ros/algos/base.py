@@ -289,17 +289,37 @@ class Algorithm:
 
     # ---- acting -------------------------------------------------------------------------------
     def policy_arch(self) -> dict[str, Any]:
-        """What an actor needs to rebuild the policy network (checked when weights arrive)."""
-        return {
+        """What an actor needs to rebuild the policy network (checked when weights arrive); `"eval_average": true`
+        where evaluation acts with the policy's Polyak average (`policy_parts`)."""
+        arch = {
             "kind": type(self.policy).__name__,
             "obs_dim": self.obs_dim,
             "act_dim": self.act_dim,
             "hidden": list(self.cfg.hidden),
         }
+        if len(self.policy_parts()) > 1:
+            arch["eval_average"] = True
+        return arch
+
+    def policy_parts(self) -> list[str]:
+        """The networks whose tensors the policy weights carry, in order: ["policy"], or ["policy",
+        "policy_average"] where the algorithm keeps an average for evaluation (config.DACConfig.eval_policy_tau;
+        the actor then holds a networks.EvalAveragedPolicy)."""
+        averaged = isinstance(getattr(self, "policy_average", None), nn.Module)
+        return ["policy", "policy_average"] if averaged else ["policy"]
+
+    def policy_module(self, nets: dict[str, nn.Module] | None = None) -> nn.Module:
+        """The module an actor loads, of `nets` (this algorithm's networks by default; the skeletons for one seed's
+        layout): the policy, or the policy and its average as one networks.EvalAveragedPolicy."""
+        from dac_ros.algos.common.networks import EvalAveragedPolicy
+
+        nets = nets if nets is not None else self.modules()
+        parts = [nets[name] for name in self.policy_parts()]
+        return parts[0] if len(parts) == 1 else EvalAveragedPolicy(*parts)
 
     def policy_state(self) -> tuple[str, np.ndarray]:
-        """(layout JSON, float32 data) of the policy network only."""
-        return pack_module(self.policy, self.policy_arch())
+        """(layout JSON, float32 data) of the policy network only (with its evaluation average, `policy_parts`)."""
+        return pack_module(self.policy_module(), self.policy_arch())
 
     # ---- persistence --------------------------------------------------------------------------
     def modules(self) -> dict[str, nn.Module]:
@@ -407,14 +427,15 @@ class Algorithm:
         if self.n_seeds == 1:
             return self.policy_state()
         views, _ = self._member_maps()
-        if getattr(self, "_policy_layout", None) is None:  # the skeleton's layout and tensor order, once
+        parts = self.policy_parts()
+        if getattr(self, "_policy_layout", None) is None:  # the skeletons' layout and tensor order, once
             self._policy_layout = (
-                pack_module(self.skeletons["policy"], self.policy_arch())[0],
-                list(self.skeletons["policy"].state_dict()),
+                pack_module(self.policy_module(self.skeletons), self.policy_arch())[0],
+                [(name, k) for name in parts for k in self.skeletons[name].state_dict()],
             )
         layout, names = self._policy_layout
-        own = self.policy.state_dict()  # seed e's slices straight into the blob, no copy through the skeleton
-        data = torch.cat([views["policy"][k](own[k], e).detach().to("cpu", torch.float32).reshape(-1) for k in names])
+        own = {name: getattr(self, name).state_dict() for name in parts}  # seed e's slices straight into the blob
+        data = torch.cat([views[n][k](own[n][k], e).detach().to("cpu", torch.float32).reshape(-1) for n, k in names])
         return layout, data.numpy()
 
     def member_state_dict(self, e: int) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:

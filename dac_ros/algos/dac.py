@@ -86,6 +86,8 @@ class DAC(Algorithm):
             nets["vf_target"] = vf_target
             nets["discriminator"] = Discriminator(obs_dim, act_dim, tuple(cfg.disc_hidden))
             nets["support"] = RNDSupport(obs_dim, tuple(cfg.rnd_hidden), cfg.rnd_output_dim, cfg.rnd_normalize)
+            if cfg.eval_policy_tau > 0:  # config.DACConfig.eval_policy_tau: a copy, no draw from torch's RNG
+                nets["policy_average"] = copy.deepcopy(nets["policy"]).requires_grad_(False)
             return nets
 
         self.add_networks(networks)
@@ -276,12 +278,21 @@ class DAC(Algorithm):
         grad = torch.func.grad(lambda a: logit_fn(obs, a).sum())(a_u)
         return grad.pow(2).sum(-1).mean(-1)
 
+    def with_average(self, tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """`tensors` of a checkpoint, with a policy average (config.DACConfig.eval_policy_tau) starting at the
+        checkpoint's policy where this run keeps one and the checkpoint has none (written with tau = 0)."""
+        if not hasattr(self, "policy_average") or any(k.startswith("module.policy_average.") for k in tensors):
+            return tensors
+        head = "module.policy."
+        average = {"module.policy_average." + k[len(head) :]: v for k, v in tensors.items() if k.startswith(head)}
+        return {**tensors, **average}
+
     def load_state_dict(self, tensors, meta) -> None:
-        super().load_state_dict(tensors, meta)
+        super().load_state_dict(self.with_average(tensors), meta)
         self._scorers = self._demo_rows = None
 
     def load_member_state_dict(self, e, tensors, meta) -> None:
-        super().load_member_state_dict(e, tensors, meta)
+        super().load_member_state_dict(e, self.with_average(tensors), meta)
         self._scorers = self._demo_rows = None
 
     def log_ratio(self, out: torch.Tensor, log_pi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -384,6 +395,8 @@ class DAC(Algorithm):
 
         grads, (policy_loss, log_pi, logit_pi, q_pi, log_std_pi) = grad_and_aux(pi_loss, policy)
         adam_(policy, grads, opts["policy_optimizer"])
+        if "policy_average" in nets:  # config.DACConfig.eval_policy_tau: the evaluated policy follows theta
+            polyak_(nets["policy_average"], policy, cfg.eval_policy_tau)
 
         # Eq. 9: V target E_a~pi[Q(s, a) + ind(s) (M - log D/(1-D))], augmented reward clipped to (0, M).
         kl_reward = self.kl_reward(ind, logit_pi)

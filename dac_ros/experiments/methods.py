@@ -172,6 +172,17 @@ CATALOGUE: tuple[Method, ...] = (
     # the modern anchor (docs/baselines.md "RLPD"); rlpd_utd5 at update-to-data ratio 5, for machines where the
     # published ratio of 20 is beyond the study's compute
     Method("dac_plus", "dac_plus", "modern", 2, "#000000", "DAC+"),
+    # DAC+ evaluated with a Polyak average of its policy (window about 1000 updates): against the churn of the
+    # evaluated policy between evaluations on Hopper-v5 (training unchanged, so seed for seed the same run as dac_plus)
+    Method(
+        "dac_plus_evalavg1k",
+        "dac_plus",
+        "screening",
+        2,
+        "#525252",
+        "DAC+, evaluated with the policy's Polyak average, tau 1e-3 (screening)",
+        {"eval_policy_tau": 1e-3},
+    ),
     Method("rlpd", "rlpd", "modern", 3, "#ff1493", "RLPD"),
     Method("rlpd_utd5", "rlpd", "modern", 3, "#ffa0d0", "RLPD, UTD 5", {"updates_per_step": 5}),
 )

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import torch
 
-from dac_ros.algos.common.networks import DeterministicPolicy, TanhGaussianPolicy
+from dac_ros.algos.common.networks import DeterministicPolicy, EvalAveragedPolicy, TanhGaussianPolicy
 from dac_ros.envs import EnvSpec
 from dac_ros.numerics import flush_denormals
 from dac_ros.weights import PolicyWeights, WeightsError, unpack_into
@@ -28,16 +28,23 @@ INCARNATION_AHEAD_MS = 3_600_000
 def build_policy(cls, arch: dict, obs_dim: int, act_dim: int, action_low, action_high, where: str) -> torch.nn.Module:
     """The policy network `arch` describes: its kind, hidden layers and, for a TanhGaussianPolicy, whether it
     carries a running observation normaliser (`"obs_norm": true`, the on-policy baselines; its statistics
-    arrive with the weights). WeightsError naming `where` for anything else."""
+    arrive with the weights) and whether evaluation acts with an average of it (`"eval_average": true`: a
+    networks.EvalAveragedPolicy). WeightsError naming `where` for anything else."""
     obs_norm = arch.get("obs_norm", False)
     if not isinstance(obs_norm, bool) or (obs_norm and cls is not TanhGaussianPolicy):
         raise WeightsError(f"{where}: obs_norm {obs_norm!r} is not valid for a {arch['kind']}")
+    average = arch.get("eval_average", False)
+    if not isinstance(average, bool) or (average and cls is not TanhGaussianPolicy):
+        raise WeightsError(f"{where}: eval_average {average!r} is not valid for a {arch['kind']}")
     try:
         hidden = tuple(int(h) for h in arch["hidden"])
     except (KeyError, TypeError, ValueError) as e:
         raise WeightsError(f"{where}: layout names no hidden layers ({e!r})") from None
     kwargs = {"obs_norm": True} if obs_norm else {}
-    return cls(obs_dim, act_dim, hidden, action_low, action_high, **kwargs)
+    policy = cls(obs_dim, act_dim, hidden, action_low, action_high, **kwargs)
+    if average:  # evaluation acts with the learner's Polyak average of the policy (config.DACConfig.eval_policy_tau)
+        return EvalAveragedPolicy(policy, cls(obs_dim, act_dim, hidden, action_low, action_high, **kwargs))
+    return policy
 
 
 class PolicyActor:

@@ -265,6 +265,26 @@ class TanhGaussianPolicy(nn.Module):
         return log_prob - torch.log(self.action_scale).sum()
 
 
+class EvalAveragedPolicy(nn.Module):
+    """A policy and the Polyak average of its parameters (config.DACConfig.eval_policy_tau) as one module: sampled
+    (training) actions come from `live`, deterministic (evaluation, Section 5.1) actions from `average`. Its
+    state_dict is live's tensors, then average's ("live.*", "average.*"): the weights an actor of such a run loads
+    (the layout's arch says `"eval_average": true`)."""
+
+    def __init__(self, live: nn.Module, average: nn.Module):
+        super().__init__()
+        self.live, self.average = live, average
+
+    def forward(
+        self,
+        obs: torch.Tensor,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
+        eps: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        return (self.average if deterministic else self.live)(obs, deterministic, generator, eps)
+
+
 def normal_draws(like: torch.Tensor, generator: torch.Generator | list[torch.Generator] | None) -> torch.Tensor:
     """Standard normals shaped like `like`. A list of E generators (an ensemble, `like` is [E, ...]): seed e's
     draws come from generator e, shaped like[e], so member e consumes the numbers that seed e alone would."""
