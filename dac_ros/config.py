@@ -279,6 +279,13 @@ class DACConfig(AlgoConfig):
     """Weight of a zero-centred penalty E[||d/da log D/(1-D)(s, a_u)||^2] on the discriminator loss (Theorem 2),
     a_u = u a_pi + (1 - u) a_E with u ~ U(0, 1) per pair, against a discriminator that separates the agent from D_E
     outright (Humanoid-v5). 0 is Theorem 2's loss alone."""
+    kl_decay_updates: int = ranged(0, 0)
+    """N > 0: both KL terms, the augmented reward of Eq. 9 and the KL term of Eq. 13, are weighted by w, which falls
+    linearly from 1 at the first update to kl_final_weight at update N and stays there (as POfD's lambda1 decays):
+    the imitation that lifts DAC early anchors it later to pi_E on every state the support estimate accepts (near
+    all), and a policy that passes the demonstrator is pulled back. 0 is Eq. 9 and Eq. 13 as written (w = 1)."""
+    kl_final_weight: float = ranged(1.0, 0.0, 1.0)
+    """w after kl_decay_updates updates (read only where kl_decay_updates > 0)."""
     eval_policy_tau: float = ranged(0.0, 0.0, 1.0)
     """tau > 0: the evaluation episodes (Section 5.1) act with a Polyak average of the policy's parameters,
     theta_bar <- (1 - tau) theta_bar + tau theta after every step of Eq. 13 (as V_target follows V), instead of

@@ -23,7 +23,16 @@ from dac_ros.config import DACConfig
 from dac_ros.types import Batch, Transition
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_algorithms import ACT, OBS, B, hand_batch, make_dac, next_normals, small_demos  # noqa: E402
+from test_algorithms import (  # noqa: E402
+    ACT,
+    OBS,
+    B,
+    hand_batch,
+    make_dac,
+    next_normals,
+    small_demos,
+    tanh_gaussian_sample,
+)
 from test_compiled import ATOL, RTOL, parameters, trained  # noqa: E402
 
 ALL_ON = {
@@ -321,3 +330,37 @@ def test_dac_plus_is_dac_with_the_screenings_switches_on():
     c = trained("dac", 12, **small)
     assert all(torch.equal(p, q) for p, q in zip(parameters(a), parameters(b)))
     assert not all(torch.equal(p, q) for p, q in zip(parameters(a), parameters(c)))
+
+
+def test_kl_decay_weights_both_kl_terms_by_the_linear_schedule():
+    dac = make_dac(disc_updates_per_step=0, kl_decay_updates=10, kl_final_weight=0.2, alpha=2.0, mu=10.0, M=1.5)
+    assert [dac.kl_weight(i) for i in (0, 5, 10, 50)] == pytest.approx([1.0, 0.6, 0.2, 0.2])
+    dac.updates = 5  # the next update is the sixth: w = 1 - 0.8 * 5 / 10
+    batch = hand_batch(6)
+    before = copy.deepcopy(dac)
+    (eps,) = next_normals(dac, 1)
+    stats = dac.update(batch)
+    cfg = dac.cfg
+    with torch.no_grad():
+        ind = torch.exp(-cfg.mu * before.support.prediction_error(batch.obs))  # Eq. 15
+        a_pi, _ = tanh_gaussian_sample(before.policy, batch.obs, eps)
+        logit = before.discriminator(batch.obs, a_pi)
+        q_pi = before.qf(batch.obs, a_pi).min(0).values
+        kl_reward = ind * torch.clamp(cfg.M - logit, 0.0, cfg.M)
+        expected_policy = (0.6 * ind * logit - q_pi).mean()  # Eq. 13 with its KL term weighted
+        expected_v = (0.5 * (before.vf(batch.obs) - (q_pi + 0.6 * kl_reward)) ** 2).mean()  # Eq. 9 likewise
+        unweighted_v = (0.5 * (before.vf(batch.obs) - (q_pi + kl_reward)) ** 2).mean()
+    assert torch.allclose(stats["loss/policy"], expected_policy, atol=1e-5)
+    assert torch.allclose(stats["loss/v"], expected_v, atol=1e-5)
+    assert not torch.allclose(stats["loss/v"], unweighted_v, atol=1e-4)
+    assert float(stats["kl_weight"]) == pytest.approx(0.6) and dac.updates == 6
+
+
+def test_kl_decay_off_is_the_paper_bit_for_bit_and_compiled_follows_the_schedule():
+    plain = trained("dac", 20)
+    off = trained("dac", 20, kl_decay_updates=0, kl_final_weight=0.1)  # the weight is read only with a decay
+    assert all(torch.equal(p, q) for p, q in zip(parameters(plain), parameters(off)))
+    decayed = {c: trained("dac", 30, compile=c, kl_decay_updates=10, kl_final_weight=0.1) for c in (True, False)}
+    for p, q in zip(parameters(decayed[True]), parameters(decayed[False])):  # one graph for every w: no recompile
+        torch.testing.assert_close(p, q, rtol=RTOL, atol=ATOL)
+    assert not all(torch.equal(p, q) for p, q in zip(parameters(plain), parameters(decayed[False])))

@@ -322,17 +322,28 @@ class DAC(Algorithm):
             eps = normal_draws(d.actions, self.generator)
             demos.append((d, eps, self.penalty_draws(d.actions)))
         data, ind, nstep = self.batch_and_support(batch, nstep)
-        stats = run(
-            {
-                "demos": demos,
-                "data": data,
-                "ind": ind,
-                "nstep": nstep,
-                "eps": normal_draws(data.actions, self.generator),
-            }
-        )
+        inputs = {
+            "demos": demos,
+            "data": data,
+            "ind": ind,
+            "nstep": nstep,
+            "eps": normal_draws(data.actions, self.generator),
+        }
+        if self.cfg.kl_decay_updates > 0:  # a tensor: a float would be a constant of the graph, recompiled per value
+            inputs["kl_weight"] = torch.tensor(self.kl_weight(), dtype=data.obs.dtype, device=data.obs.device)
+        stats = run(inputs)
         self.updates += 1
         return stats
+
+    def kl_weight(self, update: int | None = None) -> float:
+        """w of Eq. 9's augmented reward and Eq. 13's KL term at update `update` (default: the next one):
+        1 - (1 - kl_final_weight) min(1, update / kl_decay_updates); 1 where kl_decay_updates is 0
+        (config.DACConfig.kl_decay_updates)."""
+        cfg = self.cfg
+        if cfg.kl_decay_updates <= 0:
+            return 1.0
+        i = self.updates if update is None else update
+        return 1.0 - (1.0 - cfg.kl_final_weight) * min(1.0, i / cfg.kl_decay_updates)
 
     def graph_step(self, nets, extra, opts, inputs) -> Stats:
         """Algorithm 1's losses and steps on tensors, in this order: discriminator (Theorem 2, line 6), policy
@@ -374,6 +385,7 @@ class DAC(Algorithm):
             stats.update({"loss/discriminator": loss, "discriminator/accuracy": accuracy})
 
         ind = inputs["ind"]  # Eq. 15 of each state, stored in the replay (sample_scored)
+        kl_w = inputs.get("kl_weight")  # config.DACConfig.kl_decay_updates: None is w = 1, the terms as written
 
         def pi_loss(p):
             actions_pi, log_pi, mean_pi, log_std_pi = call(
@@ -385,7 +397,7 @@ class DAC(Algorithm):
             # Eq. 13: J_pi = E[ind(s) * log D/(1-D) - Q(s, f_theta(eps; s))]
             loss = -q_pi
             if cfg.use_kl_policy_loss:
-                loss = loss + ind * log_ratio
+                loss = loss + (ind * log_ratio if kl_w is None else kl_w * ind * log_ratio)
             if cfg.entropy_outside_support > 0:
                 loss = loss + cfg.entropy_outside_support * (1.0 - ind) * log_pi
             loss = loss.mean(-1)
@@ -402,7 +414,7 @@ class DAC(Algorithm):
         kl_reward = self.kl_reward(ind, logit_pi)
         v_target = q_pi
         if cfg.use_kl_reward:
-            v_target = v_target + kl_reward
+            v_target = v_target + (kl_reward if kl_w is None else kl_w * kl_reward)
         if cfg.entropy_outside_support > 0:
             v_target = v_target - cfg.entropy_outside_support * (1.0 - ind) * log_pi
 
@@ -437,6 +449,8 @@ class DAC(Algorithm):
                 "policy/log_std": log_std_pi.mean((-2, -1)),
             }
         )
+        if kl_w is not None:
+            stats["kl_weight"] = kl_w.expand(ind.shape[:-1])
         return stats
 
 

@@ -183,6 +183,17 @@ CATALOGUE: tuple[Method, ...] = (
         "DAC+, evaluated with the policy's Polyak average, tau 1e-3 (screening)",
         {"eval_policy_tau": 1e-3},
     ),
+    # DAC+ with its KL terms faded from 1 to 0.1 over the first 50k updates: against the anchor to pi_E that holds
+    # DAC and DAC+ near the demonstrator's return on HalfCheetah-v5 and Walker2d-v5, where DDPGfD passes it
+    Method(
+        "dac_plus_kldecay",
+        "dac_plus",
+        "screening",
+        2,
+        "#969696",
+        "DAC+, KL terms weighted 1 to 0.1 over 50k updates (screening)",
+        {"kl_decay_updates": 50_000, "kl_final_weight": 0.1},
+    ),
     Method("rlpd", "rlpd", "modern", 3, "#ff1493", "RLPD"),
     Method("rlpd_utd5", "rlpd", "modern", 3, "#ffa0d0", "RLPD, UTD 5", {"updates_per_step": 5}),
 )
