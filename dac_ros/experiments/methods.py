@@ -183,8 +183,8 @@ CATALOGUE: tuple[Method, ...] = (
         "DAC+, evaluated with the policy's Polyak average, tau 1e-3 (screening)",
         {"eval_policy_tau": 1e-3},
     ),
-    # DAC+ with its KL terms faded from 1 to 0.1 over the first 50k updates: against the anchor to pi_E that holds
-    # DAC and DAC+ near the demonstrator's return on HalfCheetah-v5 and Walker2d-v5, where DDPGfD passes it
+    # DAC+ with its KL terms faded from 1 to 0.1 over the first 50k updates: against an anchor to pi_E, which may be
+    # what holds DAC+ near the demonstrator's return on Walker2d-v5 from 40k to 100k, where DDPGfD passes it
     Method(
         "dac_plus_kldecay",
         "dac_plus",
