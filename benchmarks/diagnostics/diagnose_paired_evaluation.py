@@ -12,7 +12,7 @@ the evaluation returns, and per method:
 - falls: evaluations from --from-step on below --fall x the seed's best return under a (a policy that falls
   where the same learner scored well).
 
-    .venv/bin/python benchmarks/diagnostics/compare_paired.py --task Hopper-v5 --a dac_plus \
+    .venv/bin/python benchmarks/diagnostics/diagnose_paired_evaluation.py --task Hopper-v5 --a dac_plus \
         --b dac_plus_evalavg1k --seeds 0-2 [--out benchmarks/results/study] [--from-step 30000] [--fall 0.6]
 Last line: one JSON object.
 """
@@ -26,6 +26,8 @@ import statistics
 import sys
 from pathlib import Path
 
+NAME = "diagnose_paired_evaluation"
+
 
 def seeds_of(text: str) -> list[int]:
     out: list[int] = []
@@ -37,7 +39,7 @@ def seeds_of(text: str) -> list[int]:
 
 def rows(path: Path) -> list[dict[str, str]]:
     if not path.exists():
-        raise SystemExit(f"compare_paired: {path} does not exist")
+        raise SystemExit(f"{NAME}: {path} does not exist")
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
 
@@ -50,7 +52,7 @@ def check_same_learner(out: Path, task: str, a: str, b: str, seed: int) -> int:
     for k in common:
         if ta[k] != tb[k]:
             raise SystemExit(
-                f"compare_paired: seed {seed}: {k[1]} at step {k[0]} is {ta[k]} under {a} and {tb[k]} under {b}: "
+                f"{NAME}: seed {seed}: {k[1]} at step {k[0]} is {ta[k]} under {a} and {tb[k]} under {b}: "
                 "not the same learner"
             )
     return len(common)
@@ -78,10 +80,10 @@ def main(argv: list[str] | None = None) -> int:
         va = {int(r["env_step"]): r["policy_version"] for r in rows(out / args.task / f"{args.a}_s{s}.csv")}
         vb = {int(r["env_step"]): r["policy_version"] for r in rows(out / args.task / f"{args.b}_s{s}.csv")}
         if any(va[k] != vb[k] for k in set(va) & set(vb)):
-            raise SystemExit(f"compare_paired: seed {s}: the rows' policy versions differ: not the same learner")
+            raise SystemExit(f"{NAME}: seed {s}: the rows' policy versions differ: not the same learner")
     steps = sorted(set.intersection(*(set(c) for m in curves for c in curves[m].values())))
     if not steps:
-        raise SystemExit("compare_paired: no evaluation step that every seed of both methods reached")
+        raise SystemExit(f"{NAME}: no evaluation step that every seed of both methods reached")
     print(f"{args.task}: {args.a} (a) against {args.b} (b), seeds {seeds}; {checked} learner statistics equal")
     print(f"{'step':>8} {'a mean':>9} {'b mean':>9} {'b - a':>9}  per seed b - a")
     for t in steps:
